@@ -1,0 +1,1 @@
+//! STUB: capture (replaced by its owner).

@@ -1,0 +1,30 @@
+//! Logging set-up shared by every subcommand: `tracing` with an `EnvFilter` (`RUST_LOG`,
+//! default `grassd=info,iceoryx2=warn`), to journald when systemd gave us a journal stream,
+//! otherwise to stderr. iceoryx2's own logs arrive through its `tracing` feature.
+
+use tracing_subscriber::{layer::SubscriberExt, util::SubscriberInitExt, EnvFilter};
+
+/// Installs the global subscriber. `default_directive` is used when `RUST_LOG` is unset.
+/// Calling it twice is harmless (the second call does nothing).
+pub fn init(default_directive: &str) {
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_directive));
+    let journald = if std::env::var_os("JOURNAL_STREAM").is_some() {
+        tracing_journald::layer().ok()
+    } else {
+        None
+    };
+    let fmt = if journald.is_none() {
+        Some(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+    } else {
+        None
+    };
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(journald)
+        .with(fmt)
+        .try_init();
+}
+
+/// The default filter for daemon-like commands.
+pub const DEFAULT_FILTER: &str = "grassd=info,iceoryx2=warn";

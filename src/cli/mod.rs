@@ -1,0 +1,105 @@
+//! Command-line front end: one clap subcommand per tool, each implemented in its own file so
+//! the tools stay independent (`run`/`check-config` in `run.rs`, the vision tools in
+//! `vision_tools.rs`, `listen` in `listen.rs`, …). Errors travel as `anyhow::Error` to
+//! [`main`], which prints them once with `{:#}` (the whole context chain) and picks the exit
+//! code: 0 success, 1 runtime failure, 2 bad input (usage, config, model or image file).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+pub mod bench_pipeline;
+pub mod bench_vision;
+pub mod cameras;
+pub mod freespace;
+pub mod listen;
+pub mod logging;
+pub mod run;
+pub mod vision_tools;
+
+#[derive(Debug, Parser)]
+#[command(name = "grassd", version, about = "Camera grass segmentation and polar freespace for lawnmowers")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the daemon (default config /etc/grassd/grassd.toml; built-in replay demo without one).
+    Run(run::RunArgs),
+    /// Validate a config file and print the resolved configuration.
+    CheckConfig(run::CheckConfigArgs),
+    /// List the cameras every built backend can see.
+    Cameras(cameras::CamerasArgs),
+    /// Train a grass model from labelled images.
+    Train(vision_tools::TrainArgs),
+    /// Score a model on labelled images (block level, Tables 2 and 5 layout).
+    Eval(vision_tools::EvalArgs),
+    /// Segment one image and write a panel PNG (input, vote map, mask, overlay).
+    Segment(vision_tools::SegmentArgs),
+    /// Re-calibrate a model's operating threshold for a new camera from a few labelled frames.
+    Calibrate(vision_tools::CalibrateArgs),
+    /// Subscribe to a running daemon and print rates, latency, gaps, flags and free ranges.
+    Listen(listen::ListenArgs),
+    /// Render the polar freespace of a replay run (or an image) as a top-down PNG.
+    Freespace(freespace::FreespaceArgs),
+    /// Benchmarks: `bench vision` (one core, per stage) and `bench pipeline` (real daemon path).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Time the vision pipeline on one core for 640x480 frames.
+    Vision(bench_vision::BenchVisionArgs),
+    /// Run replay cameras through the real daemon path and report latency, CPU and RSS.
+    Pipeline(bench_pipeline::BenchPipelineArgs),
+}
+
+/// An error that means the user's input was bad (exit code 2), as opposed to a runtime failure.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
+/// Exit code for bad input (config, model, image files, usage).
+pub const EXIT_BAD_INPUT: u8 = 2;
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run::run(args),
+        Command::CheckConfig(args) => run::check_config(args),
+        Command::Cameras(args) => cameras::run(args),
+        Command::Train(args) => vision_tools::train(args),
+        Command::Eval(args) => vision_tools::eval(args),
+        Command::Segment(args) => vision_tools::segment(args),
+        Command::Calibrate(args) => vision_tools::calibrate(args),
+        Command::Listen(args) => listen::run(args),
+        Command::Freespace(args) => freespace::run(args),
+        Command::Bench(BenchCommand::Vision(args)) => bench_vision::run(args),
+        Command::Bench(BenchCommand::Pipeline(args)) => bench_pipeline::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("grassd: error: {err:#}");
+            if is_bad_input(&err) {
+                ExitCode::from(EXIT_BAD_INPUT)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+/// Bad input is any error chain that contains a [`BadInput`] or one of the library's input
+/// error types (config, model, image file).
+fn is_bad_input(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.is::<BadInput>()
+            || e.is::<crate::frame::FrameError>()
+            || e.is::<crate::config::ConfigError>()
+            || e.is::<crate::vision::ModelError>()
+    })
+}

@@ -1,0 +1,1 @@
+//! STUB: daemon (replaced by its owner).

@@ -1,0 +1,231 @@
+//! Images as the pipeline sees them: packed RGB8 owned buffers and borrowed views, plus
+//! reading and writing image files with errors that name the file and the reason.
+//!
+//! Every stage works on [`RgbView`] (a borrowed `&[u8]`, 3 bytes per pixel, rows packed with no
+//! padding) so capture buffers, decoded files and synthetic scenes all flow through the same
+//! code without copies. Decoding goes through the `image` crate with only PNG and JPEG built in.
+
+use std::path::{Path, PathBuf};
+
+/// An owned packed RGB8 image: `data.len() == width * height * 3`.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+}
+
+/// A borrowed packed RGB8 image.
+#[derive(Debug, Clone, Copy)]
+pub struct RgbView<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub data: &'a [u8],
+}
+
+/// An owned 8-bit single-channel image (masks, grey pictures).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct GrayImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+}
+
+/// Why an image could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: not a readable PNG or JPEG image ({reason})", path.display())]
+    Decode { path: PathBuf, reason: String },
+    #[error("{}: cannot write: {reason}", path.display())]
+    Write { path: PathBuf, reason: String },
+    #[error("buffer of {got} bytes does not hold a {width}x{height} RGB8 image ({want} bytes)")]
+    BufferSize {
+        width: usize,
+        height: usize,
+        want: usize,
+        got: usize,
+    },
+    #[error("image is empty (0x0)")]
+    Empty,
+}
+
+impl RgbImage {
+    /// A black image.
+    pub fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0; width * height * 3],
+        }
+    }
+
+    /// Wraps a buffer, checking its size.
+    pub fn from_raw(width: usize, height: usize, data: Vec<u8>) -> Result<Self, FrameError> {
+        check_len(width, height, data.len())?;
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn view(&self) -> RgbView<'_> {
+        RgbView {
+            width: self.width,
+            height: self.height,
+            data: &self.data,
+        }
+    }
+
+    /// Pixel at (x, y) as [r, g, b].
+    pub fn pixel(&self, x: usize, y: usize) -> [u8; 3] {
+        let i = (y * self.width + x) * 3;
+        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+
+    pub fn put_pixel(&mut self, x: usize, y: usize, rgb: [u8; 3]) {
+        let i = (y * self.width + x) * 3;
+        self.data[i..i + 3].copy_from_slice(&rgb);
+    }
+}
+
+impl<'a> RgbView<'a> {
+    /// Wraps a borrowed buffer, checking its size.
+    pub fn new(width: usize, height: usize, data: &'a [u8]) -> Result<Self, FrameError> {
+        check_len(width, height, data.len())?;
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn to_owned(&self) -> RgbImage {
+        RgbImage {
+            width: self.width,
+            height: self.height,
+            data: self.data.to_vec(),
+        }
+    }
+}
+
+fn check_len(width: usize, height: usize, got: usize) -> Result<(), FrameError> {
+    if width == 0 || height == 0 {
+        return Err(FrameError::Empty);
+    }
+    let want = width * height * 3;
+    if got != want {
+        return Err(FrameError::BufferSize {
+            width,
+            height,
+            want,
+            got,
+        });
+    }
+    Ok(())
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>, FrameError> {
+    std::fs::read(path).map_err(|source| FrameError::Read {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> {
+    // No EXIF rotation: pixels are used in their stored orientation (datasets/README.md).
+    image::load_from_memory(bytes).map_err(|e| FrameError::Decode {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// Decodes PNG or JPEG bytes (already read from `path`, which is only used in errors).
+pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage, FrameError> {
+    let img = decode(path, bytes)?.into_rgb8();
+    let (w, h) = img.dimensions();
+    if w == 0 || h == 0 {
+        return Err(FrameError::Empty);
+    }
+    Ok(RgbImage {
+        width: w as usize,
+        height: h as usize,
+        data: img.into_raw(),
+    })
+}
+
+/// Reads a PNG or JPEG file as RGB8.
+pub fn load_rgb(path: &Path) -> Result<RgbImage, FrameError> {
+    decode_rgb(path, &read_bytes(path)?)
+}
+
+/// Reads a PNG or JPEG file as 8-bit grey (a colour file is converted by luma).
+pub fn load_gray(path: &Path) -> Result<GrayImage, FrameError> {
+    let img = decode(path, &read_bytes(path)?)?.into_luma8();
+    let (w, h) = img.dimensions();
+    Ok(GrayImage {
+        width: w as usize,
+        height: h as usize,
+        data: img.into_raw(),
+    })
+}
+
+/// Writes an RGB8 image as PNG.
+pub fn save_rgb_png(path: &Path, img: &RgbImage) -> Result<(), FrameError> {
+    image::save_buffer(
+        path,
+        &img.data,
+        img.width as u32,
+        img.height as u32,
+        image::ExtendedColorType::Rgb8,
+    )
+    .map_err(|e| FrameError::Write {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// Writes an 8-bit grey image as PNG.
+pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
+    image::save_buffer(
+        path,
+        &img.data,
+        img.width as u32,
+        img.height as u32,
+        image::ExtendedColorType::L8,
+    )
+    .map_err(|e| FrameError::Write {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// Current CLOCK_MONOTONIC and CLOCK_REALTIME in nanoseconds.
+pub fn now_ns() -> (u64, u64) {
+    (clock_ns(libc::CLOCK_MONOTONIC), clock_ns(libc::CLOCK_REALTIME))
+}
+
+/// CLOCK_MONOTONIC in nanoseconds (the clock of every `*_monotonic_ns` field).
+pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+fn clock_ns(clock: libc::clockid_t) -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it and cannot
+    // fail for CLOCK_MONOTONIC / CLOCK_REALTIME on Linux.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::clock_gettime(clock, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}

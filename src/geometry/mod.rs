@@ -1,0 +1,1 @@
+//! STUB: geometry (replaced by its owner).

@@ -1,0 +1,31 @@
+//! grassd: camera-based grass segmentation and polar freespace for autonomous lawnmowers.
+//!
+//! Module map (data flows top to bottom):
+//! - [`capture`]: camera backends (replay, V4L2, Aravis, FireWire IIDC), one capture thread
+//!   per camera, pooled frame buffers, pixel-format conversion, the worker pool.
+//! - [`vision`]: the grass classifier of the thesis (HSI hue, Prewitt texture, block
+//!   statistics, weighted vote), reference and fast implementations, model files, train/eval.
+//! - [`geometry`]: camera calibration, ground projection, per-camera and fused polar freespace.
+//! - [`publish`]: iceoryx2 publishers of [`msg`] types.
+//! - [`msg`]: the message contract with the controller (the only module without the `daemon`
+//!   feature).
+//! - [`config`], [`daemon`], [`cli`]: the service around it.
+
+pub mod msg;
+
+#[cfg(feature = "daemon")]
+pub mod capture;
+#[cfg(feature = "daemon")]
+pub mod cli;
+#[cfg(feature = "daemon")]
+pub mod config;
+#[cfg(feature = "daemon")]
+pub mod daemon;
+#[cfg(feature = "daemon")]
+pub mod frame;
+#[cfg(feature = "daemon")]
+pub mod geometry;
+#[cfg(feature = "daemon")]
+pub mod publish;
+#[cfg(feature = "daemon")]
+pub mod vision;

@@ -1,0 +1,226 @@
+//! The message contract between grassd and the mower's controller.
+//!
+//! This module is the only part of grassd a controller needs: build grassd with
+//! `default-features = false` and you get these types and iceoryx2, nothing else (no camera,
+//! vision or image crates). Everything here is fixed-size, `#[repr(C)]`, pointer-free and
+//! derives iceoryx2's [`ZeroCopySend`], so Rust, C, C++ and Python subscribers map the same
+//! bytes in shared memory without copying. iceoryx2 matches the `type_name`, size and
+//! alignment of a payload, not its field layout, so the layout is pinned by tests
+//! (`layout_is_pinned`) and by the ctypes mirror in `examples/python_subscriber.py`.
+//!
+//! Conventions (ROS REP 103 / REP 117):
+//! - Robot frame: x forward, y left, z up, origin on the ground under the mower's centre.
+//!   Bearings are counter-clockwise from +x, in radians. Ranges are metres.
+//! - A range is never a made-up number: a bin with no fresh data has `kind == UNKNOWN` and a NaN
+//!   range (REP 117: NaN = no measurement). A bin that saw grass out to the edge of the visible
+//!   ground is `VIEW_LIMIT` with the range of that edge: free up to there, unknown beyond. Only
+//!   `OBSTACLE` bins carry the range of a detected obstacle.
+//! - Times are nanoseconds: `*_monotonic_ns` from CLOCK_MONOTONIC (compare with your own
+//!   CLOCK_MONOTONIC to get age and latency), `*_realtime_ns` from CLOCK_REALTIME (for logs).
+//! - Safety rule: anything not verified as grass is an obstacle, and anything missing, late or
+//!   stale is UNKNOWN. A controller must check [`Header::flags`] and the per-bin kind, and treat
+//!   a message older than its own deadline as no message at all.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped on every incompatible change to any message in this module.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Most cameras a rig may have (one bit each in [`Header::camera_mask`]).
+pub const MAX_CAMERAS: usize = 16;
+/// Bytes for a camera id, NUL-padded UTF-8.
+pub const CAMERA_ID_LEN: usize = 32;
+/// Most grid cells a mask carries: 640x480 with 11-pixel blocks is 58x43 = 2494; a 1280x720
+/// camera with 31-pixel blocks at stride 16 is 79x44 = 3476.
+pub const MAX_CELLS: usize = 8192;
+/// Most polar bins (0.25° resolution over 360°).
+pub const MAX_BINS: usize = 1440;
+
+/// Service names. `<camera>` is the camera id from the config.
+pub mod service {
+    /// Per-camera grass mask: `grassd/<camera>/mask`.
+    pub fn mask(camera: &str) -> String {
+        format!("grassd/{camera}/mask")
+    }
+    /// Per-camera RGB frame (optional): `grassd/<camera>/frame`.
+    pub fn frame(camera: &str) -> String {
+        format!("grassd/{camera}/frame")
+    }
+    /// Fused 360° freespace.
+    pub const FREESPACE: &str = "grassd/freespace";
+}
+
+/// Status bits in [`Header::flags`]. No bit set means OK.
+pub mod flags {
+    /// Everything this message covers is fresh and was computed normally.
+    pub const OK: u32 = 0;
+    /// Some input is missing or was late (e.g. one camera of several is down); the message is
+    /// still valid for the parts marked as known.
+    pub const DEGRADED: u32 = 1 << 0;
+    /// The data is older than its timeout (a re-publication of old data, or no new frame).
+    pub const STALE: u32 = 1 << 1;
+    /// At least one source camera is down (see [`super::Header::camera_mask`] for the ones
+    /// that contributed).
+    pub const CAMERA_DOWN: u32 = 1 << 2;
+    /// The daemon is shutting down; this is its last message on this service.
+    pub const STOPPING: u32 = 1 << 3;
+}
+
+/// Kinds of a polar freespace bin.
+pub mod bin_kind {
+    /// No fresh data covers this bin: range is NaN. Do not drive there.
+    pub const UNKNOWN: u8 = 0;
+    /// An obstacle (anything not verified as grass) at `range`.
+    pub const OBSTACLE: u8 = 1;
+    /// Grass seen up to `range`, the far edge of the visible ground; unknown beyond.
+    pub const VIEW_LIMIT: u8 = 2;
+}
+
+/// Common header at the start of every message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Header {
+    /// [`FORMAT_VERSION`] of the publisher. Refuse a message whose version you do not know.
+    pub version: u32,
+    /// Bit set of [`flags`].
+    pub flags: u32,
+    /// Per-service sequence number, +1 per published sample; a gap means samples were
+    /// overwritten before you read them (latest wins).
+    pub sequence: u64,
+    /// When the (newest) source frame was captured, CLOCK_MONOTONIC ns.
+    pub capture_monotonic_ns: u64,
+    /// The same instant, CLOCK_REALTIME ns.
+    pub capture_realtime_ns: u64,
+    /// When this sample was published, CLOCK_MONOTONIC ns.
+    pub publish_monotonic_ns: u64,
+    /// The same instant, CLOCK_REALTIME ns.
+    pub publish_realtime_ns: u64,
+    /// Bit i set: camera with index i (order of the config) contributed fresh data.
+    pub camera_mask: u32,
+    /// Index of the source camera for per-camera messages; `u32::MAX` for fused messages.
+    pub camera_index: u32,
+}
+
+impl Header {
+    /// A header with the current format version and everything else zero.
+    pub const fn new() -> Self {
+        Self {
+            version: FORMAT_VERSION,
+            flags: flags::OK,
+            sequence: 0,
+            capture_monotonic_ns: 0,
+            capture_realtime_ns: 0,
+            publish_monotonic_ns: 0,
+            publish_realtime_ns: 0,
+            camera_mask: 0,
+            camera_index: u32::MAX,
+        }
+    }
+
+    /// True when no status bit is set.
+    pub fn is_ok(&self) -> bool {
+        self.flags == flags::OK
+    }
+}
+
+impl Default for Header {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Per-camera grass mask on the block grid: service `grassd/<camera>/mask`.
+///
+/// Cell `(col, row)` is at index `row * cols + col`; it covers image pixels
+/// `x in [col*stride, col*stride + block)`, `y in [row*stride, row*stride + block)`.
+/// Only the first `cols * rows` entries are meaningful; the rest are zero.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("grassd::msg::Mask")]
+#[repr(C)]
+pub struct Mask {
+    pub header: Header,
+    /// Camera id, NUL-padded UTF-8.
+    pub camera_id: [u8; CAMERA_ID_LEN],
+    pub image_width: u32,
+    pub image_height: u32,
+    /// Block edge in pixels.
+    pub block: u32,
+    /// Distance between block origins in pixels (== block for non-overlapping blocks).
+    pub stride: u32,
+    pub cols: u32,
+    pub rows: u32,
+    /// Vote threshold in the same 0–255 scale as `votes`; `grass` is `votes > threshold`
+    /// unless a post-filter changed it.
+    pub vote_threshold: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Grass probability (the weighted vote) per cell, 0 = certainly not grass, 255 = grass.
+    pub votes: [u8; MAX_CELLS],
+    /// 1 = grass (drivable), 0 = obstacle or unknown.
+    pub grass: [u8; MAX_CELLS],
+}
+
+/// Fused 360° polar freespace around the mower: service `grassd/freespace`. Like a
+/// `sensor_msgs/LaserScan` with a kind and a near limit per bin.
+///
+/// Bin i covers bearings `[angle_min + i*angle_increment, angle_min + (i+1)*angle_increment)`.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("grassd::msg::Freespace")]
+#[repr(C)]
+pub struct Freespace {
+    pub header: Header,
+    /// Bearing of the start of bin 0, radians (REP 103: counter-clockwise from +x).
+    pub angle_min: f32,
+    /// Width of a bin, radians.
+    pub angle_increment: f32,
+    /// Number of meaningful bins (≤ [`MAX_BINS`]).
+    pub bin_count: u32,
+    /// Number of cameras configured (bits of `header.camera_mask` beyond this are unused).
+    pub camera_count: u32,
+    /// Free range per bin, metres from the robot origin; NaN when `kind` is UNKNOWN.
+    pub ranges: [f32; MAX_BINS],
+    /// Nearest ground visible per bin, metres; obstacles closer than this cannot be seen.
+    /// NaN when no camera covers the bin.
+    pub near_limits: [f32; MAX_BINS],
+    /// [`bin_kind`] per bin.
+    pub kinds: [u8; MAX_BINS],
+}
+
+/// Pixel formats of [`FrameHeader::format`].
+pub mod pixel_format {
+    /// Packed 8-bit RGB, 3 bytes per pixel.
+    pub const RGB8: u32 = 1;
+}
+
+/// User header of the optional per-camera frame service `grassd/<camera>/frame`; the payload
+/// is a `[u8]` slice of `height * stride` bytes.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("grassd::msg::FrameHeader")]
+#[repr(C)]
+pub struct FrameHeader {
+    pub header: Header,
+    pub camera_id: [u8; CAMERA_ID_LEN],
+    pub width: u32,
+    pub height: u32,
+    /// Bytes per row.
+    pub stride: u32,
+    /// [`pixel_format`].
+    pub format: u32,
+}
+
+/// Encodes a camera id into the fixed NUL-padded field (truncated at a char boundary).
+pub fn encode_camera_id(id: &str) -> [u8; CAMERA_ID_LEN] {
+    let mut out = [0u8; CAMERA_ID_LEN];
+    let mut end = id.len().min(CAMERA_ID_LEN);
+    while !id.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&id.as_bytes()[..end]);
+    out
+}
+
+/// Decodes a NUL-padded camera id field.
+pub fn decode_camera_id(raw: &[u8; CAMERA_ID_LEN]) -> &str {
+    let end = raw.iter().position(|&b| b == 0).unwrap_or(CAMERA_ID_LEN);
+    std::str::from_utf8(&raw[..end]).unwrap_or("")
+}

@@ -1,0 +1,1 @@
+//! STUB: publish (replaced by its owner).
