@@ -48,6 +48,24 @@ pub mod service {
     }
     /// Fused 360° freespace.
     pub const FREESPACE: &str = "grassd/freespace";
+
+    /// The prefix of every service name above. A daemon configured with another
+    /// `publish.service-prefix` (e.g. to run several instances, or in tests) publishes under
+    /// that prefix instead; use the `*_in` functions to build its names.
+    pub const DEFAULT_PREFIX: &str = "grassd";
+
+    /// `<prefix>/<camera>/mask`.
+    pub fn mask_in(prefix: &str, camera: &str) -> String {
+        format!("{prefix}/{camera}/mask")
+    }
+    /// `<prefix>/<camera>/frame`.
+    pub fn frame_in(prefix: &str, camera: &str) -> String {
+        format!("{prefix}/{camera}/frame")
+    }
+    /// `<prefix>/freespace`.
+    pub fn freespace_in(prefix: &str) -> String {
+        format!("{prefix}/freespace")
+    }
 }
 
 /// Status bits in [`Header::flags`]. No bit set means OK.
@@ -208,6 +226,21 @@ pub struct FrameHeader {
     pub format: u32,
 }
 
+impl Default for FrameHeader {
+    /// A header with the current format version, RGB8 format and everything else zero
+    /// (iceoryx2 needs `Default` for the user header of a loaned sample).
+    fn default() -> Self {
+        Self {
+            header: Header::new(),
+            camera_id: [0; CAMERA_ID_LEN],
+            width: 0,
+            height: 0,
+            stride: 0,
+            format: pixel_format::RGB8,
+        }
+    }
+}
+
 /// Encodes a camera id into the fixed NUL-padded field (truncated at a char boundary).
 pub fn encode_camera_id(id: &str) -> [u8; CAMERA_ID_LEN] {
     let mut out = [0u8; CAMERA_ID_LEN];
@@ -223,4 +256,113 @@ pub fn encode_camera_id(id: &str) -> [u8; CAMERA_ID_LEN] {
 pub fn decode_camera_id(raw: &[u8; CAMERA_ID_LEN]) -> &str {
     let end = raw.iter().position(|&b| b == 0).unwrap_or(CAMERA_ID_LEN);
     std::str::from_utf8(&raw[..end]).unwrap_or("")
+}
+
+#[cfg(test)]
+mod tests {
+    //! The layout is the contract with C, C++ and Python subscribers: iceoryx2 only compares
+    //! type name, size and alignment, so a reordered field would go unnoticed without these
+    //! pins. `examples/python_subscriber.py` checks the same offsets on its ctypes mirror.
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn layout_is_pinned() {
+        assert_eq!((size_of::<Header>(), align_of::<Header>()), (56, 8));
+        assert_eq!(offset_of!(Header, version), 0);
+        assert_eq!(offset_of!(Header, flags), 4);
+        assert_eq!(offset_of!(Header, sequence), 8);
+        assert_eq!(offset_of!(Header, capture_monotonic_ns), 16);
+        assert_eq!(offset_of!(Header, capture_realtime_ns), 24);
+        assert_eq!(offset_of!(Header, publish_monotonic_ns), 32);
+        assert_eq!(offset_of!(Header, publish_realtime_ns), 40);
+        assert_eq!(offset_of!(Header, camera_mask), 48);
+        assert_eq!(offset_of!(Header, camera_index), 52);
+
+        assert_eq!((size_of::<Mask>(), align_of::<Mask>()), (16504, 8));
+        assert_eq!(offset_of!(Mask, camera_id), 56);
+        assert_eq!(offset_of!(Mask, image_width), 88);
+        assert_eq!(offset_of!(Mask, image_height), 92);
+        assert_eq!(offset_of!(Mask, block), 96);
+        assert_eq!(offset_of!(Mask, stride), 100);
+        assert_eq!(offset_of!(Mask, cols), 104);
+        assert_eq!(offset_of!(Mask, rows), 108);
+        assert_eq!(offset_of!(Mask, vote_threshold), 112);
+        assert_eq!(offset_of!(Mask, reserved), 116);
+        assert_eq!(offset_of!(Mask, votes), 120);
+        assert_eq!(offset_of!(Mask, grass), 120 + MAX_CELLS);
+
+        assert_eq!(
+            (size_of::<Freespace>(), align_of::<Freespace>()),
+            (13032, 8)
+        );
+        assert_eq!(offset_of!(Freespace, angle_min), 56);
+        assert_eq!(offset_of!(Freespace, angle_increment), 60);
+        assert_eq!(offset_of!(Freespace, bin_count), 64);
+        assert_eq!(offset_of!(Freespace, camera_count), 68);
+        assert_eq!(offset_of!(Freespace, ranges), 72);
+        assert_eq!(offset_of!(Freespace, near_limits), 72 + 4 * MAX_BINS);
+        assert_eq!(offset_of!(Freespace, kinds), 72 + 8 * MAX_BINS);
+
+        assert_eq!(
+            (size_of::<FrameHeader>(), align_of::<FrameHeader>()),
+            (104, 8)
+        );
+        assert_eq!(offset_of!(FrameHeader, camera_id), 56);
+        assert_eq!(offset_of!(FrameHeader, width), 88);
+        assert_eq!(offset_of!(FrameHeader, height), 92);
+        assert_eq!(offset_of!(FrameHeader, stride), 96);
+        assert_eq!(offset_of!(FrameHeader, format), 100);
+    }
+
+    #[test]
+    fn type_names_are_the_ones_subscribers_ask_for() {
+        use iceoryx2::prelude::ZeroCopySend;
+        // SAFETY: `type_name` only returns a static string; its `unsafe` is the promise that
+        // every language's definition has the same layout, which `layout_is_pinned` checks.
+        #[allow(unsafe_code)]
+        let names = unsafe {
+            [
+                <Mask as ZeroCopySend>::type_name(),
+                <Freespace as ZeroCopySend>::type_name(),
+                <FrameHeader as ZeroCopySend>::type_name(),
+            ]
+        };
+        assert_eq!(
+            names,
+            [
+                "grassd::msg::Mask",
+                "grassd::msg::Freespace",
+                "grassd::msg::FrameHeader"
+            ]
+        );
+    }
+
+    #[test]
+    fn service_names_use_the_prefix() {
+        assert_eq!(
+            service::mask("front"),
+            service::mask_in(service::DEFAULT_PREFIX, "front")
+        );
+        assert_eq!(
+            service::frame("front"),
+            service::frame_in(service::DEFAULT_PREFIX, "front")
+        );
+        assert_eq!(
+            service::FREESPACE,
+            service::freespace_in(service::DEFAULT_PREFIX)
+        );
+        assert_eq!(service::mask_in("t1", "cam"), "t1/cam/mask");
+    }
+
+    #[test]
+    fn camera_ids_round_trip_and_truncate_at_char_boundaries() {
+        assert_eq!(
+            decode_camera_id(&encode_camera_id("front-left")),
+            "front-left"
+        );
+        let long = "é".repeat(20); // 40 bytes, 2 per char
+        let enc = encode_camera_id(&long);
+        assert_eq!(decode_camera_id(&enc), "é".repeat(16));
+    }
 }
