@@ -20,7 +20,9 @@
 //! # Why the service settings are what they are (latest wins)
 //! A controller wants the newest mask and freespace, never a queue of old ones, and a slow,
 //! stuck or dead controller must never slow the daemon. So every service is created with
-//! `history_size(1)` (a subscriber that connects late gets the latest sample at once),
+//! `history_size(1)` (a subscriber that connects late gets the latest sample at once — iceoryx2
+//! hands history over when the publisher next publishes or calls
+//! [`Publisher::update_connections`], which the daemon does on every tick),
 //! `subscriber_max_buffer_size(2)` and `enable_safe_overflow(true)` (when a subscriber's buffer
 //! is full the publisher overwrites the oldest sample in it instead of waiting), and
 //! `subscriber_max_borrowed_samples(2)` (a subscriber that holds samples cannot drain the
@@ -70,6 +72,7 @@ use std::fmt::Debug;
 
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
+use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
@@ -204,6 +207,12 @@ pub enum PublishError {
         service: String,
         #[source]
         source: LoanError,
+    },
+    #[error("service {service:?}: cannot connect to every subscriber")]
+    Connections {
+        service: String,
+        #[source]
+        source: ConnectionFailure,
     },
     #[error("service {service:?}: cannot send a sample")]
     Send {
@@ -514,6 +523,36 @@ impl<S: Service> Publisher<S> {
             source,
         })?;
         Ok(sequence)
+    }
+
+    /// Connects subscribers that appeared since the last publish and hands each its history
+    /// (the latest sample). iceoryx2 does this on every publish anyway; call it periodically
+    /// (from the sink's `tick`, ≥ 10 Hz) so a controller that connects while no frames flow —
+    /// a camera down, the daemon starting — still gets the latest sample at once.
+    ///
+    /// # Errors
+    /// The first service whose connections could not all be updated.
+    pub fn update_connections(&mut self) -> Result<(), PublishError> {
+        let mut first_err = None;
+        let mut check = |name: &str, r: Result<(), ConnectionFailure>| {
+            if let Err(source) = r {
+                first_err.get_or_insert(PublishError::Connections {
+                    service: name.to_owned(),
+                    source,
+                });
+            }
+        };
+        for c in &self.masks {
+            check(&c.name, c.port.update_connections());
+        }
+        check(
+            &self.freespace.name,
+            self.freespace.port.update_connections(),
+        );
+        for c in self.frames.iter().flatten() {
+            check(&c.name, c.port.update_connections());
+        }
+        first_err.map_or(Ok(()), Err)
     }
 
     /// Subscribers currently connected to the freespace service (for stats lines).

@@ -308,3 +308,34 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static> Subscription<S, T> {
             .collect())
     }
 }
+
+/// Camera ids of the `<prefix>/<camera>/mask` publish-subscribe services that exist now
+/// (sorted, deduplicated). Listing failures yield what was found so far.
+pub fn discover_mask_cameras<S: Service>(prefix: &str) -> Vec<String> {
+    let head = format!("{prefix}/");
+    let mut found = Vec::new();
+    let _ = S::list(Config::global_config(), |details| {
+        let cfg = &details.static_details;
+        if matches!(
+            cfg.messaging_pattern(),
+            iceoryx2::service::static_config::messaging_pattern::MessagingPattern::PublishSubscribe(
+                _
+            )
+        ) {
+            if let Some(cam) = cfg
+                .name()
+                .as_str()
+                .strip_prefix(&head)
+                .and_then(|rest| rest.strip_suffix("/mask"))
+            {
+                if !cam.is_empty() && !cam.contains('/') {
+                    found.push(cam.to_owned());
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found.sort();
+    found.dedup();
+    found
+}

@@ -1,0 +1,430 @@
+//! Transport tests of issue 4, each against real processes where the issue asks for them:
+//! `examples/fake_publisher.rs` (the real `grassd::publish::Publisher` with deterministic
+//! content and a `--dump` of what it sent), `grassd listen` and the Python subscriber.
+//! Every test uses its own service prefix so they run in parallel. Anything that could hang
+//! runs under a watchdog (a generous deadline that only catches deadlocks, never a speed
+//! assertion).
+#![cfg(feature = "daemon")]
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// Deadline for things that should take a few seconds (catches hangs, not slowness).
+const WATCHDOG: Duration = Duration::from_secs(120);
+
+fn grassd() -> &'static str {
+    env!("CARGO_BIN_EXE_grassd")
+}
+
+fn example(name: &str) -> PathBuf {
+    let p = Path::new(grassd())
+        .parent()
+        .expect("binary has a directory")
+        .join("examples")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the examples first (cargo build --all-targets)",
+        p.display()
+    );
+    p
+}
+
+fn unique_prefix(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "gt-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A child whose stdout lines arrive on a channel; killed on drop.
+struct Proc {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    seen: Vec<String>,
+    what: String,
+}
+
+impl Proc {
+    fn spawn(what: &str, cmd: &mut Command) -> Proc {
+        let mut child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {what}: {e}"));
+        let out = child.stdout.take().expect("piped stdout");
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child,
+            lines,
+            seen: Vec::new(),
+            what: what.to_owned(),
+        }
+    }
+
+    /// Waits for a stdout line matching `pred`; returns it.
+    fn expect(&mut self, desc: &str, pred: impl Fn(&str) -> bool) -> String {
+        let deadline = Instant::now() + WATCHDOG;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if pred(&line) {
+                        return line;
+                    }
+                }
+                Err(_) => panic!(
+                    "{}: no line {desc} (watchdog or exit); output so far:\n{}",
+                    self.what,
+                    self.seen.join("\n")
+                ),
+            }
+        }
+    }
+
+    /// Waits for exit (watchdog), collects the rest of stdout, returns (success, all lines).
+    fn finish(mut self) -> (bool, Vec<String>) {
+        let deadline = Instant::now() + WATCHDOG;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().expect("try_wait") {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                panic!("{}: still running after the watchdog", self.what);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        while let Ok(l) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            self.seen.push(l);
+        }
+        (status.success(), std::mem::take(&mut self.seen))
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid; no memory is involved.
+        #[allow(unsafe_code)]
+        let rc = unsafe { libc::kill(self.child.id() as i32, sig) };
+        assert_eq!(rc, 0, "kill({}, {sig})", self.child.id());
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn fake_publisher(prefix: &str, cameras: &str, extra: &[&str]) -> Proc {
+    let mut cmd = Command::new(example("fake_publisher"));
+    cmd.args(["--prefix", prefix, "--cameras", cameras])
+        .args(extra);
+    let mut p = Proc::spawn("fake_publisher", &mut cmd);
+    p.expect("\"ready\"", |l| l == "ready");
+    p
+}
+
+fn listen(prefix: &str, extra: &[&str]) -> Proc {
+    let mut cmd = Command::new(grassd());
+    cmd.args(["listen", "--prefix", prefix]).args(extra);
+    Proc::spawn("grassd listen", &mut cmd)
+}
+
+fn read_jsonl(path: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad JSON line {l:?}: {e}")))
+        .collect()
+}
+
+fn key(r: &Value) -> (String, u64) {
+    (
+        r["service"].as_str().expect("service").to_owned(),
+        r["sequence"].as_u64().expect("sequence"),
+    )
+}
+
+fn by_key(records: &[Value]) -> HashMap<(String, u64), &Value> {
+    records.iter().map(|r| (key(r), r)).collect()
+}
+
+/// `summary: <service> received N gaps G restarts R deaths D silences S` -> field map.
+fn summaries(lines: &[String]) -> BTreeMap<String, BTreeMap<String, u64>> {
+    let mut out = BTreeMap::new();
+    for l in lines {
+        let Some(rest) = l.strip_prefix("summary: ") else {
+            continue;
+        };
+        let mut it = rest.split_whitespace();
+        let service = it.next().expect("service").to_owned();
+        let words: Vec<&str> = it.collect();
+        let fields = words
+            .chunks(2)
+            .map(|c| (c[0].to_owned(), c[1].parse().expect("number")))
+            .collect();
+        out.insert(service, fields);
+    }
+    out
+}
+
+/// Asserts that every field the publisher wrote arrived unchanged.
+fn assert_same_as_published(received: &Value, published: &Value) {
+    let got = received.as_object().expect("object");
+    for (k, v) in published.as_object().expect("object") {
+        assert_eq!(
+            got.get(k),
+            Some(v),
+            "field {k} of {:?} differs from what was published",
+            key(received)
+        );
+    }
+}
+
+/// Header invariants every received record must satisfy.
+fn assert_header_sane(r: &Value, cameras: &[&str]) {
+    assert_eq!(r["version"], 1, "{r}");
+    let cap = r["capture_monotonic_ns"].as_u64().unwrap();
+    let publ = r["publish_monotonic_ns"].as_u64().unwrap();
+    let recv = r["receive_monotonic_ns"].as_u64().unwrap();
+    assert!(cap <= publ && publ <= recv, "times out of order: {r}");
+    // CLOCK_REALTIME after 2020-01-01.
+    assert!(r["publish_realtime_ns"].as_u64().unwrap() > 1_577_836_800_000_000_000);
+    let service = r["service"].as_str().unwrap();
+    match r["type"].as_str().unwrap() {
+        "mask" => {
+            let idx = r["camera_index"].as_u64().unwrap() as usize;
+            let cam = r["camera_id"].as_str().unwrap();
+            assert_eq!(cameras.get(idx), Some(&cam), "{r}");
+            assert!(service.ends_with(&format!("/{cam}/mask")), "{r}");
+            assert_eq!(r["camera_mask"], 1u64 << idx);
+        }
+        "freespace" => {
+            assert_eq!(r["camera_index"], u32::MAX);
+            assert_eq!(r["camera_count"], cameras.len());
+            assert!(service.ends_with("/freespace"));
+        }
+        t => panic!("unknown record type {t}"),
+    }
+}
+
+/// Sequences per service in arrival order.
+fn sequences(records: &[Value]) -> BTreeMap<String, Vec<u64>> {
+    let mut m: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+    for r in records {
+        let (s, q) = key(r);
+        m.entry(s).or_default().push(q);
+    }
+    m
+}
+
+#[test]
+fn a_listener_process_receives_masks_and_freespace_from_a_publisher_process_in_order_and_intact() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("e2e");
+    let pub_dump = dir.path().join("published.jsonl");
+    let sub_dump = dir.path().join("received.jsonl");
+    let publisher = fake_publisher(
+        &prefix,
+        "front,rear",
+        &[
+            "--rate-hz",
+            "100",
+            "--count",
+            "500",
+            "--dump",
+            pub_dump.to_str().unwrap(),
+        ],
+    );
+    let listener = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--count",
+            "150",
+            "--duration",
+            "100",
+            "--dump",
+            sub_dump.to_str().unwrap(),
+        ],
+    );
+    let (ok, lines) = listener.finish();
+    assert!(ok, "listen failed:\n{}", lines.join("\n"));
+    let (ok, _) = publisher.finish();
+    assert!(ok, "fake_publisher failed");
+
+    let published = read_jsonl(&pub_dump);
+    let received = read_jsonl(&sub_dump);
+    let published_by_key = by_key(&published);
+
+    // The publisher numbers each service 0, 1, 2, … without holes.
+    for (service, seqs) in sequences(&published) {
+        let want: Vec<u64> = (0..seqs.len() as u64).collect();
+        assert_eq!(seqs, want, "{service}: publisher sequence not continuous");
+    }
+
+    let cameras = ["front", "rear"];
+    let seqs = sequences(&received);
+    assert_eq!(seqs.len(), 3, "services received: {:?}", seqs.keys());
+    let sums = summaries(&lines);
+    for (service, s) in &seqs {
+        assert!(s.len() >= 150, "{service}: only {} samples", s.len());
+        // Strictly increasing; the holes (samples overwritten while the listener was not
+        // scheduled, latest wins) are exactly what listen reports as gaps.
+        let mut holes = 0;
+        for w in s.windows(2) {
+            assert!(
+                w[1] > w[0],
+                "{service}: sequence went from {} to {}",
+                w[0],
+                w[1]
+            );
+            holes += w[1] - w[0] - 1;
+        }
+        let sum = &sums[service];
+        assert_eq!(sum["gaps"], holes, "{service}: listen's gap count");
+        assert_eq!(sum["received"], s.len() as u64);
+        assert_eq!(sum["restarts"], 0);
+        assert!(
+            holes * 10 <= s.len() as u64,
+            "{service}: {holes} lost of {} (latest-wins should rarely drop at 100 Hz)",
+            s.len()
+        );
+    }
+    for r in &received {
+        assert_header_sane(r, &cameras);
+        let p = published_by_key
+            .get(&key(r))
+            .unwrap_or_else(|| panic!("{:?} was received but never published", key(r)));
+        assert_same_as_published(r, p);
+    }
+}
+
+#[test]
+fn a_subscriber_that_never_reads_does_not_block_the_publisher_and_then_gets_the_latest_sample() {
+    use grassd::msg::Freespace;
+    use grassd::publish::{PublishConfig, Publisher, SUBSCRIBER_BUFFER};
+    use iceoryx2::prelude::*;
+
+    const SAMPLES: u64 = 5_000;
+    let prefix = unique_prefix("stuck");
+    let cfg = PublishConfig {
+        service_prefix: prefix.clone(),
+        ..PublishConfig::default()
+    };
+    let cams = vec!["front".to_string()];
+    let service = grassd::msg::service::freespace_in(&prefix);
+
+    // The publisher runs in its own thread under a watchdog: if it ever blocked on the
+    // stuck subscribers, the join below would time out.
+    let (ready_tx, ready_rx) = mpsc::channel::<()>();
+    let (go_tx, go_rx) = mpsc::channel::<()>();
+    let (done_tx, done_rx) = mpsc::channel::<Result<u64, String>>();
+    let (stop_tx, stop_rx) = mpsc::channel::<()>();
+    let publisher = std::thread::spawn(move || {
+        let mut p = Publisher::new("stuck-pub", &cams, &cfg).map_err(|e| e.to_string())?;
+        ready_tx.send(()).unwrap();
+        go_rx.recv().unwrap();
+        let mut last = 0;
+        for i in 0..SAMPLES {
+            last = p
+                .publish_freespace(|f| f.bin_count = i as u32)
+                .map_err(|e| e.to_string())?;
+            p.publish_mask(0, |m| m.cols = i as u32)
+                .map_err(|e| e.to_string())?;
+        }
+        done_tx.send(Ok(last)).unwrap();
+        // Idle like a daemon whose cameras are down: no new samples, but connections are
+        // kept up to date so late subscribers get their history.
+        while stop_rx.try_recv().is_err() {
+            p.update_connections().map_err(|e| e.to_string())?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok::<_, String>(())
+    });
+    ready_rx
+        .recv_timeout(WATCHDOG)
+        .expect("publisher did not start");
+
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap();
+    let factory = node
+        .service_builder(&ServiceName::new(&service).unwrap())
+        .publish_subscribe::<Freespace>()
+        .open()
+        .unwrap();
+    // One subscriber never calls receive; another takes the two samples it may borrow and
+    // sits on them for the whole run.
+    let never_reads = factory.subscriber_builder().create().unwrap();
+    let hoarder = factory.subscriber_builder().create().unwrap();
+    go_tx.send(()).unwrap();
+    let mut held = Vec::new();
+    while held.len() < 2 {
+        if let Some(s) = hoarder.receive().unwrap() {
+            held.push(s);
+        }
+    }
+
+    let last = done_rx
+        .recv_timeout(WATCHDOG)
+        .expect("publisher blocked (watchdog)")
+        .unwrap();
+    assert_eq!(last, SAMPLES - 1);
+
+    // The stuck subscriber's queue holds the newest samples only, ending with the latest.
+    let mut got = Vec::new();
+    while let Some(s) = never_reads.receive().unwrap() {
+        got.push(s.payload().header.sequence);
+    }
+    assert_eq!(got.len(), SUBSCRIBER_BUFFER);
+    assert_eq!(got.last(), Some(&last));
+    assert!(got.windows(2).all(|w| w[1] == w[0] + 1), "{got:?}");
+
+    // A subscriber connecting now gets the latest sample (history 1) without any new
+    // publication.
+    let late = factory.subscriber_builder().create().unwrap();
+    let deadline = Instant::now() + WATCHDOG;
+    let first = loop {
+        if let Some(s) = late.receive().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "history never arrived (watchdog)"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(first.payload().header.sequence, last);
+    assert_eq!(first.payload().bin_count, (SAMPLES - 1) as u32);
+    assert!(
+        late.receive().unwrap().is_none(),
+        "only the latest sample is history"
+    );
+    drop((first, held));
+    stop_tx.send(()).unwrap();
+    publisher.join().unwrap().unwrap();
+}
