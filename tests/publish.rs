@@ -428,3 +428,266 @@ fn a_subscriber_that_never_reads_does_not_block_the_publisher_and_then_gets_the_
     stop_tx.send(()).unwrap();
     publisher.join().unwrap().unwrap();
 }
+
+fn python_subscriber() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python_subscriber.py")
+}
+
+/// `None` (with the reason printed) when `python3` cannot import `iceoryx2`.
+fn python_with_iceoryx2() -> Option<()> {
+    match Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .output()
+    {
+        Ok(o) if o.status.success() => Some(()),
+        Ok(o) => {
+            println!(
+                "SKIPPED: python3 cannot import iceoryx2 (pip install iceoryx2==0.10.0): {}",
+                String::from_utf8_lossy(&o.stderr).trim()
+            );
+            None
+        }
+        Err(e) => {
+            println!("SKIPPED: python3 not found: {e}");
+            None
+        }
+    }
+}
+
+#[test]
+fn the_python_subscriber_decodes_the_same_values_as_the_rust_listener_for_each_sequence() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("py");
+    let pub_dump = dir.path().join("published.jsonl");
+    let rust_dump = dir.path().join("rust.jsonl");
+    let py_dump = dir.path().join("python.jsonl");
+    let publisher = fake_publisher(
+        &prefix,
+        "front,rear",
+        &[
+            "--rate-hz",
+            "100",
+            "--count",
+            "600",
+            "--dump",
+            pub_dump.to_str().unwrap(),
+        ],
+    );
+    let rust = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--count",
+            "200",
+            "--duration",
+            "100",
+            "--dump",
+            rust_dump.to_str().unwrap(),
+        ],
+    );
+    let mut cmd = Command::new("python3");
+    cmd.arg(python_subscriber()).args([
+        "--prefix",
+        &prefix,
+        "--cameras",
+        "front,rear",
+        "--count",
+        "200",
+        "--timeout",
+        "100",
+        "--dump",
+        py_dump.to_str().unwrap(),
+    ]);
+    let python = Proc::spawn("python_subscriber.py", &mut cmd);
+    let (ok, lines) = python.finish();
+    assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
+    let (ok, lines) = rust.finish();
+    assert!(ok, "listen failed:\n{}", lines.join("\n"));
+    let (ok, _) = publisher.finish();
+    assert!(ok);
+
+    let published = read_jsonl(&pub_dump);
+    let published = by_key(&published);
+    let rust = read_jsonl(&rust_dump);
+    let rust = by_key(&rust);
+    let py = read_jsonl(&py_dump);
+    let mut common = 0;
+    for r in &py {
+        assert_header_sane(r, &["front", "rear"]);
+        assert_same_as_published(r, published[&key(r)]);
+        if let Some(rr) = rust.get(&key(r)) {
+            let mut a = r.as_object().unwrap().clone();
+            let mut b = rr.as_object().unwrap().clone();
+            a.remove("receive_monotonic_ns");
+            b.remove("receive_monotonic_ns");
+            assert_eq!(a, b, "Python and Rust decoded {:?} differently", key(r));
+            common += 1;
+        }
+    }
+    assert!(
+        common >= 300,
+        "only {common} samples seen by both subscribers"
+    );
+}
+
+#[test]
+fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_rust_layout() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    // Break the mirror the way a careless edit would (a field moved), then run main().
+    let script = format!(
+        "import sys; sys.argv=['x','--prefix','{}','--timeout','1']; \
+         sys.path.insert(0, {:?}); import python_subscriber as p; \
+         p.EXPECTED_LAYOUT[p.Mask][2]['cols'] = 100; sys.exit(p.main())",
+        unique_prefix("pylayout"),
+        python_subscriber().parent().unwrap().to_str().unwrap()
+    );
+    let out = Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "stderr: {err}");
+    assert!(
+        err.contains("Mask.cols: offset 104, Rust has 100"),
+        "stderr: {err}"
+    );
+}
+
+#[test]
+fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_restarting() {
+    let prefix = unique_prefix("kill");
+    let fs = grassd::msg::service::freespace_in(&prefix);
+    let mask = grassd::msg::service::mask_in(&prefix, "front");
+    let mut first = fake_publisher(&prefix, "front", &["--rate-hz", "100"]);
+    let mut listener = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front",
+            "--timeout-ms",
+            "300",
+            "--interval",
+            "0.5",
+        ],
+    );
+    listener.expect("first publisher seen", |l| {
+        l.starts_with(&format!("publisher: {fs} "))
+    });
+
+    first.child.kill().unwrap(); // SIGKILL: no cleanup, its iceoryx2 node is left dead.
+    first.child.wait().unwrap();
+    let line = listener.expect("dead or silent after SIGKILL", |l| {
+        l.starts_with(&format!("dead: {fs} ")) || l.starts_with(&format!("silent: {fs} "))
+    });
+    if line.starts_with("silent") {
+        listener.expect("dead after silent", |l| {
+            l.starts_with(&format!("dead: {fs} "))
+        });
+    }
+    listener.expect("mask publisher dead too", |l| {
+        l.starts_with(&format!("dead: {mask} "))
+    });
+
+    let second = fake_publisher(
+        &prefix,
+        "front",
+        &[
+            "--rate-hz",
+            "100",
+            "--count",
+            "200",
+            "--first-frame",
+            "1000",
+        ],
+    );
+    listener.expect("back", |l| l.starts_with(&format!("back: {fs} ")));
+    listener.expect("restart noticed", |l| {
+        l.starts_with(&format!("restart: {fs} "))
+    });
+    let (ok, _) = second.finish();
+    assert!(ok);
+    listener.signal(libc::SIGTERM);
+    let (ok, lines) = listener.finish();
+    assert!(
+        ok,
+        "listen did not exit cleanly on SIGTERM:\n{}",
+        lines.join("\n")
+    );
+    let sums = summaries(&lines);
+    for service in [&fs, &mask] {
+        let s = &sums[service.as_str()];
+        assert!(s["deaths"] >= 1, "{service}: {s:?}");
+        assert!(s["restarts"] >= 1, "{service}: {s:?}");
+        assert!(s["received"] >= 2, "{service}: {s:?}");
+    }
+}
+
+#[test]
+fn a_controller_without_default_features_pulls_in_no_camera_vision_or_image_crates() {
+    // The controller's view: grassd as a dependency with default-features = false.
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = format!(
+        "[package]\nname = \"controller\"\nversion = \"0.0.0\"\nedition = \"2021\"\n\n\
+         [dependencies]\ngrassd = {{ path = {:?}, default-features = false }}\n\n\
+         [workspace]\n",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    std::fs::write(dir.path().join("Cargo.toml"), manifest).unwrap();
+    std::fs::create_dir(dir.path().join("src")).unwrap();
+    std::fs::write(
+        dir.path().join("src/main.rs"),
+        "fn main() { let _ = grassd::msg::FORMAT_VERSION; }\n",
+    )
+    .unwrap();
+    // Reuse grassd's lock file so resolution needs no network and matches what CI built.
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock"),
+        dir.path().join("Cargo.lock"),
+    )
+    .unwrap();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(&cargo)
+        .args(["tree", "-e", "normal", "--prefix", "none", "--offline"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "cargo tree failed: {stderr}");
+    let tree = String::from_utf8_lossy(&out.stdout);
+    let crates: Vec<&str> = tree
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(
+        crates.contains(&"grassd") && crates.contains(&"iceoryx2"),
+        "{tree}"
+    );
+    // (toml and serde are fine: iceoryx2 reads its own config file with them.)
+    let forbidden = [
+        "image",
+        "v4l",
+        "v4l2-sys-mit",
+        "aravis",
+        "aravis-sys",
+        "libdc1394-sys",
+        "nalgebra",
+        "crossbeam-channel",
+        "crossbeam",
+        "clap",
+        "serde_yaml",
+        "sd-notify",
+        "glib",
+    ];
+    for c in forbidden {
+        assert!(
+            !crates.contains(&c),
+            "{c} is in the controller's tree:\n{tree}"
+        );
+    }
+}

@@ -162,7 +162,14 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
     }
 
     /// Silence, death and departure checks.
-    fn check(&mut self, now: Instant, timeout: Duration) -> anyhow::Result<()> {
+    /// `reaped`: dead nodes already cleaned up through another service (a node's cleanup
+    /// detaches it from all its services, so the others would only see it gone).
+    fn check(
+        &mut self,
+        now: Instant,
+        timeout: Duration,
+        reaped: &mut Vec<UniqueNodeId>,
+    ) -> anyhow::Result<()> {
         let name = self.sub.name().to_owned();
         if self.status == Status::Live && now.duration_since(self.last_rx) > timeout {
             self.status = Status::Silent;
@@ -180,6 +187,7 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
                         self.status = Status::Dead;
                         self.stats.deaths += 1;
                         let dead = self.sub.reap_dead_nodes()?;
+                        reaped.extend(dead.iter().map(|d| d.id));
                         let who = dead
                             .iter()
                             .find(|d| d.id == id)
@@ -192,6 +200,14 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
                             "dead: {name} publisher node {id} {who} died; removed its stale \
                              resources (cleaned {} dead node(s))",
                             dead.iter().filter(|d| d.cleaned).count()
+                        );
+                    }
+                    Liveness::Gone if reaped.contains(&id) => {
+                        self.status = Status::Dead;
+                        self.stats.deaths += 1;
+                        println!(
+                            "dead: {name} publisher node {id} died (its stale resources were \
+                             removed through another service)"
                         );
                     }
                     Liveness::Gone => {
@@ -418,6 +434,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
         }
     }
     let mut announced_absent: Vec<String> = Vec::new();
+    let mut reaped: Vec<UniqueNodeId> = Vec::new();
 
     let start = Instant::now();
     let mut last_report = start;
@@ -511,9 +528,9 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
         let now = Instant::now();
         if now.duration_since(last_check) >= check_every {
             last_check = now;
-            freespace.check(now, timeout)?;
+            freespace.check(now, timeout, &mut reaped)?;
             for m in masks.values_mut() {
-                m.check(now, timeout)?;
+                m.check(now, timeout, &mut reaped)?;
             }
         }
         if now.duration_since(last_report) >= interval {
