@@ -326,14 +326,23 @@ fn report<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     }
     s.pub_lat.sort_unstable();
     s.cap_lat.sort_unstable();
+    let lat = |v: &[u64]| {
+        if v.is_empty() {
+            "-".to_owned()
+        } else {
+            format!(
+                "p50 {} p99 {} max {}",
+                fmt_ns(percentile(v, 0.5)),
+                fmt_ns(percentile(v, 0.99)),
+                fmt_ns(v[v.len() - 1])
+            )
+        }
+    };
     let mut line = format!(
-        "{name}  {:.1} Hz  pub→rx p50 {} p99 {} max {}  cap→rx p50 {} p99 {}  gaps {}  flags {}",
+        "{name}  {:.1} Hz  pub→rx {}  cap→rx {}  gaps {}  flags {}",
         s.received as f64 / elapsed,
-        fmt_ns(percentile(&s.pub_lat, 0.5)),
-        fmt_ns(percentile(&s.pub_lat, 0.99)),
-        fmt_ns(s.pub_lat.last().copied().unwrap_or(0)),
-        fmt_ns(percentile(&s.cap_lat, 0.5)),
-        fmt_ns(percentile(&s.cap_lat, 0.99)),
+        lat(&s.pub_lat),
+        lat(&s.cap_lat),
         s.gaps,
         flag_names(s.flags_seen),
     );
