@@ -691,3 +691,45 @@ fn a_controller_without_default_features_pulls_in_no_camera_vision_or_image_crat
         );
     }
 }
+
+#[test]
+fn a_listener_running_as_another_user_gets_a_clear_permission_error_not_silence() {
+    // Needs root (to drop to `nobody`) and setpriv; a publisher as root owns /tmp/iceoryx2.
+    // SAFETY: geteuid(2) has no preconditions.
+    #[allow(unsafe_code)]
+    let euid = unsafe { libc::geteuid() };
+    let as_nobody = |args: &[&str]| {
+        Command::new("setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .args(args)
+            .output()
+    };
+    if euid != 0 {
+        println!("SKIPPED: needs root to run a subscriber as another user (euid {euid})");
+        return;
+    }
+    match as_nobody(&["test", "-x", grassd()]) {
+        Ok(o) if o.status.success() => {}
+        Ok(_) => {
+            println!(
+                "SKIPPED: user nobody cannot execute {} (directory permissions)",
+                grassd()
+            );
+            return;
+        }
+        Err(e) => {
+            println!("SKIPPED: setpriv not available: {e}");
+            return;
+        }
+    }
+    let prefix = unique_prefix("perm");
+    let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "100"]);
+    let out = as_nobody(&[grassd(), "listen", "--prefix", &prefix, "--duration", "2"]).unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {err}");
+    assert!(err.contains("permission denied"), "stderr: {err}");
+    assert!(err.contains("same user"), "stderr: {err}");
+    assert!(err.contains("uid 65534"), "stderr: {err}");
+    let (ok, _) = publisher.finish();
+    assert!(ok);
+}

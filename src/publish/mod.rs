@@ -152,11 +152,15 @@ impl std::fmt::Display for Resource {
 #[non_exhaustive]
 pub enum PublishError {
     #[error(
-        "iceoryx2 {resource} {name:?}: permission denied: its files under /tmp/iceoryx2 and \
-         /dev/shm belong to another user; the daemon and its subscribers must run as the same \
-         user (iceoryx2 grants access by file ownership)"
+        "iceoryx2 {resource} {name:?}: permission denied: {detail}; the daemon and its \
+         subscribers must run as the same user (iceoryx2 grants access by file ownership)"
     )]
-    PermissionDenied { resource: Resource, name: String },
+    PermissionDenied {
+        resource: Resource,
+        name: String,
+        /// Which path belongs to whom, when known.
+        detail: String,
+    },
     #[error("invalid {what} name {name:?} (iceoryx2 names are at most 255 bytes, not empty)")]
     InvalidName {
         what: &'static str,
@@ -332,6 +336,54 @@ impl Publisher<ipc_threadsafe::Service> {
     }
 }
 
+/// Detail of a permission error when the owner of iceoryx2's files is not known.
+pub(crate) const FILES_OF_ANOTHER_USER: &str =
+    "its files under /tmp/iceoryx2 and /dev/shm belong to another user";
+
+/// Looks for the usual cause of an iceoryx2 access failure: its root directory (from the
+/// iceoryx2 config, `/tmp/iceoryx2` by default) or the `nodes`/`services` directories in it
+/// owned by another user. iceoryx2 itself reports that case at node creation only as an
+/// unspecific `InternalError`, so this check is what turns it into a clear message.
+/// Returns e.g. `"/tmp/iceoryx2 belongs to uid 0, this process runs as uid 65534"`.
+pub fn foreign_owner() -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let root = std::path::PathBuf::from(Config::global_config().global.root_path().as_str());
+    // SAFETY: geteuid(2) has no preconditions and cannot fail.
+    #[allow(unsafe_code)]
+    let uid = unsafe { libc::geteuid() };
+    if uid == 0 {
+        return None; // root may open anything
+    }
+    for dir in [root.clone(), root.join("nodes"), root.join("services")] {
+        if let Ok(md) = std::fs::metadata(&dir) {
+            if md.uid() != uid {
+                return Some(format!(
+                    "{} belongs to uid {}, this process runs as uid {uid}",
+                    dir.display(),
+                    md.uid()
+                ));
+            }
+        }
+    }
+    None
+}
+
+fn node_error(node: &str, source: NodeCreationFailure) -> PublishError {
+    let detail = foreign_owner();
+    if source == NodeCreationFailure::InsufficientPermissions || detail.is_some() {
+        PublishError::PermissionDenied {
+            resource: Resource::Node,
+            name: node.to_owned(),
+            detail: detail.unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
+        }
+    } else {
+        PublishError::Node {
+            node: node.to_owned(),
+            source,
+        }
+    }
+}
+
 fn service_name(name: &str) -> Result<ServiceName, PublishError> {
     ServiceName::new(name).map_err(|source| PublishError::InvalidName {
         what: "service",
@@ -375,16 +427,7 @@ impl<S: Service> Publisher<S> {
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<S>()
-            .map_err(|source| match source {
-                NodeCreationFailure::InsufficientPermissions => PublishError::PermissionDenied {
-                    resource: Resource::Node,
-                    name: node_name.to_owned(),
-                },
-                _ => PublishError::Node {
-                    node: node_name.to_owned(),
-                    source,
-                },
-            })?;
+            .map_err(|source| node_error(node_name, source))?;
         let prefix = &cfg.service_prefix;
         let max_subscribers = cfg.max_subscribers.max(1);
 
@@ -596,10 +639,12 @@ pub fn fill_unknown(f: &mut Freespace, from: usize) {
 }
 
 fn map_service_err(name: &str, source: PublishSubscribeOpenOrCreateError) -> PublishError {
-    if is_permission(&source) {
+    let detail = foreign_owner();
+    if is_permission(&source) || detail.is_some() {
         PublishError::PermissionDenied {
             resource: Resource::Service,
             name: name.to_owned(),
+            detail: detail.unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
         }
     } else {
         PublishError::Service {

@@ -18,18 +18,22 @@ use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use super::Resource;
+use super::{foreign_owner, Resource, FILES_OF_ANOTHER_USER};
 
 /// Why subscribing failed. Each variant names the node or service.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum SubscribeError {
     #[error(
-        "iceoryx2 {resource} {name:?}: permission denied: its files under /tmp/iceoryx2 and \
-         /dev/shm belong to another user; run this subscriber as the same user as grassd \
-         (iceoryx2 grants access by file ownership)"
+        "iceoryx2 {resource} {name:?}: permission denied: {detail}; run this subscriber as \
+         the same user as grassd (iceoryx2 grants access by file ownership)"
     )]
-    PermissionDenied { resource: Resource, name: String },
+    PermissionDenied {
+        resource: Resource,
+        name: String,
+        /// Which path belongs to whom, when known.
+        detail: String,
+    },
     #[error("invalid {what} name {name:?}")]
     InvalidName {
         what: &'static str,
@@ -87,15 +91,20 @@ pub fn node<S: Service>(name: &str) -> Result<Node<S>, SubscribeError> {
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
-        .map_err(|source| match source {
-            NodeCreationFailure::InsufficientPermissions => SubscribeError::PermissionDenied {
-                resource: Resource::Node,
-                name: name.to_owned(),
-            },
-            _ => SubscribeError::Node {
-                node: name.to_owned(),
-                source,
-            },
+        .map_err(|source| {
+            let detail = foreign_owner();
+            if source == NodeCreationFailure::InsufficientPermissions || detail.is_some() {
+                SubscribeError::PermissionDenied {
+                    resource: Resource::Node,
+                    name: name.to_owned(),
+                    detail: detail.unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
+                }
+            } else {
+                SubscribeError::Node {
+                    node: name.to_owned(),
+                    source,
+                }
+            }
         })
 }
 
@@ -186,6 +195,7 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static> Subscription<S, T> {
                 return Err(SubscribeError::PermissionDenied {
                     resource: Resource::Service,
                     name: self.name.clone(),
+                    detail: foreign_owner().unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
                 })
             }
             Err(source) => {
