@@ -1,0 +1,405 @@
+//! The production classifier: one [`Segmenter`] per camera (or per worker), sized once, then
+//! `segment` per frame with no heap allocation.
+//!
+//! It streams the frame top to bottom keeping only three rows of everything:
+//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel, looked up
+//!    in a 511×511-bit table indexed by `(R−G, G−B)` (32 KiB, built at construction from
+//!    [`reference::hue_from_diffs`], so it is exact by construction: no trigonometry per pixel);
+//! 2. per row: signed Prewitt `Gx`, `Gy` (i16) from the three S rows around it (border
+//!    replicate), their per-cell sums, and the thresholded binary rows packed 64 pixels per
+//!    `u64`;
+//! 3. one row behind: unconnected-pixel removal with word shifts over the three binary rows,
+//!    then per-cell popcounts for the areas and the combined image's moments (`M10` from
+//!    popcounts of the row masked by each bit of the local x coordinate).
+//!
+//! The row kernels (steps 1 and 2) live in [`super::kernels`] with a scalar version and
+//! SIMD versions chosen once at runtime; all produce identical integers. Everything after the
+//! integer sums is [`super::stats`], shared with the reference.
+//!
+//! [`reference::hue_from_diffs`]: super::reference::hue_from_diffs
+
+use super::kernels::{self, Kernels};
+use super::model::Model;
+use super::reference;
+use super::stats::{self, BlockStats};
+use super::{BlockGrid, Segmentation, VisionError};
+use crate::frame::RgbView;
+
+/// Hue table side: `R−G` and `G−B` each take 511 values; rows are 512 bits apart.
+const HUE_SIDE: usize = 512;
+
+/// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
+const POS_MASK: [u64; 6] = [
+    0xAAAA_AAAA_AAAA_AAAA,
+    0xCCCC_CCCC_CCCC_CCCC,
+    0xF0F0_F0F0_F0F0_F0F0,
+    0xFF00_FF00_FF00_FF00,
+    0xFFFF_0000_FFFF_0000,
+    0xFFFF_FFFF_0000_0000,
+];
+
+/// The 511×511 hue decision table (bit `(rg+255)*512 + (gb+255)`), exact by construction.
+pub fn build_hue_table(model: &Model) -> Vec<u64> {
+    let mut lut = vec![0u64; HUE_SIDE * HUE_SIDE / 64];
+    for rg in -255i32..=255 {
+        for gb in -255i32..=255 {
+            let h = reference::hue_from_diffs(rg, gb, model.grey_tolerance);
+            if stats::hue_in_window(&model.hue, h) {
+                let idx = (rg + 255) as usize * HUE_SIDE + (gb + 255) as usize;
+                lut[idx / 64] |= 1 << (idx % 64);
+            }
+        }
+    }
+    lut
+}
+
+/// The production grass classifier for one image size (see the module docs).
+pub struct Segmenter {
+    model: Model,
+    weights: [f64; 8],
+    grid: BlockGrid,
+    threshold: i16,
+    words: usize,
+    kernels: Kernels,
+    hue_lut: Vec<u64>,
+    s_rows: [Vec<u16>; 3],
+    hue_row: Vec<u64>,
+    gx: Vec<i16>,
+    gy: Vec<i16>,
+    bits_h: [Vec<u64>; 3],
+    bits_v: [Vec<u64>; 3],
+    clean_h: Vec<u64>,
+    clean_v: Vec<u64>,
+    zero: Vec<u64>,
+    stats: Vec<BlockStats>,
+}
+
+impl Segmenter {
+    /// A segmenter for `width`×`height` frames, with every buffer allocated here.
+    ///
+    /// # Errors
+    /// [`VisionError::InvalidModel`] for an invalid model, [`VisionError::BlockTooLarge`] when
+    /// the model's block does not fit the image.
+    pub fn new(model: &Model, width: usize, height: usize) -> Result<Segmenter, VisionError> {
+        Self::with_kernels(model, width, height, kernels::detect())
+    }
+
+    /// As [`Segmenter::new`] with an explicit row-kernel choice (tests and benches).
+    pub fn with_kernels(
+        model: &Model,
+        width: usize,
+        height: usize,
+        kernels: Kernels,
+    ) -> Result<Segmenter, VisionError> {
+        model
+            .validate()
+            .map_err(|reason| VisionError::InvalidModel { reason })?;
+        let grid = BlockGrid::new(width, height, model.block, model.stride)?;
+        let t = model.edge_threshold_sum();
+        // |G(S)| <= 2295 always, so a threshold at or above it can never be exceeded.
+        let threshold = t.min(i16::MAX as i32) as i16;
+        let words = width.div_ceil(64);
+        // Row buffers are padded so SIMD kernels may read/write whole vectors at the tail.
+        let padded = width + kernels::PAD;
+        let row = || vec![0u16; padded];
+        let bits = || vec![0u64; words + 1];
+        Ok(Segmenter {
+            model: model.clone(),
+            weights: model.weight_array(),
+            grid,
+            threshold,
+            words,
+            kernels,
+            hue_lut: build_hue_table(model),
+            s_rows: [row(), row(), row()],
+            hue_row: bits(),
+            gx: vec![0; padded],
+            gy: vec![0; padded],
+            bits_h: [bits(), bits(), bits()],
+            bits_v: [bits(), bits(), bits()],
+            clean_h: bits(),
+            clean_v: bits(),
+            zero: bits(),
+            stats: vec![BlockStats::default(); grid.len()],
+        })
+    }
+
+    pub fn grid(&self) -> BlockGrid {
+        self.grid
+    }
+
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Which row kernels this segmenter uses.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
+    }
+
+    /// The integer block sums of the last segmented frame.
+    pub fn stats(&self) -> &[BlockStats] {
+        &self.stats
+    }
+
+    /// Classifies one frame into `out` (which must be `Segmentation::new(self.grid())`).
+    ///
+    /// # Errors
+    /// [`VisionError::ImageSize`], [`VisionError::BufferSize`] or [`VisionError::OutputGrid`]
+    /// when the frame or output does not match this segmenter; nothing is written then.
+    pub fn segment(&mut self, img: RgbView<'_>, out: &mut Segmentation) -> Result<(), VisionError> {
+        self.compute_stats(img)?;
+        if out.grid != self.grid
+            || out.votes.len() != self.grid.len()
+            || out.grass.len() != self.grid.len()
+        {
+            return Err(VisionError::OutputGrid {
+                want_cols: self.grid.cols,
+                want_rows: self.grid.rows,
+                got_cols: out.grid.cols,
+                got_rows: out.grid.rows,
+            });
+        }
+        let n = self.grid.block_area();
+        for (i, s) in self.stats.iter().enumerate() {
+            let (v, g) = stats::classify(&self.model, &self.weights, s, n);
+            out.votes[i] = v;
+            out.grass[i] = g;
+        }
+        Ok(())
+    }
+
+    /// Computes the block sums of one frame (available from [`Segmenter::stats`]).
+    ///
+    /// # Errors
+    /// As [`Segmenter::segment`].
+    pub fn compute_stats(&mut self, img: RgbView<'_>) -> Result<(), VisionError> {
+        let g = self.grid;
+        if img.width != g.width || img.height != g.height {
+            return Err(VisionError::ImageSize {
+                want_width: g.width,
+                want_height: g.height,
+                got_width: img.width,
+                got_height: img.height,
+            });
+        }
+        let want = g.width * g.height * 3;
+        if img.data.len() != want {
+            return Err(VisionError::BufferSize {
+                width: g.width,
+                height: g.height,
+                want,
+                got: img.data.len(),
+            });
+        }
+        for s in &mut self.stats {
+            *s = BlockStats::default();
+        }
+        let (w, h) = (g.width, g.height);
+        let hc = g.covered_height();
+        // Binary rows are needed one past the covered rows (for the neighbour test).
+        let last = (h - 1).min(hc);
+        let mut s_done = 0usize;
+        for yb in 0..=last {
+            let need = (yb + 1).min(h - 1);
+            while s_done <= need {
+                self.intensity_row(img, s_done);
+                s_done += 1;
+            }
+            self.gradient_row(yb);
+            if yb >= 1 {
+                self.clean_row(yb - 1, true);
+            }
+        }
+        if last == h - 1 && hc == h {
+            self.clean_row(h - 1, false);
+        }
+        debug_assert!(w >= g.block);
+        Ok(())
+    }
+
+    /// Cell rows whose span contains image row `y`.
+    fn cell_rows(&self, y: usize) -> std::ops::Range<usize> {
+        let g = &self.grid;
+        let first = if y + 1 >= g.block {
+            (y + 1 - g.block).div_ceil(g.stride)
+        } else {
+            0
+        };
+        let end = (y / g.stride + 1).min(g.rows);
+        first..end.max(first)
+    }
+
+    /// Step 1: S row and hue bits of image row `y`; hue counts into the cells.
+    fn intensity_row(&mut self, img: RgbView<'_>, y: usize) {
+        let w = self.grid.width;
+        let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
+        let s = &mut self.s_rows[y % 3];
+        (self.kernels.intensity_hue)(rgb, &self.hue_lut, &mut s[..], &mut self.hue_row);
+        let g = self.grid;
+        for r in self.cell_rows(y) {
+            for c in 0..g.cols {
+                let pc = popcount_range(&self.hue_row, c * g.stride, g.block);
+                self.stats[r * g.cols + c].hue_grass += pc;
+            }
+        }
+    }
+
+    /// Step 2: Prewitt responses, their sums and the binary rows of image row `y`.
+    fn gradient_row(&mut self, y: usize) {
+        let g = self.grid;
+        let h = g.height;
+        let up = &self.s_rows[y.saturating_sub(1) % 3];
+        let mid = &self.s_rows[y % 3];
+        let down = &self.s_rows[(y + 1).min(h - 1) % 3];
+        (self.kernels.gradient)(
+            g.width,
+            up,
+            mid,
+            down,
+            self.threshold,
+            &mut self.gx,
+            &mut self.gy,
+            &mut self.bits_h[y % 3],
+            &mut self.bits_v[y % 3],
+        );
+        let rows = self.cell_rows(y);
+        if rows.is_empty() {
+            return;
+        }
+        for c in 0..g.cols {
+            let x0 = c * g.stride;
+            let sx = (self.kernels.sum_i16)(&self.gx[x0..x0 + g.block]) as i64;
+            let sy = (self.kernels.sum_i16)(&self.gy[x0..x0 + g.block]) as i64;
+            for r in rows.clone() {
+                let s = &mut self.stats[r * g.cols + c];
+                s.sum_gx += sx;
+                s.sum_gy += sy;
+            }
+        }
+    }
+
+    /// Step 3: removes unconnected pixels of binary row `y` (rows `y±1` from the ring; the
+    /// row below is absent when `has_below` is false) and adds the row to its cells.
+    fn clean_row(&mut self, y: usize, has_below: bool) {
+        let rows = self.cell_rows(y);
+        if rows.is_empty() {
+            return;
+        }
+        let words = self.words;
+        {
+            let up_h = if y == 0 {
+                &self.zero
+            } else {
+                &self.bits_h[(y - 1) % 3]
+            };
+            let up_v = if y == 0 {
+                &self.zero
+            } else {
+                &self.bits_v[(y - 1) % 3]
+            };
+            let dn_h = if has_below {
+                &self.bits_h[(y + 1) % 3]
+            } else {
+                &self.zero
+            };
+            let dn_v = if has_below {
+                &self.bits_v[(y + 1) % 3]
+            } else {
+                &self.zero
+            };
+            clean_bits(up_h, &self.bits_h[y % 3], dn_h, &mut self.clean_h, words);
+            clean_bits(up_v, &self.bits_v[y % 3], dn_v, &mut self.clean_v, words);
+        }
+        let g = self.grid;
+        for c in 0..g.cols {
+            let x0 = c * g.stride;
+            let (ah, av, m00, m10) = cell_row_sums(&self.clean_h, &self.clean_v, x0, g.block);
+            for r in rows.clone() {
+                let ly = (y - r * g.stride) as u64;
+                let s = &mut self.stats[r * g.cols + c];
+                s.area_h += ah;
+                s.area_v += av;
+                s.m00 += m00;
+                s.m10 += m10;
+                s.m01 += ly * m00 as u64;
+            }
+        }
+    }
+}
+
+/// `cur` with every bit cleared that has no set bit among its 8 neighbours.
+fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
+    for i in 0..words {
+        let n = up[i] | down[i];
+        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
+        let next_n = if i + 1 < words {
+            up[i + 1] | down[i + 1]
+        } else {
+            0
+        };
+        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
+        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
+        let c = cur[i];
+        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
+        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
+        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
+        out[i] = c & (n | left | right);
+    }
+}
+
+/// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
+#[inline]
+fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
+    let w = start / 64;
+    let off = start % 64;
+    let mut v = bits[w] >> off;
+    if off != 0 && w + 1 < bits.len() {
+        v |= bits[w + 1] << (64 - off);
+    }
+    if len < 64 {
+        v &= (1u64 << len) - 1;
+    }
+    v
+}
+
+/// Set bits in `[start, start+len)`.
+fn popcount_range(bits: &[u64], start: usize, len: usize) -> u32 {
+    let mut n = 0;
+    let mut off = 0;
+    while off < len {
+        let l = (len - off).min(64);
+        n += extract(bits, start + off, l).count_ones();
+        off += l;
+    }
+    n
+}
+
+/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
+#[inline]
+fn position_sum(v: u64) -> u64 {
+    let mut s = 0u64;
+    for (k, m) in POS_MASK.iter().enumerate() {
+        s += ((v & m).count_ones() as u64) << k;
+    }
+    s
+}
+
+/// Areas of h and v, M00 and M10 (local x) of h|v over one cell's span of a row.
+fn cell_row_sums(h: &[u64], v: &[u64], start: usize, len: usize) -> (u32, u32, u32, u64) {
+    let (mut ah, mut av, mut m00, mut m10) = (0u32, 0u32, 0u32, 0u64);
+    let mut off = 0;
+    while off < len {
+        let l = (len - off).min(64);
+        let a = extract(h, start + off, l);
+        let b = extract(v, start + off, l);
+        let c = a | b;
+        ah += a.count_ones();
+        av += b.count_ones();
+        let pc = c.count_ones();
+        m00 += pc;
+        m10 += off as u64 * pc as u64 + position_sum(c);
+        off += l;
+    }
+    (ah, av, m00, m10)
+}

@@ -1,0 +1,479 @@
+//! Tests of the vision core: the production path equals the reference (proptest, bit-exact
+//! integers; floats derived by shared code so zero tolerance), and hand-computed cases for each
+//! statistic.
+
+use proptest::prelude::*;
+
+use super::kernels;
+use super::model::{Model, ModelErrorKind};
+use super::reference;
+use super::stats::{self, BlockStats, Features, Identifier};
+use super::{BlockGrid, Segmentation, Segmenter, VisionError};
+use crate::frame::RgbImage;
+
+/// A small deterministic PRNG so a proptest case is one seed, not a huge vector.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+}
+
+/// Images with grass-like noise, flat patches, greys and hard edges, so every branch
+/// (grey hue, isolated pixels, saturated responses) is hit.
+fn random_image(w: usize, h: usize, seed: u64) -> RgbImage {
+    let mut rng = Rng(seed | 1);
+    let mut img = RgbImage::new(w, h);
+    let base = [
+        rng.below(256) as i32,
+        rng.below(256) as i32,
+        rng.below(256) as i32,
+    ];
+    let amp = [0, 3, 12, 40, 128, 255][rng.below(6) as usize] as i32;
+    let grey_rate = rng.below(4);
+    for y in 0..h {
+        for x in 0..w {
+            let px = match rng.below(16) {
+                0 if grey_rate > 0 => {
+                    let v = rng.below(256) as u8;
+                    [v, v, v]
+                }
+                1 => [
+                    rng.below(256) as u8,
+                    rng.below(256) as u8,
+                    rng.below(256) as u8,
+                ],
+                _ => {
+                    let mut p = [0u8; 3];
+                    let stripe = if (x / 7 + y / 5) % 3 == 0 { 60 } else { 0 };
+                    for c in 0..3 {
+                        let noise = if amp > 0 {
+                            rng.below(2 * amp as u64 + 1) as i32 - amp
+                        } else {
+                            0
+                        };
+                        p[c] = (base[c] + noise + stripe).clamp(0, 255) as u8;
+                    }
+                    p
+                }
+            };
+            img.put_pixel(x, y, px);
+        }
+    }
+    img
+}
+
+fn random_model(block: usize, stride: usize, seed: u64) -> Model {
+    let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut m = Model::thesis_default();
+    m.block = block;
+    m.stride = stride;
+    m.edge_threshold = [0.0, 5.0, 10.5, 21.0, 21.4, 40.0][rng.below(6) as usize];
+    m.grey_tolerance = [0u8, 0, 3, 20][rng.below(4) as usize];
+    m.hue.mean = rng.below(3600) as f64 / 10.0;
+    m.hue.sigma = 5.0 + rng.below(400) as f64 / 10.0;
+    // Texture means scaled to the block so some identifiers fire.
+    let n = (block * block) as f64;
+    m.texture.area_h.mean = n * 0.35;
+    m.texture.area_h.sigma = n * 0.1;
+    m.texture.area_v.mean = n * 0.3;
+    m.texture.area_v.sigma = n * 0.1;
+    m.texture.centroid_x.mean = (block as f64 - 1.0) / 2.0;
+    m.texture.centroid_y.mean = (block as f64 - 1.0) / 2.0;
+    m.texture.centroid_x.sigma = 1.0;
+    m.texture.centroid_y.sigma = 1.0;
+    m.weights.mean_h = 0.05;
+    m.weights.mean_v = 0.05;
+    m
+}
+
+fn assert_segmenter_matches_reference(model: &Model, img: &RgbImage) {
+    let (ref_stats, ref_seg) = reference::segment(model, img.view()).expect("reference");
+    for k in kernels::available() {
+        let mut seg = Segmenter::with_kernels(model, img.width, img.height, k).expect("segmenter");
+        let mut out = Segmentation::new(seg.grid());
+        seg.segment(img.view(), &mut out).expect("segment");
+        assert_eq!(seg.grid(), ref_seg.grid, "kernels {}", k.name);
+        for (i, (a, b)) in seg.stats().iter().zip(&ref_stats).enumerate() {
+            assert_eq!(a, b, "kernels {} cell {i} of {:?}", k.name, seg.grid());
+        }
+        assert_eq!(out.grass, ref_seg.grass, "kernels {}", k.name);
+        // Bit-exact votes (same f64 sum of the same weights, cast once): tolerance zero.
+        let a: Vec<u32> = out.votes.iter().map(|v| v.to_bits()).collect();
+        let b: Vec<u32> = ref_seg.votes.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(a, b, "kernels {}", k.name);
+        // A second frame through the same segmenter must not see state from the first.
+        seg.segment(img.view(), &mut out).expect("segment again");
+        assert_eq!(seg.stats(), &ref_stats[..]);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, .. ProptestConfig::default() })]
+
+    #[test]
+    fn production_equals_reference_for_thesis_block_sizes(
+        bi in 0usize..4, dw in 0usize..50, dh in 0usize..40, seed in any::<u64>(),
+    ) {
+        let block = [11, 21, 31, 41][bi];
+        let img = random_image(block + dw, block + dh, seed);
+        assert_segmenter_matches_reference(&random_model(block, block, seed), &img);
+    }
+
+    #[test]
+    fn production_equals_reference_for_random_blocks_strides_and_sizes(
+        block in 3usize..=24, stride_pick in 0usize..3, w in 3usize..140, h in 3usize..90,
+        seed in any::<u64>(),
+    ) {
+        let stride = match stride_pick { 0 => block, 1 => (block / 2).max(1), _ => block + 3 };
+        prop_assume!(block <= w && block <= h);
+        let img = random_image(w, h, seed);
+        assert_segmenter_matches_reference(&random_model(block, stride, seed), &img);
+    }
+}
+
+#[test]
+fn production_equals_reference_on_a_real_640x480_photo() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay/weed00.jpg");
+    let img = crate::frame::load_rgb(&path).expect("fixture");
+    assert_segmenter_matches_reference(&Model::thesis_default(), &img);
+    let mut m = Model::thesis_default();
+    m.block = 21;
+    m.stride = 21;
+    m.hue.mean = 90.0;
+    assert_segmenter_matches_reference(&m, &img);
+}
+
+#[test]
+fn a_pure_grey_pixel_and_block_have_undefined_hue() {
+    // Eq. 3 is 0/0 on the grey line: R = G = B, including black and white.
+    assert_eq!(reference::hue_degrees(128, 128, 128, 0), None);
+    assert_eq!(reference::hue_degrees(0, 0, 0, 0), None);
+    assert_eq!(reference::hue_degrees(255, 255, 255, 0), None);
+    // One step off the grey line has a hue, unless the tolerance says grey.
+    assert!(reference::hue_degrees(128, 129, 128, 0).is_some());
+    assert_eq!(reference::hue_degrees(128, 129, 128, 1), None);
+    // A grey block: no pixel is grass-hued, whatever the window (even one covering 0..360).
+    let mut m = Model::thesis_default();
+    m.block = 5;
+    m.stride = 5;
+    m.hue.sigma = 1000.0;
+    let mut img = RgbImage::new(5, 5);
+    img.data.fill(90);
+    let (sums, _) = reference::segment(&m, img.view()).unwrap();
+    assert_eq!(sums[0].hue_grass, 0);
+    let mut seg = Segmenter::new(&m, 5, 5).unwrap();
+    let mut out = Segmentation::new(seg.grid());
+    seg.segment(img.view(), &mut out).unwrap();
+    assert_eq!(seg.stats()[0].hue_grass, 0);
+}
+
+#[test]
+fn hue_of_the_primaries_follows_eq_3_to_7() {
+    // Red: num = 0.5((R−G)+(R−B)) = 255, den = sqrt(255² + 255·0) = 255, acos(1) = 0.
+    assert_eq!(reference::hue_degrees(255, 0, 0, 0), Some(0));
+    // Blue: B > G so h = 2π − acos(0.5·(0 − 255)/255) = 2π − 2π/3 = 4π/3 → 240°.
+    let blue = reference::hue_degrees(0, 0, 255, 0).unwrap();
+    assert!(blue == 240 || blue == 239, "blue {blue}");
+    // Green: acos(−0.5) = 2π/3 → 120° (eq. 7 truncates, so float rounding may give 119).
+    let green = reference::hue_degrees(0, 255, 0, 0).unwrap();
+    assert!(green == 120 || green == 119, "green {green}");
+    // Yellow (R = G, B = 0): num = 0.5(0 + 255) = 127.5, den = sqrt(0 + 255·255) = 255,
+    // acos(0.5) = π/3 → 60°.
+    let yellow = reference::hue_degrees(255, 255, 0, 0).unwrap();
+    assert!(yellow == 60 || yellow == 59, "yellow {yellow}");
+    // Scale invariance (eq. 4–6 normalise): (200,100,50) and (100,50,25) share a hue.
+    assert_eq!(
+        reference::hue_degrees(200, 100, 50, 0),
+        reference::hue_degrees(100, 50, 25, 0)
+    );
+    // Truncation, not rounding: (200,100,50): num = 0.5(100+150) = 125,
+    // den = sqrt(100² + 150·50) = sqrt(17500) = 132.288, acos(0.94491) = 19.107° → 19.
+    assert_eq!(reference::hue_degrees(200, 100, 50, 0), Some(19));
+}
+
+/// A 5x5 image whose columns 0–1 are black and 2–4 white, one 5x5 block, threshold 21.
+fn stripe_block() -> (Model, RgbImage) {
+    let mut m = Model::thesis_default();
+    m.block = 5;
+    m.stride = 5;
+    let mut img = RgbImage::new(5, 5);
+    for y in 0..5 {
+        for x in 2..5 {
+            img.put_pixel(x, y, [255, 255, 255]);
+        }
+    }
+    (m, img)
+}
+
+#[test]
+fn a_vertical_edge_gives_the_hand_computed_statistics() {
+    let (m, img) = stripe_block();
+    // S = 0 for x < 2 and 765 for x >= 2; every row alike, so the 3-row column sum cs = 3S.
+    // Gx(x) = cs(x+1) − cs(x−1) with border replicate:
+    //   x=0: cs(1) − cs(0) = 0;  x=1: cs(2) − cs(0) = 2295;  x=2: cs(3) − cs(1) = 2295;
+    //   x=3: cs(4) − cs(2) = 0;  x=4: cs(4) − cs(3) = 0.     Gy = 0 everywhere.
+    // Binary h: columns 1 and 2 on all 5 rows (2295 > 3·21), all connected: w = 10.
+    let n = 25.0;
+    let w = 10.0;
+    let var_h = (w - w * w / n) / (n - 1.0); // eq. 10: (10 − 4)/24 = 0.25
+    let mean_h = 10.0 * 2295.0 / (3.0 * n); // Σ Gx / 3 / n = 306 (intensity units)
+    let (cx, cy) = (
+        5.0 * (1.0 + 2.0) / w,
+        2.0 * (0.0 + 1.0 + 2.0 + 3.0 + 4.0) / w,
+    ); // (1.5, 2)
+    for k in kernels::available() {
+        let mut seg = Segmenter::with_kernels(&m, 5, 5, k).unwrap();
+        let mut out = Segmentation::new(seg.grid());
+        seg.segment(img.view(), &mut out).unwrap();
+        let s = seg.stats()[0];
+        assert_eq!(
+            s,
+            BlockStats {
+                hue_grass: 0,
+                area_h: 10,
+                area_v: 0,
+                sum_gx: 10 * 2295,
+                sum_gy: 0,
+                m00: 10,
+                m10: 15,
+                m01: 20,
+            },
+            "kernels {}",
+            k.name
+        );
+        let f = Features::from_stats(&s, 25);
+        assert_eq!(f.var_h, var_h);
+        assert_eq!(var_h, 0.25);
+        assert_eq!(f.var_v, 0.0);
+        assert_eq!(f.area_h, 10.0);
+        assert_eq!(f.mean_h, mean_h);
+        assert_eq!(f.mean_h, 306.0);
+        assert_eq!(f.centroid, Some((cx, cy)));
+        assert_eq!(f.centroid, Some((1.5, 2.0)));
+    }
+}
+
+#[test]
+fn the_grayscale_texture_is_signed() {
+    // White-to-black (left to right) flips every Gx: the mean becomes −306, the binary area
+    // (|Gx| > t) stays 10.
+    let (m, mut img) = stripe_block();
+    for p in img.data.iter_mut() {
+        *p = 255 - *p;
+    }
+    let (sums, _) = reference::segment(&m, img.view()).unwrap();
+    assert_eq!(sums[0].sum_gx, -10 * 2295);
+    assert_eq!(sums[0].area_h, 10);
+    assert_eq!(Features::from_stats(&sums[0], 25).mean_h, -306.0);
+}
+
+#[test]
+fn the_edge_threshold_is_strict_on_the_exact_intensity() {
+    // A step of 21 intensity levels: S jumps by 63, so |Gx(S)| = 3·63 = 189 = 3·(3·21),
+    // i.e. |Gx(I)| = 63 > 21. A step of 7 levels: |Gx(I)| = 21, not above 21.
+    let mut m = Model::thesis_default();
+    m.block = 5;
+    m.stride = 5;
+    for (step, want) in [(21u8, 10u32), (7, 0), (8, 10)] {
+        let mut img = RgbImage::new(5, 5);
+        for y in 0..5 {
+            for x in 2..5 {
+                img.put_pixel(x, y, [step, step, step]);
+            }
+        }
+        let (sums, _) = reference::segment(&m, img.view()).unwrap();
+        assert_eq!(sums[0].area_h, want, "step {step}");
+    }
+}
+
+#[test]
+fn unconnected_pixels_are_removed_and_connected_ones_kept() {
+    // 5x4 binary image:      after removal:
+    //   1 . . . .              . . . . .      (0,0) alone: removed
+    //   . . . 1 .              . . . 1 .      (3,1)-(4,2) diagonal pair: kept
+    //   . . . . 1              . . . . 1
+    //   1 1 . . .              1 1 . . .      (0,3)-(1,3) pair: kept
+    let bin: Vec<bool> = [
+        1, 0, 0, 0, 0, //
+        0, 0, 0, 1, 0, //
+        0, 0, 0, 0, 1, //
+        1, 1, 0, 0, 0,
+    ]
+    .iter()
+    .map(|&v| v == 1)
+    .collect();
+    let out = reference::remove_unconnected(&bin, 5, 4);
+    let want: Vec<bool> = [
+        0, 0, 0, 0, 0, //
+        0, 0, 0, 1, 0, //
+        0, 0, 0, 0, 1, //
+        1, 1, 0, 0, 0,
+    ]
+    .iter()
+    .map(|&v| v == 1)
+    .collect();
+    assert_eq!(out, want);
+}
+
+#[test]
+fn hue_says_grass_only_above_half_of_the_block() {
+    // 4x4 block (n = 16) of grey pixels with k green ones: grass by hue iff k > 8.
+    let mut m = Model::thesis_default();
+    m.block = 4;
+    m.stride = 4;
+    m.hue.mean = 120.0;
+    m.hue.sigma = 10.0;
+    for (k, want) in [(8usize, false), (9, true)] {
+        let mut img = RgbImage::new(4, 4);
+        img.data.fill(100);
+        for i in 0..k {
+            img.put_pixel(i % 4, i / 4, [40, 160, 40]);
+        }
+        let (sums, _) = reference::segment(&m, img.view()).unwrap();
+        assert_eq!(sums[0].hue_grass as usize, k);
+        let d = stats::decisions(&m, &sums[0], 16);
+        assert_eq!(d[Identifier::Hue.index()], want, "k = {k}");
+    }
+}
+
+#[test]
+fn an_empty_block_has_no_centroid_and_the_centroid_identifier_says_obstacle() {
+    let s = BlockStats::default();
+    let f = Features::from_stats(&s, 961);
+    assert_eq!(f.centroid, None);
+    assert_eq!(f.var_h, 0.0);
+    let d = stats::decisions(&Model::thesis_default(), &s, 961);
+    assert!(!d[Identifier::Centroid.index()]);
+}
+
+#[test]
+fn the_vote_reproduces_the_worked_example_of_eq_15() {
+    // Five measures a–e: a..d = 1/6, e = 1/3; a, c, e say grass → L = 1/6 + 1/6 + 1/3 = 2/3.
+    let w = [
+        1.0 / 6.0,
+        1.0 / 6.0,
+        1.0 / 6.0,
+        1.0 / 6.0,
+        1.0 / 3.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    let d = [true, false, true, false, true, false, false, false];
+    assert!((stats::vote(&w, &d) - 2.0 / 3.0).abs() < 1e-15);
+}
+
+#[test]
+fn the_default_weights_are_table_3_normalised_over_six_identifiers_as_in_table_4() {
+    // Table 3 α for hue, VarH, VarV, AH, AV, (x,y); eq. 14 normalised by their sum.
+    let alpha = [0.7750, 0.9416, 0.8916, 0.9083, 0.9083, 0.8916];
+    let sum: f64 = alpha.iter().sum();
+    let w = Model::thesis_default().weight_array();
+    for i in 0..6 {
+        assert!((alpha[i] / sum - w[i]).abs() < 1e-4, "identifier {i}");
+    }
+    assert_eq!(w[6], 0.0);
+    assert_eq!(w[7], 0.0);
+    // Table 1: grass area 350.59 of 961 px gives eq. 10 variance 0.2321, Table 1 Var 0.231
+    // (a mean of per-block variances is not the variance of the mean area; close enough).
+    assert!((stats::binary_variance(351, 961) - 0.231).abs() < 0.002);
+}
+
+#[test]
+fn the_grid_covers_only_whole_blocks() {
+    let g = BlockGrid::new(640, 480, 31, 31).unwrap();
+    assert_eq!((g.cols, g.rows), (20, 15)); // 620 and 465 px covered
+    assert_eq!(g.origin(21), (31, 31));
+    assert_eq!(g.covered_width(), 620);
+    assert!(matches!(
+        BlockGrid::new(30, 480, 31, 31),
+        Err(VisionError::BlockTooLarge { block: 31, .. })
+    ));
+    assert!(matches!(
+        Segmenter::new(&Model::thesis_default(), 640, 20),
+        Err(VisionError::BlockTooLarge { .. })
+    ));
+}
+
+#[test]
+fn segment_rejects_a_frame_of_the_wrong_size() {
+    let mut seg = Segmenter::new(&Model::thesis_default(), 64, 64).unwrap();
+    let mut out = Segmentation::new(seg.grid());
+    let img = RgbImage::new(64, 63);
+    assert!(matches!(
+        seg.segment(img.view(), &mut out),
+        Err(VisionError::ImageSize { got_height: 63, .. })
+    ));
+}
+
+#[test]
+fn a_model_survives_save_and_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.json");
+    let m = Model::thesis_default();
+    m.save(&p).unwrap();
+    assert_eq!(Model::load(&p).unwrap(), m);
+}
+
+#[test]
+fn model_errors_name_the_file_and_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.json");
+    let missing = Model::load(&p).unwrap_err().to_string();
+    assert!(
+        missing.contains("bad.json") && missing.contains("cannot read"),
+        "{missing}"
+    );
+
+    std::fs::write(&p, "{ not json").unwrap();
+    let e = Model::load(&p).unwrap_err();
+    assert!(matches!(e.kind, ModelErrorKind::Parse(_)));
+    assert!(e.to_string().contains("bad.json"));
+
+    let mut v: serde_json::Value =
+        serde_json::from_str(&Model::thesis_default().to_json_string()).unwrap();
+    v["version"] = 7.into();
+    std::fs::write(&p, v.to_string()).unwrap();
+    let msg = Model::load(&p).unwrap_err().to_string();
+    assert!(msg.contains("unsupported model version 7"), "{msg}");
+
+    v["version"] = 1.into();
+    v["hue"]["sigma"] = (-1.0).into();
+    std::fs::write(&p, v.to_string()).unwrap();
+    let msg = Model::load(&p).unwrap_err().to_string();
+    assert!(
+        msg.contains("invalid value") && msg.contains("hue.sigma"),
+        "{msg}"
+    );
+
+    v["hue"]["sigma"] = 3.0.into();
+    v["block"] = 2.into();
+    std::fs::write(&p, v.to_string()).unwrap();
+    let msg = Model::load(&p).unwrap_err().to_string();
+    assert!(msg.contains("block = 2"), "{msg}");
+}
+
+#[test]
+fn the_hue_table_agrees_with_the_reference_for_every_colour_difference() {
+    let mut m = Model::thesis_default();
+    m.hue.mean = 100.0;
+    m.grey_tolerance = 2;
+    let lut = super::segmenter::build_hue_table(&m);
+    let mut rng = Rng(12345);
+    for _ in 0..20000 {
+        let (r, g, b) = (
+            rng.below(256) as u8,
+            rng.below(256) as u8,
+            rng.below(256) as u8,
+        );
+        let want = stats::hue_in_window(&m.hue, reference::hue_degrees(r, g, b, 2));
+        assert_eq!(kernels::hue_bit(&lut, r, g, b) == 1, want, "{r},{g},{b}");
+    }
+}
