@@ -1,15 +1,97 @@
-//! STUB: replaced by its owner.
+//! `grassd run` and `grassd check-config`: the daemon's command line.
+//!
+//! `run` loads the config (default `/etc/grassd/grassd.toml`; when that default does not exist
+//! it runs the built-in replay demo and says so), sets up logging and hands over to
+//! [`crate::daemon::run`]. `check-config` validates a file and prints the resolved config.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::Context as _;
+
+use crate::config::Config;
+
+/// Where `grassd run` looks for its config by default.
+pub const DEFAULT_CONFIG: &str = "/etc/grassd/grassd.toml";
 
 #[derive(Debug, clap::Args)]
-pub struct RunArgs {}
+pub struct RunArgs {
+    /// Config file. When omitted and /etc/grassd/grassd.toml does not exist, the built-in demo
+    /// (six replay cameras on the bundled fixtures) runs instead.
+    #[arg(long, short = 'c', value_name = "PATH")]
+    pub config: Option<PathBuf>,
+    /// Stop by itself after this many seconds.
+    #[arg(long, value_name = "SECS")]
+    pub duration: Option<f64>,
+    /// Stop after one pass over the replay fixtures (replay cameras only).
+    #[arg(long)]
+    pub once: bool,
+    /// At the end, write segmentation panels and the polar freespace PNG into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print a readable status line this often (seconds); default 1 for the demo, off otherwise
+    /// (the INFO stats line every 10 s is always logged).
+    #[arg(long, value_name = "SECS")]
+    pub status_every: Option<f64>,
+}
 
-pub fn run(_args: RunArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+/// Loads the config `grassd run` should use and says which one it is.
+pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<Config> {
+    match path {
+        Some(p) => Config::load(p).with_context(|| format!("loading config {}", p.display())),
+        None if Path::new(DEFAULT_CONFIG).exists() => Config::load(Path::new(DEFAULT_CONFIG))
+            .with_context(|| format!("loading config {DEFAULT_CONFIG}")),
+        None => {
+            let cfg = Config::builtin_demo().context("building the built-in demo config")?;
+            tracing::info!(
+                fixtures = %cfg.base_dir.display(),
+                "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
+            );
+            Ok(cfg)
+        }
+    }
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    crate::cli::logging::init(crate::cli::logging::DEFAULT_FILTER);
+    let cfg = load_for_run(args.config.as_deref())?;
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(crate::cli::BadInput(format!(
+                "--duration {d}: must be a positive number of seconds"
+            ))
+            .into());
+        }
+    }
+    let status_every = match args.status_every {
+        Some(s) if s > 0.0 && s.is_finite() => Some(Duration::from_secs_f64(s)),
+        Some(_) => None,
+        None if cfg.is_demo => Some(Duration::from_secs(1)),
+        None => None,
+    };
+    let opts = crate::daemon::RunOptions {
+        duration: args.duration.map(Duration::from_secs_f64),
+        once: args.once,
+        out_dir: args.out,
+        status_every,
+    };
+    crate::daemon::run(cfg, opts)
 }
 
 #[derive(Debug, clap::Args)]
-pub struct CheckConfigArgs {}
+pub struct CheckConfigArgs {
+    /// Config file to validate.
+    #[arg(value_name = "PATH", default_value = DEFAULT_CONFIG)]
+    pub path: PathBuf,
+}
 
-pub fn check_config(_args: CheckConfigArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.path)?;
+    print!("{}", cfg.describe());
+    println!(
+        "\n# OK: {} is valid ({} camera(s))",
+        args.path.display(),
+        cfg.cameras.len()
+    );
+    Ok(())
 }

@@ -1,6 +1,854 @@
-//! STUB: config (replaced by its owner).
+//! The daemon's configuration: one TOML file, parsed into a raw mirror of the file and then
+//! resolved into a validated [`Config`] that nothing can misread.
+//!
+//! Shape (ripgrep's low → high split): [`RawConfig`] mirrors the TOML exactly
+//! (`kebab-case`, `deny_unknown_fields`, so a typo is an error and never a silently ignored
+//! key); [`Config::from_toml_str`] turns it into [`Config`]: durations instead of milliseconds,
+//! paths resolved against the config file's folder, camera ids unique, every camera has a
+//! calibration, every backend was compiled in, the model file is readable. Nothing past this
+//! module sees a `RawConfig`.
+//!
+//! Every error is a [`ConfigError`] that names the file, the line and the dotted key
+//! (`grassd.toml:14: camera[1].source.backend: …`), because the person reading it is standing
+//! next to a mower with a laptop: `toml` gives byte spans, [`locate`] turns them into
+//! line + key path, and fields whose *value* is checked later keep their span
+//! ([`toml::Spanned`]) for the same purpose.
+//!
+//! The camera source, calibration and publish sections are the serde types of the modules that
+//! own them (`capture`, `geometry`, `publish`); this module only places them and checks what
+//! needs the whole file (ids, backends, files).
+//!
+//! [`Config::builtin_demo`] is the configuration used when no config file exists: six replay
+//! cameras on the bundled fixtures, laid out like the reference rig. The fixtures folder is
+//! found at run time ([`fixtures_dir`]): `$GRASSD_FIXTURES`, then `fixtures/` or
+//! `../share/grassd/fixtures/` next to the executable, then the source tree it was built
+//! from (`CARGO_MANIFEST_DIR/fixtures`, so `cargo run` works from anywhere).
 
-/// A config file could not be used.
+pub mod locate;
+
+use std::fmt;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+pub use locate::Location;
+
+/// The camera source section (`[camera.source]`). Seam: `capture::SourceConfig` once capture
+/// lands; until then the raw table, checked here for its `backend` key.
+pub type SourceConfig = toml::Value;
+/// The calibration section (`[camera.calibration]`). Seam: `geometry::CalibrationConfig`.
+pub type CalibrationConfig = toml::Value;
+/// The `[publish]` section. Seam: `publish::PublishConfig`.
+pub type PublishConfig = toml::Value;
+
+/// Default per-camera staleness timeout: a camera whose newest result is older than this
+/// counts as stale, its sector goes UNKNOWN (DESIGN.md: "within its timeout (default 100 ms)").
+pub const DEFAULT_CAMERA_TIMEOUT: Duration = Duration::from_millis(100);
+/// How long startup waits for a camera's first frame before declaring it down (READY=1 is sent
+/// when every camera delivered a frame or was declared down).
+pub const DEFAULT_READY_TIMEOUT: Duration = Duration::from_secs(5);
+/// Name used as the "file" of the built-in demo configuration in messages.
+pub const BUILTIN_ORIGIN: &str = "<built-in demo config>";
+
+// ---------------------------------------------------------------------------------------------
+// Errors
+
+/// A config file could not be used. Displays as `FILE:LINE: KEY: reason`.
+#[derive(Debug)]
+pub struct ConfigError {
+    /// The config file (or [`BUILTIN_ORIGIN`]).
+    pub file: PathBuf,
+    /// 1-based line, when the problem is at a place in the file.
+    pub line: Option<usize>,
+    /// Dotted key path (`camera[1].source.backend`); empty for whole-file problems.
+    pub key: String,
+    /// What is wrong.
+    pub kind: ConfigErrorKind,
+}
+
+/// What is wrong with a config.
 #[derive(Debug, thiserror::Error)]
-#[error("config error")]
-pub struct ConfigError;
+#[non_exhaustive]
+pub enum ConfigErrorKind {
+    /// The file could not be read.
+    #[error("cannot read config file: {0}")]
+    Read(std::io::Error),
+    /// TOML syntax error, unknown key, wrong type or bad value as reported by the parser.
+    #[error("{message}")]
+    Parse { message: String },
+    /// Two cameras share an id (ids name services and must be unique).
+    #[error("duplicate camera id {id:?} (first used on line {first_line})")]
+    DuplicateCameraId { id: String, first_line: usize },
+    /// A camera has no `[camera.calibration]`: without it its mask cannot be put on the ground.
+    #[error("camera {camera:?} has no calibration (add [camera.calibration] with profile = \"dfk21af04\", camera-info = \"file.yaml\" or inline intrinsics, and a pose)")]
+    MissingCalibration { camera: String },
+    /// The calibration could not be resolved.
+    #[error("camera {camera:?}: {reason}")]
+    BadCalibration { camera: String, reason: String },
+    /// The config names a camera backend this binary was built without.
+    #[error("camera {camera:?}: backend {backend:?} is not built into this grassd (rebuild with `--features {backend}`)")]
+    BackendNotBuilt { camera: String, backend: String },
+    /// The model file is missing or unreadable.
+    #[error("model file {path} cannot be used: {reason}")]
+    UnreadableModel { path: PathBuf, reason: String },
+    /// Any other invalid value, with the reason.
+    #[error("{reason}")]
+    Invalid { reason: String },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(line) = self.line {
+            write!(f, ":{line}")?;
+        }
+        if !self.key.is_empty() {
+            write!(f, ": {}", self.key)?;
+        }
+        write!(f, ": {}", self.kind)
+    }
+}
+
+impl std::error::Error for ConfigError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        // The kind (including an I/O error's text) is already part of the message; returning
+        // it as the source too would print it twice under `{:#}`.
+        None
+    }
+}
+
+/// Builds errors that point into one document.
+struct Doc<'a> {
+    text: &'a str,
+    file: &'a Path,
+    opts: &'a LoadOptions,
+}
+
+/// Knobs of config loading that are not in the file.
+#[derive(Clone, Debug, Default)]
+pub struct LoadOptions {
+    /// Treat these backends as not built, in addition to the ones really missing.
+    pub pretend_not_built: Vec<String>,
+}
+
+impl Doc<'_> {
+    fn at(&self, offset: usize, kind: ConfigErrorKind) -> ConfigError {
+        let loc = locate::locate(self.text, offset);
+        ConfigError {
+            file: self.file.to_path_buf(),
+            line: Some(loc.line),
+            key: loc.key,
+            kind,
+        }
+    }
+
+    fn at_key(&self, span: Range<usize>, key: &str, kind: ConfigErrorKind) -> ConfigError {
+        match locate::find_key_in(self.text, span.clone(), key) {
+            Some(loc) => ConfigError {
+                file: self.file.to_path_buf(),
+                line: Some(loc.line),
+                key: loc.key,
+                kind,
+            },
+            None => self.at(span.start, kind),
+        }
+    }
+
+    fn invalid(&self, span: Range<usize>, reason: impl Into<String>) -> ConfigError {
+        self.at(
+            span.start,
+            ConfigErrorKind::Invalid {
+                reason: reason.into(),
+            },
+        )
+    }
+
+    /// A serde/TOML error: point at the key the message names when there is one (unknown or
+    /// missing field), else at the span's start.
+    fn parse_error(&self, err: &toml::de::Error) -> ConfigError {
+        let message = err.message().trim().to_string();
+        let kind = ConfigErrorKind::Parse {
+            message: message.clone(),
+        };
+        let Some(span) = err.span() else {
+            return ConfigError {
+                file: self.file.to_path_buf(),
+                line: None,
+                key: String::new(),
+                kind,
+            };
+        };
+        if let Some(field) = quoted_after(&message, "unknown field `") {
+            return self.at_key(span, &field, kind);
+        }
+        if let Some(field) = quoted_after(&message, "missing field `") {
+            let mut e = self.at(span.start, kind);
+            e.key = if e.key.is_empty() {
+                field
+            } else {
+                format!("{}.{field}", e.key)
+            };
+            return e;
+        }
+        if let Some(variant) = quoted_after(&message, "unknown variant `") {
+            // Usually the value of `backend = "…"`; point at that line.
+            if let Some(pos) = self.text.get(span.clone()).and_then(|s| s.find(&variant)) {
+                return self.at(span.start + pos, kind);
+            }
+        }
+        self.at(span.start, kind)
+    }
+}
+
+fn quoted_after(message: &str, prefix: &str) -> Option<String> {
+    let rest = &message[message.find(prefix)? + prefix.len()..];
+    Some(rest[..rest.find('`')?].to_string())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Raw mirror of the file
+
+/// The TOML file exactly as written. See `systemd/grassd.toml` for a commented example.
+#[derive(Debug, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RawConfig {
+    /// tracing filter used when `RUST_LOG` is unset, e.g. `"info"` or `"grassd=debug"`.
+    pub log_level: Option<Spanned<String>>,
+    /// Grass model file (relative to the config file), or `"builtin:thesis"` (the default).
+    pub model: Option<Spanned<String>>,
+    /// Worker threads; 0 or absent = number of CPUs.
+    pub workers: Option<usize>,
+    /// Frames waiting per camera before the oldest is dropped (freshest wins).
+    pub queue_depth: Option<Spanned<usize>>,
+    /// Frame buffers per camera in the pool.
+    pub buffers_per_camera: Option<Spanned<usize>>,
+    /// iceoryx2 node name.
+    pub node_name: Option<Spanned<String>>,
+    #[serde(default)]
+    pub freespace: RawFreespace,
+    #[serde(default)]
+    pub fail_safe: RawFailSafe,
+    pub publish: Option<Spanned<PublishConfig>>,
+    #[serde(default, rename = "camera")]
+    pub cameras: Vec<Spanned<RawCamera>>,
+}
+
+/// `[freespace]`: the polar bins of the fused output.
+#[derive(Debug, Default, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RawFreespace {
+    /// Number of bins over 360° (default 720, at most `msg::MAX_BINS`).
+    pub bins: Option<Spanned<usize>>,
+    /// Bearing of the start of bin 0 in degrees (default -180).
+    pub angle_min_deg: Option<f64>,
+    /// Fused freespace published at least this often, also without new frames (default 50).
+    pub rate_hz: Option<Spanned<f64>>,
+}
+
+/// `[fail-safe]`: timeouts and backoff.
+#[derive(Debug, Default, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RawFailSafe {
+    /// Default staleness timeout per camera (ms, default 100).
+    pub camera_timeout_ms: Option<Spanned<u64>>,
+    /// Wait for a camera's first frame before declaring it down at startup (ms, default 5000).
+    pub ready_timeout_ms: Option<Spanned<u64>>,
+    /// First reopen delay after a camera is lost (ms, default 100).
+    pub reopen_backoff_initial_ms: Option<Spanned<u64>>,
+    /// Reopen delay cap (ms, default 5000).
+    pub reopen_backoff_max_ms: Option<Spanned<u64>>,
+    /// Period of the INFO stats line (s, default 10).
+    pub stats_interval_s: Option<Spanned<f64>>,
+}
+
+/// One `[[camera]]`.
+#[derive(Debug, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RawCamera {
+    /// Unique id; names the services (`grassd/<id>/mask`).
+    pub id: Spanned<String>,
+    /// Frame size the source delivers (default 640x480).
+    pub width: Option<Spanned<usize>>,
+    pub height: Option<Spanned<usize>>,
+    /// Staleness timeout of this camera (ms; default `fail-safe.camera-timeout-ms`).
+    pub timeout_ms: Option<Spanned<u64>>,
+    /// `[camera.source]`: backend, device selector, format, rate, controls.
+    pub source: Spanned<SourceConfig>,
+    /// `[camera.calibration]`: profile or intrinsics, and pose.
+    pub calibration: Option<Spanned<CalibrationConfig>>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Validated config
+
+/// Where the grass model comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ModelSource {
+    /// The thesis's Table 1/4 values, 31x31 blocks (`vision::Model::thesis_default()`).
+    ThesisDefault,
+    /// A model file (absolute path, checked readable).
+    File(PathBuf),
+}
+
+/// Polar bins of the fused freespace.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FreespaceConfig {
+    pub bins: usize,
+    /// As written (for messages); `angle_min_rad` is what the code uses.
+    pub angle_min_deg: f64,
+    pub angle_min_rad: f32,
+    pub increment_rad: f32,
+    /// Minimum publish rate of the fused freespace (also without new frames, so staleness
+    /// reaches subscribers).
+    pub rate_hz: f64,
+}
+
+/// Timeouts of the fail-safe behaviour.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FailSafeConfig {
+    pub ready_timeout: Duration,
+    pub reopen_backoff_initial: Duration,
+    pub reopen_backoff_max: Duration,
+    pub stats_interval: Duration,
+}
+
+/// One camera, validated.
+#[derive(Clone, Debug)]
+pub struct CameraConfig {
+    pub id: String,
+    pub width: usize,
+    pub height: usize,
+    /// Results older than this make the camera's sector UNKNOWN.
+    pub timeout: Duration,
+    pub source: SourceConfig,
+    pub calibration: CalibrationConfig,
+    /// Line of the camera in its file (for later messages).
+    pub line: usize,
+}
+
+/// The validated configuration the daemon runs with.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// The file it came from ([`BUILTIN_ORIGIN`] for the demo).
+    pub origin: PathBuf,
+    /// Folder relative paths were resolved against.
+    pub base_dir: PathBuf,
+    /// tracing filter used when `RUST_LOG` is unset.
+    pub log_level: String,
+    pub model: ModelSource,
+    /// Worker threads (resolved: never 0).
+    pub workers: usize,
+    pub queue_depth: usize,
+    pub buffers_per_camera: usize,
+    pub node_name: String,
+    pub freespace: FreespaceConfig,
+    pub fail_safe: FailSafeConfig,
+    pub publish: PublishConfig,
+    pub cameras: Vec<CameraConfig>,
+    /// True for [`Config::builtin_demo`].
+    pub is_demo: bool,
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the file, and for problems inside it the line and key.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            line: None,
+            key: String::new(),
+            kind: ConfigErrorKind::Read(e),
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates config text; `origin` is the file it came from (used in messages
+    /// and as the base of relative paths).
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming `origin`, the line and the key.
+    pub fn from_toml_str(text: &str, origin: &Path) -> Result<Config, ConfigError> {
+        Self::from_toml_str_with(text, origin, &LoadOptions::default())
+    }
+
+    /// [`Config::from_toml_str`] with [`LoadOptions`] (tests use it to pretend a backend was
+    /// not built, since CI builds all of them).
+    ///
+    /// # Errors
+    /// As [`Config::from_toml_str`].
+    pub fn from_toml_str_with(
+        text: &str,
+        origin: &Path,
+        opts: &LoadOptions,
+    ) -> Result<Config, ConfigError> {
+        let doc = Doc {
+            text,
+            file: origin,
+            opts,
+        };
+        let raw: RawConfig = toml::from_str(text).map_err(|e| doc.parse_error(&e))?;
+        let base_dir = match origin.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let base_dir = std::path::absolute(&base_dir).unwrap_or(base_dir);
+        resolve(&doc, raw, origin, base_dir)
+    }
+
+    /// The configuration used when no config file exists: six replay cameras on the bundled
+    /// fixtures (`fixtures/replay/*.jpg`), 60° apart like the reference rig.
+    ///
+    /// # Errors
+    /// When the fixtures folder cannot be found (see [`fixtures_dir`]).
+    pub fn builtin_demo() -> Result<Config, ConfigError> {
+        let fixtures = fixtures_dir().ok_or_else(|| ConfigError {
+            file: PathBuf::from(BUILTIN_ORIGIN),
+            line: None,
+            key: String::new(),
+            kind: ConfigErrorKind::Invalid {
+                reason: format!(
+                    "the bundled fixtures were not found (looked in $GRASSD_FIXTURES, next to the executable and in {}); set GRASSD_FIXTURES to the fixtures folder",
+                    BUILD_FIXTURES
+                ),
+            },
+        })?;
+        let text = demo_toml(&fixtures.join("replay"));
+        let mut cfg = Self::from_toml_str(&text, Path::new(BUILTIN_ORIGIN))?;
+        cfg.base_dir = fixtures;
+        cfg.is_demo = true;
+        Ok(cfg)
+    }
+
+    /// Index of a camera by id.
+    pub fn camera_index(&self, id: &str) -> Option<usize> {
+        self.cameras.iter().position(|c| c.id == id)
+    }
+
+    /// The resolved configuration as readable text (for `grassd check-config`).
+    pub fn describe(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let _ = writeln!(s, "# resolved from {}", self.origin.display());
+        let _ = writeln!(s, "log-level = {:?}", self.log_level);
+        match &self.model {
+            ModelSource::ThesisDefault => {
+                let _ = writeln!(
+                    s,
+                    "model = \"builtin:thesis\"  # thesis Table 1/4, 31x31 blocks"
+                );
+            }
+            ModelSource::File(p) => {
+                let _ = writeln!(s, "model = {:?}", p.display().to_string());
+            }
+        }
+        let _ = writeln!(s, "workers = {}", self.workers);
+        let _ = writeln!(s, "queue-depth = {}", self.queue_depth);
+        let _ = writeln!(s, "buffers-per-camera = {}", self.buffers_per_camera);
+        let _ = writeln!(s, "node-name = {:?}", self.node_name);
+        let f = &self.freespace;
+        let _ = writeln!(s, "\n[freespace]");
+        let _ = writeln!(
+            s,
+            "bins = {}\nangle-min-deg = {}\n# increment = {:.4} deg\nrate-hz = {}",
+            f.bins,
+            f.angle_min_deg,
+            (f.increment_rad as f64).to_degrees(),
+            f.rate_hz
+        );
+        let fs = &self.fail_safe;
+        let _ = writeln!(s, "\n[fail-safe]");
+        let _ = writeln!(
+            s,
+            "ready-timeout-ms = {}\nreopen-backoff-initial-ms = {}\nreopen-backoff-max-ms = {}\nstats-interval-s = {}",
+            fs.ready_timeout.as_millis(),
+            fs.reopen_backoff_initial.as_millis(),
+            fs.reopen_backoff_max.as_millis(),
+            fs.stats_interval.as_secs_f64()
+        );
+        let _ = writeln!(s, "\n[publish]\n# {:?}", self.publish);
+        for c in &self.cameras {
+            let _ = writeln!(s, "\n[[camera]]  # line {}", c.line);
+            let _ = writeln!(
+                s,
+                "id = {:?}\nwidth = {}\nheight = {}\ntimeout-ms = {}",
+                c.id,
+                c.width,
+                c.height,
+                c.timeout.as_millis()
+            );
+            let _ = writeln!(s, "# source: {:?}", c.source);
+            let _ = writeln!(s, "# calibration: {:?}", c.calibration);
+        }
+        s
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Resolution and validation
+
+fn resolve(
+    doc: &Doc<'_>,
+    raw: RawConfig,
+    origin: &Path,
+    base_dir: PathBuf,
+) -> Result<Config, ConfigError> {
+    let log_level = raw
+        .log_level
+        .map(|s| s.into_inner())
+        .unwrap_or_else(|| "info".to_string());
+
+    let model = match &raw.model {
+        None => ModelSource::ThesisDefault,
+        Some(m) if m.get_ref() == "builtin:thesis" => ModelSource::ThesisDefault,
+        Some(m) => {
+            let path = base_dir.join(m.get_ref());
+            check_model(&path).map_err(|reason| {
+                doc.at(
+                    m.span().start,
+                    ConfigErrorKind::UnreadableModel {
+                        path: path.clone(),
+                        reason,
+                    },
+                )
+            })?;
+            ModelSource::File(path)
+        }
+    };
+
+    let workers = match raw.workers {
+        None | Some(0) => std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+        Some(n) => n,
+    };
+    let queue_depth = positive(doc, &raw.queue_depth, 2, "must be at least 1")?;
+    let buffers_per_camera = positive(doc, &raw.buffers_per_camera, 4, "must be at least 1")?;
+    if buffers_per_camera < queue_depth + 2 {
+        let span = raw
+            .buffers_per_camera
+            .as_ref()
+            .map(|s| s.span())
+            .unwrap_or(0..0);
+        return Err(doc.invalid(
+            span,
+            format!(
+                "buffers-per-camera = {buffers_per_camera} is too few for queue-depth = {queue_depth} (need queue-depth + 2: one being captured, one being processed)"
+            ),
+        ));
+    }
+    let node_name = raw
+        .node_name
+        .map(|s| s.into_inner())
+        .unwrap_or_else(|| "grassd".to_string());
+
+    let bins = match &raw.freespace.bins {
+        None => 720,
+        Some(b) if *b.get_ref() >= 1 && *b.get_ref() <= crate::msg::MAX_BINS => *b.get_ref(),
+        Some(b) => {
+            return Err(doc.invalid(
+                b.span(),
+                format!(
+                    "bins = {} is out of range 1..={}",
+                    b.get_ref(),
+                    crate::msg::MAX_BINS
+                ),
+            ))
+        }
+    };
+    let angle_min_deg = raw.freespace.angle_min_deg.unwrap_or(-180.0);
+    let rate_hz = match &raw.freespace.rate_hz {
+        None => 50.0,
+        Some(r) if r.get_ref().is_finite() && *r.get_ref() > 0.0 && *r.get_ref() <= 1000.0 => {
+            *r.get_ref()
+        }
+        Some(r) => return Err(doc.invalid(r.span(), "rate-hz must be in (0, 1000]")),
+    };
+    let freespace = FreespaceConfig {
+        bins,
+        angle_min_deg,
+        angle_min_rad: angle_min_deg.to_radians() as f32,
+        increment_rad: (std::f64::consts::TAU / bins as f64) as f32,
+        rate_hz,
+    };
+
+    let ms = |v: &Option<Spanned<u64>>, default: u64| -> Duration {
+        Duration::from_millis(v.as_ref().map(|s| *s.get_ref()).unwrap_or(default))
+    };
+    let fsr = &raw.fail_safe;
+    let default_timeout = ms(
+        &fsr.camera_timeout_ms,
+        DEFAULT_CAMERA_TIMEOUT.as_millis() as u64,
+    );
+    if default_timeout.is_zero() {
+        return Err(doc.invalid(
+            fsr.camera_timeout_ms
+                .as_ref()
+                .map(|s| s.span())
+                .unwrap_or(0..0),
+            "must be > 0",
+        ));
+    }
+    let stats_interval = match &fsr.stats_interval_s {
+        None => Duration::from_secs(10),
+        Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => {
+            Duration::from_secs_f64(*s.get_ref())
+        }
+        Some(s) => return Err(doc.invalid(s.span(), "stats-interval-s must be > 0")),
+    };
+    let fail_safe = FailSafeConfig {
+        ready_timeout: ms(
+            &fsr.ready_timeout_ms,
+            DEFAULT_READY_TIMEOUT.as_millis() as u64,
+        ),
+        reopen_backoff_initial: ms(&fsr.reopen_backoff_initial_ms, 100),
+        reopen_backoff_max: ms(&fsr.reopen_backoff_max_ms, 5000),
+        stats_interval,
+    };
+    if fail_safe.reopen_backoff_max < fail_safe.reopen_backoff_initial {
+        let span = fsr
+            .reopen_backoff_max_ms
+            .as_ref()
+            .map(|s| s.span())
+            .unwrap_or(0..0);
+        return Err(doc.invalid(
+            span,
+            "reopen-backoff-max-ms is below reopen-backoff-initial-ms",
+        ));
+    }
+
+    let publish = raw
+        .publish
+        .map(|p| p.into_inner())
+        .unwrap_or_else(|| toml::Value::Table(Default::default()));
+
+    if raw.cameras.is_empty() {
+        return Err(ConfigError {
+            file: origin.to_path_buf(),
+            line: None,
+            key: "camera".into(),
+            kind: ConfigErrorKind::Invalid {
+                reason: "no [[camera]] configured".into(),
+            },
+        });
+    }
+    if raw.cameras.len() > crate::msg::MAX_CAMERAS {
+        return Err(doc.invalid(
+            raw.cameras[crate::msg::MAX_CAMERAS].span(),
+            format!("at most {} cameras are supported", crate::msg::MAX_CAMERAS),
+        ));
+    }
+
+    let mut cameras: Vec<CameraConfig> = Vec::with_capacity(raw.cameras.len());
+    for spanned in raw.cameras {
+        let cam = spanned.into_inner();
+        let id_span = cam.id.span();
+        let id = cam.id.into_inner();
+        let line = locate::line_of(doc.text, id_span.start);
+        if id.is_empty()
+            || id.len() > crate::msg::CAMERA_ID_LEN
+            || !id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(doc.invalid(
+                id_span,
+                format!(
+                    "camera id {id:?} must be 1..={} characters of [A-Za-z0-9_-] (it names iceoryx2 services)",
+                    crate::msg::CAMERA_ID_LEN
+                ),
+            ));
+        }
+        if let Some(first) = cameras.iter().find(|c| c.id == id) {
+            return Err(doc.at(
+                id_span.start,
+                ConfigErrorKind::DuplicateCameraId {
+                    id,
+                    first_line: first.line,
+                },
+            ));
+        }
+        let width = positive(doc, &cam.width, 640, "must be at least 1")?;
+        let height = positive(doc, &cam.height, 480, "must be at least 1")?;
+        let timeout = match &cam.timeout_ms {
+            None => default_timeout,
+            Some(t) if *t.get_ref() > 0 => Duration::from_millis(*t.get_ref()),
+            Some(t) => return Err(doc.invalid(t.span(), "timeout-ms must be > 0")),
+        };
+
+        let source_span = cam.source.span();
+        let source = cam.source.into_inner();
+        check_backend(doc, &id, &source, source_span)?;
+
+        let Some(calibration) = cam.calibration else {
+            let mut e = doc.at(
+                id_span.start,
+                ConfigErrorKind::MissingCalibration { camera: id.clone() },
+            );
+            e.key = format!("{}.calibration", parent_key(&e.key));
+            return Err(e);
+        };
+        cameras.push(CameraConfig {
+            id,
+            width,
+            height,
+            timeout,
+            source,
+            calibration: calibration.into_inner(),
+            line,
+        });
+    }
+
+    Ok(Config {
+        origin: origin.to_path_buf(),
+        base_dir,
+        log_level,
+        model,
+        workers,
+        queue_depth,
+        buffers_per_camera,
+        node_name,
+        freespace,
+        fail_safe,
+        publish,
+        cameras,
+        is_demo: false,
+    })
+}
+
+/// `camera[1].id` → `camera[1]`.
+fn parent_key(key: &str) -> &str {
+    key.rsplit_once('.').map(|(p, _)| p).unwrap_or(key)
+}
+
+fn positive(
+    doc: &Doc<'_>,
+    v: &Option<Spanned<usize>>,
+    default: usize,
+    reason: &str,
+) -> Result<usize, ConfigError> {
+    match v {
+        None => Ok(default),
+        Some(s) if *s.get_ref() >= 1 => Ok(*s.get_ref()),
+        Some(s) => Err(doc.invalid(s.span(), reason)),
+    }
+}
+
+/// Backends compiled into this binary.
+pub fn built_backends() -> &'static [&'static str] {
+    &[
+        "replay",
+        #[cfg(feature = "v4l2")]
+        "v4l2",
+        #[cfg(feature = "aravis")]
+        "aravis",
+        #[cfg(feature = "dc1394")]
+        "dc1394",
+    ]
+}
+
+fn check_backend(
+    doc: &Doc<'_>,
+    camera: &str,
+    source: &SourceConfig,
+    span: Range<usize>,
+) -> Result<(), ConfigError> {
+    let backend = source.get("backend").and_then(|b| b.as_str());
+    let Some(backend) = backend else {
+        return Err(doc.at_key(
+            span,
+            "backend",
+            ConfigErrorKind::Invalid {
+                reason: "missing `backend` (one of \"replay\", \"v4l2\", \"aravis\", \"dc1394\")"
+                    .into(),
+            },
+        ));
+    };
+    if !["replay", "v4l2", "aravis", "dc1394"].contains(&backend) {
+        return Err(doc.at_key(
+            span,
+            "backend",
+            ConfigErrorKind::Invalid {
+                reason: format!("unknown backend {backend:?} (one of \"replay\", \"v4l2\", \"aravis\", \"dc1394\")"),
+            },
+        ));
+    }
+    if !built_backends().contains(&backend)
+        || doc.opts.pretend_not_built.iter().any(|b| b == backend)
+    {
+        return Err(doc.at_key(
+            span,
+            "backend",
+            ConfigErrorKind::BackendNotBuilt {
+                camera: camera.to_string(),
+                backend: backend.to_string(),
+            },
+        ));
+    }
+    Ok(())
+}
+
+/// Why a model file cannot be used (not found, not a file, unreadable).
+fn check_model(path: &Path) -> Result<(), String> {
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    if !meta.is_file() {
+        return Err("not a regular file".into());
+    }
+    std::fs::File::open(path)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Built-in demo
+
+/// The fixtures folder of the source tree this binary was built from.
+pub const BUILD_FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures");
+
+/// Finds the bundled fixtures: `$GRASSD_FIXTURES`; `fixtures/` or `../share/grassd/fixtures/`
+/// next to the executable (an installed copy); the build's source tree ([`BUILD_FIXTURES`]).
+/// A folder counts when it has a `replay/` subfolder.
+pub fn fixtures_dir() -> Option<PathBuf> {
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Some(p) = std::env::var_os("GRASSD_FIXTURES") {
+        candidates.push(PathBuf::from(p));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(dir) = exe.parent() {
+            candidates.push(dir.join("fixtures"));
+            candidates.push(dir.join("../share/grassd/fixtures"));
+        }
+    }
+    candidates.push(PathBuf::from(BUILD_FIXTURES));
+    candidates.into_iter().find(|c| c.join("replay").is_dir())
+}
+
+/// The demo config text for a replay folder.
+fn demo_toml(replay_dir: &Path) -> String {
+    let dir = replay_dir
+        .display()
+        .to_string()
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"");
+    DEMO_TEMPLATE.replace("@REPLAY_DIR@", &dir)
+}
+
+/// The built-in demo, written as a config file so it goes through exactly the same parsing.
+const DEMO_TEMPLATE: &str = include_str!("demo.toml");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_builtin_demo_config_parses_and_has_six_cameras() {
+        let cfg = Config::builtin_demo().expect("demo config");
+        assert_eq!(cfg.cameras.len(), 6);
+        assert!(cfg.is_demo);
+        assert!(cfg.base_dir.join("replay").is_dir());
+    }
+}

@@ -1,0 +1,350 @@
+//! Turning a byte offset in a TOML document into what a person needs to fix it: the line
+//! number and the dotted key path (`camera[2].source.backend`).
+//!
+//! `toml` reports errors with a byte span but (publicly) without the key path, and serde's
+//! semantic errors (`unknown field`, `invalid type`) name at most the last key. Rather than a
+//! second parser, this walks the document line by line, tracking the current table header
+//! (`[a.b]`, and `[[camera]]` occurrences to number array elements), then reads the key on the
+//! error's line, descending into an inline table when the offset lies inside one. That covers
+//! how config files are written (one key per line, table headers, small inline tables); for
+//! anything odder the line number is still exact and the path is the nearest enclosing one.
+//! Nothing here can panic on arbitrary text (`locate_never_panics` proptest).
+
+use std::collections::HashMap;
+use std::ops::Range;
+
+/// Where something is in a TOML document.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Location {
+    /// 1-based line number.
+    pub line: usize,
+    /// Dotted key path, array elements numbered from 0: `camera[1].calibration.pose`.
+    pub key: String,
+}
+
+/// One line, classified.
+enum Line<'a> {
+    /// `[a.b]` or `[[a.b]]`: the resolved path of the table it opens.
+    Header(String),
+    /// `key = …`: the (possibly dotted) key text and the byte offset of the `=` in the line.
+    KeyValue(&'a str, usize),
+    /// Blank, comment or continuation of a multi-line value.
+    Other,
+}
+
+/// Line and key path of byte `offset` in `text`. An offset past the end points at the last line.
+pub fn locate(text: &str, offset: usize) -> Location {
+    let offset = offset.min(text.len());
+    let mut table = String::new();
+    // How many times each `[[array]]` header path has been seen (its current index).
+    let mut array_counts: HashMap<String, usize> = HashMap::new();
+    let mut last_key: Option<String> = None;
+    let mut pos = 0usize;
+    let mut line_no = 0usize;
+    for raw_line in text.split_inclusive('\n') {
+        line_no += 1;
+        let start = pos;
+        let end = pos + raw_line.len();
+        pos = end;
+        let line = raw_line.trim_end_matches(['\n', '\r']);
+        let here = offset >= start && (offset < end || end == text.len());
+        match classify(line, &mut array_counts) {
+            Line::Header(path) => {
+                table = path;
+                last_key = None;
+                if here {
+                    return Location {
+                        line: line_no,
+                        key: table,
+                    };
+                }
+            }
+            Line::KeyValue(key, eq) => {
+                let key = join(&table, &normalise_key(key));
+                if here {
+                    let col = offset - start;
+                    let key = match inline_key(line, eq, col) {
+                        Some(inner) => join(&key, &inner),
+                        None => key,
+                    };
+                    return Location { line: line_no, key };
+                }
+                last_key = Some(key);
+            }
+            Line::Other => {
+                if here {
+                    let key = last_key.clone().unwrap_or_else(|| table.clone());
+                    return Location { line: line_no, key };
+                }
+            }
+        }
+    }
+    Location {
+        line: line_no.max(1),
+        key: last_key.unwrap_or(table),
+    }
+}
+
+/// 1-based line of byte `offset`.
+pub fn line_of(text: &str, offset: usize) -> usize {
+    let offset = offset.min(text.len());
+    text.as_bytes()[..offset]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
+}
+
+/// The location of the line defining `key` (the last path element, as written) inside `span`,
+/// e.g. to point an "unknown field `fps`" error at the `fps = …` line instead of its table.
+pub fn find_key_in(text: &str, span: Range<usize>, key: &str) -> Option<Location> {
+    let start = span.start.min(text.len());
+    let end = span.end.min(text.len());
+    if !text.is_char_boundary(start) || !text.is_char_boundary(end) {
+        return None;
+    }
+    let mut pos = start;
+    for raw_line in text[start..end].split_inclusive('\n') {
+        let line = raw_line.trim_start();
+        let lead = raw_line.len() - line.len();
+        for (i, _) in line.match_indices(key) {
+            let before_ok = i == 0
+                || line[..i].ends_with([',', '{', ' ', '.', '"']);
+            let after = line[i + key.len()..].trim_start_matches('"').trim_start();
+            if before_ok && after.starts_with('=') {
+                return Some(locate(text, pos + lead + i));
+            }
+        }
+        pos += raw_line.len();
+    }
+    None
+}
+
+fn classify<'a>(line: &'a str, array_counts: &mut HashMap<String, usize>) -> Line<'a> {
+    let t = line.trim_start();
+    if t.starts_with("[[") {
+        if let Some(close) = t.find("]]") {
+            let name = normalise_key(&t[2..close]);
+            let n = array_counts.entry(name.clone()).or_insert(0);
+            let index = *n;
+            *n += 1;
+            // Nested array tables under the current element are not tracked further.
+            return Line::Header(format!("{name}[{index}]"));
+        }
+    } else if t.starts_with('[') {
+        if let Some(close) = t.find(']') {
+            let name = normalise_key(&t[1..close]);
+            // `[camera.source]` after `[[camera]]`: the source of the current element.
+            let mut best: Option<(&str, usize)> = None;
+            for (array, count) in array_counts.iter() {
+                let prefixed = name.strip_prefix(array.as_str());
+                if let Some(rest) = prefixed {
+                    if (rest.is_empty() || rest.starts_with('.'))
+                        && best.is_none_or(|(b, _)| b.len() < array.len())
+                    {
+                        best = Some((array.as_str(), *count));
+                    }
+                }
+            }
+            let path = match best {
+                Some((array, count)) => {
+                    format!(
+                        "{array}[{}]{}",
+                        count.saturating_sub(1),
+                        &name[array.len()..]
+                    )
+                }
+                None => name,
+            };
+            return Line::Header(path);
+        }
+    } else if !t.starts_with('#') {
+        if let Some(eq) = find_eq(line) {
+            let key = line[..eq].trim();
+            if !key.is_empty()
+                && key
+                    .chars()
+                    .all(|c| c.is_alphanumeric() || "-_.\" '".contains(c))
+            {
+                return Line::KeyValue(key, eq);
+            }
+        }
+    }
+    Line::Other
+}
+
+/// Byte offset of the first `=` outside quotes.
+fn find_eq(line: &str) -> Option<usize> {
+    let mut quote: Option<char> = None;
+    for (i, c) in line.char_indices() {
+        match (quote, c) {
+            (None, '"' | '\'') => quote = Some(c),
+            (Some(q), c) if c == q => quote = None,
+            (None, '=') => return Some(i),
+            (None, '#') => return None,
+            _ => {}
+        }
+    }
+    None
+}
+
+/// The key of an inline table entry at column `col` (after the line's own `=` at `eq`), as a
+/// dotted path relative to the line's key: `pose = { x = 0, pitch = "a" }` → `pitch`.
+fn inline_key(line: &str, eq: usize, col: usize) -> Option<String> {
+    let value = line.get(eq + 1..)?;
+    if !value.trim_start().starts_with('{') {
+        return None;
+    }
+    let col = col.checked_sub(eq + 1)?;
+    let upto = value.get(..col.min(value.len()))?;
+    let mut path: Vec<String> = Vec::new();
+    let mut depth_keys: Vec<Option<String>> = Vec::new();
+    let mut current = String::new();
+    let mut quote: Option<char> = None;
+    for c in upto.chars() {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, '"' | '\'') => quote = Some(c),
+            (None, '{') => {
+                depth_keys.push(None);
+                current.clear();
+            }
+            (None, '}') => {
+                depth_keys.pop();
+                if let Some(Some(_)) = depth_keys.last() {
+                    // keep the enclosing key until the next ','
+                }
+                current.clear();
+            }
+            (None, '=') => {
+                if let Some(slot) = depth_keys.last_mut() {
+                    *slot = Some(normalise_key(current.trim()));
+                }
+                current.clear();
+            }
+            (None, ',') => {
+                if let Some(slot) = depth_keys.last_mut() {
+                    *slot = None;
+                }
+                current.clear();
+            }
+            (None, c) => current.push(c),
+        }
+    }
+    for k in depth_keys.into_iter().flatten() {
+        path.push(k);
+    }
+    if path.is_empty() {
+        None
+    } else {
+        Some(path.join("."))
+    }
+}
+
+fn normalise_key(key: &str) -> String {
+    key.split('.')
+        .map(|part| part.trim().trim_matches('"').trim_matches('\''))
+        .collect::<Vec<_>>()
+        .join(".")
+}
+
+fn join(table: &str, key: &str) -> String {
+    if table.is_empty() {
+        key.to_string()
+    } else {
+        format!("{table}.{key}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DOC: &str = "workers = 2\n\n[freespace]\nbins = 720\n\n[[camera]]\nid = \"a\"\n[camera.source]\nbackend = \"replay\"\n\n[[camera]]\nid = \"b\"\npose = { x = 0.0, pitch = \"oops\" }\n[camera.calibration]\nprofile = \"dfk21af04\"\n";
+
+    fn at(needle: &str) -> Location {
+        locate(DOC, DOC.find(needle).unwrap())
+    }
+
+    #[test]
+    fn a_top_level_key_is_named_with_its_line() {
+        assert_eq!(
+            at("2\n"),
+            Location {
+                line: 1,
+                key: "workers".into()
+            }
+        );
+    }
+
+    #[test]
+    fn a_key_in_a_table_gets_the_table_prefix() {
+        assert_eq!(
+            at("720"),
+            Location {
+                line: 4,
+                key: "freespace.bins".into()
+            }
+        );
+    }
+
+    #[test]
+    fn array_of_tables_elements_are_numbered_and_subtables_attach_to_the_current_one() {
+        assert_eq!(
+            at("\"replay\""),
+            Location {
+                line: 9,
+                key: "camera[0].source.backend".into()
+            }
+        );
+        assert_eq!(
+            at("\"b\""),
+            Location {
+                line: 12,
+                key: "camera[1].id".into()
+            }
+        );
+        assert_eq!(
+            at("\"dfk"),
+            Location {
+                line: 15,
+                key: "camera[1].calibration.profile".into()
+            }
+        );
+    }
+
+    #[test]
+    fn an_offset_inside_an_inline_table_names_the_inner_key() {
+        assert_eq!(
+            at("\"oops\""),
+            Location {
+                line: 13,
+                key: "camera[1].pose.pitch".into()
+            }
+        );
+    }
+
+    #[test]
+    fn a_key_is_found_inside_a_span() {
+        let start = DOC.find("[camera.source]").unwrap();
+        let loc = find_key_in(DOC, start..DOC.len(), "backend").unwrap();
+        assert_eq!(
+            loc,
+            Location {
+                line: 9,
+                key: "camera[0].source.backend".into()
+            }
+        );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn locate_never_panics(text in "\\PC{0,200}", offset in 0usize..300) {
+            let loc = locate(&text, offset);
+            proptest::prop_assert!(loc.line >= 1);
+            let _ = find_key_in(&text, offset.min(text.len())..text.len(), "a");
+            let _ = line_of(&text, offset);
+        }
+    }
+}

@@ -1,0 +1,246 @@
+//! Config tests: every kind of bad config gives a `ConfigError` whose message names the file,
+//! the line and the key, and a good config resolves. Also the `grassd check-config` command
+//! on files (exit code 2 on bad input, the resolved config printed on good input).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use grassd::config::{Config, ConfigError, ConfigErrorKind, LoadOptions};
+
+const FILE: &str = "/etc/grassd/test.toml";
+
+/// A valid one-camera config; tests break one thing in it.
+fn good() -> String {
+    r#"workers = 2
+model = "builtin:thesis"
+
+[freespace]
+bins = 720
+
+[[camera]]
+id = "front"
+timeout-ms = 100
+[camera.source]
+backend = "replay"
+path = "/tmp"
+[camera.calibration]
+profile = "dfk21af04"
+pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }
+"#
+    .to_string()
+}
+
+fn parse(text: &str) -> Result<Config, ConfigError> {
+    Config::from_toml_str(text, Path::new(FILE))
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines()
+        .position(|l| l.contains(needle))
+        .expect("needle in text")
+        + 1
+}
+
+/// Asserts the error and its message name file, line and key.
+fn assert_names(err: &ConfigError, line: usize, key: &str) {
+    let msg = err.to_string();
+    assert_eq!(err.file, PathBuf::from(FILE), "{msg}");
+    assert_eq!(err.line, Some(line), "{msg}");
+    assert_eq!(err.key, key, "{msg}");
+    assert!(
+        msg.starts_with(&format!("{FILE}:{line}: {key}: ")),
+        "message does not lead with file:line: key: {msg}"
+    );
+}
+
+#[test]
+fn the_good_config_resolves() {
+    let cfg = parse(&good()).expect("good config");
+    assert_eq!(cfg.cameras.len(), 1);
+    assert_eq!(cfg.cameras[0].id, "front");
+    assert_eq!(cfg.cameras[0].timeout.as_millis(), 100);
+    assert_eq!(cfg.workers, 2);
+    assert_eq!(cfg.freespace.bins, 720);
+}
+
+#[test]
+fn an_unknown_top_level_key_names_file_line_and_key() {
+    let text = good().replace("workers = 2", "workers = 2\nwrokers = 3");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, 2, "wrokers");
+    assert!(err.to_string().contains("unknown field"), "{err}");
+}
+
+#[test]
+fn an_unknown_key_inside_a_camera_names_the_camera_element() {
+    let text = good().replace("timeout-ms = 100", "timeout-ms = 100\nfps = 30");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, line_of(&text, "fps = 30"), "camera[0].fps");
+}
+
+#[test]
+fn a_wrong_type_names_file_line_and_key() {
+    let text = good().replace("bins = 720", "bins = \"many\"");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, line_of(&text, "bins ="), "freespace.bins");
+    assert!(err.to_string().contains("invalid type"), "{err}");
+}
+
+#[test]
+fn a_wrong_type_inside_an_inline_table_names_the_inner_key() {
+    let text = good().replace("timeout-ms = 100", "timeout-ms = \"soon\"");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, line_of(&text, "timeout-ms"), "camera[0].timeout-ms");
+}
+
+#[test]
+fn a_duplicate_camera_id_names_the_second_one_and_the_first_line() {
+    let mut text = good();
+    text.push_str("\n[[camera]]\nid = \"front\"\n[camera.source]\nbackend = \"replay\"\npath = \"/tmp\"\n[camera.calibration]\nprofile = \"dfk21af04\"\n");
+    let err = parse(&text).unwrap_err();
+    let second = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| l.contains("id = \"front\""))
+        .nth(1)
+        .unwrap()
+        .0
+        + 1;
+    assert_names(&err, second, "camera[1].id");
+    assert!(
+        matches!(err.kind, ConfigErrorKind::DuplicateCameraId { first_line, .. } if first_line == line_of(&text, "id = \"front\"")),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_camera_without_calibration_names_its_calibration_key() {
+    let text = good();
+    let cut = text.find("[camera.calibration]").unwrap();
+    let text = text[..cut].to_string();
+    let err = parse(&text).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "id = \"front\""),
+        "camera[0].calibration",
+    );
+    assert!(
+        matches!(err.kind, ConfigErrorKind::MissingCalibration { .. }),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_backend_that_is_not_built_names_the_backend_key() {
+    let text = good().replace(
+        "backend = \"replay\"\npath = \"/tmp\"",
+        "backend = \"dc1394\"\nguid = \"0x1\"",
+    );
+    // CI builds every backend; pretend this one is missing (the check is the same).
+    let opts = LoadOptions {
+        pretend_not_built: vec!["dc1394".into()],
+    };
+    let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "backend ="),
+        "camera[0].source.backend",
+    );
+    assert!(err.to_string().contains("not built"), "{err}");
+}
+
+#[test]
+fn an_unknown_backend_names_the_backend_key() {
+    let text = good().replace("backend = \"replay\"", "backend = \"gopro\"");
+    let err = parse(&text).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "backend ="),
+        "camera[0].source.backend",
+    );
+}
+
+#[test]
+fn an_unreadable_model_names_the_model_key_and_the_file() {
+    let text = good().replace(
+        "model = \"builtin:thesis\"",
+        "model = \"no-such-model.toml\"",
+    );
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, 2, "model");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("/etc/grassd/no-such-model.toml"),
+        "model path resolved against the config folder: {msg}"
+    );
+    assert!(
+        matches!(err.kind, ConfigErrorKind::UnreadableModel { .. }),
+        "{msg}"
+    );
+}
+
+#[test]
+fn a_toml_syntax_error_names_file_and_line() {
+    let text = good().replace("bins = 720", "bins = = 720");
+    let err = parse(&text).unwrap_err();
+    assert_eq!(err.line, Some(line_of(&text, "bins")), "{err}");
+    assert!(err.to_string().starts_with(FILE), "{err}");
+}
+
+#[test]
+fn a_missing_file_is_a_read_error_naming_the_file() {
+    let err = Config::load(Path::new("/nonexistent/grassd.toml")).unwrap_err();
+    assert!(matches!(err.kind, ConfigErrorKind::Read(_)));
+    assert!(
+        err.to_string().starts_with("/nonexistent/grassd.toml: "),
+        "{err}"
+    );
+}
+
+#[test]
+fn check_config_exits_2_on_a_bad_file_and_prints_the_location() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(
+        &path,
+        good().replace("workers = 2", "workers = 2\nbogus = 1"),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .arg("check-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("{}:2: bogus:", path.display())),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn check_config_prints_the_resolved_config_of_every_shipped_config() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for rel in [
+        "systemd/grassd.toml",
+        "hw/rigs/six-dfk21af04.toml",
+        "fixtures/configs/replay-two.toml",
+    ] {
+        let path = root.join(rel);
+        let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .arg("check-config")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        // The shipped hardware configs may name backends this build lacks: that must then be
+        // the (clear) reason, nothing else.
+        if out.status.code() == Some(2) && stderr.contains("is not built into this grassd") {
+            continue;
+        }
+        assert!(out.status.success(), "{rel}: {stderr}");
+        assert!(stdout.contains("[[camera]]"), "{rel}: {stdout}");
+    }
+}
