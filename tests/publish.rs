@@ -429,20 +429,27 @@ fn a_subscriber_that_never_reads_does_not_block_the_publisher_and_then_gets_the_
     publisher.join().unwrap().unwrap();
 }
 
+/// The Python interpreter with `iceoryx2` installed: `$GRASSD_PYTHON`, else `python3`.
+fn python() -> String {
+    std::env::var("GRASSD_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
 fn python_subscriber() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python_subscriber.py")
 }
 
 /// `None` (with the reason printed) when `python3` cannot import `iceoryx2`.
 fn python_with_iceoryx2() -> Option<()> {
-    match Command::new("python3")
+    match Command::new(python())
         .args(["-c", "import iceoryx2"])
         .output()
     {
         Ok(o) if o.status.success() => Some(()),
         Ok(o) => {
             println!(
-                "SKIPPED: python3 cannot import iceoryx2 (pip install iceoryx2==0.10.0): {}",
+                "SKIPPED: {} cannot import iceoryx2 (pip install iceoryx2==0.10.0, or set \
+                 GRASSD_PYTHON): {}",
+                python(),
                 String::from_utf8_lossy(&o.stderr).trim()
             );
             None
@@ -489,7 +496,7 @@ fn the_python_subscriber_decodes_the_same_values_as_the_rust_listener_for_each_s
             rust_dump.to_str().unwrap(),
         ],
     );
-    let mut cmd = Command::new("python3");
+    let mut cmd = Command::new(python());
     cmd.arg(python_subscriber()).args([
         "--prefix",
         &prefix,
@@ -547,7 +554,7 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
         unique_prefix("pylayout"),
         python_subscriber().parent().unwrap().to_str().unwrap()
     );
-    let out = Command::new("python3")
+    let out = Command::new(python())
         .args(["-c", &script])
         .output()
         .unwrap();
