@@ -740,3 +740,138 @@ fn a_listener_running_as_another_user_gets_a_clear_permission_error_not_silence(
     let (ok, _) = publisher.finish();
     assert!(ok);
 }
+
+/// Counts heap allocations made by the current thread (other test threads don't disturb it).
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+
+    // SAFETY: forwards to the system allocator unchanged; only bumps a thread-local counter
+    // (a const-initialised Cell, which never allocates).
+    #[allow(unsafe_code)]
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: same contract as the caller's.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    pub fn on_this_thread() -> u64 {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[global_allocator]
+static ALLOC: alloc_count::Counting = alloc_count::Counting;
+
+/// iceoryx2 0.10 itself allocates once per loan (the per-sample shared state is an `Arc`,
+/// `ChunkMutSharedState::new`), so "no allocation per publish" is not reachable through its
+/// loan API. What grassd controls is that it adds nothing: a `publish_*` call allocates exactly
+/// as often as a bare iceoryx2 `loan_uninit` + `send` of the same type, and receiving
+/// allocates nothing.
+#[test]
+fn publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing() {
+    use grassd::msg::{Freespace, Mask};
+    use grassd::publish::{PublishConfig, Publisher};
+    use iceoryx2::prelude::*;
+
+    let prefix = unique_prefix("alloc");
+    let cfg = PublishConfig {
+        service_prefix: prefix.clone(),
+        ..PublishConfig::default()
+    };
+    let mut p = Publisher::new("alloc-pub", &["front".to_string()], &cfg).unwrap();
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc_threadsafe::Service>()
+        .unwrap();
+    let fs = node
+        .service_builder(&ServiceName::new(&grassd::msg::service::freespace_in(&prefix)).unwrap())
+        .publish_subscribe::<Freespace>()
+        .open()
+        .unwrap();
+    let sub = fs.subscriber_builder().create().unwrap();
+    // The baseline: the same message type on a bare iceoryx2 service of the same backend.
+    let bare = node
+        .service_builder(&ServiceName::new(&format!("{prefix}/bare")).unwrap())
+        .publish_subscribe::<Mask>()
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .open_or_create()
+        .unwrap();
+    let bare_pub = bare
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .unwrap();
+    let _bare_sub = bare.subscriber_builder().create().unwrap();
+    let bare_send = || {
+        let mut s = bare_pub.loan_uninit().unwrap();
+        // SAFETY: Mask is plain integers; all-zero bytes are a valid value.
+        #[allow(unsafe_code)]
+        let s = unsafe {
+            s.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            s.assume_init()
+        };
+        s.send().unwrap();
+    };
+    for i in 0..100 {
+        // Connections, first loans.
+        p.publish_mask(0, |m| m.cols = i).unwrap();
+        p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+        bare_send();
+        while sub.receive().unwrap().is_some() {}
+    }
+    let count = |f: &mut dyn FnMut()| {
+        let before = alloc_count::on_this_thread();
+        f();
+        alloc_count::on_this_thread() - before
+    };
+    const N: u64 = 1000;
+    let baseline = count(&mut || (0..N).for_each(|_| bare_send()));
+    let masks = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_mask(0, |m| m.cols = i).unwrap();
+        }
+    });
+    let freespace = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+        }
+    });
+    let receive = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+            let _ = sub.receive().unwrap().expect("a sample");
+        }
+    }) - baseline; // minus the publishing part
+    assert!(
+        baseline <= N,
+        "iceoryx2 baseline: {baseline} allocations in {N} sends"
+    );
+    assert_eq!(
+        masks, baseline,
+        "publish_mask allocated beyond iceoryx2's loan"
+    );
+    assert_eq!(
+        freespace, baseline,
+        "publish_freespace allocated beyond iceoryx2's loan"
+    );
+    assert_eq!(receive, 0, "receive allocated");
+}

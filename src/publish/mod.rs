@@ -32,7 +32,9 @@
 //!
 //! # What the publisher fills in
 //! [`Publisher::publish_mask`] / [`Publisher::publish_freespace`] loan the sample in shared
-//! memory, zero it in place (no 16 KB stack copy, no heap allocation), let the caller's
+//! memory, zero it in place (no 16 KB stack copy, nothing allocated by grassd — iceoryx2 0.10
+//! itself allocates one small `Arc` per loan, see the test
+//! `publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing`), let the caller's
 //! closure fill it, then set `version`, `sequence` (0, 1, 2, … per service and per daemon
 //! run), `publish_monotonic_ns`/`publish_realtime_ns` (just before sending) and, for
 //! per-camera messages, `camera_index` and `camera_id`. Everything else — capture times,
