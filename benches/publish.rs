@@ -9,8 +9,27 @@
 //! send), which is what the daemon pays per message.
 //!
 //! ```text
-//! cargo bench --bench publish            # GRASSD_BENCH_SAMPLES=20000 by default
+//! cargo bench --bench publish                    # GRASSD_BENCH_SAMPLES=20000 by default
+//! sudo chrt -f 10 target/release/deps/publish-*  # as a controller would run: SCHED_FIFO
 //! ```
+//! `n=` is the number of samples the subscriber saw (after warm-up): fewer than published
+//! means it was not scheduled in time and latest-wins overwrote samples — on a loaded machine
+//! the default-priority rows measure the scheduler, not the transport.
+//!
+//! Measured 2026-12-14 on the 2-core build VM at load average ≈ 10 (other builds running),
+//! release build, SCHED_FIFO 10, 5000 samples, µs:
+//!
+//! | row | p50 | p90 | p99 | p99.9 |
+//! |---|---|---|---|---|
+//! | freespace, two processes, publish→receive | 0.46 | 0.58 | 2.17 | 90.6 |
+//! | mask, two processes, publish→receive | 0.46 | 0.59 | 3.17 | 54.2 |
+//! | freespace, two threads, publish→receive | 0.45 | 0.57 | 0.97 | 116 |
+//! | mask, two threads, publish→receive | 0.47 | 0.63 | 0.86 | 33.6 |
+//! | `publish_freespace` call | 0.72 | 1.19 | 1.66 | 20.1 |
+//! | `publish_mask` call | 0.75 | 1.45 | 2.09 | 33.6 |
+//!
+//! At default priority on the same loaded machine the subscriber saw only 3–17 % of the
+//! samples and p99 was 8–16 ms (scheduling), while p50 stayed 0.5–0.6 µs.
 //! A plain binary rather than criterion: criterion reports mean/median time per iteration,
 //! while the target here is a one-way latency percentile (p99 ≤ 50 µs, DESIGN.md).
 
@@ -119,9 +138,6 @@ where
         } else {
             std::hint::spin_loop();
         }
-    }
-    if std::env::var_os("GRASSD_BENCH_DEBUG").is_some() {
-        eprintln!("{name}: {} samples, last seq {last_seq:?}", lat.len());
     }
     lat
 }

@@ -32,14 +32,16 @@
 //!
 //! # What the publisher fills in
 //! [`Publisher::publish_mask`] / [`Publisher::publish_freespace`] loan the sample in shared
-//! memory, zero it in place (no 16 KB stack copy, nothing allocated by grassd — iceoryx2 0.10
-//! itself allocates one small `Arc` per loan, see the test
-//! `publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing`), let the caller's
-//! closure fill it, then set `version`, `sequence` (0, 1, 2, … per service and per daemon
+//! memory, zero it in place (no 16 KB stack copy), let the caller's closure fill it, then set `version`, `sequence` (0, 1, 2, … per service and per daemon
 //! run), `publish_monotonic_ns`/`publish_realtime_ns` (just before sending) and, for
 //! per-camera messages, `camera_index` and `camera_id`. Everything else — capture times,
 //! flags, `camera_mask`, the payload — is the caller's. The sequence restarts at 0 when the
 //! daemon restarts; subscribers treat a sequence that goes backwards as a restart, not a gap.
+//!
+//! Heap: grassd allocates nothing per publish, but iceoryx2 0.10 allocates one small `Arc`
+//! per loan (its per-sample shared state, `ChunkMutSharedState::new`), which no loan API
+//! avoids; `tests/publish.rs` pins that a publish allocates exactly as often as a bare
+//! iceoryx2 loan + send and that receiving allocates nothing.
 //!
 //! # Stale data and a dead daemon
 //! Subscribers must judge freshness themselves: compare `capture_monotonic_ns` with their own
@@ -58,9 +60,13 @@
 //! # Same user only
 //! iceoryx2 keeps its state in files (`/tmp/iceoryx2/`, `/dev/shm/iox2_*`) that only their
 //! owner may open. Run the controller as the same user as the daemon. Otherwise iceoryx2
-//! reports `InsufficientPermissions`, which [`PublishError::PermissionDenied`] and
-//! [`subscribe::SubscribeError::PermissionDenied`] turn into a message that says so — never
-//! silence. (A `/tmp/iceoryx2` left behind by root locks every other user out the same way.)
+//! fails — at node creation, with `InsufficientPermissions` or (for a foreign-owned
+//! `/tmp/iceoryx2`) just `InternalError` — and [`PublishError::PermissionDenied`] /
+//! [`subscribe::SubscribeError::PermissionDenied`] turn that into a message naming the path,
+//! its owner and our uid (see [`foreign_owner`]) — never silence. A `/tmp/iceoryx2` left
+//! behind by root locks every other user out the same way; the test
+//! `a_listener_running_as_another_user_gets_a_clear_permission_error_not_silence` runs
+//! `grassd listen` as `nobody` against a root publisher.
 //!
 //! # Threads
 //! [`Publisher`] defaults to `ipc_threadsafe::Service` so it is `Send` and can live in the
