@@ -139,10 +139,9 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
         }
         match self.last_seq {
             Some(prev) if new_node || h.sequence <= prev => {
-                if self.last_node.is_some() {
-                    self.stats.restarts += 1;
-                    println!("restart: {name} sequence {prev} -> {}", h.sequence);
-                }
+                // A new publisher node, or the numbering started over: a restart, not a gap.
+                self.stats.restarts += 1;
+                println!("restart: {name} sequence {prev} -> {}", h.sequence);
             }
             Some(prev) => {
                 let gap = h.sequence - prev - 1;
