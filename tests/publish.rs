@@ -583,9 +583,11 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
             "0.5",
         ],
     );
-    listener.expect("first publisher seen", |l| {
-        l.starts_with(&format!("publisher: {fs} "))
-    });
+    for service in [&fs, &mask] {
+        listener.expect("first publisher seen", |l| {
+            l.starts_with(&format!("publisher: {service} "))
+        });
+    }
 
     first.child.kill().unwrap(); // SIGKILL: no cleanup, its iceoryx2 node is left dead.
     first.child.wait().unwrap();

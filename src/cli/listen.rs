@@ -179,8 +179,15 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
                 timeout.as_millis()
             );
         }
-        if let Some(id) = self.last_node {
-            if matches!(self.status, Status::Live | Status::Silent) {
+        // The node to watch: the one we received from, else (nothing received yet) any
+        // publisher attached to the service.
+        let watched = self.last_node.or_else(|| {
+            (self.status == Status::Waiting)
+                .then(|| self.sub.publisher_nodes().first().copied())
+                .flatten()
+        });
+        if let Some(id) = watched {
+            if matches!(self.status, Status::Live | Status::Silent | Status::Waiting) {
                 match self.sub.node_state(&id)? {
                     Liveness::Dead => {
                         self.status = Status::Dead;
