@@ -1,0 +1,338 @@
+//! The camera model: pinhole intrinsics with OpenCV `plumb_bob` distortion, a mounting pose in
+//! the robot frame, and the three maps every other geometry stage is built from — pixel → ray,
+//! ray → ground point, robot point → pixel.
+//!
+//! Conventions, fixed here once:
+//! - Pixel coordinates are OpenCV's (and ROS `camera_info`'s): the centre of pixel (i, j) is at
+//!   (u, v) = (i, j), so a W×H image spans u ∈ [-0.5, W-0.5], v ∈ [-0.5, H-0.5].
+//! - Optical frame (OpenCV, REP 103 `_optical`): x right, y down, z forward.
+//! - Robot frame (REP 103): x forward, y left, z up, origin on the ground under the mower's
+//!   centre. The ground is the plane z = 0.
+//! - The pose is (x, y, z) of the camera's optical centre in the robot frame and the intrinsic
+//!   Z-Y-X Euler angles (yaw, pitch, roll) of a camera *body* frame (x along the optical axis,
+//!   y to the image's left, z to the image's top) relative to the robot frame:
+//!   `R = Rz(yaw) · Ry(pitch) · Rx(roll)`, right-handed, radians in this struct (degrees in
+//!   the config). With all angles zero the camera looks along +x, level, image top up.
+//!   - yaw > 0 turns the camera to the left (counter-clockwise seen from above);
+//!   - **pitch > 0 tilts the camera DOWN** (a right-handed rotation about +y, the robot's left
+//!     axis, moves +x towards -z): `pitch = 45` in a config means "looking 45° below the
+//!     horizon";
+//!   - roll > 0 turns the image clockwise as seen from behind the camera (right side down).
+//!
+//! Distortion is the OpenCV / ROS `plumb_bob` model on normalised coordinates:
+//! `xd = x·(1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2x²)`,
+//! `yd = y·(1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2y²) + 2 p2 x y`.
+//! Undistortion has no closed form; it is solved by Newton's method (the fixed-point iteration
+//! OpenCV uses for `undistortPoints` stops after 5 steps and is not exact enough for the
+//! 1e-6 px round trip we test).
+
+use nalgebra::{Matrix2, Matrix3, Point3, Vector2, Vector3};
+
+use super::GeometryError;
+
+/// Pinhole intrinsics with `plumb_bob` distortion, in pixels (OpenCV pixel-centre convention).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub width: usize,
+    pub height: usize,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+    pub k3: f64,
+}
+
+/// Mounting pose of a camera in the robot frame: metres and radians (see the module docs for
+/// the angle conventions; `pitch > 0` is tilted down).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Pose {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw: f64,
+    pub pitch: f64,
+    pub roll: f64,
+}
+
+/// Intrinsics plus mounting pose: everything needed to put a pixel on the ground.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraCalibration {
+    pub intrinsics: Intrinsics,
+    pub pose: Pose,
+}
+
+/// DFK 21AF04 sensor: Sony ICX098BQ, 640x480 active pixels of 5.6 µm.
+pub const DFK21AF04_PIXEL_PITCH_MM: f64 = 0.0056;
+/// The 4.0 mm lens the thesis's mower carried.
+pub const DFK21AF04_FOCAL_MM: f64 = 4.0;
+/// Mounting height of the thesis's cameras, metres.
+pub const DFK21AF04_HEIGHT_M: f64 = 0.75;
+/// Down-tilt of the thesis's cameras, degrees.
+pub const DFK21AF04_PITCH_DEG: f64 = 45.0;
+
+/// Largest normalised radius accepted by [`Intrinsics::undistort_normalized`]'s result before
+/// it is declared outside the model's domain (≈ 84° off axis; no lens we support sees that).
+const MAX_NORMALIZED_RADIUS: f64 = 10.0;
+
+impl Intrinsics {
+    /// The DFK 21AF04 with its 4.0 mm lens, uncalibrated: `fx = fy = 4.0 / 0.0056 = 714.29 px`,
+    /// no distortion, principal point at the exact centre of the sensor.
+    ///
+    /// The principal point is (319.5, 239.5), not (320, 240): in the OpenCV/ROS convention the
+    /// centre of pixel 0 is at 0, so the 640-pixel row spans [-0.5, 639.5] and its centre is
+    /// 319.5. With it the optical axis is symmetric: the top and bottom image edges are both
+    /// exactly 240 px (atan(240/714.29) = 18.57°) off axis, as the datasheet geometry says.
+    /// (cx = 320 would shift the axis half a pixel, ≈ 1 mm on the ground at 0.75 m.)
+    pub fn dfk21af04() -> Self {
+        let f = DFK21AF04_FOCAL_MM / DFK21AF04_PIXEL_PITCH_MM;
+        Self {
+            width: 640,
+            height: 480,
+            fx: f,
+            fy: f,
+            cx: 319.5,
+            cy: 239.5,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
+    }
+
+    /// Checks that the numbers describe a usable camera; `origin` names the file or config
+    /// section in the error.
+    pub fn validate(&self, origin: &str) -> Result<(), GeometryError> {
+        let bad = |field: &'static str, reason: String| GeometryError::Field {
+            origin: origin.to_owned(),
+            field,
+            reason,
+        };
+        if self.width == 0 || self.height == 0 {
+            return Err(bad(
+                "width/height",
+                format!("image size {}x{} is empty", self.width, self.height),
+            ));
+        }
+        for (field, v) in [("fx", self.fx), ("fy", self.fy)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(
+                    field,
+                    format!("focal length {v} must be finite and > 0"),
+                ));
+            }
+        }
+        for (field, v) in [
+            ("cx", self.cx),
+            ("cy", self.cy),
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("p1", self.p1),
+            ("p2", self.p2),
+            ("k3", self.k3),
+        ] {
+            if !v.is_finite() {
+                return Err(bad(field, format!("{v} is not a finite number")));
+            }
+        }
+        Ok(())
+    }
+
+    fn has_distortion(&self) -> bool {
+        self.k1 != 0.0 || self.k2 != 0.0 || self.p1 != 0.0 || self.p2 != 0.0 || self.k3 != 0.0
+    }
+
+    /// Applies the `plumb_bob` distortion to undistorted normalised coordinates.
+    pub fn distort_normalized(&self, x: f64, y: f64) -> (f64, f64) {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let xd = x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
+        (xd, yd)
+    }
+
+    /// Jacobian of [`Self::distort_normalized`] at (x, y).
+    fn distort_jacobian(&self, x: f64, y: f64) -> Matrix2<f64> {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        // d radial / d r2
+        let dradial = self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3);
+        let dxd_dx = radial + x * dradial * 2.0 * x + 2.0 * self.p1 * y + self.p2 * 6.0 * x;
+        let dxd_dy = x * dradial * 2.0 * y + 2.0 * self.p1 * x + self.p2 * 2.0 * y;
+        let dyd_dx = y * dradial * 2.0 * x + self.p1 * 2.0 * x + 2.0 * self.p2 * y;
+        let dyd_dy = radial + y * dradial * 2.0 * y + self.p1 * 6.0 * y + 2.0 * self.p2 * x;
+        Matrix2::new(dxd_dx, dxd_dy, dyd_dx, dyd_dy)
+    }
+
+    /// Inverts the distortion: the undistorted normalised coordinates whose distortion is
+    /// (xd, yd). `None` when Newton's method does not converge to a point inside the model's
+    /// domain (far outside the calibrated field of view, where the polynomial folds over).
+    pub fn undistort_normalized(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
+        if !self.has_distortion() {
+            return Some((xd, yd));
+        }
+        let target = Vector2::new(xd, yd);
+        let mut p = target;
+        for _ in 0..50 {
+            let (fx, fy) = self.distort_normalized(p.x, p.y);
+            let residual = Vector2::new(fx, fy) - target;
+            if residual.norm() < 1e-14 {
+                break;
+            }
+            let step = self.distort_jacobian(p.x, p.y).try_inverse()? * residual;
+            p -= step;
+            if !(p.x.is_finite() && p.y.is_finite()) || p.norm() > MAX_NORMALIZED_RADIUS {
+                return None;
+            }
+        }
+        let (fx, fy) = self.distort_normalized(p.x, p.y);
+        if (Vector2::new(fx, fy) - target).norm() > 1e-10 {
+            return None;
+        }
+        // A fold-over solution (Jacobian not positive) is not the physical one.
+        if self.distort_jacobian(p.x, p.y).determinant() <= 0.0 {
+            return None;
+        }
+        Some((p.x, p.y))
+    }
+
+    /// Pixel → undistorted normalised coordinates (x/z, y/z in the optical frame).
+    pub fn pixel_to_normalized(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+        self.undistort_normalized((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+    }
+
+    /// Undistorted normalised coordinates → pixel.
+    pub fn normalized_to_pixel(&self, x: f64, y: f64) -> (f64, f64) {
+        let (xd, yd) = self.distort_normalized(x, y);
+        (self.cx + self.fx * xd, self.cy + self.fy * yd)
+    }
+
+    /// Distorts an ideal (undistorted) pixel position: the pixel where a ray that an ideal
+    /// pinhole camera would image at (u, v) really lands.
+    pub fn distort_pixel(&self, u: f64, v: f64) -> (f64, f64) {
+        self.normalized_to_pixel((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+    }
+
+    /// Inverse of [`Self::distort_pixel`].
+    pub fn undistort_pixel(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+        let (x, y) = self.pixel_to_normalized(u, v)?;
+        Some((self.cx + self.fx * x, self.cy + self.fy * y))
+    }
+}
+
+impl Pose {
+    /// A pose from degrees (the config's unit) for the angles, metres for the position.
+    pub fn from_degrees(x: f64, y: f64, z: f64, yaw: f64, pitch: f64, roll: f64) -> Self {
+        Self {
+            x,
+            y,
+            z,
+            yaw: yaw.to_radians(),
+            pitch: pitch.to_radians(),
+            roll: roll.to_radians(),
+        }
+    }
+
+    /// Rotation robot ← camera body (body: x optical axis, y image-left, z image-up).
+    pub fn robot_from_body(&self) -> Matrix3<f64> {
+        let (sy, cy) = self.yaw.sin_cos();
+        let (sp, cp) = self.pitch.sin_cos();
+        let (sr, cr) = self.roll.sin_cos();
+        let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
+        let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
+        let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
+        rz * ry * rx
+    }
+
+    /// Rotation robot ← optical frame (x right, y down, z forward).
+    pub fn robot_from_optical(&self) -> Matrix3<f64> {
+        // body = (z_opt, -x_opt, -y_opt)
+        let body_from_optical = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        self.robot_from_body() * body_from_optical
+    }
+
+    /// The optical centre in the robot frame.
+    pub fn position(&self) -> Point3<f64> {
+        Point3::new(self.x, self.y, self.z)
+    }
+}
+
+impl CameraCalibration {
+    /// The built-in DFK 21AF04 profile ([`Intrinsics::dfk21af04`]) at the given pose. The
+    /// thesis's mounting is `Pose::from_degrees(x, y, 0.75, yaw, 45.0, 0.0)`.
+    pub fn dfk21af04(pose: Pose) -> Self {
+        Self {
+            intrinsics: Intrinsics::dfk21af04(),
+            pose,
+        }
+    }
+
+    /// Precomputes the rotation for repeated projections.
+    pub fn model(&self) -> CameraModel {
+        CameraModel {
+            intrinsics: self.intrinsics,
+            position: self.pose.position(),
+            robot_from_optical: self.pose.robot_from_optical(),
+        }
+    }
+}
+
+/// A [`CameraCalibration`] with its rotation precomputed: the hot form used to build projector
+/// tables and to render synthetic scenes.
+#[derive(Clone, Copy, Debug)]
+pub struct CameraModel {
+    pub intrinsics: Intrinsics,
+    pub position: Point3<f64>,
+    pub robot_from_optical: Matrix3<f64>,
+}
+
+impl CameraModel {
+    /// Unit-free direction (not normalised) in the robot frame of the ray through pixel (u, v).
+    pub fn pixel_ray(&self, u: f64, v: f64) -> Option<Vector3<f64>> {
+        let (x, y) = self.intrinsics.pixel_to_normalized(u, v)?;
+        Some(self.robot_from_optical * Vector3::new(x, y, 1.0))
+    }
+
+    /// Where the ray through pixel (u, v) meets the ground plane z = 0, as (x, y) in the robot
+    /// frame. `None` when the ray does not point down (at or above the horizon) or the camera
+    /// is not above the ground.
+    pub fn pixel_to_ground(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+        let d = self.pixel_ray(u, v)?;
+        ray_to_ground(self.position, d)
+    }
+
+    /// Pixel at which a robot-frame point is imaged; `None` for points behind the camera.
+    pub fn project(&self, p: Point3<f64>) -> Option<(f64, f64)> {
+        let q = self.robot_from_optical.transpose() * (p - self.position);
+        if q.z <= 1e-9 {
+            return None;
+        }
+        Some(self.intrinsics.normalized_to_pixel(q.x / q.z, q.y / q.z))
+    }
+
+    /// Like [`Self::project`], but also returns the undistorted normalised coordinates, so a
+    /// caller can reject points outside the distortion model's trustworthy domain.
+    pub fn project_with_normalized(&self, p: Point3<f64>) -> Option<((f64, f64), (f64, f64))> {
+        let q = self.robot_from_optical.transpose() * (p - self.position);
+        if q.z <= 1e-9 {
+            return None;
+        }
+        let n = (q.x / q.z, q.y / q.z);
+        Some((self.intrinsics.normalized_to_pixel(n.0, n.1), n))
+    }
+}
+
+/// Intersects a ray from `origin` along `d` with the ground plane z = 0.
+pub fn ray_to_ground(origin: Point3<f64>, d: Vector3<f64>) -> Option<(f64, f64)> {
+    // A ray must fall at least 1e-6 per unit length to count as reaching the ground (this
+    // keeps the intersection finite; anything that shallow is far beyond any max range).
+    if origin.z <= 0.0 || d.z >= -1e-6 * d.norm() {
+        return None;
+    }
+    let s = -origin.z / d.z;
+    Some((origin.x + s * d.x, origin.y + s * d.y))
+}

@@ -1,0 +1,183 @@
+//! Polar freespace: the bin layout ([`BinSpec`]), one scan ([`PolarScan`], per camera or
+//! fused, the same shape as `msg::Freespace`'s arrays) and the fusion of several cameras'
+//! scans ([`fuse`]).
+//!
+//! Fusion rules, per bin, over the scans that are fresh (`Some`) and cover the bin (kind not
+//! UNKNOWN):
+//! - any OBSTACLE → OBSTACLE at the nearest obstacle range ("the nearer obstacle wins"; an
+//!   obstacle seen by one camera is never cancelled by another camera's grass — anything not
+//!   verified as grass is an obstacle);
+//! - otherwise VIEW_LIMIT at the farthest view limit (each camera saw grass out to its limit;
+//!   on a rig the footprints of cameras that share a bin overlap, so the union is free);
+//! - no covering fresh scan → UNKNOWN, NaN range and NaN near limit.
+//!
+//! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
+//! passed as `None` by the caller (the daemon's fuser decides staleness with its clock), so the
+//! function is a pure, allocation-free map from scans to a scan.
+
+use crate::msg::bin_kind;
+
+/// Bin layout: bin i covers bearings `[angle_min + i·increment, angle_min + (i+1)·increment)`,
+/// radians counter-clockwise from +x (REP 103). Default: 720 bins of 0.5° from -π.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BinSpec {
+    pub count: usize,
+    pub angle_min: f32,
+    pub increment: f32,
+}
+
+impl Default for BinSpec {
+    fn default() -> Self {
+        Self {
+            count: 720,
+            angle_min: -std::f32::consts::PI,
+            increment: (0.5f32).to_radians(),
+        }
+    }
+}
+
+impl BinSpec {
+    /// Bin containing `bearing` (radians, any multiple of 2π); `None` when the bins do not cover
+    /// it (a spec of less than 360°).
+    pub fn bin_of(&self, bearing: f64) -> Option<usize> {
+        let tau = std::f64::consts::TAU;
+        let rel = (bearing - self.angle_min as f64).rem_euclid(tau);
+        let i = (rel / self.increment as f64).floor();
+        if i >= 0.0 && (i as usize) < self.count {
+            Some(i as usize)
+        } else if self.covers_full_circle() && i as usize == self.count {
+            // rounding at the wrap point
+            Some(0)
+        } else {
+            None
+        }
+    }
+
+    /// Bearing of the centre of bin `i`.
+    pub fn centre(&self, i: usize) -> f64 {
+        self.angle_min as f64 + (i as f64 + 0.5) * self.increment as f64
+    }
+
+    /// Bearing of the start of bin `i`.
+    pub fn start(&self, i: usize) -> f64 {
+        self.angle_min as f64 + i as f64 * self.increment as f64
+    }
+
+    fn covers_full_circle(&self) -> bool {
+        (self.count as f64 * self.increment as f64 - std::f64::consts::TAU).abs() < 1e-4
+    }
+
+    /// Checks the spec is usable (and fits the message's `MAX_BINS`).
+    pub fn validate(&self) -> Result<(), super::GeometryError> {
+        let ok = self.count > 0
+            && self.count <= crate::msg::MAX_BINS
+            && self.increment.is_finite()
+            && self.increment > 0.0
+            && self.angle_min.is_finite()
+            && (self.count as f64 * self.increment as f64) <= std::f64::consts::TAU + 1e-4;
+        if ok {
+            Ok(())
+        } else {
+            Err(super::GeometryError::Bins {
+                reason: format!(
+                    "{} bins of {} rad from {} rad: need 1..={} bins, increment > 0, at most 360° in total",
+                    self.count,
+                    self.increment,
+                    self.angle_min,
+                    crate::msg::MAX_BINS
+                ),
+            })
+        }
+    }
+}
+
+/// One polar freespace: per bin the free range (m from the robot origin, NaN when UNKNOWN),
+/// the near limit of view (NaN when no camera covers the bin) and the [`bin_kind`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolarScan {
+    pub ranges: Vec<f32>,
+    pub near_limits: Vec<f32>,
+    pub kinds: Vec<u8>,
+}
+
+impl PolarScan {
+    /// An all-UNKNOWN scan with `bins.count` bins.
+    pub fn new(bins: &BinSpec) -> Self {
+        Self {
+            ranges: vec![f32::NAN; bins.count],
+            near_limits: vec![f32::NAN; bins.count],
+            kinds: vec![bin_kind::UNKNOWN; bins.count],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.kinds.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.kinds.is_empty()
+    }
+
+    /// Marks every bin UNKNOWN (NaN range and near limit).
+    pub fn set_unknown(&mut self) {
+        self.ranges.fill(f32::NAN);
+        self.near_limits.fill(f32::NAN);
+        self.kinds.fill(bin_kind::UNKNOWN);
+    }
+
+    /// Copies into a message's fixed arrays (bins beyond `len()` are set UNKNOWN / NaN).
+    pub fn write_to(&self, msg: &mut crate::msg::Freespace) {
+        let n = self.len().min(crate::msg::MAX_BINS);
+        msg.ranges[..n].copy_from_slice(&self.ranges[..n]);
+        msg.near_limits[..n].copy_from_slice(&self.near_limits[..n]);
+        msg.kinds[..n].copy_from_slice(&self.kinds[..n]);
+        msg.ranges[n..].fill(f32::NAN);
+        msg.near_limits[n..].fill(f32::NAN);
+        msg.kinds[n..].fill(bin_kind::UNKNOWN);
+        msg.bin_count = n as u32;
+    }
+}
+
+/// Fuses per-camera scans into `out` (see the module docs for the rules). `None` entries are
+/// stale or dead cameras and contribute nothing. Scans whose length differs from `out`'s are
+/// ignored (a programming error, caught by a debug assertion). Allocation-free.
+pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
+    out.set_unknown();
+    let n = out.len();
+    for scan in scans.iter().flatten() {
+        debug_assert_eq!(scan.len(), n, "scan with a different bin count");
+        if scan.len() != n {
+            continue;
+        }
+        for b in 0..n {
+            let kind = scan.kinds[b];
+            if kind == bin_kind::UNKNOWN {
+                continue;
+            }
+            let r = scan.ranges[b];
+            let near = scan.near_limits[b];
+            if !(near >= out.near_limits[b]) {
+                // also replaces NaN (first covering scan)
+                out.near_limits[b] = near;
+            }
+            match (out.kinds[b], kind) {
+                (bin_kind::UNKNOWN, _) => {
+                    out.kinds[b] = kind;
+                    out.ranges[b] = r;
+                }
+                (bin_kind::OBSTACLE, bin_kind::OBSTACLE) => {
+                    out.ranges[b] = out.ranges[b].min(r);
+                }
+                (bin_kind::OBSTACLE, _) => {}
+                (_, bin_kind::OBSTACLE) => {
+                    out.kinds[b] = bin_kind::OBSTACLE;
+                    out.ranges[b] = r;
+                }
+                _ => {
+                    // both VIEW_LIMIT
+                    out.ranges[b] = out.ranges[b].max(r);
+                }
+            }
+        }
+    }
+}
