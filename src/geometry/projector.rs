@@ -30,6 +30,7 @@
 //! block's bottom edge moves in steps of `stride` instead of `block`.
 
 use crate::msg::bin_kind;
+use crate::vision::{BlockGrid, Segmentation};
 
 use super::camera::{CameraCalibration, CameraModel};
 use super::polar::{BinSpec, PolarScan};
@@ -40,6 +41,50 @@ use nalgebra::Point3;
 /// the ground at ≈ 8.5° depression, where one pixel row spans ≈ 4.7 cm of ground and a 31-px
 /// block ≈ 1.5 m: a range from there is no longer a measurement.
 pub const DEFAULT_MAX_RANGE: f64 = 5.0;
+
+/// Where inside the lowest non-grass block of a column the obstacle is taken to stand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ContactRow {
+    /// The block's bottom edge (its lowest image row): the contract's definition. A block that
+    /// is only partly obstacle already counts, so the range is biased nearer by up to one block
+    /// height (in pixels) at the obstacle's range.
+    #[default]
+    BottomEdge,
+    /// The block's middle row. The thesis's classifier decides a block by majority-like rules
+    /// (hue: more than half of the pixels), so on an overlapping grid (stride < block) the
+    /// lowest non-grass block is the one about half covered by the obstacle and its middle
+    /// row is the unbiased estimate of the contact (measured: tests/geometry.rs, synthetic
+    /// scene). Not conservative: can be farther than the truth by the classifier's jitter.
+    BlockCentre,
+}
+
+impl ContactRow {
+    /// Contact line's offset below the block's top edge, in blocks (0 = top edge).
+    fn fraction(self) -> f64 {
+        match self {
+            ContactRow::BottomEdge => 1.0,
+            ContactRow::BlockCentre => 0.5,
+        }
+    }
+}
+
+/// Knobs of [`GroundProjector::with_options`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProjectorOptions {
+    /// Farthest ground range reported (m); see [`DEFAULT_MAX_RANGE`].
+    pub max_range: f64,
+    /// Contact row inside the lowest obstacle block.
+    pub contact: ContactRow,
+}
+
+impl Default for ProjectorOptions {
+    fn default() -> Self {
+        Self {
+            max_range: DEFAULT_MAX_RANGE,
+            contact: ContactRow::BottomEdge,
+        }
+    }
+}
 
 /// Sub-rays per bin used to find the footprint.
 const SUBRAYS: usize = 4;
@@ -133,7 +178,49 @@ pub struct GroundProjector {
     entry_ranges: Vec<f32>,
 }
 
+impl From<BlockGrid> for GridGeometry {
+    fn from(g: BlockGrid) -> Self {
+        Self {
+            width: g.width,
+            height: g.height,
+            block: g.block,
+            stride: g.stride,
+            cols: g.cols,
+            rows: g.rows,
+        }
+    }
+}
+
 impl GroundProjector {
+    /// The contract constructor: tables for camera `cal` on the vision grid `grid`, with
+    /// [`DEFAULT_MAX_RANGE`]. Overlapping grids (stride < block) are fine; grids with gaps
+    /// (stride > block) are refused (the gaps would be counted as seen).
+    ///
+    /// # Errors
+    /// As [`Self::with_grid`].
+    pub fn new(
+        cal: &CameraCalibration,
+        grid: &BlockGrid,
+        bins: &BinSpec,
+    ) -> Result<Self, GeometryError> {
+        Self::with_grid(cal, GridGeometry::from(*grid), bins)
+    }
+
+    /// This camera's scan from a segmentation (see [`Self::scan_mask`]). A segmentation on a
+    /// different grid than the projector's gives an all-UNKNOWN scan. No allocation.
+    pub fn scan(&self, seg: &Segmentation, out: &mut PolarScan) {
+        if GridGeometry::from(seg.grid) != self.grid {
+            debug_assert!(
+                false,
+                "segmentation grid {:?} != projector grid {:?}",
+                seg.grid, self.grid
+            );
+            out.set_unknown();
+            return;
+        }
+        self.scan_mask(&seg.grass, out);
+    }
+
     /// Builds the tables with [`DEFAULT_MAX_RANGE`].
     ///
     /// # Errors
@@ -145,16 +232,17 @@ impl GroundProjector {
         grid: GridGeometry,
         bins: &BinSpec,
     ) -> Result<Self, GeometryError> {
-        Self::with_grid_and_range(cal, grid, bins, DEFAULT_MAX_RANGE)
+        Self::with_options(cal, grid, bins, ProjectorOptions::default())
     }
 
-    /// Builds the tables with an explicit farthest range (m).
-    pub fn with_grid_and_range(
+    /// Builds the tables with explicit options.
+    pub fn with_options(
         cal: &CameraCalibration,
         grid: GridGeometry,
         bins: &BinSpec,
-        max_range: f64,
+        options: ProjectorOptions,
     ) -> Result<Self, GeometryError> {
+        let max_range = options.max_range;
         grid.validate()?;
         bins.validate()?;
         if bins.count > u16::MAX as usize {
@@ -178,7 +266,7 @@ impl GroundProjector {
             });
         }
         let model = cal.model();
-        let lattice = Lattice::new(&model, &grid, bins, max_range);
+        let lattice = Lattice::new(&model, &grid, bins, max_range, options.contact);
         let (near, far, base_kinds) = footprint(&model, &grid, bins, max_range, &lattice);
         if !base_kinds.iter().any(|&k| k != bin_kind::UNKNOWN) {
             return Err(GeometryError::NoGround {
@@ -296,29 +384,30 @@ struct Lattice {
 }
 
 impl Lattice {
-    fn new(model: &CameraModel, grid: &GridGeometry, bins: &BinSpec, max_range: f64) -> Self {
+    fn new(
+        model: &CameraModel,
+        grid: &GridGeometry,
+        bins: &BinSpec,
+        max_range: f64,
+        contact: ContactRow,
+    ) -> Self {
         let nx = grid.covered_width() + 1;
-        let mut ys: Vec<f64> = Vec::new();
+        let mut rows: Vec<(f64, Option<usize>)> = Vec::new();
         let mut y = -0.5;
         let bottom = grid.covered_height() as f64 - 0.5;
         while y < bottom {
-            ys.push(y);
+            rows.push((y, None));
             y += 2.0;
         }
-        ys.push(bottom);
+        rows.push((bottom, None));
         for k in 0..grid.rows {
-            ys.push((k * grid.stride + grid.block) as f64 - 0.5);
+            let contact_y = (k * grid.stride) as f64 - 0.5 + contact.fraction() * grid.block as f64;
+            rows.push((contact_y, Some(k)));
         }
-        ys.sort_by(f64::total_cmp);
-        ys.dedup();
-        let edge_row = ys
-            .iter()
-            .map(|&y| {
-                let e = y + 0.5; // = k*stride + block
-                let k = (e as usize).checked_sub(grid.block)? / grid.stride;
-                (k < grid.rows && k * grid.stride + grid.block == e as usize).then_some(k)
-            })
-            .collect();
+        // by y, and at equal y the contact edge (Some) first so dedup keeps it
+        rows.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.is_some().cmp(&a.1.is_some())));
+        rows.dedup_by(|later, earlier| later.0 == earlier.0);
+        let (ys, edge_row): (Vec<f64>, Vec<Option<usize>>) = rows.into_iter().unzip();
         let mut hits = Vec::with_capacity(ys.len() * nx);
         for &y in &ys {
             for xi in 0..nx {

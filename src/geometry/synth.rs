@@ -172,11 +172,16 @@ fn slab(
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Scene {
     pub seed: u64,
+    pub grass: GrassStyle,
     pub obstacles: Vec<Obstacle>,
 }
 
-/// Size of a grass texture cell on the ground, m.
-pub const GRASS_CELL_M: f64 = 0.003;
+/// Finest grass texture cell on the ground, m: smaller than the smallest ground footprint of
+/// a DFK 21AF04 pixel at 0.75 m (≈ 1.2 mm), so point sampling sees it as independent per-pixel
+/// detail at every range, as a real lawn's blades are at this resolution.
+pub const GRASS_FINE_CELL_M: f64 = 0.0004;
+/// Coarse grass patch size (clumps, light and shade), m.
+pub const GRASS_PATCH_M: f64 = 0.02;
 
 fn hash(mut z: u64) -> u64 {
     // splitmix64 finaliser
@@ -191,28 +196,52 @@ fn unit(seed: u64, i: i64, j: i64, k: u64) -> f64 {
     (h >> 11) as f64 / (1u64 << 53) as f64
 }
 
-/// The grass colour at ground point (x, y): per 3 mm cell a random brightness (dark soil gaps
-/// to sunlit blades) and a random green hue, plus 1 mm blade streaks along a random direction
-/// per 2 cm patch.
-pub fn grass_colour(seed: u64, x: f64, y: f64) -> [u8; 3] {
-    let (i, j) = (
-        (x / GRASS_CELL_M).floor() as i64,
-        (y / GRASS_CELL_M).floor() as i64,
-    );
-    let bright = unit(seed, i, j, 1);
-    let hue_jitter = unit(seed, i, j, 2);
-    // blade streaks: thin bright lines in a per-patch direction
-    let (pi, pj) = ((x / 0.02).floor() as i64, (y / 0.02).floor() as i64);
-    let angle = unit(seed, pi, pj, 3) * std::f64::consts::PI;
-    let along = x * angle.sin() - y * angle.cos();
-    let streak = ((along / 0.0012).floor() as i64).rem_euclid(3) == 0;
-    let mut v = 0.18 + 0.62 * bright * bright.sqrt(); // 0.18 .. 0.80, skewed dark
-    if streak && bright > 0.4 {
-        v = (v + 0.2).min(0.92);
+/// Brightness / hue tuning of the synthetic lawn (see [`grass_colour`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GrassStyle {
+    /// HSV hue range, degrees (start, width).
+    pub hue: (f64, f64),
+    /// HSV saturation range (start, width).
+    pub saturation: (f64, f64),
+    /// Mean HSV value.
+    pub value: f64,
+    /// Half-width of the uniform per-fine-cell value noise.
+    pub fine_noise: f64,
+    /// Half-width of the uniform per-patch value variation.
+    pub patch_noise: f64,
+}
+
+impl Default for GrassStyle {
+    /// Tuned so the thesis's default model ([`crate::vision::Model::thesis_default`], hue
+    /// 180° ± 2·30°, binary-texture area ≈ 36 % of a block above the Prewitt threshold 21)
+    /// classifies the synthetic lawn as grass (tested in this module).
+    fn default() -> Self {
+        Self {
+            hue: (150.0, 30.0),
+            saturation: (0.45, 0.3),
+            value: 0.5,
+            fine_noise: 0.08,
+            patch_noise: 0.08,
+        }
     }
-    // HSV: hue 85..125°, saturation 0.55..0.8
-    let hue = 85.0 + 40.0 * hue_jitter;
-    let sat = 0.55 + 0.25 * unit(seed, i, j, 4);
+}
+
+/// The grass colour at ground point (x, y): per 0.4 mm cell a random brightness and hue, on top
+/// of a per-2 cm patch brightness.
+pub fn grass_colour(seed: u64, style: &GrassStyle, x: f64, y: f64) -> [u8; 3] {
+    let (i, j) = (
+        (x / GRASS_FINE_CELL_M).floor() as i64,
+        (y / GRASS_FINE_CELL_M).floor() as i64,
+    );
+    let (pi, pj) = (
+        (x / GRASS_PATCH_M).floor() as i64,
+        (y / GRASS_PATCH_M).floor() as i64,
+    );
+    let fine = 2.0 * unit(seed, i, j, 1) - 1.0;
+    let patch = 2.0 * unit(seed, pi, pj, 3) - 1.0;
+    let v = (style.value + style.fine_noise * fine + style.patch_noise * patch).clamp(0.02, 1.0);
+    let hue = style.hue.0 + style.hue.1 * unit(seed, i, j, 2);
+    let sat = style.saturation.0 + style.saturation.1 * unit(seed, i, j, 4);
     hsv_to_rgb(hue, sat, v)
 }
 
@@ -275,7 +304,7 @@ pub fn render(cal: &CameraCalibration, scene: &Scene) -> RgbImage {
                 }
                 (_, Some(t)) => {
                     let p = o + t * d;
-                    grass_colour(scene.seed, p.x, p.y)
+                    grass_colour(scene.seed, &scene.grass, p.x, p.y)
                 }
                 _ => [170, 200, 235],
             };
@@ -283,4 +312,95 @@ pub fn render(cal: &CameraCalibration, scene: &Scene) -> RgbImage {
         }
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::camera::Pose;
+    use crate::vision::{Model, Segmentation, Segmenter};
+
+    fn dfk() -> CameraCalibration {
+        CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0))
+    }
+
+    #[test]
+    fn the_thesis_classifier_calls_the_synthetic_lawn_grass() {
+        let img = render(&dfk(), &Scene::default());
+        for stride in [31usize, 8] {
+            let mut model = Model::thesis_default();
+            model.stride = stride;
+            let mut seg = Segmenter::new(&model, 640, 480).unwrap();
+            let mut out = Segmentation::new(seg.grid());
+            seg.segment(img.view(), &mut out).unwrap();
+            let grass = out.grass.iter().filter(|&&g| g).count();
+            assert!(
+                grass * 100 >= out.grass.len() * 99,
+                "stride {stride}: only {grass} of {} blocks are grass",
+                out.grass.len()
+            );
+        }
+    }
+
+    #[test]
+    fn a_grey_box_is_not_grass_and_hides_what_is_behind_it() {
+        let cal = dfk();
+        let scene = Scene {
+            obstacles: vec![Obstacle::Box {
+                x: 0.9,
+                y: 0.0,
+                size_x: 0.2,
+                size_y: 0.4,
+                height: 0.3,
+                colour: [128, 128, 128],
+            }],
+            ..Scene::default()
+        };
+        let img = render(&cal, &scene);
+        // The box's front face centre is imaged grey, the ground before it green.
+        let m = cal.model();
+        let (u, v) = m.project(Point3::new(0.8, 0.0, 0.1)).unwrap();
+        let p = img.pixel(u as usize, v as usize);
+        assert!(
+            p[0].abs_diff(p[1]) < 10 && p[1].abs_diff(p[2]) < 10,
+            "{p:?}"
+        );
+        let (u, v) = m.project(Point3::new(0.6, 0.0, 0.0)).unwrap();
+        let p = img.pixel(u as usize, v as usize);
+        assert!(p[1] > p[0], "{p:?}");
+        let model = Model::thesis_default();
+        let mut seg = Segmenter::new(&model, 640, 480).unwrap();
+        let mut out = Segmentation::new(seg.grid());
+        seg.segment(img.view(), &mut out).unwrap();
+        let g = seg.grid();
+        let cell = |x: f64, z: f64| {
+            let (u, v) = m.project(Point3::new(x, 0.0, z)).unwrap();
+            (v as usize / g.stride).min(g.rows - 1) * g.cols
+                + (u as usize / g.stride).min(g.cols - 1)
+        };
+        assert!(!out.grass[cell(0.8, 0.15)]);
+        assert!(out.grass[cell(0.5, 0.0)]);
+    }
+
+    #[test]
+    fn box_and_cylinder_distances_along_the_centre_line_are_their_near_faces() {
+        let b = Obstacle::Box {
+            x: 1.0,
+            y: 0.0,
+            size_x: 0.2,
+            size_y: 0.2,
+            height: 0.3,
+            colour: [0; 3],
+        };
+        assert!((b.nearest_ground_range((0.0, 0.0)) - 0.9).abs() < 1e-12);
+        let c = Obstacle::Cylinder {
+            x: 0.0,
+            y: 1.0,
+            radius: 0.1,
+            height: 0.3,
+            colour: [0; 3],
+        };
+        assert!((c.nearest_ground_range((0.0, 0.0)) - 0.9).abs() < 1e-12);
+        assert!((c.bearing((0.0, 0.0)) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
 }
