@@ -419,3 +419,216 @@ fn a_camera_with_no_fresh_data_leaves_every_bin_unknown() {
     assert!(fused.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
     assert!(fused.ranges.iter().all(|r| r.is_nan()));
 }
+
+// ---------------------------------------------------------------------------------------
+// (2) synthetic scene, full pipeline (real Segmenter with the thesis model)
+
+use grassd::geometry::synth::{self, Obstacle, Scene};
+use grassd::geometry::{ContactRow, ProjectorOptions};
+use grassd::vision::{Model, Segmentation, Segmenter};
+
+/// The reference rig's front camera (hw/rigs/six-dfk21af04.toml): 0.30 m ahead of the robot
+/// origin, 0.75 m high, 45° down. Bearings and ranges below are from the robot origin.
+fn rig_front() -> CameraCalibration {
+    CameraCalibration::dfk21af04(Pose::from_degrees(0.30, 0.0, 0.75, 0.0, 45.0, 0.0))
+}
+
+fn synthetic_scene() -> Scene {
+    Scene {
+        seed: 7,
+        obstacles: vec![
+            // grey box, near face 0.90 m ahead of the robot origin (0.60 m from the camera)
+            Obstacle::Box {
+                x: 1.0,
+                y: 0.0,
+                size_x: 0.2,
+                size_y: 0.12,
+                height: 0.3,
+                colour: [128, 128, 128],
+            },
+            // red post at -13°, 1.15 m from the origin (centre), radius 4 cm
+            Obstacle::Cylinder {
+                x: 1.15 * (-13f64).to_radians().cos(),
+                y: 1.15 * (-13f64).to_radians().sin(),
+                radius: 0.04,
+                height: 0.4,
+                colour: [190, 40, 35],
+            },
+        ],
+        ..Scene::default()
+    }
+}
+
+/// Renders the scene, segments it with the thesis model at `stride`, scans it.
+fn synthetic_pipeline(stride: usize, contact: ContactRow) -> (BinSpec, PolarScan, GroundProjector) {
+    let cal = rig_front();
+    let img = synth::render(&cal, &synthetic_scene());
+    let mut model = Model::thesis_default();
+    model.stride = stride;
+    let mut segmenter = Segmenter::new(&model, img.width, img.height).unwrap();
+    let mut seg = Segmentation::new(segmenter.grid());
+    segmenter.segment(img.view(), &mut seg).unwrap();
+    let bins = BinSpec::default();
+    let projector = GroundProjector::with_options(
+        &cal,
+        segmenter.grid().into(),
+        &bins,
+        ProjectorOptions {
+            contact,
+            ..ProjectorOptions::default()
+        },
+    )
+    .unwrap();
+    let mut scan = PolarScan::new(&bins);
+    projector.scan(&seg, &mut scan);
+    (bins, scan, projector)
+}
+
+/// The contiguous run of OBSTACLE bins containing (or next to) bin `b`: (first, last).
+fn obstacle_run(scan: &PolarScan, b: usize) -> Option<(usize, usize)> {
+    let n = scan.len();
+    let is_obstacle = |i: usize| scan.kinds[i % n] == bin_kind::OBSTACLE;
+    let start = (b.saturating_sub(2)..=b + 2).find(|&i| is_obstacle(i))?;
+    let (mut lo, mut hi) = (start, start);
+    while lo > 0 && is_obstacle(lo - 1) {
+        lo -= 1;
+    }
+    while is_obstacle(hi + 1) {
+        hi += 1;
+    }
+    Some((lo, hi))
+}
+
+struct Recovered {
+    bearing_error_bins: f64,
+    range_error_m: f64,
+    truth_m: f64,
+}
+
+fn recover(scan: &PolarScan, bins: &BinSpec, ob: &Obstacle) -> Recovered {
+    let truth_bearing = ob.bearing((0.0, 0.0));
+    let b = bins.bin_of(truth_bearing).unwrap();
+    let (lo, hi) = obstacle_run(scan, b).expect("no obstacle near the true bearing");
+    // recovered bearing: the centre of the obstacle run; recovered range: the run's nearest
+    let centre = (bins.start(lo) + bins.start(hi + 1)) / 2.0;
+    let range = (lo..=hi)
+        .map(|i| scan.ranges[i])
+        .fold(f32::INFINITY, f32::min) as f64;
+    let truth = ob.nearest_ground_range((0.0, 0.0));
+    Recovered {
+        bearing_error_bins: (centre - truth_bearing) / bins.increment as f64,
+        range_error_m: range - truth,
+        truth_m: truth,
+    }
+}
+
+#[test]
+fn a_synthetic_obstacle_is_recovered_within_a_bin_and_3_cm_through_the_real_classifier() {
+    // Overlapping 31x31 thesis blocks every 8 px, contact at the lowest non-grass block's
+    // middle row (see ContactRow::BlockCentre for why that is the unbiased estimate).
+    let (bins, scan, _) = synthetic_pipeline(8, ContactRow::BlockCentre);
+    for ob in &synthetic_scene().obstacles {
+        let r = recover(&scan, &bins, ob);
+        let tolerance = (0.03f64).max(0.02 * r.truth_m);
+        println!(
+            "{ob:?}: truth {:.3} m, range error {:+.4} m, bearing error {:+.2} bins",
+            r.truth_m, r.range_error_m, r.bearing_error_bins
+        );
+        assert!(
+            r.range_error_m.abs() <= tolerance,
+            "range error {} m",
+            r.range_error_m
+        );
+        // (1e-3 of slack: the f32 bin increment makes a whole-bin error read 1.00001)
+        assert!(
+            r.bearing_error_bins.abs() <= 1.0 + 1e-3,
+            "bearing error {} bins",
+            r.bearing_error_bins
+        );
+    }
+    // Outside the obstacles' bearings the camera sees grass to its far edge.
+    let b = bins.bin_of(12f64.to_radians()).unwrap();
+    assert_eq!(scan.kinds[b], bin_kind::VIEW_LIMIT);
+}
+
+#[test]
+fn the_bottom_edge_contact_is_nearer_than_the_truth_by_at_most_a_block() {
+    // The contract's contact row: conservative. Bound: one block height of ground at the
+    // obstacle (31 px at the local ground length per pixel row) plus one stride of
+    // quantisation; never farther than the truth by more than the classifier's jitter (1 cm).
+    let (bins, scan, _) = synthetic_pipeline(8, ContactRow::BottomEdge);
+    let cam = rig_front().model();
+    for ob in &synthetic_scene().obstacles {
+        let r = recover(&scan, &bins, ob);
+        // ground length of the 31 + 8 pixel rows just below the true contact
+        let bearing = ob.bearing((0.0, 0.0));
+        let contact = grassd::geometry::camera::ray_to_ground(
+            cam.position,
+            nalgebra::Point3::new(r.truth_m * bearing.cos(), r.truth_m * bearing.sin(), 0.0)
+                - cam.position,
+        )
+        .unwrap();
+        let (_, v) = cam
+            .project(nalgebra::Point3::new(contact.0, contact.1, 0.0))
+            .unwrap();
+        let (u, _) = cam
+            .project(nalgebra::Point3::new(contact.0, contact.1, 0.0))
+            .unwrap();
+        let lower = cam.pixel_to_ground(u, v + 39.0).unwrap();
+        let bound = r.truth_m - lower.0.hypot(lower.1);
+        println!(
+            "{ob:?}: bottom-edge range error {:+.4} m (bound -{bound:.4} m)",
+            r.range_error_m
+        );
+        assert!(
+            r.range_error_m <= 0.01,
+            "farther than the truth: {}",
+            r.range_error_m
+        );
+        assert!(
+            r.range_error_m >= -bound,
+            "{} beyond -{bound}",
+            r.range_error_m
+        );
+        assert!(
+            r.bearing_error_bins.abs() <= 1.0 + 1e-3,
+            "{}",
+            r.bearing_error_bins
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// (5) the polar plot
+
+#[test]
+fn the_polar_plot_png_shows_mower_footprint_obstacle_and_unknown_sectors() {
+    use grassd::geometry::plot::{self, PLOT_SIZE};
+    let (bins, scan, projector) = synthetic_pipeline(8, ContactRow::BlockCentre);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("freespace.png");
+    grassd::geometry::render_polar_png(&path, &bins, &scan, &[&projector]).unwrap();
+    let img = image::open(&path).unwrap().into_rgb8();
+    assert_eq!(img.dimensions(), (PLOT_SIZE, PLOT_SIZE));
+    let radius = plot::plot_radius_m(&scan, &[&projector]);
+    let px = |x: f64, y: f64| {
+        let (u, v) = plot::plot_pixel(x, y, radius);
+        img.get_pixel(u as u32, v as u32).0
+    };
+    assert_eq!(px(0.0, 0.0), plot::COLOUR_MOWER);
+    // behind the mower: no camera, UNKNOWN
+    assert_eq!(px(-0.9, 0.05), plot::COLOUR_UNKNOWN);
+    // between the camera's near limit and the box: free ground
+    assert_eq!(px(0.8, 0.01), plot::COLOUR_FREE);
+    // just beyond the box's recovered range: the obstacle mark
+    let b = bins.bin_of(0.002).unwrap();
+    let r = scan.ranges[b] as f64 + 1.5 * radius / (PLOT_SIZE as f64 / 2.0);
+    assert_eq!(
+        px(r * 0.002f64.cos(), r * 0.002f64.sin()),
+        plot::COLOUR_OBSTACLE
+    );
+    // behind the box, inside the camera's footprint, not known free
+    assert_eq!(px(1.3, 0.011), plot::COLOUR_FOOTPRINT);
+    // the camera itself
+    assert_eq!(px(0.30, 0.0), plot::COLOUR_CAMERA);
+}
