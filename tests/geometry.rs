@@ -632,3 +632,82 @@ fn the_polar_plot_png_shows_mower_footprint_obstacle_and_unknown_sectors() {
     // the camera itself
     assert_eq!(px(0.30, 0.0), plot::COLOUR_CAMERA);
 }
+
+#[test]
+fn grassd_freespace_renders_the_plot_of_a_replay_frame_and_prints_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fs.png");
+    let replay = fixtures().join("replay/weed00.jpg");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args(["freespace", "--image"])
+        .arg(&replay)
+        .args(["--image", "-", "--down", "rear", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains(&format!("wrote {}", out.display())),
+        "{stdout}"
+    );
+    assert!(stdout.contains("camera front: ") && stdout.contains("camera rear: no fresh data"));
+    let img = image::open(&out).unwrap().into_rgb8();
+    assert_eq!(img.dimensions(), (800, 800));
+    // only the front camera has data: the rear half of the plot is unknown
+    let c = 400;
+    assert_eq!(
+        img.get_pixel(c + 5, 790).0,
+        grassd::geometry::plot::COLOUR_UNKNOWN
+    );
+}
+
+#[test]
+fn grassd_freespace_exits_2_on_a_missing_image_or_an_unknown_camera() {
+    for args in [
+        vec!["freespace", "--image", "/nonexistent/frame.png"],
+        vec!["freespace", "--down", "no-such-camera"],
+    ] {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args(&args)
+            .arg("-o")
+            .arg(std::env::temp_dir().join("grassd-never-written.png"))
+            .output()
+            .unwrap();
+        assert_eq!(
+            run.status.code(),
+            Some(2),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
+}
+
+#[test]
+fn the_built_in_reference_rig_matches_the_rig_file_in_hw() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("hw/rigs/six-dfk21af04.toml")).unwrap();
+    let doc: toml::Table = toml::from_str(&text).unwrap();
+    let cams = doc["camera"].as_array().unwrap();
+    let rig = grassd::geometry::reference_rig();
+    assert_eq!(cams.len(), rig.len());
+    for (cam, (id, cal)) in cams.iter().zip(&rig) {
+        assert_eq!(cam["id"].as_str().unwrap(), *id);
+        let cfg: CalibrationConfig = cam["calibration"].clone().try_into().unwrap();
+        let file = cfg.resolve(root).unwrap();
+        assert_eq!(file.intrinsics, cal.intrinsics);
+        for (a, b) in [
+            (file.pose.x, cal.pose.x),
+            (file.pose.y, cal.pose.y),
+            (file.pose.z, cal.pose.z),
+            (file.pose.yaw, cal.pose.yaw),
+            (file.pose.pitch, cal.pose.pitch),
+        ] {
+            assert!((a - b).abs() < 1e-12, "{id}: {a} vs {b}");
+        }
+    }
+}

@@ -1,8 +1,306 @@
-//! STUB: replaced by its owner.
+//! `grassd freespace`: one frame per camera → grass masks → ground projection → fused polar
+//! freespace → a top-down PNG (thesis Fig. 4 style), without the daemon.
+//!
+//! The rig comes from a grassd config (`--config`: each `[[camera]]`'s `[camera.calibration]`
+//! and the `[freespace]` bins; the camera sources are not opened, so a config for cameras this
+//! machine does not have still works) or, without one, the reference rig of
+//! `hw/rigs/six-dfk21af04.toml`. Each camera's frame is, in order of preference: its
+//! `--image` (given once per camera in rig order; `-` skips a camera), or a synthetic render of
+//! the demo scene (`--synthetic`), else the camera counts as down (its sector UNKNOWN). A
+//! `--mask` PNG per camera (white = grass) replaces the classifier for that camera. Frames go
+//! through the real `vision::Segmenter` (`--model`, default the thesis model; `--stride` to
+//! overlap blocks).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+
+use crate::cli::BadInput;
+use crate::frame::{self, RgbImage};
+use crate::geometry::{
+    self, fuse, synth, BinSpec, CalibrationConfig, CameraCalibration, ContactRow, GroundProjector,
+    PolarScan, ProjectorOptions,
+};
+use crate::msg::bin_kind;
+use crate::vision::{BlockGrid, Model, Segmentation, Segmenter};
 
 #[derive(Debug, clap::Args)]
-pub struct FreespaceArgs {}
+pub struct FreespaceArgs {
+    /// grassd config whose cameras' calibrations (and [freespace] bins) define the rig;
+    /// default: the reference rig of hw/rigs/six-dfk21af04.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Image for the next camera of the rig (repeat, in rig order; `-` = no frame: camera down).
+    #[arg(long = "image", value_name = "PATH")]
+    pub images: Vec<String>,
+    /// Grass mask PNG for the next camera (repeat, rig order; white = grass; `-` = use the
+    /// classifier). Replaces the classifier for that camera.
+    #[arg(long = "mask", value_name = "PNG")]
+    pub masks: Vec<String>,
+    /// Render the built-in synthetic demo scene for every camera that has no --image.
+    #[arg(long)]
+    pub synthetic: bool,
+    /// Camera id to treat as stale/down (repeat).
+    #[arg(long = "down", value_name = "ID")]
+    pub down: Vec<String>,
+    /// Grass model file (default: the thesis model, 31x31 blocks).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Override the model's block stride (e.g. 8: overlapping 31x31 blocks every 8 px).
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// Where inside the lowest obstacle block the obstacle stands: `bottom-edge` (the
+    /// contract, conservative) or `block-centre` (unbiased on overlapping grids).
+    #[arg(long, default_value = "bottom-edge", value_parser = parse_contact)]
+    pub contact: ContactRow,
+    /// Write each camera's frame (e.g. the synthetic renders) as PNG into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub save_frames: Option<PathBuf>,
+    /// Output PNG.
+    #[arg(short, long, default_value = "freespace.png")]
+    pub output: PathBuf,
+}
 
-pub fn run(_args: FreespaceArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+fn parse_contact(s: &str) -> Result<ContactRow, String> {
+    match s {
+        "bottom-edge" => Ok(ContactRow::BottomEdge),
+        "block-centre" | "block-center" => Ok(ContactRow::BlockCentre),
+        other => Err(format!(
+            "unknown contact row {other:?} (bottom-edge or block-centre)"
+        )),
+    }
+}
+
+/// One camera of the rig.
+struct RigCamera {
+    id: String,
+    calibration: CameraCalibration,
+}
+
+pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
+    let (rig, bins) = match &args.config {
+        Some(path) => load_rig(path)?,
+        None => (
+            geometry::reference_rig()
+                .into_iter()
+                .map(|(id, calibration)| RigCamera {
+                    id: id.to_owned(),
+                    calibration,
+                })
+                .collect(),
+            BinSpec::default(),
+        ),
+    };
+    if args.images.len() > rig.len() || args.masks.len() > rig.len() {
+        return Err(BadInput(format!(
+            "{} --image / {} --mask given for a rig of {} cameras",
+            args.images.len(),
+            args.masks.len(),
+            rig.len()
+        ))
+        .into());
+    }
+    for id in &args.down {
+        if !rig.iter().any(|c| &c.id == id) {
+            return Err(BadInput(format!("--down {id:?}: no such camera in the rig")).into());
+        }
+    }
+    let mut model = match &args.model {
+        Some(p) => Model::load(p)?,
+        None => Model::thesis_default(),
+    };
+    if let Some(s) = args.stride {
+        model.stride = s;
+        model
+            .validate()
+            .map_err(|e| BadInput(format!("--stride {s}: {e}")))?;
+    }
+    if let Some(dir) = &args.save_frames {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let scene = synth::demo_scene();
+    let options = ProjectorOptions {
+        contact: args.contact,
+        ..ProjectorOptions::default()
+    };
+
+    let mut projectors = Vec::with_capacity(rig.len());
+    let mut scans: Vec<Option<PolarScan>> = Vec::with_capacity(rig.len());
+    for (i, cam) in rig.iter().enumerate() {
+        let intr = &cam.calibration.intrinsics;
+        let frame: Option<RgbImage> = match args.images.get(i).map(String::as_str) {
+            Some("-") => None,
+            Some(path) => Some(frame::load_rgb(Path::new(path))?),
+            None if args.synthetic => Some(synth::render(&cam.calibration, &scene)),
+            None => None,
+        };
+        let mask = match args.masks.get(i).map(String::as_str) {
+            None | Some("-") => None,
+            Some(path) => Some(frame::load_gray(Path::new(path))?),
+        };
+        if let Some(f) = &frame {
+            if (f.width, f.height) != (intr.width, intr.height) {
+                return Err(BadInput(format!(
+                    "camera {}: frame is {}x{}, its calibration is for {}x{}",
+                    cam.id, f.width, f.height, intr.width, intr.height
+                ))
+                .into());
+            }
+            if let Some(dir) = &args.save_frames {
+                let out = dir.join(format!("{}.png", cam.id));
+                frame::save_rgb_png(&out, f)?;
+                println!("frame {}: {}", cam.id, out.display());
+            }
+        }
+        let mut segmenter = Segmenter::new(&model, intr.width, intr.height)
+            .with_context(|| format!("camera {}: building the segmenter", cam.id))?;
+        let grid = segmenter.grid();
+        let projector =
+            GroundProjector::with_options(&cam.calibration, grid.into(), &bins, options)
+                .with_context(|| format!("camera {}: ground projection", cam.id))?;
+        let down = args.down.contains(&cam.id);
+        let seg = match (&mask, &frame) {
+            _ if down => None,
+            (Some(m), _) => Some(segmentation_from_mask(&cam.id, grid, m)?),
+            (None, Some(f)) => {
+                let mut seg = Segmentation::new(grid);
+                segmenter
+                    .segment(f.view(), &mut seg)
+                    .with_context(|| format!("camera {}: segmenting", cam.id))?;
+                Some(seg)
+            }
+            (None, None) => None,
+        };
+        let scan = seg.map(|seg| {
+            let mut scan = PolarScan::new(&bins);
+            projector.scan(&seg, &mut scan);
+            scan
+        });
+        match &scan {
+            Some(s) => {
+                let nearest = nearest_obstacle(s, &bins);
+                println!(
+                    "camera {}: {} bins seen, {} obstacle bins{}",
+                    cam.id,
+                    s.kinds.iter().filter(|&&k| k != bin_kind::UNKNOWN).count(),
+                    s.kinds.iter().filter(|&&k| k == bin_kind::OBSTACLE).count(),
+                    nearest
+                        .map(|(r, b)| format!(", nearest obstacle {r:.3} m at {b:+.1}°"))
+                        .unwrap_or_default()
+                );
+            }
+            None => println!("camera {}: no fresh data (down)", cam.id),
+        }
+        projectors.push(projector);
+        scans.push(scan);
+    }
+
+    let mut fused = PolarScan::new(&bins);
+    let inputs: Vec<Option<&PolarScan>> = scans.iter().map(Option::as_ref).collect();
+    fuse(&inputs, &mut fused);
+    let count = |k: u8| fused.kinds.iter().filter(|&&x| x == k).count();
+    println!(
+        "fused: {} bins: {} obstacle, {} view-limit, {} unknown",
+        bins.count,
+        count(bin_kind::OBSTACLE),
+        count(bin_kind::VIEW_LIMIT),
+        count(bin_kind::UNKNOWN)
+    );
+    if let Some((r, b)) = nearest_obstacle(&fused, &bins) {
+        println!("nearest obstacle: {r:.3} m at {b:+.1}°");
+    }
+    let footprints: Vec<&GroundProjector> = projectors.iter().collect();
+    geometry::render_polar_png(&args.output, &bins, &fused, &footprints)?;
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+/// Nearest OBSTACLE bin: (range m, bearing of the bin centre in degrees).
+fn nearest_obstacle(scan: &PolarScan, bins: &BinSpec) -> Option<(f32, f64)> {
+    (0..scan.len())
+        .filter(|&b| scan.kinds[b] == bin_kind::OBSTACLE)
+        .min_by(|&a, &b| scan.ranges[a].total_cmp(&scan.ranges[b]))
+        .map(|b| (scan.ranges[b], bins.centre(b).to_degrees()))
+}
+
+/// A cell is grass when the mean of its mask pixels is above 127.
+fn segmentation_from_mask(
+    camera: &str,
+    grid: BlockGrid,
+    mask: &frame::GrayImage,
+) -> anyhow::Result<Segmentation> {
+    if (mask.width, mask.height) != (grid.width, grid.height) {
+        bail!(BadInput(format!(
+            "camera {camera}: mask is {}x{}, frames are {}x{}",
+            mask.width, mask.height, grid.width, grid.height
+        )));
+    }
+    let mut seg = Segmentation::new(grid);
+    for i in 0..grid.len() {
+        let (x0, y0) = grid.origin(i);
+        let mut sum = 0u64;
+        for y in y0..y0 + grid.block {
+            let row = &mask.data[y * mask.width + x0..y * mask.width + x0 + grid.block];
+            sum += row.iter().map(|&v| v as u64).sum::<u64>();
+        }
+        let mean = sum as f64 / grid.block_area() as f64 / 255.0;
+        seg.votes[i] = mean as f32;
+        seg.grass[i] = mean > 0.5;
+    }
+    Ok(seg)
+}
+
+/// Cameras (id + resolved calibration) and bins of a grassd config file. Only the
+/// `[[camera]]` ids and calibrations and `[freespace]` are read; the rest of the file is the
+/// daemon's business (`grassd check-config` validates all of it).
+fn load_rig(path: &Path) -> anyhow::Result<(Vec<RigCamera>, BinSpec)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading config {}", path.display()))?;
+    let doc: toml::Table =
+        toml::from_str(&text).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let bad = |what: String| BadInput(format!("{}: {what}", path.display()));
+    let mut bins = BinSpec::default();
+    if let Some(fs) = doc.get("freespace").and_then(|v| v.as_table()) {
+        if let Some(n) = fs.get("bins") {
+            let n = n
+                .as_integer()
+                .filter(|&n| n > 0)
+                .ok_or_else(|| bad(format!("freespace.bins = {n}: not a positive integer")))?;
+            bins.count = n as usize;
+            bins.increment = (std::f64::consts::TAU / n as f64) as f32;
+        }
+        if let Some(a) = fs.get("angle-min-deg") {
+            let a = a
+                .as_float()
+                .or_else(|| a.as_integer().map(|i| i as f64))
+                .ok_or_else(|| bad(format!("freespace.angle-min-deg = {a}: not a number")))?;
+            bins.angle_min = a.to_radians() as f32;
+        }
+    }
+    bins.validate().map_err(|e| bad(e.to_string()))?;
+    let cams = doc
+        .get("camera")
+        .and_then(|v| v.as_array())
+        .ok_or_else(|| bad("no [[camera]] sections".into()))?;
+    let mut rig = Vec::with_capacity(cams.len());
+    for (i, cam) in cams.iter().enumerate() {
+        let id = cam
+            .get("id")
+            .and_then(|v| v.as_str())
+            .ok_or_else(|| bad(format!("camera[{i}]: no id")))?
+            .to_owned();
+        let cal = cam
+            .get("calibration")
+            .ok_or_else(|| bad(format!("camera {id:?}: no [camera.calibration]")))?;
+        let cal: CalibrationConfig = cal
+            .clone()
+            .try_into()
+            .map_err(|e| bad(format!("camera {id:?}: calibration: {e}")))?;
+        let calibration = cal
+            .resolve(base)
+            .map_err(|e| bad(format!("camera {id:?}: {e}")))?;
+        rig.push(RigCamera { id, calibration });
+    }
+    Ok((rig, bins))
 }

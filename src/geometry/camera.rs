@@ -336,3 +336,32 @@ pub fn ray_to_ground(origin: Point3<f64>, d: Vector3<f64>) -> Option<(f64, f64)>
     let s = -origin.z / d.z;
     Some((origin.x + s * d.x, origin.y + s * d.y))
 }
+
+/// The reference rig of `hw/rigs/six-dfk21af04.toml`: six DFK 21AF04 on a 0.30 m ring, 60°
+/// apart, 0.75 m high, 45° down, as (camera id, calibration) in the file's order. Used by
+/// `grassd freespace` when no config is given; a test checks it matches the file.
+pub fn reference_rig() -> Vec<(&'static str, CameraCalibration)> {
+    [
+        ("front", 0.30, 0.0, 0.0),
+        ("front-left", 0.15, 0.26, 60.0),
+        ("rear-left", -0.15, 0.26, 120.0),
+        ("rear", -0.30, 0.0, 180.0),
+        ("rear-right", -0.15, -0.26, -120.0),
+        ("front-right", 0.15, -0.26, -60.0),
+    ]
+    .into_iter()
+    .map(|(id, x, y, yaw)| {
+        (
+            id,
+            CameraCalibration::dfk21af04(Pose::from_degrees(
+                x,
+                y,
+                DFK21AF04_HEIGHT_M,
+                yaw,
+                DFK21AF04_PITCH_DEG,
+                0.0,
+            )),
+        )
+    })
+    .collect()
+}

@@ -28,7 +28,7 @@ pub mod projector;
 pub mod synth;
 
 pub use calibration::{CalibrationConfig, IntrinsicsConfig, PoseConfig};
-pub use camera::{CameraCalibration, CameraModel, Intrinsics, Pose};
+pub use camera::{reference_rig, CameraCalibration, CameraModel, Intrinsics, Pose};
 pub use plot::render_polar_png;
 pub use polar::{fuse, BinSpec, PolarScan};
 pub use projector::{

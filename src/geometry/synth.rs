@@ -262,6 +262,51 @@ fn hsv_to_rgb(h: f64, s: f64, v: f64) -> [u8; 3] {
     [to(r), to(g), to(b)]
 }
 
+/// A scene around the reference rig (`camera::reference_rig`): a grey box ahead, a red post
+/// front-left, a brown trunk behind, a blue bucket front-right; every obstacle inside one
+/// camera's footprint (0.67–1.8 m from the robot origin on the camera's axis).
+pub fn demo_scene() -> Scene {
+    let polar = |r: f64, deg: f64| (r * deg.to_radians().cos(), r * deg.to_radians().sin());
+    let (px, py) = polar(1.15, 55.0);
+    let (tx, ty) = polar(1.3, 185.0);
+    let (bx, by) = polar(1.0, -65.0);
+    Scene {
+        seed: 1,
+        grass: GrassStyle::default(),
+        obstacles: vec![
+            Obstacle::Box {
+                x: 1.0,
+                y: 0.05,
+                size_x: 0.2,
+                size_y: 0.3,
+                height: 0.3,
+                colour: [128, 128, 128],
+            },
+            Obstacle::Cylinder {
+                x: px,
+                y: py,
+                radius: 0.04,
+                height: 0.5,
+                colour: [190, 40, 35],
+            },
+            Obstacle::Cylinder {
+                x: tx,
+                y: ty,
+                radius: 0.12,
+                height: 1.5,
+                colour: [110, 75, 45],
+            },
+            Obstacle::Cylinder {
+                x: bx,
+                y: by,
+                radius: 0.13,
+                height: 0.3,
+                colour: [40, 70, 200],
+            },
+        ],
+    }
+}
+
 /// Renders `scene` as camera `cal` sees it.
 pub fn render(cal: &CameraCalibration, scene: &Scene) -> RgbImage {
     let model = cal.model();
