@@ -168,6 +168,8 @@ pub struct GroundProjector {
     grid: GridGeometry,
     bins: BinSpec,
     max_range: f64,
+    contact: ContactRow,
+    model: CameraModel,
     position: (f64, f64),
     near: Vec<f32>,
     far: Vec<f32>,
@@ -282,6 +284,8 @@ impl GroundProjector {
             grid,
             bins: *bins,
             max_range,
+            contact: options.contact,
+            model,
             position: (cal.pose.x, cal.pose.y),
             near,
             far,
@@ -318,6 +322,104 @@ impl GroundProjector {
                     out.ranges[bin] = range;
                     out.kinds[bin] = bin_kind::OBSTACLE;
                 }
+            }
+        }
+    }
+
+    /// The slow oracle for [`Self::scan_mask`], from first principles and without the tables:
+    /// per bin, rays from the robot origin (the same sub-rays as the footprint) are marched
+    /// over the ground; each point is projected into the image, and it is blocked when it
+    /// lies, in some grid column that contains it, at or above that column's contact line
+    /// (the lowest non-grass cell's). The bin's range is the nearest sub-ray event (blocked
+    /// point → OBSTACLE, leaving the visible ground → VIEW_LIMIT). Tests only.
+    pub fn scan_reference(&self, grass: &[bool], out: &mut PolarScan) {
+        let g = self.grid;
+        out.set_unknown();
+        if grass.len() != g.cells() || out.len() != self.bins.count {
+            return;
+        }
+        let contact_y: Vec<Option<f64>> = (0..g.cols)
+            .map(|c| {
+                (0..g.rows)
+                    .rev()
+                    .find(|&r| !grass[r * g.cols + c])
+                    .map(|r| (r * g.stride) as f64 - 0.5 + self.contact.fraction() * g.block as f64)
+            })
+            .collect();
+        // columns c with u in [c*stride - 0.5, c*stride + block - 0.5]
+        let blocked = |(u, v): (f64, f64)| {
+            let first = ((u + 0.5 - g.block as f64) / g.stride as f64)
+                .ceil()
+                .max(0.0) as usize;
+            let last = (((u + 0.5) / g.stride as f64).floor() as usize).min(g.cols - 1);
+            (first..=last).any(|c| contact_y[c].is_some_and(|y| v <= y))
+        };
+        let view = View::new(&self.model, &g);
+        let bisect = |bearing: f64, mut no: f64, mut yes: f64, pred: &dyn Fn(f64) -> bool| {
+            for _ in 0..40 {
+                let mid = 0.5 * (no + yes);
+                if pred(mid) {
+                    yes = mid;
+                } else {
+                    no = mid;
+                }
+            }
+            let _ = bearing;
+            yes
+        };
+        let steps = (self.max_range / MARCH_STEP).ceil() as usize;
+        for b in 0..self.bins.count {
+            let (mut near, mut event, mut obstacle, mut all) =
+                (f64::INFINITY, f64::INFINITY, false, true);
+            for j in 0..SUBRAYS {
+                let bearing = self.bins.start(b)
+                    + self.bins.increment as f64 * (j as f64 + 0.5) / SUBRAYS as f64;
+                let sees = |r: f64| view.pixel(bearing, r).is_some();
+                let hit = |r: f64| view.pixel(bearing, r).is_some_and(blocked);
+                let mut entered = None;
+                let mut first: Option<(f64, bool)> = None;
+                let mut prev = 0.0;
+                for s in 1..=steps {
+                    let r = (s as f64 * MARCH_STEP).min(self.max_range);
+                    match (entered, view.pixel(bearing, r)) {
+                        (None, Some(px)) => {
+                            entered = Some(bisect(bearing, prev, r, &sees));
+                            if blocked(px) {
+                                first = Some((bisect(bearing, prev, r, &hit), true));
+                                break;
+                            }
+                        }
+                        (Some(_), Some(px)) if blocked(px) => {
+                            first = Some((bisect(bearing, prev, r, &hit), true));
+                            break;
+                        }
+                        (Some(_), None) => {
+                            first = Some((bisect(bearing, r, prev, &sees), false));
+                            break;
+                        }
+                        _ => {}
+                    }
+                    prev = r;
+                }
+                let Some(e) = entered else {
+                    all = false;
+                    break;
+                };
+                near = near.min(e);
+                let (r, is_obstacle) = first.unwrap_or((self.max_range, false));
+                if r < event {
+                    event = r;
+                    obstacle = is_obstacle;
+                }
+            }
+            if all {
+                out.near_limits[b] = near as f32;
+                out.ranges[b] = event as f32;
+                out.kinds[b] = if obstacle {
+                    bin_kind::OBSTACLE
+                } else {
+                    bin_kind::VIEW_LIMIT
+                };
             }
         }
     }
@@ -432,6 +534,62 @@ impl Lattice {
     }
 }
 
+/// Which ground points a camera's grid sees: the ground → pixel map with the grid's pixel
+/// coverage and a domain guard for the distortion polynomial.
+struct View<'a> {
+    model: &'a CameraModel,
+    lim_x: f64,
+    lim_y: f64,
+    umax: f64,
+    vmax: f64,
+}
+
+impl<'a> View<'a> {
+    fn new(model: &'a CameraModel, grid: &GridGeometry) -> Self {
+        // Accept only points whose undistorted normalised coordinates are within 1.25x of the
+        // image border's: a polynomial that folds over far outside the image would otherwise
+        // map them back inside.
+        let intr = &model.intrinsics;
+        let mut lim_x: f64 = 0.0;
+        let mut lim_y: f64 = 0.0;
+        let (w, h) = (intr.width as f64 - 0.5, intr.height as f64 - 0.5);
+        for (u, v) in [
+            (-0.5, -0.5),
+            (w, -0.5),
+            (-0.5, h),
+            (w, h),
+            (intr.cx, -0.5),
+            (intr.cx, h),
+            (-0.5, intr.cy),
+            (w, intr.cy),
+        ] {
+            if let Some((x, y)) = intr.pixel_to_normalized(u, v) {
+                lim_x = lim_x.max(x.abs());
+                lim_y = lim_y.max(y.abs());
+            }
+        }
+        Self {
+            model,
+            lim_x: lim_x * 1.25,
+            lim_y: lim_y * 1.25,
+            umax: grid.covered_width() as f64 - 0.5,
+            vmax: grid.covered_height() as f64 - 0.5,
+        }
+    }
+
+    /// The pixel at which the ground point at (bearing, range) from the robot origin is seen,
+    /// if the grid covers it.
+    fn pixel(&self, bearing: f64, r: f64) -> Option<(f64, f64)> {
+        let p = Point3::new(r * bearing.cos(), r * bearing.sin(), 0.0);
+        let ((u, v), (x, y)) = self.model.project_with_normalized(p)?;
+        (x.abs() <= self.lim_x
+            && y.abs() <= self.lim_y
+            && (-0.5..=self.umax).contains(&u)
+            && (-0.5..=self.vmax).contains(&v))
+        .then_some((u, v))
+    }
+}
+
 /// Per-bin near/far limits and base kinds (VIEW_LIMIT inside the footprint, UNKNOWN outside).
 fn footprint(
     model: &CameraModel,
@@ -460,45 +618,8 @@ fn footprint(
             candidate[0] = true;
         }
     }
-    // Domain guard for the distortion polynomial: accept only points whose undistorted
-    // normalised coordinates are within 1.25x of the image border's (a polynomial that folds
-    // over far outside the image would otherwise map them back inside).
-    let intr = &model.intrinsics;
-    let mut lim_x: f64 = 0.0;
-    let mut lim_y: f64 = 0.0;
-    let (w, h) = (intr.width as f64 - 0.5, intr.height as f64 - 0.5);
-    for (u, v) in [
-        (-0.5, -0.5),
-        (w, -0.5),
-        (-0.5, h),
-        (w, h),
-        (intr.cx, -0.5),
-        (intr.cx, h),
-        (-0.5, intr.cy),
-        (w, intr.cy),
-    ] {
-        if let Some((x, y)) = intr.pixel_to_normalized(u, v) {
-            lim_x = lim_x.max(x.abs());
-            lim_y = lim_y.max(y.abs());
-        }
-    }
-    let (lim_x, lim_y) = (lim_x * 1.25, lim_y * 1.25);
-    let (umax, vmax) = (
-        grid.covered_width() as f64 - 0.5,
-        grid.covered_height() as f64 - 0.5,
-    );
-    let sees = |bearing: f64, r: f64| -> bool {
-        let p = Point3::new(r * bearing.cos(), r * bearing.sin(), 0.0);
-        match model.project_with_normalized(p) {
-            Some(((u, v), (x, y))) => {
-                x.abs() <= lim_x
-                    && y.abs() <= lim_y
-                    && (-0.5..=umax).contains(&u)
-                    && (-0.5..=vmax).contains(&v)
-            }
-            None => false,
-        }
-    };
+    let view = View::new(model, grid);
+    let sees = |bearing: f64, r: f64| view.pixel(bearing, r).is_some();
     let bisect = |bearing: f64, mut outside: f64, mut inside: f64| -> f64 {
         for _ in 0..40 {
             let mid = 0.5 * (outside + inside);
@@ -611,4 +732,114 @@ fn cell_tables(
         offsets.push(entry_bins.len() as u32);
     }
     (offsets, entry_bins, entry_ranges)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::camera::{Intrinsics, Pose};
+    use proptest::prelude::*;
+
+    fn distorted() -> Intrinsics {
+        Intrinsics {
+            k1: -0.30,
+            k2: 0.12,
+            p1: 0.0007,
+            p2: -0.0004,
+            k3: -0.02,
+            cx: 322.6,
+            cy: 236.9,
+            ..Intrinsics::dfk21af04()
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
+
+        /// The table walk agrees with the first-principles oracle: the same footprint, never a
+        /// farther range than the oracle (beyond the tables' 2-px vertical sampling of column
+        /// sides), and the same kind and range (1 cm) on most bins (≥ 75 %; typically 85–95 %). The rest are bins that a
+        /// column boundary crosses: the tables take the nearest point anywhere in the bin's
+        /// wedge, the oracle only sees its 4 sub-rays (so the tables are nearer, never farther).
+        #[test]
+        fn the_table_scan_agrees_with_the_ray_marching_oracle(
+            yaw in -180.0f64..180.0,
+            pitch in 35.0f64..60.0,
+            roll in -5.0f64..5.0,
+            offset in 0.0f64..0.35,
+            stride in prop::sample::select(vec![31usize, 16, 8]),
+            centre in any::<bool>(),
+            distort in any::<bool>(),
+            lowest in prop::collection::vec(prop::option::weighted(0.4, 0usize..60), 80),
+        ) {
+            let (s, c) = yaw.to_radians().sin_cos();
+            let cal = CameraCalibration {
+                intrinsics: if distort { distorted() } else { Intrinsics::dfk21af04() },
+                pose: Pose::from_degrees(offset * c, offset * s, 0.75, yaw, pitch, roll),
+            };
+            let grid = GridGeometry::new(640, 480, 31, stride).unwrap();
+            let bins = BinSpec::default();
+            let options = ProjectorOptions {
+                contact: if centre { ContactRow::BlockCentre } else { ContactRow::BottomEdge },
+                max_range: 2.5,
+            };
+            let p = GroundProjector::with_options(&cal, grid, &bins, options).unwrap();
+            let mut grass = vec![true; grid.cells()];
+            for col in 0..grid.cols {
+                if let Some(r) = lowest[col % lowest.len()] {
+                    grass[(r % grid.rows) * grid.cols + col] = false;
+                }
+            }
+            let mut fast = PolarScan::new(&bins);
+            let mut slow = PolarScan::new(&bins);
+            p.scan_mask(&grass, &mut fast);
+            p.scan_reference(&grass, &mut slow);
+            let (mut covered, mut agree) = (0usize, 0usize);
+            for b in 0..bins.count {
+                prop_assert_eq!(fast.kinds[b] == bin_kind::UNKNOWN, slow.kinds[b] == bin_kind::UNKNOWN, "coverage of bin {}", b);
+                if fast.kinds[b] == bin_kind::UNKNOWN {
+                    continue;
+                }
+                covered += 1;
+                prop_assert!((fast.near_limits[b] - slow.near_limits[b]).abs() < 1e-4);
+                prop_assert!(fast.ranges[b] <= slow.ranges[b] + 0.015,
+                    "bin {}: table {} ({}) farther than oracle {} ({})", b, fast.ranges[b], fast.kinds[b], slow.ranges[b], slow.kinds[b]);
+                if fast.kinds[b] == slow.kinds[b] && (fast.ranges[b] - slow.ranges[b]).abs() <= 0.01 {
+                    agree += 1;
+                }
+            }
+            prop_assert!(covered > 50);
+            prop_assert!(agree * 4 >= covered * 3, "only {} of {} bins agree", agree, covered);
+        }
+    }
+
+    #[test]
+    fn a_mask_of_the_wrong_size_gives_an_unknown_scan() {
+        let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
+        let grid = GridGeometry::new(640, 480, 32, 32).unwrap();
+        let bins = BinSpec::default();
+        let p = GroundProjector::with_grid(&cal, grid, &bins).unwrap();
+        let mut scan = PolarScan::new(&bins);
+        p.scan_mask(&vec![true; grid.cells()], &mut scan);
+        assert!(scan.kinds.iter().any(|&k| k == bin_kind::VIEW_LIMIT));
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            p.scan_mask(&[true; 3], &mut scan);
+        }));
+        // debug builds assert; release builds return UNKNOWN everywhere
+        if result.is_ok() {
+            assert!(scan.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
+        }
+    }
+
+    #[test]
+    fn a_camera_that_sees_no_ground_is_refused() {
+        let up = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, -60.0, 0.0));
+        let grid = GridGeometry::new(640, 480, 32, 32).unwrap();
+        let err = GroundProjector::with_grid(&up, grid, &BinSpec::default()).unwrap_err();
+        assert!(err.to_string().contains("no ground"), "{err}");
+        let wrong = GridGeometry::new(320, 240, 32, 32).unwrap();
+        let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
+        let err = GroundProjector::with_grid(&cal, wrong, &BinSpec::default()).unwrap_err();
+        assert!(err.to_string().contains("320x240"), "{err}");
+    }
 }
