@@ -365,3 +365,62 @@ pub fn reference_rig() -> Vec<(&'static str, CameraCalibration)> {
     })
     .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pose_angles_follow_the_documented_signs() {
+        let ray = |pose: Pose, u: f64, v: f64| {
+            CameraCalibration::dfk21af04(pose)
+                .model()
+                .pixel_ray(u, v)
+                .unwrap()
+                .normalize()
+        };
+        let c = (319.5, 239.5);
+        // level, forward: the axis is +x, image right is -y (robot's right), image up is +z
+        let level = Pose::from_degrees(0.0, 0.0, 1.0, 0.0, 0.0, 0.0);
+        assert!((ray(level, c.0, c.1) - Vector3::x()).norm() < 1e-12);
+        assert!(ray(level, 600.0, c.1).y < 0.0);
+        assert!(ray(level, c.0, 10.0).z > 0.0);
+        // pitch > 0 looks down
+        assert!(ray(Pose::from_degrees(0.0, 0.0, 1.0, 0.0, 30.0, 0.0), c.0, c.1).z < -0.49);
+        // yaw > 0 turns left (+y)
+        assert!(ray(Pose::from_degrees(0.0, 0.0, 1.0, 30.0, 0.0, 0.0), c.0, c.1).y > 0.49);
+        // roll > 0: the image's right side goes down
+        assert!(
+            ray(
+                Pose::from_degrees(0.0, 0.0, 1.0, 0.0, 0.0, 10.0),
+                639.5,
+                c.1
+            )
+            .z < 0.0
+        );
+    }
+
+    #[test]
+    fn projecting_a_ground_point_returns_the_pixel_it_came_from() {
+        let cal = CameraCalibration {
+            intrinsics: Intrinsics {
+                k1: -0.3,
+                k2: 0.1,
+                p1: 0.001,
+                p2: -0.0005,
+                k3: -0.02,
+                ..Intrinsics::dfk21af04()
+            },
+            pose: Pose::from_degrees(0.2, -0.1, 0.75, 20.0, 45.0, 2.0),
+        };
+        let m = cal.model();
+        for (u, v) in [(0.0, 479.0), (319.5, 239.5), (639.0, 100.0), (50.0, 20.0)] {
+            let (x, y) = m.pixel_to_ground(u, v).unwrap();
+            let (pu, pv) = m.project(Point3::new(x, y, 0.0)).unwrap();
+            assert!(
+                (pu - u).abs() < 1e-6 && (pv - v).abs() < 1e-6,
+                "({u},{v}) -> ({pu},{pv})"
+            );
+        }
+    }
+}

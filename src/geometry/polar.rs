@@ -156,8 +156,8 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
             }
             let r = scan.ranges[b];
             let near = scan.near_limits[b];
-            if !(near >= out.near_limits[b]) {
-                // also replaces NaN (first covering scan)
+            // `min` that also replaces the NaN of a bin no scan covered yet
+            if out.near_limits[b].is_nan() || near < out.near_limits[b] {
                 out.near_limits[b] = near;
             }
             match (out.kinds[b], kind) {
@@ -179,5 +179,122 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scan(bins: &BinSpec, cells: &[(usize, u8, f32, f32)]) -> PolarScan {
+        let mut s = PolarScan::new(bins);
+        for &(b, kind, range, near) in cells {
+            s.kinds[b] = kind;
+            s.ranges[b] = range;
+            s.near_limits[b] = near;
+        }
+        s
+    }
+
+    #[test]
+    fn bearings_map_to_bins_around_the_whole_circle() {
+        let bins = BinSpec::default();
+        assert_eq!(bins.bin_of(-std::f64::consts::PI), Some(0));
+        assert_eq!(bins.bin_of(0.0), Some(360));
+        assert_eq!(bins.bin_of(-1e-6), Some(359)); // (the f32 bin edges are ~1e-7 rad off the f64 ones)
+        assert_eq!(bins.bin_of(std::f64::consts::PI - 1e-6), Some(719));
+        assert_eq!(bins.bin_of(std::f64::consts::PI), Some(0));
+        assert_eq!(
+            bins.bin_of(3.0 * std::f64::consts::PI + 0.01),
+            bins.bin_of(std::f64::consts::PI + 0.01)
+        );
+        for b in [0, 1, 359, 360, 719] {
+            assert_eq!(bins.bin_of(bins.centre(b)), Some(b));
+        }
+        // a half circle ahead: bearings behind are in no bin
+        let front = BinSpec {
+            count: 360,
+            angle_min: -std::f32::consts::FRAC_PI_2,
+            increment: 0.5f32.to_radians(),
+        };
+        assert_eq!(front.bin_of(std::f64::consts::PI), None);
+        assert_eq!(front.bin_of(0.0), Some(180));
+        assert!(front.validate().is_ok());
+        assert!(BinSpec {
+            count: 2000,
+            ..BinSpec::default()
+        }
+        .validate()
+        .is_err());
+    }
+
+    #[test]
+    fn fusion_keeps_the_nearer_obstacle_the_farther_view_limit_and_the_nearer_near_limit() {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 6,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let a = scan(
+            &bins,
+            &[
+                (0, OBSTACLE, 1.0, 0.4),
+                (1, VIEW_LIMIT, 1.5, 0.4),
+                (2, OBSTACLE, 0.8, 0.4),
+                (3, VIEW_LIMIT, 1.2, 0.5),
+            ],
+        );
+        let b = scan(
+            &bins,
+            &[
+                (0, OBSTACLE, 0.7, 0.6),
+                (1, OBSTACLE, 1.4, 0.3),
+                (2, VIEW_LIMIT, 1.6, 0.3),
+                (3, VIEW_LIMIT, 1.7, 0.6),
+                (4, VIEW_LIMIT, 1.1, 0.45),
+            ],
+        );
+        let mut out = PolarScan::new(&bins);
+        fuse(&[Some(&a), None, Some(&b)], &mut out);
+        assert_eq!(
+            out.kinds,
+            vec![OBSTACLE, OBSTACLE, OBSTACLE, VIEW_LIMIT, VIEW_LIMIT, UNKNOWN]
+        );
+        assert_eq!(&out.ranges[..5], &[0.7, 1.4, 0.8, 1.7, 1.1]);
+        assert_eq!(&out.near_limits[..5], &[0.4, 0.3, 0.3, 0.5, 0.45]);
+        assert!(out.ranges[5].is_nan() && out.near_limits[5].is_nan());
+        // order of the cameras does not matter
+        let mut swapped = PolarScan::new(&bins);
+        fuse(&[Some(&b), Some(&a)], &mut swapped);
+        assert_eq!(swapped.kinds, out.kinds);
+        assert_eq!(&swapped.ranges[..5], &out.ranges[..5]);
+    }
+
+    #[test]
+    fn a_scan_is_copied_into_the_message_with_unknown_padding() {
+        let bins = BinSpec {
+            count: 4,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let s = scan(&bins, &[(1, bin_kind::OBSTACLE, 0.9, 0.4)]);
+        let mut msg = crate::msg::Freespace {
+            header: crate::msg::Header::new(),
+            angle_min: 0.0,
+            angle_increment: 1.0,
+            bin_count: 0,
+            camera_count: 1,
+            ranges: [0.0; crate::msg::MAX_BINS],
+            near_limits: [0.0; crate::msg::MAX_BINS],
+            kinds: [7; crate::msg::MAX_BINS],
+        };
+        s.write_to(&mut msg);
+        assert_eq!(msg.bin_count, 4);
+        assert_eq!(msg.kinds[1], bin_kind::OBSTACLE);
+        assert_eq!(msg.ranges[1], 0.9);
+        assert_eq!(msg.kinds[0], bin_kind::UNKNOWN);
+        assert!(msg.ranges[0].is_nan() && msg.ranges[100].is_nan());
+        assert_eq!(msg.kinds[100], bin_kind::UNKNOWN);
     }
 }

@@ -24,10 +24,22 @@
 //! the sub-rays. For a down-tilted camera the far exit is the ground under the grid's top
 //! edge; for one that sees the horizon it is `max_range`.
 //!
-//! Block quantisation: the contact range is that of the bottom edge of the lowest non-grass
-//! block, so a real contact anywhere inside that block is reported up to one block height
-//! nearer (safe direction); with overlapping blocks (stride < block) the lowest non-grass
-//! block's bottom edge moves in steps of `stride` instead of `block`.
+//! Block quantisation ([`ContactRow`]): the contract's contact is the bottom edge of the lowest
+//! non-grass block. The thesis classifier flags a block once roughly half of it is obstacle
+//! (hue: more than 50 % grass-hued pixels needed; the texture statistics fail earlier), so the
+//! lowest flagged block's bottom edge sits ≈ half a block below the true contact, and with
+//! non-overlapping blocks the estimate also jumps in whole blocks. Measured on the synthetic
+//! scene (tests/geometry.rs; rig front camera, box at 0.90 m, post at 1.11 m from the origin):
+//!
+//! | grid (31-px blocks) | bottom edge (default) | block centre |
+//! |---|---|---|
+//! | stride 31 (thesis)  | +1.6 / +1.2 cm | +4.4 / +4.8 cm |
+//! | stride 8 (overlap)  | −2.6 / −3.4 cm | −0.02 / −0.02 cm |
+//!
+//! So with overlapping blocks the bottom edge is conservative (nearer) by about half a block of
+//! ground, and the block centre is unbiased; with the thesis's non-overlapping grid neither is
+//! better than ≈ ±5 cm, and the bottom edge is not even safe there (a block with a third of
+//! obstacle in it may still vote grass). Use `stride < block` for ranging.
 
 use crate::msg::bin_kind;
 use crate::vision::{BlockGrid, Segmentation};
@@ -821,7 +833,7 @@ mod tests {
         let p = GroundProjector::with_grid(&cal, grid, &bins).unwrap();
         let mut scan = PolarScan::new(&bins);
         p.scan_mask(&vec![true; grid.cells()], &mut scan);
-        assert!(scan.kinds.iter().any(|&k| k == bin_kind::VIEW_LIMIT));
+        assert!(scan.kinds.contains(&bin_kind::VIEW_LIMIT));
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             p.scan_mask(&[true; 3], &mut scan);
         }));

@@ -307,6 +307,9 @@ pub fn demo_scene() -> Scene {
     }
 }
 
+/// The nearest obstacle hit of a pixel's ray: distance, normal, colour, texture cell.
+type Hit = (f64, Vector3<f64>, [u8; 3], (i64, i64));
+
 /// Renders `scene` as camera `cal` sees it.
 pub fn render(cal: &CameraCalibration, scene: &Scene) -> RgbImage {
     let model = cal.model();
@@ -326,7 +329,7 @@ pub fn render(cal: &CameraCalibration, scene: &Scene) -> RgbImage {
             } else {
                 None
             };
-            let mut best: Option<(f64, Vector3<f64>, [u8; 3], (i64, i64))> = None;
+            let mut best: Option<Hit> = None;
             for ob in &scene.obstacles {
                 if let Some((t, n)) = ob.hit(o, d) {
                     if best.is_none_or(|b| t < b.0) {
