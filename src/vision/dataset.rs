@@ -1,1 +1,421 @@
-//! TODO
+//! Labelled data for training and scoring, in the three layouts the tools accept:
+//! (a) a folder of frame folders, each with `rgb.jpg`|`rgb.png` and `grass_mask.png`
+//! (255 grass, 0 not grass, 128 ignore; the layout of `shared/datasets/ycor-dev/train`);
+//! (b) an image folder and a mask folder paired by file stem;
+//! (c) one folder per class of single-surface patches (the thesis's protocol): a folder whose
+//! name starts with `grass` holds grass, any other folder an obstacle class.
+//!
+//! Discovery only lists files (sorted, so runs are reproducible); pixels are read one sample at
+//! a time by [`load`], so a dataset never has to fit in memory. The train / validation / test
+//! split is by frame (never by block, so neighbouring blocks of one frame cannot land on both
+//! sides) and deterministic: a hash of the frame's name, independent of which other frames
+//! exist.
+
+use std::path::{Path, PathBuf};
+
+use super::BlockGrid;
+use crate::frame::{self, FrameError, GrayImage, RgbImage};
+
+/// Why a dataset could not be used; always names the file or folder.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DatasetError {
+    #[error("{}: cannot list folder: {source}", path.display())]
+    List {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: no labelled samples found (expected {expected})", path.display())]
+    Empty { path: PathBuf, expected: String },
+    #[error("{}: mask is {mask_width}x{mask_height} but its image {} is {width}x{height}", mask.display(), image.display())]
+    MaskSize {
+        mask: PathBuf,
+        image: PathBuf,
+        mask_width: usize,
+        mask_height: usize,
+        width: usize,
+        height: usize,
+    },
+    #[error("{}: image has no mask {} in the mask folder", image.display(), expected.display())]
+    MissingMask { image: PathBuf, expected: PathBuf },
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
+
+/// Which layout a `--data` folder uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    /// Decide from the folder's contents.
+    Auto,
+    Frames,
+    Patches,
+}
+
+/// How a sample is labelled.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Label {
+    /// A per-pixel mask file (255 grass, 0 not, 128 ignore).
+    Mask(PathBuf),
+    /// The whole patch is one surface.
+    Class { name: String, grass: bool },
+}
+
+/// One labelled image.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Sample {
+    /// Frame identity used for the split (frame folder name, image stem, or `class/stem`).
+    pub name: String,
+    pub image: PathBuf,
+    pub label: Label,
+}
+
+/// Per-pixel truth of a loaded sample.
+#[derive(Clone, Debug)]
+pub enum Truth {
+    Mask(GrayImage),
+    Whole { grass: bool },
+}
+
+/// A sample's pixels.
+#[derive(Clone, Debug)]
+pub struct Loaded {
+    pub image: RgbImage,
+    pub truth: Truth,
+}
+
+/// Which part of the data a frame belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Validation => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// Percent of frames in the training and validation parts (the rest is test).
+pub const TRAIN_PERCENT: u64 = 60;
+pub const VALIDATION_PERCENT: u64 = 20;
+
+/// The split of a frame: FNV-1a 64 of its name, mod 100: `< 60` train, `< 80` validation,
+/// else test.
+pub fn split_of(name: &str) -> Split {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    match h % 100 {
+        x if x < TRAIN_PERCENT => Split::Train,
+        x if x < TRAIN_PERCENT + VALIDATION_PERCENT => Split::Validation,
+        _ => Split::Test,
+    }
+}
+
+fn list_dir(path: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    let rd = std::fs::read_dir(path).map_err(|source| DatasetError::List {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut v = Vec::new();
+    for e in rd {
+        let e = e.map_err(|source| DatasetError::List {
+            path: path.to_owned(),
+            source,
+        })?;
+        v.push(e.path());
+    }
+    v.sort();
+    Ok(v)
+}
+
+fn is_image(p: &Path) -> bool {
+    matches!(
+        p.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
+        Some("png" | "jpg" | "jpeg")
+    )
+}
+
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn frame_image(dir: &Path) -> Option<PathBuf> {
+    ["rgb.jpg", "rgb.png", "rgb.jpeg"]
+        .iter()
+        .map(|n| dir.join(n))
+        .find(|p| p.is_file())
+}
+
+/// Lists the samples of a `--data` folder in layout (a) or (c).
+///
+/// # Errors
+/// [`DatasetError`] when the folder cannot be listed or holds no samples.
+pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError> {
+    let entries = list_dir(dir)?;
+    let subdirs: Vec<&PathBuf> = entries.iter().filter(|p| p.is_dir()).collect();
+    let layout = match layout {
+        Layout::Auto => {
+            if subdirs.iter().any(|d| frame_image(d).is_some()) {
+                Layout::Frames
+            } else {
+                Layout::Patches
+            }
+        }
+        l => l,
+    };
+    let mut out = Vec::new();
+    match layout {
+        Layout::Frames | Layout::Auto => {
+            for d in subdirs {
+                let mask = d.join("grass_mask.png");
+                if let (Some(image), true) = (frame_image(d), mask.is_file()) {
+                    out.push(Sample {
+                        name: d
+                            .file_name()
+                            .map(|s| s.to_string_lossy().into_owned())
+                            .unwrap_or_default(),
+                        image,
+                        label: Label::Mask(mask),
+                    });
+                }
+            }
+        }
+        Layout::Patches => {
+            for d in subdirs {
+                let class = d
+                    .file_name()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let grass = class.to_ascii_lowercase().starts_with("grass");
+                for f in list_dir(d)? {
+                    if f.is_file() && is_image(&f) {
+                        out.push(Sample {
+                            name: format!("{class}/{}", stem(&f)),
+                            image: f,
+                            label: Label::Class {
+                                name: class.clone(),
+                                grass,
+                            },
+                        });
+                    }
+                }
+            }
+        }
+    }
+    if out.is_empty() {
+        return Err(DatasetError::Empty {
+            path: dir.to_owned(),
+            expected: "frame folders with rgb.jpg|rgb.png + grass_mask.png, or class folders of patch images".to_owned(),
+        });
+    }
+    Ok(out)
+}
+
+/// Pairs images with masks by file stem (layout b). A mask may be named `<stem>.png` or
+/// `<stem>_mask.png`.
+///
+/// # Errors
+/// [`DatasetError`] when a folder cannot be listed, is empty, or an image has no mask.
+pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, DatasetError> {
+    let mut out = Vec::new();
+    for f in list_dir(images)? {
+        if !(f.is_file() && is_image(&f)) {
+            continue;
+        }
+        let s = stem(&f);
+        let candidates = [
+            masks.join(format!("{s}.png")),
+            masks.join(format!("{s}_mask.png")),
+        ];
+        let Some(mask) = candidates.iter().find(|p| p.is_file()) else {
+            return Err(DatasetError::MissingMask {
+                image: f.clone(),
+                expected: candidates[0].clone(),
+            });
+        };
+        out.push(Sample {
+            name: s,
+            image: f.clone(),
+            label: Label::Mask(mask.clone()),
+        });
+    }
+    if out.is_empty() {
+        return Err(DatasetError::Empty {
+            path: images.to_owned(),
+            expected: "PNG or JPEG images".to_owned(),
+        });
+    }
+    Ok(out)
+}
+
+/// Reads a PNG or JPEG like [`frame::load_rgb`], but also refuses a JPEG without its
+/// end-of-image marker: the decoder silently grey-fills a truncated JPEG, which would train
+/// or score on invented pixels. (PNG truncation is already an error: its chunks carry CRCs.)
+///
+/// # Errors
+/// [`FrameError`] naming the file: unreadable, not PNG/JPEG, or a truncated JPEG.
+pub fn read_rgb(path: &Path) -> Result<RgbImage, FrameError> {
+    let bytes = std::fs::read(path).map_err(|source| FrameError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        // The EOI marker FF D9 ends the file (allowing a little trailing padding); inside
+        // entropy-coded data an FF byte is always stuffed as FF 00, so it cannot appear there.
+        let tail = &bytes[bytes.len().saturating_sub(64)..];
+        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
+            return Err(FrameError::Decode {
+                path: path.to_owned(),
+                reason: "truncated JPEG (no end-of-image marker)".to_owned(),
+            });
+        }
+    }
+    frame::decode_rgb(path, &bytes)
+}
+
+/// Reads a sample's image and truth, checking that a mask matches its image.
+///
+/// # Errors
+/// [`DatasetError::Frame`] for an unreadable or truncated file, [`DatasetError::MaskSize`].
+pub fn load(sample: &Sample) -> Result<Loaded, DatasetError> {
+    let image = read_rgb(&sample.image)?;
+    let truth = match &sample.label {
+        Label::Mask(p) => {
+            let m = frame::load_gray(p)?;
+            if m.width != image.width || m.height != image.height {
+                return Err(DatasetError::MaskSize {
+                    mask: p.clone(),
+                    image: sample.image.clone(),
+                    mask_width: m.width,
+                    mask_height: m.height,
+                    width: image.width,
+                    height: image.height,
+                });
+            }
+            Truth::Mask(m)
+        }
+        Label::Class { grass, .. } => Truth::Whole { grass: *grass },
+    };
+    Ok(Loaded { image, truth })
+}
+
+/// A mask pixel's meaning: `>= 192` grass, `< 64` not grass, otherwise (128) ignored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PixelTruth {
+    Grass,
+    Obstacle,
+    Ignore,
+}
+
+pub fn pixel_truth(v: u8) -> PixelTruth {
+    if v >= 192 {
+        PixelTruth::Grass
+    } else if v < 64 {
+        PixelTruth::Obstacle
+    } else {
+        PixelTruth::Ignore
+    }
+}
+
+/// Pixel counts of one block by truth.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BlockCounts {
+    pub grass: usize,
+    pub obstacle: usize,
+    pub ignore: usize,
+}
+
+impl BlockCounts {
+    /// The scoring rule: `None` (skipped) when more than half the block is ignored, else grass
+    /// when at least 50 % of the non-ignored pixels are grass.
+    pub fn is_grass(&self) -> Option<bool> {
+        let n = self.grass + self.obstacle + self.ignore;
+        if self.ignore * 2 > n {
+            None
+        } else {
+            Some(self.grass * 2 >= self.grass + self.obstacle)
+        }
+    }
+
+    /// Every labelled pixel is grass and at most half is ignored (training samples).
+    pub fn is_pure_grass(&self) -> bool {
+        self.is_grass().is_some() && self.obstacle == 0 && self.grass > 0
+    }
+}
+
+/// Truth counts of cell `i` of `grid`.
+pub fn block_counts(truth: &Truth, grid: &BlockGrid, i: usize) -> BlockCounts {
+    let n = grid.block_area();
+    match truth {
+        Truth::Whole { grass: true } => BlockCounts {
+            grass: n,
+            ..Default::default()
+        },
+        Truth::Whole { grass: false } => BlockCounts {
+            obstacle: n,
+            ..Default::default()
+        },
+        Truth::Mask(m) => {
+            let (x0, y0) = grid.origin(i);
+            let mut c = BlockCounts::default();
+            for y in y0..y0 + grid.block {
+                for &v in &m.data[y * m.width + x0..y * m.width + x0 + grid.block] {
+                    match pixel_truth(v) {
+                        PixelTruth::Grass => c.grass += 1,
+                        PixelTruth::Obstacle => c.obstacle += 1,
+                        PixelTruth::Ignore => c.ignore += 1,
+                    }
+                }
+            }
+            c
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_split_is_deterministic_and_roughly_sixty_twenty_twenty() {
+        let names: Vec<String> = (0..1000).map(|i| format!("iid{i:06}")).collect();
+        let count = |s: Split| names.iter().filter(|n| split_of(n) == s).count();
+        assert_eq!(split_of("iid000004"), split_of("iid000004"));
+        let (tr, va, te) = (
+            count(Split::Train),
+            count(Split::Validation),
+            count(Split::Test),
+        );
+        assert!((550..650).contains(&tr) && (150..250).contains(&va) && (150..250).contains(&te));
+    }
+
+    #[test]
+    fn a_block_is_grass_at_half_and_skipped_when_mostly_ignored() {
+        let c = |grass, obstacle, ignore| BlockCounts {
+            grass,
+            obstacle,
+            ignore,
+        };
+        assert_eq!(c(5, 5, 0).is_grass(), Some(true));
+        assert_eq!(c(4, 6, 0).is_grass(), Some(false));
+        assert_eq!(c(3, 2, 5).is_grass(), Some(true));
+        assert_eq!(c(2, 2, 6).is_grass(), None);
+        assert!(c(8, 0, 2).is_pure_grass());
+        assert!(!c(8, 1, 1).is_pure_grass());
+    }
+}

@@ -82,6 +82,7 @@ pub mod plot;
 pub mod reference;
 pub mod segmenter;
 pub mod stats;
+pub mod train;
 
 pub use model::{Model, ModelError};
 pub use segmenter::Segmenter;

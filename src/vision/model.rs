@@ -19,11 +19,12 @@ pub const MODEL_FORMAT: &str = "grassd-vision-model";
 pub const MODEL_VERSION: u32 = 1;
 
 /// A model file could not be read, parsed or used: names the file and the reason.
+///
+/// The reason is part of the message (not a `#[source]`), so `{:#}` prints it once.
 #[derive(Debug, thiserror::Error)]
 #[error("model file {}: {kind}", path.display())]
 pub struct ModelError {
     pub path: PathBuf,
-    #[source]
     pub kind: ModelErrorKind,
 }
 
@@ -31,9 +32,9 @@ pub struct ModelError {
 #[non_exhaustive]
 pub enum ModelErrorKind {
     #[error("cannot read: {0}")]
-    Read(#[source] std::io::Error),
+    Read(std::io::Error),
     #[error("cannot write: {0}")]
-    Write(#[source] std::io::Error),
+    Write(std::io::Error),
     #[error("not valid JSON: {0}")]
     Parse(String),
     #[error("not a grassd vision model (format is {found:?}, expected {MODEL_FORMAT:?})")]

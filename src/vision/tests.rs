@@ -35,7 +35,7 @@ fn random_image(w: usize, h: usize, seed: u64) -> RgbImage {
         rng.below(256) as i32,
         rng.below(256) as i32,
     ];
-    let amp = [0, 3, 12, 40, 128, 255][rng.below(6) as usize] as i32;
+    let amp = [0i32, 3, 12, 40, 128, 255][rng.below(6) as usize];
     let grey_rate = rng.below(4);
     for y in 0..h {
         for x in 0..w {
@@ -476,4 +476,15 @@ fn the_hue_table_agrees_with_the_reference_for_every_colour_difference() {
         let want = stats::hue_in_window(&m.hue, reference::hue_degrees(r, g, b, 2));
         assert_eq!(kernels::hue_bit(&lut, r, g, b) == 1, want, "{r},{g},{b}");
     }
+}
+
+#[test]
+fn the_default_model_fixture_is_the_thesis_model() {
+    // `REGENERATE=1 cargo test --lib vision::tests::the_default_model` rewrites the file.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/models/thesis-31x31.model.json");
+    if std::env::var_os("REGENERATE").is_some() {
+        Model::thesis_default().save(&path).unwrap();
+    }
+    assert_eq!(Model::load(&path).unwrap(), Model::thesis_default());
 }

@@ -1,0 +1,499 @@
+//! The vision tools as a user runs them (`grassd segment/train/eval`), on the replay fixtures
+//! and on small datasets generated here, plus the bad-input contract (message names the file
+//! and the reason, exit code 2) and the Segmenter's zero-allocation promise.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use grassd::frame::{self, GrayImage, RgbImage};
+use grassd::vision::{Model, Segmentation, Segmenter};
+
+/// Counts allocations made by the current thread while `COUNTING` is set on it.
+struct CountingAlloc;
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn grassd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args(args)
+        .output()
+        .expect("run grassd")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// Runs grassd expecting bad input: exit code 2 and every `needles` in stderr.
+fn assert_bad_input(args: &[&str], needles: &[&str]) {
+    let o = grassd(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "args {args:?}\nstderr: {err}");
+    for n in needles {
+        assert!(err.contains(n), "stderr lacks {n:?}: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+/// A model that suits the replay photos' green grass (hue ~90°) so the mask has both classes.
+fn green_model(dir: &Path) -> (Model, PathBuf) {
+    let mut m = Model::thesis_default();
+    m.hue.mean = 75.0;
+    m.hue.sigma = 20.0;
+    m.texture.area_h.mean = 450.0;
+    m.texture.area_h.sigma = 60.0;
+    let p = dir.join("green.model.json");
+    m.save(&p).expect("save model");
+    (m, p)
+}
+
+#[test]
+fn segment_writes_a_four_pane_panel_whose_mask_pane_is_the_library_mask() {
+    let dir = tempfile::tempdir().unwrap();
+    let (model, model_path) = green_model(dir.path());
+    let image = fixture("replay/weed03.jpg");
+    let out = dir.path().join("panel.png");
+    let o = grassd(&[
+        "segment",
+        s(&image),
+        "--model",
+        s(&model_path),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let img = frame::load_rgb(&image).unwrap();
+    let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
+    let mut want = Segmentation::new(seg.grid());
+    seg.segment(img.view(), &mut want).unwrap();
+    let grass = want.grass.iter().filter(|g| **g).count();
+    assert!(
+        grass > 0 && grass < want.grass.len(),
+        "fixture should have both classes, {grass}"
+    );
+
+    let panel = frame::load_rgb(&out).unwrap();
+    assert_eq!((panel.width, panel.height), (4 * img.width, img.height));
+    let g = seg.grid();
+    for i in 0..g.len() {
+        let (x0, y0) = g.origin(i);
+        let expect = if want.grass[i] { 255 } else { 0 };
+        for y in y0..y0 + g.block {
+            for x in x0..x0 + g.block {
+                assert_eq!(
+                    panel.pixel(2 * img.width + x, y),
+                    [expect; 3],
+                    "cell {i} at {x},{y}"
+                );
+            }
+        }
+        // The vote pane carries the vote as grey.
+        assert_eq!(panel.pixel(img.width + x0, y0), [want.vote_u8(i); 3]);
+    }
+    // The input pane is the input.
+    assert_eq!(panel.pixel(10, 10), img.pixel(10, 10));
+}
+
+#[test]
+fn a_missing_image_is_bad_input_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nope.jpg");
+    assert_bad_input(&["segment", s(&missing)], &["nope.jpg", "cannot read"]);
+}
+
+#[test]
+fn a_truncated_image_is_bad_input_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(fixture("replay/weed00.jpg")).unwrap();
+    let cut = dir.path().join("truncated.jpg");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    assert_bad_input(&["segment", s(&cut)], &["truncated.jpg", "truncated JPEG"]);
+    let png = dir.path().join("whole.png");
+    frame::save_rgb_png(
+        &png,
+        &frame::load_rgb(&fixture("replay/weed00.jpg")).unwrap(),
+    )
+    .unwrap();
+    let bytes = std::fs::read(&png).unwrap();
+    let cut = dir.path().join("truncated.png");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    assert_bad_input(
+        &["segment", s(&cut)],
+        &["truncated.png", "not a readable PNG or JPEG"],
+    );
+    let junk = dir.path().join("junk.png");
+    std::fs::write(&junk, b"this is not a png").unwrap();
+    assert_bad_input(&["segment", s(&junk)], &["junk.png", "not a readable"]);
+}
+
+#[test]
+fn a_broken_model_file_is_bad_input_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("broken.json");
+    std::fs::write(&p, "{\"format\": \"grassd-vision-model\", ").unwrap();
+    let img = fixture("replay/weed00.jpg");
+    assert_bad_input(
+        &["segment", s(&img), "--model", s(&p)],
+        &["broken.json", "not valid JSON"],
+    );
+    let missing = dir.path().join("absent.json");
+    assert_bad_input(
+        &["segment", s(&img), "--model", s(&missing)],
+        &["absent.json", "cannot read"],
+    );
+    let mut v: serde_json::Value =
+        serde_json::from_str(&Model::thesis_default().to_json_string()).unwrap();
+    v["texture"]["area_h"]["sigma"] = serde_json::json!(-3.0);
+    std::fs::write(&p, v.to_string()).unwrap();
+    assert_bad_input(
+        &["segment", s(&img), "--model", s(&p)],
+        &["broken.json", "texture.area_h"],
+    );
+}
+
+#[test]
+fn a_model_of_another_version_is_bad_input_naming_the_file_and_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("future.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&Model::thesis_default().to_json_string()).unwrap();
+    v["version"] = serde_json::json!(2);
+    std::fs::write(&p, v.to_string()).unwrap();
+    let img = fixture("replay/weed00.jpg");
+    assert_bad_input(
+        &["segment", s(&img), "--model", s(&p)],
+        &["future.json", "unsupported model version 2"],
+    );
+}
+
+#[test]
+fn a_block_larger_than_the_image_is_bad_input_naming_the_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = dir.path().join("small.png");
+    frame::save_rgb_png(&small, &RgbImage::new(20, 40)).unwrap();
+    assert_bad_input(
+        &["segment", s(&small)],
+        &[
+            "small.png",
+            "block of 31x31 px does not fit in a 20x40 image",
+        ],
+    );
+}
+
+/// Grass-like texture on the left (noisy green), flat grey obstacle on the right, an ignored
+/// stripe at the bottom.
+fn synthetic_frame(w: usize, h: usize, seed: u64) -> (RgbImage, GrayImage) {
+    let mut x = seed | 1;
+    let mut rnd = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut img = RgbImage::new(w, h);
+    let mut mask = GrayImage {
+        width: w,
+        height: h,
+        data: vec![0; w * h],
+    };
+    for yy in 0..h {
+        for xx in 0..w {
+            let (px, m) = if xx < w / 2 {
+                let v = (rnd() % 120) as u8;
+                ([20 + v / 3, 60 + v, 10 + v / 4], 255)
+            } else {
+                let v = 120 + (rnd() % 3) as u8;
+                ([v, v + 1, v + 2], 0)
+            };
+            img.put_pixel(xx, yy, px);
+            mask.data[yy * w + xx] = if yy >= h - 8 { 128 } else { m };
+        }
+    }
+    (img, mask)
+}
+
+fn write_frames_dataset(root: &Path, frames: usize) {
+    for i in 0..frames {
+        let d = root.join(format!("frame{i:03}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let (img, mask) = synthetic_frame(96, 72, 7 + i as u64);
+        frame::save_rgb_png(&d.join("rgb.png"), &img).unwrap();
+        frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    }
+}
+
+#[test]
+fn train_then_eval_on_frame_folders_prints_both_tables_and_the_json_shape() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 16);
+    let model = dir.path().join("m.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&model),
+        "--block",
+        "16",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m = Model::load(&model).unwrap();
+    assert_eq!(m.block, 16);
+    assert!(m.provenance.command.contains("train"));
+    assert!(m.provenance.dataset.contains("frames"));
+    assert!((m.weight_array().iter().sum::<f64>() - 1.0).abs() < 1e-9);
+
+    let json = dir.path().join("eval.json");
+    let plots = dir.path().join("plots");
+    let o = grassd(&[
+        "eval",
+        "--data",
+        s(&data),
+        "--model",
+        s(&model),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+        "--plots",
+        s(&plots),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("Table 2 layout") && out.contains("Table 5 layout"),
+        "{out}"
+    );
+    assert!(out.contains("Combined (75% voting)"));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // 96x72 frames, 16 px blocks: 6x4 cells, the bottom row is half ignored (kept).
+    assert_eq!(j["blocks"], 16 * 24);
+    for key in [
+        "grass_recall",
+        "obstacle_recall",
+        "balanced_accuracy",
+        "grass_iou",
+    ] {
+        assert!(j["combined"][key].is_number(), "combined.{key}: {j}");
+        assert!(j["identifiers"]["hue"][key].is_number(), "hue.{key}");
+    }
+    // The synthetic classes are separable by hue: the trained model must find that.
+    assert!(
+        j["identifiers"]["hue"]["balanced_accuracy"]
+            .as_f64()
+            .unwrap()
+            > 0.95,
+        "{j}"
+    );
+    assert!(
+        j["combined"]["balanced_accuracy"].as_f64().unwrap() > 0.9,
+        "{j}"
+    );
+    for name in [
+        "variance_h_vs_v",
+        "mean_texture_h_vs_v",
+        "area_h_vs_v",
+        "centroid_x_vs_y",
+    ] {
+        let p = plots.join(format!("{name}_block16.png"));
+        assert_eq!(frame::load_rgb(&p).unwrap().width, 480, "{}", p.display());
+    }
+}
+
+#[test]
+fn eval_reads_paired_folders_and_class_patch_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let (images, masks, patches) = (
+        dir.path().join("img"),
+        dir.path().join("msk"),
+        dir.path().join("patches"),
+    );
+    for d in [
+        &images,
+        &masks,
+        &patches.join("grass"),
+        &patches.join("fence"),
+    ] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    for i in 0..3 {
+        let (img, mask) = synthetic_frame(64, 64, 99 + i);
+        frame::save_rgb_png(&images.join(format!("shot{i}.png")), &img).unwrap();
+        frame::save_gray_png(&masks.join(format!("shot{i}.png")), &mask).unwrap();
+        let (half, _) = synthetic_frame(64, 31, 5 + i);
+        let mut grass = RgbImage::new(31, 31);
+        let mut fence = RgbImage::new(31, 31);
+        for y in 0..31 {
+            for x in 0..31 {
+                grass.put_pixel(x, y, half.pixel(x, y));
+                fence.put_pixel(x, y, half.pixel(x + 33, y));
+            }
+        }
+        frame::save_rgb_png(&patches.join("grass").join(format!("g{i}.png")), &grass).unwrap();
+        frame::save_rgb_png(&patches.join("fence").join(format!("f{i}.png")), &fence).unwrap();
+    }
+    let json = dir.path().join("paired.json");
+    let o = grassd(&[
+        "eval",
+        "--images",
+        s(&images),
+        "--masks",
+        s(&masks),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // 64x64 with 31 px blocks: 2x2 cells per frame; no block is mostly ignored.
+    assert_eq!(j["blocks"], 3 * 4);
+
+    let o = grassd(&[
+        "eval",
+        "--data",
+        s(&patches),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["blocks"], 6);
+    let c = &j["combined"];
+    assert_eq!(c["tp"].as_u64().unwrap() + c["fn"].as_u64().unwrap(), 3);
+    assert_eq!(c["tn"].as_u64().unwrap() + c["fp"].as_u64().unwrap(), 3);
+}
+
+#[test]
+fn a_mask_of_the_wrong_size_is_bad_input_naming_the_mask() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("data").join("f1");
+    std::fs::create_dir_all(&d).unwrap();
+    let (img, _) = synthetic_frame(64, 64, 3);
+    frame::save_rgb_png(&d.join("rgb.png"), &img).unwrap();
+    let (_, mask) = synthetic_frame(64, 48, 3);
+    frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    assert_bad_input(
+        &[
+            "eval",
+            "--data",
+            s(&dir.path().join("data")),
+            "--split",
+            "all",
+        ],
+        &["grass_mask.png", "mask is 64x48", "rgb.png is 64x64"],
+    );
+}
+
+#[test]
+fn calibrate_says_clearly_that_it_is_not_implemented_yet() {
+    assert_bad_input(&["calibrate"], &["not implemented in this issue"]);
+}
+
+#[test]
+fn the_segmenter_allocates_nothing_per_frame() {
+    let img = frame::load_rgb(&fixture("replay/weed01.jpg")).unwrap();
+    let model = Model::thesis_default();
+    let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
+    let mut out = Segmentation::new(seg.grid());
+    seg.segment(img.view(), &mut out).unwrap();
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    for _ in 0..3 {
+        seg.segment(img.view(), &mut out).unwrap();
+    }
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
+    // And the counter does count (so the zero above is not vacuous).
+    COUNTING.with(|c| c.set(true));
+    let v = std::hint::black_box(vec![1u8; 10]);
+    COUNTING.with(|c| c.set(false));
+    drop(v);
+    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before);
+}
+
+#[test]
+fn ycor_dev_trains_and_evaluates_when_the_shared_dataset_is_present() {
+    // Optional: the shared dataset is outside the repository and must not be copied into it.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/ycor-dev/train");
+    let root = if root.is_dir() {
+        root
+    } else {
+        PathBuf::from("/work/shared/datasets/ycor-dev/train")
+    };
+    if !root.is_dir() {
+        println!("skipped: {} not present", root.display());
+        return;
+    }
+    // Only a quick smoke check on a few frames copied by reference (symlinks) to keep it fast.
+    let dir = tempfile::tempdir().unwrap();
+    let mut n = 0;
+    for e in std::fs::read_dir(&root).unwrap().flatten().take(12) {
+        #[cfg(unix)]
+        std::os::unix::fs::symlink(e.path(), dir.path().join(e.file_name())).unwrap();
+        n += 1;
+    }
+    assert!(n > 0);
+    let json = dir.path().join("e.json");
+    let o = grassd(&[
+        "eval",
+        "--data",
+        s(dir.path()),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(j["blocks"].as_u64().unwrap() > 0);
+}
