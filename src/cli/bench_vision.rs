@@ -1,8 +1,161 @@
-//! STUB: replaced by its owner.
+//! `grassd bench vision`: times the production vision pipeline ([`Segmenter::segment`]) on one
+//! thread for 640x480 frames and prints per-stage times, ending with `ms_per_frame=<median>`.
+//!
+//! The frame is `--image` resized to 640x480 (or the built-in replay fixture `weed00.jpg`,
+//! embedded in the binary so the command works from anywhere). Each frame is timed on its own
+//! and the median reported, so a noisy neighbour on a shared machine shows up as spread, not as
+//! a shifted mean. Per-stage times come from running each stage alone over the frame
+//! ([`Segmenter::time_stages`]); they do not add up exactly to the fused time.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+use crate::cli::BadInput;
+use crate::frame::{self, RgbImage};
+use crate::vision::{dataset, kernels, reference, Model, Segmentation, Segmenter};
+
+/// The replay fixture used when no `--image` is given.
+const BUILTIN: &[u8] = include_bytes!("../../fixtures/replay/weed00.jpg");
+const WIDTH: usize = 640;
+const HEIGHT: usize = 480;
 
 #[derive(Debug, clap::Args)]
-pub struct BenchVisionArgs {}
+pub struct BenchVisionArgs {
+    /// Image to use (resized to 640x480); default: the built-in replay fixture.
+    #[arg(long, value_name = "PATH")]
+    pub image: Option<PathBuf>,
+    /// Block side in pixels (the thesis model's statistics, this block size).
+    #[arg(long, default_value_t = 31)]
+    pub block: usize,
+    /// Frames to time.
+    #[arg(long, default_value_t = 2000)]
+    pub frames: usize,
+    /// Row kernels: auto (fastest this CPU runs) or one of the names listed in the output.
+    #[arg(long, default_value = "auto")]
+    pub kernels: String,
+}
 
-pub fn run(_args: BenchVisionArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+fn to_640x480(img: RgbImage) -> RgbImage {
+    if img.width == WIDTH && img.height == HEIGHT {
+        return img;
+    }
+    let Some(buf) = image::RgbImage::from_raw(img.width as u32, img.height as u32, img.data) else {
+        return RgbImage::new(WIDTH, HEIGHT);
+    };
+    let r = image::imageops::resize(
+        &buf,
+        WIDTH as u32,
+        HEIGHT as u32,
+        image::imageops::FilterType::Triangle,
+    );
+    RgbImage {
+        width: WIDTH,
+        height: HEIGHT,
+        data: r.into_raw(),
+    }
+}
+
+fn median(v: &mut [Duration]) -> Duration {
+    v.sort();
+    v[v.len() / 2]
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
+    if args.frames == 0 {
+        return Err(BadInput("--frames must be at least 1".to_owned()).into());
+    }
+    let (img, source) = match &args.image {
+        Some(p) => (dataset::read_rgb(p)?, p.display().to_string()),
+        None => (
+            frame::decode_rgb(std::path::Path::new("builtin:weed00.jpg"), BUILTIN)?,
+            "built-in fixtures/replay/weed00.jpg".to_owned(),
+        ),
+    };
+    let img = to_640x480(img);
+    let mut model = Model::thesis_default();
+    model.block = args.block;
+    model.stride = args.block;
+    model
+        .validate()
+        .map_err(|r| BadInput(format!("--block {}: {r}", args.block)))?;
+    let k = match args.kernels.as_str() {
+        "auto" => kernels::detect(),
+        name => kernels::available()
+            .into_iter()
+            .find(|k| k.name == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = kernels::available().iter().map(|k| k.name).collect();
+                BadInput(format!(
+                    "--kernels {name}: not available here (have: auto, {})",
+                    names.join(", ")
+                ))
+            })?,
+    };
+    let mut seg =
+        Segmenter::with_kernels(&model, WIDTH, HEIGHT, k).context("building the segmenter")?;
+    let mut out = Segmentation::new(seg.grid());
+    let g = seg.grid();
+    println!(
+        "vision bench: {WIDTH}x{HEIGHT} ({source}), block {b}x{b} -> {}x{} cells, kernels {}, one thread, {} frames",
+        g.cols,
+        g.rows,
+        k.name,
+        args.frames,
+        b = g.block
+    );
+    for _ in 0..args.frames.min(50) {
+        seg.segment(img.view(), &mut out)?;
+    }
+    let mut times = Vec::with_capacity(args.frames);
+    for _ in 0..args.frames {
+        let t = Instant::now();
+        seg.segment(img.view(), &mut out)?;
+        times.push(t.elapsed());
+    }
+    let stage_runs = args.frames.clamp(1, 300);
+    let mut st: [Vec<Duration>; 4] = Default::default();
+    for _ in 0..stage_runs {
+        let s = seg.time_stages(img.view(), &mut out)?;
+        st[0].push(s.intensity_hue);
+        st[1].push(s.gradient);
+        st[2].push(s.clean_and_moments);
+        st[3].push(s.classify);
+    }
+    let labels = [
+        "intensity + hue table (R+G+B, hue bit)",
+        "prewitt + threshold + bit packing",
+        "unconnected removal + popcount moments",
+        "statistics + decisions + vote",
+    ];
+    println!("per stage (each run alone over the frame, median of {stage_runs}):");
+    for (l, v) in labels.iter().zip(st.iter_mut()) {
+        println!("  {:<42} {:>8.4} ms", l, ms(median(v)));
+    }
+    let t = Instant::now();
+    let _ = reference::segment(&model, img.view())?;
+    println!(
+        "  {:<42} {:>8.4} ms (one frame, for scale)",
+        "scalar reference (whole method)",
+        ms(t.elapsed())
+    );
+    let med = median(&mut times);
+    let p10 = times[times.len() / 10];
+    let p90 = times[times.len() * 9 / 10];
+    println!(
+        "fused segment: median {:.4} ms, p10 {:.4} ms, p90 {:.4} ms, min {:.4} ms, {:.1} Mpixel/s, {:.0} frames/s",
+        ms(med),
+        ms(p10),
+        ms(p90),
+        ms(times[0]),
+        (WIDTH * HEIGHT) as f64 / med.as_secs_f64() / 1e6,
+        1.0 / med.as_secs_f64()
+    );
+    println!("ms_per_frame={:.4}", ms(med));
+    Ok(())
 }

@@ -85,7 +85,7 @@ pub mod stats;
 pub mod train;
 
 pub use model::{Model, ModelError};
-pub use segmenter::Segmenter;
+pub use segmenter::{Segmenter, StageTimes};
 pub use stats::{BlockStats, Features, Identifier};
 
 /// Why the vision pipeline could not run on a given image or model.

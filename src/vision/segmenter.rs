@@ -53,6 +53,15 @@ pub fn build_hue_table(model: &Model) -> Vec<u64> {
     lut
 }
 
+/// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageTimes {
+    pub intensity_hue: std::time::Duration,
+    pub gradient: std::time::Duration,
+    pub clean_and_moments: std::time::Duration,
+    pub classify: std::time::Duration,
+}
+
 /// The production grass classifier for one image size (see the module docs).
 pub struct Segmenter {
     model: Model,
@@ -216,6 +225,50 @@ impl Segmenter {
         }
         debug_assert!(w >= g.block);
         Ok(())
+    }
+
+    /// Runs each stage alone over the whole frame (not fused, so rows leave the cache between
+    /// stages) to attribute time per stage for `grassd bench vision`. The block sums it leaves
+    /// behind are not meaningful; use [`Segmenter::segment`] for results.
+    ///
+    /// # Errors
+    /// As [`Segmenter::segment`].
+    pub fn time_stages(
+        &mut self,
+        img: RgbView<'_>,
+        out: &mut Segmentation,
+    ) -> Result<StageTimes, VisionError> {
+        use std::time::Instant;
+        self.compute_stats(img)?;
+        let g = self.grid;
+        let (h, hc) = (g.height, g.covered_height());
+        let last = (h - 1).min(hc);
+        let t0 = Instant::now();
+        for y in 0..h {
+            self.intensity_row(img, y);
+        }
+        let t1 = Instant::now();
+        for y in 0..=last {
+            self.gradient_row(y);
+        }
+        let t2 = Instant::now();
+        for y in 0..hc {
+            self.clean_row(y, y + 1 < h);
+        }
+        let t3 = Instant::now();
+        let n = g.block_area();
+        for (i, s) in self.stats.iter().enumerate() {
+            let (v, gr) = stats::classify(&self.model, &self.weights, s, n);
+            out.votes[i] = v;
+            out.grass[i] = gr;
+        }
+        let t4 = Instant::now();
+        Ok(StageTimes {
+            intensity_hue: t1 - t0,
+            gradient: t2 - t1,
+            clean_and_moments: t3 - t2,
+            classify: t4 - t3,
+        })
     }
 
     /// Cell rows whose span contains image row `y`.
