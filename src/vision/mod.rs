@@ -82,9 +82,10 @@ pub mod plot;
 pub mod reference;
 pub mod segmenter;
 pub mod stats;
+pub mod train;
 
 pub use model::{Model, ModelError};
-pub use segmenter::Segmenter;
+pub use segmenter::{Segmenter, StageTimes};
 pub use stats::{BlockStats, Features, Identifier};
 
 /// Why the vision pipeline could not run on a given image or model.
