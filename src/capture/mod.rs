@@ -1,1 +1,446 @@
-//! STUB: capture (replaced by its owner).
+//! Camera capture: the [`FrameSource`] abstraction, its backends, pixel-format conversion and
+//! the capture → worker → delivery [`pipeline`].
+//!
+//! Why it is shaped so:
+//! - A source writes into a caller-owned, pooled [`FrameBuf`] (copper's `new/start/process/stop`
+//!   lifecycle, libv4l's `CaptureStream::next`), because a borrowed driver buffer cannot cross a
+//!   channel and a fresh `Vec` per frame would allocate in the hot path.
+//! - `next_frame` returning `Ok(None)` means "timeout, nothing arrived"; a vanished device is an
+//!   `Err` whose [`CaptureErrorKind::is_device_lost`] is true, never a silent `None` (the mistake
+//!   kornia's `grab_frame` makes). Frame-level problems (corrupt, wrong size, conversion) are
+//!   errors too, so the pipeline can count them under their own reason and carry on.
+//! - `start` acquires the device and `stop` releases it, so the pipeline reconnects a lost
+//!   camera by calling `stop` then `start` again on the same source (after a backoff): the
+//!   replay backend uses this to model a camera that is unplugged for a while.
+//! - [`SourceConfig`] always has every backend variant, whichever cargo features are built, so a
+//!   config naming `aravis` parses everywhere; [`open`] then fails with
+//!   [`CaptureErrorKind::BackendNotBuilt`] naming the camera, the backend and the cargo feature,
+//!   never a silent fallback.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use crate::frame::RgbView;
+
+pub mod convert;
+pub mod pipeline;
+pub mod replay;
+pub mod stats;
+
+#[cfg(feature = "aravis")]
+pub mod aravis;
+#[cfg(feature = "dc1394")]
+pub mod dc1394;
+#[cfg(all(feature = "v4l2", target_os = "linux"))]
+pub mod v4l2;
+/// V4L2 pieces that need no device (format mapping, negotiation check, control plan); always
+/// built so they are unit-tested in every configuration.
+pub mod v4l2_plan;
+
+pub use convert::{ConvertError, PixelFormat};
+pub use pipeline::{
+    CameraSpec, FrameProcessor, Pipeline, PipelineConfig, PipelineError, ResultSink, StopReport,
+};
+pub use replay::{Fault, FaultKind, ReplayConfig};
+pub use stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
+pub use v4l2_plan::V4l2Config;
+
+/// Timestamps and sequence of one captured frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameMeta {
+    /// Per camera, 0, 1, 2, … per captured frame (assigned by the pipeline's capture thread, so
+    /// it stays monotonic across reconnects; sources number their own frames the same way).
+    pub sequence: u64,
+    /// Host CLOCK_MONOTONIC when the frame arrived (ns).
+    pub capture_monotonic_ns: u64,
+    /// Host CLOCK_REALTIME when the frame arrived (ns).
+    pub capture_realtime_ns: u64,
+    /// The camera's or driver's own timestamp (ns, backend-defined epoch), where it has one.
+    pub device_timestamp_ns: Option<u64>,
+}
+
+/// A pooled RGB8 frame buffer. Sources resize `data` within its capacity (allocated once by
+/// [`FrameBuf::new`]), so steady-state capture does not allocate.
+#[derive(Debug, Clone, Default)]
+pub struct FrameBuf {
+    pub width: usize,
+    pub height: usize,
+    /// Packed RGB8, `width * height * 3` bytes when the frame is well formed.
+    pub data: Vec<u8>,
+    pub meta: FrameMeta,
+}
+
+impl FrameBuf {
+    /// A zeroed buffer for `width x height` RGB8 frames.
+    pub fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0; width * height * 3],
+            meta: FrameMeta::default(),
+        }
+    }
+
+    /// Borrowed view of the pixels (the caller checked the size; see [`FrameBuf::is_well_formed`]).
+    pub fn view(&self) -> RgbView<'_> {
+        RgbView {
+            width: self.width,
+            height: self.height,
+            data: &self.data,
+        }
+    }
+
+    /// Sets the size and makes `data` exactly `width * height * 3` bytes long (reusing the
+    /// existing allocation when it is large enough), returning the pixel bytes to fill.
+    pub fn prepare(&mut self, width: usize, height: usize) -> &mut [u8] {
+        self.width = width;
+        self.height = height;
+        self.data.resize(width * height * 3, 0);
+        &mut self.data
+    }
+
+    /// True when `data` holds exactly `width * height` RGB8 pixels.
+    pub fn is_well_formed(&self) -> bool {
+        self.width > 0 && self.height > 0 && self.data.len() == self.width * self.height * 3
+    }
+}
+
+/// A camera: open it (with [`open`]), `start` streaming, pull frames, `stop`.
+pub trait FrameSource: Send {
+    /// Acquires the device and starts streaming. Called again after `stop` to reconnect.
+    fn start(&mut self) -> Result<(), CaptureError>;
+    /// Waits up to `timeout` for the next frame and writes it (RGB8) into `into`.
+    /// `Ok(None)`: the timeout elapsed. Device loss is an `Err`, never `None`.
+    fn next_frame(
+        &mut self,
+        timeout: Duration,
+        into: &mut FrameBuf,
+    ) -> Result<Option<FrameMeta>, CaptureError>;
+    /// Stops streaming and releases the device. Must be safe to call more than once.
+    fn stop(&mut self) -> Result<(), CaptureError>;
+}
+
+/// A capture failure, always naming the camera.
+#[derive(Debug, thiserror::Error)]
+#[error("camera {camera}")]
+pub struct CaptureError {
+    pub camera: String,
+    #[source]
+    pub kind: CaptureErrorKind,
+}
+
+impl CaptureError {
+    pub fn new(camera: &str, kind: CaptureErrorKind) -> Self {
+        Self {
+            camera: camera.to_owned(),
+            kind,
+        }
+    }
+}
+
+/// What went wrong. Grouped by what the pipeline does about it: see
+/// [`CaptureErrorKind::is_device_lost`] and [`CaptureErrorKind::drop_reason`].
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CaptureErrorKind {
+    /// The config names a backend this binary was built without.
+    #[error(
+        "backend {backend:?} is not built into this binary (rebuild with `--features {feature}`)"
+    )]
+    BackendNotBuilt {
+        backend: &'static str,
+        feature: &'static str,
+    },
+    /// The source config is invalid.
+    #[error("invalid source config `{field}`: {reason}")]
+    Config { field: &'static str, reason: String },
+    /// A file the source needs could not be read.
+    #[error("{}: cannot read", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A replay image could not be decoded.
+    #[error("cannot load replay image")]
+    Image {
+        #[source]
+        source: crate::frame::FrameError,
+    },
+    /// The device could not be opened or configured.
+    #[error("cannot open {device}: {reason}")]
+    Open { device: String, reason: String },
+    /// The device negotiated something other than what the config requires.
+    #[error("negotiated {negotiated}, config requires {required}")]
+    FormatMismatch {
+        negotiated: String,
+        required: String,
+    },
+    /// The device vanished or its stream failed: the pipeline reopens it with backoff.
+    #[error("device lost: {reason}")]
+    DeviceLost { reason: String },
+    /// A device that is (still) gone at reconnect time.
+    #[error("device unavailable: {reason}")]
+    Unavailable { reason: String },
+    /// A frame arrived damaged (error flag, empty or truncated payload): dropped, counted.
+    #[error("corrupt frame: {reason}")]
+    Corrupt { reason: String },
+    /// A frame of another size than the camera is configured for: dropped, counted.
+    #[error("frame is {width}x{height}, camera is configured for {want_width}x{want_height}")]
+    WrongSize {
+        width: usize,
+        height: usize,
+        want_width: usize,
+        want_height: usize,
+    },
+    /// The pixel data could not be converted to RGB8: dropped, counted.
+    #[error("pixel conversion failed")]
+    Conversion {
+        #[source]
+        source: ConvertError,
+    },
+    /// A finite source (replay without `loop`) has delivered all its frames.
+    #[error("end of stream")]
+    EndOfStream,
+    /// Any other backend failure (an SDK call that failed with its message).
+    #[error("{call}: {reason}")]
+    Backend { call: &'static str, reason: String },
+}
+
+impl CaptureErrorKind {
+    /// The device is gone (or its stream broke): reopen with backoff, report Down meanwhile.
+    pub fn is_device_lost(&self) -> bool {
+        matches!(
+            self,
+            CaptureErrorKind::DeviceLost { .. }
+                | CaptureErrorKind::Unavailable { .. }
+                | CaptureErrorKind::Backend { .. }
+                | CaptureErrorKind::Open { .. }
+        )
+    }
+
+    /// A frame arrived but cannot be used: the reason it is counted under.
+    pub fn drop_reason(&self) -> Option<DropReason> {
+        match self {
+            CaptureErrorKind::Corrupt { .. } => Some(DropReason::Corrupt),
+            CaptureErrorKind::WrongSize { .. } => Some(DropReason::WrongSize),
+            CaptureErrorKind::Conversion { .. } => Some(DropReason::Conversion),
+            _ => None,
+        }
+    }
+}
+
+/// Where a camera's frames come from (`backend = "..."` in the camera's `source` table).
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(tag = "backend", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum SourceConfig {
+    Replay(ReplayConfig),
+    V4l2(V4l2Config),
+    Aravis(AravisConfig),
+    Dc1394(Dc1394Config),
+}
+
+impl SourceConfig {
+    /// The backend name as written in config files.
+    pub fn backend_name(&self) -> &'static str {
+        match self {
+            SourceConfig::Replay(_) => "replay",
+            SourceConfig::V4l2(_) => "v4l2",
+            SourceConfig::Aravis(_) => "aravis",
+            SourceConfig::Dc1394(_) => "dc1394",
+        }
+    }
+
+    /// The cargo feature that builds this backend (`None`: always built).
+    pub fn cargo_feature(&self) -> Option<&'static str> {
+        match self {
+            SourceConfig::Replay(_) => None,
+            SourceConfig::V4l2(_) => Some("v4l2"),
+            SourceConfig::Aravis(_) => Some("aravis"),
+            SourceConfig::Dc1394(_) => Some("dc1394"),
+        }
+    }
+}
+
+/// GigE Vision / USB3 Vision camera through Aravis (feature `aravis`).
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct AravisConfig {
+    /// Aravis device id or address ("192.168.1.20", "The Imaging Source-12345678"). Required:
+    /// a daemon never opens "the first camera it finds".
+    pub device: String,
+    /// GenICam pixel format: "Mono8", "RGB8", "BayerRG8", "BayerGR8", "BayerGB8", "BayerBG8",
+    /// "YUV422Packed" (UYVY order).
+    pub pixel_format: String,
+    #[serde(default)]
+    pub frame_rate: Option<f64>,
+    /// Exposure time in microseconds.
+    #[serde(default)]
+    pub exposure_us: Option<f64>,
+    #[serde(default)]
+    pub gain_db: Option<f64>,
+    /// Buffers pushed to the stream (default 8).
+    #[serde(default)]
+    pub stream_buffers: Option<usize>,
+    /// GigE packet size in bytes (default: Aravis's negotiation).
+    #[serde(default)]
+    pub packet_size: Option<u32>,
+}
+
+/// FireWire IIDC camera through libdc1394 (feature `dc1394`), e.g. the DFK 21AF04.
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct Dc1394Config {
+    /// 64-bit IEEE 1394 GUID (hex string "0x…" or decimal). Required.
+    pub guid: String,
+    /// 15, 30 or 60 (frames per second).
+    #[serde(default = "default_dc1394_rate")]
+    pub frame_rate: f64,
+    /// DMA ring buffers (default 4).
+    #[serde(default)]
+    pub dma_buffers: Option<u32>,
+}
+
+fn default_dc1394_rate() -> f64 {
+    30.0
+}
+
+/// True when this binary was built with the backend `cfg` names.
+pub fn backend_built(cfg: &SourceConfig) -> bool {
+    match cfg {
+        SourceConfig::Replay(_) => true,
+        SourceConfig::V4l2(_) => cfg!(all(feature = "v4l2", target_os = "linux")),
+        SourceConfig::Aravis(_) => cfg!(feature = "aravis"),
+        SourceConfig::Dc1394(_) => cfg!(feature = "dc1394"),
+    }
+}
+
+/// Builds the source for camera `camera_id` (frames of `width x height`) from its config.
+/// Validates the config and, for hardware backends, opens and configures the device once so a
+/// format mismatch is reported at startup; [`FrameSource::start`] starts streaming.
+///
+/// # Errors
+/// [`CaptureErrorKind::BackendNotBuilt`] when the backend's cargo feature is off; otherwise the
+/// backend's open/config errors, all naming `camera_id`.
+pub fn open(
+    camera_id: &str,
+    width: usize,
+    height: usize,
+    cfg: &SourceConfig,
+) -> Result<Box<dyn FrameSource>, CaptureError> {
+    if width == 0 || height == 0 {
+        return Err(CaptureError::new(
+            camera_id,
+            CaptureErrorKind::Config {
+                field: "width/height",
+                reason: format!("{width}x{height} is empty"),
+            },
+        ));
+    }
+    if !backend_built(cfg) {
+        return Err(CaptureError::new(
+            camera_id,
+            CaptureErrorKind::BackendNotBuilt {
+                backend: cfg.backend_name(),
+                feature: cfg.cargo_feature().unwrap_or("daemon"),
+            },
+        ));
+    }
+    match cfg {
+        SourceConfig::Replay(c) => Ok(Box::new(replay::ReplaySource::open(
+            camera_id, width, height, c,
+        )?)),
+        #[cfg(all(feature = "v4l2", target_os = "linux"))]
+        SourceConfig::V4l2(c) => Ok(Box::new(v4l2::V4l2Source::open(
+            camera_id, width, height, c,
+        )?)),
+        #[cfg(feature = "aravis")]
+        SourceConfig::Aravis(c) => Ok(Box::new(aravis::AravisSource::open(
+            camera_id, width, height, c,
+        )?)),
+        #[cfg(feature = "dc1394")]
+        SourceConfig::Dc1394(c) => Ok(Box::new(dc1394::Dc1394Source::open(
+            camera_id, width, height, c,
+        )?)),
+        #[allow(unreachable_patterns)]
+        _ => unreachable!("backend_built() returned true for a backend without code"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_backend_variant_parses_whatever_features_are_built() {
+        let t = r#"
+            [[cam]]
+            backend = "replay"
+            dir = "fixtures/replay"
+            [[cam]]
+            backend = "v4l2"
+            device = "/dev/video0"
+            pixel-format = "YUYV"
+            [[cam]]
+            backend = "aravis"
+            device = "127.0.0.1"
+            pixel-format = "Mono8"
+            [[cam]]
+            backend = "dc1394"
+            guid = "0x000a4701120a2b3c"
+        "#;
+        #[derive(Deserialize)]
+        struct T {
+            cam: Vec<SourceConfig>,
+        }
+        let t: T = toml::from_str(t).unwrap();
+        let names: Vec<_> = t.cam.iter().map(|c| c.backend_name()).collect();
+        assert_eq!(names, ["replay", "v4l2", "aravis", "dc1394"]);
+    }
+
+    #[test]
+    fn an_unknown_key_in_a_source_is_rejected() {
+        let r: Result<SourceConfig, _> = toml::from_str(
+            "backend = \"aravis\"\ndevice = \"x\"\npixel-format = \"Mono8\"\nbogus = 1",
+        );
+        assert!(r.unwrap_err().to_string().contains("bogus"));
+    }
+
+    #[test]
+    fn opening_a_backend_that_is_not_built_names_camera_backend_and_feature() {
+        let cfg = SourceConfig::Aravis(AravisConfig {
+            device: "127.0.0.1".into(),
+            pixel_format: "Mono8".into(),
+            frame_rate: None,
+            exposure_us: None,
+            gain_db: None,
+            stream_buffers: None,
+            packet_size: None,
+        });
+        if backend_built(&cfg) {
+            return; // built with --features aravis: covered by the fake-camera tests
+        }
+        let err = open("front", 640, 480, &cfg).err().unwrap();
+        assert_eq!(err.camera, "front");
+        let msg = format!("{}", err.kind);
+        assert!(
+            msg.contains("aravis") && msg.contains("--features aravis"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn frame_buf_prepare_reuses_its_allocation() {
+        let mut b = FrameBuf::new(4, 4);
+        let cap = b.data.capacity();
+        let ptr = b.data.as_ptr();
+        b.prepare(2, 2);
+        assert_eq!(b.data.len(), 12);
+        assert!(!b.is_well_formed() || b.width == 2);
+        b.prepare(4, 4);
+        assert_eq!((b.data.capacity(), b.data.as_ptr()), (cap, ptr));
+        assert!(b.is_well_formed());
+    }
+}

@@ -1,0 +1,1030 @@
+//! The capture pipeline: one capture thread per camera → bounded per-camera queues → a worker
+//! pool running a [`FrameProcessor`] → one delivery thread handing results to a [`ResultSink`]
+//! in capture order per camera, with every frame accounted for in [`CameraStats`].
+//!
+//! Why it is shaped so:
+//! - **Fixed buffer pools, no per-frame allocation.** Each camera owns `buffers_per_camera`
+//!   [`FrameBuf`]s circulating through bounded channels (free pool → capture → queue → worker →
+//!   free pool), and `buffers_per_camera` processor outputs circulating worker → delivery →
+//!   output pool. Bounded crossbeam channels are fixed arrays, so moving a buffer allocates
+//!   nothing.
+//! - **The freshest frame wins.** A camera's queue holds at most `queue_depth` frames. When it is
+//!   full, the capture thread itself takes the *oldest* waiting frame back out (it holds a
+//!   receiver of its own queue), counts it `queue_full` and reuses its buffer. Latency stays
+//!   bounded by the queue depth, however slow the workers are.
+//! - **Workers serve every camera without a `Select`.** Each queued frame is announced by a
+//!   camera-index token on one shared bounded channel whose capacity is the sum of the queue
+//!   depths. A worker takes a token, then that camera's oldest frame, or, when a drop already
+//!   removed it, any other camera's frame. So there is always at least one token per queued frame
+//!   (a token send that finds the channel full is dropped, which is safe because a full channel
+//!   already holds a token for every frame that could be queued), workers block on one channel,
+//!   and shutdown is simply "all capture threads gone → token channel disconnected → drain".
+//! - **In-order delivery.** Workers finish out of order. The delivery thread remembers the last
+//!   sequence delivered per camera: a result older than that is dropped as `late` and never
+//!   delivered after a newer one. It calls [`ResultSink::tick`] every [`TICK`] (200 Hz) even
+//!   without frames, so the sink can mark stale cameras and publish fused output.
+//! - **Lost cameras come back.** A device-lost error (or a failing `start`) marks the camera
+//!   Down, then the capture thread calls `stop` and, after a capped exponential backoff, `start`
+//!   again; a successful restart counts a reconnect. Other cameras are untouched: each has its
+//!   own thread, queue and pools.
+//! - **Exact accounting.** Every captured frame ends in exactly one counter: published or one
+//!   drop reason. [`Pipeline::stop`] stops capture, lets the workers and the sink drain what is
+//!   in flight, and, past its deadline, aborts: whatever is still queued or in flight is counted
+//!   `shutdown`. Hence `captured = published + Σ dropped` holds exactly after `stop`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
+use tracing::{debug, info, info_span, trace, warn};
+
+use super::stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
+use super::{open, CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource, SourceConfig};
+
+/// How often the delivery thread calls [`ResultSink::tick`]: 5 ms = 200 Hz, twice the 100 Hz
+/// the sink is promised, so a 100 ms staleness timeout is resolved to within 5 %.
+pub const TICK: Duration = Duration::from_millis(5);
+
+/// How long blocked pipeline threads wait before re-checking the stop/abort flags: short enough
+/// that `stop` is prompt, long enough to cost nothing (20 wake-ups a second per idle thread).
+const POLL: Duration = Duration::from_millis(50);
+
+/// Frame processing on a worker thread. One instance per worker ([`Pipeline::start`]'s
+/// `make_processor(worker_index)`), so it can own its scratch memory.
+pub trait FrameProcessor: Send + 'static {
+    /// The result of one frame. Pooled: created up front with [`FrameProcessor::new_output`],
+    /// overwritten by `process`, handed to the sink, then reused.
+    type Output: Send + 'static;
+    /// A fresh output for frames of `camera` (index into [`PipelineConfig::cameras`]).
+    fn new_output(&self, camera: usize) -> Self::Output;
+    /// Processes one well-formed frame (size already checked against the camera's).
+    /// An `Err` drops the frame, counted `processing`.
+    fn process(
+        &mut self,
+        camera: usize,
+        frame: &FrameBuf,
+        out: &mut Self::Output,
+    ) -> Result<(), String>;
+}
+
+/// Receives results on the delivery thread, in capture order per camera.
+pub trait ResultSink: Send + 'static {
+    type Output;
+    /// One result; return true when it was published (false counts `not_published`).
+    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &Self::Output) -> bool;
+    /// Called every [`TICK`] (≥ 100 Hz) even without frames: staleness, fusion, watchdog.
+    fn tick(&mut self, _now_mono_ns: u64) {}
+    /// Called once on the delivery thread before anything else, with every camera's live
+    /// counters (e.g. to read [`CameraStats::state`] in `tick`).
+    fn started(&mut self, _stats: &[Arc<CameraStats>]) {}
+}
+
+/// One camera of the pipeline.
+#[derive(Clone, Debug)]
+pub struct CameraSpec {
+    pub id: String,
+    pub width: usize,
+    pub height: usize,
+    pub source: SourceConfig,
+    /// How long one `next_frame` call may wait (also bounds how quickly `stop` is noticed).
+    pub timeout: Duration,
+}
+
+impl CameraSpec {
+    /// A camera with the default 100 ms frame timeout.
+    pub fn new(id: &str, width: usize, height: usize, source: SourceConfig) -> Self {
+        Self {
+            id: id.to_owned(),
+            width,
+            height,
+            source,
+            timeout: Duration::from_millis(100),
+        }
+    }
+}
+
+/// Pipeline sizing.
+#[derive(Clone, Debug)]
+pub struct PipelineConfig {
+    pub cameras: Vec<CameraSpec>,
+    /// Worker threads (≥ 1).
+    pub workers: usize,
+    /// Frames waiting per camera before the oldest is dropped (≥ 1).
+    pub queue_depth: usize,
+    /// Frame buffers (and outputs) per camera; 0 = `queue_depth + workers + 2`, enough that the
+    /// capture thread never waits for a buffer while frames are queued or being processed.
+    pub buffers_per_camera: usize,
+    pub reopen_backoff_initial: Duration,
+    pub reopen_backoff_max: Duration,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            cameras: Vec::new(),
+            workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            queue_depth: 2,
+            buffers_per_camera: 0,
+            reopen_backoff_initial: Duration::from_millis(100),
+            reopen_backoff_max: Duration::from_secs(5),
+        }
+    }
+}
+
+impl PipelineConfig {
+    fn buffers(&self) -> usize {
+        if self.buffers_per_camera == 0 {
+            self.queue_depth + self.workers + 2
+        } else {
+            self.buffers_per_camera
+        }
+    }
+}
+
+/// Why the pipeline could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PipelineError {
+    #[error("pipeline config `{field}`: {reason}")]
+    Config { field: &'static str, reason: String },
+    #[error("cannot open camera source")]
+    Source {
+        #[source]
+        source: CaptureError,
+    },
+    #[error("cannot spawn thread {name}")]
+    Spawn {
+        name: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// What [`Pipeline::stop`] hands back.
+pub struct StopReport<S> {
+    /// Final counters, one per camera, in config order (the identity holds for each).
+    pub stats: Vec<StatsSnapshot>,
+    /// The sink, back from the delivery thread (`None` if that thread did not finish or
+    /// panicked).
+    pub sink: Option<S>,
+    /// True when every thread finished within the deadline.
+    pub clean: bool,
+}
+
+struct Done<O> {
+    camera: usize,
+    meta: FrameMeta,
+    out: O,
+}
+
+/// A running pipeline (see the module docs). Stop it with [`Pipeline::stop`].
+pub struct Pipeline<S: ResultSink> {
+    stats: Vec<Arc<CameraStats>>,
+    stop_capture: Arc<AtomicBool>,
+    abort: Arc<AtomicBool>,
+    captures: Vec<JoinHandle<()>>,
+    workers: Vec<JoinHandle<()>>,
+    delivery: Option<JoinHandle<S>>,
+    frame_rx: Vec<Receiver<FrameBuf>>,
+    result_rx: Receiver<Done<S::Output>>,
+}
+
+fn spawn<T: Send + 'static>(
+    name: String,
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<JoinHandle<T>, PipelineError> {
+    std::thread::Builder::new()
+        .name(name.clone())
+        .spawn(f)
+        .map_err(|source| PipelineError::Spawn { name, source })
+}
+
+impl<S: ResultSink> Pipeline<S>
+where
+    S::Output: Send + 'static,
+{
+    /// Opens every camera, then starts the capture threads (`cap-<id>`), `workers` worker threads
+    /// (`worker-<n>`, each with its own `make_processor(n)`) and the delivery thread
+    /// (`deliver`) that owns `sink`.
+    ///
+    /// A camera whose device cannot be opened right now (unplugged, busy) does not stop the
+    /// pipeline: it starts Down and is retried with backoff.
+    ///
+    /// # Errors
+    /// A bad [`PipelineConfig`] (no cameras, duplicate ids, zero workers/queue), a source config
+    /// error that retrying cannot fix (backend not built, bad file, format mismatch), or a thread
+    /// that cannot be spawned.
+    pub fn start<P, F>(
+        cfg: PipelineConfig,
+        make_processor: F,
+        sink: S,
+    ) -> Result<Self, PipelineError>
+    where
+        P: FrameProcessor<Output = S::Output>,
+        F: Fn(usize) -> P,
+    {
+        let bad = |field, reason: String| Err(PipelineError::Config { field, reason });
+        if cfg.cameras.is_empty() {
+            return bad("cameras", "no cameras configured".into());
+        }
+        if cfg.workers == 0 {
+            return bad("workers", "must be at least 1".into());
+        }
+        if cfg.queue_depth == 0 {
+            return bad("queue_depth", "must be at least 1".into());
+        }
+        if cfg.reopen_backoff_initial.is_zero()
+            || cfg.reopen_backoff_max < cfg.reopen_backoff_initial
+        {
+            return bad("reopen_backoff", "initial must be > 0 and <= max".into());
+        }
+        for (i, c) in cfg.cameras.iter().enumerate() {
+            if cfg.cameras[..i].iter().any(|o| o.id == c.id) {
+                return bad("cameras", format!("camera id {:?} appears twice", c.id));
+            }
+        }
+        let n_cam = cfg.cameras.len();
+        let buffers = cfg.buffers();
+
+        // Open every source up front so config errors surface here, not in a thread.
+        let mut sources: Vec<Option<Box<dyn FrameSource>>> = Vec::with_capacity(n_cam);
+        for c in &cfg.cameras {
+            match open(&c.id, c.width, c.height, &c.source) {
+                Ok(s) => sources.push(Some(s)),
+                Err(e) if e.kind.is_device_lost() => {
+                    warn!(error = &e as &dyn std::error::Error, camera = %c.id, "camera not available at start, will retry");
+                    sources.push(None);
+                }
+                Err(e) => return Err(PipelineError::Source { source: e }),
+            }
+        }
+
+        let processors: Vec<P> = (0..cfg.workers).map(&make_processor).collect();
+        let stats: Vec<Arc<CameraStats>> = cfg
+            .cameras
+            .iter()
+            .map(|c| Arc::new(CameraStats::new(&c.id)))
+            .collect();
+        let stop_capture = Arc::new(AtomicBool::new(false));
+        let abort = Arc::new(AtomicBool::new(false));
+
+        let mut frame_tx = Vec::new();
+        let mut frame_rx = Vec::new();
+        let mut free_tx = Vec::new();
+        let mut free_rx = Vec::new();
+        let mut out_tx = Vec::new();
+        let mut out_rx = Vec::new();
+        for (i, c) in cfg.cameras.iter().enumerate() {
+            let (ft, fr) = bounded::<FrameBuf>(cfg.queue_depth);
+            let (pt, pr) = bounded::<FrameBuf>(buffers);
+            for _ in 0..buffers {
+                let _ = pt.try_send(FrameBuf::new(c.width, c.height));
+            }
+            let (ot, or) = bounded::<S::Output>(buffers);
+            for _ in 0..buffers {
+                let _ = ot.try_send(processors[0].new_output(i));
+            }
+            frame_tx.push(ft);
+            frame_rx.push(fr);
+            free_tx.push(pt);
+            free_rx.push(pr);
+            out_tx.push(ot);
+            out_rx.push(or);
+        }
+        let (token_tx, token_rx) = bounded::<usize>(cfg.queue_depth * n_cam);
+        let (result_tx, result_rx) = bounded::<Done<S::Output>>(buffers * n_cam);
+
+        let mut pipeline = Pipeline {
+            stats: stats.clone(),
+            stop_capture: stop_capture.clone(),
+            abort: abort.clone(),
+            captures: Vec::new(),
+            workers: Vec::new(),
+            delivery: None,
+            frame_rx: frame_rx.clone(),
+            result_rx: result_rx.clone(),
+        };
+
+        // Delivery first, so results have somewhere to go.
+        {
+            let stats = stats.clone();
+            let abort = abort.clone();
+            let out_tx = out_tx.clone();
+            let result_rx = result_rx.clone();
+            let h = spawn("deliver".into(), move || {
+                deliver_loop(sink, &stats, &abort, &out_tx, &result_rx)
+            });
+            match h {
+                Ok(h) => pipeline.delivery = Some(h),
+                Err(e) => {
+                    return Err(e);
+                }
+            }
+        }
+        for (n, mut processor) in processors.into_iter().enumerate() {
+            let w = Worker {
+                stats: stats.clone(),
+                abort: abort.clone(),
+                token_rx: token_rx.clone(),
+                frame_rx: frame_rx.clone(),
+                free_tx: free_tx.clone(),
+                out_rx: out_rx.clone(),
+                out_tx: out_tx.clone(),
+                result_tx: result_tx.clone(),
+            };
+            let h = spawn(format!("worker-{n}"), move || w.run(&mut processor));
+            match h {
+                Ok(h) => pipeline.workers.push(h),
+                Err(e) => {
+                    pipeline.abort_start();
+                    return Err(e);
+                }
+            }
+        }
+        drop(result_tx);
+        for (i, (spec, source)) in cfg.cameras.iter().zip(sources).enumerate() {
+            let c = Capture {
+                index: i,
+                spec: spec.clone(),
+                source,
+                stats: stats[i].clone(),
+                stop: stop_capture.clone(),
+                frame_tx: frame_tx[i].clone(),
+                frame_rx: frame_rx[i].clone(),
+                free_tx: free_tx[i].clone(),
+                free_rx: free_rx[i].clone(),
+                token_tx: token_tx.clone(),
+                backoff_initial: cfg.reopen_backoff_initial,
+                backoff_max: cfg.reopen_backoff_max,
+            };
+            let h = spawn(format!("cap-{}", spec.id), move || c.run());
+            match h {
+                Ok(h) => pipeline.captures.push(h),
+                Err(e) => {
+                    drop(token_tx);
+                    pipeline.abort_start();
+                    return Err(e);
+                }
+            }
+        }
+        info!(
+            cameras = n_cam,
+            workers = cfg.workers,
+            queue_depth = cfg.queue_depth,
+            buffers_per_camera = buffers,
+            "capture pipeline started"
+        );
+        Ok(pipeline)
+    }
+
+    fn abort_start(&mut self) {
+        self.stop_capture.store(true, Ordering::SeqCst);
+        self.abort.store(true, Ordering::SeqCst);
+    }
+
+    /// Live counters, one per camera, in config order.
+    pub fn stats(&self) -> Vec<Arc<CameraStats>> {
+        self.stats.clone()
+    }
+
+    /// Snapshots of all cameras' counters.
+    pub fn snapshot(&self) -> Vec<StatsSnapshot> {
+        self.stats.iter().map(|s| s.snapshot()).collect()
+    }
+
+    /// Stops capture, drains in-flight frames through the workers and the sink, and joins every
+    /// thread. Whatever is still in flight when `deadline` runs out is dropped and counted
+    /// `shutdown`; the accounting identity then holds exactly for every camera.
+    pub fn stop(mut self, deadline: Duration) -> StopReport<S> {
+        let end = Instant::now() + deadline;
+        self.stop_capture.store(true, Ordering::SeqCst);
+        let mut clean = join_all(&mut self.captures, end);
+        // Capture threads are gone: the token channel disconnects, workers drain and exit.
+        clean &= join_all(&mut self.workers, end);
+        if !clean {
+            self.abort.store(true, Ordering::SeqCst);
+        }
+        let mut sink = None;
+        if let Some(h) = self.delivery.take() {
+            // Past the deadline, give the aborted threads one poll period to notice.
+            let d_end = if clean {
+                end
+            } else {
+                Instant::now() + POLL * 2
+            };
+            if wait_finished(&h, d_end) {
+                sink = h.join().ok();
+            } else {
+                self.abort.store(true, Ordering::SeqCst);
+                if wait_finished(&h, Instant::now() + POLL * 2) {
+                    sink = h.join().ok();
+                } else {
+                    clean = false;
+                }
+            }
+        }
+        if !clean {
+            // Aborted threads get a moment to count what they hold as shutdown.
+            self.abort.store(true, Ordering::SeqCst);
+            let grace = Instant::now() + POLL * 2;
+            join_all(&mut self.captures, grace);
+            join_all(&mut self.workers, grace);
+        }
+        // Frames or results left in channels were captured but never delivered.
+        for (i, rx) in self.frame_rx.iter().enumerate() {
+            while rx.try_recv().is_ok() {
+                self.stats[i].add_dropped(DropReason::Shutdown);
+            }
+        }
+        while let Ok(d) = self.result_rx.try_recv() {
+            self.stats[d.camera].add_dropped(DropReason::Shutdown);
+        }
+        let all_joined = self.captures.is_empty() && self.workers.is_empty() && sink.is_some();
+        if !all_joined {
+            // A thread is stuck (e.g. a processor that never returns): whatever it holds is, by
+            // definition, in flight at shutdown.
+            for s in &self.stats {
+                let snap = s.snapshot();
+                let accounted = snap.published + snap.dropped_total();
+                if snap.captured > accounted {
+                    s.add_dropped_n(DropReason::Shutdown, snap.captured - accounted);
+                }
+            }
+            warn!("capture pipeline threads did not finish within the stop deadline");
+        }
+        for s in &self.stats {
+            s.set_state(CameraState::Stopped);
+        }
+        let stats: Vec<StatsSnapshot> = self.stats.iter().map(|s| s.snapshot()).collect();
+        for s in &stats {
+            info!(camera = %s.id, "{s}");
+        }
+        StopReport {
+            stats,
+            sink,
+            clean: clean && all_joined,
+        }
+    }
+}
+
+fn wait_finished<T>(h: &JoinHandle<T>, end: Instant) -> bool {
+    while !h.is_finished() {
+        if Instant::now() >= end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    true
+}
+
+/// Joins the handles that finish before `end`; true when all did (unfinished ones stay).
+fn join_all(handles: &mut Vec<JoinHandle<()>>, end: Instant) -> bool {
+    let mut pending = Vec::new();
+    for h in handles.drain(..) {
+        if wait_finished(&h, end) {
+            if h.join().is_err() {
+                warn!("a capture pipeline thread panicked");
+            }
+        } else {
+            pending.push(h);
+        }
+    }
+    *handles = pending;
+    handles.is_empty()
+}
+
+struct Capture {
+    index: usize,
+    spec: CameraSpec,
+    source: Option<Box<dyn FrameSource>>,
+    stats: Arc<CameraStats>,
+    stop: Arc<AtomicBool>,
+    frame_tx: Sender<FrameBuf>,
+    frame_rx: Receiver<FrameBuf>,
+    free_tx: Sender<FrameBuf>,
+    free_rx: Receiver<FrameBuf>,
+    token_tx: Sender<usize>,
+    backoff_initial: Duration,
+    backoff_max: Duration,
+}
+
+impl Capture {
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Sleeps `d` in short slices; false when stop was requested meanwhile.
+    fn sleep(&self, d: Duration) -> bool {
+        let end = Instant::now() + d;
+        loop {
+            if self.stopping() {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= end {
+                return true;
+            }
+            std::thread::sleep((end - now).min(Duration::from_millis(10)));
+        }
+    }
+
+    fn run(mut self) {
+        let span = info_span!("capture", camera = %self.spec.id);
+        let _enter = span.enter();
+        let mut backoff = self.backoff_initial;
+        let mut streaming = false;
+        let mut was_up = false;
+        let mut sequence = 0u64;
+        let mut spare: Option<FrameBuf> = None;
+        let (w, h) = (self.spec.width, self.spec.height);
+        'main: while !self.stopping() {
+            if !streaming {
+                match self.restart() {
+                    Ok(()) => {
+                        streaming = true;
+                        if was_up || self.stats.state() == CameraState::Down {
+                            self.stats.add_reconnect();
+                            info!("camera reconnected");
+                        } else {
+                            debug!("camera streaming");
+                        }
+                        was_up = true;
+                        self.stats.set_state(CameraState::Up);
+                        backoff = self.backoff_initial;
+                    }
+                    Err(e) => {
+                        if self.stats.state() != CameraState::Down {
+                            warn!(
+                                error = &e as &dyn std::error::Error,
+                                "camera down, reopening with backoff"
+                            );
+                        } else {
+                            debug!(
+                                error = &e as &dyn std::error::Error,
+                                backoff_ms = backoff.as_millis() as u64,
+                                "camera still down"
+                            );
+                        }
+                        self.stats.set_state(CameraState::Down);
+                        if !self.sleep(backoff) {
+                            break;
+                        }
+                        backoff = (backoff * 2).min(self.backoff_max);
+                        continue;
+                    }
+                }
+            }
+            let mut buf = match spare.take() {
+                Some(b) => b,
+                None => match self.acquire() {
+                    Some(b) => b,
+                    None => continue,
+                },
+            };
+            let r = match self.source.as_mut() {
+                Some(source) => source.next_frame(self.spec.timeout, &mut buf),
+                None => {
+                    streaming = false;
+                    spare = Some(buf);
+                    continue;
+                }
+            };
+            match r {
+                Ok(None) => spare = Some(buf),
+                Ok(Some(meta)) => {
+                    let mono = if meta.capture_monotonic_ns == 0 {
+                        crate::frame::monotonic_ns()
+                    } else {
+                        meta.capture_monotonic_ns
+                    };
+                    self.stats.add_captured(mono);
+                    buf.meta = FrameMeta {
+                        sequence,
+                        capture_monotonic_ns: mono,
+                        ..meta
+                    };
+                    sequence += 1;
+                    if buf.width != w || buf.height != h {
+                        self.stats.add_dropped(DropReason::WrongSize);
+                        trace!(
+                            width = buf.width,
+                            height = buf.height,
+                            "wrong-size frame dropped"
+                        );
+                        spare = Some(buf);
+                    } else if !buf.is_well_formed() {
+                        self.stats.add_dropped(DropReason::Corrupt);
+                        trace!(bytes = buf.data.len(), "truncated frame dropped");
+                        spare = Some(buf);
+                    } else {
+                        trace!(sequence = buf.meta.sequence, "frame captured");
+                        self.send(buf);
+                    }
+                }
+                Err(e) => {
+                    spare = Some(buf);
+                    if let Some(reason) = e.kind.drop_reason() {
+                        self.stats.add_captured(crate::frame::monotonic_ns());
+                        sequence += 1;
+                        self.stats.add_dropped(reason);
+                        trace!(error = &e as &dyn std::error::Error, "frame dropped");
+                    } else if matches!(e.kind, CaptureErrorKind::EndOfStream) {
+                        info!("camera source ended");
+                        self.stop_source();
+                        self.stats.set_state(CameraState::Ended);
+                        while self.sleep(POLL) {}
+                        break 'main;
+                    } else {
+                        warn!(
+                            error = &e as &dyn std::error::Error,
+                            "camera lost, reopening with backoff"
+                        );
+                        self.stats.set_state(CameraState::Down);
+                        self.stop_source();
+                        streaming = false;
+                        backoff = self.backoff_initial;
+                        if !self.sleep(backoff) {
+                            break;
+                        }
+                        backoff = (backoff * 2).min(self.backoff_max);
+                    }
+                }
+            }
+        }
+        self.stop_source();
+        drop(spare);
+        debug!("capture thread exits");
+    }
+
+    fn stop_source(&mut self) {
+        if let Some(s) = self.source.as_mut() {
+            if let Err(e) = s.stop() {
+                debug!(
+                    error = &e as &dyn std::error::Error,
+                    "stopping camera failed"
+                );
+            }
+        }
+    }
+
+    /// (Re)opens the source if needed and starts it.
+    fn restart(&mut self) -> Result<(), CaptureError> {
+        if self.source.is_none() {
+            self.source = Some(open(
+                &self.spec.id,
+                self.spec.width,
+                self.spec.height,
+                &self.spec.source,
+            )?);
+        }
+        let s = self.source.as_mut().expect("just opened");
+        s.start()
+    }
+
+    /// A buffer from the pool; when the pool is empty, the oldest queued frame (dropped as
+    /// queue_full); else waits for a worker to return one (`None` on timeout or stop).
+    fn acquire(&self) -> Option<FrameBuf> {
+        if let Ok(b) = self.free_rx.try_recv() {
+            return Some(b);
+        }
+        if let Ok(old) = self.frame_rx.try_recv() {
+            self.stats.add_dropped(DropReason::QueueFull);
+            return Some(old);
+        }
+        self.free_rx.recv_timeout(self.spec.timeout.min(POLL)).ok()
+    }
+
+    /// Queues a frame; when the queue is full, the oldest waiting frame is dropped.
+    fn send(&self, mut buf: FrameBuf) {
+        loop {
+            match self.frame_tx.try_send(buf) {
+                Ok(()) => {
+                    // Full token channel: it already holds a token for every queued frame.
+                    let _ = self.token_tx.try_send(self.index);
+                    return;
+                }
+                Err(TrySendError::Full(b)) => {
+                    buf = b;
+                    if let Ok(old) = self.frame_rx.try_recv() {
+                        self.stats.add_dropped(DropReason::QueueFull);
+                        let _ = self.free_tx.try_send(old);
+                    }
+                }
+                Err(TrySendError::Disconnected(_)) => {
+                    unreachable!("the capture thread holds a receiver of its own queue")
+                }
+            }
+        }
+    }
+}
+
+struct Worker<O> {
+    stats: Vec<Arc<CameraStats>>,
+    abort: Arc<AtomicBool>,
+    token_rx: Receiver<usize>,
+    frame_rx: Vec<Receiver<FrameBuf>>,
+    free_tx: Vec<Sender<FrameBuf>>,
+    out_rx: Vec<Receiver<O>>,
+    out_tx: Vec<Sender<O>>,
+    result_tx: Sender<Done<O>>,
+}
+
+impl<O: Send + 'static> Worker<O> {
+    fn run<P: FrameProcessor<Output = O>>(self, processor: &mut P) {
+        let n = self.frame_rx.len();
+        let mut next = 0;
+        loop {
+            let cam = match self.token_rx.recv_timeout(POLL) {
+                Ok(c) => c,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
+            // The announced camera's oldest frame, or any camera's if a drop took it.
+            let mut got = None;
+            for k in 0..n {
+                let c = if k == 0 { cam } else { (next + k) % n };
+                match self.frame_rx[c].try_recv() {
+                    Ok(f) => {
+                        got = Some((c, f));
+                        break;
+                    }
+                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => {}
+                }
+            }
+            next = (next + 1) % n;
+            if let Some((c, f)) = got {
+                self.handle(processor, c, f);
+            }
+        }
+        // Token channel closed: capture has stopped. Drain anything still queued.
+        for c in 0..n {
+            while let Ok(f) = self.frame_rx[c].try_recv() {
+                self.handle(processor, c, f);
+            }
+        }
+    }
+
+    fn handle<P: FrameProcessor<Output = O>>(
+        &self,
+        processor: &mut P,
+        cam: usize,
+        frame: FrameBuf,
+    ) {
+        let stats = &self.stats[cam];
+        let mut out = loop {
+            if self.abort.load(Ordering::Relaxed) {
+                stats.add_dropped(DropReason::Shutdown);
+                let _ = self.free_tx[cam].try_send(frame);
+                return;
+            }
+            match self.out_rx[cam].recv_timeout(POLL) {
+                Ok(o) => break o,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => {
+                    stats.add_dropped(DropReason::Shutdown);
+                    let _ = self.free_tx[cam].try_send(frame);
+                    return;
+                }
+            }
+        };
+        let r = processor.process(cam, &frame, &mut out);
+        let meta = frame.meta;
+        let _ = self.free_tx[cam].try_send(frame);
+        match r {
+            Ok(()) => {
+                stats.add_processed();
+                if let Err(e) = self.result_tx.send(Done {
+                    camera: cam,
+                    meta,
+                    out,
+                }) {
+                    stats.add_dropped(DropReason::Shutdown);
+                    let _ = self.out_tx[cam].try_send(e.into_inner().out);
+                }
+            }
+            Err(reason) => {
+                stats.add_dropped(DropReason::Processing);
+                debug!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed");
+                let _ = self.out_tx[cam].try_send(out);
+            }
+        }
+    }
+}
+
+fn deliver_loop<S: ResultSink>(
+    mut sink: S,
+    stats: &[Arc<CameraStats>],
+    abort: &AtomicBool,
+    out_tx: &[Sender<S::Output>],
+    result_rx: &Receiver<Done<S::Output>>,
+) -> S {
+    sink.started(stats);
+    let mut last: Vec<Option<u64>> = vec![None; stats.len()];
+    let mut next_tick = Instant::now();
+    loop {
+        let now = Instant::now();
+        if now >= next_tick {
+            sink.tick(crate::frame::monotonic_ns());
+            next_tick = now + TICK;
+        }
+        match result_rx.recv_timeout(next_tick.saturating_duration_since(Instant::now())) {
+            Ok(Done { camera, meta, out }) => {
+                let s = &stats[camera];
+                if abort.load(Ordering::Relaxed) {
+                    s.add_dropped(DropReason::Shutdown);
+                } else if last[camera].is_some_and(|l| meta.sequence <= l) {
+                    s.add_dropped(DropReason::Late);
+                    trace!(camera = %s.id, sequence = meta.sequence, "late result dropped");
+                } else {
+                    last[camera] = Some(meta.sequence);
+                    let published = sink.deliver(camera, &meta, &out);
+                    let done = crate::frame::monotonic_ns();
+                    s.record_latency_ns(done.saturating_sub(meta.capture_monotonic_ns));
+                    if published {
+                        s.add_published();
+                    } else {
+                        s.add_dropped(DropReason::NotPublished);
+                    }
+                }
+                let _ = out_tx[camera].try_send(out);
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    sink.tick(crate::frame::monotonic_ns());
+    sink
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::capture::replay::ReplayConfig;
+
+    struct Sum;
+    impl FrameProcessor for Sum {
+        type Output = u64;
+        fn new_output(&self, _camera: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+            *out = f.data.iter().map(|&v| v as u64).sum();
+            Ok(())
+        }
+    }
+
+    #[derive(Default)]
+    struct Collect {
+        got: Vec<(usize, u64, u64)>,
+        ticks: u64,
+    }
+    impl ResultSink for Collect {
+        type Output = u64;
+        fn deliver(&mut self, c: usize, m: &FrameMeta, out: &u64) -> bool {
+            self.got.push((c, m.sequence, *out));
+            true
+        }
+        fn tick(&mut self, _now: u64) {
+            self.ticks += 1;
+        }
+    }
+
+    fn raw(w: usize, h: usize, n: usize) -> tempfile::NamedTempFile {
+        let f = tempfile::NamedTempFile::new().unwrap();
+        let bytes: Vec<u8> = (0..w * h * 3 * n)
+            .map(|i| (i / (w * h * 3)) as u8 + 1)
+            .collect();
+        std::fs::write(f.path(), bytes).unwrap();
+        f
+    }
+
+    #[test]
+    fn a_finite_replay_is_delivered_in_order_and_fully_accounted() {
+        let f = raw(8, 4, 5);
+        let src = SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            ..Default::default()
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![
+                CameraSpec::new("a", 8, 4, src.clone()),
+                CameraSpec::new("b", 8, 4, src),
+            ],
+            workers: 2,
+            queue_depth: 8,
+            ..Default::default()
+        };
+        let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
+        let stats = p.stats();
+        while stats.iter().any(|s| s.state() != CameraState::Ended) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let r = p.stop(Duration::from_secs(5));
+        assert!(r.clean);
+        let sink = r.sink.unwrap();
+        for (i, s) in r.stats.iter().enumerate() {
+            assert!(s.accounted(), "{s}");
+            assert_eq!(s.captured, 5);
+            let seqs: Vec<u64> = sink.got.iter().filter(|g| g.0 == i).map(|g| g.1).collect();
+            assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+            assert_eq!(seqs.len() as u64, s.published);
+        }
+        // Each delivered sum is that frame's constant value times its byte count.
+        for &(_, seq, sum) in &sink.got {
+            assert_eq!(sum, (seq + 1) * 8 * 4 * 3);
+        }
+        assert!(sink.ticks > 0);
+    }
+
+    #[test]
+    fn duplicate_camera_ids_and_zero_workers_are_config_errors() {
+        let src = SourceConfig::Replay(ReplayConfig::default());
+        let cfg = PipelineConfig {
+            cameras: vec![
+                CameraSpec::new("a", 8, 4, src.clone()),
+                CameraSpec::new("a", 8, 4, src),
+            ],
+            workers: 1,
+            ..Default::default()
+        };
+        let e = Pipeline::start(cfg.clone(), |_| Sum, Collect::default())
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("cameras"), "{e}");
+        let e = Pipeline::start(
+            PipelineConfig { workers: 0, ..cfg },
+            |_| Sum,
+            Collect::default(),
+        )
+        .err()
+        .unwrap();
+        assert!(e.to_string().contains("workers"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_source_config_fails_start_naming_the_camera() {
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new(
+                "left",
+                8,
+                4,
+                SourceConfig::Replay(ReplayConfig::default()),
+            )],
+            workers: 1,
+            ..Default::default()
+        };
+        let e = Pipeline::start(cfg, |_| Sum, Collect::default())
+            .err()
+            .unwrap();
+        let PipelineError::Source { source } = e else {
+            panic!("{e}")
+        };
+        assert_eq!(source.camera, "left");
+    }
+}
+
+#[cfg(test)]
+mod delivery_tests {
+    use super::*;
+
+    struct Seqs(Vec<u64>);
+    impl ResultSink for Seqs {
+        type Output = ();
+        fn deliver(&mut self, _c: usize, m: &FrameMeta, _o: &()) -> bool {
+            self.0.push(m.sequence);
+            m.sequence != 5
+        }
+    }
+
+    #[test]
+    fn a_result_older_than_one_delivered_is_dropped_as_late_never_delivered() {
+        let stats = vec![Arc::new(CameraStats::new("c"))];
+        let (otx, orx) = bounded::<()>(8);
+        let (rtx, rrx) = bounded(8);
+        for s in [1u64, 0, 3, 2, 5, 4] {
+            let meta = FrameMeta {
+                sequence: s,
+                ..Default::default()
+            };
+            rtx.send(Done {
+                camera: 0,
+                meta,
+                out: (),
+            })
+            .unwrap();
+        }
+        drop(rtx);
+        let abort = AtomicBool::new(false);
+        let sink = deliver_loop(Seqs(Vec::new()), &stats, &abort, &[otx], &rrx);
+        assert_eq!(sink.0, vec![1, 3, 5]);
+        let s = stats[0].snapshot();
+        assert_eq!(s.dropped(DropReason::Late), 3);
+        assert_eq!(s.dropped(DropReason::NotPublished), 1);
+        assert_eq!(s.published, 2);
+        // Every output went back to the pool.
+        assert_eq!(orx.len(), 6);
+    }
+}

@@ -1,0 +1,718 @@
+//! The replay backend: stored frames played back as a camera, with faults injected from config.
+//!
+//! It stands in for every real camera (demo mode, tests, benches), so it behaves like one:
+//! frames are paced at `fps` on the host monotonic clock (or delivered as fast as the pipeline
+//! pulls them when `fps` is absent or 0), it keeps going after a slow consumer by skipping ahead
+//! instead of bursting, and it can misbehave on cue. Everything is decoded or read into memory
+//! in [`ReplaySource::open`], so `next_frame` only copies bytes (no decoding, no allocation).
+//!
+//! Sources (exactly one of):
+//! - `dir = "path"`: every `*.png`, `*.jpg`, `*.jpeg` in the folder, sorted by file name;
+//! - `images = ["a.png", "b.jpg"]`: those files in that order;
+//! - `raw = "capture.rgb"`: a recorded raw capture. Format: a plain concatenation of packed
+//!   RGB8 frames of the camera's configured `width x height` (`width*height*3` bytes each, rows
+//!   top to bottom, no header, no padding). The file length must be a non-zero multiple of the
+//!   frame size. Record one with e.g. `ffmpeg -i in.mp4 -f rawvideo -pix_fmt rgb24 -s 640x480 out.rgb`.
+//!
+//! Relative paths resolve against the process's working directory (the config layer makes them
+//! relative to the config file before building the source).
+//!
+//! Image files of another size than the camera's are kept and delivered as they are: the
+//! pipeline counts them as `wrong_size` drops, exactly as it would a misconfigured camera.
+//!
+//! Synthetic timestamps: `device_timestamp_ns` is `frame_index * 1e9 / fps` (the frame's slot in
+//! an ideal stream; with no fps, the host time since `start`), host times are taken at emission.
+//!
+//! Faults (`faults = [...]`, each fires once, at emitted frame index `at-frame` or at `at-ms`
+//! after the first `start`):
+//! - `stall { duration-ms }`: no frame for that long (`next_frame` returns timeouts);
+//! - `disconnect { down-for-ms }`: `next_frame` fails with device lost; `start` fails with
+//!   "unavailable" until `down-for-ms` after the disconnect, then streaming resumes;
+//! - `corrupt`: the frame arrives damaged (`Corrupt` error, counted, no data);
+//! - `truncated`: the frame arrives short (half its bytes) as `Ok`, so the pipeline's own size
+//!   check must catch it;
+//! - `wrong-size { width, height }`: one frame of another size (grey pattern);
+//! - `burst { count }`: the next `count` frames come back to back, ignoring pacing.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde::Deserialize;
+
+use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
+
+/// `backend = "replay"` source config.
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ReplayConfig {
+    #[serde(default)]
+    pub dir: Option<PathBuf>,
+    #[serde(default)]
+    pub images: Option<Vec<PathBuf>>,
+    #[serde(default)]
+    pub raw: Option<PathBuf>,
+    /// Frames per second; absent or 0 = as fast as the consumer pulls.
+    #[serde(default)]
+    pub fps: Option<f64>,
+    /// Start over after the last frame (default true); false = one pass, then end of stream.
+    #[serde(default = "yes", rename = "loop")]
+    pub looping: bool,
+    /// Stop after this many emitted frames (end of stream), looping or not.
+    #[serde(default)]
+    pub max_frames: Option<u64>,
+    #[serde(default)]
+    pub faults: Vec<Fault>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for ReplayConfig {
+    /// No source chosen yet, unpaced, looping (as a config file that omits `loop`), no faults.
+    fn default() -> Self {
+        Self {
+            dir: None,
+            images: None,
+            raw: None,
+            fps: None,
+            looping: true,
+            max_frames: None,
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// One injected fault: when and what.
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(rename_all = "kebab-case")]
+pub struct Fault {
+    #[serde(default)]
+    pub at_frame: Option<u64>,
+    #[serde(default)]
+    pub at_ms: Option<u64>,
+    #[serde(flatten)]
+    pub kind: FaultKind,
+}
+
+/// What an injected fault does (`kind = "..."`).
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum FaultKind {
+    #[serde(rename_all = "kebab-case")]
+    Stall {
+        duration_ms: u64,
+    },
+    #[serde(rename_all = "kebab-case")]
+    Disconnect {
+        down_for_ms: u64,
+    },
+    Corrupt {},
+    Truncated {},
+    WrongSize {
+        width: usize,
+        height: usize,
+    },
+    Burst {
+        count: u64,
+    },
+}
+
+/// A replay camera (see the module docs).
+pub struct ReplaySource {
+    camera: String,
+    width: usize,
+    height: usize,
+    frames: Vec<Frame>,
+    period: Option<Duration>,
+    looping: bool,
+    max_frames: Option<u64>,
+    faults: Vec<(Fault, bool)>,
+    /// Next frame index to emit (counts every emitted frame, faulty ones included).
+    index: u64,
+    started: Option<Instant>,
+    /// Pacing origin: frame `index` is due at `base + (index - base_index) * period`.
+    base: Instant,
+    base_index: u64,
+    streaming: bool,
+    stall_until: Option<Instant>,
+    down_until: Option<Instant>,
+    burst_left: u64,
+}
+
+struct Frame {
+    width: usize,
+    height: usize,
+    rgb: Vec<u8>,
+}
+
+impl ReplaySource {
+    /// Loads every frame into memory and checks the config.
+    ///
+    /// # Errors
+    /// `Config` for a missing/ambiguous source, bad fps or a fault without a trigger; `Io` or
+    /// `Image` for unreadable files; `Config` for a raw file that is not whole frames.
+    pub fn open(
+        camera: &str,
+        width: usize,
+        height: usize,
+        cfg: &ReplayConfig,
+    ) -> Result<Self, CaptureError> {
+        let err = |kind| CaptureError::new(camera, kind);
+        let cfg_err = |field, reason: String| err(CaptureErrorKind::Config { field, reason });
+        let n_sources =
+            cfg.dir.is_some() as u8 + cfg.images.is_some() as u8 + cfg.raw.is_some() as u8;
+        if n_sources != 1 {
+            return Err(cfg_err(
+                "dir/images/raw",
+                "give exactly one of `dir`, `images` or `raw`".into(),
+            ));
+        }
+        let period = match cfg.fps {
+            None => None,
+            Some(f) if f == 0.0 => None,
+            Some(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => {
+                Some(Duration::from_secs_f64(1.0 / f))
+            }
+            Some(f) => return Err(cfg_err("fps", format!("{f} is not in (0, 10000]"))),
+        };
+        for (i, f) in cfg.faults.iter().enumerate() {
+            if f.at_frame.is_some() == f.at_ms.is_some() {
+                return Err(cfg_err(
+                    "faults",
+                    format!("fault #{i} needs exactly one of `at-frame` or `at-ms`"),
+                ));
+            }
+        }
+        let frames = if let Some(raw) = &cfg.raw {
+            load_raw(raw, width, height).map_err(err)?
+        } else {
+            let paths = match (&cfg.dir, &cfg.images) {
+                (Some(dir), _) => list_dir(dir).map_err(err)?,
+                (_, Some(list)) => list.clone(),
+                _ => unreachable!("checked above"),
+            };
+            if paths.is_empty() {
+                return Err(cfg_err("dir/images", "no PNG or JPEG images found".into()));
+            }
+            let mut frames = Vec::with_capacity(paths.len());
+            for p in &paths {
+                let bytes = std::fs::read(p).map_err(|source| {
+                    err(CaptureErrorKind::Io {
+                        path: p.clone(),
+                        source,
+                    })
+                })?;
+                let img = crate::frame::decode_rgb(p, &bytes)
+                    .map_err(|source| err(CaptureErrorKind::Image { source }))?;
+                frames.push(Frame {
+                    width: img.width,
+                    height: img.height,
+                    rgb: img.data,
+                });
+            }
+            frames
+        };
+        let now = Instant::now();
+        Ok(Self {
+            camera: camera.to_owned(),
+            width,
+            height,
+            frames,
+            period,
+            looping: cfg.looping,
+            max_frames: cfg.max_frames,
+            faults: cfg.faults.iter().cloned().map(|f| (f, false)).collect(),
+            index: 0,
+            started: None,
+            base: now,
+            base_index: 0,
+            streaming: false,
+            stall_until: None,
+            down_until: None,
+            burst_left: 0,
+        })
+    }
+
+    /// Number of distinct stored frames.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    fn error(&self, kind: CaptureErrorKind) -> CaptureError {
+        CaptureError::new(&self.camera, kind)
+    }
+
+    /// The first not-yet-fired fault due now (by frame index or elapsed time).
+    fn due_fault(&mut self, now: Instant) -> Option<FaultKind> {
+        let elapsed = self.started.map(|s| now - s).unwrap_or_default();
+        let index = self.index;
+        for (f, fired) in &mut self.faults {
+            if *fired {
+                continue;
+            }
+            let due = match (f.at_frame, f.at_ms) {
+                (Some(i), _) => index >= i,
+                (_, Some(ms)) => elapsed >= Duration::from_millis(ms),
+                _ => false,
+            };
+            if due {
+                *fired = true;
+                return Some(f.kind.clone());
+            }
+        }
+        None
+    }
+
+    fn stamp(&self, now: Instant) -> FrameMeta {
+        let (mono, real) = crate::frame::now_ns();
+        let device = match self.period {
+            Some(p) => self.index.saturating_mul(p.as_nanos() as u64),
+            None => self
+                .started
+                .map(|s| (now - s).as_nanos() as u64)
+                .unwrap_or(0),
+        };
+        FrameMeta {
+            sequence: self.index,
+            capture_monotonic_ns: mono,
+            capture_realtime_ns: real,
+            device_timestamp_ns: Some(device),
+        }
+    }
+
+    /// Sleeps until `until` or for `timeout`, whichever is sooner; true when `until` was reached.
+    fn wait_until(until: Instant, timeout: Duration) -> bool {
+        let now = Instant::now();
+        if until <= now {
+            return true;
+        }
+        if until - now > timeout {
+            std::thread::sleep(timeout);
+            return false;
+        }
+        std::thread::sleep(until - now);
+        true
+    }
+}
+
+fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, CaptureErrorKind> {
+    let io = |source| CaptureErrorKind::Io {
+        path: dir.to_owned(),
+        source,
+    };
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(io)? {
+        let p = entry.map_err(io)?.path();
+        let ext = p
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase());
+        if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+            out.push(p);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, CaptureErrorKind> {
+    let bytes = std::fs::read(path).map_err(|source| CaptureErrorKind::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let size = width * height * 3;
+    if bytes.is_empty() || bytes.len() % size != 0 {
+        return Err(CaptureErrorKind::Config {
+            field: "raw",
+            reason: format!(
+                "{} is {} bytes, not a whole number of {width}x{height} RGB8 frames ({size} bytes each)",
+                path.display(),
+                bytes.len()
+            ),
+        });
+    }
+    Ok(bytes
+        .chunks_exact(size)
+        .map(|c| Frame {
+            width,
+            height,
+            rgb: c.to_vec(),
+        })
+        .collect())
+}
+
+impl FrameSource for ReplaySource {
+    fn start(&mut self) -> Result<(), CaptureError> {
+        if let Some(until) = self.down_until {
+            let now = Instant::now();
+            if now < until {
+                return Err(self.error(CaptureErrorKind::Unavailable {
+                    reason: format!(
+                        "replay camera unplugged for another {} ms",
+                        (until - now).as_millis()
+                    ),
+                }));
+            }
+            self.down_until = None;
+        }
+        let now = Instant::now();
+        self.started.get_or_insert(now);
+        self.base = now;
+        self.base_index = self.index;
+        self.streaming = true;
+        Ok(())
+    }
+
+    fn next_frame(
+        &mut self,
+        timeout: Duration,
+        into: &mut FrameBuf,
+    ) -> Result<Option<FrameMeta>, CaptureError> {
+        if !self.streaming {
+            return Err(self.error(CaptureErrorKind::DeviceLost {
+                reason: "not streaming (start not called)".into(),
+            }));
+        }
+        if self.max_frames.is_some_and(|m| self.index >= m)
+            || (!self.looping && self.index >= self.frames.len() as u64)
+        {
+            std::thread::sleep(timeout.min(Duration::from_millis(1)));
+            return Err(self.error(CaptureErrorKind::EndOfStream));
+        }
+        if let Some(until) = self.stall_until {
+            if !Self::wait_until(until, timeout) {
+                return Ok(None);
+            }
+            self.stall_until = None;
+            // A stalled camera resumes with a fresh schedule rather than a burst of late frames.
+            self.base = Instant::now();
+            self.base_index = self.index;
+        }
+        let now = Instant::now();
+        match self.due_fault(now) {
+            Some(FaultKind::Stall { duration_ms }) => {
+                self.stall_until = Some(now + Duration::from_millis(duration_ms));
+                return Ok(None);
+            }
+            Some(FaultKind::Disconnect { down_for_ms }) => {
+                self.streaming = false;
+                self.down_until = Some(now + Duration::from_millis(down_for_ms));
+                return Err(self.error(CaptureErrorKind::DeviceLost {
+                    reason: format!("injected disconnect at frame {}", self.index),
+                }));
+            }
+            Some(FaultKind::Burst { count }) => self.burst_left += count,
+            Some(kind) => return self.emit_faulty(kind, now, into),
+            None => {}
+        }
+        if self.burst_left > 0 {
+            self.burst_left -= 1;
+        } else if let Some(p) = self.period {
+            let due = self.base
+                + Duration::from_nanos(
+                    (p.as_nanos() as u64).saturating_mul(self.index - self.base_index),
+                );
+            let now = Instant::now();
+            if now > due + p {
+                // Fell behind by more than a frame (slow consumer): re-anchor, like a live
+                // camera that simply keeps producing.
+                self.base = now;
+                self.base_index = self.index;
+            } else if !Self::wait_until(due, timeout) {
+                return Ok(None);
+            }
+        }
+        let now = Instant::now();
+        let meta = self.stamp(now);
+        let f = &self.frames[(self.index % self.frames.len() as u64) as usize];
+        into.prepare(f.width, f.height).copy_from_slice(&f.rgb);
+        into.meta = meta;
+        self.index += 1;
+        Ok(Some(meta))
+    }
+
+    fn stop(&mut self) -> Result<(), CaptureError> {
+        self.streaming = false;
+        Ok(())
+    }
+}
+
+impl ReplaySource {
+    fn emit_faulty(
+        &mut self,
+        kind: FaultKind,
+        now: Instant,
+        into: &mut FrameBuf,
+    ) -> Result<Option<FrameMeta>, CaptureError> {
+        let meta = self.stamp(now);
+        let at = self.index;
+        self.index += 1;
+        match kind {
+            FaultKind::Corrupt {} => Err(self.error(CaptureErrorKind::Corrupt {
+                reason: format!("injected corrupt frame {at}"),
+            })),
+            FaultKind::Truncated {} => {
+                let f = &self.frames[(at % self.frames.len() as u64) as usize];
+                let d = into.prepare(f.width, f.height);
+                d.copy_from_slice(&f.rgb);
+                let half = d.len() / 2;
+                into.data.truncate(half);
+                into.meta = meta;
+                Ok(Some(meta))
+            }
+            FaultKind::WrongSize { width, height } => {
+                into.prepare(width, height).fill(128);
+                into.meta = meta;
+                Ok(Some(meta))
+            }
+            _ => unreachable!("only frame faults reach emit_faulty"),
+        }
+    }
+
+    /// The configured camera size (frames are checked against it by the pipeline).
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixtures() -> PathBuf {
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/replay"))
+    }
+
+    fn raw_file(w: usize, h: usize, n: usize) -> tempfile::NamedTempFile {
+        let f = tempfile::NamedTempFile::new().unwrap();
+        let bytes: Vec<u8> = (0..w * h * 3 * n)
+            .map(|i| (i / (w * h * 3)) as u8)
+            .collect();
+        std::fs::write(f.path(), bytes).unwrap();
+        f
+    }
+
+    fn cfg_raw(path: &Path) -> ReplayConfig {
+        ReplayConfig {
+            raw: Some(path.to_owned()),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_folder_of_images_is_decoded_in_name_order() {
+        let cfg = ReplayConfig {
+            dir: Some(fixtures()),
+            looping: false,
+            ..Default::default()
+        };
+        let mut s = ReplaySource::open("c", 640, 480, &cfg).unwrap();
+        assert_eq!(s.len(), 12); // weed0N.jpg + weed0N_rumex.png
+        s.start().unwrap();
+        let mut b = FrameBuf::new(640, 480);
+        let m = s
+            .next_frame(Duration::from_secs(1), &mut b)
+            .unwrap()
+            .unwrap();
+        let want = crate::frame::load_rgb(&fixtures().join("weed00.jpg")).unwrap();
+        assert_eq!(b.data, want.data);
+        assert_eq!(m.sequence, 0);
+    }
+
+    #[test]
+    fn a_raw_capture_plays_its_frames_once_then_ends() {
+        let f = raw_file(4, 2, 3);
+        let mut cfg = cfg_raw(f.path());
+        cfg.looping = false;
+        let mut s = ReplaySource::open("c", 4, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(4, 2);
+        for i in 0..3u8 {
+            s.next_frame(Duration::from_secs(1), &mut b)
+                .unwrap()
+                .unwrap();
+            assert!(b.data.iter().all(|&v| v == i));
+        }
+        let e = s.next_frame(Duration::from_millis(1), &mut b).unwrap_err();
+        assert!(matches!(e.kind, CaptureErrorKind::EndOfStream));
+    }
+
+    #[test]
+    fn a_raw_file_that_is_not_whole_frames_is_refused_with_its_size() {
+        let f = raw_file(4, 2, 3);
+        let e = ReplaySource::open("cam7", 5, 2, &cfg_raw(f.path()))
+            .err()
+            .unwrap();
+        assert_eq!(e.camera, "cam7");
+        let msg = e.kind.to_string();
+        assert!(msg.contains("72 bytes") && msg.contains("5x2"), "{msg}");
+    }
+
+    #[test]
+    fn a_config_with_two_sources_or_a_triggerless_fault_is_refused() {
+        let mut cfg = ReplayConfig {
+            dir: Some(fixtures()),
+            raw: Some("x".into()),
+            ..Default::default()
+        };
+        assert!(ReplaySource::open("c", 1, 1, &cfg).is_err());
+        cfg.raw = None;
+        cfg.faults = vec![Fault {
+            at_frame: None,
+            at_ms: None,
+            kind: FaultKind::Corrupt {},
+        }];
+        let e = ReplaySource::open("c", 1, 1, &cfg).err().unwrap();
+        assert!(e.kind.to_string().contains("at-frame"));
+    }
+
+    #[test]
+    fn faults_parse_from_toml() {
+        let c: ReplayConfig = toml::from_str(
+            r#"
+            raw = "x.rgb"
+            fps = 30
+            loop = false
+            faults = [
+              { at-frame = 3, kind = "stall", duration-ms = 200 },
+              { at-ms = 500, kind = "disconnect", down-for-ms = 300 },
+              { at-frame = 7, kind = "corrupt" },
+              { at-frame = 8, kind = "truncated" },
+              { at-frame = 9, kind = "wrong-size", width = 2, height = 2 },
+              { at-frame = 10, kind = "burst", count = 5 },
+            ]
+            "#,
+        )
+        .unwrap();
+        assert_eq!(c.faults.len(), 6);
+        assert_eq!(c.faults[1].kind, FaultKind::Disconnect { down_for_ms: 300 });
+        assert!(!c.looping);
+        assert!(toml::from_str::<ReplayConfig>(
+            "raw = \"x\"\nfaults = [{ at-frame = 1, kind = \"melt\" }]"
+        )
+        .is_err());
+        let typo = "raw = \"x\"\nfaults = [{ at-frame = 1, kind = \"stall\", duration-msec = 5 }]";
+        assert!(toml::from_str::<ReplayConfig>(typo).is_err());
+        let typo = "raw = \"x\"\nfaults = [{ at-frames = 1, kind = \"corrupt\" }]";
+        assert!(toml::from_str::<ReplayConfig>(typo).is_err());
+    }
+
+    #[test]
+    fn frame_faults_show_up_as_errors_or_malformed_frames() {
+        let f = raw_file(4, 2, 2);
+        let mut cfg = cfg_raw(f.path());
+        cfg.faults = vec![
+            Fault {
+                at_frame: Some(1),
+                at_ms: None,
+                kind: FaultKind::Corrupt {},
+            },
+            Fault {
+                at_frame: Some(2),
+                at_ms: None,
+                kind: FaultKind::Truncated {},
+            },
+            Fault {
+                at_frame: Some(3),
+                at_ms: None,
+                kind: FaultKind::WrongSize {
+                    width: 3,
+                    height: 3,
+                },
+            },
+        ];
+        let mut s = ReplaySource::open("c", 4, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(4, 2);
+        let t = Duration::from_secs(1);
+        assert!(s.next_frame(t, &mut b).unwrap().is_some());
+        assert!(b.is_well_formed());
+        let e = s.next_frame(t, &mut b).unwrap_err();
+        assert_eq!(
+            e.kind.drop_reason(),
+            Some(super::super::DropReason::Corrupt)
+        );
+        s.next_frame(t, &mut b).unwrap().unwrap();
+        assert!(!b.is_well_formed() && b.data.len() == 12);
+        s.next_frame(t, &mut b).unwrap().unwrap();
+        assert_eq!((b.width, b.height, b.data.len()), (3, 3, 27));
+        let m = s.next_frame(t, &mut b).unwrap().unwrap();
+        assert!(b.is_well_formed());
+        assert_eq!(m.sequence, 4);
+    }
+
+    #[test]
+    fn a_disconnected_replay_camera_refuses_to_start_until_its_down_time_is_over() {
+        let f = raw_file(2, 2, 1);
+        let mut cfg = cfg_raw(f.path());
+        cfg.faults = vec![Fault {
+            at_frame: Some(1),
+            at_ms: None,
+            kind: FaultKind::Disconnect { down_for_ms: 50 },
+        }];
+        let mut s = ReplaySource::open("c", 2, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(2, 2);
+        let t = Duration::from_secs(1);
+        s.next_frame(t, &mut b).unwrap().unwrap();
+        let e = s.next_frame(t, &mut b).unwrap_err();
+        assert!(e.kind.is_device_lost());
+        s.stop().unwrap();
+        let e = s.start().unwrap_err();
+        assert!(matches!(e.kind, CaptureErrorKind::Unavailable { .. }));
+        std::thread::sleep(Duration::from_millis(60));
+        s.start().unwrap();
+        let m = s.next_frame(t, &mut b).unwrap().unwrap();
+        assert_eq!(m.sequence, 1);
+    }
+
+    #[test]
+    fn a_stall_returns_timeouts_and_then_frames_again() {
+        let f = raw_file(2, 2, 1);
+        let mut cfg = cfg_raw(f.path());
+        cfg.faults = vec![Fault {
+            at_frame: Some(0),
+            at_ms: None,
+            kind: FaultKind::Stall { duration_ms: 30 },
+        }];
+        let mut s = ReplaySource::open("c", 2, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(2, 2);
+        let mut timeouts = 0;
+        loop {
+            match s.next_frame(Duration::from_millis(5), &mut b).unwrap() {
+                None => timeouts += 1,
+                Some(_) => break,
+            }
+        }
+        assert!(timeouts >= 2, "{timeouts}");
+    }
+
+    #[test]
+    fn paced_replay_stamps_synthetic_device_times_at_the_frame_period() {
+        let f = raw_file(2, 2, 1);
+        let mut cfg = cfg_raw(f.path());
+        cfg.fps = Some(1000.0);
+        let mut s = ReplaySource::open("c", 2, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(2, 2);
+        let mut last = None;
+        for i in 0..5u64 {
+            let m = loop {
+                if let Some(m) = s.next_frame(Duration::from_millis(5), &mut b).unwrap() {
+                    break m;
+                }
+            };
+            assert_eq!(m.device_timestamp_ns, Some(i * 1_000_000));
+            if let Some(l) = last {
+                assert!(m.capture_monotonic_ns >= l);
+            }
+            last = Some(m.capture_monotonic_ns);
+        }
+    }
+}
