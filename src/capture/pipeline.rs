@@ -279,10 +279,12 @@ where
         for (i, c) in cfg.cameras.iter().enumerate() {
             let (ft, fr) = bounded::<FrameBuf>(cfg.queue_depth);
             let (pt, pr) = bounded::<FrameBuf>(buffers);
+            let (ot, or) = bounded::<S::Output>(buffers);
+            warm_waker(&pr);
+            warm_waker(&or);
             for _ in 0..buffers {
                 let _ = pt.try_send(FrameBuf::new(c.width, c.height));
             }
-            let (ot, or) = bounded::<S::Output>(buffers);
             for _ in 0..buffers {
                 let _ = ot.try_send(processors[0].new_output(i));
             }
@@ -294,7 +296,10 @@ where
             out_rx.push(or);
         }
         let (token_tx, token_rx) = bounded::<usize>(cfg.queue_depth * n_cam);
+        // As many slots as outputs exist, so a worker's send never finds it full.
         let (result_tx, result_rx) = bounded::<Done<S::Output>>(buffers * n_cam);
+        warm_waker(&token_rx);
+        warm_waker(&result_rx);
 
         let mut pipeline = Pipeline {
             stats: stats.clone(),
@@ -469,6 +474,25 @@ where
     }
 }
 
+/// Long enough that crossbeam's spin/yield phase (a few µs, more on a loaded machine) is over
+/// and the receive really parks, which is what allocates the waiter entry and context.
+const WARM_WAIT: Duration = Duration::from_millis(2);
+
+/// Makes a receive on an empty channel block once, so the channel's waiter list has its
+/// allocation (capacity for 4 waiters) before frames flow. Without it the first time a thread
+/// blocks on that channel, possibly long after warm-up, allocates.
+fn warm_waker<T>(rx: &Receiver<T>) {
+    debug_assert!(rx.is_empty());
+    let _ = rx.recv_timeout(WARM_WAIT);
+}
+
+/// Creates this thread's crossbeam blocking context (a thread-local allocated on first block),
+/// so it is not allocated in the middle of steady-state capture.
+fn warm_thread() {
+    let (_tx, rx) = bounded::<()>(1);
+    let _ = rx.recv_timeout(WARM_WAIT);
+}
+
 fn wait_finished<T>(h: &JoinHandle<T>, end: Instant) -> bool {
     while !h.is_finished() {
         if Instant::now() >= end {
@@ -533,6 +557,7 @@ impl Capture {
     fn run(mut self) {
         let span = info_span!("capture", camera = %self.spec.id);
         let _enter = span.enter();
+        warm_thread();
         let mut backoff = self.backoff_initial;
         let mut streaming = false;
         let mut was_up = false;
@@ -733,6 +758,7 @@ struct Worker<O> {
 
 impl<O: Send + 'static> Worker<O> {
     fn run<P: FrameProcessor<Output = O>>(self, processor: &mut P) {
+        warm_thread();
         let n = self.frame_rx.len();
         let mut next = 0;
         loop {
@@ -795,13 +821,22 @@ impl<O: Send + 'static> Worker<O> {
         match r {
             Ok(()) => {
                 stats.add_processed();
-                if let Err(e) = self.result_tx.send(Done {
+                // Never full (one slot per output in existence), so this does not block.
+                let done = Done {
                     camera: cam,
                     meta,
                     out,
-                }) {
+                };
+                let sent = match self.result_tx.try_send(done) {
+                    Ok(()) => Ok(()),
+                    Err(TrySendError::Full(d)) => {
+                        self.result_tx.send(d).map_err(|e| e.into_inner())
+                    }
+                    Err(TrySendError::Disconnected(d)) => Err(d),
+                };
+                if let Err(d) = sent {
                     stats.add_dropped(DropReason::Shutdown);
-                    let _ = self.out_tx[cam].try_send(e.into_inner().out);
+                    let _ = self.out_tx[cam].try_send(d.out);
                 }
             }
             Err(reason) => {
@@ -820,6 +855,7 @@ fn deliver_loop<S: ResultSink>(
     out_tx: &[Sender<S::Output>],
     result_rx: &Receiver<Done<S::Output>>,
 ) -> S {
+    warm_thread();
     sink.started(stats);
     let mut last: Vec<Option<u64>> = vec![None; stats.len()];
     let mut next_tick = Instant::now();
