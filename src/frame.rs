@@ -208,7 +208,10 @@ pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
 
 /// Current CLOCK_MONOTONIC and CLOCK_REALTIME in nanoseconds.
 pub fn now_ns() -> (u64, u64) {
-    (clock_ns(libc::CLOCK_MONOTONIC), clock_ns(libc::CLOCK_REALTIME))
+    (
+        clock_ns(libc::CLOCK_MONOTONIC),
+        clock_ns(libc::CLOCK_REALTIME),
+    )
 }
 
 /// CLOCK_MONOTONIC in nanoseconds (the clock of every `*_monotonic_ns` field).

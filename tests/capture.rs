@@ -485,3 +485,109 @@ fn grassd_cameras_says_what_each_built_backend_found() {
         }
     }
 }
+
+/// Aravis's own fake GigE Vision camera, in process, on 127.0.0.1 only (opened by address: no
+/// discovery broadcast). One camera for all formats, since a second would need the same port.
+#[cfg(feature = "aravis")]
+mod aravis_fake {
+    use super::*;
+    use grassd::capture::AravisConfig;
+
+    /// Records what the worker saw.
+    struct Inspect;
+    #[derive(Default, Clone, Debug)]
+    struct Seen {
+        size: (usize, usize),
+        grey: bool,
+        lit: bool,
+        worker_thread: bool,
+        device_ts: bool,
+    }
+    impl FrameProcessor for Inspect {
+        type Output = Seen;
+        fn new_output(&self, _c: usize) -> Seen {
+            Seen::default()
+        }
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut Seen) -> Result<(), String> {
+            out.size = (f.width, f.height);
+            out.grey = f.data.chunks_exact(3).all(|p| p[0] == p[1] && p[1] == p[2]);
+            out.lit = f.data.iter().any(|&v| v != 0);
+            out.worker_thread = std::thread::current()
+                .name()
+                .is_some_and(|n| n.starts_with("worker-"));
+            out.device_ts = f.meta.device_timestamp_ns.is_some();
+            Ok(())
+        }
+    }
+    struct Gather(Arc<Mutex<Vec<Seen>>>);
+    impl ResultSink for Gather {
+        type Output = Seen;
+        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Seen) -> bool {
+            self.0.lock().unwrap().push(out.clone());
+            true
+        }
+    }
+
+    fn run(format: &str) -> (Vec<Seen>, grassd::capture::StatsSnapshot) {
+        let src = SourceConfig::Aravis(AravisConfig {
+            device: "127.0.0.1".into(),
+            pixel_format: format.into(),
+            frame_rate: Some(30.0),
+            exposure_us: None,
+            gain_db: None,
+            stream_buffers: Some(4),
+            packet_size: None,
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("gige", 640, 480, src)],
+            workers: 2,
+            queue_depth: 2,
+            ..Default::default()
+        };
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let p = Pipeline::start(cfg, |_| Inspect, Gather(seen.clone()))
+            .unwrap_or_else(|e| panic!("{format}: {:#}", anyhow_chain(&e)));
+        let end = Instant::now() + WATCHDOG;
+        while p.stats()[0].published() < 5 {
+            assert!(
+                Instant::now() < end,
+                "watchdog {format}: {:?}",
+                p.snapshot()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let r = p.stop(Duration::from_secs(5));
+        let v = seen.lock().unwrap().clone();
+        (v, r.stats[0].clone())
+    }
+
+    fn anyhow_chain(e: &dyn std::error::Error) -> String {
+        let mut s = e.to_string();
+        let mut src = e.source();
+        while let Some(c) = src {
+            s += &format!(": {c}");
+            src = c.source();
+        }
+        s
+    }
+
+    #[test]
+    fn the_fake_gige_camera_delivers_mono8_rgb8_and_bayer_frames_through_the_worker_pool() {
+        let _fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-TEST"));
+        for format in ["Mono8", "RGB8", "BayerRG8"] {
+            let (seen, stats) = run(format);
+            assert!(stats.accounted(), "{format}: {stats}");
+            assert!(seen.len() >= 5, "{format}: {stats}");
+            for s in &seen {
+                assert_eq!(s.size, (640, 480), "{format}");
+                assert!(s.worker_thread && s.lit && s.device_ts, "{format}: {s:?}");
+            }
+            // Mono8 becomes grey RGB; the colour formats are not all grey.
+            assert_eq!(
+                seen.iter().all(|s| s.grey),
+                format == "Mono8",
+                "{format}: {seen:?}"
+            );
+        }
+    }
+}

@@ -350,6 +350,9 @@ where
         }
         drop(result_tx);
         for (i, (spec, source)) in cfg.cameras.iter().zip(sources).enumerate() {
+            if source.is_none() {
+                stats[i].set_state(CameraState::Down);
+            }
             let c = Capture {
                 index: i,
                 spec: spec.clone(),

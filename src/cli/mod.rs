@@ -18,7 +18,11 @@ pub mod run;
 pub mod vision_tools;
 
 #[derive(Debug, Parser)]
-#[command(name = "grassd", version, about = "Camera grass segmentation and polar freespace for lawnmowers")]
+#[command(
+    name = "grassd",
+    version,
+    about = "Camera grass segmentation and polar freespace for lawnmowers"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
