@@ -4,6 +4,7 @@
 //!
 //! (Integration of the pipeline follows once capture/vision/geometry/publish land.)
 
+pub mod latency;
 pub mod notify;
 pub mod signals;
 
