@@ -20,7 +20,9 @@
 //! # Why the service settings are what they are (latest wins)
 //! A controller wants the newest mask and freespace, never a queue of old ones, and a slow,
 //! stuck or dead controller must never slow the daemon. So every service is created with
-//! `history_size(1)` (a subscriber that connects late gets the latest sample at once),
+//! `history_size(1)` (a subscriber that connects late gets the latest sample at once — iceoryx2
+//! hands history over when the publisher next publishes or calls
+//! [`Publisher::update_connections`], which the daemon does on every tick),
 //! `subscriber_max_buffer_size(2)` and `enable_safe_overflow(true)` (when a subscriber's buffer
 //! is full the publisher overwrites the oldest sample in it instead of waiting), and
 //! `subscriber_max_borrowed_samples(2)` (a subscriber that holds samples cannot drain the
@@ -70,6 +72,7 @@ use std::fmt::Debug;
 
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
+use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
@@ -149,11 +152,15 @@ impl std::fmt::Display for Resource {
 #[non_exhaustive]
 pub enum PublishError {
     #[error(
-        "iceoryx2 {resource} {name:?}: permission denied: its files under /tmp/iceoryx2 and \
-         /dev/shm belong to another user; the daemon and its subscribers must run as the same \
-         user (iceoryx2 grants access by file ownership)"
+        "iceoryx2 {resource} {name:?}: permission denied: {detail}; the daemon and its \
+         subscribers must run as the same user (iceoryx2 grants access by file ownership)"
     )]
-    PermissionDenied { resource: Resource, name: String },
+    PermissionDenied {
+        resource: Resource,
+        name: String,
+        /// Which path belongs to whom, when known.
+        detail: String,
+    },
     #[error("invalid {what} name {name:?} (iceoryx2 names are at most 255 bytes, not empty)")]
     InvalidName {
         what: &'static str,
@@ -204,6 +211,12 @@ pub enum PublishError {
         service: String,
         #[source]
         source: LoanError,
+    },
+    #[error("service {service:?}: cannot connect to every subscriber")]
+    Connections {
+        service: String,
+        #[source]
+        source: ConnectionFailure,
     },
     #[error("service {service:?}: cannot send a sample")]
     Send {
@@ -323,6 +336,54 @@ impl Publisher<ipc_threadsafe::Service> {
     }
 }
 
+/// Detail of a permission error when the owner of iceoryx2's files is not known.
+pub(crate) const FILES_OF_ANOTHER_USER: &str =
+    "its files under /tmp/iceoryx2 and /dev/shm belong to another user";
+
+/// Looks for the usual cause of an iceoryx2 access failure: its root directory (from the
+/// iceoryx2 config, `/tmp/iceoryx2` by default) or the `nodes`/`services` directories in it
+/// owned by another user. iceoryx2 itself reports that case at node creation only as an
+/// unspecific `InternalError`, so this check is what turns it into a clear message.
+/// Returns e.g. `"/tmp/iceoryx2 belongs to uid 0, this process runs as uid 65534"`.
+pub fn foreign_owner() -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let root = std::path::PathBuf::from(Config::global_config().global.root_path().as_str());
+    // SAFETY: geteuid(2) has no preconditions and cannot fail.
+    #[allow(unsafe_code)]
+    let uid = unsafe { libc::geteuid() };
+    if uid == 0 {
+        return None; // root may open anything
+    }
+    for dir in [root.clone(), root.join("nodes"), root.join("services")] {
+        if let Ok(md) = std::fs::metadata(&dir) {
+            if md.uid() != uid {
+                return Some(format!(
+                    "{} belongs to uid {}, this process runs as uid {uid}",
+                    dir.display(),
+                    md.uid()
+                ));
+            }
+        }
+    }
+    None
+}
+
+fn node_error(node: &str, source: NodeCreationFailure) -> PublishError {
+    let detail = foreign_owner();
+    if source == NodeCreationFailure::InsufficientPermissions || detail.is_some() {
+        PublishError::PermissionDenied {
+            resource: Resource::Node,
+            name: node.to_owned(),
+            detail: detail.unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
+        }
+    } else {
+        PublishError::Node {
+            node: node.to_owned(),
+            source,
+        }
+    }
+}
+
 fn service_name(name: &str) -> Result<ServiceName, PublishError> {
     ServiceName::new(name).map_err(|source| PublishError::InvalidName {
         what: "service",
@@ -366,16 +427,7 @@ impl<S: Service> Publisher<S> {
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<S>()
-            .map_err(|source| match source {
-                NodeCreationFailure::InsufficientPermissions => PublishError::PermissionDenied {
-                    resource: Resource::Node,
-                    name: node_name.to_owned(),
-                },
-                _ => PublishError::Node {
-                    node: node_name.to_owned(),
-                    source,
-                },
-            })?;
+            .map_err(|source| node_error(node_name, source))?;
         let prefix = &cfg.service_prefix;
         let max_subscribers = cfg.max_subscribers.max(1);
 
@@ -516,6 +568,36 @@ impl<S: Service> Publisher<S> {
         Ok(sequence)
     }
 
+    /// Connects subscribers that appeared since the last publish and hands each its history
+    /// (the latest sample). iceoryx2 does this on every publish anyway; call it periodically
+    /// (from the sink's `tick`, ≥ 10 Hz) so a controller that connects while no frames flow —
+    /// a camera down, the daemon starting — still gets the latest sample at once.
+    ///
+    /// # Errors
+    /// The first service whose connections could not all be updated.
+    pub fn update_connections(&mut self) -> Result<(), PublishError> {
+        let mut first_err = None;
+        let mut check = |name: &str, r: Result<(), ConnectionFailure>| {
+            if let Err(source) = r {
+                first_err.get_or_insert(PublishError::Connections {
+                    service: name.to_owned(),
+                    source,
+                });
+            }
+        };
+        for c in &self.masks {
+            check(&c.name, c.port.update_connections());
+        }
+        check(
+            &self.freespace.name,
+            self.freespace.port.update_connections(),
+        );
+        for c in self.frames.iter().flatten() {
+            check(&c.name, c.port.update_connections());
+        }
+        first_err.map_or(Ok(()), Err)
+    }
+
     /// Subscribers currently connected to the freespace service (for stats lines).
     pub fn freespace_subscribers(&self) -> usize {
         self.freespace
@@ -557,10 +639,12 @@ pub fn fill_unknown(f: &mut Freespace, from: usize) {
 }
 
 fn map_service_err(name: &str, source: PublishSubscribeOpenOrCreateError) -> PublishError {
-    if is_permission(&source) {
+    let detail = foreign_owner();
+    if is_permission(&source) || detail.is_some() {
         PublishError::PermissionDenied {
             resource: Resource::Service,
             name: name.to_owned(),
+            detail: detail.unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
         }
     } else {
         PublishError::Service {
