@@ -40,11 +40,12 @@ pub use projector::{
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum GeometryError {
-    #[error("{}: cannot read: {source}", path.display())]
+    /// (The I/O error is part of the message and deliberately not a `#[source]`, so `{:#}`
+    /// prints it once.)
+    #[error("{}: cannot read: {error}", path.display())]
     Read {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{}: cannot parse: {reason}", path.display())]
     Parse { path: PathBuf, reason: String },
