@@ -34,9 +34,13 @@ pub struct GrayImage {
 /// Why an image could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
-    // The I/O error is part of the message, not a `#[source]`, so `{:#}` prints it once.
-    #[error("{}: cannot read: {error}", path.display())]
-    Read { path: PathBuf, error: std::io::Error },
+    // The I/O error is the `#[source]`, not part of the message, so `{:#}` prints it once.
+    #[error("{}: cannot read", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{}: not a readable PNG or JPEG image ({reason})", path.display())]
     Decode { path: PathBuf, reason: String },
     #[error("{}: cannot write: {reason}", path.display())]
@@ -129,9 +133,9 @@ fn check_len(width: usize, height: usize, got: usize) -> Result<(), FrameError> 
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, FrameError> {
-    std::fs::read(path).map_err(|error| FrameError::Read {
+    std::fs::read(path).map_err(|source| FrameError::Read {
         path: path.to_owned(),
-        error,
+        source,
     })
 }
 
