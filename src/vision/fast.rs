@@ -1,14 +1,321 @@
-//! SIMD row kernels (x86_64 AVX2), chosen at runtime; bit-exact with the scalar kernels of
-//! [`super::kernels`].
+//! SIMD row kernels (x86_64 AVX2), chosen at runtime by a one-time CPU probe, with the scalar
+//! kernels of [`super::kernels`] as the fallback everywhere else. They compute the same
+//! integers as the scalar kernels (and so as the reference): the proptests in
+//! `vision::tests` run every kernel set [`available`] on this CPU against the reference.
+//!
+//! - intensity + hue: 16 pixels per step; RGB is de-interleaved with byte shuffles, `S = R+G+B`
+//!   in u16 lanes, and the hue window is decided without a table lookup when the model's window
+//!   has an exact integer sector form ([`super::kernels::HueSector`], two `madd`-evaluated
+//!   half-plane tests per pixel); otherwise the table is read per pixel.
+//! - Prewitt: 16 pixels per step in i16 lanes from three S rows, `|G| > t` compared in-lane
+//!   and packed to bits with `packs`/`movemask`; the first pixel and the tail use the scalar
+//!   code with border replicate.
+//!
+//! Only `#[target_feature(enable = "avx2")]` functions use intrinsics; they are reachable only
+//! through the kernel table handed out after `is_x86_feature_detected!("avx2")`.
 
 use super::kernels::Kernels;
 
-/// Every SIMD kernel set this CPU supports.
+/// Every SIMD kernel set this CPU supports, best first.
 pub fn available() -> Vec<Kernels> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            return vec![avx2::kernels()];
+        }
+    }
     Vec::new()
 }
 
-/// The fastest SIMD kernel set, if any.
+/// The fastest SIMD kernel set, if any (probed once per process).
 pub fn best() -> Option<Kernels> {
-    None
+    static BEST: std::sync::OnceLock<Option<Kernels>> = std::sync::OnceLock::new();
+    *BEST.get_or_init(|| available().into_iter().next())
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::super::kernels::{hue_bit, HueTable, Kernels};
+
+    pub fn kernels() -> Kernels {
+        Kernels {
+            name: "avx2",
+            intensity_hue,
+            gradient,
+            sum_i16,
+        }
+    }
+
+    /// Byte-shuffle masks that gather channel `ch` of 16 RGB pixels from three 16-byte loads.
+    fn deinterleave_masks(ch: usize) -> [[i8; 16]; 3] {
+        let mut m = [[-128i8; 16]; 3];
+        for i in 0..16 {
+            let byte = 3 * i + ch;
+            m[byte / 16][i] = (byte % 16) as i8;
+        }
+        m
+    }
+
+    fn intensity_hue(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [u64]) {
+        let w = rgb.len() / 3;
+        assert!(s.len() >= w && hue.len() * 64 >= w);
+        // SAFETY: this kernel set is only handed out after `is_x86_feature_detected!("avx2")`
+        // (see `available`); the slice lengths the function relies on are asserted above.
+        #[allow(unsafe_code)]
+        unsafe {
+            intensity_hue_avx2(rgb, table, s, hue)
+        }
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "avx2")]
+    unsafe fn intensity_hue_avx2(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [u64]) {
+        let w = rgb.len() / 3;
+        hue.fill(0);
+        let load_mask = |m: &[i8; 16]| _mm_loadu_si128(m.as_ptr() as *const __m128i);
+        let [r0, r1, r2] = deinterleave_masks(0).map(|m| load_mask(&m));
+        let [g0, g1, g2] = deinterleave_masks(1).map(|m| load_mask(&m));
+        let [b0, b1, b2] = deinterleave_masks(2).map(|m| load_mask(&m));
+        let sector = table.sector;
+        let (pq1_hi, pq1_lo, pq2_hi, pq2_lo, t1, t2) = match sector {
+            Some(sc) => {
+                // L = p·d1 + q·d2 = ((p_hi·d1 + q_hi·d2) << 15) + (p_lo·d1 + q_lo·d2), every
+                // part a 16-bit madd; p_lo, q_lo in [-2^14, 2^14] so they fit i16.
+                let split = |v: i32| {
+                    let hi = (v + (1 << 14)) >> 15;
+                    (hi, v - (hi << 15))
+                };
+                let pair = |p: i32, q: i32| {
+                    _mm256_set1_epi32(((q as u32) << 16 | (p as u32 & 0xFFFF)) as i32)
+                };
+                let (p1h, p1l) = split(sc.p1);
+                let (q1h, q1l) = split(sc.q1);
+                let (p2h, p2l) = split(sc.p2);
+                let (q2h, q2l) = split(sc.q2);
+                (
+                    pair(p1h, q1h),
+                    pair(p1l, q1l),
+                    pair(p2h, q2h),
+                    pair(p2l, q2l),
+                    _mm256_set1_epi32(if sc.strict1 { 0 } else { -1 }),
+                    _mm256_set1_epi32(if sc.strict2 { 0 } else { -1 }),
+                )
+            }
+            None => {
+                let z = _mm256_setzero_si256();
+                (z, z, z, z, z, z)
+            }
+        };
+        let convex = sector.map(|s| s.convex).unwrap_or(true);
+        let tol = _mm256_set1_epi16(sector.map(|s| s.grey_tolerance).unwrap_or(0) as i16);
+        let chunks = w / 16;
+        for c in 0..chunks {
+            // SAFETY (pointer reads/writes below): chunk c covers bytes 48c..48c+48 <= 3w of
+            // `rgb` and elements 16c..16c+16 <= w of `s`.
+            let p = rgb.as_ptr().add(48 * c);
+            let a = _mm_loadu_si128(p as *const __m128i);
+            let b = _mm_loadu_si128(p.add(16) as *const __m128i);
+            let cc = _mm_loadu_si128(p.add(32) as *const __m128i);
+            let gather = |m0, m1, m2| {
+                _mm_or_si128(
+                    _mm_or_si128(_mm_shuffle_epi8(a, m0), _mm_shuffle_epi8(b, m1)),
+                    _mm_shuffle_epi8(cc, m2),
+                )
+            };
+            let r = _mm256_cvtepu8_epi16(gather(r0, r1, r2));
+            let g = _mm256_cvtepu8_epi16(gather(g0, g1, g2));
+            let bl = _mm256_cvtepu8_epi16(gather(b0, b1, b2));
+            let sum = _mm256_add_epi16(_mm256_add_epi16(r, g), bl);
+            _mm256_storeu_si256(s.as_mut_ptr().add(16 * c) as *mut __m256i, sum);
+            let bits16: u64 = if sector.is_some() {
+                let d1 = _mm256_sub_epi16(r, g);
+                let d2 = _mm256_sub_epi16(g, bl);
+                let d3 = _mm256_add_epi16(d1, d2);
+                let spread = _mm256_max_epi16(
+                    _mm256_max_epi16(_mm256_abs_epi16(d1), _mm256_abs_epi16(d2)),
+                    _mm256_abs_epi16(d3),
+                );
+                let defined = _mm256_cmpgt_epi16(spread, tol);
+                let half = |v: __m256i, def: __m256i| {
+                    let l1 = _mm256_add_epi32(
+                        _mm256_slli_epi32(_mm256_madd_epi16(v, pq1_hi), 15),
+                        _mm256_madd_epi16(v, pq1_lo),
+                    );
+                    let l2 = _mm256_add_epi32(
+                        _mm256_slli_epi32(_mm256_madd_epi16(v, pq2_hi), 15),
+                        _mm256_madd_epi16(v, pq2_lo),
+                    );
+                    let in1 = _mm256_cmpgt_epi32(l1, t1);
+                    let in2 = _mm256_cmpgt_epi32(l2, t2);
+                    let inside = if convex {
+                        _mm256_and_si256(in1, in2)
+                    } else {
+                        _mm256_or_si256(in1, in2)
+                    };
+                    _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(inside, def))) as u64
+                };
+                // unpack{lo,hi} interleave (d1,d2) pairs per 128-bit lane: lo holds pixels
+                // 0-3 and 8-11, hi holds 4-7 and 12-15.
+                let lo = half(
+                    _mm256_unpacklo_epi16(d1, d2),
+                    _mm256_unpacklo_epi16(defined, defined),
+                );
+                let hi = half(
+                    _mm256_unpackhi_epi16(d1, d2),
+                    _mm256_unpackhi_epi16(defined, defined),
+                );
+                (lo & 0xF) | ((hi & 0xF) << 4) | ((lo >> 4) << 8) | ((hi >> 4) << 12)
+            } else {
+                let mut v = 0u64;
+                for i in 0..16 {
+                    let x = 16 * c + i;
+                    v |= hue_bit(&table.bits, rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]) << i;
+                }
+                v
+            };
+            hue[(16 * c) / 64] |= bits16 << ((16 * c) % 64);
+        }
+        for x in 16 * chunks..w {
+            let (r, g, b) = (rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]);
+            s[x] = r as u16 + g as u16 + b as u16;
+            hue[x / 64] |= hue_bit(&table.bits, r, g, b) << (x % 64);
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn gradient(
+        w: usize,
+        up: &[u16],
+        mid: &[u16],
+        down: &[u16],
+        t: i16,
+        gx: &mut [i16],
+        gy: &mut [i16],
+        bh: &mut [u64],
+        bv: &mut [u64],
+    ) {
+        assert!(up.len() >= w && mid.len() >= w && down.len() >= w);
+        assert!(
+            gx.len() >= w && gy.len() >= w && bh.len() * 64 >= w + 64 && bv.len() * 64 >= w + 64
+        );
+        // SAFETY: only handed out after the AVX2 probe; lengths asserted above (the bit rows
+        // have one spare word, which the 16-bit spill into the next word may touch).
+        #[allow(unsafe_code)]
+        unsafe {
+            gradient_avx2(w, up, mid, down, t, gx, gy, bh, bv)
+        }
+    }
+
+    /// One pixel with border replicate (first pixel and tail), as the scalar kernel.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn pixel(
+        x: usize,
+        w: usize,
+        up: &[u16],
+        mid: &[u16],
+        down: &[u16],
+        t: i16,
+        gx: &mut [i16],
+        gy: &mut [i16],
+        bh: &mut [u64],
+        bv: &mut [u64],
+    ) {
+        let xl = x.saturating_sub(1);
+        let xr = if x + 1 < w { x + 1 } else { w - 1 };
+        let csl = up[xl] + mid[xl] + down[xl];
+        let csr = up[xr] + mid[xr] + down[xr];
+        let a = csr as i16 - csl as i16;
+        let b = (down[xl] + down[x] + down[xr]) as i16 - (up[xl] + up[x] + up[xr]) as i16;
+        gx[x] = a;
+        gy[x] = b;
+        bh[x / 64] |= ((a.abs() > t) as u64) << (x % 64);
+        bv[x / 64] |= ((b.abs() > t) as u64) << (x % 64);
+    }
+
+    #[inline]
+    fn or16(row: &mut [u64], x: usize, bits: u64) {
+        let (word, off) = (x / 64, x % 64);
+        row[word] |= bits << off;
+        if off > 48 {
+            row[word + 1] |= bits >> (64 - off);
+        }
+    }
+
+    #[allow(unsafe_code, clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2")]
+    unsafe fn gradient_avx2(
+        w: usize,
+        up: &[u16],
+        mid: &[u16],
+        down: &[u16],
+        t: i16,
+        gx: &mut [i16],
+        gy: &mut [i16],
+        bh: &mut [u64],
+        bv: &mut [u64],
+    ) {
+        bh.fill(0);
+        bv.fill(0);
+        pixel(0, w, up, mid, down, t, gx, gy, bh, bv);
+        let tv = _mm256_set1_epi16(t);
+        let ld = |r: &[u16], o: usize| _mm256_loadu_si256(r.as_ptr().add(o) as *const __m256i);
+        let mut x = 1;
+        // SAFETY (loads/stores below): lanes x-1 ..= x+16 < w of each row.
+        while x + 17 <= w {
+            let (ul, ml, dl) = (ld(up, x - 1), ld(mid, x - 1), ld(down, x - 1));
+            let (ur, mr, dr) = (ld(up, x + 1), ld(mid, x + 1), ld(down, x + 1));
+            let (uc, dc) = (ld(up, x), ld(down, x));
+            let csl = _mm256_add_epi16(_mm256_add_epi16(ul, ml), dl);
+            let csr = _mm256_add_epi16(_mm256_add_epi16(ur, mr), dr);
+            let a = _mm256_sub_epi16(csr, csl);
+            let b = _mm256_sub_epi16(
+                _mm256_add_epi16(_mm256_add_epi16(dl, dc), dr),
+                _mm256_add_epi16(_mm256_add_epi16(ul, uc), ur),
+            );
+            _mm256_storeu_si256(gx.as_mut_ptr().add(x) as *mut __m256i, a);
+            _mm256_storeu_si256(gy.as_mut_ptr().add(x) as *mut __m256i, b);
+            let mh = _mm256_cmpgt_epi16(_mm256_abs_epi16(a), tv);
+            let mv = _mm256_cmpgt_epi16(_mm256_abs_epi16(b), tv);
+            // packs: bytes 0-7 h[0..8], 8-15 v[0..8], 16-23 h[8..16], 24-31 v[8..16].
+            let m = _mm256_movemask_epi8(_mm256_packs_epi16(mh, mv)) as u32 as u64;
+            or16(bh, x, (m & 0xFF) | ((m >> 8) & 0xFF00));
+            or16(bv, x, ((m >> 8) & 0xFF) | ((m >> 16) & 0xFF00));
+            x += 16;
+        }
+        while x < w {
+            pixel(x, w, up, mid, down, t, gx, gy, bh, bv);
+            x += 1;
+        }
+    }
+
+    fn sum_i16(v: &[i16]) -> i32 {
+        // SAFETY: only handed out after the AVX2 probe; reads stay inside `v`.
+        #[allow(unsafe_code)]
+        unsafe {
+            sum_i16_avx2(v)
+        }
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sum_i16_avx2(v: &[i16]) -> i32 {
+        let ones = _mm256_set1_epi16(1);
+        let mut acc = _mm256_setzero_si256();
+        let mut i = 0;
+        while i + 16 <= v.len() {
+            let x = _mm256_loadu_si256(v.as_ptr().add(i) as *const __m256i);
+            acc = _mm256_add_epi32(acc, _mm256_madd_epi16(x, ones));
+            i += 16;
+        }
+        let mut lanes = [0i32; 8];
+        _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, acc);
+        let mut s: i32 = lanes.iter().sum();
+        for &x in &v[i..] {
+            s += x as i32;
+        }
+        s
+    }
 }

@@ -18,15 +18,11 @@
 //!
 //! [`reference::hue_from_diffs`]: super::reference::hue_from_diffs
 
-use super::kernels::{self, Kernels};
+use super::kernels::{self, HueTable, Kernels};
 use super::model::Model;
-use super::reference;
 use super::stats::{self, BlockStats};
 use super::{BlockGrid, Segmentation, VisionError};
 use crate::frame::RgbView;
-
-/// Hue table side: `R−G` and `G−B` each take 511 values; rows are 512 bits apart.
-const HUE_SIDE: usize = 512;
 
 /// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
 const POS_MASK: [u64; 6] = [
@@ -37,21 +33,6 @@ const POS_MASK: [u64; 6] = [
     0xFFFF_0000_FFFF_0000,
     0xFFFF_FFFF_0000_0000,
 ];
-
-/// The 511×511 hue decision table (bit `(rg+255)*512 + (gb+255)`), exact by construction.
-pub fn build_hue_table(model: &Model) -> Vec<u64> {
-    let mut lut = vec![0u64; HUE_SIDE * HUE_SIDE / 64];
-    for rg in -255i32..=255 {
-        for gb in -255i32..=255 {
-            let h = reference::hue_from_diffs(rg, gb, model.grey_tolerance);
-            if stats::hue_in_window(&model.hue, h) {
-                let idx = (rg + 255) as usize * HUE_SIDE + (gb + 255) as usize;
-                lut[idx / 64] |= 1 << (idx % 64);
-            }
-        }
-    }
-    lut
-}
 
 /// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
 #[derive(Clone, Copy, Debug, Default)]
@@ -70,7 +51,7 @@ pub struct Segmenter {
     threshold: i16,
     words: usize,
     kernels: Kernels,
-    hue_lut: Vec<u64>,
+    hue: HueTable,
     s_rows: [Vec<u16>; 3],
     hue_row: Vec<u64>,
     gx: Vec<i16>,
@@ -119,7 +100,7 @@ impl Segmenter {
             threshold,
             words,
             kernels,
-            hue_lut: build_hue_table(model),
+            hue: kernels::build_hue_table(model),
             s_rows: [row(), row(), row()],
             hue_row: bits(),
             gx: vec![0; padded],
@@ -139,6 +120,11 @@ impl Segmenter {
 
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// The hue decision table (and its sector form, if the SIMD kernels can use it).
+    pub fn hue_table(&self) -> &HueTable {
+        &self.hue
     }
 
     /// Which row kernels this segmenter uses.
@@ -288,7 +274,7 @@ impl Segmenter {
         let w = self.grid.width;
         let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
         let s = &mut self.s_rows[y % 3];
-        (self.kernels.intensity_hue)(rgb, &self.hue_lut, &mut s[..], &mut self.hue_row);
+        (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut self.hue_row);
         let g = self.grid;
         for r in self.cell_rows(y) {
             for c in 0..g.cols {

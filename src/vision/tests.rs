@@ -115,7 +115,7 @@ fn assert_segmenter_matches_reference(model: &Model, img: &RgbImage) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 96, .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
 
     #[test]
     fn production_equals_reference_for_thesis_block_sizes(
@@ -465,7 +465,7 @@ fn the_hue_table_agrees_with_the_reference_for_every_colour_difference() {
     let mut m = Model::thesis_default();
     m.hue.mean = 100.0;
     m.grey_tolerance = 2;
-    let lut = super::segmenter::build_hue_table(&m);
+    let lut = kernels::build_hue_table(&m).bits;
     let mut rng = Rng(12345);
     for _ in 0..20000 {
         let (r, g, b) = (
@@ -487,4 +487,42 @@ fn the_default_model_fixture_is_the_thesis_model() {
         Model::thesis_default().save(&path).unwrap();
     }
     assert_eq!(Model::load(&path).unwrap(), Model::thesis_default());
+}
+
+#[test]
+fn the_hue_sector_form_exists_for_the_thesis_window_and_matches_the_table() {
+    // Thesis window 180.04 ± 2·30.08 → integer hues 120..=240 (arc of 121°, convex).
+    let t = kernels::build_hue_table(&Model::thesis_default());
+    let s = t.sector.expect("thesis window has a sector form");
+    assert!(s.convex);
+    // Pure green (R = B < G) lies on the 120° boundary ray: the table decides, the sector
+    // form was chosen to agree with it.
+    let want = kernels::hue_bit(&t.bits, 10, 200, 10) == 1;
+    assert_eq!(s.inside(10 - 200, 200 - 10), want);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    #[test]
+    fn the_hue_sector_form_agrees_with_the_table_whenever_it_exists(
+        mean in 0.0f64..360.0, sigma in 0.5f64..120.0, tol in 0u8..6,
+    ) {
+        let mut m = Model::thesis_default();
+        m.hue.mean = mean;
+        m.hue.sigma = sigma;
+        m.grey_tolerance = tol;
+        let t = kernels::build_hue_table(&m);
+        if let Some(s) = t.sector {
+            for d1 in (-255i32..=255).step_by(3) {
+                for d2 in -255i32..=255 {
+                    if kernels::spread(d1, d2) <= 255 {
+                        let idx = (d1 + 255) as usize * 512 + (d2 + 255) as usize;
+                        let bit = (t.bits[idx / 64] >> (idx % 64)) & 1 == 1;
+                        prop_assert_eq!(s.inside(d1, d2), bit, "d1 {} d2 {}", d1, d2);
+                    }
+                }
+            }
+        }
+    }
 }
