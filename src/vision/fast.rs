@@ -48,6 +48,7 @@ mod avx2 {
         }
     }
 
+    #[allow(clippy::needless_range_loop)]
     /// Byte-shuffle masks that gather channel `ch` of 16 RGB pixels from three 16-byte loads.
     fn deinterleave_masks(ch: usize) -> [[i8; 16]; 3] {
         let mut m = [[-128i8; 16]; 3];

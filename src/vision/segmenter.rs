@@ -2,9 +2,11 @@
 //! `segment` per frame with no heap allocation.
 //!
 //! It streams the frame top to bottom keeping only three rows of everything:
-//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel, looked up
-//!    in a 511×511-bit table indexed by `(R−G, G−B)` (32 KiB, built at construction from
-//!    [`reference::hue_from_diffs`], so it is exact by construction: no trigonometry per pixel);
+//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel. Hue is a
+//!    function of `(R−G, G−B)` only, so it is decided by a 511×511-bit table (32 KiB) built at
+//!    construction from [`reference::hue_from_diffs`] (exact by construction: no trigonometry
+//!    per pixel), or, in the SIMD kernels, by the table's equivalent integer sector test
+//!    ([`HueSector`], verified against the table for every reachable colour at construction);
 //! 2. per row: signed Prewitt `Gx`, `Gy` (i16) from the three S rows around it (border
 //!    replicate), their per-cell sums, and the thresholded binary rows packed 64 pixels per
 //!    `u64`;
@@ -17,6 +19,7 @@
 //! integer sums is [`super::stats`], shared with the reference.
 //!
 //! [`reference::hue_from_diffs`]: super::reference::hue_from_diffs
+//! [`HueSector`]: super::kernels::HueSector
 
 use super::kernels::{self, HueTable, Kernels};
 use super::model::Model;

@@ -526,3 +526,25 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_segmenter_can_move_to_a_worker_thread() {
+    fn is_send<T: Send>() {}
+    is_send::<Segmenter>();
+    let img = random_image(64, 48, 3);
+    let m = random_model(16, 16, 3);
+    let mut seg = Segmenter::new(&m, 64, 48).unwrap();
+    let stats = std::thread::spawn(move || {
+        let mut out = Segmentation::new(seg.grid());
+        seg.segment(img.view(), &mut out).unwrap();
+        seg.stats().to_vec()
+    })
+    .join()
+    .unwrap();
+    assert_eq!(
+        stats,
+        reference::segment(&m, random_image(64, 48, 3).view())
+            .unwrap()
+            .0
+    );
+}
