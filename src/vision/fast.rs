@@ -44,7 +44,6 @@ mod avx2 {
             name: "avx2",
             intensity_hue,
             gradient,
-            sum_i16,
         }
     }
 
@@ -192,20 +191,16 @@ mod avx2 {
         mid: &[u16],
         down: &[u16],
         t: i16,
-        gx: &mut [i16],
-        gy: &mut [i16],
         bh: &mut [u64],
         bv: &mut [u64],
     ) {
         assert!(up.len() >= w && mid.len() >= w && down.len() >= w);
-        assert!(
-            gx.len() >= w && gy.len() >= w && bh.len() * 64 >= w + 64 && bv.len() * 64 >= w + 64
-        );
+        assert!(bh.len() * 64 >= w + 64 && bv.len() * 64 >= w + 64);
         // SAFETY: only handed out after the AVX2 probe; lengths asserted above (the bit rows
         // have one spare word, which the 16-bit spill into the next word may touch).
         #[allow(unsafe_code)]
         unsafe {
-            gradient_avx2(w, up, mid, down, t, gx, gy, bh, bv)
+            gradient_avx2(w, up, mid, down, t, bh, bv)
         }
     }
 
@@ -219,8 +214,6 @@ mod avx2 {
         mid: &[u16],
         down: &[u16],
         t: i16,
-        gx: &mut [i16],
-        gy: &mut [i16],
         bh: &mut [u64],
         bv: &mut [u64],
     ) {
@@ -230,8 +223,6 @@ mod avx2 {
         let csr = up[xr] + mid[xr] + down[xr];
         let a = csr as i16 - csl as i16;
         let b = (down[xl] + down[x] + down[xr]) as i16 - (up[xl] + up[x] + up[xr]) as i16;
-        gx[x] = a;
-        gy[x] = b;
         bh[x / 64] |= ((a.abs() > t) as u64) << (x % 64);
         bv[x / 64] |= ((b.abs() > t) as u64) << (x % 64);
     }
@@ -253,14 +244,12 @@ mod avx2 {
         mid: &[u16],
         down: &[u16],
         t: i16,
-        gx: &mut [i16],
-        gy: &mut [i16],
         bh: &mut [u64],
         bv: &mut [u64],
     ) {
         bh.fill(0);
         bv.fill(0);
-        pixel(0, w, up, mid, down, t, gx, gy, bh, bv);
+        pixel(0, w, up, mid, down, t, bh, bv);
         let tv = _mm256_set1_epi16(t);
         let ld = |r: &[u16], o: usize| _mm256_loadu_si256(r.as_ptr().add(o) as *const __m256i);
         let mut x = 1;
@@ -276,8 +265,6 @@ mod avx2 {
                 _mm256_add_epi16(_mm256_add_epi16(dl, dc), dr),
                 _mm256_add_epi16(_mm256_add_epi16(ul, uc), ur),
             );
-            _mm256_storeu_si256(gx.as_mut_ptr().add(x) as *mut __m256i, a);
-            _mm256_storeu_si256(gy.as_mut_ptr().add(x) as *mut __m256i, b);
             let mh = _mm256_cmpgt_epi16(_mm256_abs_epi16(a), tv);
             let mv = _mm256_cmpgt_epi16(_mm256_abs_epi16(b), tv);
             // packs: bytes 0-7 h[0..8], 8-15 v[0..8], 16-23 h[8..16], 24-31 v[8..16].
@@ -287,36 +274,8 @@ mod avx2 {
             x += 16;
         }
         while x < w {
-            pixel(x, w, up, mid, down, t, gx, gy, bh, bv);
+            pixel(x, w, up, mid, down, t, bh, bv);
             x += 1;
         }
-    }
-
-    fn sum_i16(v: &[i16]) -> i32 {
-        // SAFETY: only handed out after the AVX2 probe; reads stay inside `v`.
-        #[allow(unsafe_code)]
-        unsafe {
-            sum_i16_avx2(v)
-        }
-    }
-
-    #[allow(unsafe_code)]
-    #[target_feature(enable = "avx2")]
-    unsafe fn sum_i16_avx2(v: &[i16]) -> i32 {
-        let ones = _mm256_set1_epi16(1);
-        let mut acc = _mm256_setzero_si256();
-        let mut i = 0;
-        while i + 16 <= v.len() {
-            let x = _mm256_loadu_si256(v.as_ptr().add(i) as *const __m256i);
-            acc = _mm256_add_epi32(acc, _mm256_madd_epi16(x, ones));
-            i += 16;
-        }
-        let mut lanes = [0i32; 8];
-        _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, acc);
-        let mut s: i32 = lanes.iter().sum();
-        for &x in &v[i..] {
-            s += x as i32;
-        }
-        s
     }
 }

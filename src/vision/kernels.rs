@@ -146,22 +146,11 @@ fn find_sector(model: &Model, bits: &[u64]) -> Option<HueSector> {
     None
 }
 
-/// Signed Prewitt `Gx`, `Gy` of the middle of three S rows (border replicate) into `gx`, `gy`,
-/// and `|G| > t` packed into `bh`, `bv` (bits past the row are zero).
-pub type GradientFn = fn(
-    width: usize,
-    up: &[u16],
-    mid: &[u16],
-    down: &[u16],
-    t: i16,
-    gx: &mut [i16],
-    gy: &mut [i16],
-    bh: &mut [u64],
-    bv: &mut [u64],
-);
-
-/// Σ of a slice of i16 (a cell's span of a Prewitt row).
-pub type SumFn = fn(&[i16]) -> i32;
+/// Signed Prewitt `Gx`, `Gy` of the middle of three S rows (border replicate), thresholded
+/// `|G| > t` and packed into `bh`, `bv` (bits past the row are zero). The responses themselves
+/// are not stored: the cells' sums are computed from S by telescoping (see the segmenter).
+pub type GradientFn =
+    fn(width: usize, up: &[u16], mid: &[u16], down: &[u16], t: i16, bh: &mut [u64], bv: &mut [u64]);
 
 /// One consistent set of row kernels.
 #[derive(Clone, Copy)]
@@ -169,7 +158,6 @@ pub struct Kernels {
     pub name: &'static str,
     pub intensity_hue: IntensityHueFn,
     pub gradient: GradientFn,
-    pub sum_i16: SumFn,
 }
 
 impl fmt::Debug for Kernels {
@@ -184,7 +172,6 @@ pub fn scalar() -> Kernels {
         name: "scalar",
         intensity_hue: intensity_hue_scalar,
         gradient: gradient_scalar,
-        sum_i16: sum_i16_scalar,
     }
 }
 
@@ -225,44 +212,25 @@ fn intensity_hue_scalar(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn gradient_scalar(
     w: usize,
     up: &[u16],
     mid: &[u16],
     down: &[u16],
     t: i16,
-    gx: &mut [i16],
-    gy: &mut [i16],
     bh: &mut [u64],
     bv: &mut [u64],
 ) {
+    bh.fill(0);
+    bv.fill(0);
     for x in 0..w {
         let xl = x.saturating_sub(1);
         let xr = if x + 1 < w { x + 1 } else { w - 1 };
         let csl = up[xl] + mid[xl] + down[xl];
         let csr = up[xr] + mid[xr] + down[xr];
-        gx[x] = csr as i16 - csl as i16;
-        gy[x] = (down[xl] + down[x] + down[xr]) as i16 - (up[xl] + up[x] + up[xr]) as i16;
+        let gx = csr as i16 - csl as i16;
+        let gy = (down[xl] + down[x] + down[xr]) as i16 - (up[xl] + up[x] + up[xr]) as i16;
+        bh[x / 64] |= ((gx.abs() > t) as u64) << (x % 64);
+        bv[x / 64] |= ((gy.abs() > t) as u64) << (x % 64);
     }
-    pack_threshold(&gx[..w], t, bh);
-    pack_threshold(&gy[..w], t, bv);
-}
-
-/// `|g| > t` packed 64 per word; words past the row are zeroed.
-pub(crate) fn pack_threshold(g: &[i16], t: i16, bits: &mut [u64]) {
-    for (i, word) in bits.iter_mut().enumerate() {
-        let start = i * 64;
-        let mut v = 0u64;
-        if start < g.len() {
-            for (j, &x) in g[start..(start + 64).min(g.len())].iter().enumerate() {
-                v |= ((x.abs() > t) as u64) << j;
-            }
-        }
-        *word = v;
-    }
-}
-
-fn sum_i16_scalar(v: &[i16]) -> i32 {
-    v.iter().map(|&x| x as i32).sum()
 }

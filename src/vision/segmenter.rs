@@ -57,8 +57,9 @@ pub struct Segmenter {
     hue: HueTable,
     s_rows: [Vec<u16>; 3],
     hue_row: Vec<u64>,
-    gx: Vec<i16>,
-    gy: Vec<i16>,
+    /// Per image row, the cell rows whose Prewitt sums it feeds (see [`SumTerm`]).
+    sum_terms: Vec<SumTerm>,
+    sum_term_start: Vec<u32>,
     bits_h: [Vec<u64>; 3],
     bits_v: [Vec<u64>; 3],
     clean_h: Vec<u64>,
@@ -94,6 +95,7 @@ impl Segmenter {
         let words = width.div_ceil(64);
         // Row buffers are padded so SIMD kernels may read/write whole vectors at the tail.
         let padded = width + kernels::PAD;
+        let (sum_terms, sum_term_start) = sum_plan(&grid);
         let row = || vec![0u16; padded];
         let bits = || vec![0u64; words + 1];
         Ok(Segmenter {
@@ -106,8 +108,8 @@ impl Segmenter {
             hue: kernels::build_hue_table(model),
             s_rows: [row(), row(), row()],
             hue_row: bits(),
-            gx: vec![0; padded],
-            gy: vec![0; padded],
+            sum_terms,
+            sum_term_start,
             bits_h: [bits(), bits(), bits()],
             bits_v: [bits(), bits(), bits()],
             clean_h: bits(),
@@ -285,9 +287,34 @@ impl Segmenter {
                 self.stats[r * g.cols + c].hue_grass += pc;
             }
         }
+        // The cells' Σ Gx and Σ Gy, by telescoping (see `SumTerm`): four S values per cell for
+        // Gx on every row near a cell, a weighted span sum for Gy on four rows per cell row.
+        let s = &self.s_rows[y % 3];
+        let at = |x: usize| s[x] as i64;
+        let w = g.width;
+        let (lo, hi) = (
+            self.sum_term_start[y] as usize,
+            self.sum_term_start[y + 1] as usize,
+        );
+        for t in &self.sum_terms[lo..hi] {
+            for c in 0..g.cols {
+                let a = c * g.stride;
+                let b = a + g.block - 1;
+                let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
+                let st = &mut self.stats[t.cell_row as usize * g.cols + c];
+                if t.wx != 0 {
+                    st.sum_gx += t.wx as i64 * (at(br) + at(b) - at(a) - at(al));
+                }
+                if t.cgy != 0 {
+                    let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
+                    let hw = 3 * span as i64 - at(b) + at(al) - at(a) + at(br);
+                    st.sum_gy += t.cgy as i64 * hw;
+                }
+            }
+        }
     }
 
-    /// Step 2: Prewitt responses, their sums and the binary rows of image row `y`.
+    /// Step 2: the thresholded Prewitt binary rows of image row `y`.
     fn gradient_row(&mut self, y: usize) {
         let g = self.grid;
         let h = g.height;
@@ -300,25 +327,9 @@ impl Segmenter {
             mid,
             down,
             self.threshold,
-            &mut self.gx,
-            &mut self.gy,
             &mut self.bits_h[y % 3],
             &mut self.bits_v[y % 3],
         );
-        let rows = self.cell_rows(y);
-        if rows.is_empty() {
-            return;
-        }
-        for c in 0..g.cols {
-            let x0 = c * g.stride;
-            let sx = (self.kernels.sum_i16)(&self.gx[x0..x0 + g.block]) as i64;
-            let sy = (self.kernels.sum_i16)(&self.gy[x0..x0 + g.block]) as i64;
-            for r in rows.clone() {
-                let s = &mut self.stats[r * g.cols + c];
-                s.sum_gx += sx;
-                s.sum_gy += sy;
-            }
-        }
     }
 
     /// Step 3: removes unconnected pixels of binary row `y` (rows `y±1` from the ring; the
@@ -368,6 +379,59 @@ impl Segmenter {
             }
         }
     }
+}
+
+/// How one image row `r` feeds the Prewitt sums of one cell row (rows `y0..=y1`).
+///
+/// With `f(r) = S[r][b+1] + S[r][b] − S[r][a] − S[r][a−1]` (columns clamped) the Gx sum over
+/// a cell telescopes in x: `Σ_cell Gx = Σ_r wx(r)·f(r)`, where `wx(r)` counts the pairs
+/// `(y, dy)`, `y ∈ [y0, y1]`, `dy ∈ {−1,0,1}`, whose clamped row `y+dy` is `r`. The Gy sum
+/// telescopes in y: `Σ_cell Gy = Hw(y1+1) + Hw(y1) − Hw(y0) − Hw(y0−1)` (rows clamped) with
+/// `Hw(r) = Σ_{x=a..=b} (S[r][x−1] + S[r][x] + S[r][x+1])`; `cgy(r)` is `r`'s coefficient.
+/// Both are exact integer identities, so the sums equal the reference's pixel-by-pixel sums
+/// (property-tested), at a few operations per cell instead of two per pixel.
+#[derive(Clone, Copy, Debug)]
+struct SumTerm {
+    cell_row: u32,
+    wx: i32,
+    cgy: i32,
+}
+
+/// Every row's [`SumTerm`]s, flattened, with `start[r]..start[r+1]` indexing row `r`'s.
+fn sum_plan(g: &BlockGrid) -> (Vec<SumTerm>, Vec<u32>) {
+    let h = g.height as i64;
+    let clamp = |v: i64| v.clamp(0, h - 1);
+    let mut per_row: Vec<Vec<SumTerm>> = vec![Vec::new(); g.height];
+    for cr in 0..g.rows {
+        let y0 = (cr * g.stride) as i64;
+        let y1 = y0 + g.block as i64 - 1;
+        for r in clamp(y0 - 1)..=clamp(y1 + 1) {
+            let mut wx = 0;
+            for y in y0..=y1 {
+                for dy in -1..=1 {
+                    wx += (clamp(y + dy) == r) as i32;
+                }
+            }
+            let cgy = (clamp(y1 + 1) == r) as i32 + (y1 == r) as i32
+                - (y0 == r) as i32
+                - (clamp(y0 - 1) == r) as i32;
+            if wx != 0 || cgy != 0 {
+                per_row[r as usize].push(SumTerm {
+                    cell_row: cr as u32,
+                    wx,
+                    cgy,
+                });
+            }
+        }
+    }
+    let mut terms = Vec::new();
+    let mut start = Vec::with_capacity(g.height + 1);
+    for row in per_row {
+        start.push(terms.len() as u32);
+        terms.extend(row);
+    }
+    start.push(terms.len() as u32);
+    (terms, start)
 }
 
 /// `cur` with every bit cleared that has no set bit among its 8 neighbours.
