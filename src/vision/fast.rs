@@ -79,6 +79,13 @@ mod avx2 {
         let [g0, g1, g2] = deinterleave_masks(1).map(|m| load_mask(&m));
         let [b0, b1, b2] = deinterleave_masks(2).map(|m| load_mask(&m));
         let sector = table.sector;
+        let narrow = sector
+            .map(|sc| {
+                [sc.p1, sc.q1, sc.p2, sc.q2]
+                    .iter()
+                    .all(|v| (i16::MIN as i32..=i16::MAX as i32).contains(v))
+            })
+            .unwrap_or(false);
         let (pq1_hi, pq1_lo, pq2_hi, pq2_lo, t1, t2) = match sector {
             Some(sc) => {
                 // L = p·d1 + q·d2 = ((p_hi·d1 + q_hi·d2) << 15) + (p_lo·d1 + q_lo·d2), every
@@ -90,6 +97,7 @@ mod avx2 {
                 let pair = |p: i32, q: i32| {
                     _mm256_set1_epi32(((q as u32) << 16 | (p as u32 & 0xFFFF)) as i32)
                 };
+                let split = |v: i32| if narrow { (0, v) } else { split(v) };
                 let (p1h, p1l) = split(sc.p1);
                 let (q1h, q1l) = split(sc.q1);
                 let (p2h, p2l) = split(sc.p2);
@@ -139,14 +147,20 @@ mod avx2 {
                 );
                 let defined = _mm256_cmpgt_epi16(spread, tol);
                 let half = |v: __m256i, def: __m256i| {
-                    let l1 = _mm256_add_epi32(
-                        _mm256_slli_epi32(_mm256_madd_epi16(v, pq1_hi), 15),
-                        _mm256_madd_epi16(v, pq1_lo),
-                    );
-                    let l2 = _mm256_add_epi32(
-                        _mm256_slli_epi32(_mm256_madd_epi16(v, pq2_hi), 15),
-                        _mm256_madd_epi16(v, pq2_lo),
-                    );
+                    let (l1, l2) = if narrow {
+                        (_mm256_madd_epi16(v, pq1_lo), _mm256_madd_epi16(v, pq2_lo))
+                    } else {
+                        (
+                            _mm256_add_epi32(
+                                _mm256_slli_epi32(_mm256_madd_epi16(v, pq1_hi), 15),
+                                _mm256_madd_epi16(v, pq1_lo),
+                            ),
+                            _mm256_add_epi32(
+                                _mm256_slli_epi32(_mm256_madd_epi16(v, pq2_hi), 15),
+                                _mm256_madd_epi16(v, pq2_lo),
+                            ),
+                        )
+                    };
                     let in1 = _mm256_cmpgt_epi32(l1, t1);
                     let in2 = _mm256_cmpgt_epi32(l2, t2);
                     let inside = if convex {
@@ -252,9 +266,8 @@ mod avx2 {
         pixel(0, w, up, mid, down, t, bh, bv);
         let tv = _mm256_set1_epi16(t);
         let ld = |r: &[u16], o: usize| _mm256_loadu_si256(r.as_ptr().add(o) as *const __m256i);
-        let mut x = 1;
-        // SAFETY (loads/stores below): lanes x-1 ..= x+16 < w of each row.
-        while x + 17 <= w {
+        // SAFETY (loads below): lanes x-1 ..= x+16 < w of each row, for x + 17 <= w.
+        let step = |x: usize, bh: &mut [u64], bv: &mut [u64]| {
             let (ul, ml, dl) = (ld(up, x - 1), ld(mid, x - 1), ld(down, x - 1));
             let (ur, mr, dr) = (ld(up, x + 1), ld(mid, x + 1), ld(down, x + 1));
             let (uc, dc) = (ld(up, x), ld(down, x));
@@ -271,7 +284,16 @@ mod avx2 {
             let m = _mm256_movemask_epi8(_mm256_packs_epi16(mh, mv)) as u32 as u64;
             or16(bh, x, (m & 0xFF) | ((m >> 8) & 0xFF00));
             or16(bv, x, ((m >> 8) & 0xFF) | ((m >> 16) & 0xFF00));
+        };
+        let mut x = 1;
+        while x + 17 <= w {
+            step(x, bh, bv);
             x += 16;
+        }
+        // The tail as one more (overlapping) vector: OR-ing equal bits again is harmless.
+        if x + 1 < w && w >= 18 {
+            step(w - 17, bh, bv);
+            x = w - 1;
         }
         while x < w {
             pixel(x, w, up, mid, down, t, bh, bv);

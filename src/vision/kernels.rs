@@ -36,7 +36,8 @@ pub struct HueTable {
 /// HSI hue is the angle of `(2R−G−B, √3(G−B)) = (2d1+d2, √3·d2)`, so an arc of integer hues
 /// `[a, b]` is the angle sector `[a°, (b+1)°)`: two half-planes through the origin (their
 /// intersection when the arc is under 180°, their union when over). The coefficients are the
-/// boundary directions scaled by 2^21 and rounded; `|L| < 2^31` for every 8-bit colour.
+/// boundary directions scaled by 16000 (fits i16) or 2^21 and rounded; `|L| < 2^31` for every
+/// 8-bit colour.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct HueSector {
     pub p1: i32,
@@ -73,7 +74,10 @@ pub fn spread(d1: i32, d2: i32) -> i32 {
     d1.abs().max(d2.abs()).max((d1 + d2).abs())
 }
 
-/// Scale of the sector coefficients: `4·2^21·255 < 2^31`, so `L` never overflows an i32.
+/// Coefficient scale whose results fit i16 (`|coefficient| <= 2`, `2·16000 < 2^15`).
+const NARROW_SCALE: f64 = 16000.0;
+
+/// Scale of the wide sector coefficients: `4·2^21·255 < 2^31`, so `L` never overflows an i32.
 const SECTOR_SCALE: f64 = (1u64 << 21) as f64;
 
 /// Builds the hue table for a model: the bit table from the reference, and the sector form if
@@ -117,30 +121,33 @@ fn find_sector(model: &Model, bits: &[u64]) -> Option<HueSector> {
     let (sa, ca) = a.to_radians().sin_cos();
     let (sb, cb) = b1.to_radians().sin_cos();
     let r3 = 3f64.sqrt();
-    let k = SECTOR_SCALE;
-    let base = HueSector {
-        p1: (-2.0 * sa * k).round() as i32,
-        q1: ((r3 * ca - sa) * k).round() as i32,
-        p2: (2.0 * sb * k).round() as i32,
-        q2: ((sb - r3 * cb) * k).round() as i32,
-        strict1: false,
-        strict2: true,
-        convex: count < 180,
-        grey_tolerance: model.grey_tolerance as i32,
-    };
-    for (strict1, strict2) in [(false, true), (true, true), (false, false), (true, false)] {
-        let s = HueSector {
-            strict1,
-            strict2,
-            ..base
+    // A small scale first: coefficients within i16 let SIMD kernels use one 16-bit madd per
+    // test; the large scale resolves boundary rays that pass very close to lattice points.
+    for k in [NARROW_SCALE, SECTOR_SCALE] {
+        let base = HueSector {
+            p1: (-2.0 * sa * k).round() as i32,
+            q1: ((r3 * ca - sa) * k).round() as i32,
+            p2: (2.0 * sb * k).round() as i32,
+            q2: ((sb - r3 * cb) * k).round() as i32,
+            strict1: false,
+            strict2: true,
+            convex: count < 180,
+            grey_tolerance: model.grey_tolerance as i32,
         };
-        let ok = (-255i32..=255).all(|d1| {
-            (-255i32..=255)
-                .filter(|&d2| spread(d1, d2) <= 255)
-                .all(|d2| s.inside(d1, d2) == table_bit(bits, d1, d2))
-        });
-        if ok {
-            return Some(s);
+        for (strict1, strict2) in [(false, true), (true, true), (false, false), (true, false)] {
+            let s = HueSector {
+                strict1,
+                strict2,
+                ..base
+            };
+            let ok = (-255i32..=255).all(|d1| {
+                (-255i32..=255)
+                    .filter(|&d2| spread(d1, d2) <= 255)
+                    .all(|d2| s.inside(d1, d2) == table_bit(bits, d1, d2))
+            });
+            if ok {
+                return Some(s);
+            }
         }
     }
     None

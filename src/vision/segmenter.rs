@@ -457,16 +457,11 @@ fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usi
 /// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
 #[inline]
 fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
+    debug_assert!((1..=64).contains(&len));
+    // Bit rows carry one spare zero word, so `w + 1` is always inside the row.
     let w = start / 64;
-    let off = start % 64;
-    let mut v = bits[w] >> off;
-    if off != 0 && w + 1 < bits.len() {
-        v |= bits[w + 1] << (64 - off);
-    }
-    if len < 64 {
-        v &= (1u64 << len) - 1;
-    }
-    v
+    let pair = bits[w] as u128 | ((bits[w + 1] as u128) << 64);
+    ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
 }
 
 /// Set bits in `[start, start+len)`.

@@ -495,6 +495,13 @@ fn the_hue_sector_form_exists_for_the_thesis_window_and_matches_the_table() {
     let t = kernels::build_hue_table(&Model::thesis_default());
     let s = t.sector.expect("thesis window has a sector form");
     assert!(s.convex);
+    // Narrow (16-bit) coefficients suffice for this window.
+    assert!(
+        [s.p1, s.q1, s.p2, s.q2]
+            .iter()
+            .all(|v| v.abs() <= i16::MAX as i32),
+        "{s:?}"
+    );
     // Pure green (R = B < G) lies on the 120° boundary ray: the table decides, the sector
     // form was chosen to agree with it.
     let want = kernels::hue_bit(&t.bits, 10, 200, 10) == 1;
