@@ -2,9 +2,11 @@
 //! `segment` per frame with no heap allocation.
 //!
 //! It streams the frame top to bottom keeping only three rows of everything:
-//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel, looked up
-//!    in a 511×511-bit table indexed by `(R−G, G−B)` (32 KiB, built at construction from
-//!    [`reference::hue_from_diffs`], so it is exact by construction: no trigonometry per pixel);
+//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel. Hue is a
+//!    function of `(R−G, G−B)` only, so it is decided by a 511×511-bit table (32 KiB) built at
+//!    construction from [`reference::hue_from_diffs`] (exact by construction: no trigonometry
+//!    per pixel), or, in the SIMD kernels, by the table's equivalent integer sector test
+//!    ([`HueSector`], verified against the table for every reachable colour at construction);
 //! 2. per row: signed Prewitt `Gx`, `Gy` (i16) from the three S rows around it (border
 //!    replicate), their per-cell sums, and the thresholded binary rows packed 64 pixels per
 //!    `u64`;
@@ -17,16 +19,13 @@
 //! integer sums is [`super::stats`], shared with the reference.
 //!
 //! [`reference::hue_from_diffs`]: super::reference::hue_from_diffs
+//! [`HueSector`]: super::kernels::HueSector
 
-use super::kernels::{self, Kernels};
+use super::kernels::{self, HueTable, Kernels};
 use super::model::Model;
-use super::reference;
 use super::stats::{self, BlockStats};
 use super::{BlockGrid, Segmentation, VisionError};
 use crate::frame::RgbView;
-
-/// Hue table side: `R−G` and `G−B` each take 511 values; rows are 512 bits apart.
-const HUE_SIDE: usize = 512;
 
 /// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
 const POS_MASK: [u64; 6] = [
@@ -37,21 +36,6 @@ const POS_MASK: [u64; 6] = [
     0xFFFF_0000_FFFF_0000,
     0xFFFF_FFFF_0000_0000,
 ];
-
-/// The 511×511 hue decision table (bit `(rg+255)*512 + (gb+255)`), exact by construction.
-pub fn build_hue_table(model: &Model) -> Vec<u64> {
-    let mut lut = vec![0u64; HUE_SIDE * HUE_SIDE / 64];
-    for rg in -255i32..=255 {
-        for gb in -255i32..=255 {
-            let h = reference::hue_from_diffs(rg, gb, model.grey_tolerance);
-            if stats::hue_in_window(&model.hue, h) {
-                let idx = (rg + 255) as usize * HUE_SIDE + (gb + 255) as usize;
-                lut[idx / 64] |= 1 << (idx % 64);
-            }
-        }
-    }
-    lut
-}
 
 /// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
 #[derive(Clone, Copy, Debug, Default)]
@@ -70,11 +54,12 @@ pub struct Segmenter {
     threshold: i16,
     words: usize,
     kernels: Kernels,
-    hue_lut: Vec<u64>,
+    hue: HueTable,
     s_rows: [Vec<u16>; 3],
     hue_row: Vec<u64>,
-    gx: Vec<i16>,
-    gy: Vec<i16>,
+    /// Per image row, the cell rows whose Prewitt sums it feeds (see [`SumTerm`]).
+    sum_terms: Vec<SumTerm>,
+    sum_term_start: Vec<u32>,
     bits_h: [Vec<u64>; 3],
     bits_v: [Vec<u64>; 3],
     clean_h: Vec<u64>,
@@ -110,6 +95,7 @@ impl Segmenter {
         let words = width.div_ceil(64);
         // Row buffers are padded so SIMD kernels may read/write whole vectors at the tail.
         let padded = width + kernels::PAD;
+        let (sum_terms, sum_term_start) = sum_plan(&grid);
         let row = || vec![0u16; padded];
         let bits = || vec![0u64; words + 1];
         Ok(Segmenter {
@@ -119,11 +105,11 @@ impl Segmenter {
             threshold,
             words,
             kernels,
-            hue_lut: build_hue_table(model),
+            hue: kernels::build_hue_table(model),
             s_rows: [row(), row(), row()],
             hue_row: bits(),
-            gx: vec![0; padded],
-            gy: vec![0; padded],
+            sum_terms,
+            sum_term_start,
             bits_h: [bits(), bits(), bits()],
             bits_v: [bits(), bits(), bits()],
             clean_h: bits(),
@@ -139,6 +125,11 @@ impl Segmenter {
 
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// The hue decision table (and its sector form, if the SIMD kernels can use it).
+    pub fn hue_table(&self) -> &HueTable {
+        &self.hue
     }
 
     /// Which row kernels this segmenter uses.
@@ -288,7 +279,7 @@ impl Segmenter {
         let w = self.grid.width;
         let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
         let s = &mut self.s_rows[y % 3];
-        (self.kernels.intensity_hue)(rgb, &self.hue_lut, &mut s[..], &mut self.hue_row);
+        (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut self.hue_row);
         let g = self.grid;
         for r in self.cell_rows(y) {
             for c in 0..g.cols {
@@ -296,9 +287,34 @@ impl Segmenter {
                 self.stats[r * g.cols + c].hue_grass += pc;
             }
         }
+        // The cells' Σ Gx and Σ Gy, by telescoping (see `SumTerm`): four S values per cell for
+        // Gx on every row near a cell, a weighted span sum for Gy on four rows per cell row.
+        let s = &self.s_rows[y % 3];
+        let at = |x: usize| s[x] as i64;
+        let w = g.width;
+        let (lo, hi) = (
+            self.sum_term_start[y] as usize,
+            self.sum_term_start[y + 1] as usize,
+        );
+        for t in &self.sum_terms[lo..hi] {
+            for c in 0..g.cols {
+                let a = c * g.stride;
+                let b = a + g.block - 1;
+                let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
+                let st = &mut self.stats[t.cell_row as usize * g.cols + c];
+                if t.wx != 0 {
+                    st.sum_gx += t.wx as i64 * (at(br) + at(b) - at(a) - at(al));
+                }
+                if t.cgy != 0 {
+                    let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
+                    let hw = 3 * span as i64 - at(b) + at(al) - at(a) + at(br);
+                    st.sum_gy += t.cgy as i64 * hw;
+                }
+            }
+        }
     }
 
-    /// Step 2: Prewitt responses, their sums and the binary rows of image row `y`.
+    /// Step 2: the thresholded Prewitt binary rows of image row `y`.
     fn gradient_row(&mut self, y: usize) {
         let g = self.grid;
         let h = g.height;
@@ -311,25 +327,9 @@ impl Segmenter {
             mid,
             down,
             self.threshold,
-            &mut self.gx,
-            &mut self.gy,
             &mut self.bits_h[y % 3],
             &mut self.bits_v[y % 3],
         );
-        let rows = self.cell_rows(y);
-        if rows.is_empty() {
-            return;
-        }
-        for c in 0..g.cols {
-            let x0 = c * g.stride;
-            let sx = (self.kernels.sum_i16)(&self.gx[x0..x0 + g.block]) as i64;
-            let sy = (self.kernels.sum_i16)(&self.gy[x0..x0 + g.block]) as i64;
-            for r in rows.clone() {
-                let s = &mut self.stats[r * g.cols + c];
-                s.sum_gx += sx;
-                s.sum_gy += sy;
-            }
-        }
     }
 
     /// Step 3: removes unconnected pixels of binary row `y` (rows `y±1` from the ring; the
@@ -381,6 +381,59 @@ impl Segmenter {
     }
 }
 
+/// How one image row `r` feeds the Prewitt sums of one cell row (rows `y0..=y1`).
+///
+/// With `f(r) = S[r][b+1] + S[r][b] − S[r][a] − S[r][a−1]` (columns clamped) the Gx sum over
+/// a cell telescopes in x: `Σ_cell Gx = Σ_r wx(r)·f(r)`, where `wx(r)` counts the pairs
+/// `(y, dy)`, `y ∈ [y0, y1]`, `dy ∈ {−1,0,1}`, whose clamped row `y+dy` is `r`. The Gy sum
+/// telescopes in y: `Σ_cell Gy = Hw(y1+1) + Hw(y1) − Hw(y0) − Hw(y0−1)` (rows clamped) with
+/// `Hw(r) = Σ_{x=a..=b} (S[r][x−1] + S[r][x] + S[r][x+1])`; `cgy(r)` is `r`'s coefficient.
+/// Both are exact integer identities, so the sums equal the reference's pixel-by-pixel sums
+/// (property-tested), at a few operations per cell instead of two per pixel.
+#[derive(Clone, Copy, Debug)]
+struct SumTerm {
+    cell_row: u32,
+    wx: i32,
+    cgy: i32,
+}
+
+/// Every row's [`SumTerm`]s, flattened, with `start[r]..start[r+1]` indexing row `r`'s.
+fn sum_plan(g: &BlockGrid) -> (Vec<SumTerm>, Vec<u32>) {
+    let h = g.height as i64;
+    let clamp = |v: i64| v.clamp(0, h - 1);
+    let mut per_row: Vec<Vec<SumTerm>> = vec![Vec::new(); g.height];
+    for cr in 0..g.rows {
+        let y0 = (cr * g.stride) as i64;
+        let y1 = y0 + g.block as i64 - 1;
+        for r in clamp(y0 - 1)..=clamp(y1 + 1) {
+            let mut wx = 0;
+            for y in y0..=y1 {
+                for dy in -1..=1 {
+                    wx += (clamp(y + dy) == r) as i32;
+                }
+            }
+            let cgy = (clamp(y1 + 1) == r) as i32 + (y1 == r) as i32
+                - (y0 == r) as i32
+                - (clamp(y0 - 1) == r) as i32;
+            if wx != 0 || cgy != 0 {
+                per_row[r as usize].push(SumTerm {
+                    cell_row: cr as u32,
+                    wx,
+                    cgy,
+                });
+            }
+        }
+    }
+    let mut terms = Vec::new();
+    let mut start = Vec::with_capacity(g.height + 1);
+    for row in per_row {
+        start.push(terms.len() as u32);
+        terms.extend(row);
+    }
+    start.push(terms.len() as u32);
+    (terms, start)
+}
+
 /// `cur` with every bit cleared that has no set bit among its 8 neighbours.
 fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
     for i in 0..words {
@@ -404,16 +457,11 @@ fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usi
 /// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
 #[inline]
 fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
+    debug_assert!((1..=64).contains(&len));
+    // Bit rows carry one spare zero word, so `w + 1` is always inside the row.
     let w = start / 64;
-    let off = start % 64;
-    let mut v = bits[w] >> off;
-    if off != 0 && w + 1 < bits.len() {
-        v |= bits[w + 1] << (64 - off);
-    }
-    if len < 64 {
-        v &= (1u64 << len) - 1;
-    }
-    v
+    let pair = bits[w] as u128 | ((bits[w + 1] as u128) << 64);
+    ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
 }
 
 /// Set bits in `[start, start+len)`.
