@@ -1,29 +1,343 @@
-//! WIP
-use super::*;
-pub struct V4l2Source;
+//! V4L2 cameras (USB/UVC, CSI) through the `v4l` crate with mmap streaming (feature `v4l2`).
+//!
+//! This file is only the ioctl-issuing shell: every decision (format mapping, negotiated-format
+//! check, control plan, buffer triage, timestamps) is a pure function in
+//! [`super::v4l2_plan`], unit-tested without a device because none can exist on CI machines.
+//!
+//! Lifecycle: [`V4l2Source::open`] opens the node, sets the format, **reads back what the
+//! driver negotiated and refuses a mismatch** ("negotiated YUYV 320x240, config requires YUYV
+//! 640x480"), sets the frame rate and the exposure/gain/white-balance controls the device has.
+//! `start` maps the buffers and starts streaming; `next_frame` dequeues one buffer (the
+//! `v4l` stream re-queues the previous one), skips and reports buffers flagged as errors or
+//! empty, converts into the pooled [`FrameBuf`] and uses the driver timestamp
+//! (CLOCK_MONOTONIC) as `device_timestamp_ns`. An I/O error other than a timeout means the
+//! device is gone (ENODEV on unplug): the node is closed and `start` reopens it.
+
+use std::io;
+use std::time::Duration;
+
+use v4l::buffer::{Flags, Type};
+use v4l::io::mmap::Stream;
+use v4l::io::traits::CaptureStream;
+use v4l::video::Capture;
+use v4l::{Device, FourCC};
+
+use super::convert::{convert, PixelFormat};
+use super::v4l2_plan::{
+    check_negotiated, classify_buffer, parse_pixel_format, plan_controls, timestamp_ns,
+    BufferVerdict, ControlInfo, Negotiated, V4l2Config,
+};
+use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
+
+/// A V4L2 capture device (see the module docs).
+pub struct V4l2Source {
+    camera_id: String,
+    cfg: V4l2Config,
+    width: usize,
+    height: usize,
+    format: PixelFormat,
+    stride: usize,
+    device: Option<Device>,
+    stream: Option<Stream<'static>>,
+}
+
 impl V4l2Source {
-    pub fn open(camera: &str, _w: usize, _h: usize, _c: &V4l2Config) -> Result<Self, CaptureError> {
-        Err(CaptureError::new(
-            camera,
-            CaptureErrorKind::Backend {
-                call: "open",
-                reason: "wip".into(),
-            },
-        ))
+    /// Opens and configures the device (see the module docs).
+    ///
+    /// # Errors
+    /// `Config` for an unknown pixel format, `Open` when the node cannot be opened or
+    /// configured, `FormatMismatch` when the driver negotiated something else.
+    pub fn open(
+        camera_id: &str,
+        width: usize,
+        height: usize,
+        cfg: &V4l2Config,
+    ) -> Result<Self, CaptureError> {
+        let format =
+            parse_pixel_format(&cfg.pixel_format).map_err(|k| CaptureError::new(camera_id, k))?;
+        let mut s = Self {
+            camera_id: camera_id.to_owned(),
+            cfg: cfg.clone(),
+            width,
+            height,
+            format,
+            stride: 0,
+            device: None,
+            stream: None,
+        };
+        s.connect().map_err(|k| CaptureError::new(camera_id, k))?;
+        Ok(s)
+    }
+
+    fn open_err(&self, what: &str, e: io::Error) -> CaptureErrorKind {
+        CaptureErrorKind::Open {
+            device: self.cfg.device.display().to_string(),
+            reason: format!("{what}: {e}"),
+        }
+    }
+
+    fn connect(&mut self) -> Result<(), CaptureErrorKind> {
+        let dev = Device::with_path(&self.cfg.device).map_err(|e| self.open_err("open", e))?;
+        let fourcc = super::v4l2_plan::fourcc_of(self.format);
+        let want = v4l::Format::new(self.width as u32, self.height as u32, FourCC::new(&fourcc));
+        let got = dev
+            .set_format(&want)
+            .map_err(|e| self.open_err("VIDIOC_S_FMT", e))?;
+        let required = Negotiated {
+            fourcc,
+            width: self.width as u32,
+            height: self.height as u32,
+            stride: 0,
+        };
+        let negotiated = Negotiated {
+            fourcc: got.fourcc.repr,
+            width: got.width,
+            height: got.height,
+            stride: got.stride,
+        };
+        check_negotiated(required, negotiated)?;
+        self.stride = got.stride as usize;
+        if let Some(fps) = self.cfg.fps {
+            let params = v4l::video::capture::Parameters::with_fps(fps.round().max(1.0) as u32);
+            match dev.set_params(&params) {
+                Ok(p) => tracing::debug!(
+                    camera = %self.camera_id,
+                    interval = %format!("{}/{}", p.interval.numerator, p.interval.denominator),
+                    "negotiated frame interval"
+                ),
+                Err(e) => {
+                    tracing::warn!(camera = %self.camera_id, error = %e, fps, "cannot set frame rate")
+                }
+            }
+        }
+        let available: Vec<ControlInfo> = dev
+            .query_controls()
+            .unwrap_or_default()
+            .into_iter()
+            .map(|d| ControlInfo {
+                id: d.id,
+                name: d.name,
+                minimum: d.minimum,
+                maximum: d.maximum,
+            })
+            .collect();
+        let plan = plan_controls(&self.cfg, &available);
+        for key in &plan.missing {
+            tracing::warn!(camera = %self.camera_id, control = key, "device has no such control; ignored");
+        }
+        for (key, asked, got) in &plan.clamped {
+            tracing::warn!(camera = %self.camera_id, control = key, asked, clamped_to = got, "control value out of range");
+        }
+        for (id, value) in plan.set {
+            let c = v4l::control::Control {
+                id,
+                value: v4l::control::Value::Integer(value),
+            };
+            if let Err(e) = dev.set_control(c) {
+                tracing::warn!(camera = %self.camera_id, control = id, value, error = %e, "cannot set control");
+            }
+        }
+        self.device = Some(dev);
+        Ok(())
+    }
+
+    fn err(&self, kind: CaptureErrorKind) -> CaptureError {
+        CaptureError::new(&self.camera_id, kind)
+    }
+
+    /// Drops the stream without letting `v4l`'s `Drop` panic on a failing STREAMOFF.
+    fn drop_stream(&mut self) {
+        if let Some(mut s) = self.stream.take() {
+            use v4l::io::traits::Stream as _;
+            if s.stop().is_err() {
+                // STREAMOFF failed (device gone): `Stream::drop` would call it again and panic
+                // on anything but ENODEV, so leak the mapping instead; the fd is closed with the
+                // device and the kernel frees the buffers.
+                std::mem::forget(s);
+            }
+        }
     }
 }
+
 impl FrameSource for V4l2Source {
     fn start(&mut self) -> Result<(), CaptureError> {
+        if self.device.is_none() {
+            self.connect().map_err(|k| self.err(k))?;
+        }
+        let dev = self.device.as_ref().expect("connected");
+        let stream = Stream::with_buffers(dev, Type::VideoCapture, self.cfg.buffers.unwrap_or(4))
+            .map_err(|e| self.err(self.open_err("VIDIOC_REQBUFS/mmap", e)))?;
+        self.stream = Some(stream);
         Ok(())
     }
+
     fn next_frame(
         &mut self,
-        _t: Duration,
-        _i: &mut FrameBuf,
+        timeout: Duration,
+        into: &mut FrameBuf,
     ) -> Result<Option<FrameMeta>, CaptureError> {
-        Ok(None)
+        let (w, h, fmt, stride) = (self.width, self.height, self.format, self.stride);
+        let Some(stream) = self.stream.as_mut() else {
+            return Err(self.err(CaptureErrorKind::DeviceLost {
+                reason: "not streaming".into(),
+            }));
+        };
+        stream.set_timeout(timeout);
+        let r = stream.next();
+        let (data, meta) = match r {
+            Ok(x) => x,
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(None),
+            Err(e) => {
+                let reason = format!("VIDIOC_DQBUF: {e}");
+                self.drop_stream();
+                self.device = None;
+                return Err(self.err(CaptureErrorKind::DeviceLost { reason }));
+            }
+        };
+        let used = (meta.bytesused as usize).min(data.len());
+        let need = fmt.min_stride(w).map(|min| {
+            let s = if stride == 0 { min } else { stride };
+            s * (h - 1) + min
+        });
+        let verdict = classify_buffer(meta.flags.contains(Flags::ERROR), used, need);
+        let (sec, usec) = (meta.timestamp.sec, meta.timestamp.usec);
+        let sequence = meta.sequence as u64;
+        let kind = match verdict {
+            BufferVerdict::Use => {
+                let dst = into.prepare(w, h);
+                match convert(fmt, w, h, stride, &data[..used], dst) {
+                    Ok(()) => None,
+                    Err(source) => Some(CaptureErrorKind::Conversion { source }),
+                }
+            }
+            BufferVerdict::Error => Some(CaptureErrorKind::Corrupt {
+                reason: "driver flagged the buffer as an error".into(),
+            }),
+            BufferVerdict::Empty => Some(CaptureErrorKind::Corrupt {
+                reason: "empty buffer (bytesused 0)".into(),
+            }),
+            BufferVerdict::Short { want, got } => Some(CaptureErrorKind::Corrupt {
+                reason: format!("short buffer: {got} of {want} bytes"),
+            }),
+        };
+        if let Some(k) = kind {
+            return Err(self.err(k));
+        }
+        let (mono, real) = crate::frame::now_ns();
+        let m = FrameMeta {
+            sequence,
+            capture_monotonic_ns: mono,
+            capture_realtime_ns: real,
+            device_timestamp_ns: timestamp_ns(sec, usec),
+        };
+        into.meta = m;
+        Ok(Some(m))
     }
+
     fn stop(&mut self) -> Result<(), CaptureError> {
+        self.drop_stream();
         Ok(())
+    }
+}
+
+/// One V4L2 node as `grassd cameras` shows it.
+#[derive(Clone, Debug)]
+pub struct DeviceListing {
+    pub path: std::path::PathBuf,
+    pub name: String,
+    pub driver: String,
+    pub bus: String,
+    /// (fourcc, convertible?, sizes with their frame rates as text)
+    pub formats: Vec<(String, bool, Vec<String>)>,
+}
+
+/// Lists every `/dev/video*` capture node with its formats, sizes and rates.
+pub fn list_devices() -> Vec<DeviceListing> {
+    let mut out = Vec::new();
+    for node in v4l::context::enum_devices() {
+        let path = node.path().to_owned();
+        let Ok(dev) = Device::with_path(&path) else {
+            continue;
+        };
+        let Ok(caps) = dev.query_caps() else { continue };
+        let mut formats = Vec::new();
+        for f in dev.enum_formats().unwrap_or_default() {
+            let fourcc = f.fourcc.repr;
+            let mut sizes = Vec::new();
+            for fs in dev.enum_framesizes(f.fourcc).unwrap_or_default() {
+                for d in fs.size.to_discrete() {
+                    let rates: Vec<String> = dev
+                        .enum_frameintervals(f.fourcc, d.width, d.height)
+                        .unwrap_or_default()
+                        .into_iter()
+                        .map(|i| match i.interval {
+                            v4l::frameinterval::FrameIntervalEnum::Discrete(fr) => {
+                                format!("{:.4}", fr.denominator as f64 / fr.numerator.max(1) as f64)
+                                    .trim_end_matches('0')
+                                    .trim_end_matches('.')
+                                    .to_string()
+                            }
+                            v4l::frameinterval::FrameIntervalEnum::Stepwise(_) => "stepwise".into(),
+                        })
+                        .collect();
+                    sizes.push(format!(
+                        "{}x{} @ {} fps",
+                        d.width,
+                        d.height,
+                        rates.join("/")
+                    ));
+                }
+            }
+            formats.push((
+                super::v4l2_plan::fourcc_str(fourcc),
+                super::v4l2_plan::format_of_fourcc(fourcc).is_some(),
+                sizes,
+            ));
+        }
+        out.push(DeviceListing {
+            path,
+            name: caps.card,
+            driver: caps.driver,
+            bus: caps.bus,
+            formats,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn opening_a_missing_node_is_an_open_error_naming_the_device() {
+        let cfg = V4l2Config {
+            device: "/dev/video-grassd-does-not-exist".into(),
+            pixel_format: "YUYV".into(),
+            fps: None,
+            buffers: None,
+            exposure: None,
+            gain: None,
+            white_balance: None,
+        };
+        let e = V4l2Source::open("usb", 640, 480, &cfg).err().unwrap();
+        assert_eq!(e.camera, "usb");
+        assert!(
+            e.kind.is_device_lost(),
+            "a missing node is retried with backoff"
+        );
+        assert!(e
+            .kind
+            .to_string()
+            .contains("/dev/video-grassd-does-not-exist"));
+    }
+
+    #[test]
+    fn listing_devices_on_a_machine_without_any_returns_an_empty_list() {
+        // Whatever exists, listing must not fail or panic; CI has no /dev/video*.
+        let l = list_devices();
+        if !std::path::Path::new("/dev/video0").exists() {
+            assert!(l.is_empty());
+        }
     }
 }
