@@ -591,3 +591,108 @@ mod aravis_fake {
         }
     }
 }
+
+/// Hardware checks: `#[ignore]`d because they need a real camera; `hw/check-dc1394.sh` (and, for
+/// V4L2, `GRASSD_V4L2_DEVICE=/dev/video0 cargo test --features v4l2 --test capture -- --ignored`)
+/// run them on a machine that has one. Each runs the camera through the real pipeline for a few
+/// seconds, prints the measured frame rate and counters, and writes the last frame as a PNG so a
+/// person can check the colours (a wrong YUV byte order shows up as purple/green grass).
+#[cfg(any(feature = "dc1394", feature = "v4l2"))]
+mod hardware {
+    use super::*;
+
+    struct Snap;
+    impl FrameProcessor for Snap {
+        type Output = Vec<u8>;
+        fn new_output(&self, _c: usize) -> Vec<u8> {
+            Vec::new()
+        }
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut Vec<u8>) -> Result<(), String> {
+            out.clear();
+            out.extend_from_slice(&f.data);
+            Ok(())
+        }
+    }
+    struct Last(Arc<Mutex<Vec<u8>>>);
+    impl ResultSink for Last {
+        type Output = Vec<u8>;
+        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Vec<u8>) -> bool {
+            let mut l = self.0.lock().unwrap();
+            l.clear();
+            l.extend_from_slice(out);
+            true
+        }
+    }
+
+    pub fn run_camera(src: SourceConfig, w: usize, h: usize, png: &str) {
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("hw", w, h, src)],
+            workers: 2,
+            ..Default::default()
+        };
+        let last = Arc::new(Mutex::new(Vec::new()));
+        let p = Pipeline::start(cfg, |_| Snap, Last(last.clone())).unwrap_or_else(|e| {
+            let mut s = e.to_string();
+            let mut c = std::error::Error::source(&e);
+            while let Some(x) = c {
+                s += &format!(": {x}");
+                c = x.source();
+            }
+            panic!("{s}")
+        });
+        std::thread::sleep(Duration::from_secs(1));
+        let n0 = p.stats()[0].published();
+        let t0 = Instant::now();
+        std::thread::sleep(Duration::from_secs(3));
+        let fps = (p.stats()[0].published() - n0) as f64 / t0.elapsed().as_secs_f64();
+        let r = p.stop(Duration::from_secs(2));
+        println!("measured {fps:.1} frames/s published");
+        println!("{}", r.stats[0]);
+        assert!(r.stats[0].accounted());
+        assert!(r.stats[0].published > 0, "no frames: {}", r.stats[0]);
+        let img = grassd::frame::RgbImage::from_raw(w, h, last.lock().unwrap().clone()).unwrap();
+        grassd::frame::save_rgb_png(std::path::Path::new(png), &img).unwrap();
+        println!("last frame written to {png}");
+    }
+
+    #[cfg(feature = "dc1394")]
+    #[test]
+    #[ignore = "needs a FireWire IIDC camera; run by hw/check-dc1394.sh"]
+    fn a_real_dfk_21af04_delivers_640x480_frames_at_its_configured_rate() {
+        let guid = std::env::var("GRASSD_DC1394_GUID").expect("set GRASSD_DC1394_GUID");
+        let fps: f64 = std::env::var("GRASSD_DC1394_FPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(30.0);
+        let png = std::env::var("GRASSD_HW_PNG").unwrap_or_else(|_| "dc1394-last-frame.png".into());
+        let src = SourceConfig::Dc1394(grassd::capture::Dc1394Config {
+            guid,
+            frame_rate: fps,
+            dma_buffers: None,
+        });
+        run_camera(src, 640, 480, &png);
+    }
+
+    #[cfg(feature = "v4l2")]
+    #[test]
+    #[ignore = "needs a V4L2 camera; set GRASSD_V4L2_DEVICE (and _FORMAT, _SIZE)"]
+    fn a_real_v4l2_camera_delivers_frames_of_the_negotiated_format() {
+        let device = std::env::var("GRASSD_V4L2_DEVICE").expect("set GRASSD_V4L2_DEVICE");
+        let format = std::env::var("GRASSD_V4L2_FORMAT").unwrap_or_else(|_| "YUYV".into());
+        let size = std::env::var("GRASSD_V4L2_SIZE").unwrap_or_else(|_| "640x480".into());
+        let (w, h) = size
+            .split_once('x')
+            .map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap()))
+            .unwrap();
+        let src = SourceConfig::V4l2(grassd::capture::V4l2Config {
+            device: device.into(),
+            pixel_format: format,
+            fps: None,
+            buffers: None,
+            exposure: None,
+            gain: None,
+            white_balance: None,
+        });
+        run_camera(src, w, h, "v4l2-last-frame.png");
+    }
+}
