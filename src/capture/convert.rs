@@ -654,6 +654,30 @@ mod tests {
         }
 
         #[test]
+        fn packed_formats_match_a_per_pixel_reference_with_any_stride(
+            w in 1usize..10, h in 1usize..6, pad in 0usize..4, p in 0usize..3,
+            bytes in proptest::collection::vec(any::<u8>(), 400)
+        ) {
+            let f = [PixelFormat::Rgb8, PixelFormat::Bgr8, PixelFormat::Mono8][p];
+            let bpp = if f == PixelFormat::Mono8 { 1 } else { 3 };
+            let stride = w * bpp + pad;
+            let src = &bytes[..stride * h];
+            let mut got = vec![0; w * h * 3];
+            convert(f, w, h, stride, src, &mut got).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let s = &src[y * stride + x * bpp..];
+                    let want = match f {
+                        PixelFormat::Rgb8 => [s[0], s[1], s[2]],
+                        PixelFormat::Bgr8 => [s[2], s[1], s[0]],
+                        _ => [s[0], s[0], s[0]],
+                    };
+                    prop_assert_eq!(&got[(y * w + x) * 3..(y * w + x) * 3 + 3], &want[..]);
+                }
+            }
+        }
+
+        #[test]
         fn arbitrary_bytes_never_panic_any_converter(
             p in 0usize..10, w in 0usize..20, h in 0usize..20, stride in 0usize..70,
             dst_len in 0usize..1300,
