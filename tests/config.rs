@@ -22,7 +22,7 @@ id = "front"
 timeout-ms = 100
 [camera.source]
 backend = "replay"
-path = "/tmp"
+dir = "/tmp"
 [camera.calibration]
 profile = "dfk21af04"
 pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }
@@ -96,7 +96,7 @@ fn a_wrong_type_inside_an_inline_table_names_the_inner_key() {
 #[test]
 fn a_duplicate_camera_id_names_the_second_one_and_the_first_line() {
     let mut text = good();
-    text.push_str("\n[[camera]]\nid = \"front\"\n[camera.source]\nbackend = \"replay\"\npath = \"/tmp\"\n[camera.calibration]\nprofile = \"dfk21af04\"\n");
+    text.push_str("\n[[camera]]\nid = \"front\"\n[camera.source]\nbackend = \"replay\"\ndir = \"/tmp\"\n[camera.calibration]\nprofile = \"dfk21af04\"\npose = { x = 0.0, y = 0.0, z = 0.75, yaw = 180.0, pitch = 45.0 }\n");
     let err = parse(&text).unwrap_err();
     let second = text
         .lines()
@@ -133,7 +133,7 @@ fn a_camera_without_calibration_names_its_calibration_key() {
 #[test]
 fn a_backend_that_is_not_built_names_the_backend_key() {
     let text = good().replace(
-        "backend = \"replay\"\npath = \"/tmp\"",
+        "backend = \"replay\"\ndir = \"/tmp\"",
         "backend = \"dc1394\"\nguid = \"0x1\"",
     );
     // CI builds every backend; pretend this one is missing (the check is the same).
@@ -243,4 +243,30 @@ fn check_config_prints_the_resolved_config_of_every_shipped_config() {
         assert!(out.status.success(), "{rel}: {stderr}");
         assert!(stdout.contains("[[camera]]"), "{rel}: {stdout}");
     }
+}
+
+#[test]
+fn a_missing_required_key_names_its_table_and_the_key() {
+    let text = good().replace(
+        "pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }\n",
+        "",
+    );
+    let err = parse(&text).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "[camera.calibration]"),
+        "camera[0].calibration.pose",
+    );
+    assert!(err.to_string().contains("missing field"), "{err}");
+}
+
+#[test]
+fn an_unknown_key_in_a_camera_source_names_the_source_key() {
+    let text = good().replace("dir = \"/tmp\"", "dir = \"/tmp\"\nframerate = 30");
+    let err = parse(&text).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "framerate"),
+        "camera[0].source.framerate",
+    );
 }

@@ -74,8 +74,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         once: args.once,
         out_dir: args.out,
         status_every,
+        ..Default::default()
     };
-    crate::daemon::run(cfg, opts)
+    let report = crate::daemon::run_with_report(cfg, opts)?;
+    if !report.pictures.is_empty() {
+        if let Some(dir) = report.pictures[0].parent() {
+            println!(
+                "grassd: wrote {} pictures to {}:",
+                report.pictures.len(),
+                dir.display()
+            );
+        }
+        for p in &report.pictures {
+            println!("  {}", p.display());
+        }
+    }
+    Ok(())
 }
 
 #[derive(Debug, clap::Args)]

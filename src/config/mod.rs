@@ -36,13 +36,9 @@ use toml::Spanned;
 
 pub use locate::Location;
 
-/// The camera source section (`[camera.source]`). Seam: `capture::SourceConfig` once capture
-/// lands; until then the raw table, checked here for its `backend` key.
-pub type SourceConfig = toml::Value;
-/// The calibration section (`[camera.calibration]`). Seam: `geometry::CalibrationConfig`.
-pub type CalibrationConfig = toml::Value;
-/// The `[publish]` section. Seam: `publish::PublishConfig`.
-pub type PublishConfig = toml::Value;
+pub use crate::capture::SourceConfig;
+pub use crate::geometry::CalibrationConfig;
+pub use crate::publish::PublishConfig;
 
 /// Default per-camera staleness timeout: a camera whose newest result is older than this
 /// counts as stale, its sector goes UNKNOWN (DESIGN.md: "within its timeout (default 100 ms)").
@@ -223,7 +219,7 @@ pub struct RawConfig {
     pub workers: Option<usize>,
     /// Frames waiting per camera before the oldest is dropped (freshest wins).
     pub queue_depth: Option<Spanned<usize>>,
-    /// Frame buffers per camera in the pool.
+    /// Frame buffers per camera in the pool (0 or absent = queue-depth + workers + 2).
     pub buffers_per_camera: Option<Spanned<usize>>,
     /// iceoryx2 node name.
     pub node_name: Option<Spanned<String>>,
@@ -325,6 +321,8 @@ pub struct CameraConfig {
     pub timeout: Duration,
     pub source: SourceConfig,
     pub calibration: CalibrationConfig,
+    /// The calibration resolved (files read, degrees to radians).
+    pub resolved: crate::geometry::CameraCalibration,
     /// Line of the camera in its file (for later messages).
     pub line: usize,
 }
@@ -338,7 +336,10 @@ pub struct Config {
     pub base_dir: PathBuf,
     /// tracing filter used when `RUST_LOG` is unset.
     pub log_level: String,
-    pub model: ModelSource,
+    /// Where the model came from.
+    pub model_source: ModelSource,
+    /// The grass model, loaded.
+    pub model: crate::vision::Model,
     /// Worker threads (resolved: never 0).
     pub workers: usize,
     pub queue_depth: usize,
@@ -435,7 +436,7 @@ impl Config {
         let mut s = String::new();
         let _ = writeln!(s, "# resolved from {}", self.origin.display());
         let _ = writeln!(s, "log-level = {:?}", self.log_level);
-        match &self.model {
+        match &self.model_source {
             ModelSource::ThesisDefault => {
                 let _ = writeln!(
                     s,
@@ -502,12 +503,18 @@ fn resolve(
         .map(|s| s.into_inner())
         .unwrap_or_else(|| "info".to_string());
 
-    let model = match &raw.model {
-        None => ModelSource::ThesisDefault,
-        Some(m) if m.get_ref() == "builtin:thesis" => ModelSource::ThesisDefault,
+    let (model_source, model) = match &raw.model {
+        None => (
+            ModelSource::ThesisDefault,
+            crate::vision::Model::thesis_default(),
+        ),
+        Some(m) if m.get_ref() == "builtin:thesis" => (
+            ModelSource::ThesisDefault,
+            crate::vision::Model::thesis_default(),
+        ),
         Some(m) => {
             let path = base_dir.join(m.get_ref());
-            check_model(&path).map_err(|reason| {
+            let model = load_model(&path).map_err(|reason| {
                 doc.at(
                     m.span().start,
                     ConfigErrorKind::UnreadableModel {
@@ -516,7 +523,7 @@ fn resolve(
                     },
                 )
             })?;
-            ModelSource::File(path)
+            (ModelSource::File(path), model)
         }
     };
 
@@ -527,20 +534,20 @@ fn resolve(
         Some(n) => n,
     };
     let queue_depth = positive(doc, &raw.queue_depth, 2, "must be at least 1")?;
-    let buffers_per_camera = positive(doc, &raw.buffers_per_camera, 4, "must be at least 1")?;
-    if buffers_per_camera < queue_depth + 2 {
-        let span = raw
-            .buffers_per_camera
-            .as_ref()
-            .map(|s| s.span())
-            .unwrap_or(0..0);
-        return Err(doc.invalid(
-            span,
-            format!(
-                "buffers-per-camera = {buffers_per_camera} is too few for queue-depth = {queue_depth} (need queue-depth + 2: one being captured, one being processed)"
-            ),
-        ));
-    }
+    // 0 / absent: capture's automatic size (queue-depth + workers + 2).
+    let buffers_per_camera = match &raw.buffers_per_camera {
+        None => 0,
+        Some(b) if *b.get_ref() == 0 || *b.get_ref() >= queue_depth + 2 => *b.get_ref(),
+        Some(b) => {
+            return Err(doc.invalid(
+                b.span(),
+                format!(
+                    "buffers-per-camera = {} is too few for queue-depth = {queue_depth} (need at least queue-depth + 2: one being captured, one being processed; 0 = automatic)",
+                    b.get_ref()
+                ),
+            ))
+        }
+    };
     let node_name = raw
         .node_name
         .map(|s| s.into_inner())
@@ -621,10 +628,17 @@ fn resolve(
         ));
     }
 
-    let publish = raw
-        .publish
-        .map(|p| p.into_inner())
-        .unwrap_or_else(|| toml::Value::Table(Default::default()));
+    let publish = raw.publish.map(|p| p.into_inner()).unwrap_or_default();
+    if let Err(e) = crate::publish::validate_prefix(&publish.service_prefix) {
+        return Err(ConfigError {
+            file: origin.to_path_buf(),
+            line: None,
+            key: "publish.service-prefix".into(),
+            kind: ConfigErrorKind::Invalid {
+                reason: e.to_string(),
+            },
+        });
+    }
 
     if raw.cameras.is_empty() {
         return Err(ConfigError {
@@ -681,8 +695,9 @@ fn resolve(
         };
 
         let source_span = cam.source.span();
-        let source = cam.source.into_inner();
+        let mut source = cam.source.into_inner();
         check_backend(doc, &id, &source, source_span)?;
+        resolve_source_paths(&mut source, &base_dir);
 
         let Some(calibration) = cam.calibration else {
             let mut e = doc.at(
@@ -692,13 +707,37 @@ fn resolve(
             e.key = format!("{}.calibration", parent_key(&e.key));
             return Err(e);
         };
+        let cal_span = calibration.span();
+        let calibration = calibration.into_inner();
+        let resolved = calibration.resolve(&base_dir).map_err(|e| {
+            doc.at(
+                cal_span.start,
+                ConfigErrorKind::BadCalibration {
+                    camera: id.clone(),
+                    reason: e.to_string(),
+                },
+            )
+        })?;
+        if resolved.intrinsics.width != width || resolved.intrinsics.height != height {
+            return Err(doc.at(
+                cal_span.start,
+                ConfigErrorKind::BadCalibration {
+                    camera: id.clone(),
+                    reason: format!(
+                        "the calibration is for {}x{} images, the camera delivers {width}x{height} (set width/height on the camera)",
+                        resolved.intrinsics.width, resolved.intrinsics.height
+                    ),
+                },
+            ));
+        }
         cameras.push(CameraConfig {
             id,
             width,
             height,
             timeout,
             source,
-            calibration: calibration.into_inner(),
+            calibration,
+            resolved,
             line,
         });
     }
@@ -707,6 +746,7 @@ fn resolve(
         origin: origin.to_path_buf(),
         base_dir,
         log_level,
+        model_source,
         model,
         workers,
         queue_depth,
@@ -738,46 +778,14 @@ fn positive(
     }
 }
 
-/// Backends compiled into this binary.
-pub fn built_backends() -> &'static [&'static str] {
-    &[
-        "replay",
-        #[cfg(feature = "v4l2")]
-        "v4l2",
-        #[cfg(feature = "aravis")]
-        "aravis",
-        #[cfg(feature = "dc1394")]
-        "dc1394",
-    ]
-}
-
 fn check_backend(
     doc: &Doc<'_>,
     camera: &str,
     source: &SourceConfig,
     span: Range<usize>,
 ) -> Result<(), ConfigError> {
-    let backend = source.get("backend").and_then(|b| b.as_str());
-    let Some(backend) = backend else {
-        return Err(doc.at_key(
-            span,
-            "backend",
-            ConfigErrorKind::Invalid {
-                reason: "missing `backend` (one of \"replay\", \"v4l2\", \"aravis\", \"dc1394\")"
-                    .into(),
-            },
-        ));
-    };
-    if !["replay", "v4l2", "aravis", "dc1394"].contains(&backend) {
-        return Err(doc.at_key(
-            span,
-            "backend",
-            ConfigErrorKind::Invalid {
-                reason: format!("unknown backend {backend:?} (one of \"replay\", \"v4l2\", \"aravis\", \"dc1394\")"),
-            },
-        ));
-    }
-    if !built_backends().contains(&backend)
+    let backend = source.backend_name();
+    if !crate::capture::backend_built(source)
         || doc.opts.pretend_not_built.iter().any(|b| b == backend)
     {
         return Err(doc.at_key(
@@ -792,15 +800,35 @@ fn check_backend(
     Ok(())
 }
 
-/// Why a model file cannot be used (not found, not a file, unreadable).
-fn check_model(path: &Path) -> Result<(), String> {
+/// Makes a replay source's relative paths relative to the config file's folder (the capture
+/// backend resolves relative paths against the working directory, which for a service is `/`).
+fn resolve_source_paths(source: &mut SourceConfig, base_dir: &Path) {
+    if let SourceConfig::Replay(r) = source {
+        let abs = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base_dir.join(&*p);
+            }
+        };
+        if let Some(d) = r.dir.as_mut() {
+            abs(d);
+        }
+        if let Some(list) = r.images.as_mut() {
+            list.iter_mut().for_each(abs);
+        }
+        if let Some(raw) = r.raw.as_mut() {
+            abs(raw);
+        }
+    }
+}
+
+/// Loads a model file; the reason it cannot be used otherwise.
+fn load_model(path: &Path) -> Result<crate::vision::Model, String> {
     let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
     if !meta.is_file() {
         return Err("not a regular file".into());
     }
-    std::fs::File::open(path)
-        .map(|_| ())
-        .map_err(|e| e.to_string())
+    // ModelError's kind: its Display would name the file again, which the config error does.
+    crate::vision::Model::load(path).map_err(|e| e.kind.to_string())
 }
 
 // ---------------------------------------------------------------------------------------------

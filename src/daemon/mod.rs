@@ -1,38 +1,678 @@
-//! The daemon: wires capture, vision, geometry and publish into the running service and owns
+//! The daemon: wires capture, vision, geometry and publish into the running service, and owns
 //! everything a service needs around them — signals ([`signals`]), systemd notification
-//! ([`notify`]), staleness and the fail-safe, statistics.
+//! ([`notify`]), the fail-safe ([`sink`]), statistics and the shutdown ladder.
 //!
-//! (Integration of the pipeline follows once capture/vision/geometry/publish land.)
+//! Threads: capture's [`Pipeline`] runs one `cap-<camera>` thread per camera, `worker-<n>`
+//! threads each with a [`DaemonProcessor`] (vision [`Segmenter`] + geometry
+//! [`GroundProjector`]), and one `deliver` thread that owns the [`DaemonSink`] (iceoryx2
+//! [`Publisher`], fusion, staleness, READY/WATCHDOG). The main thread only watches: it logs the
+//! stats line, updates `STATUS=`, and waits for a signal, `--duration` or the end of a `--once`
+//! replay.
+//!
+//! Shutdown ladder (SIGTERM/SIGINT, or the run's own end), sized so the whole thing fits in
+//! systemd's expectations and the 2 s promise:
+//! 1. `STOPPING=1` to systemd; ask the sink for its last messages; it publishes a freespace and
+//!    a mask per camera flagged STOPPING within one pipeline tick (5 ms) — we wait at most
+//!    [`STOPPING_MESSAGE_WAIT`];
+//! 2. stop the pipeline with [`PIPELINE_STOP_DEADLINE`]: capture stops, in-flight frames drain
+//!    (the sink refuses them: nothing is published after STOPPING), threads are joined, and
+//!    whatever remains is counted as a shutdown drop so the accounting identity holds;
+//! 3. drop the publisher (iceoryx2 ports, then node), log the final counters, exit 0.
 
 pub mod latency;
 pub mod notify;
+pub mod processor;
 pub mod signals;
+pub mod sink;
 
-use std::path::PathBuf;
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
+use anyhow::Context as _;
+use tracing::{debug, info, warn};
+
+use crate::capture::{
+    CameraSpec, CameraState, DropReason, Pipeline, PipelineConfig, SourceConfig, StatsSnapshot,
+};
 use crate::config::Config;
+use crate::geometry::{BinSpec, GridGeometry, GroundProjector, PolarScan};
+use crate::publish::Publisher;
+use crate::vision::{BlockGrid, Segmentation, Segmenter};
+
+use latency::Histogram;
+use notify::Notifier;
+use processor::{DaemonProcessor, StageTimes};
+use signals::Shutdown;
+use sink::{DaemonSink, FreespaceSummary, SinkCamera, SinkControl};
+
+/// Longest wait for the sink's STOPPING messages (it needs one 5 ms tick; this covers a sink
+/// busy with a burst of results).
+pub const STOPPING_MESSAGE_WAIT: Duration = Duration::from_millis(500);
+/// Deadline for draining and joining the pipeline after the STOPPING messages. With the wait
+/// above this keeps the whole ladder well under 2 s.
+pub const PIPELINE_STOP_DEADLINE: Duration = Duration::from_millis(1000);
+/// How long one `next_frame` call may block: bounds how fast capture threads notice a stop.
+const FRAME_WAIT: Duration = Duration::from_millis(50);
+/// Main-thread poll period.
+const POLL: Duration = Duration::from_millis(20);
+/// `STATUS=` update period.
+const STATUS_PERIOD: Duration = Duration::from_secs(1);
 
 /// How `grassd run` wants this run to go (beyond the config).
 #[derive(Debug, Default, Clone)]
 pub struct RunOptions {
     /// Stop by itself after this long.
     pub duration: Option<Duration>,
-    /// Stop after one pass over the replay fixtures.
+    /// Stop after one pass over the replay fixtures (replay cameras stop looping).
     pub once: bool,
-    /// Write pictures here at the end.
+    /// Write the segmentation panels and the polar freespace PNG here at the end.
     pub out_dir: Option<PathBuf>,
     /// Readable status line period (the demo's once-a-second line).
     pub status_every: Option<Duration>,
+    /// Use this shutdown flag instead of installing signal handlers (benches, tests).
+    pub shutdown: Option<Shutdown>,
+    /// Exclude this much from the start of the run from the latency and CPU figures.
+    pub warmup: Duration,
+}
+
+/// What a run did (for `bench pipeline` and the CLI's closing lines).
+#[derive(Debug)]
+pub struct RunReport {
+    /// Final counters per camera (the accounting identity holds for each).
+    pub stats: Vec<StatsSnapshot>,
+    /// Capture → published latency of every published mask after warm-up.
+    pub latency: Histogram,
+    /// Stage times summed over the run.
+    pub stages: Arc<StageTimes>,
+    /// Measured window (after warm-up until the stop request): wall time and CPU time.
+    pub window: Duration,
+    pub cpu: Duration,
+    /// Whether the STOPPING messages went out and all threads joined in time.
+    pub stopping_published: bool,
+    pub clean: bool,
+    /// Time from the stop request to the end of the ladder.
+    pub shutdown_took: Duration,
+    /// Pictures written for `--out`.
+    pub pictures: Vec<PathBuf>,
+    /// Freespace messages published.
+    pub freespace_published: u64,
 }
 
 /// Runs the daemon until a signal (or the options) stop it.
 ///
 /// # Errors
-/// When the pipeline cannot start.
+/// When the model, calibration, publisher or pipeline cannot be set up.
 pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<()> {
-    let _ = (cfg, opts);
-    anyhow::bail!(
-        "the daemon pipeline is not integrated yet (waiting for capture/vision/geometry/publish)"
-    )
+    let report = run_with_report(cfg, opts)?;
+    let _ = report;
+    Ok(())
+}
+
+/// [`run`], returning what happened.
+///
+/// # Errors
+/// As [`run`].
+pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
+    let shutdown = match &opts.shutdown {
+        Some(s) => s.clone(),
+        None => Shutdown::install().context("installing SIGTERM/SIGINT handlers")?,
+    };
+    if opts.once {
+        let mut non_replay = Vec::new();
+        for c in &mut cfg.cameras {
+            match &mut c.source {
+                SourceConfig::Replay(r) => r.looping = false,
+                _ => non_replay.push(c.id.clone()),
+            }
+        }
+        if !non_replay.is_empty() {
+            warn!(cameras = ?non_replay, "--once only ends replay cameras; these run until --duration or a signal");
+        }
+    }
+    debug!(config = %cfg.describe(), "resolved configuration");
+
+    let bins = BinSpec {
+        count: cfg.freespace.bins,
+        angle_min: cfg.freespace.angle_min_rad,
+        increment: cfg.freespace.increment_rad,
+    };
+    let n_cam = cfg.cameras.len();
+    let workers = cfg.workers.max(1);
+
+    // Segmenters: one per distinct frame size, per worker (they own scratch memory).
+    let mut sizes: Vec<(usize, usize)> = Vec::new();
+    let mut seg_of_camera = Vec::with_capacity(n_cam);
+    for c in &cfg.cameras {
+        let key = (c.width, c.height);
+        let idx = sizes.iter().position(|s| *s == key).unwrap_or_else(|| {
+            sizes.push(key);
+            sizes.len() - 1
+        });
+        seg_of_camera.push(idx);
+    }
+    let mut per_worker: Vec<Vec<Segmenter>> = Vec::with_capacity(workers);
+    for _ in 0..workers {
+        let mut v = Vec::with_capacity(sizes.len());
+        for &(w, h) in &sizes {
+            v.push(
+                Segmenter::new(&cfg.model, w, h).with_context(|| {
+                    format!("setting up the grass classifier for {w}x{h} frames")
+                })?,
+            );
+        }
+        per_worker.push(v);
+    }
+    let grids: Vec<BlockGrid> = cfg
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, _)| per_worker[0][seg_of_camera[i]].grid())
+        .collect();
+
+    let mut projectors = Vec::with_capacity(n_cam);
+    for (c, grid) in cfg.cameras.iter().zip(&grids) {
+        let gg = GridGeometry {
+            width: grid.width,
+            height: grid.height,
+            block: grid.block,
+            stride: grid.stride,
+            cols: grid.cols,
+            rows: grid.rows,
+        };
+        projectors.push(
+            GroundProjector::with_grid(&c.resolved, gg, &bins).with_context(|| {
+                format!(
+                    "camera {:?} (line {} of {}): ground projection",
+                    c.id,
+                    c.line,
+                    cfg.origin.display()
+                )
+            })?,
+        );
+    }
+    let projectors = Arc::new(projectors);
+
+    let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
+    let publisher = Publisher::new(&cfg.node_name, &ids, &cfg.publish)
+        .with_context(|| format!("creating the iceoryx2 publisher (node {:?})", cfg.node_name))?;
+
+    let control = Arc::new(SinkControl::default());
+    let stages = Arc::new(StageTimes::default());
+    let sink_cams = cfg
+        .cameras
+        .iter()
+        .zip(&grids)
+        .map(|(c, g)| SinkCamera {
+            id: c.id.clone(),
+            timeout_ns: c.timeout.as_nanos() as u64,
+            grid: *g,
+        })
+        .collect();
+    let sink = DaemonSink::new(
+        publisher,
+        sink_cams,
+        bins,
+        cfg.model.vote_threshold,
+        cfg.freespace.rate_hz,
+        cfg.fail_safe.ready_timeout.as_nanos() as u64,
+        Notifier::from_env(),
+        Arc::clone(&control),
+        Arc::clone(&stages),
+    );
+
+    let pcfg = PipelineConfig {
+        cameras: cfg
+            .cameras
+            .iter()
+            .map(|c| CameraSpec {
+                id: c.id.clone(),
+                width: c.width,
+                height: c.height,
+                source: c.source.clone(),
+                timeout: c.timeout.min(FRAME_WAIT),
+            })
+            .collect(),
+        workers,
+        queue_depth: cfg.queue_depth,
+        buffers_per_camera: cfg.buffers_per_camera,
+        reopen_backoff_initial: cfg.fail_safe.reopen_backoff_initial,
+        reopen_backoff_max: cfg.fail_safe.reopen_backoff_max,
+    };
+    let pool = Mutex::new(per_worker);
+    let copy_frames = cfg.publish.frames;
+    let model = cfg.model.clone();
+    let make = |w: usize| {
+        let segs = pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_else(|| {
+                // Only if the pipeline asks for more workers than configured; same parameters as
+                // the segmenters built (and checked) above.
+                sizes
+                    .iter()
+                    .map(|&(sw, sh)| {
+                        Segmenter::new(&model, sw, sh)
+                            .expect("segmenter parameters were validated above")
+                    })
+                    .collect()
+            });
+        debug!(worker = w, "worker processor ready");
+        DaemonProcessor::new(
+            segs,
+            seg_of_camera.clone(),
+            Arc::clone(&projectors),
+            bins,
+            copy_frames,
+            Arc::clone(&stages),
+        )
+    };
+    let pipeline = Pipeline::start(pcfg, make, sink).context("starting the capture pipeline")?;
+    let stats = pipeline.stats();
+    info!(
+        cameras = n_cam,
+        workers,
+        config = %cfg.origin.display(),
+        services = %format!("{}/<camera>/mask, {}/freespace", cfg.publish.service_prefix, cfg.publish.service_prefix),
+        "grassd running"
+    );
+
+    // ---- watch ----
+    let start = Instant::now();
+    let mut status_notifier = Notifier::from_env();
+    let mut last_stats = Instant::now();
+    let mut last_status_line = Instant::now();
+    let mut last_sd_status = Instant::now() - STATUS_PERIOD;
+    let mut prev_stats_snap: Vec<StatsSnapshot> = pipeline.snapshot();
+    let mut prev_line_snap: Vec<StatsSnapshot> = prev_stats_snap.clone();
+    let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
+        Some((start, cpu_time()))
+    } else {
+        None
+    };
+    let reason = loop {
+        std::thread::sleep(POLL);
+        if window_start.is_none() && start.elapsed() >= opts.warmup {
+            control.reset_latency.store(true, Ordering::SeqCst);
+            window_start = Some((Instant::now(), cpu_time()));
+        }
+        if shutdown.requested() {
+            break "signal";
+        }
+        if opts.duration.is_some_and(|d| start.elapsed() >= d) {
+            break "--duration elapsed";
+        }
+        if opts.once
+            && stats
+                .iter()
+                .all(|s| matches!(s.state(), CameraState::Ended))
+        {
+            break "--once: every replay camera finished its pass";
+        }
+        if last_sd_status.elapsed() >= STATUS_PERIOD && status_notifier.enabled() {
+            last_sd_status = Instant::now();
+            let snap = pipeline.snapshot();
+            let summary = summary_of(&control);
+            status_notifier.status(format_args!(
+                "{}",
+                StatusLine {
+                    snap: &snap,
+                    prev: None,
+                    secs: 0.0,
+                    summary: &summary
+                }
+            ));
+        }
+        if let Some(every) = opts.status_every {
+            if last_status_line.elapsed() >= every {
+                let secs = last_status_line.elapsed().as_secs_f64();
+                last_status_line = Instant::now();
+                let snap = pipeline.snapshot();
+                let summary = summary_of(&control);
+                info!(
+                    "{}",
+                    StatusLine {
+                        snap: &snap,
+                        prev: Some(&prev_line_snap),
+                        secs,
+                        summary: &summary
+                    }
+                );
+                prev_line_snap = snap;
+            }
+        }
+        if last_stats.elapsed() >= cfg.fail_safe.stats_interval {
+            let secs = last_stats.elapsed().as_secs_f64();
+            last_stats = Instant::now();
+            let snap = pipeline.snapshot();
+            let summary = summary_of(&control);
+            info!(target: "grassd::stats", "stats: {}", StatusLine { snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
+            prev_stats_snap = snap;
+        }
+    };
+
+    // ---- shutdown ladder ----
+    let stop_at = Instant::now();
+    let (window_t0, cpu_t0) = window_start.unwrap_or((stop_at, cpu_time()));
+    let window = stop_at.saturating_duration_since(window_t0);
+    let cpu = cpu_time().saturating_sub(cpu_t0);
+    info!(reason, "stopping");
+    status_notifier.stopping();
+    control.stop_requested.store(true, Ordering::SeqCst);
+    let wait_end = Instant::now() + STOPPING_MESSAGE_WAIT;
+    while !control.stopping_published.load(Ordering::SeqCst) && Instant::now() < wait_end {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let stopping_published = control.stopping_published.load(Ordering::SeqCst);
+    if !stopping_published {
+        warn!("the STOPPING messages were not published in time");
+    }
+    let report = pipeline.stop(PIPELINE_STOP_DEADLINE);
+    let shutdown_took = stop_at.elapsed();
+    let mut unaccounted = 0u64;
+    for s in &report.stats {
+        if !s.accounted() {
+            unaccounted += s.captured.saturating_sub(s.published + s.dropped_total());
+            warn!(camera = %s.id, "accounting identity violated: {s}");
+        }
+    }
+    for s in &report.stats {
+        // One machine-readable line per camera (key=value), stable for scripts and tests.
+        info!(
+            camera = %s.id,
+            captured = s.captured,
+            published = s.published,
+            dropped = s.dropped_total(),
+            queue_full = s.dropped(DropReason::QueueFull),
+            late = s.dropped(DropReason::Late),
+            corrupt = s.dropped(DropReason::Corrupt),
+            wrong_size = s.dropped(DropReason::WrongSize),
+            conversion = s.dropped(DropReason::Conversion),
+            processing = s.dropped(DropReason::Processing),
+            not_published = s.dropped(DropReason::NotPublished),
+            shutdown = s.dropped(DropReason::Shutdown),
+            reconnects = s.reconnects,
+            accounted = s.accounted(),
+            "final counters"
+        );
+    }
+    let totals = Totals::of(&report.stats);
+    info!(
+        captured = totals.captured,
+        published = totals.published,
+        dropped = totals.dropped,
+        corrupt = totals.corrupt,
+        reconnects = totals.reconnects,
+        unaccounted,
+        shutdown_ms = shutdown_took.as_millis() as u64,
+        clean = report.clean,
+        "stopped"
+    );
+
+    let mut pictures = Vec::new();
+    let (latency, freespace_published) = match &report.sink {
+        Some(sink) => {
+            if let Some(dir) = &opts.out_dir {
+                pictures = write_pictures(dir, &cfg, &bins, sink, &projectors, &grids)
+                    .with_context(|| format!("writing pictures to {}", dir.display()))?;
+            }
+            (
+                sink.latency.clone(),
+                control.freespace_published.load(Ordering::Relaxed),
+            )
+        }
+        None => {
+            warn!("the delivery thread did not finish; no final pictures");
+            (
+                Histogram::new(),
+                control.freespace_published.load(Ordering::Relaxed),
+            )
+        }
+    };
+    drop(report.sink);
+    Ok(RunReport {
+        stats: report.stats,
+        latency,
+        stages,
+        window,
+        cpu,
+        stopping_published,
+        clean: report.clean,
+        shutdown_took,
+        pictures,
+        freespace_published,
+    })
+}
+
+fn summary_of(control: &SinkControl) -> FreespaceSummary {
+    control.summary.lock().map(|g| *g).unwrap_or_default()
+}
+
+/// Process CPU time (user + system) from `getrusage`.
+pub fn cpu_time() -> Duration {
+    let (u, s) = rusage();
+    u + s
+}
+
+/// (user, system) CPU time of this process.
+#[allow(unsafe_code)]
+pub fn rusage() -> (Duration, Duration) {
+    // SAFETY: getrusage writes into the zeroed struct we pass and reads nothing else.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_SELF with a valid pointer to a properly sized rusage.
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    if rc != 0 {
+        return (Duration::ZERO, Duration::ZERO);
+    }
+    let tv = |t: libc::timeval| {
+        Duration::from_secs(t.tv_sec as u64) + Duration::from_micros(t.tv_usec as u64)
+    };
+    (tv(ru.ru_utime), tv(ru.ru_stime))
+}
+
+/// A field of `/proc/self/status` in kB (`VmRSS`, `VmHWM`).
+pub fn proc_status_kb(field: &str) -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    text.lines()
+        .find(|l| l.starts_with(field) && l[field.len()..].starts_with(':'))
+        .and_then(|l| l[field.len() + 1..].split_whitespace().next()?.parse().ok())
+}
+
+#[derive(Default)]
+struct Totals {
+    captured: u64,
+    published: u64,
+    dropped: u64,
+    corrupt: u64,
+    reconnects: u64,
+    up: usize,
+    p50_us: u64,
+    p99_us: u64,
+}
+
+impl Totals {
+    fn of(snap: &[StatsSnapshot]) -> Totals {
+        let mut t = Totals::default();
+        for s in snap {
+            t.captured += s.captured;
+            t.published += s.published;
+            t.dropped += s.dropped_total();
+            t.corrupt += s.dropped(DropReason::Corrupt) + s.dropped(DropReason::WrongSize);
+            t.reconnects += s.reconnects;
+            t.up += matches!(s.state, CameraState::Up) as usize;
+            t.p50_us = t.p50_us.max(s.latency_p50_us.unwrap_or(0));
+            t.p99_us = t.p99_us.max(s.latency_p99_us.unwrap_or(0));
+        }
+        t
+    }
+}
+
+/// One readable line: cameras up, rates, drops, latency, freespace summary.
+struct StatusLine<'a> {
+    snap: &'a [StatsSnapshot],
+    prev: Option<&'a [StatsSnapshot]>,
+    secs: f64,
+    summary: &'a FreespaceSummary,
+}
+
+impl std::fmt::Display for StatusLine<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t = Totals::of(self.snap);
+        write!(f, "cameras {}/{} up", t.up, self.snap.len())?;
+        if let Some(prev) = self.prev {
+            let p = Totals::of(prev);
+            let secs = self.secs.max(1e-3);
+            write!(
+                f,
+                ", {:.1} fps captured, {:.1} fps published",
+                (t.captured - p.captured.min(t.captured)) as f64 / secs,
+                (t.published - p.published.min(t.published)) as f64 / secs
+            )?;
+        }
+        write!(f, ", published {} dropped {}", t.published, t.dropped)?;
+        let mut first = true;
+        for r in DropReason::ALL {
+            let n: u64 = self.snap.iter().map(|s| s.dropped(r)).sum();
+            if n > 0 {
+                write!(f, "{}{}={n}", if first { " (" } else { " " }, r.name())?;
+                first = false;
+            }
+        }
+        if !first {
+            write!(f, ")")?;
+        }
+        if t.reconnects > 0 {
+            write!(f, ", reconnects {}", t.reconnects)?;
+        }
+        write!(
+            f,
+            ", latency p50 {:.1} ms p99 {:.1} ms",
+            t.p50_us as f64 / 1e3,
+            t.p99_us as f64 / 1e3
+        )?;
+        let s = self.summary;
+        write!(
+            f,
+            "; freespace {}/{} cameras fresh, bins obstacle {} view-limit {} unknown {}",
+            s.fresh_cameras, s.cameras, s.obstacle_bins, s.view_limit_bins, s.unknown_bins
+        )?;
+        if let Some((r, b)) = s.nearest_obstacle {
+            write!(f, ", nearest obstacle {r:.2} m at {b:.0}°")?;
+        }
+        let down: Vec<&str> = self
+            .snap
+            .iter()
+            .filter(|s| !matches!(s.state, CameraState::Up))
+            .map(|s| s.id.as_str())
+            .collect();
+        if !down.is_empty() {
+            write!(f, "; not up: {}", down.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
+/// `--out`: the polar freespace plot (the newest scan of every camera, fresh or not) and one
+/// segmentation panel per camera (its first replay image, or nothing for live cameras).
+fn write_pictures(
+    dir: &Path,
+    cfg: &Config,
+    bins: &BinSpec,
+    sink: &DaemonSink,
+    projectors: &[GroundProjector],
+    grids: &[BlockGrid],
+) -> anyhow::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut written = Vec::new();
+    let mut fused = PolarScan::new(bins);
+    sink.fuse_latest(&mut fused);
+    let path = dir.join("freespace.png");
+    let refs: Vec<&GroundProjector> = projectors.iter().collect();
+    crate::geometry::render_polar_png(&path, bins, &fused, &refs)?;
+    written.push(path);
+    for (i, c) in cfg.cameras.iter().enumerate() {
+        let image = match &c.source {
+            SourceConfig::Replay(r) => match (&r.images, &r.dir) {
+                (Some(list), _) => list.first().cloned(),
+                (None, Some(d)) => first_image_in(d),
+                _ => None,
+            },
+            _ => None,
+        };
+        let Some(image) = image else { continue };
+        let img = crate::frame::load_rgb(&image)?;
+        if img.width != c.width || img.height != c.height {
+            continue;
+        }
+        let mut seg = Segmenter::new(&cfg.model, c.width, c.height)?;
+        let mut out = Segmentation::new(grids[i]);
+        seg.segment(img.view(), &mut out)?;
+        let stem = image
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("frame");
+        let path = dir.join(format!("segment-{}-{stem}.png", c.id));
+        write_panel(&path, &img, &out)?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+fn first_image_in(dir: &Path) -> Option<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+        })
+        .collect();
+    v.sort();
+    v.into_iter().next()
+}
+
+/// A two-pane picture: the frame, and the frame with each block tinted by its decision
+/// (green = grass, red = obstacle) and its vote as brightness of the tint.
+fn write_panel(
+    path: &Path,
+    img: &crate::frame::RgbImage,
+    seg: &Segmentation,
+) -> anyhow::Result<()> {
+    let (w, h) = (img.width, img.height);
+    let mut out = crate::frame::RgbImage::new(w * 2, h);
+    let g = seg.grid;
+    for y in 0..h {
+        for x in 0..w {
+            let p = img.pixel(x, y);
+            out.put_pixel(x, y, p);
+            let cell = if x < g.cols * g.stride.max(1) && y < g.rows * g.stride.max(1) {
+                let (col, row) = (
+                    (x / g.stride).min(g.cols - 1),
+                    (y / g.stride).min(g.rows - 1),
+                );
+                let inside = x < col * g.stride + g.block && y < row * g.stride + g.block;
+                inside.then_some(row * g.cols + col)
+            } else {
+                None
+            };
+            let q = match cell {
+                Some(i) => {
+                    let tint = if seg.grass[i] {
+                        [40u8, 220, 40]
+                    } else {
+                        [230, 40, 40]
+                    };
+                    let a = 0.35 + 0.3 * seg.votes[i].clamp(0.0, 1.0);
+                    [0, 1, 2].map(|k| (p[k] as f32 * (1.0 - a) + tint[k] as f32 * a) as u8)
+                }
+                None => [p[0] / 3, p[1] / 3, p[2] / 3],
+            };
+            out.put_pixel(w + x, y, q);
+        }
+    }
+    crate::frame::save_rgb_png(path, &out)?;
+    Ok(())
 }

@@ -1,0 +1,132 @@
+//! The per-worker frame processor: vision's [`Segmenter`] turns a frame into a block mask,
+//! geometry's [`GroundProjector`] turns the mask into that camera's polar scan.
+//!
+//! One [`DaemonProcessor`] per worker thread owns one segmenter per distinct frame size (all
+//! scratch memory lives there, allocated at start); the projectors are read-only tables shared
+//! by every worker through an `Arc`. Results go into a pooled [`FrameResult`] that the pipeline
+//! recycles, so the per-frame path allocates nothing. Stage times are summed into shared atomics
+//! ([`StageTimes`]) for the stats line and `grassd bench pipeline`.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use crate::capture::{FrameBuf, FrameProcessor};
+use crate::frame::monotonic_ns;
+use crate::geometry::{BinSpec, GroundProjector, PolarScan};
+use crate::vision::{Segmentation, Segmenter};
+
+/// What one frame becomes.
+pub struct FrameResult {
+    /// The block mask (vote and grass decision per cell).
+    pub seg: Segmentation,
+    /// This camera's polar scan.
+    pub scan: PolarScan,
+    /// A copy of the frame, only when `[publish] frames = true` (else empty).
+    pub rgb: Vec<u8>,
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Summed stage times over all workers (ns) and the number of frames they cover.
+#[derive(Debug, Default)]
+pub struct StageTimes {
+    pub frames: AtomicU64,
+    pub segment_ns: AtomicU64,
+    pub project_ns: AtomicU64,
+    pub copy_ns: AtomicU64,
+    /// Publishing (mask + fusion + freespace) on the sink thread.
+    pub publish_ns: AtomicU64,
+    pub published: AtomicU64,
+}
+
+impl StageTimes {
+    /// Mean per frame, µs: (segment, project, publish).
+    pub fn means_us(&self) -> (f64, f64, f64) {
+        let n = self.frames.load(Ordering::Relaxed).max(1) as f64;
+        let p = self.published.load(Ordering::Relaxed).max(1) as f64;
+        (
+            self.segment_ns.load(Ordering::Relaxed) as f64 / n / 1e3,
+            self.project_ns.load(Ordering::Relaxed) as f64 / n / 1e3,
+            self.publish_ns.load(Ordering::Relaxed) as f64 / p / 1e3,
+        )
+    }
+}
+
+/// Per-worker processor (see the module docs).
+pub struct DaemonProcessor {
+    /// Distinct segmenters, one per frame size.
+    segmenters: Vec<Segmenter>,
+    /// Camera index → index into `segmenters`.
+    seg_of_camera: Vec<usize>,
+    projectors: Arc<Vec<GroundProjector>>,
+    bins: BinSpec,
+    copy_frames: bool,
+    stages: Arc<StageTimes>,
+}
+
+impl DaemonProcessor {
+    /// `segmenters[seg_of_camera[c]]` serves camera `c`.
+    pub fn new(
+        segmenters: Vec<Segmenter>,
+        seg_of_camera: Vec<usize>,
+        projectors: Arc<Vec<GroundProjector>>,
+        bins: BinSpec,
+        copy_frames: bool,
+        stages: Arc<StageTimes>,
+    ) -> Self {
+        Self {
+            segmenters,
+            seg_of_camera,
+            projectors,
+            bins,
+            copy_frames,
+            stages,
+        }
+    }
+}
+
+impl FrameProcessor for DaemonProcessor {
+    type Output = FrameResult;
+
+    fn new_output(&self, camera: usize) -> FrameResult {
+        let s = &self.segmenters[self.seg_of_camera[camera]];
+        let grid = s.grid();
+        let rgb = if self.copy_frames {
+            vec![0; grid.width * grid.height * 3]
+        } else {
+            Vec::new()
+        };
+        FrameResult {
+            seg: Segmentation::new(grid),
+            scan: PolarScan::new(&self.bins),
+            rgb,
+            width: grid.width,
+            height: grid.height,
+        }
+    }
+
+    fn process(
+        &mut self,
+        camera: usize,
+        frame: &FrameBuf,
+        out: &mut FrameResult,
+    ) -> Result<(), String> {
+        let t0 = monotonic_ns();
+        let seg = &mut self.segmenters[self.seg_of_camera[camera]];
+        seg.segment(frame.view(), &mut out.seg)
+            .map_err(|e| e.to_string())?;
+        let t1 = monotonic_ns();
+        self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
+        let t2 = monotonic_ns();
+        if self.copy_frames && out.rgb.len() == frame.data.len() {
+            out.rgb.copy_from_slice(&frame.data);
+            self.stages
+                .copy_ns
+                .fetch_add(monotonic_ns() - t2, Ordering::Relaxed);
+        }
+        self.stages.frames.fetch_add(1, Ordering::Relaxed);
+        self.stages.segment_ns.fetch_add(t1 - t0, Ordering::Relaxed);
+        self.stages.project_ns.fetch_add(t2 - t1, Ordering::Relaxed);
+        Ok(())
+    }
+}

@@ -1,0 +1,492 @@
+//! The publishing end of the pipeline and the fail-safe: per-camera masks, the fused 360°
+//! freespace, staleness, READY/WATCHDOG, and the last STOPPING message.
+//!
+//! It runs on the pipeline's delivery thread, which hands it results in capture order per
+//! camera ([`ResultSink::deliver`]) and calls [`ResultSink::tick`] every 5 ms even when no frame
+//! arrives. Keeping all of this on one thread means no locks on the per-frame path and one
+//! clock for every staleness decision.
+//!
+//! Fail-safe rules (the safety rule: missing, late, stale or failed data never reads as free):
+//! - A camera is **fresh** while its newest delivered result was captured no longer than its
+//!   `timeout` ago (CLOCK_MONOTONIC capture stamp vs. now). Only fresh cameras are passed to
+//!   [`fuse`]; the others are `None`, so their sector becomes UNKNOWN (NaN range).
+//! - The freespace is fused and published on every delivered result and, without results, at
+//!   least at `rate_hz` from `tick`, so a stalled camera's sector turns UNKNOWN within its timeout
+//!   plus one tick even when every camera stalls.
+//! - Freespace flags: `DEGRADED | CAMERA_DOWN` when any camera is not fresh (stalled, lost,
+//!   never delivered), plus `STALE` when none is; `camera_mask` has the bits of the fresh
+//!   cameras. A camera that turns stale also gets one mask flagged `STALE | CAMERA_DOWN` with
+//!   every cell "not grass", repeated once a second while it stays stale.
+//! - `WATCHDOG=1` only after a fresh result was actually published (see [`Watchdog`]): when
+//!   every camera stalls, pings stop and systemd restarts the service.
+//! - `READY=1` once every camera delivered a result or was declared down (capture reports it
+//!   Down, or `ready_timeout` passed without a frame).
+//! - Shutdown: once [`SinkControl::stop_requested`] is set, the next tick publishes a last
+//!   freespace and a last mask per camera flagged `STOPPING` (masks all "not grass"), sets
+//!   [`SinkControl::stopping_published`], and publishes nothing afterwards (results delivered
+//!   later are refused and counted by the pipeline as not published).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use tracing::{info, warn};
+
+use super::latency::Histogram;
+use super::notify::{Notifier, Watchdog};
+use super::processor::{FrameResult, StageTimes};
+use crate::capture::{CameraState, CameraStats, FrameMeta, ResultSink};
+use crate::frame::monotonic_ns;
+use crate::geometry::{fuse, BinSpec, PolarScan};
+use crate::msg::{self, bin_kind, flags};
+use crate::publish::Publisher;
+use crate::vision::BlockGrid;
+
+/// Shared between the sink (delivery thread) and the daemon's main thread.
+#[derive(Debug, Default)]
+pub struct SinkControl {
+    /// Main → sink: publish the STOPPING messages now.
+    pub stop_requested: AtomicBool,
+    /// Sink → main: the STOPPING messages are out.
+    pub stopping_published: AtomicBool,
+    /// Main → sink: forget the latency recorded so far (end of warm-up).
+    pub reset_latency: AtomicBool,
+    /// Sink → main: READY=1 was sent.
+    pub ready: AtomicBool,
+    /// Freespace messages published.
+    pub freespace_published: AtomicU64,
+    /// Latest freespace summary (updated at most every 100 ms).
+    pub summary: Mutex<FreespaceSummary>,
+}
+
+/// A few numbers about the latest fused freespace, for log lines.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FreespaceSummary {
+    pub obstacle_bins: usize,
+    pub view_limit_bins: usize,
+    pub unknown_bins: usize,
+    /// Nearest obstacle: (range m, bearing deg).
+    pub nearest_obstacle: Option<(f32, f32)>,
+    pub fresh_cameras: usize,
+    pub cameras: usize,
+    pub flags: u32,
+}
+
+impl FreespaceSummary {
+    fn of(scan: &PolarScan, bins: &BinSpec, fresh: usize, cameras: usize, flags: u32) -> Self {
+        let mut s = FreespaceSummary {
+            fresh_cameras: fresh,
+            cameras,
+            flags,
+            ..Default::default()
+        };
+        for (i, &k) in scan.kinds.iter().enumerate() {
+            match k {
+                bin_kind::OBSTACLE => {
+                    s.obstacle_bins += 1;
+                    let r = scan.ranges[i];
+                    if s.nearest_obstacle.is_none_or(|(best, _)| r < best) {
+                        s.nearest_obstacle = Some((r, bins.centre(i).to_degrees() as f32));
+                    }
+                }
+                bin_kind::VIEW_LIMIT => s.view_limit_bins += 1,
+                _ => s.unknown_bins += 1,
+            }
+        }
+        s
+    }
+}
+
+/// Static facts about one camera the sink needs.
+#[derive(Clone, Debug)]
+pub struct SinkCamera {
+    pub id: String,
+    pub timeout_ns: u64,
+    pub grid: BlockGrid,
+}
+
+struct CamState {
+    cfg: SinkCamera,
+    scan: PolarScan,
+    have: bool,
+    fresh: bool,
+    capture_mono: u64,
+    capture_real: u64,
+    last_stale_mask_ns: u64,
+    declared_down: bool,
+    was_fresh: bool,
+}
+
+/// See the module docs.
+pub struct DaemonSink {
+    publisher: Publisher,
+    cams: Vec<CamState>,
+    bins: BinSpec,
+    fused: PolarScan,
+    vote_threshold_u8: u32,
+    notifier: Notifier,
+    watchdog: Watchdog,
+    control: Arc<SinkControl>,
+    stages: Arc<StageTimes>,
+    stats: Vec<Arc<CameraStats>>,
+    start_ns: u64,
+    ready_timeout_ns: u64,
+    freespace_period_ns: u64,
+    last_freespace_ns: u64,
+    last_summary_ns: u64,
+    stopped: bool,
+    publish_errors: u64,
+    /// Capture → published latency of every published mask.
+    pub latency: Histogram,
+}
+
+impl DaemonSink {
+    /// A sink publishing through `publisher` for `cameras` (config order).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        publisher: Publisher,
+        cameras: Vec<SinkCamera>,
+        bins: BinSpec,
+        vote_threshold: f64,
+        rate_hz: f64,
+        ready_timeout_ns: u64,
+        notifier: Notifier,
+        control: Arc<SinkControl>,
+        stages: Arc<StageTimes>,
+    ) -> Self {
+        let watchdog = Watchdog::new(notifier.watchdog_interval());
+        let cams = cameras
+            .into_iter()
+            .map(|cfg| CamState {
+                cfg,
+                scan: PolarScan::new(&bins),
+                have: false,
+                fresh: false,
+                capture_mono: 0,
+                capture_real: 0,
+                last_stale_mask_ns: 0,
+                declared_down: false,
+                was_fresh: false,
+            })
+            .collect();
+        Self {
+            publisher,
+            cams,
+            bins,
+            fused: PolarScan::new(&bins),
+            vote_threshold_u8: (vote_threshold.clamp(0.0, 1.0) * 255.0).round() as u32,
+            notifier,
+            watchdog,
+            control,
+            stages,
+            stats: Vec::new(),
+            start_ns: monotonic_ns(),
+            ready_timeout_ns,
+            freespace_period_ns: (1e9 / rate_hz.max(0.001)) as u64,
+            last_freespace_ns: 0,
+            last_summary_ns: 0,
+            stopped: false,
+            publish_errors: 0,
+            latency: Histogram::new(),
+        }
+    }
+
+    /// Fuses the newest scan of every camera that ever delivered one, fresh or not (for the
+    /// end-of-run picture of `--out`, which shows what each camera saw last).
+    pub fn fuse_latest(&self, out: &mut PolarScan) {
+        let mut refs: [Option<&PolarScan>; msg::MAX_CAMERAS] = [None; msg::MAX_CAMERAS];
+        for (i, c) in self.cams.iter().enumerate() {
+            refs[i] = c.have.then_some(&c.scan);
+        }
+        fuse(&refs[..self.cams.len()], out);
+    }
+
+    /// iceoryx2 publish failures so far.
+    pub fn publish_errors(&self) -> u64 {
+        self.publish_errors
+    }
+
+    fn publish_failed(&mut self, what: &str, e: &(dyn std::error::Error + 'static)) {
+        self.publish_errors += 1;
+        // Rate-limit: the first few, then every 1000th.
+        if self.publish_errors <= 3 || self.publish_errors % 1000 == 0 {
+            warn!(
+                error = e,
+                count = self.publish_errors,
+                "publishing {what} failed"
+            );
+        }
+    }
+
+    /// Re-evaluates freshness at `now`; returns whether any camera changed state.
+    fn refresh(&mut self, now: u64) -> bool {
+        let mut changed = false;
+        for (i, c) in self.cams.iter_mut().enumerate() {
+            let fresh = c.have && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
+            if fresh != c.fresh {
+                changed = true;
+                if fresh {
+                    c.last_stale_mask_ns = 0;
+                    if c.was_fresh {
+                        info!(camera = %c.cfg.id, "camera fresh again: its sector is known");
+                    }
+                    c.was_fresh = true;
+                } else if c.have {
+                    let state = self.stats.get(i).map(|s| s.state());
+                    warn!(camera = %c.cfg.id, state = ?state, timeout_ms = c.cfg.timeout_ns / 1_000_000, "camera stale: no result within its timeout, its sector is UNKNOWN");
+                }
+                c.fresh = fresh;
+            }
+        }
+        changed
+    }
+
+    /// Fuses the fresh cameras and publishes the freespace with `extra` flags.
+    fn publish_freespace(&mut self, now: u64, extra: u32) {
+        let t0 = monotonic_ns();
+        let n = self.cams.len();
+        let mut refs: [Option<&PolarScan>; msg::MAX_CAMERAS] = [None; msg::MAX_CAMERAS];
+        let mut mask = 0u32;
+        let mut fresh = 0usize;
+        let (mut cap_mono, mut cap_real) = (0u64, 0u64);
+        let (mut any_mono, mut any_real) = (0u64, 0u64);
+        for (i, c) in self.cams.iter().enumerate() {
+            if c.capture_mono > any_mono {
+                (any_mono, any_real) = (c.capture_mono, c.capture_real);
+            }
+            if c.fresh {
+                refs[i] = Some(&c.scan);
+                mask |= 1 << i;
+                fresh += 1;
+                if c.capture_mono > cap_mono {
+                    (cap_mono, cap_real) = (c.capture_mono, c.capture_real);
+                }
+            }
+        }
+        fuse(&refs[..n], &mut self.fused);
+        let mut fl = extra;
+        if fresh < n {
+            fl |= flags::DEGRADED | flags::CAMERA_DOWN;
+        }
+        if fresh == 0 {
+            fl |= flags::STALE;
+            (cap_mono, cap_real) = (any_mono, any_real);
+        }
+        let fused = &self.fused;
+        let bins = self.bins;
+        let r = self.publisher.publish_freespace(|f| {
+            f.header.flags = fl;
+            f.header.camera_mask = mask;
+            f.header.capture_monotonic_ns = cap_mono;
+            f.header.capture_realtime_ns = cap_real;
+            f.angle_min = bins.angle_min;
+            f.angle_increment = bins.increment;
+            f.camera_count = n as u32;
+            fused.write_to(f);
+        });
+        match r {
+            Ok(_) => {
+                self.control
+                    .freespace_published
+                    .fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => self.publish_failed("freespace", &e),
+        }
+        self.last_freespace_ns = now;
+        if now.saturating_sub(self.last_summary_ns) >= 100_000_000 || extra & flags::STOPPING != 0 {
+            self.last_summary_ns = now;
+            let s = FreespaceSummary::of(&self.fused, &self.bins, fresh, n, fl);
+            if let Ok(mut g) = self.control.summary.try_lock() {
+                *g = s;
+            }
+        }
+        self.stages
+            .publish_ns
+            .fetch_add(monotonic_ns() - t0, Ordering::Relaxed);
+    }
+
+    /// A mask with every cell "not grass" (votes 0) and `fl` flags, for a stale or stopping
+    /// camera.
+    fn publish_blank_mask(&mut self, camera: usize, fl: u32) {
+        let c = &self.cams[camera];
+        let grid = c.cfg.grid;
+        let (mono, real) = (c.capture_mono, c.capture_real);
+        let thr = self.vote_threshold_u8;
+        let r = self.publisher.publish_mask(camera, |m| {
+            m.header.flags = fl;
+            m.header.camera_mask = 0;
+            m.header.capture_monotonic_ns = mono;
+            m.header.capture_realtime_ns = real;
+            fill_grid(m, &grid, thr);
+            // votes and grass stay zero: nothing is verified grass
+        });
+        if let Err(e) = r {
+            self.publish_failed("mask", &e);
+        }
+    }
+
+    fn check_ready(&mut self, now: u64) {
+        if self.control.ready.load(Ordering::Relaxed) {
+            return;
+        }
+        let timed_out = now.saturating_sub(self.start_ns) >= self.ready_timeout_ns;
+        let mut all = true;
+        for (i, c) in self.cams.iter_mut().enumerate() {
+            if c.have || c.declared_down {
+                continue;
+            }
+            let down = self
+                .stats
+                .get(i)
+                .is_some_and(|s| matches!(s.state(), CameraState::Down | CameraState::Ended));
+            if down || timed_out {
+                c.declared_down = true;
+                warn!(camera = %c.cfg.id, "camera declared down at startup (no frame yet); its sector is UNKNOWN until it delivers");
+            } else {
+                all = false;
+            }
+        }
+        if all {
+            let up = self.cams.iter().filter(|c| c.have).count();
+            info!(
+                cameras_up = up,
+                cameras = self.cams.len(),
+                "ready: every camera delivered a frame or was declared down (READY=1)"
+            );
+            self.notifier.ready();
+            self.control.ready.store(true, Ordering::Relaxed);
+        }
+    }
+
+    fn publish_stopping(&mut self, now: u64) {
+        for i in 0..self.cams.len() {
+            self.publish_blank_mask(i, flags::STOPPING | flags::STALE);
+        }
+        self.refresh(now);
+        self.publish_freespace(now, flags::STOPPING);
+        self.stopped = true;
+        self.control
+            .stopping_published
+            .store(true, Ordering::SeqCst);
+        info!("published the last freespace and masks flagged STOPPING");
+    }
+}
+
+fn fill_grid(m: &mut msg::Mask, grid: &BlockGrid, thr: u32) {
+    m.image_width = grid.width as u32;
+    m.image_height = grid.height as u32;
+    m.block = grid.block as u32;
+    m.stride = grid.stride as u32;
+    m.cols = grid.cols as u32;
+    m.rows = grid.rows as u32;
+    m.vote_threshold = thr;
+}
+
+impl ResultSink for DaemonSink {
+    type Output = FrameResult;
+
+    fn started(&mut self, stats: &[Arc<CameraStats>]) {
+        self.stats = stats.to_vec();
+        self.start_ns = monotonic_ns();
+    }
+
+    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &FrameResult) -> bool {
+        if self.stopped || camera >= self.cams.len() {
+            return false;
+        }
+        let t0 = monotonic_ns();
+        {
+            let c = &mut self.cams[camera];
+            c.scan.ranges.copy_from_slice(&out.scan.ranges);
+            c.scan.near_limits.copy_from_slice(&out.scan.near_limits);
+            c.scan.kinds.copy_from_slice(&out.scan.kinds);
+            c.have = true;
+            c.capture_mono = meta.capture_monotonic_ns;
+            c.capture_real = meta.capture_realtime_ns;
+        }
+        let grid = out.seg.grid;
+        let thr = self.vote_threshold_u8;
+        let seg = &out.seg;
+        let (mono, real) = (meta.capture_monotonic_ns, meta.capture_realtime_ns);
+        let r = self.publisher.publish_mask(camera, |m| {
+            m.header.flags = flags::OK;
+            m.header.camera_mask = 1 << camera;
+            m.header.capture_monotonic_ns = mono;
+            m.header.capture_realtime_ns = real;
+            fill_grid(m, &grid, thr);
+            let n = grid.len().min(msg::MAX_CELLS);
+            for i in 0..n {
+                m.votes[i] = seg.vote_u8(i);
+                m.grass[i] = seg.grass[i] as u8;
+            }
+        });
+        let published = match r {
+            Ok(_) => true,
+            Err(e) => {
+                self.publish_failed("mask", &e);
+                false
+            }
+        };
+        if published && !out.rgb.is_empty() {
+            let header = msg::FrameHeader {
+                header: msg::Header {
+                    capture_monotonic_ns: mono,
+                    capture_realtime_ns: real,
+                    camera_mask: 1 << camera,
+                    ..msg::Header::new()
+                },
+                width: out.width as u32,
+                height: out.height as u32,
+                stride: (out.width * 3) as u32,
+                format: msg::pixel_format::RGB8,
+                ..Default::default()
+            };
+            if let Err(e) = self.publisher.publish_frame(camera, header, &out.rgb) {
+                self.publish_failed("frame", &e);
+            }
+        }
+        self.stages
+            .publish_ns
+            .fetch_add(monotonic_ns() - t0, Ordering::Relaxed);
+        let now = monotonic_ns();
+        self.refresh(now);
+        self.publish_freespace(now, 0);
+        if published {
+            self.stages.published.fetch_add(1, Ordering::Relaxed);
+            self.latency.record(monotonic_ns().saturating_sub(mono));
+            // Results really flow: this (and only this) feeds the systemd watchdog.
+            self.watchdog.on_published(now, &self.notifier);
+        }
+        self.check_ready(now);
+        published
+    }
+
+    fn tick(&mut self, now_mono_ns: u64) {
+        if self.stopped {
+            return;
+        }
+        // The pipeline's clock and ours are both CLOCK_MONOTONIC; take ours for consistency.
+        let now = monotonic_ns().max(now_mono_ns);
+        if self.control.stop_requested.load(Ordering::SeqCst) {
+            self.publish_stopping(now);
+            return;
+        }
+        if self.control.reset_latency.swap(false, Ordering::Relaxed) {
+            self.latency.clear();
+        }
+        let changed = self.refresh(now);
+        for i in 0..self.cams.len() {
+            let c = &self.cams[i];
+            if !c.fresh
+                && (c.have || c.declared_down)
+                && now.saturating_sub(c.last_stale_mask_ns) >= 1_000_000_000
+            {
+                self.cams[i].last_stale_mask_ns = now;
+                self.publish_blank_mask(i, flags::STALE | flags::CAMERA_DOWN);
+            }
+        }
+        if changed || now.saturating_sub(self.last_freespace_ns) >= self.freespace_period_ns {
+            self.publish_freespace(now, 0);
+        }
+        self.check_ready(now);
+    }
+}

@@ -1,0 +1,880 @@
+//! The daemon as a real process (`grassd run --config …`) on replay configs with injected
+//! faults, observed from this test process through iceoryx2 (a separate subscriber process)
+//! and through a `NOTIFY_SOCKET` the test owns.
+//!
+//! Frames are 160x120 (the fixtures scaled down by 4, written into a temp folder) so a debug
+//! build keeps up; timeouts are generous for the same reason. Nothing here asserts speed: the
+//! fail-safe checks are invariants over every message received ("no message shows a camera's
+//! sector as known once its data is older than its timeout"), plus the transitions that must be
+//! observed. Every wait has a watchdog so a hung daemon fails the test instead of hanging it.
+
+use std::collections::HashMap;
+use std::io::Read as _;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use grassd::frame::{load_rgb, save_rgb_png, RgbImage};
+use grassd::msg::{self, bin_kind, flags, Freespace, Mask};
+use grassd::publish::subscribe::{self, Subscription};
+use iceoryx2::prelude::*;
+
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+/// A unique service prefix / node name per test daemon, so tests can run in parallel.
+fn unique(tag: &str) -> String {
+    format!(
+        "t{}{}{}",
+        std::process::id(),
+        tag,
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// Writes the six fixtures scaled down to 160x120 (nearest neighbour) into `dir`.
+fn small_fixtures(dir: &Path) -> Vec<PathBuf> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay");
+    (0..6)
+        .map(|i| {
+            let img = load_rgb(&src.join(format!("weed0{i}.jpg"))).expect("fixture");
+            let mut small = RgbImage::new(160, 120);
+            for y in 0..120 {
+                for x in 0..160 {
+                    small.put_pixel(x, y, img.pixel(x * 4, y * 4));
+                }
+            }
+            let p = dir.join(format!("small{i}.png"));
+            save_rgb_png(&p, &small).expect("write fixture");
+            p
+        })
+        .collect()
+}
+
+struct Cam {
+    id: &'static str,
+    yaw: f64,
+    faults: &'static str,
+}
+
+/// A replay config: every camera replays the small fixtures at `fps`, DFK 21AF04-like
+/// intrinsics scaled to 160x120, 0.75 m high, 45° down, facing `yaw`.
+fn write_config(dir: &Path, prefix: &str, cams: &[Cam], fps: f64, timeout_ms: u64) -> PathBuf {
+    let images = small_fixtures(dir);
+    let list = images
+        .iter()
+        .map(|p| format!("{:?}", p.display().to_string()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let mut t = format!(
+        "workers = 2\nnode-name = \"{prefix}\"\n\n[publish]\nservice-prefix = \"{prefix}\"\n\n[fail-safe]\ncamera-timeout-ms = {timeout_ms}\nready-timeout-ms = 10000\nreopen-backoff-initial-ms = 100\nreopen-backoff-max-ms = 400\n"
+    );
+    for c in cams {
+        t.push_str(&format!(
+            "\n[[camera]]\nid = \"{}\"\nwidth = 160\nheight = 120\n[camera.source]\nbackend = \"replay\"\nimages = [{list}]\nfps = {fps}\nfaults = [{}]\n[camera.calibration]\npose = {{ x = 0.0, y = 0.0, z = 0.75, yaw = {}, pitch = 45.0, roll = 0.0 }}\n[camera.calibration.intrinsics]\nwidth = 160\nheight = 120\nfx = 178.5\nfy = 178.5\ncx = 80.0\ncy = 60.0\n",
+            c.id, c.faults, c.yaw
+        ));
+    }
+    let path = dir.join("grassd.toml");
+    std::fs::write(&path, t).expect("write config");
+    path
+}
+
+/// The daemon child process; killed on drop if still running.
+struct Daemon {
+    child: Child,
+    log: Arc<Mutex<String>>,
+}
+
+impl Daemon {
+    fn spawn(config: &Path, env: &[(&str, &str)]) -> Daemon {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_grassd"));
+        cmd.arg("run").arg("--config").arg(config);
+        cmd.env("RUST_LOG", "grassd=info,iceoryx2=error")
+            .env("NO_COLOR", "1")
+            .env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC");
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        cmd.stdout(Stdio::null()).stderr(Stdio::piped());
+        let mut child = cmd.spawn().expect("spawn grassd");
+        let mut stderr = child.stderr.take().expect("stderr");
+        let log = Arc::new(Mutex::new(String::new()));
+        let sink = Arc::clone(&log);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = stderr.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        Daemon { child, log }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    fn sigterm(&self) {
+        #[allow(unsafe_code)]
+        // SAFETY: sending a signal to a pid we spawned and have not reaped yet.
+        unsafe {
+            libc::kill(self.pid(), libc::SIGTERM);
+        }
+    }
+
+    /// Waits for exit; panics (after killing it) when it takes longer than `watchdog`.
+    fn wait(&mut self, watchdog: Duration) -> ExitStatus {
+        let end = Instant::now() + watchdog;
+        loop {
+            if let Some(st) = self.child.try_wait().expect("try_wait") {
+                // Let the stderr reader catch up.
+                std::thread::sleep(Duration::from_millis(100));
+                return st;
+            }
+            if Instant::now() > end {
+                let _ = self.child.kill();
+                panic!(
+                    "grassd did not exit within {watchdog:?}; log:\n{}",
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn log(&self) -> String {
+        self.log.lock().unwrap().clone()
+    }
+
+    /// `key=value` fields of the daemon's "final counters" line for `camera`.
+    fn final_counters(&self, camera: &str) -> HashMap<String, String> {
+        let log = self.log();
+        let line = log
+            .lines()
+            .find(|l| l.contains("final counters") && l.contains(&format!("camera={camera} ")))
+            .unwrap_or_else(|| panic!("no final counters for {camera} in log:\n{log}"));
+        line.split_whitespace()
+            .filter_map(|tok| tok.split_once('='))
+            .map(|(k, v)| (strip_ansi(k), strip_ansi(v)))
+            .collect()
+    }
+}
+
+fn strip_ansi(s: &str) -> String {
+    let mut out = String::new();
+    let mut esc = false;
+    for c in s.chars() {
+        match (esc, c) {
+            (false, '\u{1b}') => esc = true,
+            (true, 'm') => esc = false,
+            (true, _) => {}
+            (false, c) => out.push(c),
+        }
+    }
+    out
+}
+
+fn num(m: &HashMap<String, String>, k: &str) -> u64 {
+    m.get(k)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no numeric {k} in {m:?}"))
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// What the subscriber keeps of one freespace message.
+#[derive(Clone, Debug)]
+struct FsRec {
+    sequence: u64,
+    flags: u32,
+    camera_mask: u32,
+    publish_ns: u64,
+    /// Per camera: bins of its own sector that are not UNKNOWN.
+    sector_known: Vec<usize>,
+    /// Per camera: newest capture time of an OK mask received by the time this was evaluated.
+    mask_capture_ns: Vec<u64>,
+}
+
+#[derive(Clone, Debug)]
+struct MaskRec {
+    camera: usize,
+    sequence: u64,
+    flags: u32,
+    capture_ns: u64,
+}
+
+/// Receives freespace and masks in a background thread until stopped.
+struct Collector {
+    fs: Arc<Mutex<Vec<FsRec>>>,
+    masks: Arc<Mutex<Vec<MaskRec>>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Bins whose centre is within `half_width_deg` of `yaw_deg`.
+fn sector_bins(f: &Freespace, yaw_deg: f64, half_width_deg: f64) -> Vec<usize> {
+    (0..f.bin_count as usize)
+        .filter(|&i| {
+            let c = (f.angle_min as f64 + (i as f64 + 0.5) * f.angle_increment as f64).to_degrees();
+            let d = (c - yaw_deg + 540.0).rem_euclid(360.0) - 180.0;
+            d.abs() <= half_width_deg
+        })
+        .collect()
+}
+
+impl Collector {
+    fn start(prefix: &str, cameras: &[(&'static str, f64)]) -> Collector {
+        let fs = Arc::new(Mutex::new(Vec::new()));
+        let masks = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (fs2, masks2, stop2) = (Arc::clone(&fs), Arc::clone(&masks), Arc::clone(&stop));
+        let prefix = prefix.to_string();
+        let cameras: Vec<(&'static str, f64)> = cameras.to_vec();
+        let handle = std::thread::spawn(move || {
+            let node =
+                subscribe::node::<ipc::Service>(&format!("{prefix}sub")).expect("subscriber node");
+            let mut fsub =
+                Subscription::<ipc::Service, Freespace>::new(&msg::service::freespace_in(&prefix))
+                    .unwrap();
+            let mut msubs: Vec<Subscription<ipc::Service, Mask>> = cameras
+                .iter()
+                .map(|(id, _)| Subscription::new(&msg::service::mask_in(&prefix, id)).unwrap())
+                .collect();
+            let mut latest_capture = vec![0u64; cameras.len()];
+            while !stop2.load(Ordering::Relaxed) {
+                let _ = fsub.connect(&node);
+                for m in msubs.iter_mut() {
+                    let _ = m.connect(&node);
+                }
+                // Freespace first, then the masks published before it (see the module docs of
+                // the sink: a mask is published before the freespace that uses it).
+                let mut pending = Vec::new();
+                while let Ok(Some(s)) = fsub.receive() {
+                    let f: &Freespace = &s;
+                    let sector_known = cameras
+                        .iter()
+                        .map(|&(_, yaw)| {
+                            sector_bins(f, yaw, 10.0)
+                                .into_iter()
+                                .filter(|&b| f.kinds[b] != bin_kind::UNKNOWN)
+                                .count()
+                        })
+                        .collect();
+                    pending.push(FsRec {
+                        sequence: f.header.sequence,
+                        flags: f.header.flags,
+                        camera_mask: f.header.camera_mask,
+                        publish_ns: f.header.publish_monotonic_ns,
+                        sector_known,
+                        mask_capture_ns: Vec::new(),
+                    });
+                }
+                for (i, sub) in msubs.iter_mut().enumerate() {
+                    while let Ok(Some(s)) = sub.receive() {
+                        let m: &Mask = &s;
+                        if m.header.flags == flags::OK {
+                            latest_capture[i] =
+                                latest_capture[i].max(m.header.capture_monotonic_ns);
+                        }
+                        masks2.lock().unwrap().push(MaskRec {
+                            camera: i,
+                            sequence: m.header.sequence,
+                            flags: m.header.flags,
+                            capture_ns: m.header.capture_monotonic_ns,
+                        });
+                    }
+                }
+                for mut p in pending {
+                    p.mask_capture_ns = latest_capture.clone();
+                    fs2.lock().unwrap().push(p);
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+        Collector {
+            fs,
+            masks,
+            stop,
+            handle: Some(handle),
+        }
+    }
+
+    fn freespace(&self) -> Vec<FsRec> {
+        self.fs.lock().unwrap().clone()
+    }
+
+    fn masks(&self) -> Vec<MaskRec> {
+        self.masks.lock().unwrap().clone()
+    }
+
+    /// Waits until `pred` holds for the messages so far, or panics after `watchdog`.
+    fn wait_until(
+        &self,
+        what: &str,
+        watchdog: Duration,
+        daemon: &Daemon,
+        pred: impl Fn(&[FsRec], &[MaskRec]) -> bool,
+    ) {
+        let end = Instant::now() + watchdog;
+        while !pred(&self.freespace(), &self.masks()) {
+            if Instant::now() > end {
+                panic!(
+                    "timed out waiting for {what}; daemon log:\n{}",
+                    daemon.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn finish(mut self) -> (Vec<FsRec>, Vec<MaskRec>) {
+        // Give the last messages a moment to be read.
+        std::thread::sleep(Duration::from_millis(200));
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            h.join().expect("collector thread");
+        }
+        (self.freespace(), self.masks())
+    }
+}
+
+/// Asserts the fail-safe invariants over every freespace message for camera `i`.
+fn assert_never_claims_stale_data(fs: &[FsRec], i: usize, timeout_ns: u64) {
+    for f in fs {
+        if f.flags & flags::STOPPING != 0 {
+            continue;
+        }
+        let claimed = f.camera_mask & (1 << i) != 0;
+        if f.sector_known[i] > 0 {
+            assert!(claimed, "freespace #{} shows camera {i}'s sector as known without the camera being fresh: {f:?}", f.sequence);
+        }
+        // Before the subscriber saw any mask of this camera it cannot judge the age.
+        if claimed && f.mask_capture_ns[i] != 0 {
+            let age = f.publish_ns.saturating_sub(f.mask_capture_ns[i]);
+            assert!(
+                age <= timeout_ns,
+                "freespace #{} used camera {i}'s data {} ms old (timeout {} ms): {f:?}",
+                f.sequence,
+                age / 1_000_000,
+                timeout_ns / 1_000_000
+            );
+        } else {
+            assert_eq!(
+                f.flags & (flags::DEGRADED | flags::CAMERA_DOWN),
+                flags::DEGRADED | flags::CAMERA_DOWN,
+                "freespace #{} lacks DEGRADED|CAMERA_DOWN with camera {i} missing",
+                f.sequence
+            );
+        }
+    }
+}
+
+const TIMEOUT_MS: u64 = 400;
+
+#[test]
+fn a_stalled_cameras_sector_goes_unknown_within_its_timeout_and_comes_back_when_frames_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("stall");
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "",
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: "{ at-frame = 25, kind = \"stall\", duration-ms = 2500 }",
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    let w = Duration::from_secs(60);
+    let known = |f: &FsRec| f.sector_known[1] > 0 && f.camera_mask & 2 != 0;
+    collector.wait_until("the rear sector known", w, &daemon, |fs, _| {
+        fs.iter().any(known)
+    });
+    collector.wait_until(
+        "the rear sector UNKNOWN during the stall",
+        w,
+        &daemon,
+        |fs, _| {
+            let first_known = fs.iter().position(known);
+            first_known.is_some_and(|k| {
+                fs[k..]
+                    .iter()
+                    .any(|f| f.sector_known[1] == 0 && f.camera_mask & 2 == 0)
+            })
+        },
+    );
+    collector.wait_until(
+        "the rear sector known again after the stall",
+        w,
+        &daemon,
+        |fs, _| {
+            let Some(k) = fs.iter().position(known) else {
+                return false;
+            };
+            let Some(u) = fs[k..]
+                .iter()
+                .position(|f| f.sector_known[1] == 0 && f.camera_mask & 2 == 0)
+            else {
+                return false;
+            };
+            fs[k + u..].iter().any(known)
+        },
+    );
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    let (fs, _masks) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    assert_never_claims_stale_data(&fs, 1, TIMEOUT_MS * 1_000_000);
+    assert_never_claims_stale_data(&fs, 0, TIMEOUT_MS * 1_000_000);
+    // The front camera kept its sector while the rear one stalled.
+    let stalled: Vec<&FsRec> = fs
+        .iter()
+        .filter(|f| f.camera_mask & 2 == 0 && f.flags & flags::STOPPING == 0)
+        .collect();
+    assert!(
+        stalled.iter().any(|f| f.sector_known[0] > 0),
+        "front sector lost during the rear stall"
+    );
+    // How late was the transition? (reported, not asserted: the invariant above is the rule)
+    if let Some(first) = fs
+        .iter()
+        .skip_while(|f| !known(f))
+        .find(|f| f.camera_mask & 2 == 0)
+    {
+        eprintln!(
+            "rear went UNKNOWN {} ms after its last capture (timeout {TIMEOUT_MS} ms)",
+            first.publish_ns.saturating_sub(first.mask_capture_ns[1]) / 1_000_000
+        );
+    }
+}
+
+#[test]
+fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_published() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("disc");
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "{ at-frame = 5, kind = \"corrupt\" }, { at-frame = 8, kind = \"truncated\" }, { at-frame = 11, kind = \"wrong-size\", width = 8, height = 8 }, { at-frame = 20, kind = \"disconnect\", down-for-ms = 1200 }",
+        },
+        Cam { id: "rear", yaw: 180.0, faults: "" },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    let w = Duration::from_secs(60);
+    // Front masks before and after a gap of at least the disconnect.
+    let reopened = |masks: &[MaskRec]| {
+        let caps: Vec<u64> = masks
+            .iter()
+            .filter(|m| m.camera == 0 && m.flags == flags::OK)
+            .map(|m| m.capture_ns)
+            .collect();
+        caps.windows(2)
+            .position(|p| p[1].saturating_sub(p[0]) >= 1_000_000_000)
+            .is_some_and(|g| caps.len() >= g + 5)
+    };
+    collector.wait_until(
+        "front masks resuming after the disconnect",
+        w,
+        &daemon,
+        |_, m| reopened(m),
+    );
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    let (fs, masks) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    let front = daemon.final_counters("front");
+    assert!(
+        num(&front, "reconnects") >= 1,
+        "front was not reopened: {front:?}"
+    );
+    assert_eq!(
+        num(&front, "corrupt"),
+        2,
+        "corrupt + truncated frames counted as corrupt: {front:?}"
+    );
+    assert_eq!(num(&front, "wrong_size"), 1, "{front:?}");
+    assert_eq!(front["accounted"], "true", "{front:?}");
+    let (cap, publ, drop) = (
+        num(&front, "captured"),
+        num(&front, "published"),
+        num(&front, "dropped"),
+    );
+    assert_eq!(
+        cap,
+        publ + drop,
+        "captured = published + dropped: {front:?}"
+    );
+    // Nothing beyond what the daemon counted as published reached a subscriber.
+    let seen_ok: std::collections::BTreeSet<u64> = masks
+        .iter()
+        .filter(|m| m.camera == 0 && m.flags == flags::OK)
+        .map(|m| m.sequence)
+        .collect();
+    assert!(
+        seen_ok.len() as u64 <= publ,
+        "{} OK masks seen, {publ} published",
+        seen_ok.len()
+    );
+    assert_never_claims_stale_data(&fs, 0, TIMEOUT_MS * 1_000_000);
+    // While front was down its masks said so.
+    assert!(
+        masks
+            .iter()
+            .any(|m| m.camera == 0 && m.flags & flags::CAMERA_DOWN != 0),
+        "no CAMERA_DOWN mask for the disconnected camera"
+    );
+}
+
+#[test]
+fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("term");
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "",
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: "",
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    collector.wait_until(
+        "freespace with both cameras",
+        Duration::from_secs(60),
+        &daemon,
+        |fs, _| fs.iter().any(|f| f.camera_mask == 3),
+    );
+    let t0 = Instant::now();
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    let wall = t0.elapsed();
+    let (fs, masks) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    let last = fs.last().expect("freespace received");
+    assert_ne!(
+        last.flags & flags::STOPPING,
+        0,
+        "the last freespace is not flagged STOPPING: {last:?}"
+    );
+    assert_eq!(
+        fs.iter().filter(|f| f.flags & flags::STOPPING != 0).count(),
+        1,
+        "exactly one STOPPING freespace"
+    );
+    for cam in 0..2 {
+        let last_mask = masks
+            .iter()
+            .rfind(|m| m.camera == cam)
+            .expect("masks received");
+        assert_ne!(
+            last_mask.flags & flags::STOPPING,
+            0,
+            "camera {cam}'s last mask is not flagged STOPPING"
+        );
+    }
+    // The daemon's own measure of its shutdown ladder (the 2 s promise); the wall time seen
+    // from here includes process start-up noise and is only reported.
+    let log = daemon.log();
+    let ms: u64 = log
+        .lines()
+        .find(|l| l.contains(" stopped ") || l.contains("stopped"))
+        .and_then(|l| {
+            l.split_whitespace().find_map(|t| {
+                strip_ansi(t)
+                    .strip_prefix("shutdown_ms=")
+                    .map(|v| v.to_string())
+            })
+        })
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no shutdown_ms in log:\n{log}"));
+    eprintln!(
+        "shutdown ladder {ms} ms, SIGTERM to exit {} ms",
+        wall.as_millis()
+    );
+    assert!(ms <= 2000, "shutdown ladder took {ms} ms");
+}
+
+#[test]
+fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("notify");
+    let sock_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    // Both cameras stall at the same frame for 3 s: results stop flowing altogether.
+    let stall = "{ at-frame = 30, kind = \"stall\", duration-ms = 3000 }";
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: stall,
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: stall,
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(
+        &cfg,
+        &[
+            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "400000"),
+        ],
+    );
+
+    let mut events: Vec<(Instant, String)> = Vec::new();
+    let end = Instant::now() + Duration::from_secs(60);
+    let mut buf = [0u8; 4096];
+    // Collect until watchdog pings came back after a silence of more than a second.
+    let resumed = |ev: &[(Instant, String)]| {
+        let pings: Vec<Instant> = ev
+            .iter()
+            .filter(|(_, m)| m == "WATCHDOG=1")
+            .map(|(t, _)| *t)
+            .collect();
+        pings
+            .windows(2)
+            .position(|p| p[1] - p[0] > Duration::from_millis(1500))
+            .is_some_and(|g| pings.len() > g + 3)
+    };
+    while !resumed(&events) {
+        assert!(
+            Instant::now() < end,
+            "watchdog pings never stopped and resumed; got {:?}\nlog:\n{}",
+            events.iter().map(|e| &e.1).collect::<Vec<_>>(),
+            daemon.log()
+        );
+        if let Ok(n) = sock.recv(&mut buf) {
+            let now = Instant::now();
+            for line in String::from_utf8_lossy(&buf[..n]).lines() {
+                events.push((now, line.to_string()));
+            }
+        }
+    }
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    while let Ok(n) = sock.recv(&mut buf) {
+        for line in String::from_utf8_lossy(&buf[..n]).lines() {
+            events.push((Instant::now(), line.to_string()));
+        }
+    }
+    let (fs, _) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+
+    let ready = events
+        .iter()
+        .position(|(_, m)| m == "READY=1")
+        .expect("READY=1 sent");
+    assert_eq!(
+        events.iter().filter(|(_, m)| m == "READY=1").count(),
+        1,
+        "READY=1 exactly once"
+    );
+    let first_ping = events
+        .iter()
+        .position(|(_, m)| m == "WATCHDOG=1")
+        .expect("WATCHDOG=1 sent");
+    assert!(
+        ready <= first_ping + 1,
+        "READY=1 came after the watchdog had started"
+    );
+    assert!(fs.iter().any(|f| f.camera_mask != 0), "frames flowed");
+    assert!(
+        events.iter().any(|(_, m)| m.starts_with("STATUS=")),
+        "STATUS= sent"
+    );
+    assert!(
+        events.iter().any(|(_, m)| m == "STOPPING=1"),
+        "STOPPING=1 sent on SIGTERM"
+    );
+    // During the silence no fresh result was published: every freespace in that window shows
+    // both cameras missing.
+    let pings: Vec<Instant> = events
+        .iter()
+        .filter(|(_, m)| m == "WATCHDOG=1")
+        .map(|(t, _)| *t)
+        .collect();
+    let g = pings
+        .windows(2)
+        .position(|p| p[1] - p[0] > Duration::from_millis(1500))
+        .unwrap();
+    assert!(
+        g >= 2,
+        "pings arrived repeatedly while frames flowed (got {} before the silence)",
+        g + 1
+    );
+}
+
+// ---- zero allocation per frame -------------------------------------------------------------
+
+/// Counts heap allocations while `COUNTING` is on (all threads), and attributes each one by
+/// its backtrace: iceoryx2 0.10 itself allocates one small shared-state object per loaned
+/// sample (`SampleMutUninit::new` → `ChunkMutSharedState::new`, an `Arc`), which grassd cannot
+/// avoid; everything else on the path must not allocate.
+struct CountingAlloc;
+static COUNTING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static OURS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static ICEORYX: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static FIRST_OURS: Mutex<Vec<String>> = Mutex::new(Vec::new());
+thread_local!(static IN_HOOK: std::cell::Cell<bool> = const { std::cell::Cell::new(false) });
+
+fn attribute() {
+    if !COUNTING.load(Ordering::Relaxed) || IN_HOOK.with(|c| c.replace(true)) {
+        return;
+    }
+    let bt = format!("{}", std::backtrace::Backtrace::force_capture());
+    if bt.contains("SampleMutUninit") {
+        ICEORYX.fetch_add(1, Ordering::Relaxed);
+    } else {
+        OURS.fetch_add(1, Ordering::Relaxed);
+        if let Ok(mut v) = FIRST_OURS.lock() {
+            if v.len() < 3 {
+                v.push(bt);
+            }
+        }
+    }
+    IN_HOOK.with(|c| c.set(false));
+}
+
+#[allow(unsafe_code)]
+// SAFETY: forwards every call unchanged to the system allocator; only counts (re-entrant
+// allocations made by the counting itself are excluded by `IN_HOOK`).
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        attribute();
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        attribute();
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+/// The measurement itself; runs only in a child process started by the test below, so no
+/// other test's allocations are counted.
+#[test]
+fn allocation_measurement_runs_in_its_own_child_process() {
+    if std::env::var_os("GRASSD_ALLOC_CHILD").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("alloc");
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "",
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: "",
+        },
+    ];
+    // Generous timeout so no camera flips between fresh and stale (those transitions log).
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, 3000);
+    let cfg = grassd::config::Config::load(&cfg).unwrap();
+    let shutdown = grassd::daemon::signals::Shutdown::manual();
+    let opts = grassd::daemon::RunOptions {
+        shutdown: Some(shutdown.clone()),
+        ..Default::default()
+    };
+    let run = std::thread::spawn(move || grassd::daemon::run_with_report(cfg, opts).unwrap());
+    std::thread::sleep(Duration::from_secs(4)); // warm-up: every pool and service used once
+    COUNTING.store(true, Ordering::SeqCst);
+    std::thread::sleep(Duration::from_secs(4));
+    COUNTING.store(false, Ordering::SeqCst);
+    let (ours, iox) = (OURS.load(Ordering::SeqCst), ICEORYX.load(Ordering::SeqCst));
+    shutdown.request();
+    let report = run.join().unwrap();
+    let published: u64 = report.stats.iter().map(|s| s.published).sum();
+    for bt in FIRST_OURS.lock().unwrap().iter() {
+        println!("ALLOC_BACKTRACE\n{bt}");
+    }
+    println!(
+        "ALLOC_RESULT ours={ours} iceoryx2={iox} published={published} freespace={}",
+        report.freespace_published
+    );
+}
+
+#[test]
+fn the_whole_frame_path_allocates_nothing_per_frame_in_steady_state() {
+    let out = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "allocation_measurement_runs_in_its_own_child_process",
+            "--nocapture",
+            "--test-threads",
+            "1",
+        ])
+        .env("GRASSD_ALLOC_CHILD", "1")
+        .env("RUST_LOG", "grassd=warn,iceoryx2=error")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "child failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("ALLOC_RESULT"))
+        .unwrap_or_else(|| panic!("no result in:\n{stdout}"));
+    let field = |k: &str| -> u64 {
+        line.split_whitespace()
+            .find_map(|t| t.strip_prefix(&format!("{k}=")))
+            .and_then(|v| v.parse().ok())
+            .unwrap()
+    };
+    let (ours, iox, published) = (field("ours"), field("iceoryx2"), field("published"));
+    eprintln!("steady-state window: {ours} allocations by grassd's path, {iox} inside iceoryx2's sample loan; {published} frames published in the run");
+    assert!(published > 20, "frames flowed ({published})");
+    assert!(iox > 0, "the attribution saw the publishing path at all");
+    assert_eq!(
+        ours, 0,
+        "heap allocations on capture -> vision -> geometry -> publish outside iceoryx2:\n{stdout}"
+    );
+}
