@@ -35,26 +35,50 @@ pub struct RunArgs {
     pub status_every: Option<f64>,
 }
 
-/// Loads the config `grassd run` should use and says which one it is.
-pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<Config> {
+/// Loads the config `grassd run` should use; the flag says it is the built-in demo because
+/// no config file exists (logged once logging is set up).
+pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<(Config, bool)> {
     match path {
-        Some(p) => Config::load(p).with_context(|| format!("loading config {}", p.display())),
-        None if Path::new(DEFAULT_CONFIG).exists() => Config::load(Path::new(DEFAULT_CONFIG))
-            .with_context(|| format!("loading config {DEFAULT_CONFIG}")),
-        None => {
-            let cfg = Config::builtin_demo().context("building the built-in demo config")?;
-            tracing::info!(
-                fixtures = %cfg.base_dir.display(),
-                "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
-            );
-            Ok(cfg)
-        }
+        Some(p) => Ok((
+            Config::load(p).with_context(|| format!("loading config {}", p.display()))?,
+            false,
+        )),
+        None if Path::new(DEFAULT_CONFIG).exists() => Ok((
+            Config::load(Path::new(DEFAULT_CONFIG))
+                .with_context(|| format!("loading config {DEFAULT_CONFIG}"))?,
+            false,
+        )),
+        None => Ok((
+            Config::builtin_demo().context("building the built-in demo config")?,
+            true,
+        )),
+    }
+}
+
+/// The tracing filter for a config's `log-level`: a bare level (`"debug"`) applies to grassd
+/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter.
+pub fn log_filter(level: &str) -> String {
+    if level.contains('=') || level.contains(',') {
+        level.to_string()
+    } else {
+        format!("grassd={level},iceoryx2=warn")
     }
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    crate::cli::logging::init(crate::cli::logging::DEFAULT_FILTER);
-    let cfg = load_for_run(args.config.as_deref())?;
+    let loaded = load_for_run(args.config.as_deref());
+    let filter = match &loaded {
+        Ok((cfg, _)) => log_filter(&cfg.log_level),
+        Err(_) => crate::cli::logging::DEFAULT_FILTER.to_string(),
+    };
+    crate::cli::logging::init(&filter);
+    let (cfg, demo) = loaded?;
+    if demo {
+        tracing::info!(
+            fixtures = %cfg.base_dir.display(),
+            "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
+        );
+    }
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             return Err(crate::cli::BadInput(format!(

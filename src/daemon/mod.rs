@@ -53,6 +53,8 @@ pub const STOPPING_MESSAGE_WAIT: Duration = Duration::from_millis(500);
 /// Deadline for draining and joining the pipeline after the STOPPING messages. With the wait
 /// above this keeps the whole ladder well under 2 s.
 pub const PIPELINE_STOP_DEADLINE: Duration = Duration::from_millis(1000);
+/// With `--once`: longest wait for in-flight frames after every replay source ended.
+const ONCE_DRAIN: Duration = Duration::from_secs(3);
 /// How long one `next_frame` call may block: bounds how fast capture threads notice a stop.
 const FRAME_WAIT: Duration = Duration::from_millis(50);
 /// Main-thread poll period.
@@ -352,6 +354,15 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             prev_stats_snap = snap;
         }
     };
+
+    if reason.starts_with("--once") {
+        // Every source has ended: let the frames still in flight reach the subscribers
+        // before the STOPPING messages close the services.
+        let end = Instant::now() + ONCE_DRAIN;
+        while Instant::now() < end && !pipeline.snapshot().iter().all(|s| s.accounted()) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
 
     // ---- shutdown ladder ----
     let stop_at = Instant::now();
