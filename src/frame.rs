@@ -34,7 +34,8 @@ pub struct GrayImage {
 /// Why an image could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
-    #[error("{}: cannot read: {source}", path.display())]
+    // The I/O error is the `#[source]`, not part of the message, so `{:#}` prints it once.
+    #[error("{}: cannot read", path.display())]
     Read {
         path: PathBuf,
         #[source]
@@ -208,7 +209,10 @@ pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
 
 /// Current CLOCK_MONOTONIC and CLOCK_REALTIME in nanoseconds.
 pub fn now_ns() -> (u64, u64) {
-    (clock_ns(libc::CLOCK_MONOTONIC), clock_ns(libc::CLOCK_REALTIME))
+    (
+        clock_ns(libc::CLOCK_MONOTONIC),
+        clock_ns(libc::CLOCK_REALTIME),
+    )
 }
 
 /// CLOCK_MONOTONIC in nanoseconds (the clock of every `*_monotonic_ns` field).
