@@ -218,11 +218,16 @@ fn assert_header_sane(r: &Value, cameras: &[&str]) {
             let cam = r["camera_id"].as_str().unwrap();
             assert_eq!(cameras.get(idx), Some(&cam), "{r}");
             assert!(service.ends_with(&format!("/{cam}/mask")), "{r}");
-            assert_eq!(r["camera_mask"], 1u64 << idx);
+            // The source camera's bit; a stale or stopping blank mask has none.
+            let cm = r["camera_mask"].as_u64().unwrap();
+            let stale = r["flags"].as_u64().unwrap() & u64::from(grassd::msg::flags::STALE) != 0;
+            assert!(cm == 1 << idx || (cm == 0 && stale), "{r}");
         }
         "freespace" => {
             assert_eq!(r["camera_index"], u32::MAX);
             assert_eq!(r["camera_count"], cameras.len());
+            let all = (1u64 << cameras.len()) - 1;
+            assert_eq!(r["camera_mask"].as_u64().unwrap() & !all, 0, "{r}");
             assert!(service.ends_with("/freespace"));
         }
         t => panic!("unknown record type {t}"),
@@ -876,4 +881,188 @@ fn publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing(
         "publish_freespace allocated beyond iceoryx2's loan"
     );
     assert_eq!(receive, 0, "receive allocated");
+}
+
+// ---- The same must-shows against the real daemon (`grassd run` on a replay config). ----
+
+/// The two-camera replay config of `fixtures/configs/replay-two.toml` (the bundled 640x480
+/// fixtures, DFK 21AF04 profile, front and rear) under a unique node name and service prefix.
+fn daemon_config(dir: &Path, prefix: &str) -> PathBuf {
+    let replay = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay");
+    let mut t = format!(
+        "workers = 2\nnode-name = \"{prefix}\"\n\n[publish]\nservice-prefix = \"{prefix}\"\n\n\
+         [fail-safe]\ncamera-timeout-ms = 500\n"
+    );
+    for (id, yaw) in [("front", 0.0), ("rear", 180.0)] {
+        t.push_str(&format!(
+            "\n[[camera]]\nid = \"{id}\"\n[camera.source]\nbackend = \"replay\"\ndir = {:?}\n\
+             fps = 15\n[camera.calibration]\nprofile = \"dfk21af04\"\n\
+             pose = {{ x = 0.0, y = 0.0, z = 0.75, yaw = {yaw}, pitch = 45.0, roll = 0.0 }}\n",
+            replay.display().to_string()
+        ));
+    }
+    let path = dir.join("grassd.toml");
+    std::fs::write(&path, t).unwrap();
+    path
+}
+
+fn daemon(config: &Path) -> Proc {
+    let mut cmd = Command::new(grassd());
+    cmd.arg("run")
+        .arg("--config")
+        .arg(config)
+        .env("RUST_LOG", "grassd=warn,iceoryx2=error")
+        .env("NO_COLOR", "1")
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC");
+    Proc::spawn("grassd run", &mut cmd)
+}
+
+#[test]
+fn the_daemon_process_feeds_listen_and_python_the_same_masks_and_freespace_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("daemon");
+    let config = daemon_config(dir.path(), &prefix);
+    let rust_dump = dir.path().join("rust.jsonl");
+    let py_dump = dir.path().join("python.jsonl");
+    let grassd_run = daemon(&config);
+    let rust = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--count",
+            "40",
+            "--duration",
+            "110",
+            "--dump",
+            rust_dump.to_str().unwrap(),
+        ],
+    );
+    let python = python_with_iceoryx2().map(|()| {
+        let mut cmd = Command::new(python());
+        cmd.arg(python_subscriber()).args([
+            "--prefix",
+            &prefix,
+            "--cameras",
+            "front,rear",
+            "--count",
+            "40",
+            "--timeout",
+            "110",
+            "--dump",
+            py_dump.to_str().unwrap(),
+        ]);
+        Proc::spawn("python_subscriber.py", &mut cmd)
+    });
+    let (ok, lines) = rust.finish();
+    assert!(ok, "listen failed:\n{}", lines.join("\n"));
+    if let Some(p) = python {
+        let (ok, lines) = p.finish();
+        assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
+    }
+    grassd_run.signal(libc::SIGTERM);
+    let (ok, _) = grassd_run.finish();
+    assert!(ok, "grassd run did not exit 0 on SIGTERM");
+
+    let received = read_jsonl(&rust_dump);
+    let seqs = sequences(&received);
+    assert_eq!(seqs.len(), 3, "services received: {:?}", seqs.keys());
+    let sums = summaries(&lines);
+    for (service, s) in &seqs {
+        assert!(s.len() >= 40, "{service}: only {} samples", s.len());
+        let mut holes = 0;
+        for w in s.windows(2) {
+            assert!(
+                w[1] > w[0],
+                "{service}: sequence went from {} to {}",
+                w[0],
+                w[1]
+            );
+            holes += w[1] - w[0] - 1;
+        }
+        assert_eq!(
+            sums[service]["gaps"], holes,
+            "{service}: listen's gap count"
+        );
+        assert_eq!(sums[service]["restarts"], 0);
+    }
+    for r in &received {
+        assert_header_sane(r, &["front", "rear"]);
+        if r["type"] == "mask" {
+            assert_eq!(
+                (r["image_width"].as_u64(), r["image_height"].as_u64()),
+                (Some(640), Some(480))
+            );
+            let cells = r["cols"].as_u64().unwrap() * r["rows"].as_u64().unwrap();
+            assert!(cells > 0 && cells <= grassd::msg::MAX_CELLS as u64, "{r}");
+        } else {
+            assert_eq!(r["bin_count"], 720, "{r}");
+        }
+    }
+    if py_dump.exists() {
+        let rust = by_key(&received);
+        let py = read_jsonl(&py_dump);
+        let mut common = 0;
+        for r in &py {
+            if let Some(rr) = rust.get(&key(r)) {
+                let mut a = r.as_object().unwrap().clone();
+                let mut b = rr.as_object().unwrap().clone();
+                a.remove("receive_monotonic_ns");
+                b.remove("receive_monotonic_ns");
+                assert_eq!(a, b, "Python and Rust decoded {:?} differently", key(r));
+                common += 1;
+            }
+        }
+        assert!(
+            common >= 40,
+            "only {common} daemon samples seen by both subscribers"
+        );
+    }
+}
+
+#[test]
+fn listen_reports_a_sigkilled_daemon_dead_and_picks_up_the_restarted_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("daemonkill");
+    let config = daemon_config(dir.path(), &prefix);
+    let fs = grassd::msg::service::freespace_in(&prefix);
+    let mut first = daemon(&config);
+    let mut listener = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--timeout-ms",
+            "500",
+            "--interval",
+            "1",
+        ],
+    );
+    listener.expect("daemon's freespace seen", |l| {
+        l.starts_with(&format!("publisher: {fs} "))
+    });
+    first.child.kill().unwrap(); // SIGKILL
+    first.child.wait().unwrap();
+    let line = listener.expect("dead or silent after SIGKILL", |l| {
+        l.starts_with(&format!("dead: {fs} ")) || l.starts_with(&format!("silent: {fs} "))
+    });
+    if line.starts_with("silent") {
+        listener.expect("dead after silent", |l| {
+            l.starts_with(&format!("dead: {fs} "))
+        });
+    }
+    let second = daemon(&config);
+    listener.expect("back", |l| l.starts_with(&format!("back: {fs} ")));
+    listener.expect("restart noticed", |l| {
+        l.starts_with(&format!("restart: {fs} "))
+    });
+    second.signal(libc::SIGTERM);
+    let (ok, _) = second.finish();
+    assert!(ok, "restarted daemon did not exit 0 on SIGTERM");
+    listener.signal(libc::SIGTERM);
+    let (ok, lines) = listener.finish();
+    assert!(ok, "listen did not exit cleanly:\n{}", lines.join("\n"));
+    let s = &summaries(&lines)[&fs];
+    assert!(s["deaths"] >= 1 && s["restarts"] >= 1, "{s:?}");
 }

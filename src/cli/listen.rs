@@ -100,6 +100,19 @@ struct Stats {
     grass_fraction: Option<f32>,
 }
 
+impl Stats {
+    /// Latencies of one sample received at `rx_ns`; a capture time of 0 means "no frame
+    /// yet" (e.g. a freespace published before any camera delivered) and is not a latency.
+    fn record_latency(&mut self, h: &Header, rx_ns: u64) {
+        self.pub_lat
+            .push(rx_ns.saturating_sub(h.publish_monotonic_ns));
+        if h.capture_monotonic_ns > 0 {
+            self.cap_lat
+                .push(rx_ns.saturating_sub(h.capture_monotonic_ns));
+        }
+    }
+}
+
 struct Follow<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
     sub: Subscription<ipc::Service, T>,
     status: Status,
@@ -493,14 +506,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
             check_version(&freespace_name, &f.header)?;
             let fresh = freespace.on_sample(&f.header, sample.header().node_id(), Instant::now());
             if fresh {
-                freespace
-                    .stats
-                    .pub_lat
-                    .push(rx_ns.saturating_sub(f.header.publish_monotonic_ns));
-                freespace
-                    .stats
-                    .cap_lat
-                    .push(rx_ns.saturating_sub(f.header.capture_monotonic_ns));
+                freespace.stats.record_latency(&f.header, rx_ns);
             }
             sector_minimums(f, args.sectors, &mut freespace.stats.sector_min);
             if let Some(out) = dump_out.as_mut() {
@@ -521,12 +527,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
                 check_version(&name, &mask.header)?;
                 let fresh = m.on_sample(&mask.header, sample.header().node_id(), Instant::now());
                 if fresh {
-                    m.stats
-                        .pub_lat
-                        .push(rx_ns.saturating_sub(mask.header.publish_monotonic_ns));
-                    m.stats
-                        .cap_lat
-                        .push(rx_ns.saturating_sub(mask.header.capture_monotonic_ns));
+                    m.stats.record_latency(&mask.header, rx_ns);
                 }
                 let n = dump::mask_cells(mask);
                 if n > 0 {
