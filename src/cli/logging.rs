@@ -2,6 +2,8 @@
 //! default `grassd=info,iceoryx2=warn`), to journald when systemd gave us a journal stream,
 //! otherwise to stderr. iceoryx2's own logs arrive through its `tracing` feature.
 
+use std::io::IsTerminal;
+
 use tracing_subscriber::{layer::SubscriberExt, util::SubscriberInitExt, EnvFilter};
 
 /// Installs the global subscriber. `default_directive` is used when `RUST_LOG` is unset.
@@ -15,7 +17,12 @@ pub fn init(default_directive: &str) {
         None
     };
     let fmt = if journald.is_none() {
-        Some(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        // Colour only for a person at a terminal, never into log files or pipes.
+        Some(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(std::io::stderr().is_terminal()),
+        )
     } else {
         None
     };
