@@ -20,7 +20,7 @@ use super::kernels::Kernels;
 pub fn available() -> Vec<Kernels> {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2") {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("popcnt") {
             return vec![avx2::kernels()];
         }
     }
@@ -37,14 +37,59 @@ pub fn best() -> Option<Kernels> {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::super::kernels::{hue_bit, HueTable, Kernels};
+    use super::super::kernels::{self, hue_bit, CellRow, CellSpan, CleanRows, HueTable, Kernels};
 
     pub fn kernels() -> Kernels {
         Kernels {
             name: "avx2",
             intensity_hue,
             gradient,
+            cell_popcounts,
+            clean_cells,
         }
+    }
+
+    fn cell_popcounts(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+        // SAFETY: only handed out after the AVX2 and POPCNT probe in `available`; the body
+        // is safe code.
+        #[allow(unsafe_code)]
+        unsafe {
+            cell_popcounts_popcnt(bits, span, out)
+        }
+    }
+
+    /// The generic body compiled with hardware `popcnt` (baseline x86_64 has none, so
+    /// `count_ones` would otherwise be a dozen bit operations).
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "popcnt")]
+    unsafe fn cell_popcounts_popcnt(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+        kernels::cell_popcounts_generic(bits, span, out)
+    }
+
+    fn clean_cells(
+        rows: CleanRows<'_>,
+        span: CellSpan,
+        clean_h: &mut [u64],
+        clean_v: &mut [u64],
+        out: &mut [CellRow],
+    ) {
+        // SAFETY: as `cell_popcounts`.
+        #[allow(unsafe_code)]
+        unsafe {
+            clean_cells_popcnt(rows, span, clean_h, clean_v, out)
+        }
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "popcnt,avx2")]
+    unsafe fn clean_cells_popcnt(
+        rows: CleanRows<'_>,
+        span: CellSpan,
+        clean_h: &mut [u64],
+        clean_v: &mut [u64],
+        out: &mut [CellRow],
+    ) {
+        kernels::clean_cells_generic(rows, span, clean_h, clean_v, out)
     }
 
     #[allow(clippy::needless_range_loop)]

@@ -159,12 +159,57 @@ fn find_sector(model: &Model, bits: &[u64]) -> Option<HueSector> {
 pub type GradientFn =
     fn(width: usize, up: &[u16], mid: &[u16], down: &[u16], t: i16, bh: &mut [u64], bv: &mut [u64]);
 
+/// The cells along one row of the grid.
+#[derive(Clone, Copy, Debug)]
+pub struct CellSpan {
+    pub cols: usize,
+    pub stride: usize,
+    pub block: usize,
+}
+
+/// One row's contribution to one cell: areas of the cleaned h / v rows, `M00` and `M10`
+/// (local x) of their union.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CellRow {
+    pub area_h: u32,
+    pub area_v: u32,
+    pub m00: u32,
+    pub m10: u64,
+}
+
+/// The three binary rows around row `y` of both images (absent neighbours are zero rows).
+#[derive(Clone, Copy)]
+pub struct CleanRows<'a> {
+    pub up_h: &'a [u64],
+    pub cur_h: &'a [u64],
+    pub dn_h: &'a [u64],
+    pub up_v: &'a [u64],
+    pub cur_v: &'a [u64],
+    pub dn_v: &'a [u64],
+    pub words: usize,
+}
+
+/// Set bits per cell span of a packed row into `out[col]`.
+pub type PopcountFn = fn(bits: &[u64], span: CellSpan, out: &mut [u32]);
+
+/// Unconnected-pixel removal of the middle rows into `clean_h`/`clean_v`, then the per-cell
+/// [`CellRow`] sums into `out[col]`.
+pub type CleanFn = fn(
+    rows: CleanRows<'_>,
+    span: CellSpan,
+    clean_h: &mut [u64],
+    clean_v: &mut [u64],
+    out: &mut [CellRow],
+);
+
 /// One consistent set of row kernels.
 #[derive(Clone, Copy)]
 pub struct Kernels {
     pub name: &'static str,
     pub intensity_hue: IntensityHueFn,
     pub gradient: GradientFn,
+    pub cell_popcounts: PopcountFn,
+    pub clean_cells: CleanFn,
 }
 
 impl fmt::Debug for Kernels {
@@ -179,6 +224,8 @@ pub fn scalar() -> Kernels {
         name: "scalar",
         intensity_hue: intensity_hue_scalar,
         gradient: gradient_scalar,
+        cell_popcounts: cell_popcounts_generic,
+        clean_cells: clean_cells_generic,
     }
 }
 
@@ -239,5 +286,103 @@ fn gradient_scalar(
         let gy = (down[xl] + down[x] + down[xr]) as i16 - (up[xl] + up[x] + up[xr]) as i16;
         bh[x / 64] |= ((gx.abs() > t) as u64) << (x % 64);
         bv[x / 64] |= ((gy.abs() > t) as u64) << (x % 64);
+    }
+}
+
+/// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
+const POS_MASK: [u64; 6] = [
+    0xAAAA_AAAA_AAAA_AAAA,
+    0xCCCC_CCCC_CCCC_CCCC,
+    0xF0F0_F0F0_F0F0_F0F0,
+    0xFF00_FF00_FF00_FF00,
+    0xFFFF_0000_FFFF_0000,
+    0xFFFF_FFFF_0000_0000,
+];
+
+/// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
+#[inline(always)]
+fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
+    debug_assert!((1..=64).contains(&len));
+    // Bit rows carry one spare zero word, so `w + 1` is always inside the row.
+    let w = start / 64;
+    let pair = bits[w] as u128 | ((bits[w + 1] as u128) << 64);
+    ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
+}
+
+/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
+#[inline(always)]
+fn position_sum(v: u64) -> u64 {
+    let mut s = 0u64;
+    for (k, m) in POS_MASK.iter().enumerate() {
+        s += ((v & m).count_ones() as u64) << k;
+    }
+    s
+}
+
+/// Generic body of [`PopcountFn`]; SIMD kernel sets compile it with `popcnt` enabled.
+#[inline(always)]
+pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+    for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+        let start = c * span.stride;
+        let mut n = 0;
+        let mut off = 0;
+        while off < span.block {
+            let l = (span.block - off).min(64);
+            n += extract(bits, start + off, l).count_ones();
+            off += l;
+        }
+        *o = n;
+    }
+}
+
+/// `cur` with every bit cleared that has no set bit among its 8 neighbours.
+#[inline(always)]
+fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
+    for i in 0..words {
+        let n = up[i] | down[i];
+        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
+        let next_n = if i + 1 < words {
+            up[i + 1] | down[i + 1]
+        } else {
+            0
+        };
+        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
+        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
+        let c = cur[i];
+        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
+        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
+        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
+        out[i] = c & (n | left | right);
+    }
+}
+
+/// Generic body of [`CleanFn`]; SIMD kernel sets compile it with `popcnt` enabled.
+#[inline(always)]
+pub fn clean_cells_generic(
+    rows: CleanRows<'_>,
+    span: CellSpan,
+    clean_h: &mut [u64],
+    clean_v: &mut [u64],
+    out: &mut [CellRow],
+) {
+    clean_bits(rows.up_h, rows.cur_h, rows.dn_h, clean_h, rows.words);
+    clean_bits(rows.up_v, rows.cur_v, rows.dn_v, clean_v, rows.words);
+    for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+        let start = c * span.stride;
+        let mut r = CellRow::default();
+        let mut off = 0;
+        while off < span.block {
+            let l = (span.block - off).min(64);
+            let a = extract(clean_h, start + off, l);
+            let b = extract(clean_v, start + off, l);
+            let u = a | b;
+            r.area_h += a.count_ones();
+            r.area_v += b.count_ones();
+            let pc = u.count_ones();
+            r.m00 += pc;
+            r.m10 += off as u64 * pc as u64 + position_sum(u);
+            off += l;
+        }
+        *o = r;
     }
 }

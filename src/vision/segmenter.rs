@@ -27,16 +27,6 @@ use super::stats::{self, BlockStats};
 use super::{BlockGrid, Segmentation, VisionError};
 use crate::frame::RgbView;
 
-/// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
-const POS_MASK: [u64; 6] = [
-    0xAAAA_AAAA_AAAA_AAAA,
-    0xCCCC_CCCC_CCCC_CCCC,
-    0xF0F0_F0F0_F0F0_F0F0,
-    0xFF00_FF00_FF00_FF00,
-    0xFFFF_0000_FFFF_0000,
-    0xFFFF_FFFF_0000_0000,
-];
-
 /// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StageTimes {
@@ -66,6 +56,9 @@ pub struct Segmenter {
     clean_v: Vec<u64>,
     zero: Vec<u64>,
     stats: Vec<BlockStats>,
+    span: kernels::CellSpan,
+    cell_counts: Vec<u32>,
+    cell_rows_out: Vec<kernels::CellRow>,
 }
 
 impl Segmenter {
@@ -116,6 +109,13 @@ impl Segmenter {
             clean_v: bits(),
             zero: bits(),
             stats: vec![BlockStats::default(); grid.len()],
+            span: kernels::CellSpan {
+                cols: grid.cols,
+                stride: grid.stride,
+                block: grid.block,
+            },
+            cell_counts: vec![0; grid.cols],
+            cell_rows_out: vec![kernels::CellRow::default(); grid.cols],
         })
     }
 
@@ -281,10 +281,14 @@ impl Segmenter {
         let s = &mut self.s_rows[y % 3];
         (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut self.hue_row);
         let g = self.grid;
-        for r in self.cell_rows(y) {
-            for c in 0..g.cols {
-                let pc = popcount_range(&self.hue_row, c * g.stride, g.block);
-                self.stats[r * g.cols + c].hue_grass += pc;
+        let rows = self.cell_rows(y);
+        if !rows.is_empty() {
+            (self.kernels.cell_popcounts)(&self.hue_row, self.span, &mut self.cell_counts);
+            for r in rows {
+                let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+                for (st, &pc) in cells.iter_mut().zip(&self.cell_counts) {
+                    st.hue_grass += pc;
+                }
             }
         }
         // The cells' Σ Gx and Σ Gy, by telescoping (see `SumTerm`): four S values per cell for
@@ -339,43 +343,49 @@ impl Segmenter {
         if rows.is_empty() {
             return;
         }
-        let words = self.words;
-        {
-            let up_h = if y == 0 {
-                &self.zero
+        let zero = &self.zero;
+        let rows3 = kernels::CleanRows {
+            up_h: if y == 0 {
+                zero
             } else {
                 &self.bits_h[(y - 1) % 3]
-            };
-            let up_v = if y == 0 {
-                &self.zero
-            } else {
-                &self.bits_v[(y - 1) % 3]
-            };
-            let dn_h = if has_below {
+            },
+            cur_h: &self.bits_h[y % 3],
+            dn_h: if has_below {
                 &self.bits_h[(y + 1) % 3]
             } else {
-                &self.zero
-            };
-            let dn_v = if has_below {
+                zero
+            },
+            up_v: if y == 0 {
+                zero
+            } else {
+                &self.bits_v[(y - 1) % 3]
+            },
+            cur_v: &self.bits_v[y % 3],
+            dn_v: if has_below {
                 &self.bits_v[(y + 1) % 3]
             } else {
-                &self.zero
-            };
-            clean_bits(up_h, &self.bits_h[y % 3], dn_h, &mut self.clean_h, words);
-            clean_bits(up_v, &self.bits_v[y % 3], dn_v, &mut self.clean_v, words);
-        }
+                zero
+            },
+            words: self.words,
+        };
+        (self.kernels.clean_cells)(
+            rows3,
+            self.span,
+            &mut self.clean_h,
+            &mut self.clean_v,
+            &mut self.cell_rows_out,
+        );
         let g = self.grid;
-        for c in 0..g.cols {
-            let x0 = c * g.stride;
-            let (ah, av, m00, m10) = cell_row_sums(&self.clean_h, &self.clean_v, x0, g.block);
-            for r in rows.clone() {
-                let ly = (y - r * g.stride) as u64;
-                let s = &mut self.stats[r * g.cols + c];
-                s.area_h += ah;
-                s.area_v += av;
-                s.m00 += m00;
-                s.m10 += m10;
-                s.m01 += ly * m00 as u64;
+        for r in rows {
+            let ly = (y - r * g.stride) as u64;
+            let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+            for (s, c) in cells.iter_mut().zip(&self.cell_rows_out) {
+                s.area_h += c.area_h;
+                s.area_v += c.area_v;
+                s.m00 += c.m00;
+                s.m10 += c.m10;
+                s.m01 += ly * c.m00 as u64;
             }
         }
     }
@@ -432,75 +442,4 @@ fn sum_plan(g: &BlockGrid) -> (Vec<SumTerm>, Vec<u32>) {
     }
     start.push(terms.len() as u32);
     (terms, start)
-}
-
-/// `cur` with every bit cleared that has no set bit among its 8 neighbours.
-fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
-    for i in 0..words {
-        let n = up[i] | down[i];
-        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
-        let next_n = if i + 1 < words {
-            up[i + 1] | down[i + 1]
-        } else {
-            0
-        };
-        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
-        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
-        let c = cur[i];
-        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
-        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
-        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
-        out[i] = c & (n | left | right);
-    }
-}
-
-/// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
-#[inline]
-fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
-    debug_assert!((1..=64).contains(&len));
-    // Bit rows carry one spare zero word, so `w + 1` is always inside the row.
-    let w = start / 64;
-    let pair = bits[w] as u128 | ((bits[w + 1] as u128) << 64);
-    ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
-}
-
-/// Set bits in `[start, start+len)`.
-fn popcount_range(bits: &[u64], start: usize, len: usize) -> u32 {
-    let mut n = 0;
-    let mut off = 0;
-    while off < len {
-        let l = (len - off).min(64);
-        n += extract(bits, start + off, l).count_ones();
-        off += l;
-    }
-    n
-}
-
-/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
-#[inline]
-fn position_sum(v: u64) -> u64 {
-    let mut s = 0u64;
-    for (k, m) in POS_MASK.iter().enumerate() {
-        s += ((v & m).count_ones() as u64) << k;
-    }
-    s
-}
-
-/// Areas of h and v, M00 and M10 (local x) of h|v over one cell's span of a row.
-fn cell_row_sums(h: &[u64], v: &[u64], start: usize, len: usize) -> (u32, u32, u32, u64) {
-    let (mut ah, mut av, mut m00, mut m10) = (0u32, 0u32, 0u32, 0u64);
-    let mut off = 0;
-    while off < len {
-        let l = (len - off).min(64);
-        let a = extract(h, start + off, l);
-        let b = extract(v, start + off, l);
-        let c = a | b;
-        ah += a.count_ones();
-        av += b.count_ones();
-        let pc = c.count_ones();
-        m00 += pc;
-        m10 += off as u64 * pc as u64 + position_sum(c);
-        off += l;
-    }
-    (ah, av, m00, m10)
 }
