@@ -164,6 +164,7 @@ mod avx2 {
         let convex = sector.map(|s| s.convex).unwrap_or(true);
         let tol = _mm256_set1_epi16(sector.map(|s| s.grey_tolerance).unwrap_or(0) as i16);
         let chunks = w / 16;
+        let mut acc = 0u64;
         for c in 0..chunks {
             // SAFETY (pointer reads/writes below): chunk c covers bytes 48c..48c+48 <= 3w of
             // `rgb` and elements 16c..16c+16 <= w of `s`.
@@ -215,8 +216,11 @@ mod avx2 {
                     };
                     _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(inside, def))) as u64
                 };
-                // unpack{lo,hi} interleave (d1,d2) pairs per 128-bit lane: lo holds pixels
-                // 0-3 and 8-11, hi holds 4-7 and 12-15.
+                // unpack{lo,hi} interleave (d1,d2) pairs within 128-bit lanes; with the 64-bit
+                // quarters first reordered to (0,2,1,3), lo holds pixels 0-7 and hi 8-15 in
+                // order, so the two 8-bit masks just concatenate.
+                let q = |v: __m256i| _mm256_permute4x64_epi64(v, 0b11_01_10_00);
+                let (d1, d2, defined) = (q(d1), q(d2), q(defined));
                 let lo = half(
                     _mm256_unpacklo_epi16(d1, d2),
                     _mm256_unpacklo_epi16(defined, defined),
@@ -225,7 +229,7 @@ mod avx2 {
                     _mm256_unpackhi_epi16(d1, d2),
                     _mm256_unpackhi_epi16(defined, defined),
                 );
-                (lo & 0xF) | ((hi & 0xF) << 4) | ((lo >> 4) << 8) | ((hi >> 4) << 12)
+                lo | (hi << 8)
             } else {
                 let mut v = 0u64;
                 for i in 0..16 {
@@ -234,7 +238,15 @@ mod avx2 {
                 }
                 v
             };
-            hue[(16 * c) / 64] |= bits16 << ((16 * c) % 64);
+            // Whole 64-bit words are assembled in a register and stored once.
+            acc |= bits16 << ((16 * c) % 64);
+            if (16 * c) % 64 == 48 {
+                hue[(16 * c) / 64] = acc;
+                acc = 0;
+            }
+        }
+        if chunks % 4 != 0 {
+            hue[(16 * chunks) / 64] = acc;
         }
         for x in 16 * chunks..w {
             let (r, g, b) = (rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]);
