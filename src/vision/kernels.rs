@@ -1,7 +1,9 @@
-//! Row kernels of the production [`Segmenter`](super::Segmenter): the per-pixel work
-//! (intensity, hue lookup, Prewitt, threshold, bit packing). This file holds the scalar
-//! versions and the dispatcher; SIMD versions live in [`super::fast`] and must produce the
-//! same integers (proved by `vision::tests` proptests that run every available kernel set).
+//! Row kernels of the production [`Segmenter`](super::Segmenter): the per-pixel and per-cell
+//! work (intensity, hue decision, Prewitt, threshold, bit packing, unconnected-pixel removal,
+//! popcount moments), plus the hue decision table and its exact integer sector form. This
+//! file holds the scalar versions and the dispatcher; SIMD versions live in [`super::fast`]
+//! and must produce the same integers (proved by `vision::tests` proptests that run every
+//! available kernel set against the reference).
 //!
 //! A kernel set is a table of plain function pointers chosen once per [`Segmenter`]; the
 //! indirect call happens once per row, not per pixel.
@@ -12,9 +14,6 @@ use std::fmt;
 
 use super::model::Model;
 use super::{reference, stats};
-
-/// Extra elements at the end of every row buffer so vector kernels can touch whole vectors.
-pub const PAD: usize = 32;
 
 /// `S = R+G+B` per pixel into `s`, hue-window bits into `hue` (bits past the row are zero).
 pub type IntensityHueFn = fn(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [u64]);

@@ -86,10 +86,10 @@ impl Segmenter {
         // |G(S)| <= 2295 always, so a threshold at or above it can never be exceeded.
         let threshold = t.min(i16::MAX as i32) as i16;
         let words = width.div_ceil(64);
-        // Row buffers are padded so SIMD kernels may read/write whole vectors at the tail.
-        let padded = width + kernels::PAD;
         let (sum_terms, sum_term_start) = sum_plan(&grid);
-        let row = || vec![0u16; padded];
+        // Kernels never read past `width` (vector tails overlap instead); bit rows carry one
+        // spare zero word so a cell's bits can always be read as a 128-bit pair.
+        let row = || vec![0u16; width];
         let bits = || vec![0u64; words + 1];
         Ok(Segmenter {
             model: model.clone(),
