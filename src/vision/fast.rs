@@ -162,6 +162,11 @@ mod avx2 {
             }
         };
         let convex = sector.map(|s| s.convex).unwrap_or(true);
+        // With no grey tolerance a grey pixel is d1 = d2 = 0, so L1 = L2 = 0; a convex sector
+        // with a strict test already rejects it and the explicit grey mask can be skipped.
+        let need_grey_mask = sector
+            .map(|s| !(s.grey_tolerance == 0 && s.convex && (s.strict1 || s.strict2)))
+            .unwrap_or(true);
         let tol = _mm256_set1_epi16(sector.map(|s| s.grey_tolerance).unwrap_or(0) as i16);
         let chunks = w / 16;
         let mut acc = 0u64;
@@ -186,12 +191,16 @@ mod avx2 {
             let bits16: u64 = if sector.is_some() {
                 let d1 = _mm256_sub_epi16(r, g);
                 let d2 = _mm256_sub_epi16(g, bl);
-                let d3 = _mm256_add_epi16(d1, d2);
-                let spread = _mm256_max_epi16(
-                    _mm256_max_epi16(_mm256_abs_epi16(d1), _mm256_abs_epi16(d2)),
-                    _mm256_abs_epi16(d3),
-                );
-                let defined = _mm256_cmpgt_epi16(spread, tol);
+                let defined = if need_grey_mask {
+                    let d3 = _mm256_add_epi16(d1, d2);
+                    let spread = _mm256_max_epi16(
+                        _mm256_max_epi16(_mm256_abs_epi16(d1), _mm256_abs_epi16(d2)),
+                        _mm256_abs_epi16(d3),
+                    );
+                    _mm256_cmpgt_epi16(spread, tol)
+                } else {
+                    _mm256_set1_epi16(-1)
+                };
                 let half = |v: __m256i, def: __m256i| {
                     let (l1, l2) = if narrow {
                         (_mm256_madd_epi16(v, pq1_lo), _mm256_madd_epi16(v, pq2_lo))
@@ -214,21 +223,29 @@ mod avx2 {
                     } else {
                         _mm256_or_si256(in1, in2)
                     };
-                    _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(inside, def))) as u64
+                    let inside = if need_grey_mask {
+                        _mm256_and_si256(inside, def)
+                    } else {
+                        inside
+                    };
+                    _mm256_movemask_ps(_mm256_castsi256_ps(inside)) as u64
                 };
                 // unpack{lo,hi} interleave (d1,d2) pairs within 128-bit lanes; with the 64-bit
                 // quarters first reordered to (0,2,1,3), lo holds pixels 0-7 and hi 8-15 in
                 // order, so the two 8-bit masks just concatenate.
                 let q = |v: __m256i| _mm256_permute4x64_epi64(v, 0b11_01_10_00);
-                let (d1, d2, defined) = (q(d1), q(d2), q(defined));
-                let lo = half(
-                    _mm256_unpacklo_epi16(d1, d2),
-                    _mm256_unpacklo_epi16(defined, defined),
-                );
-                let hi = half(
-                    _mm256_unpackhi_epi16(d1, d2),
-                    _mm256_unpackhi_epi16(defined, defined),
-                );
+                let (d1, d2) = (q(d1), q(d2));
+                let defined = if need_grey_mask { q(defined) } else { defined };
+                let (def_lo, def_hi) = if need_grey_mask {
+                    (
+                        _mm256_unpacklo_epi16(defined, defined),
+                        _mm256_unpackhi_epi16(defined, defined),
+                    )
+                } else {
+                    (defined, defined)
+                };
+                let lo = half(_mm256_unpacklo_epi16(d1, d2), def_lo);
+                let hi = half(_mm256_unpackhi_epi16(d1, d2), def_hi);
                 lo | (hi << 8)
             } else {
                 let mut v = 0u64;

@@ -555,3 +555,60 @@ fn a_segmenter_can_move_to_a_worker_thread() {
             .0
     );
 }
+
+/// One pixel for every reachable `(R−G, G−B)` (plus grey and the primaries), as one long row.
+fn every_colour_difference() -> Vec<u8> {
+    let mut row = Vec::new();
+    for d1 in -255i32..=255 {
+        for d2 in -255i32..=255 {
+            if kernels::spread(d1, d2) > 255 {
+                continue;
+            }
+            // Smallest G with R = G + d1 and B = G − d2 inside 0..=255.
+            let g = 0.max(-d1).max(d2);
+            row.extend_from_slice(&[(g + d1) as u8, g as u8, (g - d2) as u8]);
+        }
+    }
+    row
+}
+
+#[test]
+fn every_kernel_set_decides_hue_like_the_table_for_every_colour_difference() {
+    let row = every_colour_difference();
+    let w = row.len() / 3;
+    let mut models = vec![Model::thesis_default()];
+    for (mean, sigma, tol) in [
+        (100.0, 20.0, 0u8),
+        (350.0, 10.0, 2),
+        (200.0, 60.0, 0),
+        (60.0, 50.0, 5),
+    ] {
+        let mut m = Model::thesis_default();
+        m.hue.mean = mean;
+        m.hue.sigma = sigma;
+        m.grey_tolerance = tol;
+        models.push(m);
+    }
+    for m in &models {
+        let table = kernels::build_hue_table(m);
+        let mut want_s = vec![0u16; w];
+        let mut want_bits = vec![0u64; w.div_ceil(64) + 1];
+        (kernels::scalar().intensity_hue)(&row, &table, &mut want_s, &mut want_bits);
+        for x in 0..w {
+            let (r, g, b) = (row[3 * x], row[3 * x + 1], row[3 * x + 2]);
+            let bit = (want_bits[x / 64] >> (x % 64)) & 1;
+            assert_eq!(
+                bit,
+                kernels::hue_bit(&table.bits, r, g, b),
+                "scalar at {r},{g},{b}"
+            );
+        }
+        for k in kernels::available() {
+            let mut s = vec![0u16; w];
+            let mut bits = vec![0u64; w.div_ceil(64) + 1];
+            (k.intensity_hue)(&row, &table, &mut s, &mut bits);
+            assert_eq!(s, want_s, "kernels {}", k.name);
+            assert_eq!(bits, want_bits, "kernels {} model hue {:?}", k.name, m.hue);
+        }
+    }
+}
