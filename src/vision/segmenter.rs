@@ -67,6 +67,21 @@ impl Segmenter {
     /// # Errors
     /// [`VisionError::InvalidModel`] for an invalid model, [`VisionError::BlockTooLarge`] when
     /// the model's block does not fit the image.
+    ///
+    /// # Example
+    /// ```
+    /// use grassd::frame::RgbImage;
+    /// use grassd::vision::{Model, Segmentation, Segmenter};
+    /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+    /// let mut seg = Segmenter::new(&Model::thesis_default(), 640, 480)?;
+    /// let mut out = Segmentation::new(seg.grid()); // allocate once, reuse every frame
+    /// let frame = RgbImage::new(640, 480);
+    /// seg.segment(frame.view(), &mut out)?;
+    /// assert_eq!((seg.grid().cols, seg.grid().rows), (20, 15));
+    /// assert!(!out.grass[0]); // a black frame has no texture and no hue: obstacle
+    /// # Ok(())
+    /// # }
+    /// ```
     pub fn new(model: &Model, width: usize, height: usize) -> Result<Segmenter, VisionError> {
         Self::with_kernels(model, width, height, kernels::detect())
     }
