@@ -20,7 +20,7 @@ use super::kernels::Kernels;
 pub fn available() -> Vec<Kernels> {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2") {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("popcnt") {
             return vec![avx2::kernels()];
         }
     }
@@ -37,14 +37,59 @@ pub fn best() -> Option<Kernels> {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::super::kernels::{hue_bit, HueTable, Kernels};
+    use super::super::kernels::{self, hue_bit, CellRow, CellSpan, CleanRows, HueTable, Kernels};
 
     pub fn kernels() -> Kernels {
         Kernels {
             name: "avx2",
             intensity_hue,
             gradient,
+            cell_popcounts,
+            clean_cells,
         }
+    }
+
+    fn cell_popcounts(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+        // SAFETY: only handed out after the AVX2 and POPCNT probe in `available`; the body
+        // is safe code.
+        #[allow(unsafe_code)]
+        unsafe {
+            cell_popcounts_popcnt(bits, span, out)
+        }
+    }
+
+    /// The generic body compiled with hardware `popcnt` (baseline x86_64 has none, so
+    /// `count_ones` would otherwise be a dozen bit operations).
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "popcnt")]
+    unsafe fn cell_popcounts_popcnt(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+        kernels::cell_popcounts_generic(bits, span, out)
+    }
+
+    fn clean_cells(
+        rows: CleanRows<'_>,
+        span: CellSpan,
+        clean_h: &mut [u64],
+        clean_v: &mut [u64],
+        out: &mut [CellRow],
+    ) {
+        // SAFETY: as `cell_popcounts`.
+        #[allow(unsafe_code)]
+        unsafe {
+            clean_cells_popcnt(rows, span, clean_h, clean_v, out)
+        }
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "popcnt,avx2")]
+    unsafe fn clean_cells_popcnt(
+        rows: CleanRows<'_>,
+        span: CellSpan,
+        clean_h: &mut [u64],
+        clean_v: &mut [u64],
+        out: &mut [CellRow],
+    ) {
+        kernels::clean_cells_generic(rows, span, clean_h, clean_v, out)
     }
 
     #[allow(clippy::needless_range_loop)]
@@ -117,8 +162,14 @@ mod avx2 {
             }
         };
         let convex = sector.map(|s| s.convex).unwrap_or(true);
+        // With no grey tolerance a grey pixel is d1 = d2 = 0, so L1 = L2 = 0; a convex sector
+        // with a strict test already rejects it and the explicit grey mask can be skipped.
+        let need_grey_mask = sector
+            .map(|s| !(s.grey_tolerance == 0 && s.convex && (s.strict1 || s.strict2)))
+            .unwrap_or(true);
         let tol = _mm256_set1_epi16(sector.map(|s| s.grey_tolerance).unwrap_or(0) as i16);
         let chunks = w / 16;
+        let mut acc = 0u64;
         for c in 0..chunks {
             // SAFETY (pointer reads/writes below): chunk c covers bytes 48c..48c+48 <= 3w of
             // `rgb` and elements 16c..16c+16 <= w of `s`.
@@ -140,12 +191,16 @@ mod avx2 {
             let bits16: u64 = if sector.is_some() {
                 let d1 = _mm256_sub_epi16(r, g);
                 let d2 = _mm256_sub_epi16(g, bl);
-                let d3 = _mm256_add_epi16(d1, d2);
-                let spread = _mm256_max_epi16(
-                    _mm256_max_epi16(_mm256_abs_epi16(d1), _mm256_abs_epi16(d2)),
-                    _mm256_abs_epi16(d3),
-                );
-                let defined = _mm256_cmpgt_epi16(spread, tol);
+                let defined = if need_grey_mask {
+                    let d3 = _mm256_add_epi16(d1, d2);
+                    let spread = _mm256_max_epi16(
+                        _mm256_max_epi16(_mm256_abs_epi16(d1), _mm256_abs_epi16(d2)),
+                        _mm256_abs_epi16(d3),
+                    );
+                    _mm256_cmpgt_epi16(spread, tol)
+                } else {
+                    _mm256_set1_epi16(-1)
+                };
                 let half = |v: __m256i, def: __m256i| {
                     let (l1, l2) = if narrow {
                         (_mm256_madd_epi16(v, pq1_lo), _mm256_madd_epi16(v, pq2_lo))
@@ -168,19 +223,30 @@ mod avx2 {
                     } else {
                         _mm256_or_si256(in1, in2)
                     };
-                    _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_and_si256(inside, def))) as u64
+                    let inside = if need_grey_mask {
+                        _mm256_and_si256(inside, def)
+                    } else {
+                        inside
+                    };
+                    _mm256_movemask_ps(_mm256_castsi256_ps(inside)) as u64
                 };
-                // unpack{lo,hi} interleave (d1,d2) pairs per 128-bit lane: lo holds pixels
-                // 0-3 and 8-11, hi holds 4-7 and 12-15.
-                let lo = half(
-                    _mm256_unpacklo_epi16(d1, d2),
-                    _mm256_unpacklo_epi16(defined, defined),
-                );
-                let hi = half(
-                    _mm256_unpackhi_epi16(d1, d2),
-                    _mm256_unpackhi_epi16(defined, defined),
-                );
-                (lo & 0xF) | ((hi & 0xF) << 4) | ((lo >> 4) << 8) | ((hi >> 4) << 12)
+                // unpack{lo,hi} interleave (d1,d2) pairs within 128-bit lanes; with the 64-bit
+                // quarters first reordered to (0,2,1,3), lo holds pixels 0-7 and hi 8-15 in
+                // order, so the two 8-bit masks just concatenate.
+                let q = |v: __m256i| _mm256_permute4x64_epi64(v, 0b11_01_10_00);
+                let (d1, d2) = (q(d1), q(d2));
+                let defined = if need_grey_mask { q(defined) } else { defined };
+                let (def_lo, def_hi) = if need_grey_mask {
+                    (
+                        _mm256_unpacklo_epi16(defined, defined),
+                        _mm256_unpackhi_epi16(defined, defined),
+                    )
+                } else {
+                    (defined, defined)
+                };
+                let lo = half(_mm256_unpacklo_epi16(d1, d2), def_lo);
+                let hi = half(_mm256_unpackhi_epi16(d1, d2), def_hi);
+                lo | (hi << 8)
             } else {
                 let mut v = 0u64;
                 for i in 0..16 {
@@ -189,7 +255,15 @@ mod avx2 {
                 }
                 v
             };
-            hue[(16 * c) / 64] |= bits16 << ((16 * c) % 64);
+            // Whole 64-bit words are assembled in a register and stored once.
+            acc |= bits16 << ((16 * c) % 64);
+            if (16 * c) % 64 == 48 {
+                hue[(16 * c) / 64] = acc;
+                acc = 0;
+            }
+        }
+        if chunks % 4 != 0 {
+            hue[(16 * chunks) / 64] = acc;
         }
         for x in 16 * chunks..w {
             let (r, g, b) = (rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]);
