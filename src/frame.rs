@@ -147,8 +147,27 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
     })
 }
 
+/// Refuses a JPEG that lacks its end-of-image marker: the decoder would otherwise fill the
+/// missing part with grey and report success, and a half-grey frame must never be classified.
+fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        // EOI (FF D9) ends the file, allowing a little trailing padding; inside entropy-coded
+        // data an FF byte is always stuffed as FF 00, so FF D9 cannot appear there.
+        let tail = &bytes[bytes.len().saturating_sub(64)..];
+        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
+            return Err(FrameError::Decode {
+                path: path.to_owned(),
+                reason: "truncated JPEG (no end-of-image marker)".to_owned(),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Decodes PNG or JPEG bytes (already read from `path`, which is only used in errors).
+/// A truncated file is an error, never a partly grey image.
 pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage, FrameError> {
+    check_jpeg_complete(path, bytes)?;
     let img = decode(path, bytes)?.into_rgb8();
     let (w, h) = img.dimensions();
     if w == 0 || h == 0 {

@@ -14,7 +14,7 @@ use anyhow::Context;
 
 use crate::cli::BadInput;
 use crate::frame::{self, RgbImage};
-use crate::vision::{dataset, kernels, reference, Model, Segmentation, Segmenter};
+use crate::vision::{kernels, reference, Model, Segmentation, Segmenter};
 
 /// The replay fixture used when no `--image` is given.
 const BUILTIN: &[u8] = include_bytes!("../../fixtures/replay/weed00.jpg");
@@ -71,7 +71,7 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         return Err(BadInput("--frames must be at least 1".to_owned()).into());
     }
     let (img, source) = match &args.image {
-        Some(p) => (dataset::read_rgb(p)?, p.display().to_string()),
+        Some(p) => (crate::frame::load_rgb(p)?, p.display().to_string()),
         None => (
             frame::decode_rgb(std::path::Path::new("builtin:weed00.jpg"), BUILTIN)?,
             "built-in fixtures/replay/weed00.jpg".to_owned(),

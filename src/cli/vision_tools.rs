@@ -456,7 +456,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
 
 pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
     let (model, model_name) = load_model(args.model.as_deref())?;
-    let img = dataset::read_rgb(&args.image)?;
+    let img = crate::frame::load_rgb(&args.image)?;
     let mut seg = Segmenter::new(&model, img.width, img.height)
         .map_err(|e| segmenter_error(e, &args.image, &model_name))?;
     let mut out = Segmentation::new(seg.grid());

@@ -263,37 +263,13 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
     Ok(out)
 }
 
-/// Reads a PNG or JPEG like [`frame::load_rgb`], but also refuses a JPEG without its
-/// end-of-image marker: the decoder silently grey-fills a truncated JPEG, which would train
-/// or score on invented pixels. (PNG truncation is already an error: its chunks carry CRCs.)
-///
-/// # Errors
-/// [`FrameError`] naming the file: unreadable, not PNG/JPEG, or a truncated JPEG.
-pub fn read_rgb(path: &Path) -> Result<RgbImage, FrameError> {
-    let bytes = std::fs::read(path).map_err(|source| FrameError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
-    if bytes.starts_with(&[0xFF, 0xD8]) {
-        // The EOI marker FF D9 ends the file (allowing a little trailing padding); inside
-        // entropy-coded data an FF byte is always stuffed as FF 00, so it cannot appear there.
-        let tail = &bytes[bytes.len().saturating_sub(64)..];
-        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
-            return Err(FrameError::Decode {
-                path: path.to_owned(),
-                reason: "truncated JPEG (no end-of-image marker)".to_owned(),
-            });
-        }
-    }
-    frame::decode_rgb(path, &bytes)
-}
 
 /// Reads a sample's image and truth, checking that a mask matches its image.
 ///
 /// # Errors
 /// [`DatasetError::Frame`] for an unreadable or truncated file, [`DatasetError::MaskSize`].
 pub fn load(sample: &Sample) -> Result<Loaded, DatasetError> {
-    let image = read_rgb(&sample.image)?;
+    let image = frame::load_rgb(&sample.image)?;
     let truth = match &sample.label {
         Label::Mask(p) => {
             let m = frame::load_gray(p)?;
