@@ -263,7 +263,6 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
     Ok(out)
 }
 
-
 /// Reads a sample's image and truth, checking that a mask matches its image.
 ///
 /// # Errors
