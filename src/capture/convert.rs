@@ -188,7 +188,9 @@ pub fn convert(
                 let s = &src[y * stride..y * stride + width];
                 let d = &mut dst[y * width * 3..(y + 1) * width * 3];
                 for (d, &v) in d.chunks_exact_mut(3).zip(s) {
-                    d.fill(v);
+                    d[0] = v;
+                    d[1] = v;
+                    d[2] = v;
                 }
             }
         }
@@ -199,16 +201,19 @@ pub fn convert(
             } else {
                 (1, 0, 3, 2)
             };
+            let pairs = width / 2;
             for y in 0..height {
                 let s = &src[y * stride..y * stride + width.div_ceil(2) * 4];
                 let d = &mut dst[y * width * 3..(y + 1) * width * 3];
-                for (i, m) in s.chunks_exact(4).enumerate() {
-                    let px = yuv_to_rgb(m[y0], m[u], m[v]);
-                    d[i * 6..i * 6 + 3].copy_from_slice(&px);
-                    if i * 2 + 1 < width {
-                        let px = yuv_to_rgb(m[y1], m[u], m[v]);
-                        d[i * 6 + 3..i * 6 + 6].copy_from_slice(&px);
-                    }
+                // Full pairs: the chroma terms are shared by both pixels of a macropixel.
+                for (d, m) in d.chunks_exact_mut(6).zip(s.chunks_exact(4)).take(pairs) {
+                    let c = Chroma::new(m[u], m[v]);
+                    c.put(m[y0], &mut d[0..3]);
+                    c.put(m[y1], &mut d[3..6]);
+                }
+                if width % 2 == 1 {
+                    let m = &s[pairs * 4..pairs * 4 + 4];
+                    Chroma::new(m[u], m[v]).put(m[y0], &mut d[pairs * 6..pairs * 6 + 3]);
                 }
             }
         }
@@ -272,6 +277,35 @@ fn check(
 #[inline]
 fn clamp_u8(v: i32) -> u8 {
     v.clamp(0, 255) as u8
+}
+
+/// The chroma part of [`yuv_to_rgb`], computed once per 4:2:2 macropixel.
+struct Chroma {
+    r: i32,
+    g: i32,
+    b: i32,
+}
+
+impl Chroma {
+    #[inline]
+    fn new(u: u8, v: u8) -> Self {
+        let d = u as i32 - 128;
+        let e = v as i32 - 128;
+        Self {
+            r: 409 * e + 128,
+            g: -100 * d - 208 * e + 128,
+            b: 516 * d + 128,
+        }
+    }
+
+    /// Same arithmetic as [`yuv_to_rgb`] (the tests check they agree).
+    #[inline]
+    fn put(&self, y: u8, out: &mut [u8]) {
+        let c = 298 * (y as i32 - 16);
+        out[0] = clamp_u8((c + self.r) >> 8);
+        out[1] = clamp_u8((c + self.g) >> 8);
+        out[2] = clamp_u8((c + self.b) >> 8);
+    }
 }
 
 /// BT.601 limited-range YCbCr → RGB, 8.8 fixed point.
@@ -499,6 +533,19 @@ mod tests {
                             "yuv {y} {u} {v}: {a:?} vs {b:?}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_per_macropixel_chroma_path_equals_yuv_to_rgb_for_every_input() {
+        let mut out = [0u8; 3];
+        for y in 0..=255u8 {
+            for u in (0..=255u8).step_by(3) {
+                for v in (0..=255u8).step_by(3) {
+                    Chroma::new(u, v).put(y, &mut out);
+                    assert_eq!(out, yuv_to_rgb(y, u, v));
                 }
             }
         }

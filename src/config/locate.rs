@@ -108,8 +108,7 @@ pub fn find_key_in(text: &str, span: Range<usize>, key: &str) -> Option<Location
         let line = raw_line.trim_start();
         let lead = raw_line.len() - line.len();
         for (i, _) in line.match_indices(key) {
-            let before_ok = i == 0
-                || line[..i].ends_with([',', '{', ' ', '.', '"']);
+            let before_ok = i == 0 || line[..i].ends_with([',', '{', ' ', '.', '"']);
             let after = line[i + key.len()..].trim_start_matches('"').trim_start();
             if before_ok && after.starts_with('=') {
                 return Some(locate(text, pos + lead + i));
