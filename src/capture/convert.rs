@@ -363,10 +363,8 @@ fn bayer_pixel(
     for c in 0..3 {
         dst[o + c] = if c == own {
             src[y * stride + x]
-        } else if n[c] == 0 {
-            0
         } else {
-            ((sum[c] + n[c] / 2) / n[c]) as u8
+            (sum[c] + n[c] / 2).checked_div(n[c]).unwrap_or(0) as u8
         };
     }
 }
@@ -403,8 +401,8 @@ fn bayer_fast(
                 (up[x] as u32 + dn[x] as u32 + mid[x - 1] as u32 + mid[x + 1] as u32 + 2) / 4;
             let diag =
                 (up[x - 1] as u32 + up[x + 1] as u32 + dn[x - 1] as u32 + dn[x + 1] as u32 + 2) / 4;
-            let horiz = (mid[x - 1] as u32 + mid[x + 1] as u32 + 1) / 2;
-            let vert = (up[x] as u32 + dn[x] as u32 + 1) / 2;
+            let horiz = (mid[x - 1] as u32 + mid[x + 1] as u32).div_ceil(2);
+            let vert = (up[x] as u32 + dn[x] as u32).div_ceil(2);
             let px = match c {
                 0 => [s, cross, diag],
                 2 => [diag, cross, s],
@@ -576,15 +574,7 @@ mod tests {
 
     #[test]
     fn bayer_interior_pixel_of_each_pattern_is_bilinear() {
-        // 3x3 with the centre at (1,1). Values = 10*index.
-        let src: Vec<u8> = (0..9).map(|i| i * 10).collect();
-        // up=10 dn=70 left=30 right=50, diag: 0,20,60,80.
-        let cross = (10 + 70 + 30 + 50 + 2) / 4; // 40
-        let diag = (0 + 20 + 60 + 80 + 2) / 4; // 40
-        let horiz = (30 + 50 + 1) / 2; // 40
-        let vert = (10 + 70 + 1) / 2; // 40
-        let _ = (cross, diag, horiz, vert);
-        // Make it asymmetric so the channel assignment is visible.
+        // 3x3 with the centre at (1,1), asymmetric so the channel assignment is visible.
         let src2 = [0, 10, 0, 20, 99, 40, 0, 30, 0];
         // RGGB: (1,1) is B. R = diag mean(0,0,0,0)=0, G = cross mean(10,20,40,30)=25.
         let d = run(PixelFormat::BayerRggb8, 3, 3, &src2);
@@ -598,7 +588,6 @@ mod tests {
                                                // GBRG: (1,1) is G, row y=1 is R G R: horizontal R, vertical B.
         let d = run(PixelFormat::BayerGbrg8, 3, 3, &src2);
         assert_eq!(&d[12..15], &[30, 99, 20]);
-        let _ = src;
     }
 
     #[test]
@@ -637,13 +626,13 @@ mod tests {
                     "{f}: {r:?}"
                 );
                 assert!(matches!(
-                    convert(f, 4, 3, 1, &vec![0; 100], &mut d),
+                    convert(f, 4, 3, 1, &[0; 100], &mut d),
                     Err(ConvertError::Stride { .. })
                 ));
             }
             let mut short = vec![0; 5];
             assert!(matches!(
-                convert(f, 4, 3, 0, &vec![0; 200], &mut short),
+                convert(f, 4, 3, 0, &[0; 200], &mut short),
                 Err(ConvertError::Destination { .. })
             ));
             assert!(matches!(

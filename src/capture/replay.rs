@@ -170,7 +170,7 @@ impl ReplaySource {
         }
         let period = match cfg.fps {
             None => None,
-            Some(f) if f == 0.0 => None,
+            Some(0.0) => None,
             Some(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => {
                 Some(Duration::from_secs_f64(1.0 / f))
             }
@@ -684,11 +684,12 @@ mod tests {
         s.start().unwrap();
         let mut b = FrameBuf::new(2, 2);
         let mut timeouts = 0;
-        loop {
-            match s.next_frame(Duration::from_millis(5), &mut b).unwrap() {
-                None => timeouts += 1,
-                Some(_) => break,
-            }
+        while s
+            .next_frame(Duration::from_millis(5), &mut b)
+            .unwrap()
+            .is_none()
+        {
+            timeouts += 1;
         }
         assert!(timeouts >= 2, "{timeouts}");
     }
