@@ -253,6 +253,21 @@ impl SourceConfig {
         }
     }
 
+    /// Resolves the relative file paths in the config (replay `dir`, `images`, `raw`) against
+    /// `base` (the config file's folder); absolute paths and device names are left alone.
+    pub fn resolve_paths(&mut self, base: &std::path::Path) {
+        if let SourceConfig::Replay(r) = self {
+            let fix = |p: &mut PathBuf| {
+                if p.is_relative() {
+                    *p = base.join(&*p);
+                }
+            };
+            r.dir.iter_mut().for_each(fix);
+            r.raw.iter_mut().for_each(fix);
+            r.images.iter_mut().flatten().for_each(fix);
+        }
+    }
+
     /// The cargo feature that builds this backend (`None`: always built).
     pub fn cargo_feature(&self) -> Option<&'static str> {
         match self {
@@ -428,6 +443,21 @@ mod tests {
         assert!(
             msg.contains("aravis") && msg.contains("--features aravis"),
             "{msg}"
+        );
+    }
+
+    #[test]
+    fn relative_replay_paths_resolve_against_the_config_folder() {
+        let mut c: SourceConfig =
+            toml::from_str("backend = \"replay\"\nimages = [\"a.png\", \"/abs/b.png\"]").unwrap();
+        c.resolve_paths(std::path::Path::new("/etc/grassd"));
+        let SourceConfig::Replay(r) = c else { panic!() };
+        assert_eq!(
+            r.images.unwrap(),
+            vec![
+                PathBuf::from("/etc/grassd/a.png"),
+                PathBuf::from("/abs/b.png")
+            ]
         );
     }
 
