@@ -263,6 +263,7 @@ impl SourceConfig {
                 }
             };
             r.dir.iter_mut().for_each(fix);
+            r.path.iter_mut().for_each(fix);
             r.raw.iter_mut().for_each(fix);
             r.images.iter_mut().flatten().for_each(fix);
         }
@@ -289,7 +290,8 @@ pub struct AravisConfig {
     /// GenICam pixel format: "Mono8", "RGB8", "BayerRG8", "BayerGR8", "BayerGB8", "BayerBG8",
     /// "YUV422Packed" (UYVY order).
     pub pixel_format: String,
-    #[serde(default)]
+    /// Frames per second; `fps` is accepted too.
+    #[serde(default, alias = "fps")]
     pub frame_rate: Option<f64>,
     /// Exposure time in microseconds.
     #[serde(default)]
@@ -310,8 +312,8 @@ pub struct AravisConfig {
 pub struct Dc1394Config {
     /// 64-bit IEEE 1394 GUID (hex string "0x…" or decimal). Required.
     pub guid: String,
-    /// 15, 30 or 60 (frames per second).
-    #[serde(default = "default_dc1394_rate")]
+    /// 15, 30 or 60 (frames per second); `fps` is accepted too.
+    #[serde(default = "default_dc1394_rate", alias = "fps")]
     pub frame_rate: f64,
     /// DMA ring buffers (default 4).
     #[serde(default)]
@@ -413,6 +415,24 @@ mod tests {
         let t: T = toml::from_str(t).unwrap();
         let names: Vec<_> = t.cam.iter().map(|c| c.backend_name()).collect();
         assert_eq!(names, ["replay", "v4l2", "aravis", "dc1394"]);
+    }
+
+    #[test]
+    fn the_camera_sources_of_the_shipped_rig_and_replay_configs_parse() {
+        for file in ["hw/rigs/six-dfk21af04.toml", "fixtures/configs/replay-two.toml"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue; // not in this checkout
+            };
+            let v: toml::Value = toml::from_str(&text).unwrap();
+            let cams = v.get("camera").and_then(|c| c.as_array()).cloned().unwrap_or_default();
+            assert!(!cams.is_empty(), "{file}");
+            for c in cams {
+                let src = c.get("source").cloned().unwrap();
+                let parsed = SourceConfig::deserialize(src.clone());
+                assert!(parsed.is_ok(), "{file}: {src}: {parsed:?}");
+            }
+        }
     }
 
     #[test]

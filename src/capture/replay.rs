@@ -7,6 +7,8 @@
 //! in [`ReplaySource::open`], so `next_frame` only copies bytes (no decoding, no allocation).
 //!
 //! Sources (exactly one of):
+//! - `path = "..."`: a folder, one image file, or a raw capture (`*.rgb`/`*.raw`), whichever it
+//!   is on disk;
 //! - `dir = "path"`: every `*.png`, `*.jpg`, `*.jpeg` in the folder, sorted by file name;
 //! - `images = ["a.png", "b.jpg"]`: those files in that order;
 //! - `raw = "capture.rgb"`: a recorded raw capture. Format: a plain concatenation of packed
@@ -45,6 +47,10 @@ use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
 #[derive(Deserialize, Clone, Debug, PartialEq)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ReplayConfig {
+    /// A folder of images, one image file, or a raw capture (`.rgb`/`.raw`), told apart by
+    /// what it is on disk.
+    #[serde(default)]
+    pub path: Option<PathBuf>,
     #[serde(default)]
     pub dir: Option<PathBuf>,
     #[serde(default)]
@@ -72,6 +78,7 @@ impl Default for ReplayConfig {
     /// No source chosen yet, unpaced, looping (as a config file that omits `loop`), no faults.
     fn default() -> Self {
         Self {
+            path: None,
             dir: None,
             images: None,
             raw: None,
@@ -160,14 +167,32 @@ impl ReplaySource {
     ) -> Result<Self, CaptureError> {
         let err = |kind| CaptureError::new(camera, kind);
         let cfg_err = |field, reason: String| err(CaptureErrorKind::Config { field, reason });
-        let n_sources =
-            cfg.dir.is_some() as u8 + cfg.images.is_some() as u8 + cfg.raw.is_some() as u8;
+        let n_sources = cfg.path.is_some() as u8
+            + cfg.dir.is_some() as u8
+            + cfg.images.is_some() as u8
+            + cfg.raw.is_some() as u8;
         if n_sources != 1 {
             return Err(cfg_err(
-                "dir/images/raw",
-                "give exactly one of `dir`, `images` or `raw`".into(),
+                "path/dir/images/raw",
+                "give exactly one of `path`, `dir`, `images` or `raw`".into(),
             ));
         }
+        // `path`: decide what it is from the file system.
+        let mut cfg = cfg.clone();
+        if let Some(p) = cfg.path.take() {
+            let is_raw = p
+                .extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("rgb") || e.eq_ignore_ascii_case("raw"));
+            if p.is_dir() {
+                cfg.dir = Some(p);
+            } else if is_raw {
+                cfg.raw = Some(p);
+            } else {
+                cfg.images = Some(vec![p]);
+            }
+        }
+        let cfg = &cfg;
         let period = match cfg.fps {
             None => None,
             Some(0.0) => None,
@@ -522,6 +547,23 @@ mod tests {
         let want = crate::frame::load_rgb(&fixtures().join("weed00.jpg")).unwrap();
         assert_eq!(b.data, want.data);
         assert_eq!(m.sequence, 0);
+    }
+
+    #[test]
+    fn path_means_a_folder_an_image_or_a_raw_capture_by_what_it_is() {
+        let open = |p: PathBuf, w, h| {
+            let cfg = ReplayConfig {
+                path: Some(p),
+                ..Default::default()
+            };
+            ReplaySource::open("c", w, h, &cfg).unwrap().len()
+        };
+        assert_eq!(open(fixtures(), 640, 480), 12);
+        assert_eq!(open(fixtures().join("weed03.jpg"), 640, 480), 1);
+        let dir = tempfile::tempdir().unwrap();
+        let raw = dir.path().join("cap.rgb");
+        std::fs::write(&raw, vec![7u8; 4 * 2 * 3 * 5]).unwrap();
+        assert_eq!(open(raw, 4, 2), 5);
     }
 
     #[test]

@@ -22,8 +22,8 @@ pub struct V4l2Config {
     /// Fourcc or name: YUYV, UYVY, RGB3 (RGB24), BGR3 (BGR24), GREY, RGGB, BA81 (BGGR), GRBG,
     /// GBRG, MJPG.
     pub pixel_format: String,
-    /// Frame rate to request (the negotiated one is logged).
-    #[serde(default)]
+    /// Frame rate to request (the negotiated one is logged); `frame-rate` is accepted too.
+    #[serde(default, alias = "frame-rate")]
     pub fps: Option<f64>,
     /// mmap buffers (default 4).
     #[serde(default)]
