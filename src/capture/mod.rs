@@ -233,6 +233,25 @@ impl CaptureErrorKind {
 }
 
 /// Where a camera's frames come from (`backend = "..."` in the camera's `source` table).
+///
+/// ```toml
+/// [camera.source]
+/// backend = "replay"              # or "v4l2", "aravis", "dc1394"
+/// path = "fixtures/replay"        # folder, one image, or raw capture (.rgb); or dir/images/raw
+/// fps = 30                        # absent or 0: as fast as the pipeline pulls
+/// loop = true
+/// faults = [
+///   { at-frame = 100, kind = "stall", duration-ms = 300 },
+///   { at-ms = 5000, kind = "disconnect", down-for-ms = 2000 },
+///   { at-frame = 250, kind = "corrupt" },
+///   { at-frame = 260, kind = "truncated" },
+///   { at-frame = 270, kind = "wrong-size", width = 320, height = 240 },
+///   { at-frame = 300, kind = "burst", count = 20 },
+/// ]
+/// # v4l2:   device = "/dev/v4l/by-id/…", pixel-format = "YUYV", fps, buffers, exposure, gain, white-balance
+/// # aravis: device = "192.168.1.20", pixel-format = "BayerRG8", frame-rate, exposure-us, gain-db, stream-buffers, packet-size
+/// # dc1394: guid = "0x000a4701…", frame-rate = 30 (15/30/60), dma-buffers
+/// ```
 #[derive(Deserialize, Clone, Debug, PartialEq)]
 #[serde(tag = "backend", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum SourceConfig {
@@ -419,13 +438,20 @@ mod tests {
 
     #[test]
     fn the_camera_sources_of_the_shipped_rig_and_replay_configs_parse() {
-        for file in ["hw/rigs/six-dfk21af04.toml", "fixtures/configs/replay-two.toml"] {
+        for file in [
+            "hw/rigs/six-dfk21af04.toml",
+            "fixtures/configs/replay-two.toml",
+        ] {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
             let Ok(text) = std::fs::read_to_string(&path) else {
                 continue; // not in this checkout
             };
             let v: toml::Value = toml::from_str(&text).unwrap();
-            let cams = v.get("camera").and_then(|c| c.as_array()).cloned().unwrap_or_default();
+            let cams = v
+                .get("camera")
+                .and_then(|c| c.as_array())
+                .cloned()
+                .unwrap_or_default();
             assert!(!cams.is_empty(), "{file}");
             for c in cams {
                 let src = c.get("source").cloned().unwrap();
