@@ -34,7 +34,8 @@ pub struct GrayImage {
 /// Why an image could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
-    #[error("{}: cannot read: {source}", path.display())]
+    // The I/O error is the `#[source]`, not part of the message, so `{:#}` prints it once.
+    #[error("{}: cannot read", path.display())]
     Read {
         path: PathBuf,
         #[source]
