@@ -233,6 +233,25 @@ impl CaptureErrorKind {
 }
 
 /// Where a camera's frames come from (`backend = "..."` in the camera's `source` table).
+///
+/// ```toml
+/// [camera.source]
+/// backend = "replay"              # or "v4l2", "aravis", "dc1394"
+/// path = "fixtures/replay"        # folder, one image, or raw capture (.rgb); or dir/images/raw
+/// fps = 30                        # absent or 0: as fast as the pipeline pulls
+/// loop = true
+/// faults = [
+///   { at-frame = 100, kind = "stall", duration-ms = 300 },
+///   { at-ms = 5000, kind = "disconnect", down-for-ms = 2000 },
+///   { at-frame = 250, kind = "corrupt" },
+///   { at-frame = 260, kind = "truncated" },
+///   { at-frame = 270, kind = "wrong-size", width = 320, height = 240 },
+///   { at-frame = 300, kind = "burst", count = 20 },
+/// ]
+/// # v4l2:   device = "/dev/v4l/by-id/…", pixel-format = "YUYV", fps, buffers, exposure, gain, white-balance
+/// # aravis: device = "192.168.1.20", pixel-format = "BayerRG8", frame-rate, exposure-us, gain-db, stream-buffers, packet-size
+/// # dc1394: guid = "0x000a4701…", frame-rate = 30 (15/30/60), dma-buffers
+/// ```
 #[derive(Deserialize, Clone, Debug, PartialEq)]
 #[serde(tag = "backend", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum SourceConfig {
@@ -250,6 +269,22 @@ impl SourceConfig {
             SourceConfig::V4l2(_) => "v4l2",
             SourceConfig::Aravis(_) => "aravis",
             SourceConfig::Dc1394(_) => "dc1394",
+        }
+    }
+
+    /// Resolves the relative file paths in the config (replay `dir`, `images`, `raw`) against
+    /// `base` (the config file's folder); absolute paths and device names are left alone.
+    pub fn resolve_paths(&mut self, base: &std::path::Path) {
+        if let SourceConfig::Replay(r) = self {
+            let fix = |p: &mut PathBuf| {
+                if p.is_relative() {
+                    *p = base.join(&*p);
+                }
+            };
+            r.dir.iter_mut().for_each(fix);
+            r.path.iter_mut().for_each(fix);
+            r.raw.iter_mut().for_each(fix);
+            r.images.iter_mut().flatten().for_each(fix);
         }
     }
 
@@ -274,7 +309,8 @@ pub struct AravisConfig {
     /// GenICam pixel format: "Mono8", "RGB8", "BayerRG8", "BayerGR8", "BayerGB8", "BayerBG8",
     /// "YUV422Packed" (UYVY order).
     pub pixel_format: String,
-    #[serde(default)]
+    /// Frames per second; `fps` is accepted too.
+    #[serde(default, alias = "fps")]
     pub frame_rate: Option<f64>,
     /// Exposure time in microseconds.
     #[serde(default)]
@@ -295,8 +331,8 @@ pub struct AravisConfig {
 pub struct Dc1394Config {
     /// 64-bit IEEE 1394 GUID (hex string "0x…" or decimal). Required.
     pub guid: String,
-    /// 15, 30 or 60 (frames per second).
-    #[serde(default = "default_dc1394_rate")]
+    /// 15, 30 or 60 (frames per second); `fps` is accepted too.
+    #[serde(default = "default_dc1394_rate", alias = "fps")]
     pub frame_rate: f64,
     /// DMA ring buffers (default 4).
     #[serde(default)]
@@ -401,6 +437,31 @@ mod tests {
     }
 
     #[test]
+    fn the_camera_sources_of_the_shipped_rig_and_replay_configs_parse() {
+        for file in [
+            "hw/rigs/six-dfk21af04.toml",
+            "fixtures/configs/replay-two.toml",
+        ] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue; // not in this checkout
+            };
+            let v: toml::Value = toml::from_str(&text).unwrap();
+            let cams = v
+                .get("camera")
+                .and_then(|c| c.as_array())
+                .cloned()
+                .unwrap_or_default();
+            assert!(!cams.is_empty(), "{file}");
+            for c in cams {
+                let src = c.get("source").cloned().unwrap();
+                let parsed = SourceConfig::deserialize(src.clone());
+                assert!(parsed.is_ok(), "{file}: {src}: {parsed:?}");
+            }
+        }
+    }
+
+    #[test]
     fn an_unknown_key_in_a_source_is_rejected() {
         let r: Result<SourceConfig, _> = toml::from_str(
             "backend = \"aravis\"\ndevice = \"x\"\npixel-format = \"Mono8\"\nbogus = 1",
@@ -428,6 +489,21 @@ mod tests {
         assert!(
             msg.contains("aravis") && msg.contains("--features aravis"),
             "{msg}"
+        );
+    }
+
+    #[test]
+    fn relative_replay_paths_resolve_against_the_config_folder() {
+        let mut c: SourceConfig =
+            toml::from_str("backend = \"replay\"\nimages = [\"a.png\", \"/abs/b.png\"]").unwrap();
+        c.resolve_paths(std::path::Path::new("/etc/grassd"));
+        let SourceConfig::Replay(r) = c else { panic!() };
+        assert_eq!(
+            r.images.unwrap(),
+            vec![
+                PathBuf::from("/etc/grassd/a.png"),
+                PathBuf::from("/abs/b.png")
+            ]
         );
     }
 
