@@ -4,3 +4,8 @@
 #[derive(Debug, thiserror::Error)]
 #[error("model error")]
 pub struct ModelError;
+
+pub mod features;
+pub mod classifier;
+pub mod postfilter;
+pub mod operating_point;

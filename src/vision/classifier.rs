@@ -1,0 +1,904 @@
+//! Block classifiers over a feature vector (issue 7): each one trains from labelled blocks and
+//! maps one block's features to a *grass score* (higher = more grass-like). The decision
+//! threshold is not part of a classifier: it is an operating point chosen on validation data for
+//! a target grass recall ([`super::operating_point`]), so every classifier is compared the same
+//! way (same blocks, same recall target) and re-calibrated per camera without retraining.
+//!
+//! Kinds (all serde-serialisable, deterministic to train):
+//! - [`Mahalanobis`]: score = −d², the squared Mahalanobis distance to the grass class
+//!   (the thesis's chapter 5.2 remedy: one multivariate box instead of one ±kσ box per statistic);
+//! - [`GaussianRatio`]: score = log N(x; grass) − log N(x; not grass), a two-class Gaussian
+//!   likelihood ratio (quadratic discriminant);
+//! - [`Logistic`]: linear logistic regression trained by Newton/IRLS with L2, optionally with
+//!   class-balanced weights;
+//! - [`Trees`]: small gradient-boosted regression trees on the logistic loss, exact greedy splits
+//!   (every distinct value is a candidate) grown level by level from presorted columns.
+//!
+//! The thesis vote itself is not re-implemented here: it is `vision`'s own code and enters the
+//! comparison through that module.
+//!
+//! A classifier reads only its own `features` (indices into the block's full feature row) and
+//! standardises them with the training mean and spread, so one row layout serves all kinds.
+//! Scoring allocates nothing (stack buffers of [`MAX_DIM`]).
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+/// Most features one classifier may use (stack buffers in scoring).
+pub const MAX_DIM: usize = 64;
+
+/// Why a classifier could not be trained.
+#[derive(Debug, thiserror::Error)]
+pub enum ClassifierError {
+    #[error("need at least {need} {class} samples to train {kind}, got {got}")]
+    TooFewSamples {
+        kind: &'static str,
+        class: &'static str,
+        need: usize,
+        got: usize,
+    },
+    #[error("{kind}: {what} is not positive definite even after regularisation")]
+    Singular {
+        kind: &'static str,
+        what: &'static str,
+    },
+    #[error("feature index {index} is outside the {dim}-wide feature rows")]
+    FeatureIndex { index: usize, dim: usize },
+    #[error("{n} features selected, at most {MAX_DIM} supported")]
+    TooManyFeatures { n: usize },
+    #[error("{rows} labels for {samples} feature rows")]
+    Shape { rows: usize, samples: usize },
+}
+
+/// A labelled set of blocks: row-major features (`x.len() == n * dim`) and grass labels.
+#[derive(Clone, Copy, Debug)]
+pub struct Samples<'a> {
+    pub x: &'a [f32],
+    pub dim: usize,
+    pub grass: &'a [bool],
+}
+
+impl<'a> Samples<'a> {
+    /// # Errors
+    /// [`ClassifierError::Shape`] when the lengths disagree.
+    pub fn new(x: &'a [f32], dim: usize, grass: &'a [bool]) -> Result<Self, ClassifierError> {
+        if dim == 0 || x.len() != grass.len() * dim {
+            return Err(ClassifierError::Shape {
+                rows: grass.len(),
+                samples: x.len() / dim.max(1),
+            });
+        }
+        Ok(Self { x, dim, grass })
+    }
+
+    pub fn len(&self) -> usize {
+        self.grass.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.grass.is_empty()
+    }
+
+    pub fn row(&self, i: usize) -> &'a [f32] {
+        &self.x[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+/// Per-feature centring and scaling learnt on the training set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Standardizer {
+    /// Indices into the full feature row.
+    pub features: Vec<usize>,
+    pub mean: Vec<f32>,
+    /// 1 / standard deviation (1 for a constant feature).
+    pub inv_std: Vec<f32>,
+}
+
+impl Standardizer {
+    /// # Errors
+    /// [`ClassifierError::FeatureIndex`] / [`ClassifierError::TooManyFeatures`].
+    pub fn fit(s: &Samples<'_>, features: &[usize]) -> Result<Self, ClassifierError> {
+        if features.len() > MAX_DIM {
+            return Err(ClassifierError::TooManyFeatures { n: features.len() });
+        }
+        if let Some(&index) = features.iter().find(|&&f| f >= s.dim) {
+            return Err(ClassifierError::FeatureIndex { index, dim: s.dim });
+        }
+        let n = s.len().max(1) as f64;
+        let mut mean = vec![0f64; features.len()];
+        let mut sq = vec![0f64; features.len()];
+        for i in 0..s.len() {
+            let row = s.row(i);
+            for (j, &f) in features.iter().enumerate() {
+                let v = row[f] as f64;
+                mean[j] += v;
+                sq[j] += v * v;
+            }
+        }
+        let mut inv_std = vec![1f32; features.len()];
+        for j in 0..features.len() {
+            mean[j] /= n;
+            let var = (sq[j] / n - mean[j] * mean[j]).max(0.0);
+            if var > 1e-12 {
+                inv_std[j] = (1.0 / var.sqrt()) as f32;
+            }
+        }
+        Ok(Self {
+            features: features.to_vec(),
+            mean: mean.into_iter().map(|m| m as f32).collect(),
+            inv_std,
+        })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.features.len()
+    }
+
+    /// Writes the standardised selected features of `row` into `z[..dim]`.
+    #[inline]
+    pub fn apply(&self, row: &[f32], z: &mut [f64]) {
+        for (j, &f) in self.features.iter().enumerate() {
+            z[j] = ((row[f] - self.mean[j]) * self.inv_std[j]) as f64;
+        }
+    }
+}
+
+/// A Gaussian (mean, inverse covariance, log-determinant) in standardised feature space.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Gaussian {
+    pub mean: Vec<f64>,
+    /// Row-major inverse of the (regularised) covariance.
+    pub inv_cov: Vec<f64>,
+    pub log_det: f64,
+}
+
+impl Gaussian {
+    /// Fits mean and covariance (+ `ridge`·I) of the standardised rows whose label is `class`.
+    fn fit(
+        s: &Samples<'_>,
+        st: &Standardizer,
+        class: bool,
+        ridge: f64,
+        kind: &'static str,
+    ) -> Result<Self, ClassifierError> {
+        let d = st.dim();
+        let mut z = [0f64; MAX_DIM];
+        let mut mean = DVector::<f64>::zeros(d);
+        let mut n = 0usize;
+        for i in 0..s.len() {
+            if s.grass[i] == class {
+                st.apply(s.row(i), &mut z);
+                for j in 0..d {
+                    mean[j] += z[j];
+                }
+                n += 1;
+            }
+        }
+        if n < d + 2 {
+            return Err(ClassifierError::TooFewSamples {
+                kind,
+                class: if class { "grass" } else { "not-grass" },
+                need: d + 2,
+                got: n,
+            });
+        }
+        mean /= n as f64;
+        let mut cov = DMatrix::<f64>::zeros(d, d);
+        for i in 0..s.len() {
+            if s.grass[i] == class {
+                st.apply(s.row(i), &mut z);
+                for a in 0..d {
+                    let da = z[a] - mean[a];
+                    for b in a..d {
+                        cov[(a, b)] += da * (z[b] - mean[b]);
+                    }
+                }
+            }
+        }
+        for a in 0..d {
+            for b in a..d {
+                let v = cov[(a, b)] / (n - 1) as f64;
+                cov[(a, b)] = v;
+                cov[(b, a)] = v;
+            }
+            cov[(a, a)] += ridge;
+        }
+        Self::from_mean_cov(mean.as_slice().to_vec(), &cov, kind)
+    }
+
+    /// A Gaussian from a known mean and covariance (row-major `d`x`d`).
+    ///
+    /// # Errors
+    /// [`ClassifierError::Singular`] when `cov` is not positive definite.
+    pub fn from_mean_cov(
+        mean: Vec<f64>,
+        cov: &DMatrix<f64>,
+        kind: &'static str,
+    ) -> Result<Self, ClassifierError> {
+        let chol = cov.clone().cholesky().ok_or(ClassifierError::Singular {
+            kind,
+            what: "covariance",
+        })?;
+        let log_det = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        let inv = chol.inverse();
+        let d = mean.len();
+        let mut inv_cov = vec![0f64; d * d];
+        for a in 0..d {
+            for b in 0..d {
+                inv_cov[a * d + b] = inv[(a, b)];
+            }
+        }
+        Ok(Self {
+            mean,
+            inv_cov,
+            log_det,
+        })
+    }
+
+    /// Squared Mahalanobis distance of the standardised vector `z` to this Gaussian.
+    #[inline]
+    pub fn mahalanobis2(&self, z: &[f64]) -> f64 {
+        let d = self.mean.len();
+        let mut diff = [0f64; MAX_DIM];
+        for j in 0..d {
+            diff[j] = z[j] - self.mean[j];
+        }
+        let mut acc = 0.0;
+        for a in 0..d {
+            let row = &self.inv_cov[a * d..(a + 1) * d];
+            let mut t = 0.0;
+            for b in 0..d {
+                t += row[b] * diff[b];
+            }
+            acc += diff[a] * t;
+        }
+        acc
+    }
+
+    /// Log density up to the constant −d/2·ln 2π shared by every Gaussian of the same dimension.
+    #[inline]
+    pub fn log_density(&self, z: &[f64]) -> f64 {
+        -0.5 * (self.mahalanobis2(z) + self.log_det)
+    }
+}
+
+/// Score = −(squared Mahalanobis distance to grass).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Mahalanobis {
+    pub standardizer: Standardizer,
+    pub grass: Gaussian,
+}
+
+/// Score = log N(x; grass) − log N(x; not grass).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GaussianRatio {
+    pub standardizer: Standardizer,
+    pub grass: Gaussian,
+    pub other: Gaussian,
+}
+
+/// Score = bias + w·z (the logit of P(grass)).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Logistic {
+    pub standardizer: Standardizer,
+    pub weights: Vec<f64>,
+    pub bias: f64,
+    /// L2 strength used in training (provenance).
+    pub l2: f64,
+}
+
+/// One regression tree: `nodes[0]` is the root.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tree {
+    pub nodes: Vec<TreeNode>,
+}
+
+/// A split node (`x[feature] < threshold` goes left) or a leaf (`feature == None`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TreeNode {
+    /// Position in the standardizer's feature list; `None` for a leaf.
+    pub feature: Option<u16>,
+    pub threshold: f32,
+    pub left: u32,
+    pub right: u32,
+    pub value: f32,
+}
+
+/// Score = base + Σ tree leaves (a logit).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trees {
+    /// Only `features` is used; trees split on raw values (no scaling needed), so mean = 0 and
+    /// inv_std = 1.
+    pub standardizer: Standardizer,
+    pub base: f64,
+    pub trees: Vec<Tree>,
+    pub params: TreeParams,
+}
+
+/// Hyper-parameters of [`Trees`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TreeParams {
+    pub rounds: usize,
+    pub depth: usize,
+    pub learning_rate: f64,
+    /// L2 on leaf values (XGBoost's λ).
+    pub lambda: f64,
+    /// Minimum hessian sum in a child.
+    pub min_child_hessian: f64,
+}
+
+impl Default for TreeParams {
+    fn default() -> Self {
+        Self {
+            rounds: 120,
+            depth: 3,
+            learning_rate: 0.15,
+            lambda: 1.0,
+            min_child_hessian: 5.0,
+        }
+    }
+}
+
+/// Any block classifier.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Classifier {
+    Mahalanobis(Mahalanobis),
+    GaussianRatio(GaussianRatio),
+    Logistic(Logistic),
+    Trees(Trees),
+}
+
+impl Classifier {
+    /// Grass score of one block's full feature row (higher = more grass). No allocation.
+    #[inline]
+    pub fn score(&self, row: &[f32]) -> f32 {
+        match self {
+            Classifier::Mahalanobis(m) => m.score(row),
+            Classifier::GaussianRatio(m) => m.score(row),
+            Classifier::Logistic(m) => m.score(row),
+            Classifier::Trees(m) => m.score(row),
+        }
+    }
+
+    /// Kebab-case kind name as in the model file.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Classifier::Mahalanobis(_) => "mahalanobis",
+            Classifier::GaussianRatio(_) => "gaussian-ratio",
+            Classifier::Logistic(_) => "logistic",
+            Classifier::Trees(_) => "trees",
+        }
+    }
+
+    /// The feature indices this classifier reads.
+    pub fn features(&self) -> &[usize] {
+        match self {
+            Classifier::Mahalanobis(m) => &m.standardizer.features,
+            Classifier::GaussianRatio(m) => &m.standardizer.features,
+            Classifier::Logistic(m) => &m.standardizer.features,
+            Classifier::Trees(m) => &m.standardizer.features,
+        }
+    }
+
+    /// Scores every row of a row-major matrix into `out`.
+    pub fn score_all(&self, x: &[f32], dim: usize, out: &mut [f32]) {
+        for (o, row) in out.iter_mut().zip(x.chunks_exact(dim)) {
+            *o = self.score(row);
+        }
+    }
+}
+
+/// Ridge added to covariances in standardised units: keeps near-collinear features (e.g. the
+/// histogram bins that sum to one) invertible; 1e-3 of a unit variance barely moves distances.
+pub const COV_RIDGE: f64 = 1e-3;
+
+impl Mahalanobis {
+    /// # Errors
+    /// Too few grass samples, a bad feature index, or a singular covariance.
+    pub fn train(s: &Samples<'_>, features: &[usize]) -> Result<Self, ClassifierError> {
+        let standardizer = Standardizer::fit(s, features)?;
+        let grass = Gaussian::fit(s, &standardizer, true, COV_RIDGE, "mahalanobis")?;
+        Ok(Self {
+            standardizer,
+            grass,
+        })
+    }
+
+    #[inline]
+    pub fn score(&self, row: &[f32]) -> f32 {
+        let mut z = [0f64; MAX_DIM];
+        self.standardizer.apply(row, &mut z);
+        -self.grass.mahalanobis2(&z) as f32
+    }
+}
+
+impl GaussianRatio {
+    /// # Errors
+    /// Too few samples of either class, a bad feature index, or a singular covariance.
+    pub fn train(s: &Samples<'_>, features: &[usize]) -> Result<Self, ClassifierError> {
+        let standardizer = Standardizer::fit(s, features)?;
+        let grass = Gaussian::fit(s, &standardizer, true, COV_RIDGE, "gaussian-ratio")?;
+        let other = Gaussian::fit(s, &standardizer, false, COV_RIDGE, "gaussian-ratio")?;
+        Ok(Self {
+            standardizer,
+            grass,
+            other,
+        })
+    }
+
+    #[inline]
+    pub fn score(&self, row: &[f32]) -> f32 {
+        let mut z = [0f64; MAX_DIM];
+        self.standardizer.apply(row, &mut z);
+        (self.grass.log_density(&z) - self.other.log_density(&z)) as f32
+    }
+}
+
+fn sigmoid(t: f64) -> f64 {
+    1.0 / (1.0 + (-t).exp())
+}
+
+fn class_counts(s: &Samples<'_>) -> (usize, usize) {
+    let g = s.grass.iter().filter(|&&g| g).count();
+    (g, s.len() - g)
+}
+
+fn check_both_classes(
+    s: &Samples<'_>,
+    kind: &'static str,
+) -> Result<(usize, usize), ClassifierError> {
+    let (g, o) = class_counts(s);
+    if g == 0 || o == 0 {
+        return Err(ClassifierError::TooFewSamples {
+            kind,
+            class: if g == 0 { "grass" } else { "not-grass" },
+            need: 1,
+            got: 0,
+        });
+    }
+    Ok((g, o))
+}
+
+impl Logistic {
+    /// Newton/IRLS on the L2-penalised log-likelihood (intercept not penalised). With
+    /// `balanced`, each class carries half the total weight. Deterministic: a fixed start (0),
+    /// at most 50 Newton steps, stop when the step is below 1e-8.
+    ///
+    /// # Errors
+    /// A class missing, a bad feature index, or a singular Hessian.
+    pub fn train(
+        s: &Samples<'_>,
+        features: &[usize],
+        l2: f64,
+        balanced: bool,
+    ) -> Result<Self, ClassifierError> {
+        let (ng, no) = check_both_classes(s, "logistic")?;
+        let standardizer = Standardizer::fit(s, features)?;
+        let d = standardizer.dim();
+        let p = d + 1;
+        let n = s.len();
+        let (wg, wo) = if balanced {
+            (n as f64 / (2.0 * ng as f64), n as f64 / (2.0 * no as f64))
+        } else {
+            (1.0, 1.0)
+        };
+        // Design matrix with a trailing 1 for the intercept.
+        let mut xs = vec![0f64; n * p];
+        let mut z = [0f64; MAX_DIM];
+        for i in 0..n {
+            standardizer.apply(s.row(i), &mut z);
+            xs[i * p..i * p + d].copy_from_slice(&z[..d]);
+            xs[i * p + d] = 1.0;
+        }
+        let mut beta = DVector::<f64>::zeros(p);
+        for _ in 0..50 {
+            let mut grad = DVector::<f64>::zeros(p);
+            let mut hess = DMatrix::<f64>::zeros(p, p);
+            for i in 0..n {
+                let xi = &xs[i * p..(i + 1) * p];
+                let t: f64 = xi.iter().zip(beta.iter()).map(|(a, b)| a * b).sum();
+                let pr = sigmoid(t);
+                let (y, w) = if s.grass[i] { (1.0, wg) } else { (0.0, wo) };
+                let r = w * (y - pr);
+                let h = w * pr * (1.0 - pr);
+                for a in 0..p {
+                    grad[a] += r * xi[a];
+                    let ha = h * xi[a];
+                    for b in a..p {
+                        hess[(a, b)] += ha * xi[b];
+                    }
+                }
+            }
+            for a in 0..p {
+                for b in 0..a {
+                    hess[(a, b)] = hess[(b, a)];
+                }
+                if a < d {
+                    grad[a] -= l2 * beta[a];
+                    hess[(a, a)] += l2;
+                }
+            }
+            hess[(d, d)] += 1e-9;
+            let step = hess.cholesky().ok_or(ClassifierError::Singular {
+                kind: "logistic",
+                what: "Hessian",
+            })?;
+            let delta = step.solve(&grad);
+            beta += &delta;
+            if delta.amax() < 1e-8 {
+                break;
+            }
+        }
+        Ok(Self {
+            standardizer,
+            weights: beta.as_slice()[..d].to_vec(),
+            bias: beta[d],
+            l2,
+        })
+    }
+
+    #[inline]
+    pub fn score(&self, row: &[f32]) -> f32 {
+        let mut z = [0f64; MAX_DIM];
+        self.standardizer.apply(row, &mut z);
+        let mut t = self.bias;
+        for (w, v) in self.weights.iter().zip(&z) {
+            t += w * v;
+        }
+        t as f32
+    }
+}
+
+impl Tree {
+    #[inline]
+    fn eval(&self, row: &[f32], features: &[usize]) -> f32 {
+        let mut i = 0usize;
+        loop {
+            let n = &self.nodes[i];
+            match n.feature {
+                None => return n.value,
+                Some(f) => {
+                    i = if row[features[f as usize]] < n.threshold {
+                        n.left as usize
+                    } else {
+                        n.right as usize
+                    };
+                }
+            }
+        }
+    }
+}
+
+impl Trees {
+    /// Gradient boosting (Newton steps on the logistic loss) of depth-limited trees with exact
+    /// greedy splits. Each level scans every selected feature once in presorted order, so a
+    /// round costs O(depth · features · samples). Deterministic (ties broken by sample index).
+    ///
+    /// # Errors
+    /// A class missing, or a bad feature index.
+    pub fn train(
+        s: &Samples<'_>,
+        features: &[usize],
+        params: TreeParams,
+    ) -> Result<Self, ClassifierError> {
+        let (ng, no) = check_both_classes(s, "trees")?;
+        let mut standardizer = Standardizer::fit(s, features)?;
+        standardizer.mean.iter_mut().for_each(|m| *m = 0.0);
+        standardizer.inv_std.iter_mut().for_each(|v| *v = 1.0);
+        let n = s.len();
+        let d = features.len();
+        let col = |i: usize, j: usize| s.x[i * s.dim + features[j]];
+        let orders: Vec<Vec<u32>> = (0..d)
+            .map(|j| {
+                let mut o: Vec<u32> = (0..n as u32).collect();
+                o.sort_by(|&a, &b| {
+                    col(a as usize, j)
+                        .total_cmp(&col(b as usize, j))
+                        .then(a.cmp(&b))
+                });
+                o
+            })
+            .collect();
+        let base = (ng as f64 / no as f64).ln();
+        let mut f = vec![base; n];
+        let mut g = vec![0f64; n];
+        let mut h = vec![0f64; n];
+        let mut node_of = vec![0u32; n];
+        let mut trees = Vec::with_capacity(params.rounds);
+        let lam = params.lambda;
+        for _ in 0..params.rounds {
+            for i in 0..n {
+                let p = sigmoid(f[i]);
+                let y = if s.grass[i] { 1.0 } else { 0.0 };
+                g[i] = p - y;
+                h[i] = (p * (1.0 - p)).max(1e-12);
+            }
+            node_of.iter_mut().for_each(|v| *v = 0);
+            let mut nodes = vec![TreeNode {
+                feature: None,
+                threshold: 0.0,
+                left: 0,
+                right: 0,
+                value: 0.0,
+            }];
+            let mut level: Vec<usize> = vec![0];
+            for _depth in 0..params.depth {
+                let m = nodes.len();
+                let mut gs = vec![0f64; m];
+                let mut hs = vec![0f64; m];
+                for i in 0..n {
+                    gs[node_of[i] as usize] += g[i];
+                    hs[node_of[i] as usize] += h[i];
+                }
+                let mut active = vec![false; m];
+                for &l in &level {
+                    active[l] = true;
+                }
+                // best: (gain, feature, threshold)
+                let mut best: Vec<(f64, usize, f32)> = vec![(0.0, usize::MAX, 0.0); m];
+                let mut gl = vec![0f64; m];
+                let mut hl = vec![0f64; m];
+                let mut last = vec![f32::NAN; m];
+                for (j, order) in orders.iter().enumerate() {
+                    for &l in &level {
+                        gl[l] = 0.0;
+                        hl[l] = 0.0;
+                        last[l] = f32::NAN;
+                    }
+                    for &iu in order {
+                        let i = iu as usize;
+                        let nd = node_of[i] as usize;
+                        if !active[nd] {
+                            continue;
+                        }
+                        let v = col(i, j);
+                        if !last[nd].is_nan() && v > last[nd] {
+                            let (glv, hlv) = (gl[nd], hl[nd]);
+                            let (grv, hrv) = (gs[nd] - glv, hs[nd] - hlv);
+                            if hlv >= params.min_child_hessian && hrv >= params.min_child_hessian {
+                                let gain = glv * glv / (hlv + lam) + grv * grv / (hrv + lam)
+                                    - gs[nd] * gs[nd] / (hs[nd] + lam);
+                                if gain > best[nd].0 {
+                                    best[nd] = (gain, j, last[nd] + (v - last[nd]) / 2.0);
+                                }
+                            }
+                        }
+                        gl[nd] += g[i];
+                        hl[nd] += h[i];
+                        last[nd] = v;
+                    }
+                }
+                let mut next = Vec::new();
+                for &l in &level {
+                    let (gain, j, thr) = best[l];
+                    if j == usize::MAX || gain <= 1e-9 {
+                        continue;
+                    }
+                    let left = nodes.len() as u32;
+                    for _ in 0..2 {
+                        nodes.push(TreeNode {
+                            feature: None,
+                            threshold: 0.0,
+                            left: 0,
+                            right: 0,
+                            value: 0.0,
+                        });
+                    }
+                    nodes[l].feature = Some(j as u16);
+                    nodes[l].threshold = thr;
+                    nodes[l].left = left;
+                    nodes[l].right = left + 1;
+                    next.push(left as usize);
+                    next.push(left as usize + 1);
+                }
+                if next.is_empty() {
+                    break;
+                }
+                for i in 0..n {
+                    let nd = node_of[i] as usize;
+                    if let Some(j) = nodes[nd].feature {
+                        node_of[i] = if col(i, j as usize) < nodes[nd].threshold {
+                            nodes[nd].left
+                        } else {
+                            nodes[nd].right
+                        };
+                    }
+                }
+                level = next;
+            }
+            let m = nodes.len();
+            let mut gs = vec![0f64; m];
+            let mut hs = vec![0f64; m];
+            for i in 0..n {
+                gs[node_of[i] as usize] += g[i];
+                hs[node_of[i] as usize] += h[i];
+            }
+            for (k, node) in nodes.iter_mut().enumerate() {
+                if node.feature.is_none() {
+                    node.value = (-params.learning_rate * gs[k] / (hs[k] + lam)) as f32;
+                }
+            }
+            for i in 0..n {
+                f[i] += nodes[node_of[i] as usize].value as f64;
+            }
+            trees.push(Tree { nodes });
+        }
+        Ok(Self {
+            standardizer,
+            base,
+            trees,
+            params,
+        })
+    }
+
+    #[inline]
+    pub fn score(&self, row: &[f32]) -> f32 {
+        let feats = &self.standardizer.features;
+        let mut t = self.base as f32;
+        for tree in &self.trees {
+            t += tree.eval(row, feats);
+        }
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ident_standardizer(d: usize) -> Standardizer {
+        Standardizer {
+            features: (0..d).collect(),
+            mean: vec![0.0; d],
+            inv_std: vec![1.0; d],
+        }
+    }
+
+    #[test]
+    fn mahalanobis_distance_of_a_known_vector_under_a_known_covariance_is_hand_computed() {
+        // Σ = [[4, 2], [2, 3]], det = 8, Σ⁻¹ = [[3, -2], [-2, 4]] / 8.
+        // x − μ = (1, 2): d² = (3·1 − 2·2·1·2 + 4·4) / 8 = (3 − 8 + 16) / 8 = 11/8.
+        let cov = DMatrix::from_row_slice(2, 2, &[4.0, 2.0, 2.0, 3.0]);
+        let g = Gaussian::from_mean_cov(vec![1.0, -1.0], &cov, "test").unwrap();
+        let d2 = g.mahalanobis2(&[2.0, 1.0]);
+        assert!((d2 - 11.0 / 8.0).abs() < 1e-12, "{d2}");
+        assert!((g.log_det - 8f64.ln()).abs() < 1e-12);
+        let m = Mahalanobis {
+            standardizer: ident_standardizer(2),
+            grass: g,
+        };
+        assert!((m.score(&[2.0, 1.0]) + 11.0 / 8.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_likelihood_ratio_of_two_known_gaussians_is_hand_computed() {
+        // grass N(0, I), other N((2,0), 4I): at x = (1, 0)
+        // log N_g = −½(1 + 0), log N_o = −½(1/4 + ln 16); ratio = −½ + ⅛ + ½ ln 16.
+        let grass = Gaussian::from_mean_cov(vec![0.0, 0.0], &DMatrix::identity(2, 2), "t").unwrap();
+        let other =
+            Gaussian::from_mean_cov(vec![2.0, 0.0], &(DMatrix::identity(2, 2) * 4.0), "t").unwrap();
+        let m = GaussianRatio {
+            standardizer: ident_standardizer(2),
+            grass,
+            other,
+        };
+        let want = -0.5 + 0.125 + 0.5 * 16f64.ln();
+        assert!((m.score(&[1.0, 0.0]) as f64 - want).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_logistic_models_score_is_bias_plus_weights_dot_standardised_features() {
+        // features [2, 0] of a 3-wide row; z = ((x − mean) · inv_std).
+        let m = Logistic {
+            standardizer: Standardizer {
+                features: vec![2, 0],
+                mean: vec![1.0, 0.5],
+                inv_std: vec![0.5, 2.0],
+            },
+            weights: vec![1.5, -2.0],
+            bias: 0.25,
+            l2: 0.0,
+        };
+        // row = [1.0, 9.0, 5.0]: z = ((5−1)·0.5, (1−0.5)·2) = (2, 1); score = 0.25 + 3 − 2.
+        assert!((m.score(&[1.0, 9.0, 5.0]) - 1.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn logistic_training_recovers_the_sign_and_separates_a_separable_toy_set() {
+        // grass when x0 > 0, x1 is noise.
+        let mut x = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..200 {
+            let a = (i as f32 - 100.0) / 50.0;
+            let b = ((i * 37) % 11) as f32 / 11.0;
+            x.extend_from_slice(&[a, b]);
+            y.push(a > 0.0);
+        }
+        let s = Samples::new(&x, 2, &y).unwrap();
+        let m = Logistic::train(&s, &[0, 1], 1.0, true).unwrap();
+        assert!(m.weights[0] > 1.0 && m.weights[0].abs() > 5.0 * m.weights[1].abs());
+        let correct = (0..s.len())
+            .filter(|&i| (m.score(s.row(i)) > 0.0) == y[i])
+            .count();
+        assert!(correct >= 196, "{correct}");
+    }
+
+    #[test]
+    fn gaussian_fits_recover_a_known_mean_and_covariance() {
+        // Four points (±1, ±1) around (3, 5): sample covariance (n−1) = 4/3 I.
+        let x = [4.0, 6.0, 2.0, 6.0, 4.0, 4.0, 2.0, 4.0, 3.0, 5.0, 3.0, 5.0];
+        let y = [true, true, true, true, false, false];
+        let s = Samples::new(&x, 2, &y).unwrap();
+        let st = ident_standardizer(2);
+        let g = Gaussian::fit(&s, &st, true, 0.0, "t").unwrap();
+        assert_eq!(g.mean, vec![3.0, 5.0]);
+        assert!((g.inv_cov[0] - 0.75).abs() < 1e-12 && g.inv_cov[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn boosted_trees_learn_an_xor_that_no_linear_model_can() {
+        let mut x = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..400 {
+            let a = ((i * 7919) % 400) as f32 / 200.0 - 1.0;
+            let b = ((i * 104_729) % 397) as f32 / 198.5 - 1.0;
+            x.extend_from_slice(&[a, b]);
+            y.push((a > 0.0) != (b > 0.0));
+        }
+        let s = Samples::new(&x, 2, &y).unwrap();
+        let t = Trees::train(
+            &s,
+            &[0, 1],
+            TreeParams {
+                rounds: 30,
+                ..TreeParams::default()
+            },
+        )
+        .unwrap();
+        let correct = (0..s.len())
+            .filter(|&i| (t.score(s.row(i)) > 0.0) == y[i])
+            .count();
+        assert!(correct >= 390, "{correct}");
+        // Trained twice: identical (deterministic).
+        let t2 = Trees::train(
+            &s,
+            &[0, 1],
+            TreeParams {
+                rounds: 30,
+                ..TreeParams::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(t, t2);
+    }
+
+    #[test]
+    fn classifiers_round_trip_through_json() {
+        let m = Classifier::Logistic(Logistic {
+            standardizer: ident_standardizer(1),
+            weights: vec![0.5],
+            bias: -1.0,
+            l2: 1.0,
+        });
+        let s = serde_json::to_string(&m).unwrap();
+        assert!(s.contains("\"kind\":\"logistic\""));
+        let back: Classifier = serde_json::from_str(&s).unwrap();
+        assert_eq!(back, m);
+    }
+
+    #[test]
+    fn training_without_one_class_is_an_error() {
+        let x = [1.0f32, 2.0, 3.0];
+        let y = [true, true, true];
+        let s = Samples::new(&x, 1, &y).unwrap();
+        assert!(matches!(
+            Logistic::train(&s, &[0], 1.0, true),
+            Err(ClassifierError::TooFewSamples {
+                class: "not-grass",
+                ..
+            })
+        ));
+        assert!(Samples::new(&x, 2, &y).is_err());
+    }
+}

@@ -1,0 +1,741 @@
+//! Cheap per-block colour and texture features beyond the thesis statistics (issue 7).
+//!
+//! The thesis's seven texture statistics plus hue keep grass recall high on real, varied ground
+//! but let most obstacles through. A quick study on the same kind of data found that the signal
+//! sits in: the block's image row (perspective), values relative to the frame's mean (per-frame
+//! normalisation against exposure and white balance), colour statistics (chromaticity, excess
+//! green, saturation, a coarse hue histogram) and a few edge-magnitude histogram bins. This
+//! module computes exactly those, [`NUM_FEATURES`] `f32` per block, named in [`FEATURE_NAMES`].
+//!
+//! # Shape
+//! Every feature is a function of per-block *sums* of [`NUM_CHANNELS`] integer per-pixel
+//! channels (R, G, B, S², ExG², chroma, |Gx|, |Gy|, r, r², g², …, bin indicators). Sums make
+//! overlapping blocks (stride < block) cheap: the image is cut into square tiles of side
+//! `gcd(block, stride)`, each pixel is added once into its tile, tile sums are combined
+//! horizontally with a prefix sum per tile row and vertically by adding each tile row into the
+//! block rows that contain it. With stride == block (the default) a tile is a block and the
+//! combination steps are trivial. All sums are `i64`, so the fast path is exact and agrees with
+//! the naive [`extract_reference`] to float rounding of the final division (proptest).
+//!
+//! [`FeatureExtractor`] owns every buffer; [`FeatureExtractor::extract`] allocates nothing.
+//!
+//! # Choices
+//! - Pixel chromaticity r = R/(R+G+B) is computed in fixed point (`R * RECIP[S] >> 16`, scaled
+//!   to 0..=255) to avoid a division per pixel; a black pixel (S = 0) has r = g = 85 (1/3).
+//! - Prewitt responses are taken on S = R+G+B (3× intensity) with the border replicated; the
+//!   reported means are in intensity-Prewitt units (S response / 3) divided by 255. The edge
+//!   histogram bins cut |Gx|+|Gy| (intensity units) at 21 (the thesis's edge threshold), 63 and 189.
+//! - Coarse hue: the six HSV sextants (cheap comparisons, no trigonometry) plus a "grey" bin for
+//!   pixels whose chroma max−min is below [`FeatureConfig::grey_chroma`] (HSI hue undefined).
+//! - Frame-relative features compare the block with the mean over the region the grid covers
+//!   (`[0, (cols−1)·stride + block)` in x and y), not with pixels outside every block.
+//! - `subsample = 2` uses every second pixel in x and y (Prewitt still sees full-resolution
+//!   neighbours): a quarter of the per-pixel work for colour means that barely move.
+
+use crate::frame::RgbView;
+
+/// Number of integer per-pixel channels summed per block.
+pub const NUM_CHANNELS: usize = 24;
+/// Number of features per block.
+pub const NUM_FEATURES: usize = 30;
+
+/// Feature names, in the order of a block's feature vector.
+pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
+    "row",
+    "chroma_r",
+    "chroma_g",
+    "exg",
+    "intensity",
+    "exg_std",
+    "intensity_std",
+    "saturation",
+    "pix_r_mean",
+    "pix_r_std",
+    "pix_g_mean",
+    "pix_g_std",
+    "edge_x",
+    "edge_y",
+    "edge_bin0",
+    "edge_bin1",
+    "edge_bin2",
+    "edge_bin3",
+    "hue_red_yellow",
+    "hue_yellow_green",
+    "hue_green_cyan",
+    "hue_cyan_blue",
+    "hue_blue_magenta",
+    "hue_magenta_red",
+    "hue_grey",
+    "rel_chroma_g",
+    "rel_chroma_r",
+    "rel_exg",
+    "rel_intensity",
+    "rel_edge",
+];
+
+// Channel indices.
+const CH_R: usize = 0;
+const CH_G: usize = 1;
+const CH_B: usize = 2;
+const CH_S2: usize = 3;
+const CH_EXG2: usize = 4;
+const CH_CHROMA: usize = 5;
+const CH_GX: usize = 6;
+const CH_GY: usize = 7;
+const CH_PR: usize = 8;
+const CH_PR2: usize = 9;
+const CH_PG: usize = 10;
+const CH_PG2: usize = 11;
+const CH_COUNT: usize = 12;
+const CH_EDGE_BIN: usize = 13; // 4 bins
+const CH_HUE_BIN: usize = 17; // 7 bins
+
+/// Edge histogram cut points on |Gx|+|Gy| in S units (3× the intensity-unit cuts 21, 63, 189).
+const EDGE_CUTS_S: [i32; 3] = [63, 189, 567];
+
+/// Knobs of the feature extraction (stored in the model file with the classifier).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "daemon", derive(serde::Serialize, serde::Deserialize))]
+pub struct FeatureConfig {
+    /// 1 = every pixel; 2 = every second pixel in x and y.
+    pub subsample: usize,
+    /// Pixels with max−min below this (0..=255) go into the grey hue bin.
+    pub grey_chroma: u8,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        Self {
+            subsample: 1,
+            grey_chroma: 12,
+        }
+    }
+}
+
+/// Why features could not be computed.
+#[derive(Debug, thiserror::Error)]
+pub enum FeatureError {
+    #[error("block {block} with stride {stride} does not fit a {width}x{height} image")]
+    Geometry {
+        width: usize,
+        height: usize,
+        block: usize,
+        stride: usize,
+    },
+    #[error("subsample {subsample} must be 1..=block ({block})")]
+    Subsample { subsample: usize, block: usize },
+    #[error("image is {got_w}x{got_h}, the extractor was built for {want_w}x{want_h}")]
+    ImageSize {
+        want_w: usize,
+        want_h: usize,
+        got_w: usize,
+        got_h: usize,
+    },
+    #[error("output holds {got} values, {want} needed ({cells} cells x {NUM_FEATURES})")]
+    OutputSize {
+        want: usize,
+        got: usize,
+        cells: usize,
+    },
+}
+
+/// The block layout shared with `vision::BlockGrid`: cell (col,row) covers
+/// x in [col·stride, col·stride+block), y in [row·stride, row·stride+block).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub width: usize,
+    pub height: usize,
+    pub block: usize,
+    pub stride: usize,
+    pub cols: usize,
+    pub rows: usize,
+}
+
+impl Layout {
+    pub fn new(
+        width: usize,
+        height: usize,
+        block: usize,
+        stride: usize,
+    ) -> Result<Self, FeatureError> {
+        if block == 0 || stride == 0 || block > width || block > height {
+            return Err(FeatureError::Geometry {
+                width,
+                height,
+                block,
+                stride,
+            });
+        }
+        Ok(Self {
+            width,
+            height,
+            block,
+            stride,
+            cols: (width - block) / stride + 1,
+            rows: (height - block) / stride + 1,
+        })
+    }
+
+    pub fn cells(&self) -> usize {
+        self.cols * self.rows
+    }
+
+    /// Width of the covered region.
+    pub fn covered_w(&self) -> usize {
+        (self.cols - 1) * self.stride + self.block
+    }
+
+    /// Height of the covered region.
+    pub fn covered_h(&self) -> usize {
+        (self.rows - 1) * self.stride + self.block
+    }
+}
+
+/// `RECIP[s] = (255 << 16) / s`: fixed-point reciprocal for chromaticity.
+static RECIP: std::sync::LazyLock<[u32; 766]> = std::sync::LazyLock::new(|| {
+    let mut t = [0u32; 766];
+    for (s, v) in t.iter_mut().enumerate().skip(1) {
+        *v = (255u32 << 16) / s as u32;
+    }
+    t
+});
+
+/// Chromaticity of one channel in 0..=255 fixed point; 85 (1/3) for a black pixel.
+#[inline]
+fn chroma8(c: u32, s: u32, recip: &[u32; 766]) -> i64 {
+    if s == 0 {
+        85
+    } else {
+        ((c * recip[s as usize]) >> 16) as i64
+    }
+}
+
+/// Coarse hue bin: 0..=5 HSV sextants, 6 grey.
+#[inline]
+fn hue_bin(r: i32, g: i32, b: i32, grey_chroma: i32) -> usize {
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    if max - min < grey_chroma {
+        6
+    } else if max == r {
+        if g >= b {
+            0
+        } else {
+            5
+        }
+    } else if max == g {
+        if b < r {
+            1
+        } else {
+            2
+        }
+    } else if r < g {
+        3
+    } else {
+        4
+    }
+}
+
+#[inline]
+fn edge_bin(m: i32) -> usize {
+    if m < EDGE_CUTS_S[0] {
+        0
+    } else if m < EDGE_CUTS_S[1] {
+        1
+    } else if m < EDGE_CUTS_S[2] {
+        2
+    } else {
+        3
+    }
+}
+
+/// Adds one pixel's channels into `acc` (NUM_CHANNELS sums). `gx`, `gy` are the Prewitt
+/// responses on S at this pixel.
+#[inline]
+fn add_pixel(acc: &mut [i64], rgb: [u8; 3], gx: i32, gy: i32, grey: i32, recip: &[u32; 766]) {
+    let (r, g, b) = (rgb[0] as i32, rgb[1] as i32, rgb[2] as i32);
+    let s = r + g + b;
+    let exg = 2 * g - r - b;
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let pr = chroma8(r as u32, s as u32, recip);
+    let pg = chroma8(g as u32, s as u32, recip);
+    acc[CH_R] += r as i64;
+    acc[CH_G] += g as i64;
+    acc[CH_B] += b as i64;
+    acc[CH_S2] += (s * s) as i64;
+    acc[CH_EXG2] += (exg * exg) as i64;
+    acc[CH_CHROMA] += (max - min) as i64;
+    let (ax, ay) = (gx.abs(), gy.abs());
+    acc[CH_GX] += ax as i64;
+    acc[CH_GY] += ay as i64;
+    acc[CH_PR] += pr;
+    acc[CH_PR2] += pr * pr;
+    acc[CH_PG] += pg;
+    acc[CH_PG2] += pg * pg;
+    acc[CH_COUNT] += 1;
+    acc[CH_EDGE_BIN + edge_bin(ax + ay)] += 1;
+    acc[CH_HUE_BIN + hue_bin(r, g, b, grey)] += 1;
+}
+
+/// Frame-level means used by the relative features.
+#[derive(Clone, Copy, Debug, Default)]
+struct FrameMeans {
+    chroma_r: f64,
+    chroma_g: f64,
+    exg: f64,
+    intensity: f64,
+    edge: f64,
+}
+
+fn frame_means(total: &[i64]) -> FrameMeans {
+    let n = total[CH_COUNT].max(1) as f64;
+    let s = (total[CH_R] + total[CH_G] + total[CH_B]) as f64;
+    let (cr, cg) = if s > 0.0 {
+        (total[CH_R] as f64 / s, total[CH_G] as f64 / s)
+    } else {
+        (1.0 / 3.0, 1.0 / 3.0)
+    };
+    FrameMeans {
+        chroma_r: cr,
+        chroma_g: cg,
+        exg: (2 * total[CH_G] - total[CH_R] - total[CH_B]) as f64 / n / 255.0,
+        intensity: s / (3.0 * n) / 255.0,
+        edge: (total[CH_GX] + total[CH_GY]) as f64 / 3.0 / n / 255.0,
+    }
+}
+
+fn std_from(sum: f64, sum2: f64, n: f64) -> f64 {
+    let m = sum / n;
+    (sum2 / n - m * m).max(0.0).sqrt()
+}
+
+/// Turns one block's channel sums into its feature vector.
+fn finish_block(sums: &[i64], row_frac: f32, fm: &FrameMeans, out: &mut [f32]) {
+    let n = sums[CH_COUNT].max(1) as f64;
+    let (r, g, b) = (sums[CH_R] as f64, sums[CH_G] as f64, sums[CH_B] as f64);
+    let s = r + g + b;
+    let (cr, cg) = if s > 0.0 {
+        (r / s, g / s)
+    } else {
+        (1.0 / 3.0, 1.0 / 3.0)
+    };
+    let exg_sum = 2.0 * g - r - b;
+    let exg = exg_sum / n / 255.0;
+    let intensity = s / (3.0 * n) / 255.0;
+    let edge_x = sums[CH_GX] as f64 / 3.0 / n / 255.0;
+    let edge_y = sums[CH_GY] as f64 / 3.0 / n / 255.0;
+    out[0] = row_frac;
+    out[1] = cr as f32;
+    out[2] = cg as f32;
+    out[3] = exg as f32;
+    out[4] = intensity as f32;
+    out[5] = (std_from(exg_sum, sums[CH_EXG2] as f64, n) / 255.0) as f32;
+    out[6] = (std_from(s, sums[CH_S2] as f64, n) / 3.0 / 255.0) as f32;
+    out[7] = (sums[CH_CHROMA] as f64 / n / 255.0) as f32;
+    out[8] = (sums[CH_PR] as f64 / n / 255.0) as f32;
+    out[9] = (std_from(sums[CH_PR] as f64, sums[CH_PR2] as f64, n) / 255.0) as f32;
+    out[10] = (sums[CH_PG] as f64 / n / 255.0) as f32;
+    out[11] = (std_from(sums[CH_PG] as f64, sums[CH_PG2] as f64, n) / 255.0) as f32;
+    out[12] = edge_x as f32;
+    out[13] = edge_y as f32;
+    for k in 0..4 {
+        out[14 + k] = (sums[CH_EDGE_BIN + k] as f64 / n) as f32;
+    }
+    for k in 0..7 {
+        out[18 + k] = (sums[CH_HUE_BIN + k] as f64 / n) as f32;
+    }
+    out[25] = (cg - fm.chroma_g) as f32;
+    out[26] = (cr - fm.chroma_r) as f32;
+    out[27] = (exg - fm.exg) as f32;
+    out[28] = (intensity / fm.intensity.max(1e-6)) as f32;
+    out[29] = ((edge_x + edge_y) / fm.edge.max(1e-6)) as f32;
+}
+
+/// Row feature: the block's centre row as a fraction of the image height (0 top, 1 bottom).
+fn row_frac(layout: &Layout, row: usize) -> f32 {
+    ((row * layout.stride) as f64 + layout.block as f64 / 2.0) as f32 / layout.height as f32
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+/// Computes the block features of frames of one size; owns all scratch buffers.
+#[derive(Debug, Clone)]
+pub struct FeatureExtractor {
+    layout: Layout,
+    cfg: FeatureConfig,
+    tile: usize,
+    tiles_x: usize,
+    /// Padded S rows (width + 2) for the Prewitt window: rows y-1, y, y+1.
+    s_rows: [Vec<i32>; 3],
+    s_row_idx: [usize; 3],
+    /// One tile row of channel sums: tiles_x * NUM_CHANNELS.
+    tile_row: Vec<i64>,
+    /// Horizontal prefix over `tile_row`: (tiles_x + 1) * NUM_CHANNELS.
+    prefix: Vec<i64>,
+    /// Block sums: cells * NUM_CHANNELS.
+    blocks: Vec<i64>,
+    total: Vec<i64>,
+}
+
+impl FeatureExtractor {
+    /// An extractor for `width`x`height` frames and the given block layout.
+    ///
+    /// # Errors
+    /// [`FeatureError::Geometry`] when the block does not fit, [`FeatureError::Subsample`] when
+    /// `cfg.subsample` is 0 or larger than the block.
+    pub fn new(
+        width: usize,
+        height: usize,
+        block: usize,
+        stride: usize,
+        cfg: FeatureConfig,
+    ) -> Result<Self, FeatureError> {
+        let layout = Layout::new(width, height, block, stride)?;
+        if cfg.subsample == 0 || cfg.subsample > block {
+            return Err(FeatureError::Subsample {
+                subsample: cfg.subsample,
+                block,
+            });
+        }
+        let tile = gcd(block, stride);
+        let tiles_x = layout.covered_w() / tile;
+        Ok(Self {
+            layout,
+            cfg,
+            tile,
+            tiles_x,
+            s_rows: [vec![0; width + 2], vec![0; width + 2], vec![0; width + 2]],
+            s_row_idx: [usize::MAX; 3],
+            tile_row: vec![0; tiles_x * NUM_CHANNELS],
+            prefix: vec![0; (tiles_x + 1) * NUM_CHANNELS],
+            blocks: vec![0; layout.cells() * NUM_CHANNELS],
+            total: vec![0; NUM_CHANNELS],
+        })
+    }
+
+    pub fn layout(&self) -> Layout {
+        self.layout
+    }
+
+    pub fn config(&self) -> FeatureConfig {
+        self.cfg
+    }
+
+    /// Number of `f32` values [`extract`](Self::extract) writes: cells × [`NUM_FEATURES`].
+    pub fn output_len(&self) -> usize {
+        self.layout.cells() * NUM_FEATURES
+    }
+
+    /// Makes S row `y` available in one of the three ring slots and returns the slot.
+    fn s_row(&mut self, img: &RgbView<'_>, y: usize) -> usize {
+        let slot = y % 3;
+        if self.s_row_idx[slot] != y {
+            let w = img.width;
+            let row = &img.data[y * w * 3..(y + 1) * w * 3];
+            let dst = &mut self.s_rows[slot];
+            for (d, p) in dst[1..w + 1].iter_mut().zip(row.chunks_exact(3)) {
+                *d = p[0] as i32 + p[1] as i32 + p[2] as i32;
+            }
+            dst[0] = dst[1];
+            dst[w + 1] = dst[w];
+            self.s_row_idx[slot] = y;
+        }
+        slot
+    }
+
+    /// Writes the features of every block of `img` into `out` (cell-major: cell i's features at
+    /// `out[i*NUM_FEATURES..(i+1)*NUM_FEATURES]`). Allocates nothing.
+    ///
+    /// # Errors
+    /// [`FeatureError::ImageSize`] when `img` is not the size the extractor was built for,
+    /// [`FeatureError::OutputSize`] when `out` has the wrong length.
+    pub fn extract(&mut self, img: RgbView<'_>, out: &mut [f32]) -> Result<(), FeatureError> {
+        let l = self.layout;
+        if img.width != l.width
+            || img.height != l.height
+            || img.data.len() != l.width * l.height * 3
+        {
+            return Err(FeatureError::ImageSize {
+                want_w: l.width,
+                want_h: l.height,
+                got_w: img.width,
+                got_h: img.height,
+            });
+        }
+        if out.len() != self.output_len() {
+            return Err(FeatureError::OutputSize {
+                want: self.output_len(),
+                got: out.len(),
+                cells: l.cells(),
+            });
+        }
+        let recip: &[u32; 766] = &RECIP;
+        let t = self.tile;
+        let sub = self.cfg.subsample;
+        let grey = self.cfg.grey_chroma as i32;
+        let tile_stride = l.stride / t; // tiles between block origins
+        let tile_block = l.block / t; // tiles per block side
+        let tiles_y = l.covered_h() / t;
+        let w = l.width;
+        self.blocks.fill(0);
+        self.total.fill(0);
+        self.s_row_idx = [usize::MAX; 3];
+
+        for ty in 0..tiles_y {
+            self.tile_row.fill(0);
+            for y in ty * t..(ty + 1) * t {
+                if y % sub != 0 {
+                    continue;
+                }
+                let above = self.s_row(&img, y.saturating_sub(1));
+                let mid = self.s_row(&img, y);
+                let below = self.s_row(&img, (y + 1).min(l.height - 1));
+                let (sa, sm, sb) = (&self.s_rows[above], &self.s_rows[mid], &self.s_rows[below]);
+                let row = &img.data[y * w * 3..(y + 1) * w * 3];
+                let mut x = 0;
+                while x < self.tiles_x * t {
+                    // Padded index of pixel x is x + 1.
+                    let p = x + 1;
+                    let gx =
+                        (sa[p + 1] + sm[p + 1] + sb[p + 1]) - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
+                    let gy = (sb[p - 1] + sb[p] + sb[p + 1]) - (sa[p - 1] + sa[p] + sa[p + 1]);
+                    let rgb = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
+                    let tx = x / t;
+                    let acc = &mut self.tile_row[tx * NUM_CHANNELS..(tx + 1) * NUM_CHANNELS];
+                    add_pixel(acc, rgb, gx, gy, grey, recip);
+                    x += sub;
+                }
+            }
+            // Horizontal prefix over this tile row.
+            for k in 0..NUM_CHANNELS {
+                self.prefix[k] = 0;
+            }
+            for tx in 0..self.tiles_x {
+                for k in 0..NUM_CHANNELS {
+                    self.prefix[(tx + 1) * NUM_CHANNELS + k] =
+                        self.prefix[tx * NUM_CHANNELS + k] + self.tile_row[tx * NUM_CHANNELS + k];
+                }
+            }
+            for k in 0..NUM_CHANNELS {
+                self.total[k] += self.prefix[self.tiles_x * NUM_CHANNELS + k];
+            }
+            // Block rows containing tile row ty: r*tile_stride <= ty < r*tile_stride + tile_block.
+            let r_hi = (ty / tile_stride).min(l.rows - 1);
+            let r_lo = (ty + 1).saturating_sub(tile_block).div_ceil(tile_stride);
+            for r in r_lo..=r_hi {
+                for c in 0..l.cols {
+                    let x0 = c * tile_stride;
+                    let x1 = x0 + tile_block;
+                    let dst = &mut self.blocks[(r * l.cols + c) * NUM_CHANNELS..][..NUM_CHANNELS];
+                    for (k, d) in dst.iter_mut().enumerate() {
+                        *d +=
+                            self.prefix[x1 * NUM_CHANNELS + k] - self.prefix[x0 * NUM_CHANNELS + k];
+                    }
+                }
+            }
+        }
+
+        let fm = frame_means(&self.total);
+        for r in 0..l.rows {
+            let rf = row_frac(&l, r);
+            for c in 0..l.cols {
+                let i = r * l.cols + c;
+                finish_block(
+                    &self.blocks[i * NUM_CHANNELS..(i + 1) * NUM_CHANNELS],
+                    rf,
+                    &fm,
+                    &mut out[i * NUM_FEATURES..(i + 1) * NUM_FEATURES],
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// S = R+G+B at (x, y) with the border replicated.
+fn s_at(img: &RgbView<'_>, x: isize, y: isize) -> i32 {
+    let x = x.clamp(0, img.width as isize - 1) as usize;
+    let y = y.clamp(0, img.height as isize - 1) as usize;
+    let i = (y * img.width + x) * 3;
+    img.data[i] as i32 + img.data[i + 1] as i32 + img.data[i + 2] as i32
+}
+
+/// Naive oracle: loops over every block's pixels directly (no tiles, no prefix sums, no ring
+/// buffers). Slow; used by tests to check [`FeatureExtractor::extract`].
+///
+/// # Errors
+/// As [`FeatureExtractor::new`].
+pub fn extract_reference(
+    img: RgbView<'_>,
+    block: usize,
+    stride: usize,
+    cfg: FeatureConfig,
+) -> Result<Vec<f32>, FeatureError> {
+    let l = Layout::new(img.width, img.height, block, stride)?;
+    if cfg.subsample == 0 || cfg.subsample > block {
+        return Err(FeatureError::Subsample {
+            subsample: cfg.subsample,
+            block,
+        });
+    }
+    let recip: &[u32; 766] = &RECIP;
+    let grey = cfg.grey_chroma as i32;
+    let sums_over = |x0: usize, y0: usize, x1: usize, y1: usize| -> Vec<i64> {
+        let mut acc = vec![0i64; NUM_CHANNELS];
+        for y in y0..y1 {
+            for x in x0..x1 {
+                if x % cfg.subsample != 0 || y % cfg.subsample != 0 {
+                    continue;
+                }
+                let (xi, yi) = (x as isize, y as isize);
+                let mut gx = 0;
+                let mut gy = 0;
+                for d in -1..=1 {
+                    gx += s_at(&img, xi + 1, yi + d) - s_at(&img, xi - 1, yi + d);
+                    gy += s_at(&img, xi + d, yi + 1) - s_at(&img, xi + d, yi - 1);
+                }
+                let i = (y * img.width + x) * 3;
+                let rgb = [img.data[i], img.data[i + 1], img.data[i + 2]];
+                add_pixel(&mut acc, rgb, gx, gy, grey, recip);
+            }
+        }
+        acc
+    };
+    let fm = frame_means(&sums_over(0, 0, l.covered_w(), l.covered_h()));
+    let mut out = vec![0f32; l.cells() * NUM_FEATURES];
+    for r in 0..l.rows {
+        for c in 0..l.cols {
+            let (x0, y0) = (c * stride, r * stride);
+            let sums = sums_over(x0, y0, x0 + block, y0 + block);
+            let i = r * l.cols + c;
+            finish_block(
+                &sums,
+                row_frac(&l, r),
+                &fm,
+                &mut out[i * NUM_FEATURES..(i + 1) * NUM_FEATURES],
+            );
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::RgbImage;
+    use proptest::prelude::*;
+
+    fn uniform(w: usize, h: usize, rgb: [u8; 3]) -> RgbImage {
+        let mut img = RgbImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                img.put_pixel(x, y, rgb);
+            }
+        }
+        img
+    }
+
+    fn feature(out: &[f32], cell: usize, name: &str) -> f32 {
+        let k = FEATURE_NAMES.iter().position(|n| *n == name).unwrap();
+        out[cell * NUM_FEATURES + k]
+    }
+
+    #[test]
+    fn a_uniform_green_block_has_hand_computed_colour_features_and_no_edges() {
+        // R=40, G=120, B=40: S=200, chroma g = 0.6, r = 0.2, ExG = 2*120-80 = 160.
+        let img = uniform(8, 8, [40, 120, 40]);
+        let mut fx = FeatureExtractor::new(8, 8, 4, 4, FeatureConfig::default()).unwrap();
+        let mut out = vec![0.0; fx.output_len()];
+        fx.extract(img.view(), &mut out).unwrap();
+        assert!((feature(&out, 0, "chroma_g") - 0.6).abs() < 1e-6);
+        assert!((feature(&out, 0, "chroma_r") - 0.2).abs() < 1e-6);
+        assert!((feature(&out, 0, "exg") - 160.0 / 255.0).abs() < 1e-6);
+        assert!((feature(&out, 0, "intensity") - (200.0 / 3.0) / 255.0).abs() < 1e-6);
+        assert!((feature(&out, 0, "saturation") - 80.0 / 255.0).abs() < 1e-6);
+        // pixel chroma g in fixed point: 120 * ((255<<16)/200) >> 16 = 152.
+        assert!((feature(&out, 0, "pix_g_mean") - 152.0 / 255.0).abs() < 1e-6);
+        assert_eq!(feature(&out, 0, "exg_std"), 0.0);
+        assert_eq!(feature(&out, 0, "edge_x"), 0.0);
+        assert_eq!(feature(&out, 0, "edge_bin0"), 1.0);
+        // G is max and B >= R: sextant green->cyan.
+        assert_eq!(feature(&out, 0, "hue_green_cyan"), 1.0);
+        assert_eq!(feature(&out, 0, "rel_exg"), 0.0);
+        assert!((feature(&out, 0, "rel_intensity") - 1.0).abs() < 1e-6);
+        // Row of the first block row: centre 2 of height 8; second block row: 6/8.
+        assert_eq!(feature(&out, 0, "row"), 0.25);
+        assert_eq!(feature(&out, 2, "row"), 0.75);
+    }
+
+    #[test]
+    fn a_vertical_step_edge_gives_the_hand_computed_prewitt_mean() {
+        // Left half black, right half white (S = 765), 4x4 image, one 4x4 block.
+        let mut img = uniform(4, 4, [0, 0, 0]);
+        for y in 0..4 {
+            for x in 2..4 {
+                img.put_pixel(x, y, [255, 255, 255]);
+            }
+        }
+        let out = extract_reference(img.view(), 4, 4, FeatureConfig::default()).unwrap();
+        // gx on S: columns 1 and 2 see 3*765 = 2295, columns 0 and 3 see 0 (replicated border).
+        // Mean |gx| = (2 * 4 * 2295) / 16 = 1147.5 in S units; /3/255 = 1.5.
+        assert!((feature(&out, 0, "edge_x") - 1.5).abs() < 1e-6);
+        assert_eq!(feature(&out, 0, "edge_y"), 0.0);
+        // Half the pixels land in the top edge bin, half in the bottom one.
+        assert_eq!(feature(&out, 0, "edge_bin3"), 0.5);
+        assert_eq!(feature(&out, 0, "edge_bin0"), 0.5);
+        assert_eq!(feature(&out, 0, "hue_grey"), 1.0);
+    }
+
+    #[test]
+    fn a_wrong_sized_image_or_output_is_an_error_not_a_panic() {
+        let mut fx = FeatureExtractor::new(8, 8, 4, 2, FeatureConfig::default()).unwrap();
+        let img = uniform(9, 8, [1, 2, 3]);
+        let mut out = vec![0.0; fx.output_len()];
+        assert!(matches!(
+            fx.extract(img.view(), &mut out),
+            Err(FeatureError::ImageSize { .. })
+        ));
+        let img = uniform(8, 8, [1, 2, 3]);
+        let mut short = vec![0.0; 3];
+        assert!(matches!(
+            fx.extract(img.view(), &mut short),
+            Err(FeatureError::OutputSize { .. })
+        ));
+        assert!(FeatureExtractor::new(8, 8, 9, 2, FeatureConfig::default()).is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn the_tiled_extractor_matches_the_naive_reference(
+            w in 4usize..40, h in 4usize..40, block in 2usize..12, stride in 1usize..12,
+            sub in 1usize..3, seed in any::<u64>(),
+        ) {
+            prop_assume!(block <= w && block <= h && sub <= block);
+            let mut state = seed | 1;
+            let mut img = RgbImage::new(w, h);
+            for v in img.data.iter_mut() {
+                state ^= state << 13; state ^= state >> 7; state ^= state << 17;
+                *v = (state >> 24) as u8;
+            }
+            let cfg = FeatureConfig { subsample: sub, grey_chroma: 12 };
+            let want = extract_reference(img.view(), block, stride, cfg).unwrap();
+            let mut fx = FeatureExtractor::new(w, h, block, stride, cfg).unwrap();
+            let mut got = vec![f32::NAN; fx.output_len()];
+            fx.extract(img.view(), &mut got).unwrap();
+            // Twice, to prove no state leaks between frames.
+            fx.extract(img.view(), &mut got).unwrap();
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                // Both divide identical i64 sums: equal up to f32 rounding.
+                prop_assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "feature {} ({}): {} vs {}", i, FEATURE_NAMES[i % NUM_FEATURES], a, b);
+            }
+        }
+    }
+}
