@@ -35,9 +35,9 @@
 use crate::frame::RgbView;
 
 /// Number of integer per-pixel channels summed per block.
-pub const NUM_CHANNELS: usize = 24;
+pub const NUM_CHANNELS: usize = 30;
 /// Number of features per block.
-pub const NUM_FEATURES: usize = 30;
+pub const NUM_FEATURES: usize = 46;
 
 /// Feature names, in the order of a block's feature vector.
 pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
@@ -59,19 +59,39 @@ pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
     "edge_bin1",
     "edge_bin2",
     "edge_bin3",
-    "hue_red_yellow",
-    "hue_yellow_green",
-    "hue_green_cyan",
-    "hue_cyan_blue",
-    "hue_blue_magenta",
-    "hue_magenta_red",
+    "hue_0",
+    "hue_30",
+    "hue_60",
+    "hue_90",
+    "hue_120",
+    "hue_150",
+    "hue_180",
+    "hue_210",
+    "hue_240",
+    "hue_270",
+    "hue_300",
+    "hue_330",
     "hue_grey",
     "rel_chroma_g",
     "rel_chroma_r",
     "rel_exg",
     "rel_intensity",
     "rel_edge",
+    "nb_exg",
+    "nb_chroma_g",
+    "nb_intensity",
+    "nb_edge",
+    "nb_saturation",
+    "rowrel_exg",
+    "rowrel_chroma_g",
+    "rowrel_intensity",
+    "rowrel_edge",
+    "rowrel_saturation",
 ];
+
+/// Index of the first block-grid context feature (`nb_*`, `rowrel_*`): features before it are
+/// functions of the block's own pixels and the frame means only.
+pub const FIRST_CONTEXT_FEATURE: usize = 36;
 
 // Channel indices.
 const CH_R: usize = 0;
@@ -88,7 +108,7 @@ const CH_PG: usize = 10;
 const CH_PG2: usize = 11;
 const CH_COUNT: usize = 12;
 const CH_EDGE_BIN: usize = 13; // 4 bins
-const CH_HUE_BIN: usize = 17; // 7 bins
+const CH_HUE_BIN: usize = 17; // 13 bins
 
 /// Edge histogram cut points on |Gx|+|Gy| in S units (3× the intensity-unit cuts 21, 63, 189).
 const EDGE_CUTS_S: [i32; 3] = [63, 189, 567];
@@ -210,49 +230,41 @@ fn chroma8(c: u32, s: u32, recip: &[u32; 766]) -> i64 {
     }
 }
 
-/// Coarse hue bin: 0..=5 HSV sextants, 6 grey.
+/// Coarse hue bin: 0..=11 for the twelve 30° sectors of HSV hue (sector k covers
+/// [30k, 30k+30)°; a hue exactly on a sextant boundary goes to the lower sector), 12 grey.
+/// Comparisons only: no division, no trigonometry.
 #[inline]
 fn hue_bin(r: i32, g: i32, b: i32, grey_chroma: i32) -> usize {
     let max = r.max(g).max(b);
     let min = r.min(g).min(b);
-    if max - min < grey_chroma {
-        6
-    } else if max == r {
-        if g >= b {
-            0
-        } else {
-            5
-        }
+    let c = max - min;
+    if c < grey_chroma.max(1) {
+        return 12;
+    }
+    // HSV: h' = base/2 + d/c with (base, d) chosen by the maximal channel.
+    let (base, d) = if max == r {
+        (0usize, g - b)
     } else if max == g {
-        if b < r {
-            1
-        } else {
-            2
-        }
-    } else if r < g {
-        3
+        (4, b - r)
     } else {
-        4
+        (8, r - g)
+    };
+    if d >= 0 {
+        base + (2 * d >= c) as usize
+    } else {
+        (base + 10) % 12 + (-2 * d <= c) as usize
     }
 }
 
 #[inline]
 fn edge_bin(m: i32) -> usize {
-    if m < EDGE_CUTS_S[0] {
-        0
-    } else if m < EDGE_CUTS_S[1] {
-        1
-    } else if m < EDGE_CUTS_S[2] {
-        2
-    } else {
-        3
-    }
+    (m >= EDGE_CUTS_S[0]) as usize + (m >= EDGE_CUTS_S[1]) as usize + (m >= EDGE_CUTS_S[2]) as usize
 }
 
-/// Adds one pixel's channels into `acc` (NUM_CHANNELS sums). `gx`, `gy` are the Prewitt
-/// responses on S at this pixel.
-#[inline]
-fn add_pixel(acc: &mut [i64], rgb: [u8; 3], gx: i32, gy: i32, grey: i32, recip: &[u32; 766]) {
+/// Adds one pixel's channels into `acc`. `gx`, `gy` are the Prewitt responses on S at this
+/// pixel.
+#[inline(always)]
+fn add_pixel(acc: &mut [i64; NUM_CHANNELS], rgb: [u8; 3], gx: i32, gy: i32, grey: i32, recip: &[u32; 766]) {
     let (r, g, b) = (rgb[0] as i32, rgb[1] as i32, rgb[2] as i32);
     let s = r + g + b;
     let exg = 2 * g - r - b;
@@ -342,14 +354,78 @@ fn finish_block(sums: &[i64], row_frac: f32, fm: &FrameMeans, out: &mut [f32]) {
     for k in 0..4 {
         out[14 + k] = (sums[CH_EDGE_BIN + k] as f64 / n) as f32;
     }
-    for k in 0..7 {
+    for k in 0..13 {
         out[18 + k] = (sums[CH_HUE_BIN + k] as f64 / n) as f32;
     }
-    out[25] = (cg - fm.chroma_g) as f32;
-    out[26] = (cr - fm.chroma_r) as f32;
-    out[27] = (exg - fm.exg) as f32;
-    out[28] = (intensity / fm.intensity.max(1e-6)) as f32;
-    out[29] = ((edge_x + edge_y) / fm.edge.max(1e-6)) as f32;
+    out[31] = (cg - fm.chroma_g) as f32;
+    out[32] = (cr - fm.chroma_r) as f32;
+    out[33] = (exg - fm.exg) as f32;
+    out[34] = (intensity / fm.intensity.max(1e-6)) as f32;
+    out[35] = ((edge_x + edge_y) / fm.edge.max(1e-6)) as f32;
+}
+
+/// Own-block features the context features summarise: exg, chroma_g, intensity,
+/// edge (x + y), saturation.
+const CONTEXT_KEYS: usize = 5;
+
+#[inline]
+fn context_key(f: &[f32], k: usize) -> f32 {
+    match k {
+        0 => f[3],
+        1 => f[2],
+        2 => f[4],
+        3 => f[12] + f[13],
+        _ => f[7],
+    }
+}
+
+/// Block-grid context, computed from the finished own-block features of the whole grid:
+/// `nb_*` = mean over the block's existing 8-neighbours (the block itself when it has none),
+/// `rowrel_*` = the block's value minus the mean of its grid row (perspective: blocks of one
+/// image row are at about the same distance). `row_means` is caller-owned scratch of
+/// `rows * CONTEXT_KEYS`.
+fn context_features(l: &Layout, out: &mut [f32], row_means: &mut [f32]) {
+    let nf = NUM_FEATURES;
+    for r in 0..l.rows {
+        let mut acc = [0f32; CONTEXT_KEYS];
+        for c in 0..l.cols {
+            let f = &out[(r * l.cols + c) * nf..][..nf];
+            for (k, a) in acc.iter_mut().enumerate() {
+                *a += context_key(f, k);
+            }
+        }
+        for k in 0..CONTEXT_KEYS {
+            row_means[r * CONTEXT_KEYS + k] = acc[k] / l.cols as f32;
+        }
+    }
+    for r in 0..l.rows {
+        for c in 0..l.cols {
+            let mut acc = [0f32; CONTEXT_KEYS];
+            let mut n = 0usize;
+            for rr in r.saturating_sub(1)..(r + 2).min(l.rows) {
+                for cc in c.saturating_sub(1)..(c + 2).min(l.cols) {
+                    if (rr, cc) == (r, c) {
+                        continue;
+                    }
+                    let f = &out[(rr * l.cols + cc) * nf..][..nf];
+                    for (k, a) in acc.iter_mut().enumerate() {
+                        *a += context_key(f, k);
+                    }
+                    n += 1;
+                }
+            }
+            let i = r * l.cols + c;
+            let mut own = [0f32; CONTEXT_KEYS];
+            for (k, o) in own.iter_mut().enumerate() {
+                *o = context_key(&out[i * nf..(i + 1) * nf], k);
+            }
+            let f = &mut out[i * nf..(i + 1) * nf];
+            for k in 0..CONTEXT_KEYS {
+                f[FIRST_CONTEXT_FEATURE + k] = if n == 0 { own[k] } else { acc[k] / n as f32 };
+                f[FIRST_CONTEXT_FEATURE + CONTEXT_KEYS + k] = own[k] - row_means[r * CONTEXT_KEYS + k];
+            }
+        }
+    }
 }
 
 /// Row feature: the block's centre row as a fraction of the image height (0 top, 1 bottom).
@@ -382,6 +458,8 @@ pub struct FeatureExtractor {
     /// Block sums: cells * NUM_CHANNELS.
     blocks: Vec<i64>,
     total: Vec<i64>,
+    /// Per grid row means of the context keys: rows * CONTEXT_KEYS.
+    row_means: Vec<f32>,
 }
 
 impl FeatureExtractor {
@@ -417,6 +495,7 @@ impl FeatureExtractor {
             prefix: vec![0; (tiles_x + 1) * NUM_CHANNELS],
             blocks: vec![0; layout.cells() * NUM_CHANNELS],
             total: vec![0; NUM_CHANNELS],
+            row_means: vec![0.0; layout.rows * CONTEXT_KEYS],
         })
     }
 
@@ -499,18 +578,21 @@ impl FeatureExtractor {
                 let below = self.s_row(&img, (y + 1).min(l.height - 1));
                 let (sa, sm, sb) = (&self.s_rows[above], &self.s_rows[mid], &self.s_rows[below]);
                 let row = &img.data[y * w * 3..(y + 1) * w * 3];
-                let mut x = 0;
-                while x < self.tiles_x * t {
-                    // Padded index of pixel x is x + 1.
-                    let p = x + 1;
-                    let gx =
-                        (sa[p + 1] + sm[p + 1] + sb[p + 1]) - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
-                    let gy = (sb[p - 1] + sb[p] + sb[p + 1]) - (sa[p - 1] + sa[p] + sa[p + 1]);
-                    let rgb = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
-                    let tx = x / t;
-                    let acc = &mut self.tile_row[tx * NUM_CHANNELS..(tx + 1) * NUM_CHANNELS];
-                    add_pixel(acc, rgb, gx, gy, grey, recip);
-                    x += sub;
+                for (tx, acc) in self.tile_row.chunks_exact_mut(NUM_CHANNELS).enumerate() {
+                    let Ok(acc) = <&mut [i64; NUM_CHANNELS]>::try_from(acc) else {
+                        continue; // unreachable: chunks are exactly NUM_CHANNELS long
+                    };
+                    let end = (tx + 1) * t;
+                    let mut x = (tx * t).div_ceil(sub) * sub;
+                    while x < end {
+                        // Padded index of pixel x is x + 1.
+                        let p = x + 1;
+                        let gx = (sa[p + 1] + sm[p + 1] + sb[p + 1]) - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
+                        let gy = (sb[p - 1] + sb[p] + sb[p + 1]) - (sa[p - 1] + sa[p] + sa[p + 1]);
+                        let rgb = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
+                        add_pixel(acc, rgb, gx, gy, grey, recip);
+                        x += sub;
+                    }
                 }
             }
             // Horizontal prefix over this tile row.
@@ -555,6 +637,7 @@ impl FeatureExtractor {
                 );
             }
         }
+        context_features(&l, out, &mut self.row_means);
         Ok(())
     }
 }
@@ -587,8 +670,8 @@ pub fn extract_reference(
     }
     let recip: &[u32; 766] = &RECIP;
     let grey = cfg.grey_chroma as i32;
-    let sums_over = |x0: usize, y0: usize, x1: usize, y1: usize| -> Vec<i64> {
-        let mut acc = vec![0i64; NUM_CHANNELS];
+    let sums_over = |x0: usize, y0: usize, x1: usize, y1: usize| -> [i64; NUM_CHANNELS] {
+        let mut acc = [0i64; NUM_CHANNELS];
         for y in y0..y1 {
             for x in x0..x1 {
                 if x % cfg.subsample != 0 || y % cfg.subsample != 0 {
@@ -623,6 +706,8 @@ pub fn extract_reference(
             );
         }
     }
+    let mut row_means = vec![0f32; l.rows * CONTEXT_KEYS];
+    context_features(&l, &mut out, &mut row_means);
     Ok(out)
 }
 
@@ -665,7 +750,11 @@ mod tests {
         assert_eq!(feature(&out, 0, "edge_x"), 0.0);
         assert_eq!(feature(&out, 0, "edge_bin0"), 1.0);
         // G is max and B >= R: sextant green->cyan.
-        assert_eq!(feature(&out, 0, "hue_green_cyan"), 1.0);
+        // G is max, d = B - R = 0 < C/2: the 120-150° sector.
+        assert_eq!(feature(&out, 0, "hue_120"), 1.0);
+        // Context on a uniform frame: neighbours equal the block, nothing relative to the row.
+        assert!((feature(&out, 0, "nb_exg") - 160.0 / 255.0).abs() < 1e-6);
+        assert_eq!(feature(&out, 3, "rowrel_intensity"), 0.0);
         assert_eq!(feature(&out, 0, "rel_exg"), 0.0);
         assert!((feature(&out, 0, "rel_intensity") - 1.0).abs() < 1e-6);
         // Row of the first block row: centre 2 of height 8; second block row: 6/8.
@@ -691,6 +780,27 @@ mod tests {
         assert_eq!(feature(&out, 0, "edge_bin3"), 0.5);
         assert_eq!(feature(&out, 0, "edge_bin0"), 0.5);
         assert_eq!(feature(&out, 0, "hue_grey"), 1.0);
+    }
+
+    #[test]
+    fn hue_sectors_of_known_colours_are_the_hand_computed_30_degree_bins() {
+        // (colour, true HSV hue, expected sector)
+        let cases = [
+            ([255, 0, 0], 0.0, 0),
+            ([255, 255, 0], 60.0, 1), // exactly on a sextant boundary: lower sector
+            ([0, 255, 0], 120.0, 4),
+            ([0, 255, 128], 150.1, 5),
+            ([255, 0, 128], 329.9, 10),
+            ([128, 0, 255], 270.1, 9),
+            ([40, 120, 40], 120.0, 4),
+            ([100, 100, 100], f64::NAN, 12),
+        ];
+        for (rgb, _hue, want) in cases {
+            assert_eq!(hue_bin(rgb[0], rgb[1], rgb[2], 12), want, "{rgb:?}");
+        }
+        assert_eq!(edge_bin(62), 0);
+        assert_eq!(edge_bin(63), 1);
+        assert_eq!(edge_bin(567), 3);
     }
 
     #[test]
