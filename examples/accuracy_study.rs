@@ -29,6 +29,83 @@ use grassd::vision::features::{
 };
 use grassd::vision::operating_point::{self, metrics_at, roc_auc, Metrics};
 use grassd::vision::postfilter::PostFilter;
+use grassd::vision::stats::{self as thesis_stats, BlockStats, Features};
+use grassd::vision::{dataset::Truth, train as thesis_train, BlockGrid, Model, Segmenter};
+
+/// The thesis statistics appended to every block row (from `vision`'s Segmenter).
+const THESIS_NAMES: [&str; 9] = [
+    "t_hue_fraction",
+    "t_var_h",
+    "t_var_v",
+    "t_area_h",
+    "t_area_v",
+    "t_centroid_x",
+    "t_centroid_y",
+    "t_mean_h",
+    "t_mean_v",
+];
+/// Width of a block row: own features + thesis statistics.
+const DIM: usize = NUM_FEATURES + THESIS_NAMES.len();
+
+/// Writes the thesis statistics of one block (normalised to about 0..1) into `out`.
+fn thesis_row(s: &BlockStats, block: usize, out: &mut [f32]) {
+    let n = block * block;
+    let f = Features::from_stats(s, n);
+    let (cx, cy) = f
+        .centroid
+        .map(|(x, y)| (x / block as f64, y / block as f64))
+        .unwrap_or((-1.0, -1.0));
+    let v = [
+        f.hue_fraction,
+        f.var_h * 4.0,
+        f.var_v * 4.0,
+        f.area_h / n as f64,
+        f.area_v / n as f64,
+        cx,
+        cy,
+        f.mean_h / 255.0,
+        f.mean_v / 255.0,
+    ];
+    for (o, x) in out.iter_mut().zip(v) {
+        *o = x as f32;
+    }
+}
+
+/// Per-frame machinery producing DIM-wide block rows.
+struct RowMaker {
+    fx: FeatureExtractor,
+    seg: Segmenter,
+    own: Vec<f32>,
+}
+
+impl RowMaker {
+    fn new(w: usize, h: usize, args: &Args, cfg: FeatureConfig) -> anyhow::Result<Self> {
+        let fx = FeatureExtractor::new(w, h, args.block, args.stride, cfg)?;
+        let mut model = Model::thesis_default();
+        model.block = args.block;
+        model.stride = args.stride;
+        let seg = Segmenter::new(&model, w, h)?;
+        let own = vec![0f32; fx.output_len()];
+        Ok(Self { fx, seg, own })
+    }
+
+    /// Fills `rows` (cells x DIM); thesis statistics only when `thesis` is set (else zeros).
+    fn rows(&mut self, img: &RgbImage, thesis: bool, rows: &mut [f32]) -> anyhow::Result<()> {
+        self.fx.extract(img.view(), &mut self.own)?;
+        if thesis {
+            self.seg.compute_stats(img.view())?;
+        }
+        let block = self.fx.layout().block;
+        for (i, row) in rows.chunks_exact_mut(DIM).enumerate() {
+            row[..NUM_FEATURES]
+                .copy_from_slice(&self.own[i * NUM_FEATURES..(i + 1) * NUM_FEATURES]);
+            if thesis {
+                thesis_row(&self.seg.stats()[i], block, &mut row[NUM_FEATURES..]);
+            }
+        }
+        Ok(())
+    }
+}
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Part {
@@ -48,7 +125,18 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// The split rule stated in the module docs.
 fn part_of(frame_id: &str) -> Part {
-    let n: u64 = frame_id.trim_start_matches("iid").parse().unwrap_or_else(|_| fnv1a(frame_id.as_bytes()));
+    if std::env::var_os("STUDY_SPLIT_BY_FRAME").is_some() {
+        // vision::dataset::split_of: FNV-1a of the frame name, no grouping.
+        return match fnv1a(frame_id.as_bytes()) % 100 {
+            0..=59 => Part::Train,
+            60..=79 => Part::Validation,
+            _ => Part::Test,
+        };
+    }
+    let n: u64 = frame_id
+        .trim_start_matches("iid")
+        .parse()
+        .unwrap_or_else(|_| fnv1a(frame_id.as_bytes()));
     let group = n / 20;
     match fnv1a(&group.to_le_bytes()) % 100 {
         0..=59 => Part::Train,
@@ -65,9 +153,21 @@ struct FrameBlocks {
     rows: usize,
     features: Vec<f32>,
     labels: Vec<Option<bool>>,
+    /// Grass fraction of each labelled cell's non-ignored pixels.
+    fractions: Vec<Option<f32>>,
+    thesis: Vec<BlockStats>,
+    mask: grassd::frame::GrayImage,
 }
 
-fn block_labels(mask: &[u8], width: usize, block: usize, stride: usize, cols: usize, rows: usize) -> Vec<Option<bool>> {
+/// Per cell: `None` when skipped, else the grass fraction of its non-ignored pixels.
+fn block_labels(
+    mask: &[u8],
+    width: usize,
+    block: usize,
+    stride: usize,
+    cols: usize,
+    rows: usize,
+) -> Vec<Option<f32>> {
     let mut out = Vec::with_capacity(cols * rows);
     for r in 0..rows {
         for c in 0..cols {
@@ -81,11 +181,10 @@ fn block_labels(mask: &[u8], width: usize, block: usize, stride: usize, cols: us
                     }
                 }
             }
-            let mixed = std::env::var_os("STUDY_PURE").is_some() && grass * 5 > grass + other && grass * 5 < 4 * (grass + other);
-            out.push(if ignored * 2 > block * block || mixed {
+            out.push(if ignored * 2 > block * block {
                 None
             } else {
-                Some(grass * 2 >= grass + other)
+                Some(grass as f32 / (grass + other).max(1) as f32)
             });
         }
     }
@@ -103,6 +202,8 @@ struct Args {
     only: Option<String>,
     /// Print, per YCOR class, the share of test blocks called grass.
     per_class: bool,
+    /// Leave training blocks with a grass fraction within this of 0.5 out.
+    train_margin: f32,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -115,6 +216,7 @@ fn parse_args() -> anyhow::Result<Args> {
         json: None,
         only: None,
         per_class: false,
+        train_margin: 0.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -128,6 +230,7 @@ fn parse_args() -> anyhow::Result<Args> {
             "--json" => a.json = Some(v.into()),
             "--only" => a.only = Some(v),
             "--per-class" => a.per_class = v == "1",
+            "--train-margin" => a.train_margin = v.parse()?,
             _ => bail!("unknown option {k}"),
         }
     }
@@ -143,22 +246,27 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
         .collect();
     dirs.sort();
     let mut frames = Vec::new();
-    let mut fx: Option<FeatureExtractor> = None;
+    let mut maker: Option<RowMaker> = None;
     for dir in dirs {
-        let id = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        let id = dir
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
         let img = load_rgb(&dir.join("rgb.jpg"))?;
         let mask = load_gray(&dir.join("grass_mask.png"))?;
         if (mask.width, mask.height) != (img.width, img.height) {
             bail!("{}: mask size differs from image", dir.display());
         }
-        let ex = match &mut fx {
-            Some(e) if e.layout().width == img.width && e.layout().height == img.height => e,
-            _ => fx.insert(FeatureExtractor::new(img.width, img.height, args.block, args.stride, cfg)?),
+        let m = match &mut maker {
+            Some(m) if m.fx.layout().width == img.width && m.fx.layout().height == img.height => m,
+            _ => maker.insert(RowMaker::new(img.width, img.height, args, cfg)?),
         };
-        let l = ex.layout();
-        let mut features = vec![0f32; ex.output_len()];
-        ex.extract(img.view(), &mut features)?;
-        let labels = block_labels(&mask.data, img.width, l.block, l.stride, l.cols, l.rows);
+        let l = m.fx.layout();
+        let mut features = vec![0f32; l.cells() * DIM];
+        m.rows(&img, true, &mut features)?;
+        let fractions = block_labels(&mask.data, img.width, l.block, l.stride, l.cols, l.rows);
+        let labels = fractions.iter().map(|f| f.map(|g| g >= 0.5)).collect();
         frames.push(FrameBlocks {
             part: part_of(&id),
             id,
@@ -166,19 +274,27 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
             rows: l.rows,
             features,
             labels,
+            fractions,
+            thesis: m.seg.stats().to_vec(),
+            mask,
         });
     }
     Ok(frames)
 }
 
 /// Labelled blocks of one part as a flat matrix.
-fn gather(frames: &[FrameBlocks], part: Part) -> (Vec<f32>, Vec<bool>) {
+/// With `margin > 0`, blocks whose grass fraction is within `margin` of 0.5 are left out
+/// (used for training only: mixed blocks carry label noise).
+fn gather(frames: &[FrameBlocks], part: Part, margin: f32) -> (Vec<f32>, Vec<bool>) {
     let mut x = Vec::new();
     let mut y = Vec::new();
     for f in frames.iter().filter(|f| f.part == part) {
         for (i, l) in f.labels.iter().enumerate() {
+            if f.fractions[i].is_some_and(|q| (q - 0.5).abs() < margin) {
+                continue;
+            }
             if let Some(g) = l {
-                x.extend_from_slice(&f.features[i * NUM_FEATURES..(i + 1) * NUM_FEATURES]);
+                x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
                 y.push(*g);
             }
         }
@@ -194,6 +310,8 @@ struct Row {
     threshold: f32,
     filtered: Option<Metrics>,
     cost_us: f64,
+    /// Part of `cost_us` spent scoring (the rest is features).
+    score_us: f64,
     train_s: f64,
 }
 
@@ -218,9 +336,9 @@ fn main() -> anyhow::Result<()> {
         args.subsample,
         t0.elapsed().as_secs_f64()
     );
-    let (xtr, ytr) = gather(&frames, Part::Train);
-    let (xva, yva) = gather(&frames, Part::Validation);
-    let (xte, yte) = gather(&frames, Part::Test);
+    let (xtr, ytr) = gather(&frames, Part::Train, args.train_margin);
+    let (xva, yva) = gather(&frames, Part::Validation, 0.0);
+    let (xte, yte) = gather(&frames, Part::Test, 0.0);
     let grass_frac = |y: &[bool]| y.iter().filter(|&&g| g).count() as f64 / y.len().max(1) as f64;
     println!(
         "# blocks: train {} ({:.0} % grass), validation {} ({:.0} %), test {} ({:.0} %)",
@@ -231,58 +349,174 @@ fn main() -> anyhow::Result<()> {
         yte.len(),
         100.0 * grass_frac(&yte)
     );
-    let str_ = Samples::new(&xtr, NUM_FEATURES, &ytr)?;
+    let str_ = Samples::new(&xtr, DIM, &ytr)?;
 
-    let all: Vec<usize> = (0..NUM_FEATURES).collect();
-    let no_row: Vec<usize> = (1..NUM_FEATURES).collect();
+    let all: Vec<usize> = (0..DIM).collect();
+    let no_row: Vec<usize> = (1..DIM).collect();
+    let thesis7: Vec<usize> = (NUM_FEATURES..DIM).collect();
+    let own_thesis: Vec<usize> = (0..FIRST_CONTEXT_FEATURE)
+        .chain(NUM_FEATURES..DIM)
+        .collect();
     let own: Vec<usize> = (0..FIRST_CONTEXT_FEATURE).collect();
     let idx = |names: &[&str]| -> Vec<usize> {
-        names.iter().map(|n| FEATURE_NAMES.iter().position(|f| f == n).expect("feature name")).collect()
+        names
+            .iter()
+            .map(|n| {
+                FEATURE_NAMES
+                    .iter()
+                    .position(|f| f == n)
+                    .expect("feature name")
+            })
+            .collect()
     };
-    let colour_basic = idx(&["chroma_r", "chroma_g", "exg", "intensity", "edge_x", "edge_y"]);
+    let colour_basic = idx(&[
+        "chroma_r",
+        "chroma_g",
+        "exg",
+        "intensity",
+        "edge_x",
+        "edge_y",
+    ]);
 
     type Trainer<'a> = Box<dyn Fn() -> anyhow::Result<Classifier> + 'a>;
     let candidates: Vec<(&str, Trainer)> = vec![
-        ("mahalanobis basic6", Box::new(|| Ok(Classifier::Mahalanobis(Mahalanobis::train(&str_, &colour_basic)?)))),
-        ("mahalanobis all", Box::new(|| Ok(Classifier::Mahalanobis(Mahalanobis::train(&str_, &all)?)))),
-        ("gauss-ratio all", Box::new(|| Ok(Classifier::GaussianRatio(GaussianRatio::train(&str_, &all)?)))),
-        ("logistic all", Box::new(|| Ok(Classifier::Logistic(Logistic::train(&str_, &all, 1.0, true)?)))),
-        ("logistic no-row", Box::new(|| Ok(Classifier::Logistic(Logistic::train(&str_, &no_row, 1.0, true)?)))),
-        ("logistic own-block", Box::new(|| Ok(Classifier::Logistic(Logistic::train(&str_, &own, 1.0, true)?)))),
-        ("trees own-block", Box::new(|| Ok(Classifier::Trees(Trees::train(&str_, &own, TreeParams::default())?)))),
-        ("trees all", Box::new(|| Ok(Classifier::Trees(Trees::train(&str_, &all, TreeParams::default())?)))),
-        ("trees all d4 r300", Box::new(|| Ok(Classifier::Trees(Trees::train(&str_, &all, TreeParams { depth: 4, rounds: 300, learning_rate: 0.1, ..TreeParams::default() })?)))),
-        ("trees no-row", Box::new(|| Ok(Classifier::Trees(Trees::train(&str_, &no_row, TreeParams::default())?)))),
+        (
+            "mahalanobis thesis-stats",
+            Box::new(|| {
+                Ok(Classifier::Mahalanobis(Mahalanobis::train(
+                    &str_, &thesis7,
+                )?))
+            }),
+        ),
+        (
+            "logistic thesis-stats",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &thesis7, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "mahalanobis basic6",
+            Box::new(|| {
+                Ok(Classifier::Mahalanobis(Mahalanobis::train(
+                    &str_,
+                    &colour_basic,
+                )?))
+            }),
+        ),
+        (
+            "mahalanobis all",
+            Box::new(|| Ok(Classifier::Mahalanobis(Mahalanobis::train(&str_, &all)?))),
+        ),
+        (
+            "gauss-ratio all",
+            Box::new(|| {
+                Ok(Classifier::GaussianRatio(GaussianRatio::train(
+                    &str_, &all,
+                )?))
+            }),
+        ),
+        (
+            "logistic own-block",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &own, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "logistic all",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &all, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "logistic all no-row",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &no_row, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "trees own-block",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &own,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
+        (
+            "trees own+thesis",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &own_thesis,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
+        (
+            "trees all",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &all,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
     ];
 
     // 640x480 crops of the test frames for the cost measurement.
     let crops = cost_crops(&args, &frames)?;
     let mut rows = Vec::new();
+    if args
+        .only
+        .as_ref()
+        .is_none_or(|o| "thesis vote".contains(o.as_str()))
+    {
+        rows.push(thesis_vote_row(&args, &frames, &crops)?);
+    }
     for (name, train) in &candidates {
-        if args.only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
+        if args
+            .only
+            .as_ref()
+            .is_some_and(|o| !name.contains(o.as_str()))
+        {
             continue;
         }
         let t = Instant::now();
         let clf = train()?;
         let train_s = t.elapsed().as_secs_f64();
         let mut sva = vec![0f32; yva.len()];
-        clf.score_all(&xva, NUM_FEATURES, &mut sva);
+        clf.score_all(&xva, DIM, &mut sva);
         let op = operating_point::choose(&sva, &yva, args.target, "validation")?;
         let mut ste = vec![0f32; yte.len()];
-        clf.score_all(&xte, NUM_FEATURES, &mut ste);
+        clf.score_all(&xte, DIM, &mut ste);
         let test = metrics_at(&ste, &yte, op.threshold);
-        // Post-filter: neighbours must score above the level that only 1 % of validation
+        // Post-filter: neighbours must score above the level that only 5 % of validation
         // obstacles reach; own score above the level 50 % of validation obstacles reach.
-        let obstacle_scores: Vec<f32> = sva.iter().zip(&yva).filter(|(_, &g)| !g).map(|(&s, _)| s).collect();
+        let obstacle_scores: Vec<f32> = sva
+            .iter()
+            .zip(&yva)
+            .filter(|(_, &g)| !g)
+            .map(|(&s, _)| s)
+            .collect();
         let pf = PostFilter {
-            confident_grass: quantile(&obstacle_scores, 0.99),
+            confident_grass: quantile(&obstacle_scores, 0.95),
             min_own_score: quantile(&obstacle_scores, 0.5),
         };
         let filtered = filtered_metrics(&frames, &clf, op.threshold, &pf);
         if args.per_class {
             per_class_report(&args, &frames, &clf, op.threshold)?;
         }
-        let cost_us = measure_cost(&crops, &args, cfg, &clf)?;
+        let (cost_us, score_us) = measure_cost(&crops, &args, cfg, &clf)?;
         rows.push(Row {
             name: name.to_string(),
             test,
@@ -291,6 +525,7 @@ fn main() -> anyhow::Result<()> {
             threshold: op.threshold,
             filtered: Some(filtered),
             cost_us,
+            score_us,
             train_s,
         });
     }
@@ -311,12 +546,17 @@ fn quantile(v: &[f32], q: f64) -> f32 {
 }
 
 /// Test figures after the neighbourhood post-filter (applied on each test frame's full grid).
-fn filtered_metrics(frames: &[FrameBlocks], clf: &Classifier, threshold: f32, pf: &PostFilter) -> Metrics {
+fn filtered_metrics(
+    frames: &[FrameBlocks],
+    clf: &Classifier,
+    threshold: f32,
+    pf: &PostFilter,
+) -> Metrics {
     let (mut pred_all, mut lab_all) = (Vec::new(), Vec::new());
     for f in frames.iter().filter(|f| f.part == Part::Test) {
         let n = f.cols * f.rows;
         let mut scores = vec![0f32; n];
-        clf.score_all(&f.features, NUM_FEATURES, &mut scores);
+        clf.score_all(&f.features, DIM, &mut scores);
         let grass: Vec<bool> = scores.iter().map(|&s| s >= threshold).collect();
         let mut out = vec![false; n];
         pf.apply(f.cols, f.rows, &scores, &grass, &mut out);
@@ -331,24 +571,50 @@ fn filtered_metrics(frames: &[FrameBlocks], clf: &Classifier, threshold: f32, pf
 }
 
 /// Share of test blocks called grass, by the block's majority YCOR class (labels.png).
-fn per_class_report(args: &Args, frames: &[FrameBlocks], clf: &Classifier, threshold: f32) -> anyhow::Result<()> {
-    const NAMES: [&str; 9] = ["void", "smooth trail", "grass", "rough trail", "puddle", "obstacle", "low veg", "high veg", "sky"];
+fn per_class_report(
+    args: &Args,
+    frames: &[FrameBlocks],
+    clf: &Classifier,
+    threshold: f32,
+) -> anyhow::Result<()> {
+    const NAMES: [&str; 9] = [
+        "void",
+        "smooth trail",
+        "grass",
+        "rough trail",
+        "puddle",
+        "obstacle",
+        "low veg",
+        "high veg",
+        "sky",
+    ];
     let mut called = [0usize; 9];
     let mut total = [0usize; 9];
     for f in frames.iter().filter(|f| f.part == Part::Test) {
         // labels.png is a palette image; `image` expands it to RGB, so map the palette back.
         const PALETTE: [[u8; 3]; 9] = [
-            [255, 255, 255], [178, 176, 153], [128, 255, 0], [156, 76, 30], [255, 0, 128],
-            [255, 0, 0], [0, 160, 0], [40, 80, 0], [1, 88, 255],
+            [255, 255, 255],
+            [178, 176, 153],
+            [128, 255, 0],
+            [156, 76, 30],
+            [255, 0, 128],
+            [255, 0, 0],
+            [0, 160, 0],
+            [40, 80, 0],
+            [1, 88, 255],
         ];
         let rgb = load_rgb(&args.data.join("train").join(&f.id).join("labels.png"))?;
         let lab = grassd::frame::GrayImage {
             width: rgb.width,
             height: rgb.height,
-            data: rgb.data.chunks_exact(3).map(|p| PALETTE.iter().position(|q| q == p).unwrap_or(0) as u8).collect(),
+            data: rgb
+                .data
+                .chunks_exact(3)
+                .map(|p| PALETTE.iter().position(|q| q == p).unwrap_or(0) as u8)
+                .collect(),
         };
         let mut scores = vec![0f32; f.cols * f.rows];
-        clf.score_all(&f.features, NUM_FEATURES, &mut scores);
+        clf.score_all(&f.features, DIM, &mut scores);
         for r in 0..f.rows {
             for c in 0..f.cols {
                 let i = r * f.cols + c;
@@ -370,9 +636,36 @@ fn per_class_report(args: &Args, frames: &[FrameBlocks], clf: &Classifier, thres
             }
         }
     }
+    let mut band = [[0usize; 4]; 6]; // [grass total, grass called, obst total, obst called]
+    for f in frames.iter().filter(|f| f.part == Part::Test) {
+        let mut scores = vec![0f32; f.cols * f.rows];
+        clf.score_all(&f.features, DIM, &mut scores);
+        for (i, l) in f.labels.iter().enumerate() {
+            if let Some(g) = l {
+                let b = (i / f.cols) * 6 / f.rows;
+                let k = if *g { 0 } else { 2 };
+                band[b][k] += 1;
+                band[b][k + 1] += (scores[i] >= threshold) as usize;
+            }
+        }
+    }
+    for (b, v) in band.iter().enumerate() {
+        println!(
+            "#   row band {b}/6: grass {:>5} recall {:5.1} %, obstacles {:>5} passed {:5.1} %",
+            v[0],
+            100.0 * v[1] as f64 / v[0].max(1) as f64,
+            v[2],
+            100.0 * v[3] as f64 / v[2].max(1) as f64
+        );
+    }
     for k in 1..9 {
         if total[k] > 0 {
-            println!("#   {:>12}: {:>6} blocks, {:5.1} % called grass", NAMES[k], total[k], 100.0 * called[k] as f64 / total[k] as f64);
+            println!(
+                "#   {:>12}: {:>6} blocks, {:5.1} % called grass",
+                NAMES[k],
+                total[k],
+                100.0 * called[k] as f64 / total[k] as f64
+            );
         }
     }
     Ok(())
@@ -386,7 +679,8 @@ fn cost_crops(args: &Args, frames: &[FrameBlocks]) -> anyhow::Result<Vec<RgbImag
         let (x0, y0) = ((img.width - cw) / 2, img.height - ch);
         let mut c = RgbImage::new(cw, ch);
         for y in 0..ch {
-            let src = &img.data[((y0 + y) * img.width + x0) * 3..((y0 + y) * img.width + x0 + cw) * 3];
+            let src =
+                &img.data[((y0 + y) * img.width + x0) * 3..((y0 + y) * img.width + x0 + cw) * 3];
             c.data[y * cw * 3..(y + 1) * cw * 3].copy_from_slice(src);
         }
         crops.push(c);
@@ -396,34 +690,127 @@ fn cost_crops(args: &Args, frames: &[FrameBlocks]) -> anyhow::Result<Vec<RgbImag
 
 /// Median µs per frame of features + scoring on the crops (scaled to 640x480 pixels if the
 /// dataset frames are smaller).
-fn measure_cost(crops: &[RgbImage], args: &Args, cfg: FeatureConfig, clf: &Classifier) -> anyhow::Result<f64> {
-    let Some(first) = crops.first() else { return Ok(f64::NAN) };
-    let mut fx = FeatureExtractor::new(first.width, first.height, args.block, args.stride, cfg)?;
-    let mut feats = vec![0f32; fx.output_len()];
-    let mut scores = vec![0f32; fx.layout().cells()];
-    let mut grass = vec![false; scores.len()];
+/// (total, scoring only) median µs per 640x480 frame.
+fn measure_cost(
+    crops: &[RgbImage],
+    args: &Args,
+    cfg: FeatureConfig,
+    clf: &Classifier,
+) -> anyhow::Result<(f64, f64)> {
+    let Some(first) = crops.first() else {
+        return Ok((f64::NAN, f64::NAN));
+    };
+    let mut maker = RowMaker::new(first.width, first.height, args, cfg)?;
+    let thesis = clf.features().iter().any(|&f| f >= NUM_FEATURES);
+    let cells = maker.fx.layout().cells();
+    let mut rows = vec![0f32; cells * DIM];
+    let mut scores = vec![0f32; cells];
+    let mut grass = vec![false; cells];
     let mut times = Vec::new();
+    let mut score_times = Vec::new();
     for _rep in 0..3 {
         for c in crops {
             let t = thread_cpu_us();
-            fx.extract(c.view(), &mut feats)?;
-            clf.score_all(&feats, NUM_FEATURES, &mut scores);
+            maker.rows(c, thesis, &mut rows)?;
+            let t1 = thread_cpu_us();
+            clf.score_all(&rows, DIM, &mut scores);
             for (g, s) in grass.iter_mut().zip(&scores) {
                 *g = *s >= 0.0;
             }
-            times.push(thread_cpu_us() - t);
+            let t2 = thread_cpu_us();
+            times.push(t2 - t);
+            score_times.push(t2 - t1);
             std::hint::black_box(&grass);
         }
     }
     times.sort_by(f64::total_cmp);
+    score_times.sort_by(f64::total_cmp);
     let scale = (640.0 * 480.0) / (first.width * first.height) as f64;
-    Ok(times[times.len() / 2] * scale)
+    Ok((
+        times[times.len() / 2] * scale,
+        score_times[score_times.len() / 2] * scale,
+    ))
+}
+
+/// The thesis vote, trained by `vision`'s own protocol on the same split: grass statistics from
+/// the training frames, α (eq. 14) from the validation frames; the vote is the score.
+fn thesis_vote_row(args: &Args, frames: &[FrameBlocks], crops: &[RgbImage]) -> anyhow::Result<Row> {
+    let t0 = Instant::now();
+    let mut base = Model::thesis_default();
+    base.block = args.block;
+    base.stride = args.stride;
+    let first = &frames[0];
+    let grid = BlockGrid::new(first.mask.width, first.mask.height, args.block, args.stride)?;
+    let mut gs = thesis_train::GrassStats::default();
+    for f in frames.iter().filter(|f| f.part == Part::Train) {
+        let img = load_rgb(&args.data.join("train").join(&f.id).join("rgb.jpg"))?;
+        gs.add_frame(&base, &img, &grid, &f.thesis, &Truth::Mask(f.mask.clone()));
+    }
+    let trained = gs.apply(&base).map_err(anyhow::Error::msg)?;
+    let unweighted = thesis_train::unweighted(&trained);
+    let mut alpha = thesis_train::AlphaStats::default();
+    for f in frames.iter().filter(|f| f.part == Part::Validation) {
+        alpha.add_frame(&unweighted, &grid, &f.thesis, &Truth::Mask(f.mask.clone()));
+    }
+    let mut model = trained.clone();
+    if let Some((w, _)) = thesis_train::normalised_weights(&alpha.alphas(), 0.75) {
+        model.weights = grassd::vision::model::Weights::from_array(w);
+    }
+    let weights = model.weight_array();
+    let n = args.block * args.block;
+    let scores_of = |part: Part| -> (Vec<f32>, Vec<bool>) {
+        let (mut s, mut y) = (Vec::new(), Vec::new());
+        for f in frames.iter().filter(|f| f.part == part) {
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    s.push(thesis_stats::classify(&model, &weights, &f.thesis[i], n).0);
+                    y.push(*g);
+                }
+            }
+        }
+        (s, y)
+    };
+    let (sva, yva) = scores_of(Part::Validation);
+    let (ste, yte) = scores_of(Part::Test);
+    let op = operating_point::choose(&sva, &yva, args.target, "validation")?;
+    let at_half = metrics_at(&ste, &yte, 0.5 + 1e-6);
+    println!(
+        "# thesis vote at its own 0.5 threshold on test: grass recall {:.3}, obstacle recall {:.3}",
+        at_half.grass_recall, at_half.obstacle_recall
+    );
+    let train_s = t0.elapsed().as_secs_f64();
+    // Cost: the whole thesis Segmenter (stats + vote + mask) per 640x480 crop.
+    let mut seg = Segmenter::new(&model, crops[0].width, crops[0].height)?;
+    let mut out = grassd::vision::Segmentation::new(seg.grid());
+    let mut times = Vec::new();
+    for _ in 0..3 {
+        for c in crops {
+            let t = thread_cpu_us();
+            seg.segment(c.view(), &mut out)?;
+            times.push(thread_cpu_us() - t);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(Row {
+        name: "thesis vote (trained)".into(),
+        test: metrics_at(&ste, &yte, op.threshold),
+        test_auc: roc_auc(&ste, &yte),
+        val: op.metrics,
+        threshold: op.threshold,
+        filtered: None,
+        cost_us: times[times.len() / 2],
+        score_us: f64::NAN,
+        train_s,
+    })
 }
 
 /// This thread's CPU time in µs: the machine is shared, so wall time would count other
 /// processes' time slices.
 fn thread_cpu_us() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it.
     #[allow(unsafe_code)]
     unsafe {
@@ -438,7 +825,7 @@ fn print_table(rows: &[Row], target: f64) {
         target
     );
     println!(
-        "| classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 | train s |"
+        "| classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
@@ -447,7 +834,7 @@ fn print_table(rows: &[Row], target: f64) {
             .map(|m| format!("{:.3} / {:.3}", m.grass_recall, m.obstacle_recall))
             .unwrap_or_default();
         println!(
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} / {:.3} | {:.0} | {:.1} |",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} / {:.3} | {:.0} ({:.0}) | {:.1} |",
             r.name,
             r.test.grass_recall,
             r.test.obstacle_recall,
@@ -458,6 +845,7 @@ fn print_table(rows: &[Row], target: f64) {
             r.val.grass_recall,
             r.val.obstacle_recall,
             r.cost_us,
+            r.score_us,
             r.train_s
         );
     }
@@ -469,7 +857,7 @@ fn write_json(path: &Path, args: &Args, rows: &[Row]) -> anyhow::Result<()> {
         .map(|r| {
             serde_json::json!({
                 "classifier": r.name, "threshold": r.threshold, "test": r.test, "test_auc": r.test_auc,
-                "validation": r.val, "postfiltered_test": r.filtered, "cost_us_640x480": r.cost_us,
+                "validation": r.val, "postfiltered_test": r.filtered, "cost_us_640x480": r.cost_us, "scoring_us_640x480": r.score_us,
             })
         })
         .collect();
@@ -477,6 +865,7 @@ fn write_json(path: &Path, args: &Args, rows: &[Row]) -> anyhow::Result<()> {
         "data": args.data, "block": args.block, "stride": args.stride, "target": args.target,
         "subsample": args.subsample, "rows": v,
     });
-    std::fs::write(path, serde_json::to_string_pretty(&doc)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

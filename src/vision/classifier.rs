@@ -287,31 +287,37 @@ pub struct Logistic {
     pub l2: f64,
 }
 
-/// One regression tree: `nodes[0]` is the root.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Tree {
-    pub nodes: Vec<TreeNode>,
-}
-
-/// A split node (`x[feature] < threshold` goes left) or a leaf (`feature == None`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TreeNode {
+/// A node of a tree while it is grown: a split (`x[feature] < threshold` goes left) or a
+/// leaf (`feature == None`).
+#[derive(Clone, Debug, PartialEq)]
+struct TreeNode {
     /// Position in the standardizer's feature list; `None` for a leaf.
-    pub feature: Option<u16>,
-    pub threshold: f32,
-    pub left: u32,
-    pub right: u32,
-    pub value: f32,
+    feature: Option<u16>,
+    threshold: f32,
+    left: u32,
+    right: u32,
+    value: f32,
 }
 
-/// Score = base + Σ tree leaves (a logit).
+/// Score = base + Σ over trees of the leaf reached (a logit).
+///
+/// Stored as complete binary trees of `depth` levels in heap order (node k has children
+/// 2k+1, 2k+2): a leaf grown above the last level is padded by a split that always goes left
+/// (threshold +∞) onto copies of its value. Scoring is then branch-free: `depth` comparisons
+/// per tree, `k = 2k + 1 + (x >= t)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Trees {
     /// Only `features` is used; trees split on raw values (no scaling needed), so mean = 0 and
     /// inv_std = 1.
     pub standardizer: Standardizer,
     pub base: f64,
-    pub trees: Vec<Tree>,
+    pub depth: usize,
+    /// Per tree, `2^depth − 1` split nodes: index into the full feature row.
+    pub split_feature: Vec<u16>,
+    /// Per tree, `2^depth − 1` thresholds: `x >= threshold` goes right.
+    pub split_threshold: Vec<f32>,
+    /// Per tree, `2^depth` leaf values (learning rate included).
+    pub leaf: Vec<f32>,
     pub params: TreeParams,
 }
 
@@ -550,24 +556,58 @@ impl Logistic {
     }
 }
 
-impl Tree {
-    #[inline]
-    fn eval(&self, row: &[f32], features: &[usize]) -> f32 {
-        let mut i = 0usize;
-        loop {
-            let n = &self.nodes[i];
-            match n.feature {
-                None => return n.value,
-                Some(f) => {
-                    i = if row[features[f as usize]] < n.threshold {
-                        n.left as usize
-                    } else {
-                        n.right as usize
-                    };
-                }
-            }
-        }
+/// Writes grown tree `nodes` (rooted at `node`) into heap slot `k` of a complete tree.
+fn fill_heap(
+    nodes: &[TreeNode],
+    node: usize,
+    k: usize,
+    level: usize,
+    depth: usize,
+    features: &[usize],
+    feat: &mut [u16],
+    thr: &mut [f32],
+    leaf: &mut [f32],
+) {
+    let internal = (1usize << depth) - 1;
+    if level == depth {
+        leaf[k - internal] = nodes[node].value;
+        return;
     }
+    let n = &nodes[node];
+    let (l, r) = match n.feature {
+        Some(j) => {
+            feat[k] = features[j as usize] as u16;
+            thr[k] = n.threshold;
+            (n.left as usize, n.right as usize)
+        }
+        None => {
+            feat[k] = features.first().copied().unwrap_or(0) as u16;
+            thr[k] = f32::INFINITY;
+            (node, node)
+        }
+    };
+    fill_heap(
+        nodes,
+        l,
+        2 * k + 1,
+        level + 1,
+        depth,
+        features,
+        feat,
+        thr,
+        leaf,
+    );
+    fill_heap(
+        nodes,
+        r,
+        2 * k + 2,
+        level + 1,
+        depth,
+        features,
+        feat,
+        thr,
+        leaf,
+    );
 }
 
 impl Trees {
@@ -605,9 +645,13 @@ impl Trees {
         let mut g = vec![0f64; n];
         let mut h = vec![0f64; n];
         let mut node_of = vec![0u32; n];
-        let mut trees = Vec::with_capacity(params.rounds);
+        let depth = params.depth.clamp(1, 8);
+        let internal = (1usize << depth) - 1;
+        let mut split_feature = vec![0u16; internal * params.rounds];
+        let mut split_threshold = vec![0f32; internal * params.rounds];
+        let mut leaf = vec![0f32; (internal + 1) * params.rounds];
         let lam = params.lambda;
-        for _ in 0..params.rounds {
+        for round in 0..params.rounds {
             for i in 0..n {
                 let p = sigmoid(f[i]);
                 let y = if s.grass[i] { 1.0 } else { 0.0 };
@@ -623,7 +667,7 @@ impl Trees {
                 value: 0.0,
             }];
             let mut level: Vec<usize> = vec![0];
-            for _depth in 0..params.depth {
+            for _depth in 0..depth {
                 let m = nodes.len();
                 let mut gs = vec![0f64; m];
                 let mut hs = vec![0f64; m];
@@ -722,22 +766,50 @@ impl Trees {
             for i in 0..n {
                 f[i] += nodes[node_of[i] as usize].value as f64;
             }
-            trees.push(Tree { nodes });
+            fill_heap(
+                &nodes,
+                0,
+                0,
+                0,
+                depth,
+                features,
+                &mut split_feature[round * internal..(round + 1) * internal],
+                &mut split_threshold[round * internal..(round + 1) * internal],
+                &mut leaf[round * (internal + 1)..(round + 1) * (internal + 1)],
+            );
         }
         Ok(Self {
             standardizer,
             base,
-            trees,
+            depth,
+            split_feature,
+            split_threshold,
+            leaf,
             params,
         })
     }
 
+    /// Number of trees.
+    pub fn rounds(&self) -> usize {
+        self.leaf.len() >> self.depth
+    }
+
     #[inline]
     pub fn score(&self, row: &[f32]) -> f32 {
-        let feats = &self.standardizer.features;
+        let internal = (1usize << self.depth) - 1;
         let mut t = self.base as f32;
-        for tree in &self.trees {
-            t += tree.eval(row, feats);
+        for ((feat, thr), leaf) in self
+            .split_feature
+            .chunks_exact(internal)
+            .zip(self.split_threshold.chunks_exact(internal))
+            .zip(self.leaf.chunks_exact(internal + 1))
+        {
+            let mut k = 0usize;
+            for _ in 0..self.depth {
+                let x = row.get(feat[k] as usize).copied().unwrap_or(f32::NAN);
+                k = 2 * k + 1 + (x >= thr[k]) as usize;
+            }
+            t += leaf[k - internal];
         }
         t
     }

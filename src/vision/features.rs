@@ -37,7 +37,7 @@ use crate::frame::RgbView;
 /// Number of integer per-pixel channels summed per block.
 pub const NUM_CHANNELS: usize = 30;
 /// Number of features per block.
-pub const NUM_FEATURES: usize = 46;
+pub const NUM_FEATURES: usize = 49;
 
 /// Feature names, in the order of a block's feature vector.
 pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
@@ -77,6 +77,9 @@ pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
     "rel_exg",
     "rel_intensity",
     "rel_edge",
+    "edge_per_intensity",
+    "edge_anisotropy",
+    "intensity_cv",
     "nb_exg",
     "nb_chroma_g",
     "nb_intensity",
@@ -91,7 +94,7 @@ pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
 
 /// Index of the first block-grid context feature (`nb_*`, `rowrel_*`): features before it are
 /// functions of the block's own pixels and the frame means only.
-pub const FIRST_CONTEXT_FEATURE: usize = 36;
+pub const FIRST_CONTEXT_FEATURE: usize = 39;
 
 // Channel indices.
 const CH_R: usize = 0;
@@ -261,10 +264,38 @@ fn edge_bin(m: i32) -> usize {
     (m >= EDGE_CUTS_S[0]) as usize + (m >= EDGE_CUTS_S[1]) as usize + (m >= EDGE_CUTS_S[2]) as usize
 }
 
+/// Index of (r, g, b) in a hue table.
+#[inline(always)]
+fn hue_lut_index(r: i32, g: i32, b: i32) -> usize {
+    ((r - g + 255) * 511 + (g - b + 255)) as usize
+}
+
+fn build_hue_lut(grey: i32) -> Vec<u8> {
+    let mut lut = vec![0u8; 511 * 511];
+    for d1 in -255i32..=255 {
+        for d2 in -255i32..=255 {
+            // A representative (r, g, b) with r − g = d1, g − b = d2 (any offset gives the same
+            // bin; channels may leave 0..=255 here, which hue_bin does not mind).
+            let b = 0;
+            let g = d2;
+            let r = d1 + d2;
+            lut[hue_lut_index(r, g, b)] = hue_bin(r, g, b, grey) as u8;
+        }
+    }
+    lut
+}
+
 /// Adds one pixel's channels into `acc`. `gx`, `gy` are the Prewitt responses on S at this
 /// pixel.
 #[inline(always)]
-fn add_pixel(acc: &mut [i64; NUM_CHANNELS], rgb: [u8; 3], gx: i32, gy: i32, grey: i32, recip: &[u32; 766]) {
+fn add_pixel(
+    acc: &mut [i64; NUM_CHANNELS],
+    rgb: [u8; 3],
+    gx: i32,
+    gy: i32,
+    hue: usize,
+    recip: &[u32; 766],
+) {
     let (r, g, b) = (rgb[0] as i32, rgb[1] as i32, rgb[2] as i32);
     let s = r + g + b;
     let exg = 2 * g - r - b;
@@ -287,7 +318,7 @@ fn add_pixel(acc: &mut [i64; NUM_CHANNELS], rgb: [u8; 3], gx: i32, gy: i32, grey
     acc[CH_PG2] += pg * pg;
     acc[CH_COUNT] += 1;
     acc[CH_EDGE_BIN + edge_bin(ax + ay)] += 1;
-    acc[CH_HUE_BIN + hue_bin(r, g, b, grey)] += 1;
+    acc[CH_HUE_BIN + hue] += 1;
 }
 
 /// Frame-level means used by the relative features.
@@ -362,7 +393,16 @@ fn finish_block(sums: &[i64], row_frac: f32, fm: &FrameMeans, out: &mut [f32]) {
     out[33] = (exg - fm.exg) as f32;
     out[34] = (intensity / fm.intensity.max(1e-6)) as f32;
     out[35] = ((edge_x + edge_y) / fm.edge.max(1e-6)) as f32;
+    // Illumination-invariant ratios (a shadow scales intensity, its spread and edges alike).
+    let lit = intensity.max(INTENSITY_FLOOR);
+    out[36] = ((edge_x + edge_y) / lit) as f32;
+    out[37] = (edge_x / (edge_x + edge_y).max(1e-9)) as f32;
+    out[38] = (out[6] as f64 / lit) as f32;
 }
+
+/// Floor on a block's mean intensity (0..1) in the ratio features: 5/255, so near-black blocks
+/// do not produce huge ratios from sensor noise.
+const INTENSITY_FLOOR: f64 = 5.0 / 255.0;
 
 /// Own-block features the context features summarise: exg, chroma_g, intensity,
 /// edge (x + y), saturation.
@@ -422,7 +462,8 @@ fn context_features(l: &Layout, out: &mut [f32], row_means: &mut [f32]) {
             let f = &mut out[i * nf..(i + 1) * nf];
             for k in 0..CONTEXT_KEYS {
                 f[FIRST_CONTEXT_FEATURE + k] = if n == 0 { own[k] } else { acc[k] / n as f32 };
-                f[FIRST_CONTEXT_FEATURE + CONTEXT_KEYS + k] = own[k] - row_means[r * CONTEXT_KEYS + k];
+                f[FIRST_CONTEXT_FEATURE + CONTEXT_KEYS + k] =
+                    own[k] - row_means[r * CONTEXT_KEYS + k];
             }
         }
     }
@@ -460,6 +501,10 @@ pub struct FeatureExtractor {
     total: Vec<i64>,
     /// Per grid row means of the context keys: rows * CONTEXT_KEYS.
     row_means: Vec<f32>,
+    /// `hue_bin` as a function of (R−G, G−B): 511 x 511 entries (the bin depends on the
+    /// channel differences only). A table lookup instead of data-dependent branches, which
+    /// mispredict on natural images.
+    hue_lut: Vec<u8>,
 }
 
 impl FeatureExtractor {
@@ -496,6 +541,7 @@ impl FeatureExtractor {
             blocks: vec![0; layout.cells() * NUM_CHANNELS],
             total: vec![0; NUM_CHANNELS],
             row_means: vec![0.0; layout.rows * CONTEXT_KEYS],
+            hue_lut: build_hue_lut(cfg.grey_chroma as i32),
         })
     }
 
@@ -558,7 +604,6 @@ impl FeatureExtractor {
         let recip: &[u32; 766] = &RECIP;
         let t = self.tile;
         let sub = self.cfg.subsample;
-        let grey = self.cfg.grey_chroma as i32;
         let tile_stride = l.stride / t; // tiles between block origins
         let tile_block = l.block / t; // tiles per block side
         let tiles_y = l.covered_h() / t;
@@ -577,6 +622,7 @@ impl FeatureExtractor {
                 let mid = self.s_row(&img, y);
                 let below = self.s_row(&img, (y + 1).min(l.height - 1));
                 let (sa, sm, sb) = (&self.s_rows[above], &self.s_rows[mid], &self.s_rows[below]);
+                let lut = &self.hue_lut[..];
                 let row = &img.data[y * w * 3..(y + 1) * w * 3];
                 for (tx, acc) in self.tile_row.chunks_exact_mut(NUM_CHANNELS).enumerate() {
                     let Ok(acc) = <&mut [i64; NUM_CHANNELS]>::try_from(acc) else {
@@ -587,10 +633,13 @@ impl FeatureExtractor {
                     while x < end {
                         // Padded index of pixel x is x + 1.
                         let p = x + 1;
-                        let gx = (sa[p + 1] + sm[p + 1] + sb[p + 1]) - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
+                        let gx = (sa[p + 1] + sm[p + 1] + sb[p + 1])
+                            - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
                         let gy = (sb[p - 1] + sb[p] + sb[p + 1]) - (sa[p - 1] + sa[p] + sa[p + 1]);
                         let rgb = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
-                        add_pixel(acc, rgb, gx, gy, grey, recip);
+                        let hue = lut[hue_lut_index(rgb[0] as i32, rgb[1] as i32, rgb[2] as i32)]
+                            as usize;
+                        add_pixel(acc, rgb, gx, gy, hue.min(12), recip);
                         x += sub;
                     }
                 }
@@ -686,7 +735,8 @@ pub fn extract_reference(
                 }
                 let i = (y * img.width + x) * 3;
                 let rgb = [img.data[i], img.data[i + 1], img.data[i + 2]];
-                add_pixel(&mut acc, rgb, gx, gy, grey, recip);
+                let hue = hue_bin(rgb[0] as i32, rgb[1] as i32, rgb[2] as i32, grey);
+                add_pixel(&mut acc, rgb, gx, gy, hue, recip);
             }
         }
         acc
