@@ -56,6 +56,13 @@ pub struct TrainArgs {
     /// Identifiers with α at or below this get weight 0 (thesis: 0.75).
     #[arg(long, default_value_t = 0.75)]
     pub min_alpha: f64,
+    /// Block classifier the model uses: `thesis` (the weighted vote only) or a learned one over
+    /// the richer block features (issue 7; the thesis statistics are trained and kept too).
+    #[arg(long, default_value = "trees", value_parser = ["thesis", "mahalanobis", "gaussian-ratio", "logistic", "trees"])]
+    pub classifier: String,
+    /// Grass recall the learned classifier's threshold is chosen for, on the validation split.
+    #[arg(long, default_value_t = crate::vision::operating_point::DEFAULT_GRASS_RECALL)]
+    pub target_recall: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -74,6 +81,12 @@ pub struct EvalArgs {
     /// Write per-statistic horizontal-vs-vertical scatter plots (PNG) into this folder.
     #[arg(long, value_name = "DIR")]
     pub plots: Option<PathBuf>,
+    /// More models to score side by side on the same blocks (same block size and stride).
+    #[arg(long, value_name = "MODEL")]
+    pub compare: Vec<PathBuf>,
+    /// Write the grass-recall vs obstacle-recall tradeoff curves as a PNG.
+    #[arg(long, value_name = "PNG")]
+    pub curve: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -90,9 +103,20 @@ pub struct SegmentArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct CalibrateArgs {
-    /// Arguments of the future calibrate tool (issue 7).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    pub rest: Vec<String>,
+    #[command(flatten)]
+    pub data: DataArgs,
+    /// The model to re-calibrate.
+    #[arg(long, value_name = "MODEL")]
+    pub model: PathBuf,
+    /// Where to write the re-calibrated model.
+    #[arg(long, value_name = "MODEL")]
+    pub out: PathBuf,
+    /// Grass recall to aim for on the new camera.
+    #[arg(long, default_value_t = crate::vision::operating_point::DEFAULT_GRASS_RECALL)]
+    pub target_recall: f64,
+    /// Which frames of the data to use (default: all of them; they are the new camera's).
+    #[arg(long, default_value = "all", value_parser = ["test", "val", "train", "all"])]
+    pub split: String,
 }
 
 fn bad(msg: impl Into<String>) -> anyhow::Error {
@@ -338,6 +362,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         notes += &format!("; {skipped_small} training images smaller than the block skipped");
     }
     model.weights = crate::vision::model::Weights::from_array(weights);
+    if args.classifier != "thesis" {
+        notes += &learned::train_classifier(&mut model, &args, &train_set, &val_set)?;
+    }
     model.provenance = crate::vision::model::Provenance {
         dataset: args
             .data
@@ -405,6 +432,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             weights[id.index()]
         );
     }
+    if let Some(c) = &model.classifier {
+        learned::print_classifier(c);
+    }
     Ok(())
 }
 
@@ -422,6 +452,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     }
     let mut report = Report::new(&model, args.plots.is_some());
     let mut segs = Segmenters::new(&model, &model_name);
+    let mut side = learned::SideBySide::new(&model, &model_name, &args.compare)?;
     let mut progress = Progress::new("eval", samples.len());
     for s in &samples {
         let l = load_sample(s)?;
@@ -429,6 +460,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         seg.compute_stats(l.image.view())?;
         let grid = seg.grid();
         report.add_frame(&model, &grid, seg.stats(), &l.truth);
+        side.add_frame(&l, &s.image)?;
         progress.step();
     }
     println!(
@@ -438,10 +470,15 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     );
     println!("{}", report.table2(&model));
     println!("{}", report.table5());
+    side.print();
+    if let Some(p) = &args.curve {
+        side.write_curve(p)?;
+    }
     if let Some(p) = &args.json {
         let mut j = report.to_json(&model);
         j["model"] = serde_json::json!(model_name);
         j["split"] = serde_json::json!(args.split);
+        side.add_json(&mut j);
         let text = serde_json::to_string_pretty(&j)? + "\n";
         std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
     }
@@ -481,9 +518,350 @@ pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn calibrate(_args: CalibrateArgs) -> anyhow::Result<()> {
-    Err(bad(
-        "grassd calibrate is not implemented in this issue (issue 7 owns it); \
-         use `grassd train` to fit a model to a camera's labelled frames",
-    ))
+pub fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
+    learned::calibrate(args)
+}
+
+/// Issue 7: the learned block classifiers in `train` / `eval` / `calibrate`.
+mod learned {
+    use super::*;
+    use crate::vision::classifier::{self, BlockClassifier, BlockSet, ClassifierKind};
+    use crate::vision::features::{FeatureConfig, FeatureExtractor};
+    use crate::vision::operating_point::{self as op, CurvePoint, Metrics};
+    use crate::vision::{stats, BlockGrid};
+
+    /// Feature rows and labels of the labelled blocks of `samples`.
+    fn gather(samples: &[&Sample], block: usize, stride: usize, cfg: FeatureConfig, label: &'static str) -> anyhow::Result<BlockSet> {
+        let mut set = BlockSet::default();
+        let mut by_size: HashMap<(usize, usize), (FeatureExtractor, Vec<f32>)> = HashMap::new();
+        let mut progress = Progress::new(label, samples.len());
+        for s in samples {
+            let l = load_sample(s)?;
+            progress.step();
+            let (w, h) = (l.image.width, l.image.height);
+            if w < block || h < block {
+                continue;
+            }
+            let grid = BlockGrid::new(w, h, block, stride).map_err(|e| segmenter_error(e, &s.image, "--block"))?;
+            if !by_size.contains_key(&(w, h)) {
+                let fx = FeatureExtractor::new(w, h, block, stride, cfg).map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
+                let n = fx.output_len();
+                by_size.insert((w, h), (fx, vec![0.0; n]));
+            }
+            let (fx, buf) = by_size.get_mut(&(w, h)).expect("inserted above");
+            fx.extract(l.image.view(), buf).map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
+            set.add_frame(buf, (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()));
+        }
+        Ok(set)
+    }
+
+    /// Trains the classifier `args.classifier` into `model`; returns a provenance note.
+    pub(super) fn train_classifier(model: &mut Model, args: &TrainArgs, train_set: &[&Sample], val_set: &[&Sample]) -> anyhow::Result<String> {
+        let kind = ClassifierKind::parse(&args.classifier).ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
+        let cfg = FeatureConfig {
+            subsample: classifier::DEFAULT_SUBSAMPLE,
+            ..FeatureConfig::default()
+        };
+        let tr = gather(train_set, model.block, model.stride, cfg, "train: block features")?;
+        let mut va = gather(val_set, model.block, model.stride, cfg, "train: validation features")?;
+        let mut chosen_on = format!("validation split ({} frames, {} blocks)", val_set.len(), va.len());
+        if !(va.grass.contains(&true) && va.grass.contains(&false)) {
+            eprintln!("grassd: warning: the validation split lacks grass or obstacle blocks; the threshold is chosen on the training split");
+            va = tr.clone();
+            chosen_on = format!("training split ({} frames, {} blocks; validation lacked a class)", train_set.len(), tr.len());
+        }
+        let bc = classifier::learn(kind, cfg, &tr, &va, args.target_recall, &chosen_on).map_err(|e| bad(e.to_string()))?;
+        let m = &bc.operating_point.metrics;
+        let note = format!(
+            "; classifier {} on {} training blocks, threshold {:.4} for grass recall {} on the {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
+            bc.classifier.kind(),
+            tr.len(),
+            bc.threshold(),
+            args.target_recall,
+            chosen_on,
+            m.grass_recall,
+            m.obstacle_recall,
+            bc.operating_point.auc
+        );
+        model.classifier = Some(bc);
+        Ok(note)
+    }
+
+    pub(super) fn print_classifier(c: &BlockClassifier) {
+        let m = &c.operating_point.metrics;
+        println!(
+            "classifier {}: threshold {:.4} (target grass recall {}, chosen on the {}); validation grass recall {:.3}, obstacle recall {:.3}, balanced accuracy {:.3}, grass IoU {:.3}, AUC {:.3}",
+            c.classifier.kind(),
+            c.threshold(),
+            c.operating_point.target_grass_recall,
+            c.operating_point.chosen_on,
+            m.grass_recall,
+            m.obstacle_recall,
+            m.balanced_accuracy,
+            m.grass_iou,
+            c.operating_point.auc
+        );
+    }
+
+    /// One classifier scored in `eval`.
+    struct Entry {
+        name: String,
+        model: Model,
+        model_name: String,
+        /// Score the learned classifier (else the thesis vote).
+        learned: bool,
+        segs: HashMap<(usize, usize), (Segmenter, Segmentation)>,
+        scores: Vec<f32>,
+        decided: Vec<bool>,
+    }
+
+    impl Entry {
+        fn threshold(&self) -> f32 {
+            match (&self.model.classifier, self.learned) {
+                (Some(c), true) => c.threshold(),
+                // Vote must be strictly above vote_threshold: the next f32 up is the lowest
+                // score called grass.
+                _ => next_up(self.model.vote_threshold as f32),
+            }
+        }
+    }
+
+    fn next_up(x: f32) -> f32 {
+        if x.is_nan() || x == f32::INFINITY {
+            return x;
+        }
+        let b = x.to_bits();
+        f32::from_bits(if x == 0.0 { 1 } else if x > 0.0 { b + 1 } else { b - 1 })
+    }
+
+    /// Every classifier of the evaluated (and `--compare`) models on the same blocks.
+    pub(super) struct SideBySide {
+        entries: Vec<Entry>,
+        labels: Vec<bool>,
+    }
+
+    impl SideBySide {
+        pub(super) fn new(model: &Model, model_name: &str, compare: &[PathBuf]) -> anyhow::Result<Self> {
+            let mut models = vec![(model.clone(), model_name.to_owned())];
+            for p in compare {
+                let m = Model::load(p)?;
+                if (m.block, m.stride) != (model.block, model.stride) {
+                    return Err(bad(format!(
+                        "{}: block {} stride {} differs from {model_name}'s block {} stride {} (side by side needs the same blocks)",
+                        p.display(),
+                        m.block,
+                        m.stride,
+                        model.block,
+                        model.stride
+                    )));
+                }
+                models.push((m, p.display().to_string()));
+            }
+            let mut entries = Vec::new();
+            for (m, name) in models {
+                let mut thesis = m.clone();
+                thesis.classifier = None;
+                entries.push(Entry {
+                    name: format!("thesis vote ({name})"),
+                    model: thesis,
+                    model_name: name.clone(),
+                    learned: false,
+                    segs: HashMap::new(),
+                    scores: Vec::new(),
+                    decided: Vec::new(),
+                });
+                if let Some(c) = &m.classifier {
+                    entries.push(Entry {
+                        name: format!("{} ({name})", c.classifier.kind()),
+                        model: m.clone(),
+                        model_name: name,
+                        learned: true,
+                        segs: HashMap::new(),
+                        scores: Vec::new(),
+                        decided: Vec::new(),
+                    });
+                }
+            }
+            Ok(Self {
+                entries,
+                labels: Vec::new(),
+            })
+        }
+
+        pub(super) fn add_frame(&mut self, l: &dataset::Loaded, path: &Path) -> anyhow::Result<()> {
+            let key = (l.image.width, l.image.height);
+            let mut grid = None;
+            for e in &mut self.entries {
+                if !e.segs.contains_key(&key) {
+                    let seg = Segmenter::new(&e.model, key.0, key.1).map_err(|err| segmenter_error(err, path, &e.model_name))?;
+                    let out = Segmentation::new(seg.grid());
+                    e.segs.insert(key, (seg, out));
+                }
+                let (seg, out) = e.segs.get_mut(&key).expect("inserted above");
+                let g = seg.grid();
+                grid = Some(g);
+                seg.segment(l.image.view(), out).with_context(|| format!("segmenting {}", path.display()))?;
+                let n = g.block_area();
+                for i in 0..g.len() {
+                    if dataset::block_counts(&l.truth, &g, i).is_grass().is_none() {
+                        continue;
+                    }
+                    let score = match seg.learned() {
+                        Some(lp) if e.learned => lp.scores()[i],
+                        _ => stats::classify(&e.model, &e.model.weight_array(), &seg.stats()[i], n).0,
+                    };
+                    e.scores.push(score);
+                    e.decided.push(out.grass[i]);
+                }
+            }
+            if let Some(g) = grid {
+                for i in 0..g.len() {
+                    if let Some(t) = dataset::block_counts(&l.truth, &g, i).is_grass() {
+                        self.labels.push(t);
+                    }
+                }
+            }
+            Ok(())
+        }
+
+        fn rows(&self) -> Vec<(&Entry, Metrics, f64, Vec<CurvePoint>)> {
+            self.entries
+                .iter()
+                .map(|e| {
+                    let m = Metrics::from_decisions(&e.decided, &self.labels);
+                    let auc = op::roc_auc(&e.scores, &self.labels);
+                    (e, m, auc, op::tradeoff_curve(&e.scores, &self.labels, 100))
+                })
+                .collect()
+        }
+
+        pub(super) fn print(&self) {
+            println!("side by side ({} blocks; decisions as the pipeline makes them, post-filter included):", self.labels.len());
+            println!(
+                "{:<44}{:>11}{:>8}{:>8}{:>8}{:>8}{:>8}",
+                "classifier", "threshold", "grassR", "obstR", "balAcc", "IoU", "AUC"
+            );
+            for (e, m, auc, _) in self.rows() {
+                println!(
+                    "{:<44}{:>11.4}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}",
+                    e.name,
+                    e.threshold(),
+                    m.grass_recall,
+                    m.obstacle_recall,
+                    m.balanced_accuracy,
+                    m.grass_iou,
+                    auc
+                );
+            }
+        }
+
+        pub(super) fn write_curve(&self, path: &Path) -> anyhow::Result<()> {
+            let rows = self.rows();
+            let curves: Vec<Vec<CurvePoint>> = rows.iter().map(|r| r.3.clone()).collect();
+            let img = op::render_tradeoff(&curves, 480);
+            frame::save_rgb_png(path, &img)?;
+            println!("tradeoff curve (x grass recall, y obstacle recall, dashed x = 0.95) -> {}", path.display());
+            for (i, (e, ..)) in rows.iter().enumerate() {
+                let c = op::CURVE_COLOURS[i % op::CURVE_COLOURS.len()];
+                println!("  rgb({},{},{}): {}", c[0], c[1], c[2], e.name);
+            }
+            Ok(())
+        }
+
+        /// Adds `classifiers` (every entry with figures, AUC and curve) and `auc`; when the
+        /// evaluated model has a learned classifier, `combined` becomes its figures (the model's
+        /// actual decision) and the thesis vote's move to `thesis_vote`.
+        pub(super) fn add_json(&self, j: &mut serde_json::Value) {
+            let rows = self.rows();
+            let list: Vec<serde_json::Value> = rows
+                .iter()
+                .map(|(e, m, auc, curve)| {
+                    serde_json::json!({
+                        "name": e.name, "model": e.model_name, "learned": e.learned,
+                        "threshold": e.threshold(), "grass_recall": m.grass_recall,
+                        "obstacle_recall": m.obstacle_recall, "balanced_accuracy": m.balanced_accuracy,
+                        "grass_iou": m.grass_iou, "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn,
+                        "auc": auc, "curve": curve,
+                    })
+                })
+                .collect();
+            if let Some((_, _, auc, _)) = rows.first() {
+                j["thesis_vote_auc"] = serde_json::json!(auc);
+                j["auc"] = serde_json::json!(auc);
+            }
+            if let Some((e, m, auc, _)) = rows.get(1).filter(|r| r.0.learned && r.0.model_name == rows[0].0.model_name) {
+                j["thesis_vote"] = j["combined"].clone();
+                j["combined"] = serde_json::json!({
+                    "grass_recall": m.grass_recall, "obstacle_recall": m.obstacle_recall,
+                    "balanced_accuracy": m.balanced_accuracy, "grass_iou": m.grass_iou,
+                    "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn, "classifier": e.model.classifier.as_ref().map(|c| c.classifier.kind()),
+                });
+                j["auc"] = serde_json::json!(auc);
+            }
+            j["classifiers"] = serde_json::Value::Array(list);
+        }
+    }
+
+    /// `grassd calibrate`: a new operating threshold for a new camera from its labelled frames.
+    pub(super) fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
+        let mut model = Model::load(&args.model)?;
+        if !(args.target_recall > 0.0 && args.target_recall <= 1.0) {
+            return Err(bad(format!("--target-recall {} must be in (0, 1]", args.target_recall)));
+        }
+        let model_name = args.model.display().to_string();
+        let samples: Vec<Sample> = discover(&args.data)?.into_iter().filter(|s| in_split(&s.name, &args.split)).collect();
+        if samples.is_empty() {
+            return Err(bad(format!("no frames in the {} split of the data", args.split)));
+        }
+        let mut side = SideBySide::new(&model, &model_name, &[])?;
+        let mut progress = Progress::new("calibrate", samples.len());
+        for s in &samples {
+            let l = load_sample(s)?;
+            side.add_frame(&l, &s.image)?;
+            progress.step();
+        }
+        // The entry that decides for this model: the learned classifier if any, else the vote.
+        let Some(e) = side.entries.iter().find(|e| e.learned == model.classifier.is_some()) else {
+            return Err(bad(format!("{model_name}: nothing to calibrate")));
+        };
+        let before = Metrics::from_decisions(&e.decided, &side.labels);
+        let chosen_on = format!(
+            "grassd calibrate on {} frames ({} blocks) of {}",
+            samples.len(),
+            side.labels.len(),
+            args.data.data.as_deref().or(args.data.images.as_deref()).unwrap_or(Path::new("?")).display()
+        );
+        let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on).map_err(|err| bad(format!("{chosen_on}: {err}")))?;
+        let old = e.threshold();
+        match &mut model.classifier {
+            Some(c) => {
+                if side.labels.iter().any(|g| !g) {
+                    c.postfilter = crate::vision::postfilter::PostFilter::from_validation(&e.scores, &side.labels);
+                }
+                c.operating_point = point.clone();
+            }
+            None => {
+                // The vote is grass when strictly above the threshold: just below the chosen one.
+                let t = (point.threshold as f64 - 1e-6).clamp(0.0, 1.0);
+                model.vote_threshold = t;
+            }
+        }
+        model.provenance.notes += &format!(
+            "; re-calibrated: threshold {old:.4} -> {:.4} ({chosen_on}, target grass recall {}, effective {:.4})",
+            point.threshold, args.target_recall, point.effective_target
+        );
+        model.save(&args.out)?;
+        println!("{model_name} -> {}", args.out.display());
+        println!(
+            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
+            before.grass_recall,
+            before.obstacle_recall,
+            point.metrics.grass_recall,
+            point.metrics.obstacle_recall,
+            point.threshold,
+            point.effective_target,
+            side.labels.len()
+        );
+        Ok(())
+    }
 }

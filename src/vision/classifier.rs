@@ -303,7 +303,7 @@ struct TreeNode {
 ///
 /// Stored as complete binary trees of `depth` levels in heap order (node k has children
 /// 2k+1, 2k+2): a leaf grown above the last level is padded by a split that always goes left
-/// (threshold +∞) onto copies of its value. Scoring is then branch-free: `depth` comparisons
+/// (threshold `f32::MAX`) onto copies of its value. Scoring is then branch-free: `depth` comparisons
 /// per tree, `k = 2k + 1 + (x >= t)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Trees {
@@ -582,7 +582,8 @@ fn fill_heap(
         }
         None => {
             feat[k] = features.first().copied().unwrap_or(0) as u16;
-            thr[k] = f32::INFINITY;
+            // f32::MAX, not +inf: JSON has no infinity. Features are bounded far below it.
+            thr[k] = f32::MAX;
             (node, node)
         }
     };
@@ -813,6 +814,376 @@ impl Trees {
         }
         t
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The learned classifier as a stage of the vision pipeline (model file + Segmenter).
+
+use super::features::{FeatureConfig, FeatureExtractor, FIRST_CONTEXT_FEATURE, NUM_FEATURES};
+use super::operating_point::{OperatingPoint, OperatingPointError};
+use super::postfilter::PostFilter;
+use super::VisionError;
+use crate::frame::RgbView;
+
+/// Which learned classifier `grassd train --classifier` builds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClassifierKind {
+    Mahalanobis,
+    GaussianRatio,
+    Logistic,
+    Trees,
+}
+
+impl ClassifierKind {
+    /// Parses the kebab-case name used on the command line and in model files.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "mahalanobis" => Some(Self::Mahalanobis),
+            "gaussian-ratio" => Some(Self::GaussianRatio),
+            "logistic" => Some(Self::Logistic),
+            "trees" => Some(Self::Trees),
+            _ => None,
+        }
+    }
+
+    /// The features each kind uses by default: the block's own features (colour, texture,
+    /// row, frame-relative); the grid-context features did not pay off in the study.
+    pub fn default_features(self) -> Vec<usize> {
+        (0..FIRST_CONTEXT_FEATURE).collect()
+    }
+
+    /// Trains this kind on `s` (rows [`NUM_FEATURES`] wide).
+    ///
+    /// # Errors
+    /// As the kind's `train`.
+    pub fn train(self, s: &Samples<'_>, features: &[usize]) -> Result<Classifier, ClassifierError> {
+        Ok(match self {
+            Self::Mahalanobis => Classifier::Mahalanobis(Mahalanobis::train(s, features)?),
+            Self::GaussianRatio => Classifier::GaussianRatio(GaussianRatio::train(s, features)?),
+            Self::Logistic => {
+                Classifier::Logistic(Logistic::train(s, features, LOGISTIC_L2, true)?)
+            }
+            Self::Trees => Classifier::Trees(Trees::train(s, features, TreeParams::default())?),
+        })
+    }
+}
+
+/// L2 strength of the default logistic model (standardised features; 1.0 was as good as
+/// 0.1–10 in the study, so the mildest that keeps IRLS well-conditioned).
+pub const LOGISTIC_L2: f64 = 1.0;
+
+/// Default feature subsampling of the learned path: every second pixel in x and y. In the
+/// study (ycor-dev, 31x31) it changed no figure beyond split noise and cut the per-pixel work
+/// to a quarter, which the 1 ms budget needs.
+pub const DEFAULT_SUBSAMPLE: usize = 2;
+
+/// A learned block classifier as stored in the model file (`Model::classifier`): how to
+/// compute the features, the classifier, its operating point and the post-filter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlockClassifier {
+    pub features: FeatureConfig,
+    pub classifier: Classifier,
+    pub operating_point: OperatingPoint,
+    pub postfilter: PostFilter,
+}
+
+impl BlockClassifier {
+    /// Checks every value a hand-edited file could break; the reason names the key.
+    ///
+    /// # Errors
+    /// A message naming the offending key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=8).contains(&self.features.subsample) {
+            return Err(format!(
+                "classifier.features.subsample = {} (must be 1..=8)",
+                self.features.subsample
+            ));
+        }
+        if !self.operating_point.threshold.is_finite() {
+            return Err("classifier.operating_point.threshold must be finite".to_owned());
+        }
+        if self.postfilter.confident_grass.is_nan() || self.postfilter.min_own_score.is_nan() {
+            return Err("classifier.postfilter values must be numbers".to_owned());
+        }
+        let check_std = |st: &Standardizer| -> Result<usize, String> {
+            let d = st.features.len();
+            if d == 0 || d > MAX_DIM || st.mean.len() != d || st.inv_std.len() != d {
+                return Err(format!(
+                    "classifier.standardizer: {d} features with {} means and {} scales (1..={MAX_DIM}, equal)",
+                    st.mean.len(),
+                    st.inv_std.len()
+                ));
+            }
+            if let Some(f) = st.features.iter().find(|&&f| f >= NUM_FEATURES) {
+                return Err(format!(
+                    "classifier.standardizer.features: index {f} >= {NUM_FEATURES}"
+                ));
+            }
+            if st.mean.iter().chain(&st.inv_std).any(|v| !v.is_finite()) {
+                return Err("classifier.standardizer has a non-finite value".to_owned());
+            }
+            Ok(d)
+        };
+        let gauss = |g: &Gaussian, d: usize, key: &str| -> Result<(), String> {
+            if g.mean.len() != d || g.inv_cov.len() != d * d {
+                return Err(format!(
+                    "classifier.{key}: mean/inv_cov sizes do not match {d} features"
+                ));
+            }
+            if g.mean.iter().chain(&g.inv_cov).any(|v| !v.is_finite()) || !g.log_det.is_finite() {
+                return Err(format!("classifier.{key} has a non-finite value"));
+            }
+            Ok(())
+        };
+        match &self.classifier {
+            Classifier::Mahalanobis(m) => gauss(&m.grass, check_std(&m.standardizer)?, "grass"),
+            Classifier::GaussianRatio(m) => {
+                let d = check_std(&m.standardizer)?;
+                gauss(&m.grass, d, "grass")?;
+                gauss(&m.other, d, "other")
+            }
+            Classifier::Logistic(m) => {
+                let d = check_std(&m.standardizer)?;
+                if m.weights.len() != d
+                    || m.weights.iter().any(|w| !w.is_finite())
+                    || !m.bias.is_finite()
+                {
+                    return Err(format!(
+                        "classifier.weights: need {d} finite weights and a finite bias"
+                    ));
+                }
+                Ok(())
+            }
+            Classifier::Trees(t) => {
+                check_std(&t.standardizer)?;
+                if !(1..=8).contains(&t.depth) {
+                    return Err(format!("classifier.depth = {} (must be 1..=8)", t.depth));
+                }
+                let internal = (1usize << t.depth) - 1;
+                let rounds = t.leaf.len() / (internal + 1);
+                if t.leaf.len() != rounds * (internal + 1)
+                    || t.split_feature.len() != rounds * internal
+                    || t.split_threshold.len() != rounds * internal
+                {
+                    return Err(
+                        "classifier: tree arrays do not match depth and tree count".to_owned()
+                    );
+                }
+                if t.split_feature.iter().any(|&f| f as usize >= NUM_FEATURES) {
+                    return Err(format!("classifier.split_feature: index >= {NUM_FEATURES}"));
+                }
+                if t.leaf.iter().any(|v| !v.is_finite())
+                    || t.split_threshold.iter().any(|v| v.is_nan())
+                    || !t.base.is_finite()
+                {
+                    return Err("classifier: a tree holds a non-finite value".to_owned());
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The decision threshold on the score.
+    pub fn threshold(&self) -> f32 {
+        self.operating_point.threshold
+    }
+
+    /// The published vote of a score: sigmoid(score − threshold), so vote 0.5 is the operating
+    /// point and the vote grows with the score.
+    #[inline]
+    pub fn vote(&self, score: f32) -> f32 {
+        let t = score - self.threshold();
+        1.0 / (1.0 + (-t).exp())
+    }
+}
+
+/// The learned path of a `Segmenter`: features, scores and the post-filtered decision, with
+/// every buffer sized at construction.
+#[derive(Debug, Clone)]
+pub struct LearnedPath {
+    bc: BlockClassifier,
+    fx: FeatureExtractor,
+    features: Vec<f32>,
+    scores: Vec<f32>,
+    raw: Vec<bool>,
+}
+
+fn vision_error(e: super::features::FeatureError) -> VisionError {
+    use super::features::FeatureError as F;
+    match e {
+        F::ImageSize {
+            want_w,
+            want_h,
+            got_w,
+            got_h,
+        } => VisionError::ImageSize {
+            want_width: want_w,
+            want_height: want_h,
+            got_width: got_w,
+            got_height: got_h,
+        },
+        F::Geometry {
+            block,
+            width,
+            height,
+            ..
+        } => VisionError::BlockTooLarge {
+            block,
+            width,
+            height,
+        },
+        other => VisionError::InvalidModel {
+            reason: other.to_string(),
+        },
+    }
+}
+
+impl LearnedPath {
+    /// # Errors
+    /// [`VisionError::BlockTooLarge`] when the block does not fit, [`VisionError::InvalidModel`]
+    /// for an invalid classifier.
+    pub fn new(
+        bc: &BlockClassifier,
+        width: usize,
+        height: usize,
+        block: usize,
+        stride: usize,
+    ) -> Result<Self, VisionError> {
+        bc.validate()
+            .map_err(|reason| VisionError::InvalidModel { reason })?;
+        let fx = FeatureExtractor::new(width, height, block, stride, bc.features)
+            .map_err(vision_error)?;
+        let cells = fx.layout().cells();
+        Ok(Self {
+            bc: bc.clone(),
+            features: vec![0.0; fx.output_len()],
+            scores: vec![0.0; cells],
+            raw: vec![false; cells],
+            fx,
+        })
+    }
+
+    /// Classifies one frame: `votes`/`grass` get one value per cell (post-filtered grass).
+    /// Allocates nothing.
+    ///
+    /// # Errors
+    /// [`VisionError::ImageSize`] / [`VisionError::BufferSize`] when the frame does not match.
+    pub fn run(
+        &mut self,
+        img: RgbView<'_>,
+        votes: &mut [f32],
+        grass: &mut [bool],
+    ) -> Result<(), VisionError> {
+        let l = self.fx.layout();
+        if img.data.len() != img.width * img.height * 3 {
+            return Err(VisionError::BufferSize {
+                width: img.width,
+                height: img.height,
+                want: img.width * img.height * 3,
+                got: img.data.len(),
+            });
+        }
+        self.fx
+            .extract(img, &mut self.features)
+            .map_err(vision_error)?;
+        let thr = self.bc.threshold();
+        for (i, row) in self.features.chunks_exact(NUM_FEATURES).enumerate() {
+            let s = self.bc.classifier.score(row);
+            self.scores[i] = s;
+            self.raw[i] = s >= thr;
+        }
+        self.bc
+            .postfilter
+            .apply(l.cols, l.rows, &self.scores, &self.raw, grass);
+        for (v, &s) in votes.iter_mut().zip(&self.scores) {
+            *v = self.bc.vote(s);
+        }
+        Ok(())
+    }
+
+    /// Scores of the last frame (one per cell).
+    pub fn scores(&self) -> &[f32] {
+        &self.scores
+    }
+
+    /// Features of the last frame (cells x [`NUM_FEATURES`]).
+    pub fn features(&self) -> &[f32] {
+        &self.features
+    }
+
+    pub fn classifier(&self) -> &BlockClassifier {
+        &self.bc
+    }
+}
+
+/// Labelled blocks gathered frame by frame for training / calibration.
+#[derive(Clone, Debug, Default)]
+pub struct BlockSet {
+    /// Row-major [`NUM_FEATURES`]-wide rows.
+    pub x: Vec<f32>,
+    pub grass: Vec<bool>,
+}
+
+impl BlockSet {
+    /// Adds the labelled cells of one frame (`labels[i]` = None for skipped cells).
+    pub fn add_frame(&mut self, features: &[f32], labels: impl IntoIterator<Item = Option<bool>>) {
+        for (i, l) in labels.into_iter().enumerate() {
+            if let Some(g) = l {
+                self.x
+                    .extend_from_slice(&features[i * NUM_FEATURES..(i + 1) * NUM_FEATURES]);
+                self.grass.push(g);
+            }
+        }
+    }
+
+    pub fn samples(&self) -> Result<Samples<'_>, ClassifierError> {
+        Samples::new(&self.x, NUM_FEATURES, &self.grass)
+    }
+
+    pub fn len(&self) -> usize {
+        self.grass.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.grass.is_empty()
+    }
+}
+
+/// Why a learned classifier could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("training: {0}")]
+    Train(#[from] ClassifierError),
+    #[error("choosing the operating point on the validation blocks: {0}")]
+    OperatingPoint(#[from] OperatingPointError),
+}
+
+/// Trains `kind` on `train`, chooses its threshold on `validation` for `target` grass recall,
+/// and derives the post-filter levels from the validation obstacle scores.
+///
+/// # Errors
+/// [`LearnError`] when a class is missing or the operating point cannot be chosen.
+pub fn learn(
+    kind: ClassifierKind,
+    features: FeatureConfig,
+    train: &BlockSet,
+    validation: &BlockSet,
+    target: f64,
+    chosen_on: &str,
+) -> Result<BlockClassifier, LearnError> {
+    let classifier = kind.train(&train.samples()?, &kind.default_features())?;
+    let mut scores = vec![0f32; validation.len()];
+    classifier.score_all(&validation.x, NUM_FEATURES, &mut scores);
+    let operating_point =
+        super::operating_point::choose(&scores, &validation.grass, target, chosen_on)?;
+    let postfilter = PostFilter::from_validation(&scores, &validation.grass);
+    Ok(BlockClassifier {
+        features,
+        classifier,
+        operating_point,
+        postfilter,
+    })
 }
 
 #[cfg(test)]

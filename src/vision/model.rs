@@ -180,6 +180,10 @@ pub struct Model {
     /// Block is grass when its vote is strictly above this (0.5; 0.75 stricter).
     pub vote_threshold: f64,
     pub provenance: Provenance,
+    /// Optional learned block classifier (issue 7). When present, the Segmenter classifies
+    /// blocks with it instead of the thesis vote; absent in thesis models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub classifier: Option<super::classifier::BlockClassifier>,
 }
 
 impl Model {
@@ -227,6 +231,7 @@ impl Model {
                 date: "2010".to_owned(),
                 notes: "values typed from shared/seed/thesis.txt".to_owned(),
             },
+            classifier: None,
         }
     }
 
@@ -382,6 +387,9 @@ impl Model {
         }
         if w.iter().sum::<f64>() <= 0.0 {
             return Err("weights are all zero".to_owned());
+        }
+        if let Some(c) = &self.classifier {
+            c.validate()?;
         }
         if !(self.vote_threshold.is_finite() && (0.0..=1.0).contains(&self.vote_threshold)) {
             return Err(format!(

@@ -254,6 +254,77 @@ pub fn recalibrate(
     Ok(op)
 }
 
+/// Colours of the curves in [`render_tradeoff`], in order (cycled).
+pub const CURVE_COLOURS: [[u8; 3]; 6] = [
+    [220, 40, 40],
+    [30, 120, 220],
+    [20, 160, 60],
+    [200, 120, 0],
+    [150, 50, 180],
+    [90, 90, 90],
+];
+
+/// Draws tradeoff curves (x = grass recall, y = obstacle recall, both 0..1) as a `size`x`size`
+/// RGB picture: white background, grey grid every 0.1, a dashed line at the default grass
+/// recall target, one polyline per curve in [`CURVE_COLOURS`] order. No text (the caller
+/// prints the legend).
+pub fn render_tradeoff(curves: &[Vec<CurvePoint>], size: usize) -> crate::frame::RgbImage {
+    let size = size.max(64);
+    let mut img = crate::frame::RgbImage::new(size, size);
+    img.data.fill(255);
+    let margin = size / 16;
+    let span = (size - 2 * margin) as f64;
+    let to_px = |gr: f64, or: f64| -> (f64, f64) {
+        (
+            margin as f64 + gr.clamp(0.0, 1.0) * span,
+            (size - margin) as f64 - or.clamp(0.0, 1.0) * span,
+        )
+    };
+    let put = |img: &mut crate::frame::RgbImage, x: f64, y: f64, c: [u8; 3]| {
+        let (xi, yi) = (x.round() as isize, y.round() as isize);
+        if xi >= 0 && yi >= 0 && (xi as usize) < size && (yi as usize) < size {
+            img.put_pixel(xi as usize, yi as usize, c);
+        }
+    };
+    for k in 0..=10 {
+        let v = k as f64 / 10.0;
+        let c = if k == 0 || k == 10 {
+            [0, 0, 0]
+        } else {
+            [215, 215, 215]
+        };
+        for t in 0..=size * 2 {
+            let u = t as f64 / (size * 2) as f64;
+            let (x, y) = to_px(v, u);
+            put(&mut img, x, y, c);
+            let (x, y) = to_px(u, v);
+            put(&mut img, x, y, c);
+        }
+    }
+    for t in 0..=size {
+        if (t / 4) % 2 == 0 {
+            let (x, y) = to_px(DEFAULT_GRASS_RECALL, t as f64 / size as f64);
+            put(&mut img, x, y, [120, 120, 120]);
+        }
+    }
+    for (ci, curve) in curves.iter().enumerate() {
+        let c = CURVE_COLOURS[ci % CURVE_COLOURS.len()];
+        for w in curve.windows(2) {
+            let (x0, y0) = to_px(w[0].grass_recall, w[0].obstacle_recall);
+            let (x1, y1) = to_px(w[1].grass_recall, w[1].obstacle_recall);
+            let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
+            for s in 0..=steps {
+                let u = s as f64 / steps as f64;
+                let (x, y) = (x0 + u * (x1 - x0), y0 + u * (y1 - y0));
+                put(&mut img, x, y, c);
+                put(&mut img, x + 1.0, y, c);
+                put(&mut img, x, y + 1.0, c);
+            }
+        }
+    }
+    img
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -23,7 +23,7 @@
 //! With overlapping blocks (stride < block) an object that straddles a cell boundary lights up
 //! neighbouring cells and survives; with stride = block a small object can fall in one cell.
 //! `min_own_score` bounds the damage to cells the classifier itself was unsure about; setting
-//! `confident_grass = f32::INFINITY` disables the filter.
+//! [`PostFilter::disabled`] turns the filter off.
 
 use serde::{Deserialize, Serialize};
 
@@ -40,9 +40,32 @@ pub struct PostFilter {
 impl PostFilter {
     /// A filter that never flips anything.
     pub fn disabled() -> Self {
+        // f32::MAX rather than +inf so the model file stays valid JSON.
         Self {
-            confident_grass: f32::INFINITY,
-            min_own_score: f32::INFINITY,
+            confident_grass: f32::MAX,
+            min_own_score: f32::MAX,
+        }
+    }
+
+    /// Levels from validation scores: neighbours must score at least what only 5 % of
+    /// validation obstacle blocks reach, the centre at least the median obstacle score (so a
+    /// cell the classifier finds more obstacle-like than a typical obstacle is always kept).
+    /// Disabled when there are no obstacle blocks.
+    pub fn from_validation(scores: &[f32], grass: &[bool]) -> Self {
+        let mut obst: Vec<f32> = scores
+            .iter()
+            .zip(grass)
+            .filter(|(s, &g)| !g && !s.is_nan())
+            .map(|(&s, _)| s)
+            .collect();
+        if obst.is_empty() {
+            return Self::disabled();
+        }
+        obst.sort_by(f32::total_cmp);
+        let q = |p: f64| obst[((p * (obst.len() - 1) as f64).round() as usize).min(obst.len() - 1)];
+        Self {
+            confident_grass: q(0.95),
+            min_own_score: q(0.5),
         }
     }
 

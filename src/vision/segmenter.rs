@@ -66,6 +66,8 @@ pub struct Segmenter {
     clean_v: Vec<u64>,
     zero: Vec<u64>,
     stats: Vec<BlockStats>,
+    /// The model's learned classifier (issue 7), used by `segment` instead of the thesis vote.
+    learned: Option<Box<super::classifier::LearnedPath>>,
 }
 
 impl Segmenter {
@@ -116,6 +118,16 @@ impl Segmenter {
             clean_v: bits(),
             zero: bits(),
             stats: vec![BlockStats::default(); grid.len()],
+            learned: match &model.classifier {
+                Some(c) => Some(Box::new(super::classifier::LearnedPath::new(
+                    c,
+                    width,
+                    height,
+                    model.block,
+                    model.stride,
+                )?)),
+                None => None,
+            },
         })
     }
 
@@ -137,6 +149,12 @@ impl Segmenter {
         self.kernels
     }
 
+    /// The learned classifier's path (scores, features of the last frame), when the model has
+    /// one.
+    pub fn learned(&self) -> Option<&super::classifier::LearnedPath> {
+        self.learned.as_deref()
+    }
+
     /// The integer block sums of the last segmented frame.
     pub fn stats(&self) -> &[BlockStats] {
         &self.stats
@@ -148,7 +166,9 @@ impl Segmenter {
     /// [`VisionError::ImageSize`], [`VisionError::BufferSize`] or [`VisionError::OutputGrid`]
     /// when the frame or output does not match this segmenter; nothing is written then.
     pub fn segment(&mut self, img: RgbView<'_>, out: &mut Segmentation) -> Result<(), VisionError> {
-        self.compute_stats(img)?;
+        if self.learned.is_none() {
+            self.compute_stats(img)?;
+        }
         if out.grid != self.grid
             || out.votes.len() != self.grid.len()
             || out.grass.len() != self.grid.len()
@@ -159,6 +179,9 @@ impl Segmenter {
                 got_cols: out.grid.cols,
                 got_rows: out.grid.rows,
             });
+        }
+        if let Some(l) = &mut self.learned {
+            return l.run(img, &mut out.votes, &mut out.grass);
         }
         let n = self.grid.block_area();
         for (i, s) in self.stats.iter().enumerate() {
