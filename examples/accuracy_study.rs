@@ -204,6 +204,8 @@ struct Args {
     per_class: bool,
     /// Leave training blocks with a grass fraction within this of 0.5 out.
     train_margin: f32,
+    /// Only time `Segmenter::segment` with this model file on the 640x480 replay fixtures.
+    bench_model: Option<PathBuf>,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -217,6 +219,7 @@ fn parse_args() -> anyhow::Result<Args> {
         only: None,
         per_class: false,
         train_margin: 0.0,
+        bench_model: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -231,6 +234,7 @@ fn parse_args() -> anyhow::Result<Args> {
             "--only" => a.only = Some(v),
             "--per-class" => a.per_class = v == "1",
             "--train-margin" => a.train_margin = v.parse()?,
+            "--bench-model" => a.bench_model = Some(v.into()),
             _ => bail!("unknown option {k}"),
         }
     }
@@ -317,6 +321,9 @@ struct Row {
 
 fn main() -> anyhow::Result<()> {
     let args = parse_args()?;
+    if let Some(m) = &args.bench_model {
+        return bench_model(m);
+    }
     let cfg = FeatureConfig {
         subsample: args.subsample,
         ..FeatureConfig::default()
@@ -802,6 +809,50 @@ fn thesis_vote_row(args: &Args, frames: &[FrameBlocks], crops: &[RgbImage]) -> a
         score_us: f64::NAN,
         train_s,
     })
+}
+
+/// The whole vision step as the daemon runs it (`Segmenter::segment`: features, scores,
+/// threshold, post-filter, votes) on the six 640x480 replay fixtures, one thread, 3000 frames
+/// after 60 warm-up frames.
+fn bench_model(path: &Path) -> anyhow::Result<()> {
+    let model = Model::load(path)?;
+    let mut imgs = Vec::new();
+    for i in 0..6 {
+        imgs.push(load_rgb(Path::new(&format!(
+            "fixtures/replay/weed{i:02}.jpg"
+        )))?);
+    }
+    let (w, h) = (imgs[0].width, imgs[0].height);
+    let mut seg = Segmenter::new(&model, w, h)?;
+    let mut out = grassd::vision::Segmentation::new(seg.grid());
+    for k in 0..60 {
+        seg.segment(imgs[k % 6].view(), &mut out)?;
+    }
+    let mut cpu = Vec::new();
+    let wall0 = Instant::now();
+    for k in 0..3000 {
+        let t = thread_cpu_us();
+        seg.segment(imgs[k % 6].view(), &mut out)?;
+        cpu.push(thread_cpu_us() - t);
+    }
+    let wall = wall0.elapsed().as_secs_f64() * 1e6 / 3000.0;
+    cpu.sort_by(f64::total_cmp);
+    let kind = model
+        .classifier
+        .as_ref()
+        .map(|c| c.classifier.kind())
+        .unwrap_or("thesis vote");
+    println!(
+        "{}: {} on {w}x{h}, {} cells: thread CPU per frame median {:.0} µs, p10 {:.0} µs, p90 {:.0} µs; wall mean {:.0} µs",
+        path.display(),
+        kind,
+        seg.grid().len(),
+        cpu[cpu.len() / 2],
+        cpu[cpu.len() / 10],
+        cpu[cpu.len() * 9 / 10],
+        wall
+    );
+    Ok(())
 }
 
 /// This thread's CPU time in µs: the machine is shared, so wall time would count other

@@ -492,6 +492,9 @@ pub struct FeatureExtractor {
     /// Padded S rows (width + 2) for the Prewitt window: rows y-1, y, y+1.
     s_rows: [Vec<i32>; 3],
     s_row_idx: [usize; 3],
+    /// Per padded column: S(y−1) + S(y) + S(y+1) and S(y+1) − S(y−1) of the current row.
+    col_sum: Vec<i32>,
+    row_diff: Vec<i32>,
     /// One tile row of channel sums: tiles_x * NUM_CHANNELS.
     tile_row: Vec<i64>,
     /// Horizontal prefix over `tile_row`: (tiles_x + 1) * NUM_CHANNELS.
@@ -536,6 +539,8 @@ impl FeatureExtractor {
             tiles_x,
             s_rows: [vec![0; width + 2], vec![0; width + 2], vec![0; width + 2]],
             s_row_idx: [usize::MAX; 3],
+            col_sum: vec![0; width + 2],
+            row_diff: vec![0; width + 2],
             tile_row: vec![0; tiles_x * NUM_CHANNELS],
             prefix: vec![0; (tiles_x + 1) * NUM_CHANNELS],
             blocks: vec![0; layout.cells() * NUM_CHANNELS],
@@ -564,10 +569,25 @@ impl FeatureExtractor {
         if self.s_row_idx[slot] != y {
             let w = img.width;
             let row = &img.data[y * w * 3..(y + 1) * w * 3];
-            let dst = &mut self.s_rows[slot];
-            for (d, p) in dst[1..w + 1].iter_mut().zip(row.chunks_exact(3)) {
+            let dst = &mut self.s_rows[slot][1..w + 1];
+            // Four pixels per step from exact-size chunks: no bounds checks in the loop (the
+            // stride-3 layout defeats auto-vectorisation; this halves the scalar cost).
+            let mut d4 = dst.chunks_exact_mut(4);
+            let mut p4 = row.chunks_exact(12);
+            for (d, p) in (&mut d4).zip(&mut p4) {
+                d[0] = p[0] as i32 + p[1] as i32 + p[2] as i32;
+                d[1] = p[3] as i32 + p[4] as i32 + p[5] as i32;
+                d[2] = p[6] as i32 + p[7] as i32 + p[8] as i32;
+                d[3] = p[9] as i32 + p[10] as i32 + p[11] as i32;
+            }
+            for (d, p) in d4
+                .into_remainder()
+                .iter_mut()
+                .zip(p4.remainder().chunks_exact(3))
+            {
                 *d = p[0] as i32 + p[1] as i32 + p[2] as i32;
             }
+            let dst = &mut self.s_rows[slot];
             dst[0] = dst[1];
             dst[w + 1] = dst[w];
             self.s_row_idx[slot] = y;
@@ -622,6 +642,19 @@ impl FeatureExtractor {
                 let mid = self.s_row(&img, y);
                 let below = self.s_row(&img, (y + 1).min(l.height - 1));
                 let (sa, sm, sb) = (&self.s_rows[above], &self.s_rows[mid], &self.s_rows[below]);
+                // Row passes (contiguous, vectorised): column sums for Gx, row differences for
+                // Gy; per pixel then gx = V[p+1] − V[p−1], gy = D[p−1] + D[p] + D[p+1].
+                for (((v, d), (a, m)), b) in self
+                    .col_sum
+                    .iter_mut()
+                    .zip(self.row_diff.iter_mut())
+                    .zip(sa.iter().zip(sm))
+                    .zip(sb)
+                {
+                    *v = a + m + b;
+                    *d = b - a;
+                }
+                let (vs, ds) = (&self.col_sum, &self.row_diff);
                 let lut = &self.hue_lut[..];
                 let row = &img.data[y * w * 3..(y + 1) * w * 3];
                 for (tx, acc) in self.tile_row.chunks_exact_mut(NUM_CHANNELS).enumerate() {
@@ -633,9 +666,8 @@ impl FeatureExtractor {
                     while x < end {
                         // Padded index of pixel x is x + 1.
                         let p = x + 1;
-                        let gx = (sa[p + 1] + sm[p + 1] + sb[p + 1])
-                            - (sa[p - 1] + sm[p - 1] + sb[p - 1]);
-                        let gy = (sb[p - 1] + sb[p] + sb[p + 1]) - (sa[p - 1] + sa[p] + sa[p + 1]);
+                        let gx = vs[p + 1] - vs[p - 1];
+                        let gy = ds[p - 1] + ds[p] + ds[p + 1];
                         let rgb = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
                         let hue = lut[hue_lut_index(rgb[0] as i32, rgb[1] as i32, rgb[2] as i32)]
                             as usize;
