@@ -994,7 +994,13 @@ impl BlockClassifier {
     #[inline]
     pub fn vote(&self, score: f32) -> f32 {
         let t = score - self.threshold();
-        1.0 / (1.0 + (-t).exp())
+        let v = 1.0 / (1.0 + (-t).exp());
+        // Keep "vote >= 0.5 exactly when score >= threshold" through f32 rounding near 0.
+        if t < 0.0 || t.is_nan() {
+            v.min(0.499_999_97)
+        } else {
+            v.max(0.5)
+        }
     }
 }
 

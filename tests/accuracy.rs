@@ -1,0 +1,367 @@
+//! Issue 7 as a user meets it: the shipped default model, `grassd train` producing the learned
+//! (default) kind of model with no options, `grassd eval` comparing classifiers side by side
+//! (JSON with AUC, a tradeoff PNG), `grassd calibrate` re-choosing the threshold for a new
+//! camera, bad classifier sections rejected with exit code 2, and the learned Segmenter path
+//! allocating nothing per frame.
+//!
+//! The datasets here are generated (green textured grass on the left, a smooth grey-brown
+//! obstacle on the right), so the tests run without the shared dataset.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use grassd::frame::{self, GrayImage, RgbImage};
+use grassd::vision::classifier::Classifier;
+use grassd::vision::{Model, Segmentation, Segmenter};
+
+/// Counts allocations made by the current thread while `COUNTING` is set on it.
+struct CountingAlloc;
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn grassd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args(args)
+        .output()
+        .expect("run grassd")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+fn default_model_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/default.json")
+}
+
+/// A frame: left half textured green grass, right half a smooth obstacle whose colour is
+/// `obstacle`; `gain` scales every channel (another camera's exposure / white balance).
+fn synthetic_frame(
+    w: usize,
+    h: usize,
+    seed: u64,
+    obstacle: [u8; 3],
+    gain: [f32; 3],
+) -> (RgbImage, GrayImage) {
+    let mut x = seed | 1;
+    let mut rnd = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut img = RgbImage::new(w, h);
+    let mut mask = GrayImage {
+        width: w,
+        height: h,
+        data: vec![0; w * h],
+    };
+    let scale = |v: u8, k: usize| (v as f32 * gain[k]).clamp(0.0, 255.0) as u8;
+    for yy in 0..h {
+        for xx in 0..w {
+            // The boundary moves with the frame so blocks of every mix occur.
+            let edge = w / 2 + (seed as usize % 5) * 3;
+            let (px, m) = if xx < edge {
+                let v = (rnd() % 120) as u8;
+                ([20 + v / 3, 60 + v, 10 + v / 4], 255)
+            } else {
+                let v = (rnd() % 6) as u8;
+                ([obstacle[0] + v, obstacle[1] + v, obstacle[2] + v], 0)
+            };
+            img.put_pixel(xx, yy, [scale(px[0], 0), scale(px[1], 1), scale(px[2], 2)]);
+            mask.data[yy * w + xx] = m;
+        }
+    }
+    (img, mask)
+}
+
+fn write_dataset(root: &Path, frames: usize, gain: [f32; 3]) {
+    for i in 0..frames {
+        let d = root.join(format!("frame{i:03}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let obstacle = [[120, 110, 90], [150, 150, 150], [90, 70, 50]][i % 3];
+        let (img, mask) = synthetic_frame(128, 96, 11 + i as u64, obstacle, gain);
+        frame::save_rgb_png(&d.join("rgb.png"), &img).unwrap();
+        frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    }
+}
+
+/// Trains with no options but the block size (the synthetic frames are small).
+fn train(dir: &Path) -> (PathBuf, PathBuf) {
+    let data = dir.join("frames");
+    write_dataset(&data, 20, [1.0, 1.0, 1.0]);
+    let model = dir.join("m.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&model),
+        "--block",
+        "16",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    (data, model)
+}
+
+#[test]
+fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validation_figures() {
+    let m = Model::load(&default_model_path()).unwrap();
+    let c = m
+        .classifier
+        .as_ref()
+        .expect("default model has a learned classifier");
+    assert!(
+        matches!(c.classifier, Classifier::Trees(_)),
+        "{}",
+        c.classifier.kind()
+    );
+    let op = &c.operating_point;
+    assert_eq!(op.target_grass_recall, 0.95);
+    assert!(op.metrics.grass_recall >= 0.95, "{:?}", op.metrics);
+    assert!(op.metrics.blocks > 1000 && op.auc > 0.5 && op.auc <= 1.0);
+    assert!(op.chosen_on.contains("validation"), "{}", op.chosen_on);
+    assert!(
+        m.provenance.command.contains("train"),
+        "{}",
+        m.provenance.command
+    );
+    assert!(
+        m.provenance.dataset.contains("ycor-dev"),
+        "{}",
+        m.provenance.dataset
+    );
+    assert!(
+        m.provenance.notes.contains("obstacle recall"),
+        "{}",
+        m.provenance.notes
+    );
+}
+
+#[test]
+fn grassd_train_with_no_options_produces_the_default_learned_model_that_separates_the_classes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = train(dir.path());
+    let m = Model::load(&model).unwrap();
+    let c = m
+        .classifier
+        .as_ref()
+        .expect("learned classifier by default");
+    assert_eq!(c.classifier.kind(), "trees");
+    assert!(c.operating_point.metrics.grass_recall >= 0.95);
+    // Synthetic classes are easy: the learned classifier must reject most obstacles.
+    assert!(
+        c.operating_point.metrics.obstacle_recall > 0.9,
+        "{:?}",
+        c.operating_point.metrics
+    );
+
+    let thesis = dir.path().join("thesis.json");
+    let data = dir.path().join("frames");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&thesis),
+        "--block",
+        "16",
+        "--classifier",
+        "thesis",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(Model::load(&thesis).unwrap().classifier.is_none());
+}
+
+#[test]
+fn grassd_eval_compares_classifiers_side_by_side_with_auc_in_the_json_and_a_curve_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, model) = train(dir.path());
+    let other = dir.path().join("logistic.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&other),
+        "--block",
+        "16",
+        "--classifier",
+        "logistic",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let json = dir.path().join("eval.json");
+    let curve = dir.path().join("curve.png");
+    let o = grassd(&[
+        "eval",
+        "--data",
+        s(&data),
+        "--model",
+        s(&model),
+        "--compare",
+        s(&other),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+        "--curve",
+        s(&curve),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(out.contains("side by side"), "{out}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let list = j["classifiers"].as_array().unwrap();
+    // thesis vote + trees of the model, thesis vote + logistic of the compared model.
+    assert_eq!(list.len(), 4, "{list:?}");
+    let names: Vec<&str> = list.iter().map(|c| c["name"].as_str().unwrap()).collect();
+    assert!(
+        names[1].starts_with("trees") && names[3].starts_with("logistic"),
+        "{names:?}"
+    );
+    for c in list {
+        let auc = c["auc"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&auc));
+        assert!(!c["curve"].as_array().unwrap().is_empty());
+    }
+    // The model's decision (the learned classifier) is the `combined` figure.
+    assert_eq!(j["combined"]["classifier"], "trees");
+    assert!(j["auc"].as_f64().unwrap() > 0.9);
+    assert!(j["thesis_vote"]["grass_recall"].is_number());
+    let png = frame::load_rgb(&curve).unwrap();
+    assert_eq!((png.width, png.height), (480, 480));
+}
+
+#[test]
+fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_target_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = train(dir.path());
+    // The "new camera": a strong colour cast and darker exposure.
+    let new_cam = dir.path().join("new-camera");
+    write_dataset(&new_cam, 6, [0.7, 0.55, 0.8]);
+    let out = dir.path().join("recal.json");
+    let o = grassd(&[
+        "calibrate",
+        "--data",
+        s(&new_cam),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = Model::load(&model).unwrap();
+    let after = Model::load(&out).unwrap();
+    let (b, a) = (before.classifier.unwrap(), after.classifier.unwrap());
+    assert_eq!(
+        a.classifier, b.classifier,
+        "calibration keeps the classifier"
+    );
+    assert!(
+        a.operating_point.chosen_on.contains("calibrate"),
+        "{}",
+        a.operating_point.chosen_on
+    );
+    assert!(a.operating_point.effective_target > 0.95);
+    assert!(a.operating_point.metrics.grass_recall >= a.operating_point.effective_target - 1e-9);
+    assert!(after.provenance.notes.contains("re-calibrated"));
+}
+
+#[test]
+fn a_model_whose_classifier_reads_a_feature_that_does_not_exist_is_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(default_model_path()).unwrap();
+    let mut j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    j["classifier"]["classifier"]["split_feature"][0] = serde_json::json!(999);
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, serde_json::to_string(&j).unwrap()).unwrap();
+    let img = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay/weed00.jpg");
+    let o = grassd(&[
+        "segment",
+        s(&img),
+        "--model",
+        s(&bad),
+        "--out",
+        s(&dir.path().join("p.png")),
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("bad.json") && err.contains("split_feature"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_decisions() {
+    let img =
+        frame::load_rgb(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay/weed01.jpg"))
+            .unwrap();
+    let model = Model::load(&default_model_path()).unwrap();
+    let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
+    let mut out = Segmentation::new(seg.grid());
+    seg.segment(img.view(), &mut out).unwrap();
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    for _ in 0..3 {
+        seg.segment(img.view(), &mut out).unwrap();
+    }
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
+    // The counter does count (so the zero above is not vacuous).
+    COUNTING.with(|c| c.set(true));
+    let v = std::hint::black_box(vec![1u8; 10]);
+    COUNTING.with(|c| c.set(false));
+    drop(v);
+    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before);
+    // Vote 0.5 is the operating point; the post-filter may only turn obstacle into grass.
+    let learned = seg.learned().unwrap();
+    let thr = learned.classifier().threshold();
+    for (i, &s) in learned.scores().iter().enumerate() {
+        assert_eq!(out.votes[i] >= 0.5, s >= thr, "cell {i}");
+        if s >= thr {
+            assert!(out.grass[i], "cell {i}");
+        }
+    }
+}
