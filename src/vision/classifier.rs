@@ -335,10 +335,13 @@ pub struct TreeParams {
 
 impl Default for TreeParams {
     fn default() -> Self {
+        // 80 rounds of depth 3 at rate 0.2: in the study (ycor-dev, grouped split) as good as
+        // 120 at 0.15 or 240 at 0.08 within split noise, and 80 x 3 comparisons per block keep
+        // scoring near 80 µs per 640x480 frame.
         Self {
-            rounds: 120,
+            rounds: 80,
             depth: 3,
-            learning_rate: 0.15,
+            learning_rate: 0.2,
             lambda: 1.0,
             min_child_hessian: 5.0,
         }
