@@ -590,11 +590,81 @@ fn main() -> anyhow::Result<()> {
             train_s,
         });
     }
+    if args
+        .only
+        .as_ref()
+        .is_none_or(|o| "kfold".contains(o.as_str()))
+    {
+        rows.push(kfold_row(&args, &frames, &own, cfg, &crops)?);
+    }
     print_table(&rows, args.target);
     if let Some(path) = &args.json {
         write_json(path, &args, &rows)?;
     }
     Ok(())
+}
+
+/// Trees on train + validation frames; the threshold from 3-fold out-of-fold scores over those
+/// frames (folds by frame group), applied to the model trained on all of them; test as usual.
+fn kfold_row(
+    args: &Args,
+    frames: &[FrameBlocks],
+    own: &[usize],
+    cfg: FeatureConfig,
+    crops: &[RgbImage],
+) -> anyhow::Result<Row> {
+    let t0 = Instant::now();
+    // The folds `grassd train` uses (frame numbers within 20 share a fold).
+    let fold_of = |f: &FrameBlocks| grassd::vision::classifier::fold_of(&f.id, 3);
+    let pool: Vec<&FrameBlocks> = frames.iter().filter(|f| f.part != Part::Test).collect();
+    let rows_of = |sel: &dyn Fn(&FrameBlocks) -> bool| -> (Vec<f32>, Vec<bool>) {
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for f in pool.iter().filter(|f| sel(f)) {
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
+                    y.push(*g);
+                }
+            }
+        }
+        (x, y)
+    };
+    let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+    for k in 0..3 {
+        let (x, y) = rows_of(&|f| fold_of(f) != k);
+        let clf = Classifier::Trees(Trees::train(
+            &Samples::new(&x, DIM, &y)?,
+            own,
+            TreeParams::default(),
+        )?);
+        let (xv, yv) = rows_of(&|f| fold_of(f) == k);
+        let mut sv = vec![0f32; yv.len()];
+        clf.score_all(&xv, DIM, &mut sv);
+        oof_s.extend(sv);
+        oof_y.extend(yv);
+    }
+    let op = operating_point::choose(&oof_s, &oof_y, args.target, "3-fold out-of-fold")?;
+    let (x, y) = rows_of(&|_| true);
+    let clf = Classifier::Trees(Trees::train(
+        &Samples::new(&x, DIM, &y)?,
+        own,
+        TreeParams::default(),
+    )?);
+    let (xte, yte) = gather(frames, Part::Test, 0.0);
+    let mut ste = vec![0f32; yte.len()];
+    clf.score_all(&xte, DIM, &mut ste);
+    let (cost_us, score_us) = measure_cost(crops, args, cfg, &clf)?;
+    Ok(Row {
+        name: "trees own-block, train+val, 3-fold threshold".into(),
+        test: metrics_at(&ste, &yte, op.threshold),
+        test_auc: roc_auc(&ste, &yte),
+        val: op.metrics,
+        threshold: op.threshold,
+        filtered: None,
+        cost_us,
+        score_us,
+        train_s: t0.elapsed().as_secs_f64(),
+    })
 }
 
 fn quantile(v: &[f32], q: f64) -> f32 {

@@ -531,13 +531,15 @@ mod learned {
     use crate::vision::{stats, BlockGrid};
 
     /// Feature rows and labels of the labelled blocks of `samples`.
-    fn gather(samples: &[&Sample], block: usize, stride: usize, cfg: FeatureConfig, label: &'static str) -> anyhow::Result<BlockSet> {
+    fn gather(samples: &[&Sample], block: usize, stride: usize, cfg: FeatureConfig, label: Option<&'static str>) -> anyhow::Result<BlockSet> {
         let mut set = BlockSet::default();
         let mut by_size: HashMap<(usize, usize), (FeatureExtractor, Vec<f32>)> = HashMap::new();
-        let mut progress = Progress::new(label, samples.len());
+        let mut progress = label.map(|l| Progress::new(l, samples.len()));
         for s in samples {
             let l = load_sample(s)?;
-            progress.step();
+            if let Some(p) = &mut progress {
+                p.step();
+            }
             let (w, h) = (l.image.width, l.image.height);
             if w < block || h < block {
                 continue;
@@ -555,27 +557,43 @@ mod learned {
         Ok(set)
     }
 
-    /// Trains the classifier `args.classifier` into `model`; returns a provenance note.
+    /// Trains the classifier `args.classifier` into `model` on the training + validation
+    /// frames, threshold from out-of-fold scores ([`classifier::learn_kfold`]); returns a
+    /// provenance note. The test split stays unseen.
     pub(super) fn train_classifier(model: &mut Model, args: &TrainArgs, train_set: &[&Sample], val_set: &[&Sample]) -> anyhow::Result<String> {
         let kind = ClassifierKind::parse(&args.classifier).ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
         let cfg = FeatureConfig {
             subsample: classifier::DEFAULT_SUBSAMPLE,
             ..FeatureConfig::default()
         };
-        let tr = gather(train_set, model.block, model.stride, cfg, "train: block features")?;
-        let mut va = gather(val_set, model.block, model.stride, cfg, "train: validation features")?;
-        let mut chosen_on = format!("validation split ({} frames, {} blocks)", val_set.len(), va.len());
-        if !(va.grass.contains(&true) && va.grass.contains(&false)) {
-            eprintln!("grassd: warning: the validation split lacks grass or obstacle blocks; the threshold is chosen on the training split");
-            va = tr.clone();
-            chosen_on = format!("training split ({} frames, {} blocks; validation lacked a class)", train_set.len(), tr.len());
+        let mut pool: Vec<&Sample> = train_set.to_vec();
+        for s in val_set {
+            if !pool.iter().any(|p| p.name == s.name) {
+                pool.push(s);
+            }
         }
-        let bc = classifier::learn(kind, cfg, &tr, &va, args.target_recall, &chosen_on).map_err(|e| bad(e.to_string()))?;
+        let names: Vec<&str> = pool.iter().map(|s| s.name.as_str()).collect();
+        let folds = classifier::assign_folds(&names, classifier::KFOLD);
+        let mut frames = Vec::new();
+        let mut blocks = 0;
+        let mut progress = Progress::new("train: block features", pool.len());
+        for (s, fold) in pool.iter().zip(folds) {
+            let set = gather(std::slice::from_ref(s), model.block, model.stride, cfg, None)?;
+            progress.step();
+            blocks += set.len();
+            frames.push((fold, set));
+        }
+        let chosen_on = format!(
+            "{}-fold out-of-fold scores of the train + validation splits ({} frames, {blocks} blocks; folds group frame numbers within 20)",
+            classifier::KFOLD,
+            pool.len()
+        );
+        let bc = classifier::learn_kfold(kind, cfg, &frames, classifier::KFOLD, args.target_recall, &chosen_on).map_err(|e| bad(e.to_string()))?;
         let m = &bc.operating_point.metrics;
         let note = format!(
-            "; classifier {} on {} training blocks, threshold {:.4} for grass recall {} on the {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
+            "; classifier {} trained on {blocks} blocks of {} frames, threshold {:.4} for grass recall {} chosen on {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
             bc.classifier.kind(),
-            tr.len(),
+            pool.len(),
             bc.threshold(),
             args.target_recall,
             chosen_on,

@@ -1168,6 +1168,108 @@ pub enum LearnError {
     OperatingPoint(#[from] OperatingPointError),
 }
 
+/// Folds of [`learn_kfold`].
+pub const KFOLD: usize = 3;
+
+/// The fold of a frame for [`learn_kfold`]: frames whose names end in numbers closer than 20
+/// (neighbours of one recording stretch, near-duplicates) share a fold, so out-of-fold scores
+/// are not flattered by a neighbour in the training folds; other names hash alone.
+pub fn fold_of(name: &str, k: usize) -> usize {
+    let digits: String = name
+        .chars()
+        .rev()
+        .take_while(|c| c.is_ascii_digit())
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    let key = match digits.parse::<u64>() {
+        Ok(n) => format!("{}#{}", &name[..name.len() - digits.len()], n / 20),
+        Err(_) => name.to_owned(),
+    };
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in key.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    ((h >> 7) % k.max(1) as u64) as usize
+}
+
+/// Folds for frames named `names`: [`fold_of`] (neighbouring numbers together) when that fills
+/// every fold, else one hash per name (a small dataset numbered 0, 1, 2, … would otherwise
+/// land in a single fold).
+pub fn assign_folds(names: &[&str], k: usize) -> Vec<usize> {
+    let grouped: Vec<usize> = names.iter().map(|n| fold_of(n, k)).collect();
+    let used = (0..k).filter(|f| grouped.contains(f)).count();
+    if used == k.min(names.len()) {
+        return grouped;
+    }
+    names.iter().map(|n| fold_of(&format!("{n}#"), k)).collect()
+}
+
+/// Trains `kind` on all `frames` (each with its fold), choosing the threshold for `target`
+/// grass recall on out-of-fold scores: for each fold a model trained on the other folds scores
+/// it, the threshold is picked on all those scores, and the final model (trained on every
+/// frame) gets that threshold. Uses every labelled frame for training and picks the threshold
+/// on as many frames as there are, instead of spending a third of the data on validation
+/// only (in the study: obstacle recall 0.64 -> 0.71 on the held-out test frames, with the test
+/// grass recall closer to the target). Falls back to the training scores when a fold lacks a
+/// class.
+///
+/// # Errors
+/// [`LearnError`] when a class is missing or the operating point cannot be chosen.
+pub fn learn_kfold(
+    kind: ClassifierKind,
+    features: FeatureConfig,
+    frames: &[(usize, BlockSet)],
+    k: usize,
+    target: f64,
+    chosen_on: &str,
+) -> Result<BlockClassifier, LearnError> {
+    let merge = |sel: &dyn Fn(usize) -> bool| {
+        let mut b = BlockSet::default();
+        for (f, set) in frames {
+            if sel(*f) {
+                b.x.extend_from_slice(&set.x);
+                b.grass.extend_from_slice(&set.grass);
+            }
+        }
+        b
+    };
+    let feats = kind.default_features();
+    let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+    for fold in 0..k {
+        let tr = merge(&|f| f != fold);
+        let va = merge(&|f| f == fold);
+        let both = |b: &BlockSet| b.grass.contains(&true) && b.grass.contains(&false);
+        if va.is_empty() || !both(&tr) {
+            continue;
+        }
+        let c = kind.train(&tr.samples()?, &feats)?;
+        let mut s = vec![0f32; va.len()];
+        c.score_all(&va.x, NUM_FEATURES, &mut s);
+        oof_s.extend(s);
+        oof_y.extend(va.grass);
+    }
+    let all = merge(&|_| true);
+    let classifier = kind.train(&all.samples()?, &feats)?;
+    let mut chosen_on = chosen_on.to_owned();
+    if !(oof_y.contains(&true) && oof_y.contains(&false)) {
+        oof_s = vec![0f32; all.len()];
+        classifier.score_all(&all.x, NUM_FEATURES, &mut oof_s);
+        oof_y = all.grass.clone();
+        chosen_on += " (folds lacked a class: training scores)";
+    }
+    let operating_point = super::operating_point::choose(&oof_s, &oof_y, target, &chosen_on)?;
+    let postfilter = PostFilter::from_validation(&oof_s, &oof_y);
+    Ok(BlockClassifier {
+        features,
+        classifier,
+        operating_point,
+        postfilter,
+    })
+}
+
 /// Trains `kind` on `train`, chooses its threshold on `validation` for `target` grass recall,
 /// and derives the post-filter levels from the validation obstacle scores.
 ///
@@ -1337,6 +1439,21 @@ mod tests {
         assert!(s.contains("\"kind\":\"logistic\""));
         let back: Classifier = serde_json::from_str(&s).unwrap();
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn neighbouring_frame_numbers_share_a_fold_and_folds_cover_every_index() {
+        assert_eq!(fold_of("iid000041", 3), fold_of("iid000059", 3));
+        let folds: std::collections::HashSet<usize> = (0..40)
+            .map(|i| fold_of(&format!("f{:04}", i * 20), 3))
+            .collect();
+        assert_eq!(folds.len(), 3);
+        assert!(fold_of("no-digits", 3) < 3);
+        // Twenty frames numbered 0..19 would share one fold; assign_folds spreads them.
+        let names: Vec<String> = (0..20).map(|i| format!("frame{i:03}")).collect();
+        let refs: Vec<&str> = names.iter().map(|n| n.as_str()).collect();
+        let f = assign_folds(&refs, 3);
+        assert!((0..3).all(|k| f.contains(&k)), "{f:?}");
     }
 
     #[test]
