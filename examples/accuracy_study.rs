@@ -16,36 +16,60 @@
 //! (the machine was shared: cost is thread CPU time, inflated by other processes' cache use;
 //! the thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
 //! rows using thesis statistics also run the thesis Segmenter).
-//! "trees own-block" is the default model's configuration (`grassd train` with no options).
+//! The last row is the default model's protocol (`grassd train` with no options): trees on
+//! the block's own features, trained on train + validation frames, threshold from 3-fold
+//! out-of-fold scores (its "val" column is those out-of-fold figures). "trees own-block" is
+//! the same classifier with the threshold chosen on the validation frames only.
 //!
 //! ```text
-//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 1.3 s
+//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 1.5 s
 //! # blocks: train 45434 (23 % grass), validation 23255 (21 %), test 14371 (21 %)
 //! # thesis vote at its own 0.5 threshold on test: grass recall 0.992, obstacle recall 0.105
 //!
 //! ## test split, threshold chosen on validation for grass recall >= 0.95
 //! | classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |
 //! |---|---|---|---|---|---|---|---|---|---|
-//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 697 (NaN) | 0.7 |
-//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 2099 (26) | 0.0 |
-//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1353 (6) | 0.0 |
-//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 787 (13) | 0.0 |
-//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1688 (322) | 0.0 |
-//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 2023 (647) | 0.1 |
-//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 798 (18) | 0.2 |
-//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1471 (28) | 0.5 |
-//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1447 (26) | 0.4 |
-//! | trees own-block | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 850 (79) | 11.5 |
-//! | trees own+thesis | 0.966 | 0.655 | 0.810 | 0.422 | 0.922 | 0.966 / 0.655 | 0.950 / 0.656 | 2114 (131) | 12.4 |
-//! | trees all | 0.975 | 0.605 | 0.790 | 0.394 | 0.915 | 0.975 / 0.605 | 0.950 / 0.611 | 1522 (79) | 15.0 |
-//! | trees own-block r80 lr0.2 | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 854 (78) | 6.2 |
-//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 1051 (225) | 24.5 |
+//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 722 (NaN) | 0.9 |
+//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1424 (18) | 0.0 |
+//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1402 (6) | 0.0 |
+//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 800 (13) | 0.0 |
+//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1873 (328) | 0.0 |
+//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 2047 (647) | 0.1 |
+//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 796 (18) | 0.4 |
+//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1409 (27) | 0.9 |
+//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1432 (27) | 0.7 |
+//! | trees own-block | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 854 (79) | 10.6 |
+//! | trees own+thesis | 0.966 | 0.655 | 0.810 | 0.422 | 0.922 | 0.966 / 0.655 | 0.950 / 0.656 | 1467 (79) | 13.8 |
+//! | trees all | 0.975 | 0.605 | 0.790 | 0.394 | 0.915 | 0.975 / 0.605 | 0.950 / 0.611 | 1460 (79) | 15.8 |
+//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 1062 (230) | 30.0 |
+//! | trees own-block, train+val, 3-fold threshold | 0.957 | 0.706 | 0.832 | 0.456 | 0.927 |  | 0.950 / 0.679 | 860 (79) | 38.6 |
 //! ```
+//!
+//! Other runs (same split unless said; "trees" = trees own-block, threshold on validation):
+//! - subsample 1 / 3 / 4: obstacle recall 0.646 / 0.655 / 0.634 (2: 0.637): split noise; the
+//!   cost falls with fewer pixels, hence subsample 2 as the default;
+//! - block 32 stride 16 (overlapping, 4x the blocks): 0.610, training 277 s; no gain here;
+//! - grid-context features (`nb_*`, `rowrel_*`, in "trees all"): no gain; thesis statistics
+//!   as extra features ("own+thesis"): +0.02 at twice the cost; thesis statistics alone: 0.1;
+//! - training without mixed blocks (`--train-margin 0.25`): 0.656, no gain;
+//! - a learned RGB colour table (5 bits per channel, p(grass | colour) summarised per block):
+//!   0.665, +0.03, not adopted (a 32k-entry table in the model file for a gain within noise);
+//! - the ungrouped split of `grassd train/eval` (`STUDY_SPLIT_BY_FRAME=1`): trees 0.717 on
+//!   test: neighbouring near-duplicate frames across the split flatter every figure;
+//! - per YCOR class at the operating point (`--per-class 1`): ~97 % of "non-traversable low
+//!   vegetation" and ~87 % of "obstacle" blocks pass as grass, trails ~40 %, high vegetation
+//!   ~30 %, sky ~5 %; in the image rows that contain grass, 53-73 % of obstacles pass.
+//! - the post-filter flipped no test block at the levels chosen on validation (no isolated
+//!   obstacle cell among confident grass occurs at 31x31 on these frames): it is a safe no-op.
 //!
 //! ```text
 //! cargo run --release --example accuracy_study -- [--data DIR] [--block 31] [--stride 31]
-//!     [--target 0.95] [--json OUT.json] [--subsample 1]
+//!     [--target 0.95] [--json OUT.json] [--subsample 1] [--only NAME-PART] [--per-class 1]
+//!     [--train-margin 0.25]
+//! cargo run --release --example accuracy_study -- --bench-model fixtures/models/default.json
 //! ```
+//! `--bench-model` times the whole vision step (`Segmenter::segment`) with a model file on the
+//! 640x480 replay fixtures instead of running the study.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -507,17 +531,6 @@ fn main() -> anyhow::Result<()> {
                     &all,
                     TreeParams::default(),
                 )?))
-            }),
-        ),
-        (
-            "trees own-block r80 lr0.2",
-            Box::new(|| {
-                let p = TreeParams {
-                    rounds: 80,
-                    learning_rate: 0.2,
-                    ..TreeParams::default()
-                };
-                Ok(Classifier::Trees(Trees::train(&str_, &own, p)?))
             }),
         ),
         (
