@@ -34,7 +34,8 @@ pub struct GrayImage {
 /// Why an image could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
-    #[error("{}: cannot read: {source}", path.display())]
+    // The I/O error is the `#[source]`, not part of the message, so `{:#}` prints it once.
+    #[error("{}: cannot read", path.display())]
     Read {
         path: PathBuf,
         #[source]
@@ -146,8 +147,27 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
     })
 }
 
+/// Refuses a JPEG that lacks its end-of-image marker: the decoder would otherwise fill the
+/// missing part with grey and report success, and a half-grey frame must never be classified.
+fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        // EOI (FF D9) ends the file, allowing a little trailing padding; inside entropy-coded
+        // data an FF byte is always stuffed as FF 00, so FF D9 cannot appear there.
+        let tail = &bytes[bytes.len().saturating_sub(64)..];
+        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
+            return Err(FrameError::Decode {
+                path: path.to_owned(),
+                reason: "truncated JPEG (no end-of-image marker)".to_owned(),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Decodes PNG or JPEG bytes (already read from `path`, which is only used in errors).
+/// A truncated file is an error, never a partly grey image.
 pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage, FrameError> {
+    check_jpeg_complete(path, bytes)?;
     let img = decode(path, bytes)?.into_rgb8();
     let (w, h) = img.dimensions();
     if w == 0 || h == 0 {
@@ -208,7 +228,10 @@ pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
 
 /// Current CLOCK_MONOTONIC and CLOCK_REALTIME in nanoseconds.
 pub fn now_ns() -> (u64, u64) {
-    (clock_ns(libc::CLOCK_MONOTONIC), clock_ns(libc::CLOCK_REALTIME))
+    (
+        clock_ns(libc::CLOCK_MONOTONIC),
+        clock_ns(libc::CLOCK_REALTIME),
+    )
 }
 
 /// CLOCK_MONOTONIC in nanoseconds (the clock of every `*_monotonic_ns` field).

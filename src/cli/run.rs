@@ -1,15 +1,135 @@
-//! STUB: replaced by its owner.
+//! `grassd run` and `grassd check-config`: the daemon's command line.
+//!
+//! `run` loads the config (default `/etc/grassd/grassd.toml`; when that default does not exist
+//! it runs the built-in replay demo and says so), sets up logging and hands over to
+//! [`crate::daemon::run`]. `check-config` validates a file and prints the resolved config.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::Context as _;
+
+use crate::config::Config;
+
+/// Where `grassd run` looks for its config by default.
+pub const DEFAULT_CONFIG: &str = "/etc/grassd/grassd.toml";
 
 #[derive(Debug, clap::Args)]
-pub struct RunArgs {}
+pub struct RunArgs {
+    /// Config file. When omitted and /etc/grassd/grassd.toml does not exist, the built-in demo
+    /// (six replay cameras on the bundled fixtures) runs instead.
+    #[arg(long, short = 'c', value_name = "PATH")]
+    pub config: Option<PathBuf>,
+    /// Stop by itself after this many seconds.
+    #[arg(long, value_name = "SECS")]
+    pub duration: Option<f64>,
+    /// Stop after one pass over the replay fixtures (replay cameras only).
+    #[arg(long)]
+    pub once: bool,
+    /// At the end, write segmentation panels and the polar freespace PNG into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print a readable status line this often (seconds); default 1 for the demo, off otherwise
+    /// (the INFO stats line every 10 s is always logged).
+    #[arg(long, value_name = "SECS")]
+    pub status_every: Option<f64>,
+}
 
-pub fn run(_args: RunArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+/// Loads the config `grassd run` should use; the flag says it is the built-in demo because
+/// no config file exists (logged once logging is set up).
+pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<(Config, bool)> {
+    match path {
+        Some(p) => Ok((
+            Config::load(p).with_context(|| format!("loading config {}", p.display()))?,
+            false,
+        )),
+        None if Path::new(DEFAULT_CONFIG).exists() => Ok((
+            Config::load(Path::new(DEFAULT_CONFIG))
+                .with_context(|| format!("loading config {DEFAULT_CONFIG}"))?,
+            false,
+        )),
+        None => Ok((
+            Config::builtin_demo().context("building the built-in demo config")?,
+            true,
+        )),
+    }
+}
+
+/// The tracing filter for a config's `log-level`: a bare level (`"debug"`) applies to grassd
+/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter.
+pub fn log_filter(level: &str) -> String {
+    if level.contains('=') || level.contains(',') {
+        level.to_string()
+    } else {
+        format!("grassd={level},iceoryx2=warn")
+    }
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let loaded = load_for_run(args.config.as_deref());
+    let filter = match &loaded {
+        Ok((cfg, _)) => log_filter(&cfg.log_level),
+        Err(_) => crate::cli::logging::DEFAULT_FILTER.to_string(),
+    };
+    crate::cli::logging::init(&filter);
+    let (cfg, demo) = loaded?;
+    if demo {
+        tracing::info!(
+            fixtures = %cfg.base_dir.display(),
+            "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
+        );
+    }
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(crate::cli::BadInput(format!(
+                "--duration {d}: must be a positive number of seconds"
+            ))
+            .into());
+        }
+    }
+    let status_every = match args.status_every {
+        Some(s) if s > 0.0 && s.is_finite() => Some(Duration::from_secs_f64(s)),
+        Some(_) => None,
+        None if cfg.is_demo => Some(Duration::from_secs(1)),
+        None => None,
+    };
+    let opts = crate::daemon::RunOptions {
+        duration: args.duration.map(Duration::from_secs_f64),
+        once: args.once,
+        out_dir: args.out,
+        status_every,
+        ..Default::default()
+    };
+    let report = crate::daemon::run_with_report(cfg, opts)?;
+    if !report.pictures.is_empty() {
+        if let Some(dir) = report.pictures[0].parent() {
+            println!(
+                "grassd: wrote {} pictures to {}:",
+                report.pictures.len(),
+                dir.display()
+            );
+        }
+        for p in &report.pictures {
+            println!("  {}", p.display());
+        }
+    }
+    Ok(())
 }
 
 #[derive(Debug, clap::Args)]
-pub struct CheckConfigArgs {}
+pub struct CheckConfigArgs {
+    /// Config file to validate.
+    #[arg(value_name = "PATH", default_value = DEFAULT_CONFIG)]
+    pub path: PathBuf,
+}
 
-pub fn check_config(_args: CheckConfigArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.path)?;
+    print!("{}", cfg.describe());
+    println!(
+        "\n# OK: {} is valid ({} camera(s))",
+        args.path.display(),
+        cfg.cameras.len()
+    );
+    Ok(())
 }

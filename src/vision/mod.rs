@@ -82,11 +82,11 @@ pub mod plot;
 pub mod reference;
 pub mod segmenter;
 pub mod stats;
+pub mod train;
 pub mod features;
 pub mod classifier;
 pub mod postfilter;
 pub mod operating_point;
-pub mod train;
 
 pub use model::{Model, ModelError};
 pub use segmenter::{Segmenter, StageTimes};

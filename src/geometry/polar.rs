@@ -1,0 +1,300 @@
+//! Polar freespace: the bin layout ([`BinSpec`]), one scan ([`PolarScan`], per camera or
+//! fused, the same shape as `msg::Freespace`'s arrays) and the fusion of several cameras'
+//! scans ([`fuse`]).
+//!
+//! Fusion rules, per bin, over the scans that are fresh (`Some`) and cover the bin (kind not
+//! UNKNOWN):
+//! - any OBSTACLE → OBSTACLE at the nearest obstacle range ("the nearer obstacle wins"; an
+//!   obstacle seen by one camera is never cancelled by another camera's grass — anything not
+//!   verified as grass is an obstacle);
+//! - otherwise VIEW_LIMIT at the farthest view limit (each camera saw grass out to its limit;
+//!   on a rig the footprints of cameras that share a bin overlap, so the union is free);
+//! - no covering fresh scan → UNKNOWN, NaN range and NaN near limit.
+//!
+//! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
+//! passed as `None` by the caller (the daemon's fuser decides staleness with its clock), so the
+//! function is a pure, allocation-free map from scans to a scan.
+
+use crate::msg::bin_kind;
+
+/// Bin layout: bin i covers bearings `[angle_min + i·increment, angle_min + (i+1)·increment)`,
+/// radians counter-clockwise from +x (REP 103). Default: 720 bins of 0.5° from -π.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BinSpec {
+    pub count: usize,
+    pub angle_min: f32,
+    pub increment: f32,
+}
+
+impl Default for BinSpec {
+    fn default() -> Self {
+        Self {
+            count: 720,
+            angle_min: -std::f32::consts::PI,
+            increment: (0.5f32).to_radians(),
+        }
+    }
+}
+
+impl BinSpec {
+    /// Bin containing `bearing` (radians, any multiple of 2π); `None` when the bins do not cover
+    /// it (a spec of less than 360°).
+    pub fn bin_of(&self, bearing: f64) -> Option<usize> {
+        let tau = std::f64::consts::TAU;
+        let rel = (bearing - self.angle_min as f64).rem_euclid(tau);
+        let i = (rel / self.increment as f64).floor();
+        if i >= 0.0 && (i as usize) < self.count {
+            Some(i as usize)
+        } else if self.covers_full_circle() && i as usize == self.count {
+            // rounding at the wrap point
+            Some(0)
+        } else {
+            None
+        }
+    }
+
+    /// Bearing of the centre of bin `i`.
+    pub fn centre(&self, i: usize) -> f64 {
+        self.angle_min as f64 + (i as f64 + 0.5) * self.increment as f64
+    }
+
+    /// Bearing of the start of bin `i`.
+    pub fn start(&self, i: usize) -> f64 {
+        self.angle_min as f64 + i as f64 * self.increment as f64
+    }
+
+    fn covers_full_circle(&self) -> bool {
+        (self.count as f64 * self.increment as f64 - std::f64::consts::TAU).abs() < 1e-4
+    }
+
+    /// Checks the spec is usable (and fits the message's `MAX_BINS`).
+    pub fn validate(&self) -> Result<(), super::GeometryError> {
+        let ok = self.count > 0
+            && self.count <= crate::msg::MAX_BINS
+            && self.increment.is_finite()
+            && self.increment > 0.0
+            && self.angle_min.is_finite()
+            && (self.count as f64 * self.increment as f64) <= std::f64::consts::TAU + 1e-4;
+        if ok {
+            Ok(())
+        } else {
+            Err(super::GeometryError::Bins {
+                reason: format!(
+                    "{} bins of {} rad from {} rad: need 1..={} bins, increment > 0, at most 360° in total",
+                    self.count,
+                    self.increment,
+                    self.angle_min,
+                    crate::msg::MAX_BINS
+                ),
+            })
+        }
+    }
+}
+
+/// One polar freespace: per bin the free range (m from the robot origin, NaN when UNKNOWN),
+/// the near limit of view (NaN when no camera covers the bin) and the [`bin_kind`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolarScan {
+    pub ranges: Vec<f32>,
+    pub near_limits: Vec<f32>,
+    pub kinds: Vec<u8>,
+}
+
+impl PolarScan {
+    /// An all-UNKNOWN scan with `bins.count` bins.
+    pub fn new(bins: &BinSpec) -> Self {
+        Self {
+            ranges: vec![f32::NAN; bins.count],
+            near_limits: vec![f32::NAN; bins.count],
+            kinds: vec![bin_kind::UNKNOWN; bins.count],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.kinds.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.kinds.is_empty()
+    }
+
+    /// Marks every bin UNKNOWN (NaN range and near limit).
+    pub fn set_unknown(&mut self) {
+        self.ranges.fill(f32::NAN);
+        self.near_limits.fill(f32::NAN);
+        self.kinds.fill(bin_kind::UNKNOWN);
+    }
+
+    /// Copies into a message's fixed arrays (bins beyond `len()` are set UNKNOWN / NaN).
+    pub fn write_to(&self, msg: &mut crate::msg::Freespace) {
+        let n = self.len().min(crate::msg::MAX_BINS);
+        msg.ranges[..n].copy_from_slice(&self.ranges[..n]);
+        msg.near_limits[..n].copy_from_slice(&self.near_limits[..n]);
+        msg.kinds[..n].copy_from_slice(&self.kinds[..n]);
+        msg.ranges[n..].fill(f32::NAN);
+        msg.near_limits[n..].fill(f32::NAN);
+        msg.kinds[n..].fill(bin_kind::UNKNOWN);
+        msg.bin_count = n as u32;
+    }
+}
+
+/// Fuses per-camera scans into `out` (see the module docs for the rules). `None` entries are
+/// stale or dead cameras and contribute nothing. Scans whose length differs from `out`'s are
+/// ignored (a programming error, caught by a debug assertion). Allocation-free.
+pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
+    out.set_unknown();
+    let n = out.len();
+    for scan in scans.iter().flatten() {
+        debug_assert_eq!(scan.len(), n, "scan with a different bin count");
+        if scan.len() != n {
+            continue;
+        }
+        for b in 0..n {
+            let kind = scan.kinds[b];
+            if kind == bin_kind::UNKNOWN {
+                continue;
+            }
+            let r = scan.ranges[b];
+            let near = scan.near_limits[b];
+            // `min` that also replaces the NaN of a bin no scan covered yet
+            if out.near_limits[b].is_nan() || near < out.near_limits[b] {
+                out.near_limits[b] = near;
+            }
+            match (out.kinds[b], kind) {
+                (bin_kind::UNKNOWN, _) => {
+                    out.kinds[b] = kind;
+                    out.ranges[b] = r;
+                }
+                (bin_kind::OBSTACLE, bin_kind::OBSTACLE) => {
+                    out.ranges[b] = out.ranges[b].min(r);
+                }
+                (bin_kind::OBSTACLE, _) => {}
+                (_, bin_kind::OBSTACLE) => {
+                    out.kinds[b] = bin_kind::OBSTACLE;
+                    out.ranges[b] = r;
+                }
+                _ => {
+                    // both VIEW_LIMIT
+                    out.ranges[b] = out.ranges[b].max(r);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scan(bins: &BinSpec, cells: &[(usize, u8, f32, f32)]) -> PolarScan {
+        let mut s = PolarScan::new(bins);
+        for &(b, kind, range, near) in cells {
+            s.kinds[b] = kind;
+            s.ranges[b] = range;
+            s.near_limits[b] = near;
+        }
+        s
+    }
+
+    #[test]
+    fn bearings_map_to_bins_around_the_whole_circle() {
+        let bins = BinSpec::default();
+        assert_eq!(bins.bin_of(-std::f64::consts::PI), Some(0));
+        assert_eq!(bins.bin_of(0.0), Some(360));
+        assert_eq!(bins.bin_of(-1e-6), Some(359)); // (the f32 bin edges are ~1e-7 rad off the f64 ones)
+        assert_eq!(bins.bin_of(std::f64::consts::PI - 1e-6), Some(719));
+        assert_eq!(bins.bin_of(std::f64::consts::PI), Some(0));
+        assert_eq!(
+            bins.bin_of(3.0 * std::f64::consts::PI + 0.01),
+            bins.bin_of(std::f64::consts::PI + 0.01)
+        );
+        for b in [0, 1, 359, 360, 719] {
+            assert_eq!(bins.bin_of(bins.centre(b)), Some(b));
+        }
+        // a half circle ahead: bearings behind are in no bin
+        let front = BinSpec {
+            count: 360,
+            angle_min: -std::f32::consts::FRAC_PI_2,
+            increment: 0.5f32.to_radians(),
+        };
+        assert_eq!(front.bin_of(std::f64::consts::PI), None);
+        assert_eq!(front.bin_of(0.0), Some(180));
+        assert!(front.validate().is_ok());
+        assert!(BinSpec {
+            count: 2000,
+            ..BinSpec::default()
+        }
+        .validate()
+        .is_err());
+    }
+
+    #[test]
+    fn fusion_keeps_the_nearer_obstacle_the_farther_view_limit_and_the_nearer_near_limit() {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 6,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let a = scan(
+            &bins,
+            &[
+                (0, OBSTACLE, 1.0, 0.4),
+                (1, VIEW_LIMIT, 1.5, 0.4),
+                (2, OBSTACLE, 0.8, 0.4),
+                (3, VIEW_LIMIT, 1.2, 0.5),
+            ],
+        );
+        let b = scan(
+            &bins,
+            &[
+                (0, OBSTACLE, 0.7, 0.6),
+                (1, OBSTACLE, 1.4, 0.3),
+                (2, VIEW_LIMIT, 1.6, 0.3),
+                (3, VIEW_LIMIT, 1.7, 0.6),
+                (4, VIEW_LIMIT, 1.1, 0.45),
+            ],
+        );
+        let mut out = PolarScan::new(&bins);
+        fuse(&[Some(&a), None, Some(&b)], &mut out);
+        assert_eq!(
+            out.kinds,
+            vec![OBSTACLE, OBSTACLE, OBSTACLE, VIEW_LIMIT, VIEW_LIMIT, UNKNOWN]
+        );
+        assert_eq!(&out.ranges[..5], &[0.7, 1.4, 0.8, 1.7, 1.1]);
+        assert_eq!(&out.near_limits[..5], &[0.4, 0.3, 0.3, 0.5, 0.45]);
+        assert!(out.ranges[5].is_nan() && out.near_limits[5].is_nan());
+        // order of the cameras does not matter
+        let mut swapped = PolarScan::new(&bins);
+        fuse(&[Some(&b), Some(&a)], &mut swapped);
+        assert_eq!(swapped.kinds, out.kinds);
+        assert_eq!(&swapped.ranges[..5], &out.ranges[..5]);
+    }
+
+    #[test]
+    fn a_scan_is_copied_into_the_message_with_unknown_padding() {
+        let bins = BinSpec {
+            count: 4,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let s = scan(&bins, &[(1, bin_kind::OBSTACLE, 0.9, 0.4)]);
+        let mut msg = crate::msg::Freespace {
+            header: crate::msg::Header::new(),
+            angle_min: 0.0,
+            angle_increment: 1.0,
+            bin_count: 0,
+            camera_count: 1,
+            ranges: [0.0; crate::msg::MAX_BINS],
+            near_limits: [0.0; crate::msg::MAX_BINS],
+            kinds: [7; crate::msg::MAX_BINS],
+        };
+        s.write_to(&mut msg);
+        assert_eq!(msg.bin_count, 4);
+        assert_eq!(msg.kinds[1], bin_kind::OBSTACLE);
+        assert_eq!(msg.ranges[1], 0.9);
+        assert_eq!(msg.kinds[0], bin_kind::UNKNOWN);
+        assert!(msg.ranges[0].is_nan() && msg.ranges[100].is_nan());
+        assert_eq!(msg.kinds[100], bin_kind::UNKNOWN);
+    }
+}
