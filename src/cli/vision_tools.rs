@@ -531,7 +531,13 @@ mod learned {
     use crate::vision::{stats, BlockGrid};
 
     /// Feature rows and labels of the labelled blocks of `samples`.
-    fn gather(samples: &[&Sample], block: usize, stride: usize, cfg: FeatureConfig, label: Option<&'static str>) -> anyhow::Result<BlockSet> {
+    fn gather(
+        samples: &[&Sample],
+        block: usize,
+        stride: usize,
+        cfg: FeatureConfig,
+        label: Option<&'static str>,
+    ) -> anyhow::Result<BlockSet> {
         let mut set = BlockSet::default();
         let mut by_size: HashMap<(usize, usize), (FeatureExtractor, Vec<f32>)> = HashMap::new();
         let mut progress = label.map(|l| Progress::new(l, samples.len()));
@@ -544,15 +550,23 @@ mod learned {
             if w < block || h < block {
                 continue;
             }
-            let grid = BlockGrid::new(w, h, block, stride).map_err(|e| segmenter_error(e, &s.image, "--block"))?;
-            if !by_size.contains_key(&(w, h)) {
-                let fx = FeatureExtractor::new(w, h, block, stride, cfg).map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
-                let n = fx.output_len();
-                by_size.insert((w, h), (fx, vec![0.0; n]));
-            }
-            let (fx, buf) = by_size.get_mut(&(w, h)).expect("inserted above");
-            fx.extract(l.image.view(), buf).map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
-            set.add_frame(buf, (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()));
+            let grid = BlockGrid::new(w, h, block, stride)
+                .map_err(|e| segmenter_error(e, &s.image, "--block"))?;
+            let (fx, buf) = match by_size.entry((w, h)) {
+                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    let fx = FeatureExtractor::new(w, h, block, stride, cfg)
+                        .map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
+                    let n = fx.output_len();
+                    e.insert((fx, vec![0.0; n]))
+                }
+            };
+            fx.extract(l.image.view(), buf)
+                .map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
+            set.add_frame(
+                buf,
+                (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()),
+            );
         }
         Ok(set)
     }
@@ -560,8 +574,14 @@ mod learned {
     /// Trains the classifier `args.classifier` into `model` on the training + validation
     /// frames, threshold from out-of-fold scores ([`classifier::learn_kfold`]); returns a
     /// provenance note. The test split stays unseen.
-    pub(super) fn train_classifier(model: &mut Model, args: &TrainArgs, train_set: &[&Sample], val_set: &[&Sample]) -> anyhow::Result<String> {
-        let kind = ClassifierKind::parse(&args.classifier).ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
+    pub(super) fn train_classifier(
+        model: &mut Model,
+        args: &TrainArgs,
+        train_set: &[&Sample],
+        val_set: &[&Sample],
+    ) -> anyhow::Result<String> {
+        let kind = ClassifierKind::parse(&args.classifier)
+            .ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
         let cfg = FeatureConfig {
             subsample: classifier::DEFAULT_SUBSAMPLE,
             ..FeatureConfig::default()
@@ -578,7 +598,13 @@ mod learned {
         let mut blocks = 0;
         let mut progress = Progress::new("train: block features", pool.len());
         for (s, fold) in pool.iter().zip(folds) {
-            let set = gather(std::slice::from_ref(s), model.block, model.stride, cfg, None)?;
+            let set = gather(
+                std::slice::from_ref(s),
+                model.block,
+                model.stride,
+                cfg,
+                None,
+            )?;
             progress.step();
             blocks += set.len();
             frames.push((fold, set));
@@ -588,7 +614,15 @@ mod learned {
             classifier::KFOLD,
             pool.len()
         );
-        let bc = classifier::learn_kfold(kind, cfg, &frames, classifier::KFOLD, args.target_recall, &chosen_on).map_err(|e| bad(e.to_string()))?;
+        let bc = classifier::learn_kfold(
+            kind,
+            cfg,
+            &frames,
+            classifier::KFOLD,
+            args.target_recall,
+            &chosen_on,
+        )
+        .map_err(|e| bad(e.to_string()))?;
         let m = &bc.operating_point.metrics;
         let note = format!(
             "; classifier {} trained on {blocks} blocks of {} frames, threshold {:.4} for grass recall {} chosen on {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
@@ -649,7 +683,13 @@ mod learned {
             return x;
         }
         let b = x.to_bits();
-        f32::from_bits(if x == 0.0 { 1 } else if x > 0.0 { b + 1 } else { b - 1 })
+        f32::from_bits(if x == 0.0 {
+            1
+        } else if x > 0.0 {
+            b + 1
+        } else {
+            b - 1
+        })
     }
 
     /// Every classifier of the evaluated (and `--compare`) models on the same blocks.
@@ -659,7 +699,11 @@ mod learned {
     }
 
     impl SideBySide {
-        pub(super) fn new(model: &Model, model_name: &str, compare: &[PathBuf]) -> anyhow::Result<Self> {
+        pub(super) fn new(
+            model: &Model,
+            model_name: &str,
+            compare: &[PathBuf],
+        ) -> anyhow::Result<Self> {
             let mut models = vec![(model.clone(), model_name.to_owned())];
             for p in compare {
                 let m = Model::load(p)?;
@@ -711,14 +755,16 @@ mod learned {
             let mut grid = None;
             for e in &mut self.entries {
                 if !e.segs.contains_key(&key) {
-                    let seg = Segmenter::new(&e.model, key.0, key.1).map_err(|err| segmenter_error(err, path, &e.model_name))?;
+                    let seg = Segmenter::new(&e.model, key.0, key.1)
+                        .map_err(|err| segmenter_error(err, path, &e.model_name))?;
                     let out = Segmentation::new(seg.grid());
                     e.segs.insert(key, (seg, out));
                 }
                 let (seg, out) = e.segs.get_mut(&key).expect("inserted above");
                 let g = seg.grid();
                 grid = Some(g);
-                seg.segment(l.image.view(), out).with_context(|| format!("segmenting {}", path.display()))?;
+                seg.segment(l.image.view(), out)
+                    .with_context(|| format!("segmenting {}", path.display()))?;
                 let n = g.block_area();
                 for i in 0..g.len() {
                     if dataset::block_counts(&l.truth, &g, i).is_grass().is_none() {
@@ -726,7 +772,9 @@ mod learned {
                     }
                     let score = match seg.learned() {
                         Some(lp) if e.learned => lp.scores()[i],
-                        _ => stats::classify(&e.model, &e.model.weight_array(), &seg.stats()[i], n).0,
+                        _ => {
+                            stats::classify(&e.model, &e.model.weight_array(), &seg.stats()[i], n).0
+                        }
                     };
                     e.scores.push(score);
                     e.decided.push(out.grass[i]);
@@ -778,7 +826,10 @@ mod learned {
             let curves: Vec<Vec<CurvePoint>> = rows.iter().map(|r| r.3.clone()).collect();
             let img = op::render_tradeoff(&curves, 480);
             frame::save_rgb_png(path, &img)?;
-            println!("tradeoff curve (x grass recall, y obstacle recall, dashed x = 0.95) -> {}", path.display());
+            println!(
+                "tradeoff curve (x grass recall, y obstacle recall, dashed x = 0.95) -> {}",
+                path.display()
+            );
             for (i, (e, ..)) in rows.iter().enumerate() {
                 let c = op::CURVE_COLOURS[i % op::CURVE_COLOURS.len()];
                 println!("  rgb({},{},{}): {}", c[0], c[1], c[2], e.name);
@@ -807,7 +858,10 @@ mod learned {
                 j["thesis_vote_auc"] = serde_json::json!(auc);
                 j["auc"] = serde_json::json!(auc);
             }
-            if let Some((e, m, auc, _)) = rows.get(1).filter(|r| r.0.learned && r.0.model_name == rows[0].0.model_name) {
+            if let Some((e, m, auc, _)) = rows
+                .get(1)
+                .filter(|r| r.0.learned && r.0.model_name == rows[0].0.model_name)
+            {
                 j["thesis_vote"] = j["combined"].clone();
                 j["combined"] = serde_json::json!({
                     "grass_recall": m.grass_recall, "obstacle_recall": m.obstacle_recall,
@@ -824,12 +878,21 @@ mod learned {
     pub(super) fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
         let mut model = Model::load(&args.model)?;
         if !(args.target_recall > 0.0 && args.target_recall <= 1.0) {
-            return Err(bad(format!("--target-recall {} must be in (0, 1]", args.target_recall)));
+            return Err(bad(format!(
+                "--target-recall {} must be in (0, 1]",
+                args.target_recall
+            )));
         }
         let model_name = args.model.display().to_string();
-        let samples: Vec<Sample> = discover(&args.data)?.into_iter().filter(|s| in_split(&s.name, &args.split)).collect();
+        let samples: Vec<Sample> = discover(&args.data)?
+            .into_iter()
+            .filter(|s| in_split(&s.name, &args.split))
+            .collect();
         if samples.is_empty() {
-            return Err(bad(format!("no frames in the {} split of the data", args.split)));
+            return Err(bad(format!(
+                "no frames in the {} split of the data",
+                args.split
+            )));
         }
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
@@ -839,7 +902,11 @@ mod learned {
             progress.step();
         }
         // The entry that decides for this model: the learned classifier if any, else the vote.
-        let Some(e) = side.entries.iter().find(|e| e.learned == model.classifier.is_some()) else {
+        let Some(e) = side
+            .entries
+            .iter()
+            .find(|e| e.learned == model.classifier.is_some())
+        else {
             return Err(bad(format!("{model_name}: nothing to calibrate")));
         };
         let before = Metrics::from_decisions(&e.decided, &side.labels);
@@ -847,14 +914,23 @@ mod learned {
             "grassd calibrate on {} frames ({} blocks) of {}",
             samples.len(),
             side.labels.len(),
-            args.data.data.as_deref().or(args.data.images.as_deref()).unwrap_or(Path::new("?")).display()
+            args.data
+                .data
+                .as_deref()
+                .or(args.data.images.as_deref())
+                .unwrap_or(Path::new("?"))
+                .display()
         );
-        let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on).map_err(|err| bad(format!("{chosen_on}: {err}")))?;
+        let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on)
+            .map_err(|err| bad(format!("{chosen_on}: {err}")))?;
         let old = e.threshold();
         match &mut model.classifier {
             Some(c) => {
                 if side.labels.iter().any(|g| !g) {
-                    c.postfilter = crate::vision::postfilter::PostFilter::from_validation(&e.scores, &side.labels);
+                    c.postfilter = crate::vision::postfilter::PostFilter::from_validation(
+                        &e.scores,
+                        &side.labels,
+                    );
                 }
                 c.operating_point = point.clone();
             }

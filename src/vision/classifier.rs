@@ -560,6 +560,7 @@ impl Logistic {
 }
 
 /// Writes grown tree `nodes` (rooted at `node`) into heap slot `k` of a complete tree.
+#[allow(clippy::too_many_arguments)] // a private recursive helper over one tree's arrays
 fn fill_heap(
     nodes: &[TreeNode],
     node: usize,
@@ -743,10 +744,10 @@ impl Trees {
                 if next.is_empty() {
                     break;
                 }
-                for i in 0..n {
-                    let nd = node_of[i] as usize;
+                for (i, slot) in node_of.iter_mut().enumerate() {
+                    let nd = *slot as usize;
                     if let Some(j) = nodes[nd].feature {
-                        node_of[i] = if col(i, j as usize) < nodes[nd].threshold {
+                        *slot = if col(i, j as usize) < nodes[nd].threshold {
                             nodes[nd].left
                         } else {
                             nodes[nd].right

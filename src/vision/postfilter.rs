@@ -102,7 +102,11 @@ impl PostFilter {
                 'nb: for dr in [r - 1, r, r + 1] {
                     for dc in [c - 1, c, c + 1] {
                         let j = dr * cols + dc;
-                        if j != i && (!grass_in[j] || !(scores[j] >= self.confident_grass)) {
+                        if j != i
+                            && (!grass_in[j]
+                                || scores[j].is_nan()
+                                || scores[j] < self.confident_grass)
+                        {
                             all_confident = false;
                             break 'nb;
                         }
