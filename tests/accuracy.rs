@@ -210,6 +210,29 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(Model::load(&thesis).unwrap().classifier.is_none());
+
+    // --no-row: for a camera whose geometry differs from the training camera's.
+    let no_row = dir.path().join("no-row.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&no_row),
+        "--block",
+        "16",
+        "--no-row",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m = Model::load(&no_row).unwrap();
+    let c = m.classifier.unwrap();
+    assert!(
+        !c.classifier.features().contains(&0),
+        "{:?}",
+        c.classifier.features()
+    );
+    assert!(c.classifier.features().contains(&1));
+    assert!(m.provenance.notes.contains("without the image-row feature"));
 }
 
 #[test]

@@ -60,9 +60,16 @@ pub struct TrainArgs {
     /// the richer block features (issue 7; the thesis statistics are trained and kept too).
     #[arg(long, default_value = "trees", value_parser = ["thesis", "mahalanobis", "gaussian-ratio", "logistic", "trees"])]
     pub classifier: String,
-    /// Grass recall the learned classifier's threshold is chosen for, on the validation split.
+    /// Grass recall the learned classifier's threshold is chosen for (out-of-fold scores of
+    /// the training + validation frames).
     #[arg(long, default_value_t = crate::vision::operating_point::DEFAULT_GRASS_RECALL)]
     pub target_recall: f64,
+    /// Leave the block's image row out of the learned classifier's features: for a camera
+    /// whose view differs from the training camera's (e.g. tilted down at the lawn, where
+    /// every row is ground); the row prior of a forward-looking camera would reject its upper
+    /// rows.
+    #[arg(long)]
+    pub no_row: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -614,9 +621,15 @@ mod learned {
             classifier::KFOLD,
             pool.len()
         );
+        let feature_set = if args.no_row {
+            kind.features_without_row()
+        } else {
+            kind.default_features()
+        };
         let bc = classifier::learn_kfold(
             kind,
             cfg,
+            &feature_set,
             &frames,
             classifier::KFOLD,
             args.target_recall,
@@ -635,6 +648,11 @@ mod learned {
             m.obstacle_recall,
             bc.operating_point.auc
         );
+        let note = if args.no_row {
+            note + " (without the image-row feature)"
+        } else {
+            note
+        };
         model.classifier = Some(bc);
         Ok(note)
     }

@@ -856,6 +856,15 @@ impl ClassifierKind {
         (0..FIRST_CONTEXT_FEATURE).collect()
     }
 
+    /// The default features without the image row (feature 0). The row is the strongest
+    /// single feature on a forward-looking camera (sky and trees high in the frame) and a
+    /// wrong prior on a camera tilted down at the lawn, where every row is ground: a model for
+    /// such a camera must be trained on its frames, and without the row unless its geometry
+    /// matches the training camera's.
+    pub fn features_without_row(self) -> Vec<usize> {
+        (1..FIRST_CONTEXT_FEATURE).collect()
+    }
+
     /// Trains this kind on `s` (rows [`NUM_FEATURES`] wide).
     ///
     /// # Errors
@@ -1222,6 +1231,7 @@ pub fn assign_folds(names: &[&str], k: usize) -> Vec<usize> {
 pub fn learn_kfold(
     kind: ClassifierKind,
     features: FeatureConfig,
+    feature_set: &[usize],
     frames: &[(usize, BlockSet)],
     k: usize,
     target: f64,
@@ -1237,7 +1247,7 @@ pub fn learn_kfold(
         }
         b
     };
-    let feats = kind.default_features();
+    let feats = feature_set.to_vec();
     let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
     for fold in 0..k {
         let tr = merge(&|f| f != fold);
