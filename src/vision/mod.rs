@@ -83,6 +83,10 @@ pub mod reference;
 pub mod segmenter;
 pub mod stats;
 pub mod train;
+pub mod features;
+pub mod classifier;
+pub mod postfilter;
+pub mod operating_point;
 
 pub use model::{Model, ModelError};
 pub use segmenter::{Segmenter, StageTimes};

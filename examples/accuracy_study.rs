@@ -1,0 +1,1059 @@
+//! Accuracy study of issue 7: every block classifier on the same blocks of a labelled dataset
+//! (default `../shared/datasets/ycor-dev`), split BY FRAME GROUP into train / validation / test.
+//!
+//! Split: frame id N (from `iidNNNNNN`) belongs to group N / 20 (neighbouring frames of one
+//! recording stretch are near-duplicates and must not straddle the split); the group's FNV-1a
+//! hash mod 100 decides: < 60 train, < 80 validation, else test. Classifiers train on train,
+//! thresholds are chosen on validation for the target grass recall (0.95), and every figure in
+//! the table is measured on test. Block labels: a block is grass when ≥ 50 % of its non-ignored
+//! pixels are grass; blocks with more than half their pixels ignored are skipped.
+//!
+//! Cost: feature extraction + scoring of every block of a 640x480 crop of the test frames, one
+//! thread, median thread CPU time over 3 x 12 runs (µs per 640x480 frame).
+//!
+//! # Results (ycor-dev, block 31, stride 31, subsample 2; 2026-12-14)
+//! `cargo run --release --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2`
+//! (the machine was shared: cost is thread CPU time, inflated by other processes' cache use;
+//! the thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
+//! rows using thesis statistics also run the thesis Segmenter).
+//! The last row is the default model's protocol (`grassd train` with no options): trees on
+//! the block's own features, trained on train + validation frames, threshold from 3-fold
+//! out-of-fold scores (its "val" column is those out-of-fold figures). "trees own-block" is
+//! the same classifier with the threshold chosen on the validation frames only.
+//!
+//! ```text
+//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 1.5 s
+//! # blocks: train 45434 (23 % grass), validation 23255 (21 %), test 14371 (21 %)
+//! # thesis vote at its own 0.5 threshold on test: grass recall 0.992, obstacle recall 0.105
+//!
+//! ## test split, threshold chosen on validation for grass recall >= 0.95
+//! | classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |
+//! |---|---|---|---|---|---|---|---|---|---|
+//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 722 (NaN) | 0.9 |
+//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1424 (18) | 0.0 |
+//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1402 (6) | 0.0 |
+//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 800 (13) | 0.0 |
+//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1873 (328) | 0.0 |
+//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 2047 (647) | 0.1 |
+//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 796 (18) | 0.4 |
+//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1409 (27) | 0.9 |
+//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1432 (27) | 0.7 |
+//! | trees own-block | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 854 (79) | 10.6 |
+//! | trees own+thesis | 0.966 | 0.655 | 0.810 | 0.422 | 0.922 | 0.966 / 0.655 | 0.950 / 0.656 | 1467 (79) | 13.8 |
+//! | trees all | 0.975 | 0.605 | 0.790 | 0.394 | 0.915 | 0.975 / 0.605 | 0.950 / 0.611 | 1460 (79) | 15.8 |
+//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 1062 (230) | 30.0 |
+//! | trees own-block, train+val, 3-fold threshold | 0.957 | 0.706 | 0.832 | 0.456 | 0.927 |  | 0.950 / 0.679 | 860 (79) | 38.6 |
+//! ```
+//!
+//! Other runs (same split unless said; "trees" = trees own-block, threshold on validation):
+//! - subsample 1 / 3 / 4: obstacle recall 0.646 / 0.655 / 0.634 (2: 0.637): split noise; the
+//!   cost falls with fewer pixels, hence subsample 2 as the default;
+//! - block 32 stride 16 (overlapping, 4x the blocks): 0.610, training 277 s; no gain here;
+//! - grid-context features (`nb_*`, `rowrel_*`, in "trees all"): no gain; thesis statistics
+//!   as extra features ("own+thesis"): +0.02 at twice the cost; thesis statistics alone: 0.1;
+//! - training without mixed blocks (`--train-margin 0.25`): 0.656, no gain;
+//! - a learned RGB colour table (5 bits per channel, p(grass | colour) summarised per block):
+//!   0.665, +0.03, not adopted (a 32k-entry table in the model file for a gain within noise);
+//! - the ungrouped split of `grassd train/eval` (`STUDY_SPLIT_BY_FRAME=1`): trees 0.717 on
+//!   test: neighbouring near-duplicate frames across the split flatter every figure;
+//! - per YCOR class at the operating point (`--per-class 1`): ~97 % of "non-traversable low
+//!   vegetation" and ~87 % of "obstacle" blocks pass as grass, trails ~40 %, high vegetation
+//!   ~30 %, sky ~5 %; in the image rows that contain grass, 53-73 % of obstacles pass.
+//! - the post-filter flipped no test block at the levels chosen on validation (no isolated
+//!   obstacle cell among confident grass occurs at 31x31 on these frames): it is a safe no-op.
+//!
+//! ```text
+//! cargo run --release --example accuracy_study -- [--data DIR] [--block 31] [--stride 31]
+//!     [--target 0.95] [--json OUT.json] [--subsample 1] [--only NAME-PART] [--per-class 1]
+//!     [--train-margin 0.25]
+//! cargo run --release --example accuracy_study -- --bench-model fixtures/models/default.json
+//! ```
+//! `--bench-model` times the whole vision step (`Segmenter::segment`) with a model file on the
+//! 640x480 replay fixtures instead of running the study.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use grassd::frame::{load_gray, load_rgb, RgbImage};
+use grassd::vision::classifier::{
+    Classifier, GaussianRatio, Logistic, Mahalanobis, Samples, TreeParams, Trees,
+};
+use grassd::vision::features::{
+    FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, NUM_FEATURES,
+};
+use grassd::vision::operating_point::{self, metrics_at, roc_auc, Metrics};
+use grassd::vision::postfilter::PostFilter;
+use grassd::vision::stats::{self as thesis_stats, BlockStats, Features};
+use grassd::vision::{dataset::Truth, train as thesis_train, BlockGrid, Model, Segmenter};
+
+/// The thesis statistics appended to every block row (from `vision`'s Segmenter).
+const THESIS_NAMES: [&str; 9] = [
+    "t_hue_fraction",
+    "t_var_h",
+    "t_var_v",
+    "t_area_h",
+    "t_area_v",
+    "t_centroid_x",
+    "t_centroid_y",
+    "t_mean_h",
+    "t_mean_v",
+];
+/// Width of a block row: own features + thesis statistics.
+const DIM: usize = NUM_FEATURES + THESIS_NAMES.len();
+
+/// Writes the thesis statistics of one block (normalised to about 0..1) into `out`.
+fn thesis_row(s: &BlockStats, block: usize, out: &mut [f32]) {
+    let n = block * block;
+    let f = Features::from_stats(s, n);
+    let (cx, cy) = f
+        .centroid
+        .map(|(x, y)| (x / block as f64, y / block as f64))
+        .unwrap_or((-1.0, -1.0));
+    let v = [
+        f.hue_fraction,
+        f.var_h * 4.0,
+        f.var_v * 4.0,
+        f.area_h / n as f64,
+        f.area_v / n as f64,
+        cx,
+        cy,
+        f.mean_h / 255.0,
+        f.mean_v / 255.0,
+    ];
+    for (o, x) in out.iter_mut().zip(v) {
+        *o = x as f32;
+    }
+}
+
+/// Per-frame machinery producing DIM-wide block rows.
+struct RowMaker {
+    fx: FeatureExtractor,
+    seg: Segmenter,
+    own: Vec<f32>,
+}
+
+impl RowMaker {
+    fn new(w: usize, h: usize, args: &Args, cfg: FeatureConfig) -> anyhow::Result<Self> {
+        let fx = FeatureExtractor::new(w, h, args.block, args.stride, cfg)?;
+        let mut model = Model::thesis_default();
+        model.block = args.block;
+        model.stride = args.stride;
+        let seg = Segmenter::new(&model, w, h)?;
+        let own = vec![0f32; fx.output_len()];
+        Ok(Self { fx, seg, own })
+    }
+
+    /// Fills `rows` (cells x DIM); thesis statistics only when `thesis` is set (else zeros).
+    fn rows(&mut self, img: &RgbImage, thesis: bool, rows: &mut [f32]) -> anyhow::Result<()> {
+        self.fx.extract(img.view(), &mut self.own)?;
+        if thesis {
+            self.seg.compute_stats(img.view())?;
+        }
+        let block = self.fx.layout().block;
+        for (i, row) in rows.chunks_exact_mut(DIM).enumerate() {
+            row[..NUM_FEATURES]
+                .copy_from_slice(&self.own[i * NUM_FEATURES..(i + 1) * NUM_FEATURES]);
+            if thesis {
+                thesis_row(&self.seg.stats()[i], block, &mut row[NUM_FEATURES..]);
+            }
+        }
+        Ok(())
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Part {
+    Train,
+    Validation,
+    Test,
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The split rule stated in the module docs.
+fn part_of(frame_id: &str) -> Part {
+    if std::env::var_os("STUDY_SPLIT_BY_FRAME").is_some() {
+        // vision::dataset::split_of: FNV-1a of the frame name, no grouping.
+        return match fnv1a(frame_id.as_bytes()) % 100 {
+            0..=59 => Part::Train,
+            60..=79 => Part::Validation,
+            _ => Part::Test,
+        };
+    }
+    let n: u64 = frame_id
+        .trim_start_matches("iid")
+        .parse()
+        .unwrap_or_else(|_| fnv1a(frame_id.as_bytes()));
+    let group = n / 20;
+    match fnv1a(&group.to_le_bytes()) % 100 {
+        0..=59 => Part::Train,
+        60..=79 => Part::Validation,
+        _ => Part::Test,
+    }
+}
+
+/// One frame's blocks: features of every cell, label of every cell (None = skipped).
+struct FrameBlocks {
+    id: String,
+    part: Part,
+    cols: usize,
+    rows: usize,
+    features: Vec<f32>,
+    labels: Vec<Option<bool>>,
+    /// Grass fraction of each labelled cell's non-ignored pixels.
+    fractions: Vec<Option<f32>>,
+    thesis: Vec<BlockStats>,
+    mask: grassd::frame::GrayImage,
+}
+
+/// Per cell: `None` when skipped, else the grass fraction of its non-ignored pixels.
+fn block_labels(
+    mask: &[u8],
+    width: usize,
+    block: usize,
+    stride: usize,
+    cols: usize,
+    rows: usize,
+) -> Vec<Option<f32>> {
+    let mut out = Vec::with_capacity(cols * rows);
+    for r in 0..rows {
+        for c in 0..cols {
+            let (mut grass, mut other, mut ignored) = (0usize, 0usize, 0usize);
+            for y in r * stride..r * stride + block {
+                for &m in &mask[y * width + c * stride..y * width + c * stride + block] {
+                    match m {
+                        192..=255 => grass += 1,
+                        64..=191 => ignored += 1,
+                        _ => other += 1,
+                    }
+                }
+            }
+            out.push(if ignored * 2 > block * block {
+                None
+            } else {
+                Some(grass as f32 / (grass + other).max(1) as f32)
+            });
+        }
+    }
+    out
+}
+
+struct Args {
+    data: PathBuf,
+    block: usize,
+    stride: usize,
+    target: f64,
+    subsample: usize,
+    json: Option<PathBuf>,
+    /// Only classifiers whose name contains this.
+    only: Option<String>,
+    /// Print, per YCOR class, the share of test blocks called grass.
+    per_class: bool,
+    /// Leave training blocks with a grass fraction within this of 0.5 out.
+    train_margin: f32,
+    /// Only time `Segmenter::segment` with this model file on the 640x480 replay fixtures.
+    bench_model: Option<PathBuf>,
+}
+
+fn parse_args() -> anyhow::Result<Args> {
+    let mut a = Args {
+        data: PathBuf::from("../shared/datasets/ycor-dev"),
+        block: 31,
+        stride: 31,
+        target: operating_point::DEFAULT_GRASS_RECALL,
+        subsample: 1,
+        json: None,
+        only: None,
+        per_class: false,
+        train_margin: 0.0,
+        bench_model: None,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let v = it.next().with_context(|| format!("{k} needs a value"))?;
+        match k.as_str() {
+            "--data" => a.data = v.into(),
+            "--block" => a.block = v.parse()?,
+            "--stride" => a.stride = v.parse()?,
+            "--target" => a.target = v.parse()?,
+            "--subsample" => a.subsample = v.parse()?,
+            "--json" => a.json = Some(v.into()),
+            "--only" => a.only = Some(v),
+            "--per-class" => a.per_class = v == "1",
+            "--train-margin" => a.train_margin = v.parse()?,
+            "--bench-model" => a.bench_model = Some(v.into()),
+            _ => bail!("unknown option {k}"),
+        }
+    }
+    Ok(a)
+}
+
+fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlocks>> {
+    let train = args.data.join("train");
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&train)
+        .with_context(|| format!("reading {}", train.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("grass_mask.png").exists())
+        .collect();
+    dirs.sort();
+    let mut frames = Vec::new();
+    let mut maker: Option<RowMaker> = None;
+    for dir in dirs {
+        let id = dir
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
+        let img = load_rgb(&dir.join("rgb.jpg"))?;
+        let mask = load_gray(&dir.join("grass_mask.png"))?;
+        if (mask.width, mask.height) != (img.width, img.height) {
+            bail!("{}: mask size differs from image", dir.display());
+        }
+        let m = match &mut maker {
+            Some(m) if m.fx.layout().width == img.width && m.fx.layout().height == img.height => m,
+            _ => maker.insert(RowMaker::new(img.width, img.height, args, cfg)?),
+        };
+        let l = m.fx.layout();
+        let mut features = vec![0f32; l.cells() * DIM];
+        m.rows(&img, true, &mut features)?;
+        let fractions = block_labels(&mask.data, img.width, l.block, l.stride, l.cols, l.rows);
+        let labels = fractions.iter().map(|f| f.map(|g| g >= 0.5)).collect();
+        frames.push(FrameBlocks {
+            part: part_of(&id),
+            id,
+            cols: l.cols,
+            rows: l.rows,
+            features,
+            labels,
+            fractions,
+            thesis: m.seg.stats().to_vec(),
+            mask,
+        });
+    }
+    Ok(frames)
+}
+
+/// Labelled blocks of one part as a flat matrix.
+/// With `margin > 0`, blocks whose grass fraction is within `margin` of 0.5 are left out
+/// (used for training only: mixed blocks carry label noise).
+fn gather(frames: &[FrameBlocks], part: Part, margin: f32) -> (Vec<f32>, Vec<bool>) {
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for f in frames.iter().filter(|f| f.part == part) {
+        for (i, l) in f.labels.iter().enumerate() {
+            if f.fractions[i].is_some_and(|q| (q - 0.5).abs() < margin) {
+                continue;
+            }
+            if let Some(g) = l {
+                x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
+                y.push(*g);
+            }
+        }
+    }
+    (x, y)
+}
+
+struct Row {
+    name: String,
+    test: Metrics,
+    test_auc: f64,
+    val: Metrics,
+    threshold: f32,
+    filtered: Option<Metrics>,
+    cost_us: f64,
+    /// Part of `cost_us` spent scoring (the rest is features).
+    score_us: f64,
+    train_s: f64,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = parse_args()?;
+    if let Some(m) = &args.bench_model {
+        return bench_model(m);
+    }
+    let cfg = FeatureConfig {
+        subsample: args.subsample,
+        ..FeatureConfig::default()
+    };
+    let t0 = Instant::now();
+    let frames = load_frames(&args, cfg)?;
+    let count = |p: Part| frames.iter().filter(|f| f.part == p).count();
+    println!(
+        "# {} frames from {} (train {}, validation {}, test {}); block {} stride {} subsample {}; features {:.1} s",
+        frames.len(),
+        args.data.display(),
+        count(Part::Train),
+        count(Part::Validation),
+        count(Part::Test),
+        args.block,
+        args.stride,
+        args.subsample,
+        t0.elapsed().as_secs_f64()
+    );
+    let (xtr, ytr) = gather(&frames, Part::Train, args.train_margin);
+    let (xva, yva) = gather(&frames, Part::Validation, 0.0);
+    let (xte, yte) = gather(&frames, Part::Test, 0.0);
+    let grass_frac = |y: &[bool]| y.iter().filter(|&&g| g).count() as f64 / y.len().max(1) as f64;
+    println!(
+        "# blocks: train {} ({:.0} % grass), validation {} ({:.0} %), test {} ({:.0} %)",
+        ytr.len(),
+        100.0 * grass_frac(&ytr),
+        yva.len(),
+        100.0 * grass_frac(&yva),
+        yte.len(),
+        100.0 * grass_frac(&yte)
+    );
+    let str_ = Samples::new(&xtr, DIM, &ytr)?;
+
+    let all: Vec<usize> = (0..DIM).collect();
+    let no_row: Vec<usize> = (1..DIM).collect();
+    let thesis7: Vec<usize> = (NUM_FEATURES..DIM).collect();
+    let own_thesis: Vec<usize> = (0..FIRST_CONTEXT_FEATURE)
+        .chain(NUM_FEATURES..DIM)
+        .collect();
+    let own: Vec<usize> = (0..FIRST_CONTEXT_FEATURE).collect();
+    let idx = |names: &[&str]| -> Vec<usize> {
+        names
+            .iter()
+            .map(|n| {
+                FEATURE_NAMES
+                    .iter()
+                    .position(|f| f == n)
+                    .expect("feature name")
+            })
+            .collect()
+    };
+    let colour_basic = idx(&[
+        "chroma_r",
+        "chroma_g",
+        "exg",
+        "intensity",
+        "edge_x",
+        "edge_y",
+    ]);
+
+    type Trainer<'a> = Box<dyn Fn() -> anyhow::Result<Classifier> + 'a>;
+    let candidates: Vec<(&str, Trainer)> = vec![
+        (
+            "mahalanobis thesis-stats",
+            Box::new(|| {
+                Ok(Classifier::Mahalanobis(Mahalanobis::train(
+                    &str_, &thesis7,
+                )?))
+            }),
+        ),
+        (
+            "logistic thesis-stats",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &thesis7, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "mahalanobis basic6",
+            Box::new(|| {
+                Ok(Classifier::Mahalanobis(Mahalanobis::train(
+                    &str_,
+                    &colour_basic,
+                )?))
+            }),
+        ),
+        (
+            "mahalanobis all",
+            Box::new(|| Ok(Classifier::Mahalanobis(Mahalanobis::train(&str_, &all)?))),
+        ),
+        (
+            "gauss-ratio all",
+            Box::new(|| {
+                Ok(Classifier::GaussianRatio(GaussianRatio::train(
+                    &str_, &all,
+                )?))
+            }),
+        ),
+        (
+            "logistic own-block",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &own, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "logistic all",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &all, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "logistic all no-row",
+            Box::new(|| {
+                Ok(Classifier::Logistic(Logistic::train(
+                    &str_, &no_row, 1.0, true,
+                )?))
+            }),
+        ),
+        (
+            "trees own-block",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &own,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
+        (
+            "trees own+thesis",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &own_thesis,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
+        (
+            "trees all",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &all,
+                    TreeParams::default(),
+                )?))
+            }),
+        ),
+        (
+            "trees own-block r240 lr0.08 h20",
+            Box::new(|| {
+                let p = TreeParams {
+                    rounds: 240,
+                    learning_rate: 0.08,
+                    min_child_hessian: 20.0,
+                    ..TreeParams::default()
+                };
+                Ok(Classifier::Trees(Trees::train(&str_, &own, p)?))
+            }),
+        ),
+    ];
+
+    // 640x480 crops of the test frames for the cost measurement.
+    let crops = cost_crops(&args, &frames)?;
+    let mut rows = Vec::new();
+    if args
+        .only
+        .as_ref()
+        .is_none_or(|o| "thesis vote".contains(o.as_str()))
+    {
+        rows.push(thesis_vote_row(&args, &frames, &crops)?);
+    }
+    for (name, train) in &candidates {
+        if args
+            .only
+            .as_ref()
+            .is_some_and(|o| !name.contains(o.as_str()))
+        {
+            continue;
+        }
+        let t = Instant::now();
+        let clf = train()?;
+        let train_s = t.elapsed().as_secs_f64();
+        let mut sva = vec![0f32; yva.len()];
+        clf.score_all(&xva, DIM, &mut sva);
+        let op = operating_point::choose(&sva, &yva, args.target, "validation")?;
+        let mut ste = vec![0f32; yte.len()];
+        clf.score_all(&xte, DIM, &mut ste);
+        let test = metrics_at(&ste, &yte, op.threshold);
+        // Post-filter: neighbours must score above the level that only 5 % of validation
+        // obstacles reach; own score above the level 50 % of validation obstacles reach.
+        let obstacle_scores: Vec<f32> = sva
+            .iter()
+            .zip(&yva)
+            .filter(|(_, &g)| !g)
+            .map(|(&s, _)| s)
+            .collect();
+        let pf = PostFilter {
+            confident_grass: quantile(&obstacle_scores, 0.95),
+            min_own_score: quantile(&obstacle_scores, 0.5),
+        };
+        let filtered = filtered_metrics(&frames, &clf, op.threshold, &pf);
+        if args.per_class {
+            per_class_report(&args, &frames, &clf, op.threshold)?;
+        }
+        let (cost_us, score_us) = measure_cost(&crops, &args, cfg, &clf)?;
+        rows.push(Row {
+            name: name.to_string(),
+            test,
+            test_auc: roc_auc(&ste, &yte),
+            val: op.metrics,
+            threshold: op.threshold,
+            filtered: Some(filtered),
+            cost_us,
+            score_us,
+            train_s,
+        });
+    }
+    if args
+        .only
+        .as_ref()
+        .is_none_or(|o| "kfold".contains(o.as_str()))
+    {
+        rows.push(kfold_row(&args, &frames, &own, cfg, &crops)?);
+    }
+    print_table(&rows, args.target);
+    if let Some(path) = &args.json {
+        write_json(path, &args, &rows)?;
+    }
+    Ok(())
+}
+
+/// Trees on train + validation frames; the threshold from 3-fold out-of-fold scores over those
+/// frames (folds by frame group), applied to the model trained on all of them; test as usual.
+fn kfold_row(
+    args: &Args,
+    frames: &[FrameBlocks],
+    own: &[usize],
+    cfg: FeatureConfig,
+    crops: &[RgbImage],
+) -> anyhow::Result<Row> {
+    let t0 = Instant::now();
+    // The folds `grassd train` uses (frame numbers within 20 share a fold).
+    let fold_of = |f: &FrameBlocks| grassd::vision::classifier::fold_of(&f.id, 3);
+    let pool: Vec<&FrameBlocks> = frames.iter().filter(|f| f.part != Part::Test).collect();
+    let rows_of = |sel: &dyn Fn(&FrameBlocks) -> bool| -> (Vec<f32>, Vec<bool>) {
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for f in pool.iter().filter(|f| sel(f)) {
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
+                    y.push(*g);
+                }
+            }
+        }
+        (x, y)
+    };
+    let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+    for k in 0..3 {
+        let (x, y) = rows_of(&|f| fold_of(f) != k);
+        let clf = Classifier::Trees(Trees::train(
+            &Samples::new(&x, DIM, &y)?,
+            own,
+            TreeParams::default(),
+        )?);
+        let (xv, yv) = rows_of(&|f| fold_of(f) == k);
+        let mut sv = vec![0f32; yv.len()];
+        clf.score_all(&xv, DIM, &mut sv);
+        oof_s.extend(sv);
+        oof_y.extend(yv);
+    }
+    let op = operating_point::choose(&oof_s, &oof_y, args.target, "3-fold out-of-fold")?;
+    let (x, y) = rows_of(&|_| true);
+    let clf = Classifier::Trees(Trees::train(
+        &Samples::new(&x, DIM, &y)?,
+        own,
+        TreeParams::default(),
+    )?);
+    let (xte, yte) = gather(frames, Part::Test, 0.0);
+    let mut ste = vec![0f32; yte.len()];
+    clf.score_all(&xte, DIM, &mut ste);
+    let (cost_us, score_us) = measure_cost(crops, args, cfg, &clf)?;
+    Ok(Row {
+        name: "trees own-block, train+val, 3-fold threshold".into(),
+        test: metrics_at(&ste, &yte, op.threshold),
+        test_auc: roc_auc(&ste, &yte),
+        val: op.metrics,
+        threshold: op.threshold,
+        filtered: None,
+        cost_us,
+        score_us,
+        train_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn quantile(v: &[f32], q: f64) -> f32 {
+    if v.is_empty() {
+        return f32::INFINITY;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f32::total_cmp);
+    s[((q * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)]
+}
+
+/// Test figures after the neighbourhood post-filter (applied on each test frame's full grid).
+fn filtered_metrics(
+    frames: &[FrameBlocks],
+    clf: &Classifier,
+    threshold: f32,
+    pf: &PostFilter,
+) -> Metrics {
+    let (mut pred_all, mut lab_all) = (Vec::new(), Vec::new());
+    for f in frames.iter().filter(|f| f.part == Part::Test) {
+        let n = f.cols * f.rows;
+        let mut scores = vec![0f32; n];
+        clf.score_all(&f.features, DIM, &mut scores);
+        let grass: Vec<bool> = scores.iter().map(|&s| s >= threshold).collect();
+        let mut out = vec![false; n];
+        pf.apply(f.cols, f.rows, &scores, &grass, &mut out);
+        for (i, l) in f.labels.iter().enumerate() {
+            if let Some(g) = l {
+                pred_all.push(out[i]);
+                lab_all.push(*g);
+            }
+        }
+    }
+    Metrics::from_decisions(&pred_all, &lab_all)
+}
+
+/// Share of test blocks called grass, by the block's majority YCOR class (labels.png).
+fn per_class_report(
+    args: &Args,
+    frames: &[FrameBlocks],
+    clf: &Classifier,
+    threshold: f32,
+) -> anyhow::Result<()> {
+    const NAMES: [&str; 9] = [
+        "void",
+        "smooth trail",
+        "grass",
+        "rough trail",
+        "puddle",
+        "obstacle",
+        "low veg",
+        "high veg",
+        "sky",
+    ];
+    let mut called = [0usize; 9];
+    let mut total = [0usize; 9];
+    for f in frames.iter().filter(|f| f.part == Part::Test) {
+        // labels.png is a palette image; `image` expands it to RGB, so map the palette back.
+        const PALETTE: [[u8; 3]; 9] = [
+            [255, 255, 255],
+            [178, 176, 153],
+            [128, 255, 0],
+            [156, 76, 30],
+            [255, 0, 128],
+            [255, 0, 0],
+            [0, 160, 0],
+            [40, 80, 0],
+            [1, 88, 255],
+        ];
+        let rgb = load_rgb(&args.data.join("train").join(&f.id).join("labels.png"))?;
+        let lab = grassd::frame::GrayImage {
+            width: rgb.width,
+            height: rgb.height,
+            data: rgb
+                .data
+                .chunks_exact(3)
+                .map(|p| PALETTE.iter().position(|q| q == p).unwrap_or(0) as u8)
+                .collect(),
+        };
+        let mut scores = vec![0f32; f.cols * f.rows];
+        clf.score_all(&f.features, DIM, &mut scores);
+        for r in 0..f.rows {
+            for c in 0..f.cols {
+                let i = r * f.cols + c;
+                if f.labels[i].is_none() {
+                    continue;
+                }
+                let mut hist = [0usize; 9];
+                for y in r * args.stride..r * args.stride + args.block {
+                    for x in c * args.stride..c * args.stride + args.block {
+                        let v = lab.data[y * lab.width + x] as usize;
+                        if v < 9 {
+                            hist[v] += 1;
+                        }
+                    }
+                }
+                let k = (1..9).max_by_key(|&k| hist[k]).unwrap_or(0);
+                total[k] += 1;
+                called[k] += (scores[i] >= threshold) as usize;
+            }
+        }
+    }
+    let mut band = [[0usize; 4]; 6]; // [grass total, grass called, obst total, obst called]
+    for f in frames.iter().filter(|f| f.part == Part::Test) {
+        let mut scores = vec![0f32; f.cols * f.rows];
+        clf.score_all(&f.features, DIM, &mut scores);
+        for (i, l) in f.labels.iter().enumerate() {
+            if let Some(g) = l {
+                let b = (i / f.cols) * 6 / f.rows;
+                let k = if *g { 0 } else { 2 };
+                band[b][k] += 1;
+                band[b][k + 1] += (scores[i] >= threshold) as usize;
+            }
+        }
+    }
+    for (b, v) in band.iter().enumerate() {
+        println!(
+            "#   row band {b}/6: grass {:>5} recall {:5.1} %, obstacles {:>5} passed {:5.1} %",
+            v[0],
+            100.0 * v[1] as f64 / v[0].max(1) as f64,
+            v[2],
+            100.0 * v[3] as f64 / v[2].max(1) as f64
+        );
+    }
+    for k in 1..9 {
+        if total[k] > 0 {
+            println!(
+                "#   {:>12}: {:>6} blocks, {:5.1} % called grass",
+                NAMES[k],
+                total[k],
+                100.0 * called[k] as f64 / total[k] as f64
+            );
+        }
+    }
+    Ok(())
+}
+
+fn cost_crops(args: &Args, frames: &[FrameBlocks]) -> anyhow::Result<Vec<RgbImage>> {
+    let mut crops = Vec::new();
+    for f in frames.iter().filter(|f| f.part == Part::Test).take(12) {
+        let img = load_rgb(&args.data.join("train").join(&f.id).join("rgb.jpg"))?;
+        let (cw, ch) = (640.min(img.width), 480.min(img.height));
+        let (x0, y0) = ((img.width - cw) / 2, img.height - ch);
+        let mut c = RgbImage::new(cw, ch);
+        for y in 0..ch {
+            let src =
+                &img.data[((y0 + y) * img.width + x0) * 3..((y0 + y) * img.width + x0 + cw) * 3];
+            c.data[y * cw * 3..(y + 1) * cw * 3].copy_from_slice(src);
+        }
+        crops.push(c);
+    }
+    Ok(crops)
+}
+
+/// Median µs per frame of features + scoring on the crops (scaled to 640x480 pixels if the
+/// dataset frames are smaller).
+/// (total, scoring only) median µs per 640x480 frame.
+fn measure_cost(
+    crops: &[RgbImage],
+    args: &Args,
+    cfg: FeatureConfig,
+    clf: &Classifier,
+) -> anyhow::Result<(f64, f64)> {
+    let Some(first) = crops.first() else {
+        return Ok((f64::NAN, f64::NAN));
+    };
+    let mut maker = RowMaker::new(first.width, first.height, args, cfg)?;
+    let thesis = clf.features().iter().any(|&f| f >= NUM_FEATURES);
+    let cells = maker.fx.layout().cells();
+    let mut rows = vec![0f32; cells * DIM];
+    let mut scores = vec![0f32; cells];
+    let mut grass = vec![false; cells];
+    let mut times = Vec::new();
+    let mut score_times = Vec::new();
+    for _rep in 0..3 {
+        for c in crops {
+            let t = thread_cpu_us();
+            maker.rows(c, thesis, &mut rows)?;
+            let t1 = thread_cpu_us();
+            clf.score_all(&rows, DIM, &mut scores);
+            for (g, s) in grass.iter_mut().zip(&scores) {
+                *g = *s >= 0.0;
+            }
+            let t2 = thread_cpu_us();
+            times.push(t2 - t);
+            score_times.push(t2 - t1);
+            std::hint::black_box(&grass);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    score_times.sort_by(f64::total_cmp);
+    let scale = (640.0 * 480.0) / (first.width * first.height) as f64;
+    Ok((
+        times[times.len() / 2] * scale,
+        score_times[score_times.len() / 2] * scale,
+    ))
+}
+
+/// The thesis vote, trained by `vision`'s own protocol on the same split: grass statistics from
+/// the training frames, α (eq. 14) from the validation frames; the vote is the score.
+fn thesis_vote_row(args: &Args, frames: &[FrameBlocks], crops: &[RgbImage]) -> anyhow::Result<Row> {
+    let t0 = Instant::now();
+    let mut base = Model::thesis_default();
+    base.block = args.block;
+    base.stride = args.stride;
+    let first = &frames[0];
+    let grid = BlockGrid::new(first.mask.width, first.mask.height, args.block, args.stride)?;
+    let mut gs = thesis_train::GrassStats::default();
+    for f in frames.iter().filter(|f| f.part == Part::Train) {
+        let img = load_rgb(&args.data.join("train").join(&f.id).join("rgb.jpg"))?;
+        gs.add_frame(&base, &img, &grid, &f.thesis, &Truth::Mask(f.mask.clone()));
+    }
+    let trained = gs.apply(&base).map_err(anyhow::Error::msg)?;
+    let unweighted = thesis_train::unweighted(&trained);
+    let mut alpha = thesis_train::AlphaStats::default();
+    for f in frames.iter().filter(|f| f.part == Part::Validation) {
+        alpha.add_frame(&unweighted, &grid, &f.thesis, &Truth::Mask(f.mask.clone()));
+    }
+    let mut model = trained.clone();
+    if let Some((w, _)) = thesis_train::normalised_weights(&alpha.alphas(), 0.75) {
+        model.weights = grassd::vision::model::Weights::from_array(w);
+    }
+    let weights = model.weight_array();
+    let n = args.block * args.block;
+    let scores_of = |part: Part| -> (Vec<f32>, Vec<bool>) {
+        let (mut s, mut y) = (Vec::new(), Vec::new());
+        for f in frames.iter().filter(|f| f.part == part) {
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    s.push(thesis_stats::classify(&model, &weights, &f.thesis[i], n).0);
+                    y.push(*g);
+                }
+            }
+        }
+        (s, y)
+    };
+    let (sva, yva) = scores_of(Part::Validation);
+    let (ste, yte) = scores_of(Part::Test);
+    let op = operating_point::choose(&sva, &yva, args.target, "validation")?;
+    let at_half = metrics_at(&ste, &yte, 0.5 + 1e-6);
+    println!(
+        "# thesis vote at its own 0.5 threshold on test: grass recall {:.3}, obstacle recall {:.3}",
+        at_half.grass_recall, at_half.obstacle_recall
+    );
+    let train_s = t0.elapsed().as_secs_f64();
+    // Cost: the whole thesis Segmenter (stats + vote + mask) per 640x480 crop.
+    let mut seg = Segmenter::new(&model, crops[0].width, crops[0].height)?;
+    let mut out = grassd::vision::Segmentation::new(seg.grid());
+    let mut times = Vec::new();
+    for _ in 0..3 {
+        for c in crops {
+            let t = thread_cpu_us();
+            seg.segment(c.view(), &mut out)?;
+            times.push(thread_cpu_us() - t);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(Row {
+        name: "thesis vote (trained)".into(),
+        test: metrics_at(&ste, &yte, op.threshold),
+        test_auc: roc_auc(&ste, &yte),
+        val: op.metrics,
+        threshold: op.threshold,
+        filtered: None,
+        cost_us: times[times.len() / 2],
+        score_us: f64::NAN,
+        train_s,
+    })
+}
+
+/// The whole vision step as the daemon runs it (`Segmenter::segment`: features, scores,
+/// threshold, post-filter, votes) on the six 640x480 replay fixtures, one thread, 3000 frames
+/// after 60 warm-up frames.
+fn bench_model(path: &Path) -> anyhow::Result<()> {
+    let model = Model::load(path)?;
+    let mut imgs = Vec::new();
+    for i in 0..6 {
+        imgs.push(load_rgb(Path::new(&format!(
+            "fixtures/replay/weed{i:02}.jpg"
+        )))?);
+    }
+    let (w, h) = (imgs[0].width, imgs[0].height);
+    let mut seg = Segmenter::new(&model, w, h)?;
+    let mut out = grassd::vision::Segmentation::new(seg.grid());
+    for k in 0..60 {
+        seg.segment(imgs[k % 6].view(), &mut out)?;
+    }
+    let mut cpu = Vec::new();
+    let wall0 = Instant::now();
+    for k in 0..3000 {
+        let t = thread_cpu_us();
+        seg.segment(imgs[k % 6].view(), &mut out)?;
+        cpu.push(thread_cpu_us() - t);
+    }
+    let wall = wall0.elapsed().as_secs_f64() * 1e6 / 3000.0;
+    cpu.sort_by(f64::total_cmp);
+    let kind = model
+        .classifier
+        .as_ref()
+        .map(|c| c.classifier.kind())
+        .unwrap_or("thesis vote");
+    println!(
+        "{}: {} on {w}x{h}, {} cells: thread CPU per frame median {:.0} µs, p10 {:.0} µs, p90 {:.0} µs; wall mean {:.0} µs",
+        path.display(),
+        kind,
+        seg.grid().len(),
+        cpu[cpu.len() / 2],
+        cpu[cpu.len() / 10],
+        cpu[cpu.len() * 9 / 10],
+        wall
+    );
+    Ok(())
+}
+
+/// This thread's CPU time in µs: the machine is shared, so wall time would count other
+/// processes' time slices.
+fn thread_cpu_us() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts);
+    }
+    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 / 1e3
+}
+
+fn print_table(rows: &[Row], target: f64) {
+    println!(
+        "\n## test split, threshold chosen on validation for grass recall >= {:.2}",
+        target
+    );
+    println!(
+        "| classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let pf = r
+            .filtered
+            .map(|m| format!("{:.3} / {:.3}", m.grass_recall, m.obstacle_recall))
+            .unwrap_or_default();
+        println!(
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} / {:.3} | {:.0} ({:.0}) | {:.1} |",
+            r.name,
+            r.test.grass_recall,
+            r.test.obstacle_recall,
+            r.test.balanced_accuracy,
+            r.test.grass_iou,
+            r.test_auc,
+            pf,
+            r.val.grass_recall,
+            r.val.obstacle_recall,
+            r.cost_us,
+            r.score_us,
+            r.train_s
+        );
+    }
+}
+
+fn write_json(path: &Path, args: &Args, rows: &[Row]) -> anyhow::Result<()> {
+    let v: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "classifier": r.name, "threshold": r.threshold, "test": r.test, "test_auc": r.test_auc,
+                "validation": r.val, "postfiltered_test": r.filtered, "cost_us_640x480": r.cost_us, "scoring_us_640x480": r.score_us,
+            })
+        })
+        .collect();
+    let doc = serde_json::json!({
+        "data": args.data, "block": args.block, "stride": args.stride, "target": args.target,
+        "subsample": args.subsample, "rows": v,
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
