@@ -320,6 +320,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             status_notifier.status(format_args!(
                 "{}",
                 StatusLine {
+                    stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
                     snap: &snap,
                     prev: None,
                     secs: 0.0,
@@ -336,6 +337,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
                 info!(
                     "{}",
                     StatusLine {
+                        stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
                         snap: &snap,
                         prev: Some(&prev_line_snap),
                         secs,
@@ -350,7 +352,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             last_stats = Instant::now();
             let snap = pipeline.snapshot();
             let summary = summary_of(&control);
-            info!(target: "grassd::stats", "stats: {}", StatusLine { snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
+            info!(target: "grassd::stats", "stats: {}", StatusLine { stale_episodes: control.stale_episodes.load(Ordering::Relaxed), snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
             prev_stats_snap = snap;
         }
     };
@@ -522,6 +524,7 @@ impl Totals {
 
 /// One readable line: cameras up, rates, drops, latency, freespace summary.
 struct StatusLine<'a> {
+    stale_episodes: u64,
     snap: &'a [StatsSnapshot],
     prev: Option<&'a [StatsSnapshot]>,
     secs: f64,
@@ -556,6 +559,9 @@ impl std::fmt::Display for StatusLine<'_> {
         }
         if t.reconnects > 0 {
             write!(f, ", reconnects {}", t.reconnects)?;
+        }
+        if self.stale_episodes > 0 {
+            write!(f, ", stale episodes {}", self.stale_episodes)?;
         }
         write!(
             f,

@@ -54,6 +54,8 @@ pub struct SinkControl {
     pub ready: AtomicBool,
     /// Freespace messages published.
     pub freespace_published: AtomicU64,
+    /// Times any camera turned stale (all cameras).
+    pub stale_episodes: AtomicU64,
     /// Latest freespace summary (updated at most every 100 ms).
     pub summary: Mutex<FreespaceSummary>,
 }
@@ -96,6 +98,9 @@ impl FreespaceSummary {
     }
 }
 
+/// At most one "camera stale" WARN per camera per this interval (the rest are counted).
+const STALE_LOG_INTERVAL_NS: u64 = 5_000_000_000;
+
 /// Static facts about one camera the sink needs.
 #[derive(Clone, Debug)]
 pub struct SinkCamera {
@@ -113,7 +118,11 @@ struct CamState {
     capture_real: u64,
     last_stale_mask_ns: u64,
     declared_down: bool,
-    was_fresh: bool,
+    /// Times this camera turned stale.
+    stale_episodes: u64,
+    last_stale_log_ns: u64,
+    /// The last stale episode was logged (so its end is logged too).
+    stale_logged: bool,
 }
 
 /// See the module docs.
@@ -165,7 +174,9 @@ impl DaemonSink {
                 capture_real: 0,
                 last_stale_mask_ns: 0,
                 declared_down: false,
-                was_fresh: false,
+                stale_episodes: 0,
+                last_stale_log_ns: 0,
+                stale_logged: false,
             })
             .collect();
         Self {
@@ -222,19 +233,34 @@ impl DaemonSink {
         let mut changed = false;
         for (i, c) in self.cams.iter_mut().enumerate() {
             let fresh = c.have && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
-            if fresh != c.fresh {
-                changed = true;
-                if fresh {
-                    c.last_stale_mask_ns = 0;
-                    if c.was_fresh {
-                        info!(camera = %c.cfg.id, "camera fresh again: its sector is known");
-                    }
-                    c.was_fresh = true;
-                } else if c.have {
-                    let state = self.stats.get(i).map(|s| s.state());
-                    warn!(camera = %c.cfg.id, state = ?state, timeout_ms = c.cfg.timeout_ns / 1_000_000, "camera stale: no result within its timeout, its sector is UNKNOWN");
+            if fresh == c.fresh {
+                continue;
+            }
+            changed = true;
+            c.fresh = fresh;
+            if fresh {
+                c.last_stale_mask_ns = 0;
+                if c.stale_logged {
+                    c.stale_logged = false;
+                    info!(camera = %c.cfg.id, "camera fresh again: its sector is known");
                 }
-                c.fresh = fresh;
+            } else if c.have {
+                // The decision above is made every time; the log is rate-limited so a camera
+                // hovering around its timeout (an overloaded machine) cannot flood the journal.
+                c.stale_episodes += 1;
+                self.control.stale_episodes.fetch_add(1, Ordering::Relaxed);
+                if now.saturating_sub(c.last_stale_log_ns) >= STALE_LOG_INTERVAL_NS {
+                    let state = self.stats.get(i).map(|s| s.state());
+                    warn!(
+                        camera = %c.cfg.id,
+                        state = ?state,
+                        timeout_ms = c.cfg.timeout_ns / 1_000_000,
+                        episodes = c.stale_episodes,
+                        "camera stale: no result within its timeout, its sector is UNKNOWN"
+                    );
+                    c.last_stale_log_ns = now;
+                    c.stale_logged = true;
+                }
             }
         }
         changed
