@@ -218,11 +218,16 @@ fn assert_header_sane(r: &Value, cameras: &[&str]) {
             let cam = r["camera_id"].as_str().unwrap();
             assert_eq!(cameras.get(idx), Some(&cam), "{r}");
             assert!(service.ends_with(&format!("/{cam}/mask")), "{r}");
-            assert_eq!(r["camera_mask"], 1u64 << idx);
+            // The source camera's bit; a stale or stopping blank mask has none.
+            let cm = r["camera_mask"].as_u64().unwrap();
+            let stale = r["flags"].as_u64().unwrap() & u64::from(grassd::msg::flags::STALE) != 0;
+            assert!(cm == 1 << idx || (cm == 0 && stale), "{r}");
         }
         "freespace" => {
             assert_eq!(r["camera_index"], u32::MAX);
             assert_eq!(r["camera_count"], cameras.len());
+            let all = (1u64 << cameras.len()) - 1;
+            assert_eq!(r["camera_mask"].as_u64().unwrap() & !all, 0, "{r}");
             assert!(service.ends_with("/freespace"));
         }
         t => panic!("unknown record type {t}"),
@@ -429,20 +434,27 @@ fn a_subscriber_that_never_reads_does_not_block_the_publisher_and_then_gets_the_
     publisher.join().unwrap().unwrap();
 }
 
+/// The Python interpreter with `iceoryx2` installed: `$GRASSD_PYTHON`, else `python3`.
+fn python() -> String {
+    std::env::var("GRASSD_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
 fn python_subscriber() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python_subscriber.py")
 }
 
 /// `None` (with the reason printed) when `python3` cannot import `iceoryx2`.
 fn python_with_iceoryx2() -> Option<()> {
-    match Command::new("python3")
+    match Command::new(python())
         .args(["-c", "import iceoryx2"])
         .output()
     {
         Ok(o) if o.status.success() => Some(()),
         Ok(o) => {
             println!(
-                "SKIPPED: python3 cannot import iceoryx2 (pip install iceoryx2==0.10.0): {}",
+                "SKIPPED: {} cannot import iceoryx2 (pip install iceoryx2==0.10.0, or set \
+                 GRASSD_PYTHON): {}",
+                python(),
                 String::from_utf8_lossy(&o.stderr).trim()
             );
             None
@@ -489,7 +501,7 @@ fn the_python_subscriber_decodes_the_same_values_as_the_rust_listener_for_each_s
             rust_dump.to_str().unwrap(),
         ],
     );
-    let mut cmd = Command::new("python3");
+    let mut cmd = Command::new(python());
     cmd.arg(python_subscriber()).args([
         "--prefix",
         &prefix,
@@ -547,7 +559,7 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
         unique_prefix("pylayout"),
         python_subscriber().parent().unwrap().to_str().unwrap()
     );
-    let out = Command::new("python3")
+    let out = Command::new(python())
         .args(["-c", &script])
         .output()
         .unwrap();
@@ -576,9 +588,11 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
             "0.5",
         ],
     );
-    listener.expect("first publisher seen", |l| {
-        l.starts_with(&format!("publisher: {fs} "))
-    });
+    for service in [&fs, &mask] {
+        listener.expect("first publisher seen", |l| {
+            l.starts_with(&format!("publisher: {service} "))
+        });
+    }
 
     first.child.kill().unwrap(); // SIGKILL: no cleanup, its iceoryx2 node is left dead.
     first.child.wait().unwrap();
@@ -732,4 +746,323 @@ fn a_listener_running_as_another_user_gets_a_clear_permission_error_not_silence(
     assert!(err.contains("uid 65534"), "stderr: {err}");
     let (ok, _) = publisher.finish();
     assert!(ok);
+}
+
+/// Counts heap allocations made by the current thread (other test threads don't disturb it).
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+
+    // SAFETY: forwards to the system allocator unchanged; only bumps a thread-local counter
+    // (a const-initialised Cell, which never allocates).
+    #[allow(unsafe_code)]
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: same contract as the caller's.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    pub fn on_this_thread() -> u64 {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[global_allocator]
+static ALLOC: alloc_count::Counting = alloc_count::Counting;
+
+/// iceoryx2 0.10 itself allocates once per loan (the per-sample shared state is an `Arc`,
+/// `ChunkMutSharedState::new`), so "no allocation per publish" is not reachable through its
+/// loan API. What grassd controls is that it adds nothing: a `publish_*` call allocates exactly
+/// as often as a bare iceoryx2 `loan_uninit` + `send` of the same type, and receiving
+/// allocates nothing.
+#[test]
+fn publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing() {
+    use grassd::msg::{Freespace, Mask};
+    use grassd::publish::{PublishConfig, Publisher};
+    use iceoryx2::prelude::*;
+
+    let prefix = unique_prefix("alloc");
+    let cfg = PublishConfig {
+        service_prefix: prefix.clone(),
+        ..PublishConfig::default()
+    };
+    let mut p = Publisher::new("alloc-pub", &["front".to_string()], &cfg).unwrap();
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc_threadsafe::Service>()
+        .unwrap();
+    let fs = node
+        .service_builder(&ServiceName::new(&grassd::msg::service::freespace_in(&prefix)).unwrap())
+        .publish_subscribe::<Freespace>()
+        .open()
+        .unwrap();
+    let sub = fs.subscriber_builder().create().unwrap();
+    // The baseline: the same message type on a bare iceoryx2 service of the same backend.
+    let bare = node
+        .service_builder(&ServiceName::new(&format!("{prefix}/bare")).unwrap())
+        .publish_subscribe::<Mask>()
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .open_or_create()
+        .unwrap();
+    let bare_pub = bare
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .unwrap();
+    let _bare_sub = bare.subscriber_builder().create().unwrap();
+    let bare_send = || {
+        let mut s = bare_pub.loan_uninit().unwrap();
+        // SAFETY: Mask is plain integers; all-zero bytes are a valid value.
+        #[allow(unsafe_code)]
+        let s = unsafe {
+            s.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            s.assume_init()
+        };
+        s.send().unwrap();
+    };
+    for i in 0..100 {
+        // Connections, first loans.
+        p.publish_mask(0, |m| m.cols = i).unwrap();
+        p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+        bare_send();
+        while sub.receive().unwrap().is_some() {}
+    }
+    let count = |f: &mut dyn FnMut()| {
+        let before = alloc_count::on_this_thread();
+        f();
+        alloc_count::on_this_thread() - before
+    };
+    const N: u64 = 1000;
+    let baseline = count(&mut || (0..N).for_each(|_| bare_send()));
+    let masks = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_mask(0, |m| m.cols = i).unwrap();
+        }
+    });
+    let freespace = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+        }
+    });
+    let receive = count(&mut || {
+        for i in 0..N as u32 {
+            p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
+            let _ = sub.receive().unwrap().expect("a sample");
+        }
+    }) - baseline; // minus the publishing part
+    assert!(
+        baseline <= N,
+        "iceoryx2 baseline: {baseline} allocations in {N} sends"
+    );
+    assert_eq!(
+        masks, baseline,
+        "publish_mask allocated beyond iceoryx2's loan"
+    );
+    assert_eq!(
+        freespace, baseline,
+        "publish_freespace allocated beyond iceoryx2's loan"
+    );
+    assert_eq!(receive, 0, "receive allocated");
+}
+
+// ---- The same must-shows against the real daemon (`grassd run` on a replay config). ----
+
+/// The two-camera replay config of `fixtures/configs/replay-two.toml` (the bundled 640x480
+/// fixtures, DFK 21AF04 profile, front and rear) under a unique node name and service prefix.
+fn daemon_config(dir: &Path, prefix: &str) -> PathBuf {
+    let replay = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay");
+    let mut t = format!(
+        "workers = 2\nnode-name = \"{prefix}\"\n\n[publish]\nservice-prefix = \"{prefix}\"\n\n\
+         [fail-safe]\ncamera-timeout-ms = 500\n"
+    );
+    for (id, yaw) in [("front", 0.0), ("rear", 180.0)] {
+        t.push_str(&format!(
+            "\n[[camera]]\nid = \"{id}\"\n[camera.source]\nbackend = \"replay\"\ndir = {:?}\n\
+             fps = 15\n[camera.calibration]\nprofile = \"dfk21af04\"\n\
+             pose = {{ x = 0.0, y = 0.0, z = 0.75, yaw = {yaw}, pitch = 45.0, roll = 0.0 }}\n",
+            replay.display().to_string()
+        ));
+    }
+    let path = dir.join("grassd.toml");
+    std::fs::write(&path, t).unwrap();
+    path
+}
+
+fn daemon(config: &Path) -> Proc {
+    let mut cmd = Command::new(grassd());
+    cmd.arg("run")
+        .arg("--config")
+        .arg(config)
+        .env("RUST_LOG", "grassd=warn,iceoryx2=error")
+        .env("NO_COLOR", "1")
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC");
+    Proc::spawn("grassd run", &mut cmd)
+}
+
+#[test]
+fn the_daemon_process_feeds_listen_and_python_the_same_masks_and_freespace_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("daemon");
+    let config = daemon_config(dir.path(), &prefix);
+    let rust_dump = dir.path().join("rust.jsonl");
+    let py_dump = dir.path().join("python.jsonl");
+    let grassd_run = daemon(&config);
+    let rust = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--count",
+            "40",
+            "--duration",
+            "110",
+            "--dump",
+            rust_dump.to_str().unwrap(),
+        ],
+    );
+    let python = python_with_iceoryx2().map(|()| {
+        let mut cmd = Command::new(python());
+        cmd.arg(python_subscriber()).args([
+            "--prefix",
+            &prefix,
+            "--cameras",
+            "front,rear",
+            "--count",
+            "40",
+            "--timeout",
+            "110",
+            "--dump",
+            py_dump.to_str().unwrap(),
+        ]);
+        Proc::spawn("python_subscriber.py", &mut cmd)
+    });
+    let (ok, lines) = rust.finish();
+    assert!(ok, "listen failed:\n{}", lines.join("\n"));
+    if let Some(p) = python {
+        let (ok, lines) = p.finish();
+        assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
+    }
+    grassd_run.signal(libc::SIGTERM);
+    let (ok, _) = grassd_run.finish();
+    assert!(ok, "grassd run did not exit 0 on SIGTERM");
+
+    let received = read_jsonl(&rust_dump);
+    let seqs = sequences(&received);
+    assert_eq!(seqs.len(), 3, "services received: {:?}", seqs.keys());
+    let sums = summaries(&lines);
+    for (service, s) in &seqs {
+        assert!(s.len() >= 40, "{service}: only {} samples", s.len());
+        let mut holes = 0;
+        for w in s.windows(2) {
+            assert!(
+                w[1] > w[0],
+                "{service}: sequence went from {} to {}",
+                w[0],
+                w[1]
+            );
+            holes += w[1] - w[0] - 1;
+        }
+        assert_eq!(
+            sums[service]["gaps"], holes,
+            "{service}: listen's gap count"
+        );
+        assert_eq!(sums[service]["restarts"], 0);
+    }
+    for r in &received {
+        assert_header_sane(r, &["front", "rear"]);
+        if r["type"] == "mask" {
+            assert_eq!(
+                (r["image_width"].as_u64(), r["image_height"].as_u64()),
+                (Some(640), Some(480))
+            );
+            let cells = r["cols"].as_u64().unwrap() * r["rows"].as_u64().unwrap();
+            assert!(cells > 0 && cells <= grassd::msg::MAX_CELLS as u64, "{r}");
+        } else {
+            assert_eq!(r["bin_count"], 720, "{r}");
+        }
+    }
+    if py_dump.exists() {
+        let rust = by_key(&received);
+        let py = read_jsonl(&py_dump);
+        let mut common = 0;
+        for r in &py {
+            if let Some(rr) = rust.get(&key(r)) {
+                let mut a = r.as_object().unwrap().clone();
+                let mut b = rr.as_object().unwrap().clone();
+                a.remove("receive_monotonic_ns");
+                b.remove("receive_monotonic_ns");
+                assert_eq!(a, b, "Python and Rust decoded {:?} differently", key(r));
+                common += 1;
+            }
+        }
+        assert!(
+            common >= 40,
+            "only {common} daemon samples seen by both subscribers"
+        );
+    }
+}
+
+#[test]
+fn listen_reports_a_sigkilled_daemon_dead_and_picks_up_the_restarted_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("daemonkill");
+    let config = daemon_config(dir.path(), &prefix);
+    let fs = grassd::msg::service::freespace_in(&prefix);
+    let mut first = daemon(&config);
+    let mut listener = listen(
+        &prefix,
+        &[
+            "--cameras",
+            "front,rear",
+            "--timeout-ms",
+            "500",
+            "--interval",
+            "1",
+        ],
+    );
+    listener.expect("daemon's freespace seen", |l| {
+        l.starts_with(&format!("publisher: {fs} "))
+    });
+    first.child.kill().unwrap(); // SIGKILL
+    first.child.wait().unwrap();
+    let line = listener.expect("dead or silent after SIGKILL", |l| {
+        l.starts_with(&format!("dead: {fs} ")) || l.starts_with(&format!("silent: {fs} "))
+    });
+    if line.starts_with("silent") {
+        listener.expect("dead after silent", |l| {
+            l.starts_with(&format!("dead: {fs} "))
+        });
+    }
+    let second = daemon(&config);
+    listener.expect("back", |l| l.starts_with(&format!("back: {fs} ")));
+    listener.expect("restart noticed", |l| {
+        l.starts_with(&format!("restart: {fs} "))
+    });
+    second.signal(libc::SIGTERM);
+    let (ok, _) = second.finish();
+    assert!(ok, "restarted daemon did not exit 0 on SIGTERM");
+    listener.signal(libc::SIGTERM);
+    let (ok, lines) = listener.finish();
+    assert!(ok, "listen did not exit cleanly:\n{}", lines.join("\n"));
+    let s = &summaries(&lines)[&fs];
+    assert!(s["deaths"] >= 1 && s["restarts"] >= 1, "{s:?}");
 }

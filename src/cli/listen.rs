@@ -100,6 +100,19 @@ struct Stats {
     grass_fraction: Option<f32>,
 }
 
+impl Stats {
+    /// Latencies of one sample received at `rx_ns`; a capture time of 0 means "no frame
+    /// yet" (e.g. a freespace published before any camera delivered) and is not a latency.
+    fn record_latency(&mut self, h: &Header, rx_ns: u64) {
+        self.pub_lat
+            .push(rx_ns.saturating_sub(h.publish_monotonic_ns));
+        if h.capture_monotonic_ns > 0 {
+            self.cap_lat
+                .push(rx_ns.saturating_sub(h.capture_monotonic_ns));
+        }
+    }
+}
+
 struct Follow<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
     sub: Subscription<ipc::Service, T>,
     status: Status,
@@ -139,10 +152,9 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
         }
         match self.last_seq {
             Some(prev) if new_node || h.sequence <= prev => {
-                if self.last_node.is_some() {
-                    self.stats.restarts += 1;
-                    println!("restart: {name} sequence {prev} -> {}", h.sequence);
-                }
+                // A new publisher node, or the numbering started over: a restart, not a gap.
+                self.stats.restarts += 1;
+                println!("restart: {name} sequence {prev} -> {}", h.sequence);
             }
             Some(prev) => {
                 let gap = h.sequence - prev - 1;
@@ -180,8 +192,15 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
                 timeout.as_millis()
             );
         }
-        if let Some(id) = self.last_node {
-            if matches!(self.status, Status::Live | Status::Silent) {
+        // The node to watch: the one we received from, else (nothing received yet) any
+        // publisher attached to the service.
+        let watched = self.last_node.or_else(|| {
+            (self.status == Status::Waiting)
+                .then(|| self.sub.publisher_nodes().first().copied())
+                .flatten()
+        });
+        if let Some(id) = watched {
+            if matches!(self.status, Status::Live | Status::Silent | Status::Waiting) {
                 match self.sub.node_state(&id)? {
                     Liveness::Dead => {
                         self.status = Status::Dead;
@@ -487,14 +506,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
             check_version(&freespace_name, &f.header)?;
             let fresh = freespace.on_sample(&f.header, sample.header().node_id(), Instant::now());
             if fresh {
-                freespace
-                    .stats
-                    .pub_lat
-                    .push(rx_ns.saturating_sub(f.header.publish_monotonic_ns));
-                freespace
-                    .stats
-                    .cap_lat
-                    .push(rx_ns.saturating_sub(f.header.capture_monotonic_ns));
+                freespace.stats.record_latency(&f.header, rx_ns);
             }
             sector_minimums(f, args.sectors, &mut freespace.stats.sector_min);
             if let Some(out) = dump_out.as_mut() {
@@ -515,12 +527,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
                 check_version(&name, &mask.header)?;
                 let fresh = m.on_sample(&mask.header, sample.header().node_id(), Instant::now());
                 if fresh {
-                    m.stats
-                        .pub_lat
-                        .push(rx_ns.saturating_sub(mask.header.publish_monotonic_ns));
-                    m.stats
-                        .cap_lat
-                        .push(rx_ns.saturating_sub(mask.header.capture_monotonic_ns));
+                    m.stats.record_latency(&mask.header, rx_ns);
                 }
                 let n = dump::mask_cells(mask);
                 if n > 0 {

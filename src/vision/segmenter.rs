@@ -2,9 +2,11 @@
 //! `segment` per frame with no heap allocation.
 //!
 //! It streams the frame top to bottom keeping only three rows of everything:
-//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel, looked up
-//!    in a 511×511-bit table indexed by `(R−G, G−B)` (32 KiB, built at construction from
-//!    [`reference::hue_from_diffs`], so it is exact by construction: no trigonometry per pixel);
+//! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel. Hue is a
+//!    function of `(R−G, G−B)` only, so it is decided by a 511×511-bit table (32 KiB) built at
+//!    construction from [`reference::hue_from_diffs`] (exact by construction: no trigonometry
+//!    per pixel), or, in the SIMD kernels, by the table's equivalent integer sector test
+//!    ([`HueSector`], verified against the table for every reachable colour at construction);
 //! 2. per row: signed Prewitt `Gx`, `Gy` (i16) from the three S rows around it (border
 //!    replicate), their per-cell sums, and the thresholded binary rows packed 64 pixels per
 //!    `u64`;
@@ -17,41 +19,13 @@
 //! integer sums is [`super::stats`], shared with the reference.
 //!
 //! [`reference::hue_from_diffs`]: super::reference::hue_from_diffs
+//! [`HueSector`]: super::kernels::HueSector
 
-use super::kernels::{self, Kernels};
+use super::kernels::{self, HueTable, Kernels};
 use super::model::Model;
-use super::reference;
 use super::stats::{self, BlockStats};
 use super::{BlockGrid, Segmentation, VisionError};
 use crate::frame::RgbView;
-
-/// Hue table side: `R−G` and `G−B` each take 511 values; rows are 512 bits apart.
-const HUE_SIDE: usize = 512;
-
-/// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
-const POS_MASK: [u64; 6] = [
-    0xAAAA_AAAA_AAAA_AAAA,
-    0xCCCC_CCCC_CCCC_CCCC,
-    0xF0F0_F0F0_F0F0_F0F0,
-    0xFF00_FF00_FF00_FF00,
-    0xFFFF_0000_FFFF_0000,
-    0xFFFF_FFFF_0000_0000,
-];
-
-/// The 511×511 hue decision table (bit `(rg+255)*512 + (gb+255)`), exact by construction.
-pub fn build_hue_table(model: &Model) -> Vec<u64> {
-    let mut lut = vec![0u64; HUE_SIDE * HUE_SIDE / 64];
-    for rg in -255i32..=255 {
-        for gb in -255i32..=255 {
-            let h = reference::hue_from_diffs(rg, gb, model.grey_tolerance);
-            if stats::hue_in_window(&model.hue, h) {
-                let idx = (rg + 255) as usize * HUE_SIDE + (gb + 255) as usize;
-                lut[idx / 64] |= 1 << (idx % 64);
-            }
-        }
-    }
-    lut
-}
 
 /// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
 #[derive(Clone, Copy, Debug, Default)]
@@ -70,17 +44,21 @@ pub struct Segmenter {
     threshold: i16,
     words: usize,
     kernels: Kernels,
-    hue_lut: Vec<u64>,
+    hue: HueTable,
     s_rows: [Vec<u16>; 3],
     hue_row: Vec<u64>,
-    gx: Vec<i16>,
-    gy: Vec<i16>,
+    /// Per image row, the cell rows whose Prewitt sums it feeds (see [`SumTerm`]).
+    sum_terms: Vec<SumTerm>,
+    sum_term_start: Vec<u32>,
     bits_h: [Vec<u64>; 3],
     bits_v: [Vec<u64>; 3],
     clean_h: Vec<u64>,
     clean_v: Vec<u64>,
     zero: Vec<u64>,
     stats: Vec<BlockStats>,
+    span: kernels::CellSpan,
+    cell_counts: Vec<u32>,
+    cell_rows_out: Vec<kernels::CellRow>,
 }
 
 impl Segmenter {
@@ -89,6 +67,21 @@ impl Segmenter {
     /// # Errors
     /// [`VisionError::InvalidModel`] for an invalid model, [`VisionError::BlockTooLarge`] when
     /// the model's block does not fit the image.
+    ///
+    /// # Example
+    /// ```
+    /// use grassd::frame::RgbImage;
+    /// use grassd::vision::{Model, Segmentation, Segmenter};
+    /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+    /// let mut seg = Segmenter::new(&Model::thesis_default(), 640, 480)?;
+    /// let mut out = Segmentation::new(seg.grid()); // allocate once, reuse every frame
+    /// let frame = RgbImage::new(640, 480);
+    /// seg.segment(frame.view(), &mut out)?;
+    /// assert_eq!((seg.grid().cols, seg.grid().rows), (20, 15));
+    /// assert!(!out.grass[0]); // a black frame has no texture and no hue: obstacle
+    /// # Ok(())
+    /// # }
+    /// ```
     pub fn new(model: &Model, width: usize, height: usize) -> Result<Segmenter, VisionError> {
         Self::with_kernels(model, width, height, kernels::detect())
     }
@@ -108,9 +101,10 @@ impl Segmenter {
         // |G(S)| <= 2295 always, so a threshold at or above it can never be exceeded.
         let threshold = t.min(i16::MAX as i32) as i16;
         let words = width.div_ceil(64);
-        // Row buffers are padded so SIMD kernels may read/write whole vectors at the tail.
-        let padded = width + kernels::PAD;
-        let row = || vec![0u16; padded];
+        let (sum_terms, sum_term_start) = sum_plan(&grid);
+        // Kernels never read past `width` (vector tails overlap instead); bit rows carry one
+        // spare zero word so a cell's bits can always be read as a 128-bit pair.
+        let row = || vec![0u16; width];
         let bits = || vec![0u64; words + 1];
         Ok(Segmenter {
             model: model.clone(),
@@ -119,17 +113,24 @@ impl Segmenter {
             threshold,
             words,
             kernels,
-            hue_lut: build_hue_table(model),
+            hue: kernels::build_hue_table(model),
             s_rows: [row(), row(), row()],
             hue_row: bits(),
-            gx: vec![0; padded],
-            gy: vec![0; padded],
+            sum_terms,
+            sum_term_start,
             bits_h: [bits(), bits(), bits()],
             bits_v: [bits(), bits(), bits()],
             clean_h: bits(),
             clean_v: bits(),
             zero: bits(),
             stats: vec![BlockStats::default(); grid.len()],
+            span: kernels::CellSpan {
+                cols: grid.cols,
+                stride: grid.stride,
+                block: grid.block,
+            },
+            cell_counts: vec![0; grid.cols],
+            cell_rows_out: vec![kernels::CellRow::default(); grid.cols],
         })
     }
 
@@ -139,6 +140,11 @@ impl Segmenter {
 
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// The hue decision table (and its sector form, if the SIMD kernels can use it).
+    pub fn hue_table(&self) -> &HueTable {
+        &self.hue
     }
 
     /// Which row kernels this segmenter uses.
@@ -288,17 +294,46 @@ impl Segmenter {
         let w = self.grid.width;
         let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
         let s = &mut self.s_rows[y % 3];
-        (self.kernels.intensity_hue)(rgb, &self.hue_lut, &mut s[..], &mut self.hue_row);
+        (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut self.hue_row);
         let g = self.grid;
-        for r in self.cell_rows(y) {
+        let rows = self.cell_rows(y);
+        if !rows.is_empty() {
+            (self.kernels.cell_popcounts)(&self.hue_row, self.span, &mut self.cell_counts);
+            for r in rows {
+                let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+                for (st, &pc) in cells.iter_mut().zip(&self.cell_counts) {
+                    st.hue_grass += pc;
+                }
+            }
+        }
+        // The cells' Σ Gx and Σ Gy, by telescoping (see `SumTerm`): four S values per cell for
+        // Gx on every row near a cell, a weighted span sum for Gy on four rows per cell row.
+        let s = &self.s_rows[y % 3];
+        let at = |x: usize| s[x] as i64;
+        let w = g.width;
+        let (lo, hi) = (
+            self.sum_term_start[y] as usize,
+            self.sum_term_start[y + 1] as usize,
+        );
+        for t in &self.sum_terms[lo..hi] {
             for c in 0..g.cols {
-                let pc = popcount_range(&self.hue_row, c * g.stride, g.block);
-                self.stats[r * g.cols + c].hue_grass += pc;
+                let a = c * g.stride;
+                let b = a + g.block - 1;
+                let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
+                let st = &mut self.stats[t.cell_row as usize * g.cols + c];
+                if t.wx != 0 {
+                    st.sum_gx += t.wx as i64 * (at(br) + at(b) - at(a) - at(al));
+                }
+                if t.cgy != 0 {
+                    let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
+                    let hw = 3 * span as i64 - at(b) + at(al) - at(a) + at(br);
+                    st.sum_gy += t.cgy as i64 * hw;
+                }
             }
         }
     }
 
-    /// Step 2: Prewitt responses, their sums and the binary rows of image row `y`.
+    /// Step 2: the thresholded Prewitt binary rows of image row `y`.
     fn gradient_row(&mut self, y: usize) {
         let g = self.grid;
         let h = g.height;
@@ -311,25 +346,9 @@ impl Segmenter {
             mid,
             down,
             self.threshold,
-            &mut self.gx,
-            &mut self.gy,
             &mut self.bits_h[y % 3],
             &mut self.bits_v[y % 3],
         );
-        let rows = self.cell_rows(y);
-        if rows.is_empty() {
-            return;
-        }
-        for c in 0..g.cols {
-            let x0 = c * g.stride;
-            let sx = (self.kernels.sum_i16)(&self.gx[x0..x0 + g.block]) as i64;
-            let sy = (self.kernels.sum_i16)(&self.gy[x0..x0 + g.block]) as i64;
-            for r in rows.clone() {
-                let s = &mut self.stats[r * g.cols + c];
-                s.sum_gx += sx;
-                s.sum_gy += sy;
-            }
-        }
     }
 
     /// Step 3: removes unconnected pixels of binary row `y` (rows `y±1` from the ring; the
@@ -339,120 +358,103 @@ impl Segmenter {
         if rows.is_empty() {
             return;
         }
-        let words = self.words;
-        {
-            let up_h = if y == 0 {
-                &self.zero
+        let zero = &self.zero;
+        let rows3 = kernels::CleanRows {
+            up_h: if y == 0 {
+                zero
             } else {
                 &self.bits_h[(y - 1) % 3]
-            };
-            let up_v = if y == 0 {
-                &self.zero
-            } else {
-                &self.bits_v[(y - 1) % 3]
-            };
-            let dn_h = if has_below {
+            },
+            cur_h: &self.bits_h[y % 3],
+            dn_h: if has_below {
                 &self.bits_h[(y + 1) % 3]
             } else {
-                &self.zero
-            };
-            let dn_v = if has_below {
+                zero
+            },
+            up_v: if y == 0 {
+                zero
+            } else {
+                &self.bits_v[(y - 1) % 3]
+            },
+            cur_v: &self.bits_v[y % 3],
+            dn_v: if has_below {
                 &self.bits_v[(y + 1) % 3]
             } else {
-                &self.zero
-            };
-            clean_bits(up_h, &self.bits_h[y % 3], dn_h, &mut self.clean_h, words);
-            clean_bits(up_v, &self.bits_v[y % 3], dn_v, &mut self.clean_v, words);
-        }
+                zero
+            },
+            words: self.words,
+        };
+        (self.kernels.clean_cells)(
+            rows3,
+            self.span,
+            &mut self.clean_h,
+            &mut self.clean_v,
+            &mut self.cell_rows_out,
+        );
         let g = self.grid;
-        for c in 0..g.cols {
-            let x0 = c * g.stride;
-            let (ah, av, m00, m10) = cell_row_sums(&self.clean_h, &self.clean_v, x0, g.block);
-            for r in rows.clone() {
-                let ly = (y - r * g.stride) as u64;
-                let s = &mut self.stats[r * g.cols + c];
-                s.area_h += ah;
-                s.area_v += av;
-                s.m00 += m00;
-                s.m10 += m10;
-                s.m01 += ly * m00 as u64;
+        for r in rows {
+            let ly = (y - r * g.stride) as u64;
+            let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+            for (s, c) in cells.iter_mut().zip(&self.cell_rows_out) {
+                s.area_h += c.area_h;
+                s.area_v += c.area_v;
+                s.m00 += c.m00;
+                s.m10 += c.m10;
+                s.m01 += ly * c.m00 as u64;
             }
         }
     }
 }
 
-/// `cur` with every bit cleared that has no set bit among its 8 neighbours.
-fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
-    for i in 0..words {
-        let n = up[i] | down[i];
-        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
-        let next_n = if i + 1 < words {
-            up[i + 1] | down[i + 1]
-        } else {
-            0
-        };
-        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
-        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
-        let c = cur[i];
-        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
-        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
-        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
-        out[i] = c & (n | left | right);
-    }
+/// How one image row `r` feeds the Prewitt sums of one cell row (rows `y0..=y1`).
+///
+/// With `f(r) = S[r][b+1] + S[r][b] − S[r][a] − S[r][a−1]` (columns clamped) the Gx sum over
+/// a cell telescopes in x: `Σ_cell Gx = Σ_r wx(r)·f(r)`, where `wx(r)` counts the pairs
+/// `(y, dy)`, `y ∈ [y0, y1]`, `dy ∈ {−1,0,1}`, whose clamped row `y+dy` is `r`. The Gy sum
+/// telescopes in y: `Σ_cell Gy = Hw(y1+1) + Hw(y1) − Hw(y0) − Hw(y0−1)` (rows clamped) with
+/// `Hw(r) = Σ_{x=a..=b} (S[r][x−1] + S[r][x] + S[r][x+1])`; `cgy(r)` is `r`'s coefficient.
+/// Both are exact integer identities, so the sums equal the reference's pixel-by-pixel sums
+/// (property-tested), at a few operations per cell instead of two per pixel.
+#[derive(Clone, Copy, Debug)]
+struct SumTerm {
+    cell_row: u32,
+    wx: i32,
+    cgy: i32,
 }
 
-/// `len` (1..=64) bits of a packed row starting at bit `start`, in the low bits.
-#[inline]
-fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
-    let w = start / 64;
-    let off = start % 64;
-    let mut v = bits[w] >> off;
-    if off != 0 && w + 1 < bits.len() {
-        v |= bits[w + 1] << (64 - off);
+/// Every row's [`SumTerm`]s, flattened, with `start[r]..start[r+1]` indexing row `r`'s.
+fn sum_plan(g: &BlockGrid) -> (Vec<SumTerm>, Vec<u32>) {
+    let h = g.height as i64;
+    let clamp = |v: i64| v.clamp(0, h - 1);
+    let mut per_row: Vec<Vec<SumTerm>> = vec![Vec::new(); g.height];
+    for cr in 0..g.rows {
+        let y0 = (cr * g.stride) as i64;
+        let y1 = y0 + g.block as i64 - 1;
+        for r in clamp(y0 - 1)..=clamp(y1 + 1) {
+            let mut wx = 0;
+            for y in y0..=y1 {
+                for dy in -1..=1 {
+                    wx += (clamp(y + dy) == r) as i32;
+                }
+            }
+            let cgy = (clamp(y1 + 1) == r) as i32 + (y1 == r) as i32
+                - (y0 == r) as i32
+                - (clamp(y0 - 1) == r) as i32;
+            if wx != 0 || cgy != 0 {
+                per_row[r as usize].push(SumTerm {
+                    cell_row: cr as u32,
+                    wx,
+                    cgy,
+                });
+            }
+        }
     }
-    if len < 64 {
-        v &= (1u64 << len) - 1;
+    let mut terms = Vec::new();
+    let mut start = Vec::with_capacity(g.height + 1);
+    for row in per_row {
+        start.push(terms.len() as u32);
+        terms.extend(row);
     }
-    v
-}
-
-/// Set bits in `[start, start+len)`.
-fn popcount_range(bits: &[u64], start: usize, len: usize) -> u32 {
-    let mut n = 0;
-    let mut off = 0;
-    while off < len {
-        let l = (len - off).min(64);
-        n += extract(bits, start + off, l).count_ones();
-        off += l;
-    }
-    n
-}
-
-/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
-#[inline]
-fn position_sum(v: u64) -> u64 {
-    let mut s = 0u64;
-    for (k, m) in POS_MASK.iter().enumerate() {
-        s += ((v & m).count_ones() as u64) << k;
-    }
-    s
-}
-
-/// Areas of h and v, M00 and M10 (local x) of h|v over one cell's span of a row.
-fn cell_row_sums(h: &[u64], v: &[u64], start: usize, len: usize) -> (u32, u32, u32, u64) {
-    let (mut ah, mut av, mut m00, mut m10) = (0u32, 0u32, 0u32, 0u64);
-    let mut off = 0;
-    while off < len {
-        let l = (len - off).min(64);
-        let a = extract(h, start + off, l);
-        let b = extract(v, start + off, l);
-        let c = a | b;
-        ah += a.count_ones();
-        av += b.count_ones();
-        let pc = c.count_ones();
-        m00 += pc;
-        m10 += off as u64 * pc as u64 + position_sum(c);
-        off += l;
-    }
-    (ah, av, m00, m10)
+    start.push(terms.len() as u32);
+    (terms, start)
 }
