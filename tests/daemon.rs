@@ -708,8 +708,8 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
         .position(|(_, m)| m == "WATCHDOG=1")
         .expect("WATCHDOG=1 sent");
     assert!(
-        ready <= first_ping + 1,
-        "READY=1 came after the watchdog had started"
+        ready < first_ping,
+        "READY=1 comes before the first WATCHDOG=1"
     );
     assert!(fs.iter().any(|f| f.camera_mask != 0), "frames flowed");
     assert!(

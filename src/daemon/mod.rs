@@ -287,6 +287,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let mut last_stats = Instant::now();
     let mut last_status_line = Instant::now();
     let mut last_sd_status = Instant::now() - STATUS_PERIOD;
+    let mut prev_sd_snap: Option<Vec<StatsSnapshot>> = None;
     let mut prev_stats_snap: Vec<StatsSnapshot> = pipeline.snapshot();
     let mut prev_line_snap: Vec<StatsSnapshot> = prev_stats_snap.clone();
     let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
@@ -314,6 +315,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             break "--once: every replay camera finished its pass";
         }
         if last_sd_status.elapsed() >= STATUS_PERIOD && status_notifier.enabled() {
+            let secs = last_sd_status.elapsed().as_secs_f64();
             last_sd_status = Instant::now();
             let snap = pipeline.snapshot();
             let summary = summary_of(&control);
@@ -322,11 +324,12 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
                 StatusLine {
                     stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
                     snap: &snap,
-                    prev: None,
-                    secs: 0.0,
+                    prev: prev_sd_snap.as_deref(),
+                    secs,
                     summary: &summary
                 }
             ));
+            prev_sd_snap = Some(snap);
         }
         if let Some(every) = opts.status_every {
             if last_status_line.elapsed() >= every {

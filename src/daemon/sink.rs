@@ -476,13 +476,16 @@ impl ResultSink for DaemonSink {
         let now = monotonic_ns();
         self.refresh(now);
         self.publish_freespace(now, 0);
+        self.check_ready(now);
         if published {
             self.stages.published.fetch_add(1, Ordering::Relaxed);
             self.latency.record(monotonic_ns().saturating_sub(mono));
-            // Results really flow: this (and only this) feeds the systemd watchdog.
-            self.watchdog.on_published(now, &self.notifier);
+            // Results really flow: this (and only this) feeds the systemd watchdog, from
+            // READY=1 on (systemd's watchdog applies to a started service).
+            if self.control.ready.load(Ordering::Relaxed) {
+                self.watchdog.on_published(now, &self.notifier);
+            }
         }
-        self.check_ready(now);
         published
     }
 
