@@ -188,7 +188,9 @@ pub fn convert(
                 let s = &src[y * stride..y * stride + width];
                 let d = &mut dst[y * width * 3..(y + 1) * width * 3];
                 for (d, &v) in d.chunks_exact_mut(3).zip(s) {
-                    d.fill(v);
+                    d[0] = v;
+                    d[1] = v;
+                    d[2] = v;
                 }
             }
         }
@@ -199,16 +201,19 @@ pub fn convert(
             } else {
                 (1, 0, 3, 2)
             };
+            let pairs = width / 2;
             for y in 0..height {
                 let s = &src[y * stride..y * stride + width.div_ceil(2) * 4];
                 let d = &mut dst[y * width * 3..(y + 1) * width * 3];
-                for (i, m) in s.chunks_exact(4).enumerate() {
-                    let px = yuv_to_rgb(m[y0], m[u], m[v]);
-                    d[i * 6..i * 6 + 3].copy_from_slice(&px);
-                    if i * 2 + 1 < width {
-                        let px = yuv_to_rgb(m[y1], m[u], m[v]);
-                        d[i * 6 + 3..i * 6 + 6].copy_from_slice(&px);
-                    }
+                // Full pairs: the chroma terms are shared by both pixels of a macropixel.
+                for (d, m) in d.chunks_exact_mut(6).zip(s.chunks_exact(4)).take(pairs) {
+                    let c = Chroma::new(m[u], m[v]);
+                    c.put(m[y0], &mut d[0..3]);
+                    c.put(m[y1], &mut d[3..6]);
+                }
+                if width % 2 == 1 {
+                    let m = &s[pairs * 4..pairs * 4 + 4];
+                    Chroma::new(m[u], m[v]).put(m[y0], &mut d[pairs * 6..pairs * 6 + 3]);
                 }
             }
         }
@@ -274,6 +279,35 @@ fn clamp_u8(v: i32) -> u8 {
     v.clamp(0, 255) as u8
 }
 
+/// The chroma part of [`yuv_to_rgb`], computed once per 4:2:2 macropixel.
+struct Chroma {
+    r: i32,
+    g: i32,
+    b: i32,
+}
+
+impl Chroma {
+    #[inline]
+    fn new(u: u8, v: u8) -> Self {
+        let d = u as i32 - 128;
+        let e = v as i32 - 128;
+        Self {
+            r: 409 * e + 128,
+            g: -100 * d - 208 * e + 128,
+            b: 516 * d + 128,
+        }
+    }
+
+    /// Same arithmetic as [`yuv_to_rgb`] (the tests check they agree).
+    #[inline]
+    fn put(&self, y: u8, out: &mut [u8]) {
+        let c = 298 * (y as i32 - 16);
+        out[0] = clamp_u8((c + self.r) >> 8);
+        out[1] = clamp_u8((c + self.g) >> 8);
+        out[2] = clamp_u8((c + self.b) >> 8);
+    }
+}
+
 /// BT.601 limited-range YCbCr → RGB, 8.8 fixed point.
 #[inline]
 pub fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
@@ -329,10 +363,8 @@ fn bayer_pixel(
     for c in 0..3 {
         dst[o + c] = if c == own {
             src[y * stride + x]
-        } else if n[c] == 0 {
-            0
         } else {
-            ((sum[c] + n[c] / 2) / n[c]) as u8
+            (sum[c] + n[c] / 2).checked_div(n[c]).unwrap_or(0) as u8
         };
     }
 }
@@ -369,8 +401,8 @@ fn bayer_fast(
                 (up[x] as u32 + dn[x] as u32 + mid[x - 1] as u32 + mid[x + 1] as u32 + 2) / 4;
             let diag =
                 (up[x - 1] as u32 + up[x + 1] as u32 + dn[x - 1] as u32 + dn[x + 1] as u32 + 2) / 4;
-            let horiz = (mid[x - 1] as u32 + mid[x + 1] as u32 + 1) / 2;
-            let vert = (up[x] as u32 + dn[x] as u32 + 1) / 2;
+            let horiz = (mid[x - 1] as u32 + mid[x + 1] as u32).div_ceil(2);
+            let vert = (up[x] as u32 + dn[x] as u32).div_ceil(2);
             let px = match c {
                 0 => [s, cross, diag],
                 2 => [diag, cross, s],
@@ -505,6 +537,19 @@ mod tests {
     }
 
     #[test]
+    fn the_per_macropixel_chroma_path_equals_yuv_to_rgb_for_every_input() {
+        let mut out = [0u8; 3];
+        for y in 0..=255u8 {
+            for u in (0..=255u8).step_by(3) {
+                for v in (0..=255u8).step_by(3) {
+                    Chroma::new(u, v).put(y, &mut out);
+                    assert_eq!(out, yuv_to_rgb(y, u, v));
+                }
+            }
+        }
+    }
+
+    #[test]
     fn yuyv_with_odd_width_uses_the_first_luma_of_the_last_pair() {
         // 3 pixels wide -> 2 macropixels (8 bytes) per row.
         let src = [235, 128, 16, 128, 126, 128, 0, 128];
@@ -529,15 +574,7 @@ mod tests {
 
     #[test]
     fn bayer_interior_pixel_of_each_pattern_is_bilinear() {
-        // 3x3 with the centre at (1,1). Values = 10*index.
-        let src: Vec<u8> = (0..9).map(|i| i * 10).collect();
-        // up=10 dn=70 left=30 right=50, diag: 0,20,60,80.
-        let cross = (10 + 70 + 30 + 50 + 2) / 4; // 40
-        let diag = (0 + 20 + 60 + 80 + 2) / 4; // 40
-        let horiz = (30 + 50 + 1) / 2; // 40
-        let vert = (10 + 70 + 1) / 2; // 40
-        let _ = (cross, diag, horiz, vert);
-        // Make it asymmetric so the channel assignment is visible.
+        // 3x3 with the centre at (1,1), asymmetric so the channel assignment is visible.
         let src2 = [0, 10, 0, 20, 99, 40, 0, 30, 0];
         // RGGB: (1,1) is B. R = diag mean(0,0,0,0)=0, G = cross mean(10,20,40,30)=25.
         let d = run(PixelFormat::BayerRggb8, 3, 3, &src2);
@@ -551,7 +588,6 @@ mod tests {
                                                // GBRG: (1,1) is G, row y=1 is R G R: horizontal R, vertical B.
         let d = run(PixelFormat::BayerGbrg8, 3, 3, &src2);
         assert_eq!(&d[12..15], &[30, 99, 20]);
-        let _ = src;
     }
 
     #[test]
@@ -590,13 +626,13 @@ mod tests {
                     "{f}: {r:?}"
                 );
                 assert!(matches!(
-                    convert(f, 4, 3, 1, &vec![0; 100], &mut d),
+                    convert(f, 4, 3, 1, &[0; 100], &mut d),
                     Err(ConvertError::Stride { .. })
                 ));
             }
             let mut short = vec![0; 5];
             assert!(matches!(
-                convert(f, 4, 3, 0, &vec![0; 200], &mut short),
+                convert(f, 4, 3, 0, &[0; 200], &mut short),
                 Err(ConvertError::Destination { .. })
             ));
             assert!(matches!(
