@@ -287,6 +287,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let mut last_stats = Instant::now();
     let mut last_status_line = Instant::now();
     let mut last_sd_status = Instant::now() - STATUS_PERIOD;
+    let mut prev_sd_snap: Option<Vec<StatsSnapshot>> = None;
     let mut prev_stats_snap: Vec<StatsSnapshot> = pipeline.snapshot();
     let mut prev_line_snap: Vec<StatsSnapshot> = prev_stats_snap.clone();
     let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
@@ -314,18 +315,21 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             break "--once: every replay camera finished its pass";
         }
         if last_sd_status.elapsed() >= STATUS_PERIOD && status_notifier.enabled() {
+            let secs = last_sd_status.elapsed().as_secs_f64();
             last_sd_status = Instant::now();
             let snap = pipeline.snapshot();
             let summary = summary_of(&control);
             status_notifier.status(format_args!(
                 "{}",
                 StatusLine {
+                    stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
                     snap: &snap,
-                    prev: None,
-                    secs: 0.0,
+                    prev: prev_sd_snap.as_deref(),
+                    secs,
                     summary: &summary
                 }
             ));
+            prev_sd_snap = Some(snap);
         }
         if let Some(every) = opts.status_every {
             if last_status_line.elapsed() >= every {
@@ -336,6 +340,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
                 info!(
                     "{}",
                     StatusLine {
+                        stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
                         snap: &snap,
                         prev: Some(&prev_line_snap),
                         secs,
@@ -350,7 +355,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             last_stats = Instant::now();
             let snap = pipeline.snapshot();
             let summary = summary_of(&control);
-            info!(target: "grassd::stats", "stats: {}", StatusLine { snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
+            info!(target: "grassd::stats", "stats: {}", StatusLine { stale_episodes: control.stale_episodes.load(Ordering::Relaxed), snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
             prev_stats_snap = snap;
         }
     };
@@ -522,6 +527,7 @@ impl Totals {
 
 /// One readable line: cameras up, rates, drops, latency, freespace summary.
 struct StatusLine<'a> {
+    stale_episodes: u64,
     snap: &'a [StatsSnapshot],
     prev: Option<&'a [StatsSnapshot]>,
     secs: f64,
@@ -556,6 +562,9 @@ impl std::fmt::Display for StatusLine<'_> {
         }
         if t.reconnects > 0 {
             write!(f, ", reconnects {}", t.reconnects)?;
+        }
+        if self.stale_episodes > 0 {
+            write!(f, ", stale episodes {}", self.stale_episodes)?;
         }
         write!(
             f,
