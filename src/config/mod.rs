@@ -418,7 +418,7 @@ impl Config {
                 ),
             },
         })?;
-        let text = demo_toml(&fixtures.join("replay"));
+        let text = demo_toml(&fixtures);
         let mut cfg = Self::from_toml_str(&text, Path::new(BUILTIN_ORIGIN))?;
         cfg.base_dir = fixtures;
         cfg.is_demo = true;
@@ -855,14 +855,16 @@ pub fn fixtures_dir() -> Option<PathBuf> {
     candidates.into_iter().find(|c| c.join("replay").is_dir())
 }
 
-/// The demo config text for a replay folder.
-fn demo_toml(replay_dir: &Path) -> String {
-    let dir = replay_dir
+/// The demo config text for a fixtures folder (its `replay/` images and `models/`).
+fn demo_toml(fixtures_dir: &Path) -> String {
+    let dir = fixtures_dir
         .display()
         .to_string()
         .replace('\\', "\\\\")
         .replace('"', "\\\"");
-    DEMO_TEMPLATE.replace("@REPLAY_DIR@", &dir)
+    DEMO_TEMPLATE
+        .replace("@REPLAY_DIR@", &format!("{dir}/replay"))
+        .replace("@FIXTURES_DIR@", &dir)
 }
 
 /// The built-in demo, written as a config file so it goes through exactly the same parsing.

@@ -73,20 +73,20 @@
 //!   eq. 14 on the thesis's equal-sized classes), drops identifiers with α <= 0.75 like the
 //!   thesis, and normalises the rest to sum 1.
 
+pub mod classifier;
 pub mod dataset;
 pub mod eval;
 pub mod fast;
+pub mod features;
 pub mod kernels;
 pub mod model;
+pub mod operating_point;
 pub mod plot;
+pub mod postfilter;
 pub mod reference;
 pub mod segmenter;
 pub mod stats;
 pub mod train;
-pub mod features;
-pub mod classifier;
-pub mod postfilter;
-pub mod operating_point;
 
 pub use model::{Model, ModelError};
 pub use segmenter::{Segmenter, StageTimes};
