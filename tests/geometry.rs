@@ -5,10 +5,10 @@ use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
 use grassd::geometry::{
-    fuse, BinSpec, CalibrationConfig, CameraCalibration, GridGeometry, GroundProjector, PolarScan,
-    Pose,
+    fuse, BinSpec, CalibrationConfig, CameraCalibration, GroundProjector, PolarScan, Pose,
 };
 use grassd::msg::bin_kind;
+use grassd::vision::BlockGrid;
 
 const F_DFK: f64 = 4.0 / 0.0056;
 
@@ -20,8 +20,8 @@ fn dfk_at_origin() -> CameraCalibration {
     CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0))
 }
 
-fn full_grid() -> GridGeometry {
-    GridGeometry::new(640, 480, 32, 32).unwrap()
+fn full_grid() -> BlockGrid {
+    BlockGrid::new(640, 480, 32, 32).unwrap()
 }
 
 // ---------------------------------------------------------------------------------------
@@ -278,11 +278,11 @@ fn six_camera_rig() -> Vec<CameraCalibration> {
 /// All grass except columns `cols` from row `top_row` up to the image top (an obstacle whose
 /// lowest cells are in row `top_row`).
 fn mask_with_obstacle(
-    grid: &GridGeometry,
+    grid: &BlockGrid,
     cols: std::ops::Range<usize>,
     lowest_row: usize,
 ) -> Vec<bool> {
-    let mut grass = vec![true; grid.cells()];
+    let mut grass = vec![true; grid.len()];
     for r in 0..=lowest_row {
         for c in cols.clone() {
             grass[r * grid.cols + c] = false;
@@ -305,7 +305,7 @@ fn six_cameras_fuse_obstacles_unknown_stale_sectors_and_view_limits() {
     let masks: Vec<Vec<bool>> = (0..6)
         .map(|i| match i {
             0 | 2 => mask_with_obstacle(&grid, 9..11, 9),
-            _ => vec![true; grid.cells()],
+            _ => vec![true; grid.len()],
         })
         .collect();
     let mut scans: Vec<PolarScan> = (0..6).map(|_| PolarScan::new(&bins)).collect();

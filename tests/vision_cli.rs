@@ -434,11 +434,6 @@ fn a_mask_of_the_wrong_size_is_bad_input_naming_the_mask() {
 }
 
 #[test]
-fn calibrate_says_clearly_that_it_is_not_implemented_yet() {
-    assert_bad_input(&["calibrate"], &["not implemented in this issue"]);
-}
-
-#[test]
 fn the_segmenter_allocates_nothing_per_frame() {
     let img = frame::load_rgb(&fixture("replay/weed01.jpg")).unwrap();
     let model = Model::thesis_default();

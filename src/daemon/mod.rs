@@ -37,7 +37,7 @@ use crate::capture::{
     CameraSpec, CameraState, DropReason, Pipeline, PipelineConfig, SourceConfig, StatsSnapshot,
 };
 use crate::config::Config;
-use crate::geometry::{BinSpec, GridGeometry, GroundProjector, PolarScan};
+use crate::geometry::{BinSpec, GroundProjector, PolarScan};
 use crate::publish::Publisher;
 use crate::vision::{BlockGrid, Segmentation, Segmenter};
 
@@ -175,16 +175,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
 
     let mut projectors = Vec::with_capacity(n_cam);
     for (c, grid) in cfg.cameras.iter().zip(&grids) {
-        let gg = GridGeometry {
-            width: grid.width,
-            height: grid.height,
-            block: grid.block,
-            stride: grid.stride,
-            cols: grid.cols,
-            rows: grid.rows,
-        };
         projectors.push(
-            GroundProjector::with_grid(&c.resolved, gg, &bins).with_context(|| {
+            GroundProjector::with_grid(&c.resolved, *grid, &bins).with_context(|| {
                 format!(
                     "camera {:?} (line {} of {}): ground projection",
                     c.id,

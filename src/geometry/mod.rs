@@ -31,9 +31,7 @@ pub use calibration::{CalibrationConfig, IntrinsicsConfig, PoseConfig};
 pub use camera::{reference_rig, CameraCalibration, CameraModel, Intrinsics, Pose};
 pub use plot::render_polar_png;
 pub use polar::{fuse, BinSpec, PolarScan};
-pub use projector::{
-    ContactRow, GridGeometry, GroundProjector, ProjectorOptions, DEFAULT_MAX_RANGE,
-};
+pub use projector::{ContactRow, GroundProjector, ProjectorOptions, DEFAULT_MAX_RANGE};
 
 /// Why a calibration, grid or plot could not be used. File errors name the file; field errors
 /// name the file (or config section) and the field.

@@ -103,81 +103,31 @@ const SUBRAYS: usize = 4;
 /// Step of the footprint ray march (m); each crossing is then refined by bisection.
 const MARCH_STEP: f64 = 0.01;
 
-/// The block grid a mask lives on (the same numbers as `vision::BlockGrid`): cell (col, row)
-/// at index `row * cols + col` covers pixels `x in [col*stride, col*stride+block)`,
-/// `y in [row*stride, row*stride+block)`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct GridGeometry {
-    pub width: usize,
-    pub height: usize,
-    pub block: usize,
-    pub stride: usize,
-    pub cols: usize,
-    pub rows: usize,
-}
-
-impl GridGeometry {
-    /// The grid of `block`-pixel cells every `stride` pixels that fits in a `width`x`height`
-    /// image (cols = (width - block) / stride + 1).
-    pub fn new(
-        width: usize,
-        height: usize,
-        block: usize,
-        stride: usize,
-    ) -> Result<Self, GeometryError> {
-        if block == 0 || stride == 0 || stride > block || block > width || block > height {
-            return Err(GeometryError::Grid {
-                reason: format!(
-                    "block {block} / stride {stride} do not fit a {width}x{height} image (need 0 < stride <= block <= size)"
-                ),
-            });
-        }
-        Ok(Self {
-            width,
-            height,
-            block,
-            stride,
-            cols: (width - block) / stride + 1,
-            rows: (height - block) / stride + 1,
+/// The projector checks that a grid has no gaps between cells (stride <= block), which the
+/// per-column contact search needs; `vision::BlockGrid` itself also allows sparser grids.
+fn validate_grid(grid: &BlockGrid) -> Result<(), GeometryError> {
+    let ok = grid.block > 0
+        && grid.stride > 0
+        && grid.stride <= grid.block
+        && grid.cols > 0
+        && grid.rows > 0
+        && grid.covered_width() <= grid.width
+        && grid.covered_height() <= grid.height;
+    if ok {
+        Ok(())
+    } else {
+        Err(GeometryError::Grid {
+            reason: format!(
+                "grid {grid:?} does not fit its image or has gaps (need 0 < stride <= block)"
+            ),
         })
-    }
-
-    /// Pixels covered horizontally (from x = 0).
-    pub fn covered_width(&self) -> usize {
-        (self.cols - 1) * self.stride + self.block
-    }
-
-    /// Pixels covered vertically (from y = 0).
-    pub fn covered_height(&self) -> usize {
-        (self.rows - 1) * self.stride + self.block
-    }
-
-    pub fn cells(&self) -> usize {
-        self.cols * self.rows
-    }
-
-    fn validate(&self) -> Result<(), GeometryError> {
-        let ok = self.block > 0
-            && self.stride > 0
-            && self.stride <= self.block
-            && self.cols > 0
-            && self.rows > 0
-            && self.covered_width() <= self.width
-            && self.covered_height() <= self.height;
-        if ok {
-            Ok(())
-        } else {
-            Err(GeometryError::Grid {
-                reason: format!("inconsistent grid {self:?}"),
-            })
-        }
     }
 }
 
 /// Precomputed ground projection of one camera on one grid (see the module docs).
 #[derive(Clone, Debug)]
 pub struct GroundProjector {
-    grid: GridGeometry,
+    grid: BlockGrid,
     bins: BinSpec,
     max_range: f64,
     contact: ContactRow,
@@ -192,19 +142,6 @@ pub struct GroundProjector {
     entry_ranges: Vec<f32>,
 }
 
-impl From<BlockGrid> for GridGeometry {
-    fn from(g: BlockGrid) -> Self {
-        Self {
-            width: g.width,
-            height: g.height,
-            block: g.block,
-            stride: g.stride,
-            cols: g.cols,
-            rows: g.rows,
-        }
-    }
-}
-
 impl GroundProjector {
     /// The contract constructor: tables for camera `cal` on the vision grid `grid`, with
     /// [`DEFAULT_MAX_RANGE`]. Overlapping grids (stride < block) are fine; grids with gaps
@@ -217,13 +154,13 @@ impl GroundProjector {
         grid: &BlockGrid,
         bins: &BinSpec,
     ) -> Result<Self, GeometryError> {
-        Self::with_grid(cal, GridGeometry::from(*grid), bins)
+        Self::with_grid(cal, *grid, bins)
     }
 
     /// This camera's scan from a segmentation (see [`Self::scan_mask`]). A segmentation on a
     /// different grid than the projector's gives an all-UNKNOWN scan. No allocation.
     pub fn scan(&self, seg: &Segmentation, out: &mut PolarScan) {
-        if GridGeometry::from(seg.grid) != self.grid {
+        if seg.grid != self.grid {
             debug_assert!(
                 false,
                 "segmentation grid {:?} != projector grid {:?}",
@@ -243,7 +180,7 @@ impl GroundProjector {
     /// up).
     pub fn with_grid(
         cal: &CameraCalibration,
-        grid: GridGeometry,
+        grid: BlockGrid,
         bins: &BinSpec,
     ) -> Result<Self, GeometryError> {
         Self::with_options(cal, grid, bins, ProjectorOptions::default())
@@ -252,12 +189,12 @@ impl GroundProjector {
     /// Builds the tables with explicit options.
     pub fn with_options(
         cal: &CameraCalibration,
-        grid: GridGeometry,
+        grid: BlockGrid,
         bins: &BinSpec,
         options: ProjectorOptions,
     ) -> Result<Self, GeometryError> {
         let max_range = options.max_range;
-        grid.validate()?;
+        validate_grid(&grid)?;
         bins.validate()?;
         if bins.count > u16::MAX as usize {
             return Err(GeometryError::Bins {
@@ -314,7 +251,7 @@ impl GroundProjector {
     /// wrong bin count, gives an all-UNKNOWN scan (never a made-up one). No allocation.
     pub fn scan_mask(&self, grass: &[bool], out: &mut PolarScan) {
         let n = self.bins.count;
-        if out.len() != n || grass.len() != self.grid.cells() {
+        if out.len() != n || grass.len() != self.grid.len() {
             debug_assert!(false, "scan_mask: mask or scan of the wrong size");
             out.set_unknown();
             return;
@@ -347,7 +284,7 @@ impl GroundProjector {
     pub fn scan_reference(&self, grass: &[bool], out: &mut PolarScan) {
         let g = self.grid;
         out.set_unknown();
-        if grass.len() != g.cells() || out.len() != self.bins.count {
+        if grass.len() != g.len() || out.len() != self.bins.count {
             return;
         }
         let contact_y: Vec<Option<f64>> = (0..g.cols)
@@ -436,7 +373,7 @@ impl GroundProjector {
         }
     }
 
-    pub fn grid_geometry(&self) -> GridGeometry {
+    pub fn grid(&self) -> BlockGrid {
         self.grid
     }
 
@@ -500,7 +437,7 @@ struct Lattice {
 impl Lattice {
     fn new(
         model: &CameraModel,
-        grid: &GridGeometry,
+        grid: &BlockGrid,
         bins: &BinSpec,
         max_range: f64,
         contact: ContactRow,
@@ -557,7 +494,7 @@ struct View<'a> {
 }
 
 impl<'a> View<'a> {
-    fn new(model: &'a CameraModel, grid: &GridGeometry) -> Self {
+    fn new(model: &'a CameraModel, grid: &BlockGrid) -> Self {
         // Accept only points whose undistorted normalised coordinates are within 1.25x of the
         // image border's: a polynomial that folds over far outside the image would otherwise
         // map them back inside.
@@ -605,7 +542,7 @@ impl<'a> View<'a> {
 /// Per-bin near/far limits and base kinds (VIEW_LIMIT inside the footprint, UNKNOWN outside).
 fn footprint(
     model: &CameraModel,
-    grid: &GridGeometry,
+    grid: &BlockGrid,
     bins: &BinSpec,
     max_range: f64,
     lattice: &Lattice,
@@ -693,12 +630,12 @@ fn footprint(
 /// top of the grid, with the nearest range in each (see the module docs). Bins outside the
 /// footprint are left out.
 fn cell_tables(
-    grid: &GridGeometry,
+    grid: &BlockGrid,
     bins: &BinSpec,
     lattice: &Lattice,
     base_kinds: &[u8],
 ) -> (Vec<u32>, Vec<u16>, Vec<f32>) {
-    let cells = grid.cells();
+    let cells = grid.len();
     let mut per_cell: Vec<Vec<(u16, f32)>> = vec![Vec::new(); cells];
     let mut best = vec![f32::INFINITY; bins.count];
     let mut touched: Vec<usize> = Vec::new();
@@ -789,14 +726,14 @@ mod tests {
                 intrinsics: if distort { distorted() } else { Intrinsics::dfk21af04() },
                 pose: Pose::from_degrees(offset * c, offset * s, 0.75, yaw, pitch, roll),
             };
-            let grid = GridGeometry::new(640, 480, 31, stride).unwrap();
+            let grid = BlockGrid::new(640, 480, 31, stride).unwrap();
             let bins = BinSpec::default();
             let options = ProjectorOptions {
                 contact: if centre { ContactRow::BlockCentre } else { ContactRow::BottomEdge },
                 max_range: 2.5,
             };
             let p = GroundProjector::with_options(&cal, grid, &bins, options).unwrap();
-            let mut grass = vec![true; grid.cells()];
+            let mut grass = vec![true; grid.len()];
             for col in 0..grid.cols {
                 if let Some(r) = lowest[col % lowest.len()] {
                     grass[(r % grid.rows) * grid.cols + col] = false;
@@ -828,11 +765,11 @@ mod tests {
     #[test]
     fn a_mask_of_the_wrong_size_gives_an_unknown_scan() {
         let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
-        let grid = GridGeometry::new(640, 480, 32, 32).unwrap();
+        let grid = BlockGrid::new(640, 480, 32, 32).unwrap();
         let bins = BinSpec::default();
         let p = GroundProjector::with_grid(&cal, grid, &bins).unwrap();
         let mut scan = PolarScan::new(&bins);
-        p.scan_mask(&vec![true; grid.cells()], &mut scan);
+        p.scan_mask(&vec![true; grid.len()], &mut scan);
         assert!(scan.kinds.contains(&bin_kind::VIEW_LIMIT));
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             p.scan_mask(&[true; 3], &mut scan);
@@ -846,10 +783,10 @@ mod tests {
     #[test]
     fn a_camera_that_sees_no_ground_is_refused() {
         let up = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, -60.0, 0.0));
-        let grid = GridGeometry::new(640, 480, 32, 32).unwrap();
+        let grid = BlockGrid::new(640, 480, 32, 32).unwrap();
         let err = GroundProjector::with_grid(&up, grid, &BinSpec::default()).unwrap_err();
         assert!(err.to_string().contains("no ground"), "{err}");
-        let wrong = GridGeometry::new(320, 240, 32, 32).unwrap();
+        let wrong = BlockGrid::new(320, 240, 32, 32).unwrap();
         let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
         let err = GroundProjector::with_grid(&cal, wrong, &BinSpec::default()).unwrap_err();
         assert!(err.to_string().contains("320x240"), "{err}");
