@@ -37,7 +37,9 @@ pub fn best() -> Option<Kernels> {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::super::kernels::{self, hue_bit, CellRow, CellSpan, CleanRows, HueTable, Kernels};
+    use super::super::kernels::{
+        self, hue_bit, CellRow, CellSpan, CleanRows, HueSector, HueTable, Kernels,
+    };
 
     pub fn kernels() -> Kernels {
         Kernels {
@@ -114,10 +116,124 @@ mod avx2 {
         }
     }
 
+    /// Byte-shuffle masks that turn 4 RGB pixels (12 bytes at offset `o` of a 128-bit lane)
+    /// into the u16 pairs `(R_j, G_j)` (`pairs_rg`) and `(G_j, B_j)` (`pairs_gb`).
+    fn pair_masks(o: usize) -> ([i8; 16], [i8; 16]) {
+        let (mut rg, mut gb) = ([-128i8; 16], [-128i8; 16]);
+        for j in 0..4 {
+            rg[4 * j] = (o + 3 * j) as i8;
+            rg[4 * j + 2] = (o + 3 * j + 1) as i8;
+            gb[4 * j] = (o + 3 * j + 1) as i8;
+            gb[4 * j + 2] = (o + 3 * j + 2) as i8;
+        }
+        (rg, gb)
+    }
+
+    /// 32 pixels per step for a narrow sector with no explicit grey mask (the thesis
+    /// window): each 128-bit lane takes 4 pixels and one byte shuffle each builds the u16
+    /// pairs `(R,G)` and `(G,B)`; their difference is `(R−G, G−B)`, exactly the operand
+    /// layout of `madd`, so `L = p·(R−G) + q·(G−B)` comes out per pixel in 32-bit lanes with
+    /// no further shuffling, and `S = (R+G) + B` from a `madd` by ones and a shift. Lanes are
+    /// loaded so that the 32→16→8-bit packs land in pixel order (one `vpermq` at the end).
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "avx2")]
+    unsafe fn intensity_hue_pairs(
+        rgb: &[u8],
+        table: &HueTable,
+        sc: HueSector,
+        s: &mut [u16],
+        hue: &mut [u64],
+    ) {
+        let w = rgb.len() / 3;
+        hue.fill(0);
+        let m = |lo: &[i8; 16], hi: &[i8; 16]| {
+            _mm256_loadu2_m128i(hi.as_ptr() as *const __m128i, lo.as_ptr() as *const __m128i)
+        };
+        let (rg0, gb0) = pair_masks(0);
+        let (rg4, gb4) = pair_masks(4);
+        // X0's low lane is loaded at the chunk start (offset 0); every other lane 4 bytes
+        // before its first pixel, so no load reaches past the chunk's 96 bytes.
+        let (mrg_a, mgb_a) = (m(&rg0, &rg4), m(&gb0, &gb4));
+        let (mrg_b, mgb_b) = (m(&rg4, &rg4), m(&gb4, &gb4));
+        let pair =
+            |p: i32, q: i32| _mm256_set1_epi32(((q as u32) << 16 | (p as u32 & 0xFFFF)) as i32);
+        let pq1 = pair(sc.p1, sc.q1);
+        let pq2 = pair(sc.p2, sc.q2);
+        let t1 = _mm256_set1_epi32(if sc.strict1 { 0 } else { -1 });
+        let t2 = _mm256_set1_epi32(if sc.strict2 { 0 } else { -1 });
+        let ones = _mm256_set1_epi16(1);
+        let convex = sc.convex;
+        let mut acc = 0u64;
+        let mut x = 0usize;
+        while x + 32 <= w {
+            // SAFETY (pointer reads/writes below): bytes 3x .. 3x+96 <= 3w of `rgb` (the
+            // lane offsets are 0, 8, 20, 32, 44, 56, 68, 80, each + 16 <= 96) and elements
+            // x .. x+32 <= w of `s`.
+            let p = rgb.as_ptr().add(3 * x);
+            let ld = |lo: usize, hi: usize| {
+                _mm256_loadu2_m128i(p.add(hi) as *const __m128i, p.add(lo) as *const __m128i)
+            };
+            // Pixels (0-3 | 8-11), (4-7 | 12-15), (16-19 | 24-27), (20-23 | 28-31).
+            let xs = [ld(0, 20), ld(8, 32), ld(44, 68), ld(56, 80)];
+            let mut sums = [_mm256_setzero_si256(); 4];
+            let mut ins = [_mm256_setzero_si256(); 4];
+            for i in 0..4 {
+                let (mrg, mgb) = if i == 0 {
+                    (mrg_a, mgb_a)
+                } else {
+                    (mrg_b, mgb_b)
+                };
+                let a = _mm256_shuffle_epi8(xs[i], mrg);
+                let b = _mm256_shuffle_epi8(xs[i], mgb);
+                let d = _mm256_sub_epi16(a, b);
+                sums[i] = _mm256_add_epi32(_mm256_madd_epi16(a, ones), _mm256_srli_epi32(b, 16));
+                let in1 = _mm256_cmpgt_epi32(_mm256_madd_epi16(d, pq1), t1);
+                let in2 = _mm256_cmpgt_epi32(_mm256_madd_epi16(d, pq2), t2);
+                ins[i] = if convex {
+                    _mm256_and_si256(in1, in2)
+                } else {
+                    _mm256_or_si256(in1, in2)
+                };
+            }
+            let sp = s.as_mut_ptr().add(x) as *mut __m256i;
+            _mm256_storeu_si256(sp, _mm256_packus_epi32(sums[0], sums[1]));
+            _mm256_storeu_si256(sp.add(1), _mm256_packus_epi32(sums[2], sums[3]));
+            let m8 = _mm256_packs_epi16(
+                _mm256_packs_epi32(ins[0], ins[1]),
+                _mm256_packs_epi32(ins[2], ins[3]),
+            );
+            let bits = _mm256_movemask_epi8(_mm256_permute4x64_epi64(m8, 0b11_01_10_00)) as u32;
+            acc |= (bits as u64) << (x % 64);
+            if x % 64 == 32 {
+                hue[x / 64] = acc;
+                acc = 0;
+            }
+            x += 32;
+        }
+        if x % 64 == 32 {
+            hue[x / 64] = acc;
+        }
+        for x in x..w {
+            let (r, g, b) = (rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]);
+            s[x] = r as u16 + g as u16 + b as u16;
+            hue[x / 64] |= hue_bit(&table.bits, r, g, b) << (x % 64);
+        }
+    }
+
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2")]
     unsafe fn intensity_hue_avx2(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [u64]) {
         let w = rgb.len() / 3;
+        if let Some(sc) = table.sector {
+            let narrow = [sc.p1, sc.q1, sc.p2, sc.q2]
+                .iter()
+                .all(|v| (i16::MIN as i32..=i16::MAX as i32).contains(v));
+            let need_grey_mask =
+                !(sc.grey_tolerance == 0 && sc.convex && (sc.strict1 || sc.strict2));
+            if narrow && !need_grey_mask {
+                return intensity_hue_pairs(rgb, table, sc, s, hue);
+            }
+        }
         hue.fill(0);
         let load_mask = |m: &[i8; 16]| _mm_loadu_si128(m.as_ptr() as *const __m128i);
         let [r0, r1, r2] = deinterleave_masks(0).map(|m| load_mask(&m));
