@@ -457,7 +457,7 @@ mod avx2 {
         let tv = _mm256_set1_epi16(t);
         let ld = |r: &[u16], o: usize| _mm256_loadu_si256(r.as_ptr().add(o) as *const __m256i);
         // SAFETY (loads below): lanes x-1 ..= x+16 < w of each row, for x + 17 <= w.
-        let step = |x: usize, bh: &mut [u64], bv: &mut [u64]| {
+        let masks = |x: usize| {
             let (ul, ml, dl) = (ld(up, x - 1), ld(mid, x - 1), ld(down, x - 1));
             let (ur, mr, dr) = (ld(up, x + 1), ld(mid, x + 1), ld(down, x + 1));
             let (uc, dc) = (ld(up, x), ld(down, x));
@@ -468,14 +468,44 @@ mod avx2 {
                 _mm256_add_epi16(_mm256_add_epi16(dl, dc), dr),
                 _mm256_add_epi16(_mm256_add_epi16(ul, uc), ur),
             );
-            let mh = _mm256_cmpgt_epi16(_mm256_abs_epi16(a), tv);
-            let mv = _mm256_cmpgt_epi16(_mm256_abs_epi16(b), tv);
+            (
+                _mm256_cmpgt_epi16(_mm256_abs_epi16(a), tv),
+                _mm256_cmpgt_epi16(_mm256_abs_epi16(b), tv),
+            )
+        };
+        let step = |x: usize, bh: &mut [u64], bv: &mut [u64]| {
+            let (mh, mv) = masks(x);
             // packs: bytes 0-7 h[0..8], 8-15 v[0..8], 16-23 h[8..16], 24-31 v[8..16].
             let m = _mm256_movemask_epi8(_mm256_packs_epi16(mh, mv)) as u32 as u64;
             or16(bh, x, (m & 0xFF) | ((m >> 8) & 0xFF00));
             or16(bv, x, ((m >> 8) & 0xFF) | ((m >> 16) & 0xFF00));
         };
+        // 32 pixels' masks packed to bytes in pixel order (`packs` interleaves the 128-bit
+        // lanes of its two inputs; `vpermq` puts the quarters back in order).
+        let bits32 = |h0: __m256i, h1: __m256i| {
+            let p = _mm256_permute4x64_epi64(_mm256_packs_epi16(h0, h1), 0b11_01_10_00);
+            _mm256_movemask_epi8(p) as u32 as u64
+        };
+        // Main loop: pixels x .. x+64 with x = 64k + 1, assembled in registers; word k holds
+        // pixel 64k (the previous group's last bit, `carry`) and the group's first 63 bits.
+        let (mut carry_h, mut carry_v) = (bh[0] & 1, bv[0] & 1);
         let mut x = 1;
+        while x + 65 <= w {
+            let (h0, v0) = masks(x);
+            let (h1, v1) = masks(x + 16);
+            let (h2, v2) = masks(x + 32);
+            let (h3, v3) = masks(x + 48);
+            let h = bits32(h0, h1) | (bits32(h2, h3) << 32);
+            let v = bits32(v0, v1) | (bits32(v2, v3) << 32);
+            let k = x / 64;
+            bh[k] = carry_h | (h << 1);
+            bv[k] = carry_v | (v << 1);
+            carry_h = h >> 63;
+            carry_v = v >> 63;
+            x += 64;
+        }
+        bh[x / 64] = carry_h;
+        bv[x / 64] = carry_v;
         while x + 17 <= w {
             step(x, bh, bv);
             x += 16;
