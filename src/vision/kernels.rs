@@ -308,11 +308,16 @@ fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
     ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
 }
 
-/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
+/// Σ of bit positions of a chunk of `len` (1..=64) bits (position 0 = lowest bit). Positions
+/// below `len` have no bit `k` set once `2^k >= len`, so those masks are skipped (a 31-px
+/// block needs five popcounts, not six).
 #[inline(always)]
-fn position_sum(v: u64) -> u64 {
+fn position_sum(v: u64, len: usize) -> u64 {
     let mut s = 0u64;
     for (k, m) in POS_MASK.iter().enumerate() {
+        if 1usize << k >= len {
+            break;
+        }
         s += ((v & m).count_ones() as u64) << k;
     }
     s
@@ -379,7 +384,7 @@ pub fn clean_cells_generic(
             r.area_v += b.count_ones();
             let pc = u.count_ones();
             r.m00 += pc;
-            r.m10 += off as u64 * pc as u64 + position_sum(u);
+            r.m10 += off as u64 * pc as u64 + position_sum(u, l);
             off += l;
         }
         *o = r;

@@ -50,6 +50,10 @@ pub struct Segmenter {
     /// Per image row, the cell rows whose Prewitt sums it feeds (see [`SumTerm`]).
     sum_terms: Vec<SumTerm>,
     sum_term_start: Vec<u32>,
+    /// Per cell column, this row's Gx telescoping term `f` and Gy span term `Hw` (see
+    /// [`SumTerm`]): computed once per row, shared by every cell row the row feeds.
+    gx_f: Vec<i64>,
+    gy_hw: Vec<i64>,
     bits_h: [Vec<u64>; 3],
     bits_v: [Vec<u64>; 3],
     clean_h: Vec<u64>,
@@ -118,6 +122,8 @@ impl Segmenter {
             hue_row: bits(),
             sum_terms,
             sum_term_start,
+            gx_f: vec![0; grid.cols],
+            gy_hw: vec![0; grid.cols],
             bits_h: [bits(), bits(), bits()],
             bits_v: [bits(), bits(), bits()],
             clean_h: bits(),
@@ -308,27 +314,35 @@ impl Segmenter {
         }
         // The cells' Σ Gx and Σ Gy, by telescoping (see `SumTerm`): four S values per cell for
         // Gx on every row near a cell, a weighted span sum for Gy on four rows per cell row.
-        let s = &self.s_rows[y % 3];
-        let at = |x: usize| s[x] as i64;
-        let w = g.width;
         let (lo, hi) = (
             self.sum_term_start[y] as usize,
             self.sum_term_start[y + 1] as usize,
         );
-        for t in &self.sum_terms[lo..hi] {
-            for c in 0..g.cols {
-                let a = c * g.stride;
-                let b = a + g.block - 1;
-                let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
-                let st = &mut self.stats[t.cell_row as usize * g.cols + c];
-                if t.wx != 0 {
-                    st.sum_gx += t.wx as i64 * (at(br) + at(b) - at(a) - at(al));
-                }
-                if t.cgy != 0 {
-                    let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
-                    let hw = 3 * span as i64 - at(b) + at(al) - at(a) + at(br);
-                    st.sum_gy += t.cgy as i64 * hw;
-                }
+        let terms = &self.sum_terms[lo..hi];
+        if terms.is_empty() {
+            return;
+        }
+        let w = g.width;
+        let s = &self.s_rows[y % 3][..w];
+        let any_gy = terms.iter().any(|t| t.cgy != 0);
+        for (c, (f, hw)) in self.gx_f.iter_mut().zip(self.gy_hw.iter_mut()).enumerate() {
+            let a = c * g.stride;
+            let b = a + g.block - 1;
+            let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
+            let (sa, sb, sal, sbr) = (s[a] as i64, s[b] as i64, s[al] as i64, s[br] as i64);
+            *f = sbr + sb - sa - sal;
+            if any_gy {
+                let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
+                *hw = 3 * span as i64 - sb + sal - sa + sbr;
+            }
+        }
+        for t in terms {
+            let r = t.cell_row as usize;
+            let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+            let (wx, cgy) = (t.wx as i64, t.cgy as i64);
+            for ((st, &f), &hw) in cells.iter_mut().zip(&self.gx_f).zip(&self.gy_hw) {
+                st.sum_gx += wx * f;
+                st.sum_gy += cgy * hw;
             }
         }
     }
