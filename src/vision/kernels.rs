@@ -371,6 +371,27 @@ pub fn clean_cells_generic(
 ) {
     clean_bits(rows.up_h, rows.cur_h, rows.dn_h, clean_h, rows.words);
     clean_bits(rows.up_v, rows.cur_v, rows.dn_v, clean_v, rows.words);
+    if span.block <= 32 {
+        // One chunk per cell and local x < 32: five position masks, fully unrolled.
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            let start = c * span.stride;
+            let a = extract(clean_h, start, span.block);
+            let b = extract(clean_v, start, span.block);
+            let u = a | b;
+            let m10 = (u & POS_MASK[0]).count_ones()
+                + ((u & POS_MASK[1]).count_ones() << 1)
+                + ((u & POS_MASK[2]).count_ones() << 2)
+                + ((u & POS_MASK[3]).count_ones() << 3)
+                + ((u & POS_MASK[4]).count_ones() << 4);
+            *o = CellRow {
+                area_h: a.count_ones(),
+                area_v: b.count_ones(),
+                m00: u.count_ones(),
+                m10: m10 as u64,
+            };
+        }
+        return;
+    }
     for (c, o) in out.iter_mut().enumerate().take(span.cols) {
         let start = c * span.stride;
         let mut r = CellRow::default();
