@@ -326,6 +326,12 @@ fn position_sum(v: u64, len: usize) -> u64 {
 /// Generic body of [`PopcountFn`]; SIMD kernel sets compile it with `popcnt` enabled.
 #[inline(always)]
 pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+    if span.block <= 64 {
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            *o = extract(bits, c * span.stride, span.block).count_ones();
+        }
+        return;
+    }
     for (c, o) in out.iter_mut().enumerate().take(span.cols) {
         let start = c * span.stride;
         let mut n = 0;

@@ -325,24 +325,36 @@ impl Segmenter {
         let w = g.width;
         let s = &self.s_rows[y % 3][..w];
         let any_gy = terms.iter().any(|t| t.cgy != 0);
-        for (c, (f, hw)) in self.gx_f.iter_mut().zip(self.gy_hw.iter_mut()).enumerate() {
-            let a = c * g.stride;
-            let b = a + g.block - 1;
+        let (block, stride) = (g.block, g.stride);
+        for (c, f) in self.gx_f.iter_mut().enumerate() {
+            let a = c * stride;
+            let b = a + block - 1;
             let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
-            let (sa, sb, sal, sbr) = (s[a] as i64, s[b] as i64, s[al] as i64, s[br] as i64);
-            *f = sbr + sb - sa - sal;
-            if any_gy {
+            *f = s[br] as i64 + s[b] as i64 - s[a] as i64 - s[al] as i64;
+        }
+        if any_gy {
+            for (c, hw) in self.gy_hw.iter_mut().enumerate() {
+                let a = c * stride;
+                let b = a + block - 1;
+                let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
                 let span: u32 = s[a..=b].iter().map(|&v| v as u32).sum();
-                *hw = 3 * span as i64 - sb + sal - sa + sbr;
+                *hw = 3 * span as i64 - s[b] as i64 + s[al] as i64 - s[a] as i64 + s[br] as i64;
             }
         }
         for t in terms {
             let r = t.cell_row as usize;
             let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
             let (wx, cgy) = (t.wx as i64, t.cgy as i64);
-            for ((st, &f), &hw) in cells.iter_mut().zip(&self.gx_f).zip(&self.gy_hw) {
-                st.sum_gx += wx * f;
-                st.sum_gy += cgy * hw;
+            if cgy == 0 {
+                // Most rows: inside one cell row, Gx only.
+                for (st, &f) in cells.iter_mut().zip(&self.gx_f) {
+                    st.sum_gx += wx * f;
+                }
+            } else {
+                for ((st, &f), &hw) in cells.iter_mut().zip(&self.gx_f).zip(&self.gy_hw) {
+                    st.sum_gx += wx * f;
+                    st.sum_gy += cgy * hw;
+                }
             }
         }
     }
