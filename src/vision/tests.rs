@@ -612,3 +612,135 @@ fn every_kernel_set_decides_hue_like_the_table_for_every_colour_difference() {
         }
     }
 }
+
+/// Random binary row of `w` pixels packed 64 per word, with one spare zero word (the layout
+/// the segmenter hands the kernels: bits past the row are zero).
+fn random_bits(w: usize, density: u64, rng: &mut Rng) -> Vec<u64> {
+    let mut v = vec![0u64; w.div_ceil(64) + 1];
+    for x in 0..w {
+        if rng.below(16) < density {
+            v[x / 64] |= 1 << (x % 64);
+        }
+    }
+    v
+}
+
+fn bit(row: &[u64], x: usize) -> bool {
+    (row[x / 64] >> (x % 64)) & 1 == 1
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+
+    /// The 32-pixel pair kernel (thesis-like windows) and the 16-pixel fallback (other
+    /// windows, grey tolerance) against the scalar kernel, at every width and vector tail.
+    #[test]
+    fn every_kernel_set_computes_intensity_and_hue_bits_like_the_scalar_kernel(
+        w in 1usize..300, seed in any::<u64>(),
+    ) {
+        let row = random_image(w, 1, seed).data;
+        let mut models = vec![Model::thesis_default(), random_model(11, 11, seed)];
+        models[1].grey_tolerance = [0u8, 0, 3][(seed % 3) as usize];
+        for m in &models {
+            let table = kernels::build_hue_table(m);
+            let mut want_s = vec![0u16; w];
+            let mut want_bits = vec![0u64; w.div_ceil(64) + 1];
+            (kernels::scalar().intensity_hue)(&row, &table, &mut want_s, &mut want_bits);
+            for k in kernels::available() {
+                // Garbage first: every element and word must be written.
+                let mut s = vec![0xABCDu16; w];
+                let mut bits = vec![u64::MAX; w.div_ceil(64) + 1];
+                (k.intensity_hue)(&row, &table, &mut s, &mut bits);
+                prop_assert_eq!(&s, &want_s, "kernels {} S, width {}", k.name, w);
+                prop_assert_eq!(&bits, &want_bits, "kernels {} hue, width {}", k.name, w);
+            }
+        }
+    }
+
+    /// The register-assembled 64-pixel Prewitt loop, its 16-pixel and scalar tails, against
+    /// the scalar kernel for every width (border replicate at both ends) and threshold.
+    #[test]
+    fn every_kernel_set_thresholds_prewitt_rows_like_the_scalar_kernel(
+        w in 1usize..400, t_pick in 0usize..5, seed in any::<u64>(),
+    ) {
+        let mut rng = Rng(seed | 1);
+        let t = [0i16, 20, 63, 500, 2295][t_pick];
+        let mut row = || -> Vec<u16> {
+            let flat = rng.below(766) as u16;
+            (0..w)
+                .map(|_| if rng.below(4) == 0 { flat } else { rng.below(766) as u16 })
+                .collect()
+        };
+        let (up, mid, down) = (row(), row(), row());
+        let words = w.div_ceil(64) + 1;
+        let mut want_h = vec![0u64; words];
+        let mut want_v = vec![0u64; words];
+        (kernels::scalar().gradient)(w, &up, &mid, &down, t, &mut want_h, &mut want_v);
+        for x in 0..w {
+            let xl = x.saturating_sub(1);
+            let xr = (x + 1).min(w - 1);
+            let gx = (up[xr] + mid[xr] + down[xr]) as i32 - (up[xl] + mid[xl] + down[xl]) as i32;
+            let gy = (down[xl] + down[x] + down[xr]) as i32 - (up[xl] + up[x] + up[xr]) as i32;
+            prop_assert_eq!(bit(&want_h, x), gx.abs() > t as i32, "scalar h at {}", x);
+            prop_assert_eq!(bit(&want_v, x), gy.abs() > t as i32, "scalar v at {}", x);
+        }
+        for k in kernels::available() {
+            let mut bh = vec![u64::MAX; words];
+            let mut bv = vec![u64::MAX; words];
+            (k.gradient)(w, &up, &mid, &down, t, &mut bh, &mut bv);
+            prop_assert_eq!(&bh, &want_h, "kernels {} h, width {}", k.name, w);
+            prop_assert_eq!(&bv, &want_v, "kernels {} v, width {}", k.name, w);
+        }
+    }
+
+    /// Unconnected removal and the per-cell areas / M00 / M10 (the one-chunk paths for cells
+    /// of <= 32 and <= 64 px and the multi-chunk path) against a per-pixel oracle.
+    #[test]
+    fn every_kernel_set_cleans_and_sums_cells_like_a_per_pixel_oracle(
+        block in 1usize..=80, stride in 1usize..=80, extra in 0usize..150,
+        density in 1u64..15, seed in any::<u64>(),
+    ) {
+        let w = block + extra;
+        let mut rng = Rng(seed | 1);
+        let rows: Vec<Vec<u64>> = (0..6).map(|_| random_bits(w, density, &mut rng)).collect();
+        let span = kernels::CellSpan { cols: (w - block) / stride + 1, stride, block };
+        let words = w.div_ceil(64);
+        let rows3 = kernels::CleanRows {
+            up_h: &rows[0], cur_h: &rows[1], dn_h: &rows[2],
+            up_v: &rows[3], cur_v: &rows[4], dn_v: &rows[5], words,
+        };
+        // Oracle: a set pixel stays when any of its 8 neighbours (inside the row) is set.
+        let clean = |up: &[u64], cur: &[u64], dn: &[u64], x: usize| {
+            bit(cur, x) && (x.saturating_sub(1)..=(x + 1).min(w - 1)).any(|n| {
+                bit(up, n) || bit(dn, n) || (n != x && bit(cur, n))
+            })
+        };
+        let mut want = vec![kernels::CellRow::default(); span.cols];
+        let mut want_pc = vec![0u32; span.cols];
+        for (c, o) in want.iter_mut().enumerate() {
+            for lx in 0..block {
+                let x = c * stride + lx;
+                let h = clean(&rows[0], &rows[1], &rows[2], x);
+                let v = clean(&rows[3], &rows[4], &rows[5], x);
+                o.area_h += h as u32;
+                o.area_v += v as u32;
+                o.m00 += (h || v) as u32;
+                o.m10 += if h || v { lx as u64 } else { 0 };
+                want_pc[c] += bit(&rows[1], x) as u32;
+            }
+        }
+        for k in kernels::available() {
+            let mut ch = vec![u64::MAX; words + 1];
+            let mut cv = vec![u64::MAX; words + 1];
+            let mut out = vec![kernels::CellRow { area_h: 7, area_v: 7, m00: 7, m10: 7 }; span.cols];
+            (k.clean_cells)(rows3, span, &mut ch, &mut cv, &mut out);
+            prop_assert_eq!(&out, &want, "kernels {} block {} stride {} width {}", k.name, block, stride, w);
+            for x in 0..w {
+                prop_assert_eq!(bit(&ch, x), clean(&rows[0], &rows[1], &rows[2], x), "{} h at {}", k.name, x);
+            }
+            let mut pc = vec![99u32; span.cols];
+            (k.cell_popcounts)(&rows[1], span, &mut pc);
+            prop_assert_eq!(&pc, &want_pc, "kernels {} popcounts", k.name);
+        }
+    }
+}
