@@ -346,23 +346,36 @@ pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
 }
 
 /// `cur` with every bit cleared that has no set bit among its 8 neighbours.
+///
+/// With `n = up | down` and `t = n | cur`, a pixel's 8 neighbours are `n` at its own column
+/// and `t` one column left or right, so one shifted copy of `t` each way (carrying across
+/// words) suffices.
 #[inline(always)]
 fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
-    for i in 0..words {
-        let n = up[i] | down[i];
-        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
-        let next_n = if i + 1 < words {
-            up[i + 1] | down[i + 1]
+    let (up, cur, down, out) = (
+        &up[..words],
+        &cur[..words],
+        &down[..words],
+        &mut out[..words],
+    );
+    let t_at = |i: usize| {
+        if i < words {
+            up[i] | down[i] | cur[i]
         } else {
             0
-        };
-        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
-        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
-        let c = cur[i];
-        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
-        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
-        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
-        out[i] = c & (n | left | right);
+        }
+    };
+    let mut prev_t = 0u64;
+    let mut t = t_at(0);
+    for i in 0..words {
+        let next_t = t_at(i + 1);
+        let n = up[i] | down[i];
+        // Bit x of (t << 1 | prev >> 63) is t's bit x−1: the left neighbour.
+        let left = (t << 1) | (prev_t >> 63);
+        let right = (t >> 1) | (next_t << 63);
+        out[i] = cur[i] & (n | left | right);
+        prev_t = t;
+        t = next_t;
     }
 }
 
