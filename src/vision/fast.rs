@@ -20,7 +20,10 @@ use super::kernels::Kernels;
 pub fn available() -> Vec<Kernels> {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("popcnt") {
+        if std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("popcnt")
+            && std::is_x86_feature_detected!("bmi2")
+        {
             return vec![avx2::kernels()];
         }
     }
@@ -52,8 +55,8 @@ mod avx2 {
     }
 
     fn cell_popcounts(bits: &[u64], span: CellSpan, out: &mut [u32]) {
-        // SAFETY: only handed out after the AVX2 and POPCNT probe in `available`; the body
-        // is safe code.
+        // SAFETY: only handed out after the AVX2, POPCNT and BMI2 probe in `available`; the
+        // only raw reads inside are the unaligned 8-byte windows that `fits` bounds first.
         #[allow(unsafe_code)]
         unsafe {
             cell_popcounts_popcnt(bits, span, out)
@@ -63,9 +66,16 @@ mod avx2 {
     /// The generic body compiled with hardware `popcnt` (baseline x86_64 has none, so
     /// `count_ones` would otherwise be a dozen bit operations).
     #[allow(unsafe_code)]
-    #[target_feature(enable = "popcnt")]
+    #[target_feature(enable = "popcnt,bmi2")]
     unsafe fn cell_popcounts_popcnt(bits: &[u64], span: CellSpan, out: &mut [u32]) {
-        kernels::cell_popcounts_generic(bits, span, out)
+        // A hue row has the same layout as a binary row: `len - 1` words plus a spare.
+        if bits.is_empty() || !fits(span, bits.len() - 1, bits.len()) {
+            return kernels::cell_popcounts_generic(bits, span, out);
+        }
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            // SAFETY: `fits` checked that every cell's 8-byte window is inside the row.
+            *o = chunk(bits, c * span.stride, span.block).count_ones();
+        }
     }
 
     fn clean_cells(
@@ -83,7 +93,7 @@ mod avx2 {
     }
 
     #[allow(unsafe_code)]
-    #[target_feature(enable = "popcnt,avx2")]
+    #[target_feature(enable = "popcnt,avx2,bmi2")]
     unsafe fn clean_cells_popcnt(
         rows: CleanRows<'_>,
         span: CellSpan,
@@ -91,7 +101,52 @@ mod avx2 {
         clean_v: &mut [u64],
         out: &mut [CellRow],
     ) {
-        kernels::clean_cells_generic(rows, span, clean_h, clean_v, out)
+        if span.block > 32 || !fits(span, rows.words, clean_h.len().min(clean_v.len())) {
+            return kernels::clean_cells_generic(rows, span, clean_h, clean_v, out);
+        }
+        kernels::clean_bits(rows.up_h, rows.cur_h, rows.dn_h, clean_h, rows.words);
+        kernels::clean_bits(rows.up_v, rows.cur_v, rows.dn_v, clean_v, rows.words);
+        let m = kernels::POS_MASK;
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            let start = c * span.stride;
+            // SAFETY: `fits` checked that every cell's 8-byte window is inside both rows.
+            let a = chunk(clean_h, start, span.block);
+            let b = chunk(clean_v, start, span.block);
+            let u = a | b;
+            let m10 = (u & m[0]).count_ones()
+                + ((u & m[1]).count_ones() << 1)
+                + ((u & m[2]).count_ones() << 2)
+                + ((u & m[3]).count_ones() << 3)
+                + ((u & m[4]).count_ones() << 4);
+            *o = CellRow {
+                area_h: a.count_ones(),
+                area_v: b.count_ones(),
+                m00: u.count_ones(),
+                m10: m10 as u64,
+            };
+        }
+    }
+
+    /// Whether every cell's bits can be read as one unaligned 8-byte window (cells of at
+    /// most 57 px; `words` words of row plus the spare word).
+    fn fits(span: CellSpan, words: usize, len: usize) -> bool {
+        span.cols >= 1
+            && span.block <= 57
+            && (span.cols - 1) * span.stride + span.block <= 64 * words
+            && len > words
+    }
+
+    /// `len` (<= 57) bits of a packed row from bit `start`, read as one unaligned little-endian
+    /// 8-byte window starting at byte `start / 8`.
+    ///
+    /// # Safety
+    /// `start / 8 + 8 <= 8 * bits.len()` (guaranteed by [`fits`] for every cell).
+    #[allow(unsafe_code)]
+    #[inline(always)]
+    unsafe fn chunk(bits: &[u64], start: usize, len: usize) -> u64 {
+        let p = (bits.as_ptr() as *const u8).add(start >> 3) as *const u64;
+        let v = u64::from_le(p.read_unaligned()) >> (start & 7);
+        v & ((1u64 << len) - 1)
     }
 
     #[allow(clippy::needless_range_loop)]

@@ -289,7 +289,7 @@ fn gradient_scalar(
 }
 
 /// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
-const POS_MASK: [u64; 6] = [
+pub const POS_MASK: [u64; 6] = [
     0xAAAA_AAAA_AAAA_AAAA,
     0xCCCC_CCCC_CCCC_CCCC,
     0xF0F0_F0F0_F0F0_F0F0,
@@ -351,7 +351,7 @@ pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
 /// and `t` one column left or right, so one shifted copy of `t` each way (carrying across
 /// words) suffices.
 #[inline(always)]
-fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
+pub fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
     let (up, cur, down, out) = (
         &up[..words],
         &cur[..words],
