@@ -3,16 +3,23 @@
 //! integers as the scalar kernels (and so as the reference): the proptests in
 //! `vision::tests` run every kernel set [`available`] on this CPU against the reference.
 //!
-//! - intensity + hue: 16 pixels per step; RGB is de-interleaved with byte shuffles, `S = R+G+B`
-//!   in u16 lanes, and the hue window is decided without a table lookup when the model's window
-//!   has an exact integer sector form ([`super::kernels::HueSector`], two `madd`-evaluated
-//!   half-plane tests per pixel); otherwise the table is read per pixel.
-//! - Prewitt: 16 pixels per step in i16 lanes from three S rows, `|G| > t` compared in-lane
-//!   and packed to bits with `packs`/`movemask`; the first pixel and the tail use the scalar
-//!   code with border replicate.
+//! - intensity + hue: for a window with an exact narrow (16-bit) sector form and no explicit
+//!   grey mask (the thesis window), 32 pixels per step: one byte shuffle per 4 pixels builds
+//!   the u16 pairs `(R,G)` and `(G,B)`, whose difference `(R−G, G−B)` is already `madd`'s
+//!   operand layout, so the two half-plane tests need no further shuffles and `S = R+G+B`
+//!   comes from the same registers. Other windows: 16 pixels per step with full
+//!   de-interleave (two `madd` tests, or the table read per pixel when no sector form exists).
+//! - Prewitt: 16 pixels per vector in i16 lanes from three S rows, `|G| > t` compared in-lane;
+//!   four vectors' masks are packed (`packs`/`vpermq`/`movemask`) into one 64-bit word in a
+//!   register and stored once; the first pixel and the tail use the scalar code with border
+//!   replicate.
+//! - cell sums (hue popcounts; areas, `M00`, `M10`): each cell's bits are read as one
+//!   unaligned 8-byte window (cells up to 57 px; the window bound is checked once per row),
+//!   with hardware `popcnt`.
 //!
 //! Only `#[target_feature(enable = "avx2")]` functions use intrinsics; they are reachable only
-//! through the kernel table handed out after `is_x86_feature_detected!("avx2")`.
+//! through the kernel table handed out after `is_x86_feature_detected!` says AVX2, POPCNT and
+//! BMI2.
 
 use super::kernels::Kernels;
 
