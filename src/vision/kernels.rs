@@ -289,7 +289,7 @@ fn gradient_scalar(
 }
 
 /// Masks selecting the bit positions whose index has bit k set (for `Σ x` via popcounts).
-const POS_MASK: [u64; 6] = [
+pub const POS_MASK: [u64; 6] = [
     0xAAAA_AAAA_AAAA_AAAA,
     0xCCCC_CCCC_CCCC_CCCC,
     0xF0F0_F0F0_F0F0_F0F0,
@@ -308,11 +308,16 @@ fn extract(bits: &[u64], start: usize, len: usize) -> u64 {
     ((pair >> (start % 64)) as u64) & (u64::MAX >> (64 - len))
 }
 
-/// Σ of bit positions of a ≤64-bit chunk (position 0 = lowest bit).
+/// Σ of bit positions of a chunk of `len` (1..=64) bits (position 0 = lowest bit). Positions
+/// below `len` have no bit `k` set once `2^k >= len`, so those masks are skipped (a 31-px
+/// block needs five popcounts, not six).
 #[inline(always)]
-fn position_sum(v: u64) -> u64 {
+fn position_sum(v: u64, len: usize) -> u64 {
     let mut s = 0u64;
     for (k, m) in POS_MASK.iter().enumerate() {
+        if 1usize << k >= len {
+            break;
+        }
         s += ((v & m).count_ones() as u64) << k;
     }
     s
@@ -321,6 +326,12 @@ fn position_sum(v: u64) -> u64 {
 /// Generic body of [`PopcountFn`]; SIMD kernel sets compile it with `popcnt` enabled.
 #[inline(always)]
 pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
+    if span.block <= 64 {
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            *o = extract(bits, c * span.stride, span.block).count_ones();
+        }
+        return;
+    }
     for (c, o) in out.iter_mut().enumerate().take(span.cols) {
         let start = c * span.stride;
         let mut n = 0;
@@ -335,23 +346,36 @@ pub fn cell_popcounts_generic(bits: &[u64], span: CellSpan, out: &mut [u32]) {
 }
 
 /// `cur` with every bit cleared that has no set bit among its 8 neighbours.
+///
+/// With `n = up | down` and `t = n | cur`, a pixel's 8 neighbours are `n` at its own column
+/// and `t` one column left or right, so one shifted copy of `t` each way (carrying across
+/// words) suffices.
 #[inline(always)]
-fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
-    for i in 0..words {
-        let n = up[i] | down[i];
-        let prev_n = if i > 0 { up[i - 1] | down[i - 1] } else { 0 };
-        let next_n = if i + 1 < words {
-            up[i + 1] | down[i + 1]
+pub fn clean_bits(up: &[u64], cur: &[u64], down: &[u64], out: &mut [u64], words: usize) {
+    let (up, cur, down, out) = (
+        &up[..words],
+        &cur[..words],
+        &down[..words],
+        &mut out[..words],
+    );
+    let t_at = |i: usize| {
+        if i < words {
+            up[i] | down[i] | cur[i]
         } else {
             0
-        };
-        let prev_c = if i > 0 { cur[i - 1] } else { 0 };
-        let next_c = if i + 1 < words { cur[i + 1] } else { 0 };
-        let c = cur[i];
-        // Bit x of (a << 1 | prev >> 63) is a's bit x−1: the left neighbour.
-        let left = (n << 1) | (prev_n >> 63) | (c << 1) | (prev_c >> 63);
-        let right = (n >> 1) | (next_n << 63) | (c >> 1) | (next_c << 63);
-        out[i] = c & (n | left | right);
+        }
+    };
+    let mut prev_t = 0u64;
+    let mut t = t_at(0);
+    for i in 0..words {
+        let next_t = t_at(i + 1);
+        let n = up[i] | down[i];
+        // Bit x of (t << 1 | prev >> 63) is t's bit x−1: the left neighbour.
+        let left = (t << 1) | (prev_t >> 63);
+        let right = (t >> 1) | (next_t << 63);
+        out[i] = cur[i] & (n | left | right);
+        prev_t = t;
+        t = next_t;
     }
 }
 
@@ -366,6 +390,27 @@ pub fn clean_cells_generic(
 ) {
     clean_bits(rows.up_h, rows.cur_h, rows.dn_h, clean_h, rows.words);
     clean_bits(rows.up_v, rows.cur_v, rows.dn_v, clean_v, rows.words);
+    if span.block <= 32 {
+        // One chunk per cell and local x < 32: five position masks, fully unrolled.
+        for (c, o) in out.iter_mut().enumerate().take(span.cols) {
+            let start = c * span.stride;
+            let a = extract(clean_h, start, span.block);
+            let b = extract(clean_v, start, span.block);
+            let u = a | b;
+            let m10 = (u & POS_MASK[0]).count_ones()
+                + ((u & POS_MASK[1]).count_ones() << 1)
+                + ((u & POS_MASK[2]).count_ones() << 2)
+                + ((u & POS_MASK[3]).count_ones() << 3)
+                + ((u & POS_MASK[4]).count_ones() << 4);
+            *o = CellRow {
+                area_h: a.count_ones(),
+                area_v: b.count_ones(),
+                m00: u.count_ones(),
+                m10: m10 as u64,
+            };
+        }
+        return;
+    }
     for (c, o) in out.iter_mut().enumerate().take(span.cols) {
         let start = c * span.stride;
         let mut r = CellRow::default();
@@ -379,7 +424,7 @@ pub fn clean_cells_generic(
             r.area_v += b.count_ones();
             let pc = u.count_ones();
             r.m00 += pc;
-            r.m10 += off as u64 * pc as u64 + position_sum(u);
+            r.m10 += off as u64 * pc as u64 + position_sum(u, l);
             off += l;
         }
         *o = r;
