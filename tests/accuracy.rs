@@ -8,7 +8,6 @@
 //! obstacle on the right), so the tests run without the shared dataset.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::atomic::Ordering;
 
 use grassd::frame::{self, GrayImage, RgbImage};
@@ -18,25 +17,9 @@ use grassd::vision::{Model, Segmentation, Segmenter};
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
 use counting_alloc::{ALLOCATIONS, COUNTING};
-
-fn grassd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_grassd"))
-        .args(args)
-        .output()
-        .expect("run grassd")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{grassd, s, stderr, stdout};
 
 fn default_model_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/default.json")

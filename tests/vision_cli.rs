@@ -3,7 +3,6 @@
 //! and the reason, exit code 2) and the Segmenter's zero-allocation promise.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::atomic::Ordering;
 
 use grassd::frame::{self, GrayImage, RgbImage};
@@ -12,38 +11,9 @@ use grassd::vision::{Model, Segmentation, Segmenter};
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
 use counting_alloc::{ALLOCATIONS, COUNTING};
-
-fn grassd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_grassd"))
-        .args(args)
-        .output()
-        .expect("run grassd")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fixtures")
-        .join(name)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
-
-/// Runs grassd expecting bad input: exit code 2 and every `needles` in stderr.
-fn assert_bad_input(args: &[&str], needles: &[&str]) {
-    let o = grassd(args);
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "args {args:?}\nstderr: {err}");
-    for n in needles {
-        assert!(err.contains(n), "stderr lacks {n:?}: {err}");
-    }
-    assert!(!err.contains("panicked"), "{err}");
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{assert_bad_input, fixture, grassd, s, stderr};
 
 /// A model that suits the replay photos' green grass (hue ~90°) so the mask has both classes.
 fn green_model(dir: &Path) -> (Model, PathBuf) {
