@@ -471,7 +471,7 @@ fn synthetic_pipeline(stride: usize, contact: ContactRow) -> (BinSpec, PolarScan
     let bins = BinSpec::default();
     let projector = GroundProjector::with_options(
         &cal,
-        segmenter.grid().into(),
+        segmenter.grid(),
         &bins,
         ProjectorOptions {
             contact,

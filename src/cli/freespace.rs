@@ -155,9 +155,8 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
         let mut segmenter = Segmenter::new(&model, intr.width, intr.height)
             .with_context(|| format!("camera {}: building the segmenter", cam.id))?;
         let grid = segmenter.grid();
-        let projector =
-            GroundProjector::with_options(&cam.calibration, grid.into(), &bins, options)
-                .with_context(|| format!("camera {}: ground projection", cam.id))?;
+        let projector = GroundProjector::with_options(&cam.calibration, grid, &bins, options)
+            .with_context(|| format!("camera {}: ground projection", cam.id))?;
         let down = args.down.contains(&cam.id);
         let seg = match (&mask, &frame) {
             _ if down => None,
