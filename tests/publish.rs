@@ -79,6 +79,16 @@ impl Proc {
         }
     }
 
+    /// Waits until a stdout line starting with each of `prefixes` has appeared, in any order:
+    /// lines about different services come from independent events and may interleave.
+    fn expect_all(&mut self, desc: &str, prefixes: &[String]) {
+        let mut pending: Vec<&String> = prefixes.iter().collect();
+        while !pending.is_empty() {
+            let line = self.expect(desc, |l| pending.iter().any(|p| l.starts_with(p.as_str())));
+            pending.retain(|p| !line.starts_with(p.as_str()));
+        }
+    }
+
     /// Waits for a stdout line matching `pred`; returns it.
     fn expect(&mut self, desc: &str, pred: impl Fn(&str) -> bool) -> String {
         let deadline = Instant::now() + WATCHDOG;
@@ -588,25 +598,18 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
             "0.5",
         ],
     );
-    for service in [&fs, &mask] {
-        listener.expect("first publisher seen", |l| {
-            l.starts_with(&format!("publisher: {service} "))
-        });
-    }
+    listener.expect_all(
+        "first publisher seen on both services",
+        &[format!("publisher: {fs} "), format!("publisher: {mask} ")],
+    );
 
     first.child.kill().unwrap(); // SIGKILL: no cleanup, its iceoryx2 node is left dead.
     first.child.wait().unwrap();
-    let line = listener.expect("dead or silent after SIGKILL", |l| {
-        l.starts_with(&format!("dead: {fs} ")) || l.starts_with(&format!("silent: {fs} "))
-    });
-    if line.starts_with("silent") {
-        listener.expect("dead after silent", |l| {
-            l.starts_with(&format!("dead: {fs} "))
-        });
-    }
-    listener.expect("mask publisher dead too", |l| {
-        l.starts_with(&format!("dead: {mask} "))
-    });
+    // Each service may first go `silent:`; both must then be reported `dead:`.
+    listener.expect_all(
+        "both publishers dead after SIGKILL",
+        &[format!("dead: {fs} "), format!("dead: {mask} ")],
+    );
 
     let second = fake_publisher(
         &prefix,
