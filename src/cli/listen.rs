@@ -119,6 +119,11 @@ struct Follow<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
     last_seq: Option<u64>,
     last_node: Option<UniqueNodeId>,
     last_rx: Instant,
+    /// Flags of the newest sample: a publisher that vanishes after a STOPPING sample stopped
+    /// cleanly; one that vanishes without it failed.
+    last_flags: u32,
+    /// Silence since the last sample was already reported (once per silence).
+    silence_reported: bool,
     stats: Stats,
 }
 
@@ -130,6 +135,8 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
             last_seq: None,
             last_node: None,
             last_rx: Instant::now(),
+            last_flags: 0,
+            silence_reported: false,
             stats: Stats::default(),
         })
     }
@@ -170,6 +177,8 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
         self.stats.received += 1;
         self.stats.total += 1;
         self.stats.flags_seen |= h.flags;
+        self.last_flags = h.flags;
+        self.silence_reported = false;
         fresh
     }
 
@@ -183,8 +192,16 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
         reaped: &mut Vec<UniqueNodeId>,
     ) -> anyhow::Result<()> {
         let name = self.sub.name().to_owned();
-        if self.status == Status::Live && now.duration_since(self.last_rx) > timeout {
-            self.status = Status::Silent;
+        // A publisher that is gone is as silent as a live one that stopped sending: both are
+        // reported once the timeout passes (once per silence; `Gone` stays `Gone`).
+        if matches!(self.status, Status::Live | Status::Gone)
+            && !self.silence_reported
+            && now.duration_since(self.last_rx) > timeout
+        {
+            if self.status == Status::Live {
+                self.status = Status::Silent;
+            }
+            self.silence_reported = true;
             self.stats.silences += 1;
             println!(
                 "silent: {name} no sample for {} ms (timeout {} ms)",
@@ -229,9 +246,21 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
                              removed through another service)"
                         );
                     }
+                    Liveness::Gone if self.last_flags & crate::msg::flags::STOPPING == 0 => {
+                        // iceoryx2 lets any process clean up a dead node (a new node does so
+                        // on creation, e.g. the restarted daemon), so a killed publisher may
+                        // be gone before we see it dead. Without a STOPPING sample it did not
+                        // stop cleanly: that is a death.
+                        self.status = Status::Dead;
+                        self.stats.deaths += 1;
+                        println!(
+                            "dead: {name} publisher node {id} vanished without a STOPPING \
+                             message (its stale resources were removed by another process)"
+                        );
+                    }
                     Liveness::Gone => {
                         self.status = Status::Gone;
-                        println!("gone: {name} publisher node {id} left the service");
+                        println!("gone: {name} publisher node {id} stopped cleanly (STOPPING)");
                     }
                     Liveness::Alive | Liveness::Unknown => {}
                 }
