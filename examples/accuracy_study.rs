@@ -99,8 +99,17 @@ const THESIS_NAMES: [&str; 9] = [
     "t_mean_h",
     "t_mean_v",
 ];
-/// Width of a block row: own features + thesis statistics.
-const DIM: usize = NUM_FEATURES + THESIS_NAMES.len();
+/// The trees' parameters before the grouped-CV study of 2026-12-16 (the old default).
+const PREVIOUS_TREES: TreeParams = TreeParams {
+    rounds: 80,
+    depth: 3,
+    learning_rate: 0.2,
+    lambda: 1.0,
+    min_child_hessian: 5.0,
+};
+
+/// Width of a block row: own features + thesis statistics + prototype features.
+const DIM: usize = NUM_FEATURES + THESIS_NAMES.len() + PROTO_N;
 
 /// Writes the thesis statistics of one block (normalised to about 0..1) into `out`.
 fn thesis_row(s: &BlockStats, block: usize, out: &mut [f32]) {
@@ -261,6 +270,9 @@ struct Args {
     train_margin: f32,
     /// Only time `Segmenter::segment` with this model file on the 640x480 replay fixtures.
     bench_model: Option<PathBuf>,
+    /// Run the grouped cross-validation experiments instead of the table.
+    cv: bool,
+    cv_folds: usize,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -275,6 +287,8 @@ fn parse_args() -> anyhow::Result<Args> {
         per_class: false,
         train_margin: 0.0,
         bench_model: None,
+        cv: false,
+        cv_folds: 5,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -290,6 +304,8 @@ fn parse_args() -> anyhow::Result<Args> {
             "--per-class" => a.per_class = v == "1",
             "--train-margin" => a.train_margin = v.parse()?,
             "--bench-model" => a.bench_model = Some(v.into()),
+            "--cv" => a.cv = v == "1",
+            "--cv-folds" => a.cv_folds = v.parse()?,
             _ => bail!("unknown option {k}"),
         }
     }
@@ -324,6 +340,14 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
         let l = m.fx.layout();
         let mut features = vec![0f32; l.cells() * DIM];
         m.rows(&img, true, &mut features)?;
+        let mut proto = vec![0f32; l.cells() * PROTO_N];
+        proto_features(&img, l.block, l.stride, &mut proto);
+        for (row, p) in features
+            .chunks_exact_mut(DIM)
+            .zip(proto.chunks_exact(PROTO_N))
+        {
+            row[PROTO_AT..].copy_from_slice(p);
+        }
         let fractions = block_labels(&mask.data, img.width, l.block, l.stride, l.cols, l.rows);
         let labels = fractions.iter().map(|f| f.map(|g| g >= 0.5)).collect();
         frames.push(FrameBlocks {
@@ -412,6 +436,147 @@ fn main() -> anyhow::Result<()> {
         100.0 * grass_frac(&yte)
     );
     let str_ = Samples::new(&xtr, DIM, &ytr)?;
+    if args.cv {
+        let own: Vec<usize> = (0..FIRST_CONTEXT_FEATURE).collect();
+        let pidx = |names: &[&str]| -> Vec<usize> {
+            names
+                .iter()
+                .map(|n| PROTO_AT + PROTO_NAMES.iter().position(|f| f == n).expect("proto name"))
+                .collect()
+        };
+        let with = |extra: Vec<usize>| -> Vec<usize> { own.iter().copied().chain(extra).collect() };
+        let coarse = pidx(&PROTO_NAMES[0..6]);
+        let ori = pidx(&PROTO_NAMES[6..14]);
+        let dark = pidx(&PROTO_NAMES[14..22]);
+        let exgh = pidx(&PROTO_NAMES[22..26]);
+        let chh = pidx(&PROTO_NAMES[26..35]);
+        let all_p: Vec<usize> = (PROTO_AT..DIM - 1).collect();
+        // The CV names' parameters are relative to the previous default (depth 3, 80 rounds
+        // at rate 0.2, min child hessian 5), so the figures stay comparable.
+        let d = PREVIOUS_TREES;
+        let cfg = |name: &str, features: Vec<usize>, params: TreeParams, stack: bool| CvConfig {
+            name: name.into(),
+            features,
+            params,
+            stack,
+        };
+        let col = vec![PROTO_AT + PROTO_N - 1];
+        let cfgs = vec![
+            cfg("own", own.clone(), d, false),
+            cfg("own+coarse", with(coarse.clone()), d, false),
+            cfg("own+ori", with(ori.clone()), d, false),
+            cfg("own+dark/ihist", with(dark.clone()), d, false),
+            cfg("own+exg-hist", with(exgh.clone()), d, false),
+            cfg("own+chroma-hist", with(chh.clone()), d, false),
+            cfg("own+allproto", with(all_p.clone()), d, false),
+            cfg("own+col", with(col.clone()), d, false),
+            cfg("own stacked", own.clone(), d, true),
+            cfg("own+allproto stacked", with(all_p.clone()), d, true),
+            cfg(
+                "own r160 lr0.1",
+                own.clone(),
+                TreeParams {
+                    rounds: 160,
+                    learning_rate: 0.1,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d4 r120 lr0.1",
+                own.clone(),
+                TreeParams {
+                    rounds: 120,
+                    depth: 4,
+                    learning_rate: 0.1,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d5 r100 lr0.1 h20",
+                own.clone(),
+                TreeParams {
+                    rounds: 100,
+                    depth: 5,
+                    learning_rate: 0.1,
+                    min_child_hessian: 20.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d3 r80 h40",
+                own.clone(),
+                TreeParams {
+                    min_child_hessian: 40.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d6 r100 lr0.1 h40",
+                own.clone(),
+                TreeParams {
+                    rounds: 100,
+                    depth: 6,
+                    learning_rate: 0.1,
+                    min_child_hessian: 40.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d5 r160 lr0.06 h20",
+                own.clone(),
+                TreeParams {
+                    rounds: 160,
+                    depth: 5,
+                    learning_rate: 0.06,
+                    min_child_hessian: 20.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg("own default", own.clone(), TreeParams::default(), false),
+            cfg(
+                "own d5 r100 lr0.1 h20 l10",
+                own.clone(),
+                TreeParams {
+                    rounds: 100,
+                    depth: 5,
+                    learning_rate: 0.1,
+                    min_child_hessian: 20.0,
+                    lambda: 10.0,
+                },
+                false,
+            ),
+            cfg(
+                "own+col d5 r100 lr0.1 h20",
+                with(col.clone()),
+                TreeParams {
+                    rounds: 100,
+                    depth: 5,
+                    learning_rate: 0.1,
+                    min_child_hessian: 20.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own+allproto d4 r120 lr0.1",
+                with(all_p.clone()),
+                TreeParams {
+                    rounds: 120,
+                    depth: 4,
+                    learning_rate: 0.1,
+                    ..d
+                },
+                false,
+            ),
+        ];
+        return run_cv(&args, &frames, &cfgs);
+    }
 
     let all: Vec<usize> = (0..DIM).collect();
     let no_row: Vec<usize> = (1..DIM).collect();
@@ -534,13 +699,23 @@ fn main() -> anyhow::Result<()> {
             }),
         ),
         (
+            "trees own-block d3 r80 lr0.2 (previous default)",
+            Box::new(|| {
+                Ok(Classifier::Trees(Trees::train(
+                    &str_,
+                    &own,
+                    PREVIOUS_TREES,
+                )?))
+            }),
+        ),
+        (
             "trees own-block r240 lr0.08 h20",
             Box::new(|| {
                 let p = TreeParams {
                     rounds: 240,
                     learning_rate: 0.08,
                     min_child_hessian: 20.0,
-                    ..TreeParams::default()
+                    ..PREVIOUS_TREES
                 };
                 Ok(Classifier::Trees(Trees::train(&str_, &own, p)?))
             }),
@@ -1056,4 +1231,468 @@ fn write_json(path: &Path, args: &Args, rows: &[Row]) -> anyhow::Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Prototype features (issue 7 follow-up): computed here, naively, to measure candidate feature
+// groups by grouped cross-validation before building them into `vision::features`.
+
+/// Names of the prototype features appended to every block row.
+const PROTO_NAMES: [&str; PROTO_N] = [
+    "p_cedge2",
+    "p_cedge4",
+    "p_cedge8",
+    "p_ccv2",
+    "p_ccv4",
+    "p_ccv8",
+    "p_ori2_h",
+    "p_ori2_v",
+    "p_ori2_d1",
+    "p_ori2_d2",
+    "p_ori4_h",
+    "p_ori4_v",
+    "p_ori4_d1",
+    "p_ori4_d2",
+    "p_dark_frame",
+    "p_dark_block",
+    "p_bright_block",
+    "p_ih0",
+    "p_ih1",
+    "p_ih2",
+    "p_ih3",
+    "p_ih4",
+    "p_exg0",
+    "p_exg1",
+    "p_exg2",
+    "p_exg3",
+    "p_ch00",
+    "p_ch01",
+    "p_ch02",
+    "p_ch10",
+    "p_ch11",
+    "p_ch12",
+    "p_ch20",
+    "p_ch21",
+    "p_ch22",
+    "p_col",
+];
+const PROTO_N: usize = 36;
+const PROTO_AT: usize = NUM_FEATURES + THESIS_NAMES.len();
+
+/// Prototype features of every cell of layout (block, stride) over `img` into `out`
+/// (cells x PROTO_N).
+fn proto_features(img: &RgbImage, block: usize, stride: usize, out: &mut [f32]) {
+    let (w, h) = (img.width, img.height);
+    let cols = (w - block) / stride + 1;
+    let rows = (h - block) / stride + 1;
+    let s: Vec<i32> = img
+        .data
+        .chunks_exact(3)
+        .map(|p| p[0] as i32 + p[1] as i32 + p[2] as i32)
+        .collect();
+    let (cw, ch) = ((cols - 1) * stride + block, (rows - 1) * stride + block);
+    let mut fsum = 0f64;
+    let mut fn_ = 0f64;
+    for y in (0..ch).step_by(2) {
+        for x in (0..cw).step_by(2) {
+            fsum += s[y * w + x] as f64;
+            fn_ += 1.0;
+        }
+    }
+    let fmean = (fsum / fn_).max(1.0);
+    // Box-downsampled S at k = 2, 4, 8.
+    let down = |k: usize| -> (Vec<f32>, usize, usize) {
+        let (dw, dh) = (w / k, h / k);
+        let mut d = vec![0f32; dw * dh];
+        for cy in 0..dh {
+            for cx in 0..dw {
+                let mut a = 0i64;
+                for y in cy * k..cy * k + k {
+                    for x in cx * k..cx * k + k {
+                        a += s[y * w + x] as i64;
+                    }
+                }
+                d[cy * dw + cx] = a as f32 / (k * k) as f32;
+            }
+        }
+        (d, dw, dh)
+    };
+    let ds = [down(2), down(4), down(8)];
+    for r in 0..rows {
+        for c in 0..cols {
+            let (x0, y0) = (c * stride, r * stride);
+            let o = &mut out[(r * cols + c) * PROTO_N..][..PROTO_N];
+            o.fill(0.0);
+            // Pixel level (every second pixel).
+            let mut bsum = 0f64;
+            let mut bn = 0f64;
+            for y in (y0..y0 + block).step_by(2) {
+                for x in (x0..x0 + block).step_by(2) {
+                    bsum += s[y * w + x] as f64;
+                    bn += 1.0;
+                }
+            }
+            let bmean = (bsum / bn).max(1.0);
+            for y in (y0..y0 + block).step_by(2) {
+                for x in (x0..x0 + block).step_by(2) {
+                    let i = y * w + x;
+                    let v = s[i] as f64;
+                    o[14] += (v < 0.5 * fmean) as u8 as f32;
+                    o[15] += (v < 0.6 * bmean) as u8 as f32;
+                    o[16] += (v > 1.5 * bmean) as u8 as f32;
+                    let q = v / fmean;
+                    let ih = if q < 0.5 {
+                        0
+                    } else if q < 0.8 {
+                        1
+                    } else if q < 1.25 {
+                        2
+                    } else if q < 2.0 {
+                        3
+                    } else {
+                        4
+                    };
+                    o[17 + ih] += 1.0;
+                    let (pr, pg, pb) = (
+                        img.data[i * 3] as f64,
+                        img.data[i * 3 + 1] as f64,
+                        img.data[i * 3 + 2] as f64,
+                    );
+                    let sum = (pr + pg + pb).max(1.0);
+                    let e = (2.0 * pg - pr - pb) / sum;
+                    let eb = if e < 0.0 {
+                        0
+                    } else if e < 0.05 {
+                        1
+                    } else if e < 0.15 {
+                        2
+                    } else {
+                        3
+                    };
+                    o[22 + eb] += 1.0;
+                    let (cr, cg) = (pr / sum, pg / sum);
+                    let rb = if cr < 0.28 {
+                        0
+                    } else if cr < 0.34 {
+                        1
+                    } else {
+                        2
+                    };
+                    let gb = if cg < 0.36 {
+                        0
+                    } else if cg < 0.42 {
+                        1
+                    } else {
+                        2
+                    };
+                    o[26 + rb * 3 + gb] += 1.0;
+                }
+            }
+            for v in &mut o[14..35] {
+                *v /= bn as f32;
+            }
+            o[35] = (x0 as f32 + block as f32 / 2.0) / w as f32;
+            // Coarse scales.
+            for (si, (d, dw, dh)) in ds.iter().enumerate() {
+                let k = [2usize, 4, 8][si];
+                let (mut mag, mut m1, mut m2, mut n) = (0f64, 0f64, 0f64, 0f64);
+                let mut ori = [0f64; 4];
+                let cx0 = (x0 + k - 1 - k / 2).div_ceil(k).max(1);
+                let cy0 = (y0 + k - 1 - k / 2).div_ceil(k).max(1);
+                for cy in cy0..dh - 1 {
+                    if cy * k + k / 2 >= y0 + block {
+                        break;
+                    }
+                    for cx in cx0..dw - 1 {
+                        if cx * k + k / 2 >= x0 + block {
+                            break;
+                        }
+                        let v = d[cy * dw + cx] as f64;
+                        let gx = (d[cy * dw + cx + 1] - d[cy * dw + cx - 1]) as f64;
+                        let gy = (d[(cy + 1) * dw + cx] - d[(cy - 1) * dw + cx]) as f64;
+                        let m = gx.abs() + gy.abs();
+                        mag += m;
+                        m1 += v;
+                        m2 += v * v;
+                        n += 1.0;
+                        let b = if gx.abs() > 2.0 * gy.abs() {
+                            0
+                        } else if gy.abs() > 2.0 * gx.abs() {
+                            1
+                        } else if gx * gy > 0.0 {
+                            2
+                        } else {
+                            3
+                        };
+                        ori[b] += m;
+                    }
+                }
+                let n = n.max(1.0);
+                o[si] = (mag / n / bmean) as f32;
+                let mm = m1 / n;
+                o[3 + si] = ((m2 / n - mm * mm).max(0.0).sqrt() / bmean) as f32;
+                if si < 2 {
+                    let tot = ori.iter().sum::<f64>().max(1e-9);
+                    for b in 0..4 {
+                        o[6 + si * 4 + b] = (ori[b] / tot) as f32;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Grouped k-fold over frames: the fold of a frame from its id's group (id / 20).
+fn cv_fold(id: &str, k: usize) -> usize {
+    let n: u64 = id
+        .trim_start_matches("iid")
+        .parse()
+        .unwrap_or_else(|_| fnv1a(id.as_bytes()));
+    ((fnv1a(&(n / 20).to_le_bytes()) >> 11) % k as u64) as usize
+}
+
+/// One grouped-CV configuration: which columns, which tree parameters, optional stacking.
+struct CvConfig {
+    name: String,
+    features: Vec<usize>,
+    params: TreeParams,
+    stack: bool,
+}
+
+/// Grouped k-fold CV over the non-test frames: pooled out-of-fold scores -> AUC and obstacle
+/// recall at the target grass recall (threshold read off the pooled out-of-fold scores), and
+/// the spread of the per-fold obstacle recall at that threshold.
+fn run_cv(args: &Args, frames: &[FrameBlocks], cfgs: &[CvConfig]) -> anyhow::Result<()> {
+    let k = args.cv_folds;
+    let pool: Vec<&FrameBlocks> = frames.iter().filter(|f| f.part != Part::Test).collect();
+    let fold: Vec<usize> = pool.iter().map(|f| cv_fold(&f.id, k)).collect();
+    println!(
+        "# grouped {k}-fold CV over {} train+validation frames (fold sizes {:?})",
+        pool.len(),
+        (0..k)
+            .map(|j| fold.iter().filter(|&&f| f == j).count())
+            .collect::<Vec<_>>()
+    );
+    let rows_of = |sel: &dyn Fn(usize) -> bool| -> (Vec<f32>, Vec<bool>) {
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for (fi, f) in pool.iter().enumerate() {
+            if !sel(fi) {
+                continue;
+            }
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
+                    y.push(*g);
+                }
+            }
+        }
+        (x, y)
+    };
+    println!("| config | OOF AUC | OOF obstacle recall @ grass {:.2} | per-fold obstacle recall (min..max) | per-fold grass recall (min..max) | s |", args.target);
+    println!("|---|---|---|---|---|---|");
+    for c in cfgs {
+        if args
+            .only
+            .as_ref()
+            .is_some_and(|o| !o.split(',').any(|n| n == c.name))
+        {
+            continue;
+        }
+        let t0 = Instant::now();
+        // Per-frame out-of-fold scores (cells of each pool frame).
+        let mut frame_scores: Vec<Vec<f32>> =
+            pool.iter().map(|f| vec![0f32; f.cols * f.rows]).collect();
+        let results: Vec<anyhow::Result<Vec<(usize, Vec<f32>)>>> = std::thread::scope(|sc| {
+            let hs: Vec<_> = (0..k)
+                .map(|j| {
+                    let rows_of = &rows_of;
+                    let pool = &pool;
+                    let fold = &fold;
+                    sc.spawn(move || -> anyhow::Result<Vec<(usize, Vec<f32>)>> {
+                        let (x, y) = rows_of(&|fi| fold[fi] != j);
+                        let clf = Trees::train(&Samples::new(&x, DIM, &y)?, &c.features, c.params)?;
+                        let mut out = Vec::new();
+                        for (fi, f) in pool.iter().enumerate() {
+                            if fold[fi] == j {
+                                let mut s = vec![0f32; f.cols * f.rows];
+                                for (i, row) in f.features.chunks_exact(DIM).enumerate() {
+                                    s[i] = clf.score(row);
+                                }
+                                out.push((fi, s));
+                            }
+                        }
+                        Ok(out)
+                    })
+                })
+                .collect();
+            hs.into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("fold panicked")))
+                })
+                .collect()
+        });
+        for r in results {
+            for (fi, s) in r? {
+                frame_scores[fi] = s;
+            }
+        }
+        if c.stack {
+            // Second stage on the 3x3 neighbourhood of first-stage scores, trained and
+            // evaluated by the same folds on the out-of-fold first-stage scores.
+            let stack_rows = |fi: usize| -> Vec<f32> {
+                let f = pool[fi];
+                stack_features(&frame_scores[fi], f.cols, f.rows, &f.features)
+            };
+            let srows: Vec<Vec<f32>> = (0..pool.len()).map(stack_rows).collect();
+            let mut out_scores: Vec<Vec<f32>> = frame_scores.clone();
+            for j in 0..k {
+                let (mut x, mut y) = (Vec::new(), Vec::new());
+                for (fi, f) in pool.iter().enumerate() {
+                    if fold[fi] == j {
+                        continue;
+                    }
+                    for (i, l) in f.labels.iter().enumerate() {
+                        if let Some(g) = l {
+                            x.extend_from_slice(&srows[fi][i * STACK_N..(i + 1) * STACK_N]);
+                            y.push(*g);
+                        }
+                    }
+                }
+                let p2 = TreeParams {
+                    rounds: 40,
+                    ..PREVIOUS_TREES
+                };
+                let st = Trees::train(
+                    &Samples::new(&x, STACK_N, &y)?,
+                    &(0..STACK_N).collect::<Vec<_>>(),
+                    p2,
+                )?;
+                for fi in 0..pool.len() {
+                    if fold[fi] == j {
+                        for (i, row) in srows[fi].chunks_exact(STACK_N).enumerate() {
+                            out_scores[fi][i] = st.score(row);
+                        }
+                    }
+                }
+            }
+            frame_scores = out_scores;
+        }
+        let (mut s_all, mut y_all, mut f_all, mut q_all) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (fi, f) in pool.iter().enumerate() {
+            for (i, l) in f.labels.iter().enumerate() {
+                if let Some(g) = l {
+                    s_all.push(frame_scores[fi][i]);
+                    y_all.push(*g);
+                    f_all.push(fold[fi]);
+                    q_all.push(f.fractions[i].unwrap_or(0.0));
+                }
+            }
+        }
+        let thr = operating_point::threshold_for_grass_recall(&s_all, &y_all, args.target)?;
+        let m = metrics_at(&s_all, &y_all, thr);
+        let auc = roc_auc(&s_all, &y_all);
+        let (mut omin, mut omax, mut gmin, mut gmax) = (1f64, 0f64, 1f64, 0f64);
+        for j in 0..k {
+            let (s, y): (Vec<f32>, Vec<bool>) = s_all
+                .iter()
+                .zip(&y_all)
+                .zip(&f_all)
+                .filter(|(_, &f)| f == j)
+                .map(|((s, y), _)| (*s, *y))
+                .unzip();
+            let mj = metrics_at(&s, &y, thr);
+            omin = omin.min(mj.obstacle_recall);
+            omax = omax.max(mj.obstacle_recall);
+            gmin = gmin.min(mj.grass_recall);
+            gmax = gmax.max(mj.grass_recall);
+        }
+        println!(
+            "| {} | {:.3} | {:.3} | {:.3}..{:.3} | {:.3}..{:.3} | {:.0} |",
+            c.name,
+            auc,
+            m.obstacle_recall,
+            omin,
+            omax,
+            gmin,
+            gmax,
+            t0.elapsed().as_secs_f64()
+        );
+        // Diagnosis: how much of the error sits in mixed blocks (grass fraction 0.1..0.9)?
+        let (mut pass_mixed, mut pass_pure, mut obst_mixed, mut obst_pure) = (0, 0, 0, 0);
+        let (mut miss_mixed, mut miss_pure, mut g_mixed, mut g_pure) = (0, 0, 0, 0);
+        for ((&sc, &g), &q) in s_all.iter().zip(&y_all).zip(&q_all) {
+            let mixed = q > 0.1 && q < 0.9;
+            let called = sc >= thr;
+            match (g, mixed) {
+                (false, true) => {
+                    obst_mixed += 1;
+                    pass_mixed += called as usize;
+                }
+                (false, false) => {
+                    obst_pure += 1;
+                    pass_pure += called as usize;
+                }
+                (true, true) => {
+                    g_mixed += 1;
+                    miss_mixed += (!called) as usize;
+                }
+                (true, false) => {
+                    g_pure += 1;
+                    miss_pure += (!called) as usize;
+                }
+            }
+        }
+        println!(
+            "#   obstacles passed: pure {pass_pure}/{obst_pure} ({:.1} %), mixed {pass_mixed}/{obst_mixed} ({:.1} %); grass missed: pure {miss_pure}/{g_pure} ({:.1} %), mixed {miss_mixed}/{g_mixed} ({:.1} %)",
+            100.0 * pass_pure as f64 / obst_pure.max(1) as f64,
+            100.0 * pass_mixed as f64 / obst_mixed.max(1) as f64,
+            100.0 * miss_pure as f64 / g_pure.max(1) as f64,
+            100.0 * miss_mixed as f64 / g_mixed.max(1) as f64,
+        );
+    }
+    Ok(())
+}
+
+const STACK_N: usize = 8;
+
+/// Second-stage row per cell: own score, mean / min / max of the existing 8-neighbours' scores,
+/// the scores above and below (own when at the border), the row, and the own-minus-mean.
+fn stack_features(scores: &[f32], cols: usize, rows: usize, feats: &[f32]) -> Vec<f32> {
+    let mut out = vec![0f32; cols * rows * STACK_N];
+    for r in 0..rows {
+        for c in 0..cols {
+            let i = r * cols + c;
+            let own = scores[i];
+            let (mut sum, mut n, mut mn, mut mx) = (0f32, 0f32, f32::INFINITY, f32::NEG_INFINITY);
+            for rr in r.saturating_sub(1)..(r + 2).min(rows) {
+                for cc in c.saturating_sub(1)..(c + 2).min(cols) {
+                    if (rr, cc) == (r, c) {
+                        continue;
+                    }
+                    let v = scores[rr * cols + cc];
+                    sum += v;
+                    n += 1.0;
+                    mn = mn.min(v);
+                    mx = mx.max(v);
+                }
+            }
+            let mean = if n > 0.0 { sum / n } else { own };
+            let above = if r > 0 { scores[i - cols] } else { own };
+            let below = if r + 1 < rows { scores[i + cols] } else { own };
+            let o = &mut out[i * STACK_N..(i + 1) * STACK_N];
+            o.copy_from_slice(&[
+                own,
+                mean,
+                mn.min(own),
+                mx.max(own),
+                above,
+                below,
+                feats[i * DIM],
+                own - mean,
+            ]);
+        }
+    }
+    out
 }

@@ -25,7 +25,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 /// Most features one classifier may use (stack buffers in scoring).
-pub const MAX_DIM: usize = 64;
+pub const MAX_DIM: usize = 128;
 
 /// Why a classifier could not be trained.
 #[derive(Debug, thiserror::Error)]
