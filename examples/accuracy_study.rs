@@ -540,6 +540,30 @@ fn main() -> anyhow::Result<()> {
             ),
             cfg("own default", own.clone(), TreeParams::default(), false),
             cfg(
+                "own d7 r100 lr0.1 h40",
+                own.clone(),
+                TreeParams {
+                    rounds: 100,
+                    depth: 7,
+                    learning_rate: 0.1,
+                    min_child_hessian: 40.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
+                "own d6 r150 lr0.1 h80",
+                own.clone(),
+                TreeParams {
+                    rounds: 150,
+                    depth: 6,
+                    learning_rate: 0.1,
+                    min_child_hessian: 80.0,
+                    ..d
+                },
+                false,
+            ),
+            cfg(
                 "own d5 r100 lr0.1 h20 l10",
                 own.clone(),
                 TreeParams {

@@ -321,6 +321,9 @@ pub struct Trees {
     pub params: TreeParams,
 }
 
+/// Rows that walk the trees together in [`Trees::score_rows`].
+pub const TREE_LANES: usize = 8;
+
 /// Hyper-parameters of [`Trees`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TreeParams {
@@ -335,15 +338,19 @@ pub struct TreeParams {
 
 impl Default for TreeParams {
     fn default() -> Self {
-        // 80 rounds of depth 3 at rate 0.2: in the study (ycor-dev, grouped split) as good as
-        // 120 at 0.15 or 240 at 0.08 within split noise, and 80 x 3 comparisons per block keep
-        // scoring near 80 µs per 640x480 frame.
+        // Chosen by grouped 5-fold cross-validation over the ycor-dev train + validation frames
+        // (accuracy_study --cv 1; pooled out-of-fold obstacle recall at 95 % grass recall):
+        // depth 3 x 80 rounds at 0.2 (the previous default) 0.668, depth 4 0.685, depth 5
+        // 0.690 (160 rounds at 0.06: 0.691, so rounds matter less than depth), depth 6 x 100
+        // at 0.1 with min child hessian 40: 0.699, depth 7: 0.700, depth 6 x 150 rounds with
+        // min child hessian 80: 0.707 (AUC 0.912; the previous default's 0.899). Deeper trees
+        // cost scoring time, which `Trees::score_rows` wins back by walking 8 blocks at once.
         Self {
-            rounds: 80,
-            depth: 3,
-            learning_rate: 0.2,
+            rounds: 150,
+            depth: 6,
+            learning_rate: 0.1,
             lambda: 1.0,
-            min_child_hessian: 5.0,
+            min_child_hessian: 80.0,
         }
     }
 }
@@ -390,10 +397,16 @@ impl Classifier {
         }
     }
 
-    /// Scores every row of a row-major matrix into `out`.
+    /// Scores every row of a row-major matrix into `out` (as [`score`](Self::score) row by
+    /// row; trees walk [`TREE_LANES`] rows at once, bit-identical). No allocation.
     pub fn score_all(&self, x: &[f32], dim: usize, out: &mut [f32]) {
-        for (o, row) in out.iter_mut().zip(x.chunks_exact(dim)) {
-            *o = self.score(row);
+        match self {
+            Classifier::Trees(t) => t.score_rows(x, dim, out),
+            _ => {
+                for (o, row) in out.iter_mut().zip(x.chunks_exact(dim)) {
+                    *o = self.score(row);
+                }
+            }
         }
     }
 }
@@ -799,6 +812,49 @@ impl Trees {
         self.leaf.len() >> self.depth
     }
 
+    /// Scores every row of the row-major matrix `x` (`dim` wide) into `out`, exactly as
+    /// [`score`](Self::score) does row by row (same additions in the same order, so
+    /// bit-identical), but [`TREE_LANES`] rows walk each tree together: a tree walk is a chain
+    /// of dependent loads and compares, and interleaving independent rows hides its latency
+    /// (the deeper trees of the default model made scoring the largest part of the frame cost).
+    /// Rows beyond `out.len()` or a short last row are left alone.
+    pub fn score_rows(&self, x: &[f32], dim: usize, out: &mut [f32]) {
+        if dim == 0 {
+            return;
+        }
+        let internal = (1usize << self.depth) - 1;
+        let n = out.len().min(x.len() / dim);
+        let mut start = 0;
+        while start + TREE_LANES <= n {
+            let rows: [&[f32]; TREE_LANES] =
+                std::array::from_fn(|l| &x[(start + l) * dim..(start + l + 1) * dim]);
+            let mut t = [self.base as f32; TREE_LANES];
+            for ((feat, thr), leaf) in self
+                .split_feature
+                .chunks_exact(internal)
+                .zip(self.split_threshold.chunks_exact(internal))
+                .zip(self.leaf.chunks_exact(internal + 1))
+            {
+                let mut k = [0usize; TREE_LANES];
+                for _ in 0..self.depth {
+                    for (kl, row) in k.iter_mut().zip(&rows) {
+                        let v = row.get(feat[*kl] as usize).copied().unwrap_or(f32::NAN);
+                        *kl = 2 * *kl + 1 + (v >= thr[*kl]) as usize;
+                    }
+                }
+                for (tl, kl) in t.iter_mut().zip(&k) {
+                    *tl += leaf[kl - internal];
+                }
+            }
+            out[start..start + TREE_LANES].copy_from_slice(&t);
+            start += TREE_LANES;
+        }
+        for i in start..n {
+            out[i] = self.score(&x[i * dim..(i + 1) * dim]);
+        }
+    }
+
+    /// Grass score of one row: base + the leaf each tree reaches.
     #[inline]
     pub fn score(&self, row: &[f32]) -> f32 {
         let internal = (1usize << self.depth) - 1;
@@ -1107,10 +1163,11 @@ impl LearnedPath {
             .extract(img, &mut self.features)
             .map_err(vision_error)?;
         let thr = self.bc.threshold();
-        for (i, row) in self.features.chunks_exact(NUM_FEATURES).enumerate() {
-            let s = self.bc.classifier.score(row);
-            self.scores[i] = s;
-            self.raw[i] = s >= thr;
+        self.bc
+            .classifier
+            .score_all(&self.features, NUM_FEATURES, &mut self.scores);
+        for (r, &s) in self.raw.iter_mut().zip(&self.scores) {
+            *r = s >= thr;
         }
         self.bc
             .postfilter
@@ -1401,6 +1458,16 @@ mod tests {
         assert!((g.inv_cov[0] - 0.75).abs() < 1e-12 && g.inv_cov[1].abs() < 1e-12);
     }
 
+    /// Small trees for the 400-sample toy set (the default's minimum child hessian of 40
+    /// would forbid splitting its quadrants).
+    const XOR_PARAMS: TreeParams = TreeParams {
+        rounds: 30,
+        depth: 3,
+        learning_rate: 0.2,
+        lambda: 1.0,
+        min_child_hessian: 5.0,
+    };
+
     #[test]
     fn boosted_trees_learn_an_xor_that_no_linear_model_can() {
         let mut x = Vec::new();
@@ -1412,29 +1479,13 @@ mod tests {
             y.push((a > 0.0) != (b > 0.0));
         }
         let s = Samples::new(&x, 2, &y).unwrap();
-        let t = Trees::train(
-            &s,
-            &[0, 1],
-            TreeParams {
-                rounds: 30,
-                ..TreeParams::default()
-            },
-        )
-        .unwrap();
+        let t = Trees::train(&s, &[0, 1], XOR_PARAMS).unwrap();
         let correct = (0..s.len())
             .filter(|&i| (t.score(s.row(i)) > 0.0) == y[i])
             .count();
         assert!(correct >= 390, "{correct}");
         // Trained twice: identical (deterministic).
-        let t2 = Trees::train(
-            &s,
-            &[0, 1],
-            TreeParams {
-                rounds: 30,
-                ..TreeParams::default()
-            },
-        )
-        .unwrap();
+        let t2 = Trees::train(&s, &[0, 1], XOR_PARAMS).unwrap();
         assert_eq!(t, t2);
     }
 
@@ -1465,6 +1516,75 @@ mod tests {
         let refs: Vec<&str> = names.iter().map(|n| n.as_str()).collect();
         let f = assign_folds(&refs, 3);
         assert!((0..3).all(|k| f.contains(&k)), "{f:?}");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// The interleaved tree walk of `score_rows` equals `score` row by row, bit for bit,
+        /// for random trees (any depth, NaN features included) and any row count.
+        #[test]
+        fn interleaved_tree_scoring_equals_scoring_row_by_row(
+            depth in 1usize..7, rounds in 1usize..6, dim in 1usize..9, n in 0usize..30,
+            seed in proptest::prelude::any::<u64>(),
+        ) {
+            let mut state = seed | 1;
+            let mut next = move || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state
+            };
+            let mut unit = || (next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
+            let internal = (1usize << depth) - 1;
+            let split_feature: Vec<u16> = (0..internal * rounds).map(|i| (i * 7 % dim) as u16).collect();
+            let split_threshold: Vec<f32> = (0..internal * rounds).map(|_| unit()).collect();
+            let leaf: Vec<f32> = (0..(internal + 1) * rounds).map(|_| unit()).collect();
+            let t = Trees {
+                standardizer: ident_standardizer(dim),
+                base: 0.25,
+                depth,
+                split_feature,
+                split_threshold,
+                leaf,
+                params: TreeParams::default(),
+            };
+            let x: Vec<f32> = (0..n * dim)
+                .map(|i| if i % 11 == 5 { f32::NAN } else { unit() })
+                .collect();
+            let mut got = vec![f32::NAN; n];
+            t.score_rows(&x, dim, &mut got);
+            for (i, g) in got.iter().enumerate() {
+                let want = t.score(&x[i * dim..(i + 1) * dim]);
+                proptest::prop_assert_eq!(g.to_bits(), want.to_bits(), "row {}", i);
+            }
+        }
+    }
+
+    #[test]
+    fn a_hand_built_tree_scores_the_leaf_its_comparisons_reach() {
+        // One depth-2 tree over a 2-wide row: root x0 >= 0.5, then x1 >= 1.0 (left) or
+        // x1 >= -1.0 (right); leaves 1, 2, 3, 4; base 0.5.
+        let t = Trees {
+            standardizer: ident_standardizer(2),
+            base: 0.5,
+            depth: 2,
+            split_feature: vec![0, 1, 1],
+            split_threshold: vec![0.5, 1.0, -1.0],
+            leaf: vec![1.0, 2.0, 3.0, 4.0],
+            params: TreeParams::default(),
+        };
+        let rows = [[0.0f32, 0.0], [0.0, 2.0], [1.0, -2.0], [1.0, 0.0]];
+        let want = [1.5f32, 2.5, 3.5, 4.5];
+        for (r, w) in rows.iter().zip(want) {
+            assert_eq!(t.score(r), w, "{r:?}");
+        }
+        // Nine rows: one full lane group of 8 plus a remainder row.
+        let x: Vec<f32> = (0..9).flat_map(|i| rows[i % 4]).collect();
+        let mut out = [0f32; 9];
+        t.score_rows(&x, 2, &mut out);
+        for (i, o) in out.iter().enumerate() {
+            assert_eq!(*o, want[i % 4], "row {i}");
+        }
     }
 
     #[test]
