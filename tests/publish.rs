@@ -790,13 +790,13 @@ mod alloc_count {
 #[global_allocator]
 static ALLOC: alloc_count::Counting = alloc_count::Counting;
 
-/// iceoryx2 0.10 itself allocates once per loan (the per-sample shared state is an `Arc`,
-/// `ChunkMutSharedState::new`), so "no allocation per publish" is not reachable through its
-/// loan API. What grassd controls is that it adds nothing: a `publish_*` call allocates exactly
-/// as often as a bare iceoryx2 `loan_uninit` + `send` of the same type, and receiving
-/// allocates nothing.
+/// Stock iceoryx2 0.10 allocates once per loan (the per-sample shared state is an `Arc`,
+/// `ChunkMutSharedState::new`); the daemon's `PooledIpc` service recycles that object. So a
+/// `publish_*` call allocates nothing at all in steady state, while a bare `ipc_threadsafe`
+/// `loan_uninit` + `send` of the same type (the baseline, measured alongside) allocates once,
+/// and receiving allocates nothing.
 #[test]
-fn publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing() {
+fn publishing_allocates_nothing_where_a_bare_iceoryx2_loan_allocates_once_and_receiving_nothing() {
     use grassd::msg::{Freespace, Mask};
     use grassd::publish::{PublishConfig, Publisher};
     use iceoryx2::prelude::*;
@@ -865,25 +865,19 @@ fn publishing_allocates_no_more_than_a_bare_iceoryx2_loan_and_receiving_nothing(
             p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
         }
     });
-    let receive = count(&mut || {
+    let publish_and_receive = count(&mut || {
         for i in 0..N as u32 {
             p.publish_freespace(|f| f.bin_count = i % 720).unwrap();
             let _ = sub.receive().unwrap().expect("a sample");
         }
-    }) - baseline; // minus the publishing part
-    assert!(
-        baseline <= N,
-        "iceoryx2 baseline: {baseline} allocations in {N} sends"
-    );
+    });
     assert_eq!(
-        masks, baseline,
-        "publish_mask allocated beyond iceoryx2's loan"
+        baseline, N,
+        "stock iceoryx2 0.10 allocates once per loan; if that changed, PooledIpc may be unneeded"
     );
-    assert_eq!(
-        freespace, baseline,
-        "publish_freespace allocated beyond iceoryx2's loan"
-    );
-    assert_eq!(receive, 0, "receive allocated");
+    assert_eq!(masks, 0, "publish_mask allocated");
+    assert_eq!(freespace, 0, "publish_freespace allocated");
+    assert_eq!(publish_and_receive, 0, "publish + receive allocated");
 }
 
 // ---- The same must-shows against the real daemon (`grassd run` on a replay config). ----

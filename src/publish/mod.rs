@@ -69,9 +69,10 @@
 //! `grassd listen` as `nobody` against a root publisher.
 //!
 //! # Threads
-//! [`Publisher`] defaults to `ipc_threadsafe::Service` so it is `Send` and can live in the
-//! pipeline's result-sink thread. It is wire-compatible with `ipc::Service` subscribers (the
-//! difference is only in-process locking). The core is generic over
+//! [`Publisher`] defaults to [`pooled::PooledIpc`]: `ipc_threadsafe::Service` (so it is `Send`
+//! and can live in the pipeline's result-sink thread) with pooled per-loan bookkeeping, so
+//! publishing allocates nothing per sample. It is wire-compatible with `ipc::Service`
+//! subscribers (the differences are only in-process locking and where that bookkeeping lives). The core is generic over
 //! `S: iceoryx2::service::Service`: tests use `local::Service` through [`Publisher::create`].
 //! iceoryx2's own signal handling is disabled (`SignalHandlingMode::Disabled`): the daemon
 //! owns SIGINT/SIGTERM.
@@ -91,6 +92,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use crate::msg::{self, FrameHeader, Freespace, Mask};
 
 pub mod dump;
+pub mod pooled;
 pub mod subscribe;
 
 /// Samples a late subscriber receives at once when it connects.
@@ -318,7 +320,7 @@ fn send_typed<S: Service, T: Debug + ZeroCopySend + ZeroIsValid + 'static>(
 }
 
 /// The daemon's iceoryx2 publisher (see the module docs for services and semantics).
-pub struct Publisher<S: Service = ipc_threadsafe::Service> {
+pub struct Publisher<S: Service = pooled::PooledIpc> {
     // Field order is drop order: ports before the node.
     masks: Vec<Channel<S, Mask, ()>>,
     freespace: Channel<S, Freespace, ()>,
@@ -328,7 +330,7 @@ pub struct Publisher<S: Service = ipc_threadsafe::Service> {
     node: Node<S>,
 }
 
-impl Publisher<ipc_threadsafe::Service> {
+impl Publisher<pooled::PooledIpc> {
     /// Creates the daemon's node (signal handling disabled) and opens or creates every
     /// service, for inter-process use.
     ///
