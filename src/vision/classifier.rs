@@ -1052,6 +1052,7 @@ fn vision_error(e: super::features::FeatureError) -> VisionError {
             width,
             height,
         },
+        F::Band(source) => VisionError::Band { source },
         other => VisionError::InvalidModel {
             reason: other.to_string(),
         },
@@ -1133,6 +1134,12 @@ impl LearnedPath {
 
     pub fn classifier(&self) -> &BlockClassifier {
         &self.bc
+    }
+
+    /// Extracts the features of every following frame in bands on `pool` (see
+    /// [`FeatureExtractor::set_bands`]).
+    pub fn set_bands(&mut self, pool: std::sync::Arc<super::bands::BandPool>) {
+        self.fx.set_bands(pool);
     }
 }
 

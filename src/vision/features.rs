@@ -32,6 +32,10 @@
 //! - `subsample = 2` uses every second pixel in x and y (Prewitt still sees full-resolution
 //!   neighbours): a quarter of the per-pixel work for colour means that barely move.
 
+use std::ops::Range;
+use std::sync::{Arc, Mutex};
+
+use super::bands::{band_range, BandPanicked, BandPool};
 use crate::frame::RgbView;
 
 /// Number of integer per-pixel channels summed per block.
@@ -160,6 +164,8 @@ pub enum FeatureError {
         got: usize,
         cells: usize,
     },
+    #[error(transparent)]
+    Band(#[from] BandPanicked),
 }
 
 /// The block layout shared with `vision::BlockGrid`: cell (col,row) covers
@@ -482,13 +488,10 @@ fn gcd(a: usize, b: usize) -> usize {
     }
 }
 
-/// Computes the block features of frames of one size; owns all scratch buffers.
+/// Per-band scratch and output: the ring of S rows, one tile row of sums and its prefix, and
+/// the block sums of the band's grid rows (see [`FeatureExtractor::set_bands`]).
 #[derive(Debug, Clone)]
-pub struct FeatureExtractor {
-    layout: Layout,
-    cfg: FeatureConfig,
-    tile: usize,
-    tiles_x: usize,
+struct BandScratch {
     /// Padded S rows (width + 2) for the Prewitt window: rows y-1, y, y+1.
     s_rows: [Vec<i32>; 3],
     s_row_idx: [usize; 3],
@@ -499,68 +502,24 @@ pub struct FeatureExtractor {
     tile_row: Vec<i64>,
     /// Horizontal prefix over `tile_row`: (tiles_x + 1) * NUM_CHANNELS.
     prefix: Vec<i64>,
-    /// Block sums: cells * NUM_CHANNELS.
+    /// Block sums of this band's grid rows: band rows * cols * NUM_CHANNELS.
     blocks: Vec<i64>,
+    /// Channel sums over the tile rows this band owns (each tile row is owned by one band).
     total: Vec<i64>,
-    /// Per grid row means of the context keys: rows * CONTEXT_KEYS.
-    row_means: Vec<f32>,
-    /// `hue_bin` as a function of (R−G, G−B): 511 x 511 entries (the bin depends on the
-    /// channel differences only). A table lookup instead of data-dependent branches, which
-    /// mispredict on natural images.
-    hue_lut: Vec<u8>,
 }
 
-impl FeatureExtractor {
-    /// An extractor for `width`x`height` frames and the given block layout.
-    ///
-    /// # Errors
-    /// [`FeatureError::Geometry`] when the block does not fit, [`FeatureError::Subsample`] when
-    /// `cfg.subsample` is 0 or larger than the block.
-    pub fn new(
-        width: usize,
-        height: usize,
-        block: usize,
-        stride: usize,
-        cfg: FeatureConfig,
-    ) -> Result<Self, FeatureError> {
-        let layout = Layout::new(width, height, block, stride)?;
-        if cfg.subsample == 0 || cfg.subsample > block {
-            return Err(FeatureError::Subsample {
-                subsample: cfg.subsample,
-                block,
-            });
-        }
-        let tile = gcd(block, stride);
-        let tiles_x = layout.covered_w() / tile;
-        Ok(Self {
-            layout,
-            cfg,
-            tile,
-            tiles_x,
+impl BandScratch {
+    fn new(width: usize, tiles_x: usize, cells: usize) -> Self {
+        Self {
             s_rows: [vec![0; width + 2], vec![0; width + 2], vec![0; width + 2]],
             s_row_idx: [usize::MAX; 3],
             col_sum: vec![0; width + 2],
             row_diff: vec![0; width + 2],
             tile_row: vec![0; tiles_x * NUM_CHANNELS],
             prefix: vec![0; (tiles_x + 1) * NUM_CHANNELS],
-            blocks: vec![0; layout.cells() * NUM_CHANNELS],
+            blocks: vec![0; cells * NUM_CHANNELS],
             total: vec![0; NUM_CHANNELS],
-            row_means: vec![0.0; layout.rows * CONTEXT_KEYS],
-            hue_lut: build_hue_lut(cfg.grey_chroma as i32),
-        })
-    }
-
-    pub fn layout(&self) -> Layout {
-        self.layout
-    }
-
-    pub fn config(&self) -> FeatureConfig {
-        self.cfg
-    }
-
-    /// Number of `f32` values [`extract`](Self::extract) writes: cells × [`NUM_FEATURES`].
-    pub fn output_len(&self) -> usize {
-        self.layout.cells() * NUM_FEATURES
+        }
     }
 
     /// Makes S row `y` available in one of the three ring slots and returns the slot.
@@ -594,33 +553,30 @@ impl FeatureExtractor {
         }
         slot
     }
+}
 
-    /// Writes the features of every block of `img` into `out` (cell-major: cell i's features at
-    /// `out[i*NUM_FEATURES..(i+1)*NUM_FEATURES]`). Allocates nothing.
-    ///
-    /// # Errors
-    /// [`FeatureError::ImageSize`] when `img` is not the size the extractor was built for,
-    /// [`FeatureError::OutputSize`] when `out` has the wrong length.
-    pub fn extract(&mut self, img: RgbView<'_>, out: &mut [f32]) -> Result<(), FeatureError> {
+/// What every band reads and nobody writes while a frame is extracted.
+#[derive(Debug, Clone)]
+struct Plan {
+    layout: Layout,
+    cfg: FeatureConfig,
+    tile: usize,
+    tiles_x: usize,
+    /// `hue_bin` as a function of (R−G, G−B): 511 x 511 entries (the bin depends on the
+    /// channel differences only). A table lookup instead of data-dependent branches, which
+    /// mispredict on natural images.
+    hue_lut: Vec<u8>,
+}
+
+impl Plan {
+    /// Adds the channel sums of grid rows `band` into `sc.blocks` (indexed from the band's
+    /// first row) and the band's own tile rows into `sc.total`. Reads the tile rows every
+    /// block of the band covers, so overlapping blocks (stride < block) near a band edge see
+    /// the same pixels as in one pass; a tile row counts towards `total` only in the band
+    /// that owns it (`[first row · tile_stride, next band's first row · tile_stride)`, the
+    /// last band up to the covered height).
+    fn accumulate_band(&self, img: &RgbView<'_>, band: Range<usize>, sc: &mut BandScratch) {
         let l = self.layout;
-        if img.width != l.width
-            || img.height != l.height
-            || img.data.len() != l.width * l.height * 3
-        {
-            return Err(FeatureError::ImageSize {
-                want_w: l.width,
-                want_h: l.height,
-                got_w: img.width,
-                got_h: img.height,
-            });
-        }
-        if out.len() != self.output_len() {
-            return Err(FeatureError::OutputSize {
-                want: self.output_len(),
-                got: out.len(),
-                cells: l.cells(),
-            });
-        }
         let recip: &[u32; 766] = &RECIP;
         let t = self.tile;
         let sub = self.cfg.subsample;
@@ -628,36 +584,48 @@ impl FeatureExtractor {
         let tile_block = l.block / t; // tiles per block side
         let tiles_y = l.covered_h() / t;
         let w = l.width;
-        self.blocks.fill(0);
-        self.total.fill(0);
-        self.s_row_idx = [usize::MAX; 3];
+        sc.blocks.fill(0);
+        sc.total.fill(0);
+        sc.s_row_idx = [usize::MAX; 3];
+        if band.is_empty() {
+            return;
+        }
+        let ty_first = band.start * tile_stride;
+        let ty_end = ((band.end - 1) * tile_stride + tile_block).min(tiles_y);
+        let owned_end = if band.end == l.rows {
+            tiles_y
+        } else {
+            band.end * tile_stride
+        };
 
-        for ty in 0..tiles_y {
-            self.tile_row.fill(0);
+        // Tile rows in a gap between blocks (stride > block) belong to no block but still count
+        // towards the frame total, hence the `max`.
+        for ty in ty_first..ty_end.max(owned_end) {
+            sc.tile_row.fill(0);
             for y in ty * t..(ty + 1) * t {
                 if y % sub != 0 {
                     continue;
                 }
-                let above = self.s_row(&img, y.saturating_sub(1));
-                let mid = self.s_row(&img, y);
-                let below = self.s_row(&img, (y + 1).min(l.height - 1));
-                let (sa, sm, sb) = (&self.s_rows[above], &self.s_rows[mid], &self.s_rows[below]);
+                let above = sc.s_row(img, y.saturating_sub(1));
+                let mid = sc.s_row(img, y);
+                let below = sc.s_row(img, (y + 1).min(l.height - 1));
+                let (sa, sm, sb) = (&sc.s_rows[above], &sc.s_rows[mid], &sc.s_rows[below]);
                 // Row passes (contiguous, vectorised): column sums for Gx, row differences for
                 // Gy; per pixel then gx = V[p+1] − V[p−1], gy = D[p−1] + D[p] + D[p+1].
-                for (((v, d), (a, m)), b) in self
+                for (((v, d), (a, m)), b) in sc
                     .col_sum
                     .iter_mut()
-                    .zip(self.row_diff.iter_mut())
+                    .zip(sc.row_diff.iter_mut())
                     .zip(sa.iter().zip(sm))
                     .zip(sb)
                 {
                     *v = a + m + b;
                     *d = b - a;
                 }
-                let (vs, ds) = (&self.col_sum, &self.row_diff);
+                let (vs, ds) = (&sc.col_sum, &sc.row_diff);
                 let lut = &self.hue_lut[..];
                 let row = &img.data[y * w * 3..(y + 1) * w * 3];
-                for (tx, acc) in self.tile_row.chunks_exact_mut(NUM_CHANNELS).enumerate() {
+                for (tx, acc) in sc.tile_row.chunks_exact_mut(NUM_CHANNELS).enumerate() {
                     let Ok(acc) = <&mut [i64; NUM_CHANNELS]>::try_from(acc) else {
                         continue; // unreachable: chunks are exactly NUM_CHANNELS long
                     };
@@ -678,45 +646,221 @@ impl FeatureExtractor {
             }
             // Horizontal prefix over this tile row.
             for k in 0..NUM_CHANNELS {
-                self.prefix[k] = 0;
+                sc.prefix[k] = 0;
             }
             for tx in 0..self.tiles_x {
                 for k in 0..NUM_CHANNELS {
-                    self.prefix[(tx + 1) * NUM_CHANNELS + k] =
-                        self.prefix[tx * NUM_CHANNELS + k] + self.tile_row[tx * NUM_CHANNELS + k];
+                    sc.prefix[(tx + 1) * NUM_CHANNELS + k] =
+                        sc.prefix[tx * NUM_CHANNELS + k] + sc.tile_row[tx * NUM_CHANNELS + k];
                 }
             }
-            for k in 0..NUM_CHANNELS {
-                self.total[k] += self.prefix[self.tiles_x * NUM_CHANNELS + k];
+            if ty < owned_end {
+                for k in 0..NUM_CHANNELS {
+                    sc.total[k] += sc.prefix[self.tiles_x * NUM_CHANNELS + k];
+                }
             }
-            // Block rows containing tile row ty: r*tile_stride <= ty < r*tile_stride + tile_block.
-            let r_hi = (ty / tile_stride).min(l.rows - 1);
-            let r_lo = (ty + 1).saturating_sub(tile_block).div_ceil(tile_stride);
+            // Block rows containing tile row ty: r*tile_stride <= ty < r*tile_stride + tile_block,
+            // restricted to this band.
+            let r_hi = (ty / tile_stride).min(band.end - 1);
+            let r_lo = (ty + 1)
+                .saturating_sub(tile_block)
+                .div_ceil(tile_stride)
+                .max(band.start);
             for r in r_lo..=r_hi {
                 for c in 0..l.cols {
                     let x0 = c * tile_stride;
                     let x1 = x0 + tile_block;
-                    let dst = &mut self.blocks[(r * l.cols + c) * NUM_CHANNELS..][..NUM_CHANNELS];
+                    let i = (r - band.start) * l.cols + c;
+                    let dst = &mut sc.blocks[i * NUM_CHANNELS..][..NUM_CHANNELS];
                     for (k, d) in dst.iter_mut().enumerate() {
-                        *d +=
-                            self.prefix[x1 * NUM_CHANNELS + k] - self.prefix[x0 * NUM_CHANNELS + k];
+                        *d += sc.prefix[x1 * NUM_CHANNELS + k] - sc.prefix[x0 * NUM_CHANNELS + k];
                     }
                 }
             }
         }
+    }
+}
 
-        let fm = frame_means(&self.total);
-        for r in 0..l.rows {
-            let rf = row_frac(&l, r);
-            for c in 0..l.cols {
-                let i = r * l.cols + c;
-                finish_block(
-                    &self.blocks[i * NUM_CHANNELS..(i + 1) * NUM_CHANNELS],
-                    rf,
-                    &fm,
-                    &mut out[i * NUM_FEATURES..(i + 1) * NUM_FEATURES],
-                );
+/// Band-parallel extraction: the pool and one scratch per band.
+#[derive(Debug)]
+struct Split {
+    pool: Arc<BandPool>,
+    ranges: Vec<Range<usize>>,
+}
+
+/// Computes the block features of frames of one size; owns all scratch buffers.
+#[derive(Debug)]
+pub struct FeatureExtractor {
+    plan: Plan,
+    /// One scratch per band (one when not split); a band's mutex is only ever taken by the
+    /// thread running that band, and by `extract` after the bands are done.
+    bands: Vec<Mutex<BandScratch>>,
+    split: Option<Split>,
+    total: Vec<i64>,
+    /// Per grid row means of the context keys: rows * CONTEXT_KEYS.
+    row_means: Vec<f32>,
+}
+
+impl Clone for FeatureExtractor {
+    fn clone(&self) -> Self {
+        Self {
+            plan: self.plan.clone(),
+            bands: self
+                .bands
+                .iter()
+                .map(|b| Mutex::new(lock(b).clone()))
+                .collect(),
+            split: self.split.as_ref().map(|s| Split {
+                pool: Arc::clone(&s.pool),
+                ranges: s.ranges.clone(),
+            }),
+            total: self.total.clone(),
+            row_means: self.row_means.clone(),
+        }
+    }
+}
+
+fn lock(m: &Mutex<BandScratch>) -> std::sync::MutexGuard<'_, BandScratch> {
+    // Scratch is fully rewritten by every frame, so a poisoned one is as good as any.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl FeatureExtractor {
+    /// An extractor for `width`x`height` frames and the given block layout.
+    ///
+    /// # Errors
+    /// [`FeatureError::Geometry`] when the block does not fit, [`FeatureError::Subsample`] when
+    /// `cfg.subsample` is 0 or larger than the block.
+    pub fn new(
+        width: usize,
+        height: usize,
+        block: usize,
+        stride: usize,
+        cfg: FeatureConfig,
+    ) -> Result<Self, FeatureError> {
+        let layout = Layout::new(width, height, block, stride)?;
+        if cfg.subsample == 0 || cfg.subsample > block {
+            return Err(FeatureError::Subsample {
+                subsample: cfg.subsample,
+                block,
+            });
+        }
+        let tile = gcd(block, stride);
+        let tiles_x = layout.covered_w() / tile;
+        Ok(Self {
+            plan: Plan {
+                layout,
+                cfg,
+                tile,
+                tiles_x,
+                hue_lut: build_hue_lut(cfg.grey_chroma as i32),
+            },
+            bands: vec![Mutex::new(BandScratch::new(width, tiles_x, layout.cells()))],
+            split: None,
+            total: vec![0; NUM_CHANNELS],
+            row_means: vec![0.0; layout.rows * CONTEXT_KEYS],
+        })
+    }
+
+    /// Splits every following [`extract`](Self::extract) into `pool.bands()` bands of grid
+    /// rows run on `pool` (see [`super::bands`]); results are identical to one pass. A pool
+    /// of one band, or more bands than grid rows, is clamped.
+    pub fn set_bands(&mut self, pool: Arc<BandPool>) {
+        let l = self.plan.layout;
+        let n = pool.bands().clamp(1, l.rows);
+        let ranges: Vec<_> = (0..n).map(|i| band_range(l.rows, n, i)).collect();
+        self.bands = ranges
+            .iter()
+            .map(|r| {
+                Mutex::new(BandScratch::new(
+                    l.width,
+                    self.plan.tiles_x,
+                    r.len() * l.cols,
+                ))
+            })
+            .collect();
+        self.split = (n > 1).then_some(Split { pool, ranges });
+    }
+
+    pub fn layout(&self) -> Layout {
+        self.plan.layout
+    }
+
+    pub fn config(&self) -> FeatureConfig {
+        self.plan.cfg
+    }
+
+    /// Number of `f32` values [`extract`](Self::extract) writes: cells × [`NUM_FEATURES`].
+    pub fn output_len(&self) -> usize {
+        self.plan.layout.cells() * NUM_FEATURES
+    }
+
+    /// Writes the features of every block of `img` into `out` (cell-major: cell i's features at
+    /// `out[i*NUM_FEATURES..(i+1)*NUM_FEATURES]`). Allocates nothing.
+    ///
+    /// # Errors
+    /// [`FeatureError::ImageSize`] when `img` is not the size the extractor was built for,
+    /// [`FeatureError::OutputSize`] when `out` has the wrong length, [`FeatureError::Band`]
+    /// when a band worker panicked.
+    pub fn extract(&mut self, img: RgbView<'_>, out: &mut [f32]) -> Result<(), FeatureError> {
+        let l = self.plan.layout;
+        if img.width != l.width
+            || img.height != l.height
+            || img.data.len() != l.width * l.height * 3
+        {
+            return Err(FeatureError::ImageSize {
+                want_w: l.width,
+                want_h: l.height,
+                got_w: img.width,
+                got_h: img.height,
+            });
+        }
+        if out.len() != self.output_len() {
+            return Err(FeatureError::OutputSize {
+                want: self.output_len(),
+                got: out.len(),
+                cells: l.cells(),
+            });
+        }
+        match &self.split {
+            None => self
+                .plan
+                .accumulate_band(&img, 0..l.rows, &mut lock(&self.bands[0])),
+            Some(split) => {
+                let (plan, bands, ranges) = (&self.plan, &self.bands, &split.ranges);
+                // A pool may have more bands than this grid has rows: those bands idle.
+                split.pool.run(&|b| {
+                    if let (Some(rows), Some(sc)) = (ranges.get(b), bands.get(b)) {
+                        plan.accumulate_band(&img, rows.clone(), &mut lock(sc));
+                    }
+                })?;
             }
+        }
+        self.total.fill(0);
+        for b in &self.bands {
+            for (t, v) in self.total.iter_mut().zip(&lock(b).total) {
+                *t += v;
+            }
+        }
+        let fm = frame_means(&self.total);
+        let mut first_row = 0;
+        for b in &self.bands {
+            let sc = lock(b);
+            let band_rows = sc.blocks.len() / (l.cols * NUM_CHANNELS);
+            for r in first_row..first_row + band_rows {
+                let rf = row_frac(&l, r);
+                for c in 0..l.cols {
+                    let i = r * l.cols + c;
+                    let j = (r - first_row) * l.cols + c;
+                    finish_block(
+                        &sc.blocks[j * NUM_CHANNELS..(j + 1) * NUM_CHANNELS],
+                        rf,
+                        &fm,
+                        &mut out[i * NUM_FEATURES..(i + 1) * NUM_FEATURES],
+                    );
+                }
+            }
+            first_row += band_rows;
         }
         context_features(&l, out, &mut self.row_means);
         Ok(())

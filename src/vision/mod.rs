@@ -73,6 +73,7 @@
 //!   eq. 14 on the thesis's equal-sized classes), drops identifiers with α <= 0.75 like the
 //!   thesis, and normalises the rest to sum 1.
 
+pub mod bands;
 pub mod classifier;
 pub mod dataset;
 pub mod eval;
@@ -129,6 +130,8 @@ pub enum VisionError {
     },
     #[error("invalid model: {reason}")]
     InvalidModel { reason: String },
+    #[error("frame not segmented: {source}")]
+    Band { source: bands::BandPanicked },
 }
 
 /// The grid of square blocks laid over an image.

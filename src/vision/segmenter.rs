@@ -25,6 +25,9 @@ use super::kernels::{self, HueTable, Kernels};
 use super::model::Model;
 use super::stats::{self, BlockStats};
 use super::{BlockGrid, Segmentation, VisionError};
+use std::sync::{Arc, Mutex};
+
+use super::bands::{band_range, BandPool};
 use crate::frame::RgbView;
 
 /// Time spent per stage of one frame (see [`Segmenter::time_stages`]).
@@ -36,20 +39,25 @@ pub struct StageTimes {
     pub classify: std::time::Duration,
 }
 
-/// The production grass classifier for one image size (see the module docs).
-pub struct Segmenter {
-    model: Model,
-    weights: [f64; 8],
+/// What every band reads and nothing writes while a frame is processed.
+struct Plan {
     grid: BlockGrid,
     threshold: i16,
     words: usize,
     kernels: Kernels,
     hue: HueTable,
-    s_rows: [Vec<u16>; 3],
-    hue_row: Vec<u64>,
     /// Per image row, the cell rows whose Prewitt sums it feeds (see [`SumTerm`]).
     sum_terms: Vec<SumTerm>,
     sum_term_start: Vec<u32>,
+    zero: Vec<u64>,
+    span: kernels::CellSpan,
+}
+
+/// The rows one pass over (a band of) the frame keeps: three of everything.
+#[derive(Clone)]
+struct RowScratch {
+    s_rows: [Vec<u16>; 3],
+    hue_row: Vec<u64>,
     /// Per cell column, this row's Gx telescoping term `f` and Gy span term `Hw` (see
     /// [`SumTerm`]): computed once per row, shared by every cell row the row feeds.
     gx_f: Vec<i64>,
@@ -58,11 +66,47 @@ pub struct Segmenter {
     bits_v: [Vec<u64>; 3],
     clean_h: Vec<u64>,
     clean_v: Vec<u64>,
-    zero: Vec<u64>,
-    stats: Vec<BlockStats>,
-    span: kernels::CellSpan,
     cell_counts: Vec<u32>,
     cell_rows_out: Vec<kernels::CellRow>,
+}
+
+impl RowScratch {
+    fn new(grid: &BlockGrid, words: usize) -> Self {
+        let row = || vec![0u16; grid.width];
+        // Kernels never read past `width` (vector tails overlap instead); bit rows carry one
+        // spare zero word so a cell's bits can always be read as a 128-bit pair.
+        let bits = || vec![0u64; words + 1];
+        Self {
+            s_rows: [row(), row(), row()],
+            hue_row: bits(),
+            gx_f: vec![0; grid.cols],
+            gy_hw: vec![0; grid.cols],
+            bits_h: [bits(), bits(), bits()],
+            bits_v: [bits(), bits(), bits()],
+            clean_h: bits(),
+            clean_v: bits(),
+            cell_counts: vec![0; grid.cols],
+            cell_rows_out: vec![kernels::CellRow::default(); grid.cols],
+        }
+    }
+}
+
+/// One band's scratch and the statistics of its cell rows.
+struct BandWork {
+    rows: std::ops::Range<usize>,
+    scratch: RowScratch,
+    stats: Vec<BlockStats>,
+}
+
+/// The production grass classifier for one image size (see the module docs).
+pub struct Segmenter {
+    model: Model,
+    weights: [f64; 8],
+    plan: Plan,
+    scratch: RowScratch,
+    stats: Vec<BlockStats>,
+    /// Band-parallel execution (see [`Segmenter::set_bands`]); `None` runs one pass.
+    bands: Option<(Arc<BandPool>, Vec<Mutex<BandWork>>)>,
     /// The model's learned classifier (issue 7), used by `segment` instead of the thesis vote.
     learned: Option<Box<super::classifier::LearnedPath>>,
 }
@@ -108,37 +152,27 @@ impl Segmenter {
         let threshold = t.min(i16::MAX as i32) as i16;
         let words = width.div_ceil(64);
         let (sum_terms, sum_term_start) = sum_plan(&grid);
-        // Kernels never read past `width` (vector tails overlap instead); bit rows carry one
-        // spare zero word so a cell's bits can always be read as a 128-bit pair.
-        let row = || vec![0u16; width];
-        let bits = || vec![0u64; words + 1];
         Ok(Segmenter {
             model: model.clone(),
             weights: model.weight_array(),
-            grid,
-            threshold,
-            words,
-            kernels,
-            hue: kernels::build_hue_table(model),
-            s_rows: [row(), row(), row()],
-            hue_row: bits(),
-            sum_terms,
-            sum_term_start,
-            gx_f: vec![0; grid.cols],
-            gy_hw: vec![0; grid.cols],
-            bits_h: [bits(), bits(), bits()],
-            bits_v: [bits(), bits(), bits()],
-            clean_h: bits(),
-            clean_v: bits(),
-            zero: bits(),
-            stats: vec![BlockStats::default(); grid.len()],
-            span: kernels::CellSpan {
-                cols: grid.cols,
-                stride: grid.stride,
-                block: grid.block,
+            plan: Plan {
+                grid,
+                threshold,
+                words,
+                kernels,
+                hue: kernels::build_hue_table(model),
+                sum_terms,
+                sum_term_start,
+                zero: vec![0u64; words + 1],
+                span: kernels::CellSpan {
+                    cols: grid.cols,
+                    stride: grid.stride,
+                    block: grid.block,
+                },
             },
-            cell_counts: vec![0; grid.cols],
-            cell_rows_out: vec![kernels::CellRow::default(); grid.cols],
+            scratch: RowScratch::new(&grid, words),
+            stats: vec![BlockStats::default(); grid.len()],
+            bands: None,
             learned: match &model.classifier {
                 Some(c) => Some(Box::new(super::classifier::LearnedPath::new(
                     c,
@@ -153,7 +187,39 @@ impl Segmenter {
     }
 
     pub fn grid(&self) -> BlockGrid {
-        self.grid
+        self.plan.grid
+    }
+
+    /// Splits every following frame into `pool.bands()` bands of cell rows run on `pool`
+    /// (see [`super::bands`]), for the thesis statistics and the learned path's features
+    /// alike. Results are identical to one pass. More bands than cell rows are clamped; one
+    /// band turns splitting off.
+    pub fn set_bands(&mut self, pool: Arc<BandPool>) {
+        let g = self.plan.grid;
+        let n = pool.bands().clamp(1, g.rows);
+        if let Some(l) = &mut self.learned {
+            l.set_bands(Arc::clone(&pool));
+        }
+        if n == 1 {
+            self.bands = None;
+            return;
+        }
+        let work = (0..n)
+            .map(|i| {
+                let rows = band_range(g.rows, n, i);
+                Mutex::new(BandWork {
+                    stats: vec![BlockStats::default(); rows.len() * g.cols],
+                    rows,
+                    scratch: RowScratch::new(&g, self.plan.words),
+                })
+            })
+            .collect();
+        self.bands = Some((pool, work));
+    }
+
+    /// Number of bands each frame is split into (1 = not split).
+    pub fn band_count(&self) -> usize {
+        self.bands.as_ref().map_or(1, |(_, w)| w.len())
     }
 
     pub fn model(&self) -> &Model {
@@ -162,12 +228,12 @@ impl Segmenter {
 
     /// The hue decision table (and its sector form, if the SIMD kernels can use it).
     pub fn hue_table(&self) -> &HueTable {
-        &self.hue
+        &self.plan.hue
     }
 
     /// Which row kernels this segmenter uses.
     pub fn kernels(&self) -> Kernels {
-        self.kernels
+        self.plan.kernels
     }
 
     /// The learned classifier's path (scores, features of the last frame), when the model has
@@ -190,13 +256,11 @@ impl Segmenter {
         if self.learned.is_none() {
             self.compute_stats(img)?;
         }
-        if out.grid != self.grid
-            || out.votes.len() != self.grid.len()
-            || out.grass.len() != self.grid.len()
-        {
+        let grid = self.plan.grid;
+        if out.grid != grid || out.votes.len() != grid.len() || out.grass.len() != grid.len() {
             return Err(VisionError::OutputGrid {
-                want_cols: self.grid.cols,
-                want_rows: self.grid.rows,
+                want_cols: grid.cols,
+                want_rows: grid.rows,
                 got_cols: out.grid.cols,
                 got_rows: out.grid.rows,
             });
@@ -204,7 +268,7 @@ impl Segmenter {
         if let Some(l) = &mut self.learned {
             return l.run(img, &mut out.votes, &mut out.grass);
         }
-        let n = self.grid.block_area();
+        let n = grid.block_area();
         for (i, s) in self.stats.iter().enumerate() {
             let (v, g) = stats::classify(&self.model, &self.weights, s, n);
             out.votes[i] = v;
@@ -218,7 +282,7 @@ impl Segmenter {
     /// # Errors
     /// As [`Segmenter::segment`].
     pub fn compute_stats(&mut self, img: RgbView<'_>) -> Result<(), VisionError> {
-        let g = self.grid;
+        let g = self.plan.grid;
         if img.width != g.width || img.height != g.height {
             return Err(VisionError::ImageSize {
                 want_width: g.width,
@@ -236,29 +300,31 @@ impl Segmenter {
                 got: img.data.len(),
             });
         }
-        for s in &mut self.stats {
-            *s = BlockStats::default();
-        }
-        let (w, h) = (g.width, g.height);
-        let hc = g.covered_height();
-        // Binary rows are needed one past the covered rows (for the neighbour test).
-        let last = (h - 1).min(hc);
-        let mut s_done = 0usize;
-        for yb in 0..=last {
-            let need = (yb + 1).min(h - 1);
-            while s_done <= need {
-                self.intensity_row(img, s_done);
-                s_done += 1;
+        match &self.bands {
+            None => self
+                .plan
+                .band(img, 0..g.rows, &mut self.scratch, &mut self.stats),
+            Some((pool, work)) => {
+                let plan = &self.plan;
+                // A pool may have more bands than this grid has rows: those bands idle.
+                pool.run(&|b| {
+                    let Some(w) = work.get(b) else { return };
+                    let mut w = w.lock().unwrap_or_else(|e| e.into_inner());
+                    let BandWork {
+                        rows,
+                        scratch,
+                        stats,
+                    } = &mut *w;
+                    plan.band(img, rows.clone(), scratch, stats);
+                })
+                .map_err(|e| VisionError::Band { source: e })?;
+                for w in work {
+                    let w = w.lock().unwrap_or_else(|e| e.into_inner());
+                    self.stats[w.rows.start * g.cols..w.rows.end * g.cols]
+                        .copy_from_slice(&w.stats);
+                }
             }
-            self.gradient_row(yb);
-            if yb >= 1 {
-                self.clean_row(yb - 1, true);
-            }
         }
-        if last == h - 1 && hc == h {
-            self.clean_row(h - 1, false);
-        }
-        debug_assert!(w >= g.block);
         Ok(())
     }
 
@@ -275,20 +341,22 @@ impl Segmenter {
     ) -> Result<StageTimes, VisionError> {
         use std::time::Instant;
         self.compute_stats(img)?;
-        let g = self.grid;
+        let g = self.plan.grid;
         let (h, hc) = (g.height, g.covered_height());
         let last = (h - 1).min(hc);
+        let (plan, sc, stats) = (&self.plan, &mut self.scratch, &mut self.stats[..]);
+        let all = 0..g.rows;
         let t0 = Instant::now();
         for y in 0..h {
-            self.intensity_row(img, y);
+            plan.intensity_row(sc, stats, &all, img, y);
         }
         let t1 = Instant::now();
         for y in 0..=last {
-            self.gradient_row(y);
+            plan.gradient_row(sc, y);
         }
         let t2 = Instant::now();
         for y in 0..hc {
-            self.clean_row(y, y + 1 < h);
+            plan.clean_row(sc, stats, &all, y, y + 1 < h);
         }
         let t3 = Instant::now();
         let n = g.block_area();
@@ -305,7 +373,9 @@ impl Segmenter {
             classify: t4 - t3,
         })
     }
+}
 
+impl Plan {
     /// Cell rows whose span contains image row `y`.
     fn cell_rows(&self, y: usize) -> std::ops::Range<usize> {
         let g = &self.grid;
@@ -318,19 +388,71 @@ impl Segmenter {
         first..end.max(first)
     }
 
-    /// Step 1: S row and hue bits of image row `y`; hue counts into the cells.
-    fn intensity_row(&mut self, img: RgbView<'_>, y: usize) {
-        let w = self.grid.width;
-        let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
-        let s = &mut self.s_rows[y % 3];
-        (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut self.hue_row);
+    /// The block sums of cell rows `band` into `stats` (`band.len() * cols` cells, the
+    /// band's first row first). Streams the image rows those cells need, from two above the
+    /// band (the Prewitt window of the row above, whose binary row the neighbour test of the
+    /// band's first row reads) to two below; with `band` = every row this is the whole frame.
+    fn band(
+        &self,
+        img: RgbView<'_>,
+        band: std::ops::Range<usize>,
+        sc: &mut RowScratch,
+        stats: &mut [BlockStats],
+    ) {
+        for s in stats.iter_mut() {
+            *s = BlockStats::default();
+        }
+        if band.is_empty() {
+            return;
+        }
         let g = self.grid;
+        let h = g.height;
+        // Image rows of the band's cells.
+        let y_lo = band.start * g.stride;
+        let y_hi = (band.end - 1) * g.stride + g.block - 1;
+        // Binary rows are needed one past the cells' rows (for the neighbour test).
+        let first = y_lo.saturating_sub(1);
+        let last = (h - 1).min(y_hi + 1);
+        let mut s_done = first.saturating_sub(1);
+        for yb in first..=last {
+            let need = (yb + 1).min(h - 1);
+            while s_done <= need {
+                self.intensity_row(sc, stats, &band, img, s_done);
+                s_done += 1;
+            }
+            self.gradient_row(sc, yb);
+            if yb > y_lo && yb - 1 <= y_hi {
+                self.clean_row(sc, stats, &band, yb - 1, true);
+            }
+        }
+        if last == h - 1 && y_hi == h - 1 {
+            self.clean_row(sc, stats, &band, h - 1, false);
+        }
+    }
+
+    /// Step 1: S row and hue bits of image row `y`; hue counts and Prewitt sum terms into the
+    /// cells of `band` (`stats` holds the band's cells only).
+    fn intensity_row(
+        &self,
+        sc: &mut RowScratch,
+        stats: &mut [BlockStats],
+        band: &std::ops::Range<usize>,
+        img: RgbView<'_>,
+        y: usize,
+    ) {
+        let g = self.grid;
+        let w = g.width;
+        let rgb = &img.data[y * w * 3..(y + 1) * w * 3];
+        let s = &mut sc.s_rows[y % 3];
+        (self.kernels.intensity_hue)(rgb, &self.hue, &mut s[..], &mut sc.hue_row);
         let rows = self.cell_rows(y);
+        let rows = rows.start.max(band.start)..rows.end.min(band.end);
         if !rows.is_empty() {
-            (self.kernels.cell_popcounts)(&self.hue_row, self.span, &mut self.cell_counts);
+            (self.kernels.cell_popcounts)(&sc.hue_row, self.span, &mut sc.cell_counts);
             for r in rows {
-                let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
-                for (st, &pc) in cells.iter_mut().zip(&self.cell_counts) {
+                let r = r - band.start;
+                let cells = &mut stats[r * g.cols..(r + 1) * g.cols];
+                for (st, &pc) in cells.iter_mut().zip(&sc.cell_counts) {
                     st.hue_grass += pc;
                 }
             }
@@ -342,21 +464,21 @@ impl Segmenter {
             self.sum_term_start[y + 1] as usize,
         );
         let terms = &self.sum_terms[lo..hi];
-        if terms.is_empty() {
+        let in_band = |t: &&SumTerm| band.contains(&(t.cell_row as usize));
+        if !terms.iter().any(|t| in_band(&t)) {
             return;
         }
-        let w = g.width;
-        let s = &self.s_rows[y % 3][..w];
-        let any_gy = terms.iter().any(|t| t.cgy != 0);
+        let s = &sc.s_rows[y % 3][..w];
+        let any_gy = terms.iter().filter(in_band).any(|t| t.cgy != 0);
         let (block, stride) = (g.block, g.stride);
-        for (c, f) in self.gx_f.iter_mut().enumerate() {
+        for (c, f) in sc.gx_f.iter_mut().enumerate() {
             let a = c * stride;
             let b = a + block - 1;
             let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
             *f = s[br] as i64 + s[b] as i64 - s[a] as i64 - s[al] as i64;
         }
         if any_gy {
-            for (c, hw) in self.gy_hw.iter_mut().enumerate() {
+            for (c, hw) in sc.gy_hw.iter_mut().enumerate() {
                 let a = c * stride;
                 let b = a + block - 1;
                 let (al, br) = (a.saturating_sub(1), (b + 1).min(w - 1));
@@ -364,17 +486,17 @@ impl Segmenter {
                 *hw = 3 * span as i64 - s[b] as i64 + s[al] as i64 - s[a] as i64 + s[br] as i64;
             }
         }
-        for t in terms {
-            let r = t.cell_row as usize;
-            let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
+        for t in terms.iter().filter(in_band) {
+            let r = t.cell_row as usize - band.start;
+            let cells = &mut stats[r * g.cols..(r + 1) * g.cols];
             let (wx, cgy) = (t.wx as i64, t.cgy as i64);
             if cgy == 0 {
                 // Most rows: inside one cell row, Gx only.
-                for (st, &f) in cells.iter_mut().zip(&self.gx_f) {
+                for (st, &f) in cells.iter_mut().zip(&sc.gx_f) {
                     st.sum_gx += wx * f;
                 }
             } else {
-                for ((st, &f), &hw) in cells.iter_mut().zip(&self.gx_f).zip(&self.gy_hw) {
+                for ((st, &f), &hw) in cells.iter_mut().zip(&sc.gx_f).zip(&sc.gy_hw) {
                     st.sum_gx += wx * f;
                     st.sum_gy += cgy * hw;
                 }
@@ -383,27 +505,37 @@ impl Segmenter {
     }
 
     /// Step 2: the thresholded Prewitt binary rows of image row `y`.
-    fn gradient_row(&mut self, y: usize) {
+    fn gradient_row(&self, sc: &mut RowScratch, y: usize) {
         let g = self.grid;
         let h = g.height;
-        let up = &self.s_rows[y.saturating_sub(1) % 3];
-        let mid = &self.s_rows[y % 3];
-        let down = &self.s_rows[(y + 1).min(h - 1) % 3];
+        let [s0, s1, s2] = &sc.s_rows;
+        let ring = [s0, s1, s2];
+        let up = ring[y.saturating_sub(1) % 3];
+        let mid = ring[y % 3];
+        let down = ring[(y + 1).min(h - 1) % 3];
         (self.kernels.gradient)(
             g.width,
             up,
             mid,
             down,
             self.threshold,
-            &mut self.bits_h[y % 3],
-            &mut self.bits_v[y % 3],
+            &mut sc.bits_h[y % 3],
+            &mut sc.bits_v[y % 3],
         );
     }
 
     /// Step 3: removes unconnected pixels of binary row `y` (rows `y±1` from the ring; the
-    /// row below is absent when `has_below` is false) and adds the row to its cells.
-    fn clean_row(&mut self, y: usize, has_below: bool) {
+    /// row below is absent when `has_below` is false) and adds the row to the cells of `band`.
+    fn clean_row(
+        &self,
+        sc: &mut RowScratch,
+        stats: &mut [BlockStats],
+        band: &std::ops::Range<usize>,
+        y: usize,
+        has_below: bool,
+    ) {
         let rows = self.cell_rows(y);
+        let rows = rows.start.max(band.start)..rows.end.min(band.end);
         if rows.is_empty() {
             return;
         }
@@ -412,22 +544,22 @@ impl Segmenter {
             up_h: if y == 0 {
                 zero
             } else {
-                &self.bits_h[(y - 1) % 3]
+                &sc.bits_h[(y - 1) % 3]
             },
-            cur_h: &self.bits_h[y % 3],
+            cur_h: &sc.bits_h[y % 3],
             dn_h: if has_below {
-                &self.bits_h[(y + 1) % 3]
+                &sc.bits_h[(y + 1) % 3]
             } else {
                 zero
             },
             up_v: if y == 0 {
                 zero
             } else {
-                &self.bits_v[(y - 1) % 3]
+                &sc.bits_v[(y - 1) % 3]
             },
-            cur_v: &self.bits_v[y % 3],
+            cur_v: &sc.bits_v[y % 3],
             dn_v: if has_below {
-                &self.bits_v[(y + 1) % 3]
+                &sc.bits_v[(y + 1) % 3]
             } else {
                 zero
             },
@@ -436,15 +568,16 @@ impl Segmenter {
         (self.kernels.clean_cells)(
             rows3,
             self.span,
-            &mut self.clean_h,
-            &mut self.clean_v,
-            &mut self.cell_rows_out,
+            &mut sc.clean_h,
+            &mut sc.clean_v,
+            &mut sc.cell_rows_out,
         );
         let g = self.grid;
         for r in rows {
             let ly = (y - r * g.stride) as u64;
-            let cells = &mut self.stats[r * g.cols..(r + 1) * g.cols];
-            for (s, c) in cells.iter_mut().zip(&self.cell_rows_out) {
+            let r = r - band.start;
+            let cells = &mut stats[r * g.cols..(r + 1) * g.cols];
+            for (s, c) in cells.iter_mut().zip(&sc.cell_rows_out) {
                 s.area_h += c.area_h;
                 s.area_v += c.area_v;
                 s.m00 += c.m00;
