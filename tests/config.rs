@@ -270,3 +270,19 @@ fn an_unknown_key_in_a_camera_source_names_the_source_key() {
         "camera[0].source.framerate",
     );
 }
+
+#[test]
+fn bands_per_frame_defaults_to_one_and_out_of_range_names_the_key() {
+    assert_eq!(parse(&good()).unwrap().bands_per_frame, 1);
+    let text = good().replace("workers = 2", "workers = 2\nbands-per-frame = 3");
+    assert_eq!(parse(&text).unwrap().bands_per_frame, 3);
+    for bad in ["0", "17"] {
+        let text = good().replace(
+            "workers = 2",
+            &format!("workers = 2\nbands-per-frame = {bad}"),
+        );
+        let err = parse(&text).unwrap_err();
+        assert_names(&err, 2, "bands-per-frame");
+        assert!(err.to_string().contains("must be 1..=16"), "{err}");
+    }
+}

@@ -741,9 +741,9 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
 // ---- zero allocation per frame -------------------------------------------------------------
 
 /// Counts heap allocations while `COUNTING` is on (all threads), and attributes each one by
-/// its backtrace: iceoryx2 0.10 itself allocates one small shared-state object per loaned
-/// sample (`SampleMutUninit::new` → `ChunkMutSharedState::new`, an `Arc`), which grassd cannot
-/// avoid; everything else on the path must not allocate.
+/// its backtrace: inside iceoryx2's sample loan (`SampleMutUninit`; stock iceoryx2 0.10
+/// allocates one shared-state `Arc` there per sample, which the daemon's `PooledIpc` service
+/// recycles) or anywhere else. Both must stay at zero.
 struct CountingAlloc;
 static COUNTING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 static OURS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
@@ -815,7 +815,20 @@ fn allocation_measurement_runs_in_its_own_child_process() {
     ];
     // Generous timeout so no camera flips between fresh and stale (those transitions log).
     let cfg = write_config(dir.path(), &prefix, &cams, 10.0, 3000);
+    // The shipped learned model, each frame split over two bands: the whole production path.
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/default.json");
+    let text = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "workers = 2\n",
+        &format!(
+            "workers = 2\nbands-per-frame = 2\nmodel = {:?}\n",
+            model.display().to_string()
+        ),
+        1,
+    );
+    std::fs::write(&cfg, text).unwrap();
     let cfg = grassd::config::Config::load(&cfg).unwrap();
+    assert_eq!(cfg.bands_per_frame, 2);
+    assert!(cfg.model.classifier.is_some(), "the learned default model");
     let shutdown = grassd::daemon::signals::Shutdown::manual();
     let opts = grassd::daemon::RunOptions {
         shutdown: Some(shutdown.clone()),
@@ -823,9 +836,11 @@ fn allocation_measurement_runs_in_its_own_child_process() {
     };
     let run = std::thread::spawn(move || grassd::daemon::run_with_report(cfg, opts).unwrap());
     std::thread::sleep(Duration::from_secs(4)); // warm-up: every pool and service used once
+    let loans_before = grassd::publish::pooled::loans();
     COUNTING.store(true, Ordering::SeqCst);
     std::thread::sleep(Duration::from_secs(4));
     COUNTING.store(false, Ordering::SeqCst);
+    let loans = grassd::publish::pooled::loans() - loans_before;
     let (ours, iox) = (OURS.load(Ordering::SeqCst), ICEORYX.load(Ordering::SeqCst));
     shutdown.request();
     let report = run.join().unwrap();
@@ -834,7 +849,7 @@ fn allocation_measurement_runs_in_its_own_child_process() {
         println!("ALLOC_BACKTRACE\n{bt}");
     }
     println!(
-        "ALLOC_RESULT ours={ours} iceoryx2={iox} published={published} freespace={}",
+        "ALLOC_RESULT ours={ours} iceoryx2={iox} loans={loans} published={published} freespace={}",
         report.freespace_published
     );
 }
@@ -869,12 +884,19 @@ fn the_whole_frame_path_allocates_nothing_per_frame_in_steady_state() {
             .and_then(|v| v.parse().ok())
             .unwrap()
     };
-    let (ours, iox, published) = (field("ours"), field("iceoryx2"), field("published"));
-    eprintln!("steady-state window: {ours} allocations by grassd's path, {iox} inside iceoryx2's sample loan; {published} frames published in the run");
+    let (ours, iox, loans, published) = (
+        field("ours"),
+        field("iceoryx2"),
+        field("loans"),
+        field("published"),
+    );
+    eprintln!("steady-state window: {ours} allocations on grassd's path, {iox} inside iceoryx2's sample loan, {loans} samples loaned; {published} frames published in the run");
     assert!(published > 20, "frames flowed ({published})");
-    assert!(iox > 0, "the attribution saw the publishing path at all");
+    // 2 cameras at 10 fps for 4 s, each frame a mask and (at the fusion rate) freespace.
+    assert!(loans > 40, "the window saw publishing ({loans} loans)");
     assert_eq!(
-        ours, 0,
-        "heap allocations on capture -> vision -> geometry -> publish outside iceoryx2:\n{stdout}"
+        (ours, iox),
+        (0, 0),
+        "heap allocations on capture -> vision -> geometry -> publish (grassd, iceoryx2):\n{stdout}"
     );
 }

@@ -37,6 +37,9 @@ pub struct BenchPipelineArgs {
     /// Worker threads (0 = one per CPU).
     #[arg(long, default_value_t = 0)]
     pub workers: usize,
+    /// Split each frame's vision work over this many threads per worker (1 = not split).
+    #[arg(long, default_value_t = 1)]
+    pub bands: usize,
     /// Replay these images instead of the bundled fixtures (640x480 each).
     #[arg(long, value_name = "PATH")]
     pub image: Vec<PathBuf>,
@@ -76,8 +79,8 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
     };
     let prefix = format!("grassdbench{}", std::process::id());
     let mut text = format!(
-        "workers = {}\nnode-name = \"{prefix}\"\n[publish]\nservice-prefix = \"{prefix}\"\n[fail-safe]\nstats-interval-s = 3600\n",
-        args.workers
+        "workers = {}\nbands-per-frame = {}\nnode-name = \"{prefix}\"\n[publish]\nservice-prefix = \"{prefix}\"\n[fail-safe]\nstats-interval-s = 3600\n",
+        args.workers, args.bands
     );
     for c in 0..args.cameras {
         let k = c % images.len();

@@ -6,6 +6,10 @@
 //! and the median reported, so a noisy neighbour on a shared machine shows up as spread, not as
 //! a shifted mean. Per-stage times come from running each stage alone over the frame
 //! ([`Segmenter::time_stages`]); they do not add up exactly to the fused time.
+//!
+//! `--model FILE` times that model's whole vision step instead (e.g. the learned default:
+//! features + classifier); `--bands N` splits each frame over N threads ([`BandPool`]) and
+//! then reports wall time per frame, with the per-stage table still single-threaded.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -14,6 +18,7 @@ use anyhow::Context;
 
 use crate::cli::BadInput;
 use crate::frame::{self, RgbImage};
+use crate::vision::bands::BandPool;
 use crate::vision::{kernels, reference, Model, Segmentation, Segmenter};
 
 /// The replay fixture used when no `--image` is given.
@@ -35,6 +40,12 @@ pub struct BenchVisionArgs {
     /// Row kernels: auto (fastest this CPU runs) or one of the names listed in the output.
     #[arg(long, default_value = "auto")]
     pub kernels: String,
+    /// Model file to time instead of the thesis model (its own block size; `--block` ignored).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
+    /// Split each frame over this many threads (1 = one thread).
+    #[arg(long, default_value_t = 1)]
+    pub bands: usize,
 }
 
 fn to_640x480(img: RgbImage) -> RgbImage {
@@ -78,12 +89,25 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         ),
     };
     let img = to_640x480(img);
-    let mut model = Model::thesis_default();
-    model.block = args.block;
-    model.stride = args.block;
-    model
-        .validate()
-        .map_err(|r| BadInput(format!("--block {}: {r}", args.block)))?;
+    let model = match &args.model {
+        Some(p) => Model::load(p).map_err(|e| BadInput(format!("--model: {e}")))?,
+        None => {
+            let mut m = Model::thesis_default();
+            m.block = args.block;
+            m.stride = args.block;
+            m.validate()
+                .map_err(|r| BadInput(format!("--block {}: {r}", args.block)))?;
+            m
+        }
+    };
+    if args.bands == 0 || args.bands > crate::config::MAX_BANDS_PER_FRAME {
+        return Err(BadInput(format!(
+            "--bands {}: must be 1..={}",
+            args.bands,
+            crate::config::MAX_BANDS_PER_FRAME
+        ))
+        .into());
+    }
     let k = match args.kernels.as_str() {
         "auto" => kernels::detect(),
         name => kernels::available()
@@ -101,8 +125,23 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         Segmenter::with_kernels(&model, WIDTH, HEIGHT, k).context("building the segmenter")?;
     let mut out = Segmentation::new(seg.grid());
     let g = seg.grid();
+    let mut unsplit = None;
+    if args.bands > 1 {
+        let pool = BandPool::new(args.bands, "bench").context("starting band threads")?;
+        let mut split = Segmenter::with_kernels(&model, WIDTH, HEIGHT, k)?;
+        split.set_bands(std::sync::Arc::new(pool));
+        unsplit = Some(std::mem::replace(&mut seg, split));
+    }
+    let classifier = match &model.classifier {
+        Some(c) => format!("learned {} classifier", c.classifier.kind()),
+        None => "thesis vote".to_owned(),
+    };
+    let threads = match seg.band_count() {
+        1 => "one thread".to_owned(),
+        n => format!("{n} bands on {n} threads"),
+    };
     println!(
-        "vision bench: {WIDTH}x{HEIGHT} ({source}), block {b}x{b} -> {}x{} cells, kernels {}, one thread, {} frames",
+        "vision bench: {WIDTH}x{HEIGHT} ({source}), block {b}x{b} -> {}x{} cells, {classifier}, kernels {}, {threads}, {} frames",
         g.cols,
         g.rows,
         k.name,
@@ -118,6 +157,8 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         seg.segment(img.view(), &mut out)?;
         times.push(t.elapsed());
     }
+    // Stages are timed on one thread, on the thesis statistics.
+    let seg = unsplit.as_mut().unwrap_or(&mut seg);
     let stage_runs = args.frames.clamp(1, 300);
     let mut st: [Vec<Duration>; 4] = Default::default();
     for _ in 0..stage_runs {
@@ -133,7 +174,11 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         "unconnected removal + popcount moments",
         "statistics + decisions + vote",
     ];
-    println!("per stage (each run alone over the frame, median of {stage_runs}):");
+    if model.classifier.is_some() {
+        println!("per stage of the thesis statistics (the learned path's features are one fused pass, timed only whole):");
+    } else {
+        println!("per stage (each run alone over the frame, median of {stage_runs}):");
+    }
     for (l, v) in labels.iter().zip(st.iter_mut()) {
         println!("  {:<42} {:>8.4} ms", l, ms(median(v)));
     }

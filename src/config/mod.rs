@@ -204,6 +204,10 @@ fn quoted_after(message: &str, prefix: &str) -> Option<String> {
     Some(rest[..rest.find('`')?].to_string())
 }
 
+/// Upper bound of `bands-per-frame`: more helper threads than this per worker only add wake-up
+/// latency on any mower PC.
+pub const MAX_BANDS_PER_FRAME: usize = 16;
+
 // ---------------------------------------------------------------------------------------------
 // Raw mirror of the file
 
@@ -217,6 +221,9 @@ pub struct RawConfig {
     pub model: Option<Spanned<String>>,
     /// Worker threads; 0 or absent = number of CPUs.
     pub workers: Option<usize>,
+    /// Cores one frame's vision work is split over (bands of block rows; 1 or absent = not
+    /// split). Each worker then keeps `bands-per-frame − 1` helper threads.
+    pub bands_per_frame: Option<Spanned<usize>>,
     /// Frames waiting per camera before the oldest is dropped (freshest wins).
     pub queue_depth: Option<Spanned<usize>>,
     /// Frame buffers per camera in the pool (0 or absent = queue-depth + workers + 2).
@@ -342,6 +349,8 @@ pub struct Config {
     pub model: crate::vision::Model,
     /// Worker threads (resolved: never 0).
     pub workers: usize,
+    /// Bands each frame's vision work is split into (1 = one pass on the worker).
+    pub bands_per_frame: usize,
     pub queue_depth: usize,
     pub buffers_per_camera: usize,
     pub node_name: String,
@@ -448,6 +457,7 @@ impl Config {
             }
         }
         let _ = writeln!(s, "workers = {}", self.workers);
+        let _ = writeln!(s, "bands-per-frame = {}", self.bands_per_frame);
         let _ = writeln!(s, "queue-depth = {}", self.queue_depth);
         let _ = writeln!(s, "buffers-per-camera = {}", self.buffers_per_camera);
         let _ = writeln!(s, "node-name = {:?}", self.node_name);
@@ -532,6 +542,19 @@ fn resolve(
             .map(|n| n.get())
             .unwrap_or(1),
         Some(n) => n,
+    };
+    let bands_per_frame = match &raw.bands_per_frame {
+        None => 1,
+        Some(b) if (1..=MAX_BANDS_PER_FRAME).contains(b.get_ref()) => *b.get_ref(),
+        Some(b) => {
+            return Err(doc.invalid(
+                b.span(),
+                format!(
+                    "bands-per-frame = {} must be 1..={MAX_BANDS_PER_FRAME} (1 = not split)",
+                    b.get_ref()
+                ),
+            ))
+        }
     };
     let queue_depth = positive(doc, &raw.queue_depth, 2, "must be at least 1")?;
     // 0 / absent: capture's automatic size (queue-depth + workers + 2).
@@ -749,6 +772,7 @@ fn resolve(
         model_source,
         model,
         workers,
+        bands_per_frame,
         queue_depth,
         buffers_per_camera,
         node_name,

@@ -39,6 +39,7 @@ use crate::capture::{
 use crate::config::Config;
 use crate::geometry::{BinSpec, GroundProjector, PolarScan};
 use crate::publish::Publisher;
+use crate::vision::bands::BandPool;
 use crate::vision::{BlockGrid, Segmentation, Segmenter};
 
 use latency::Histogram;
@@ -155,14 +156,25 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         seg_of_camera.push(idx);
     }
     let mut per_worker: Vec<Vec<Segmenter>> = Vec::with_capacity(workers);
-    for _ in 0..workers {
+    for worker in 0..workers {
+        // One band pool per worker, shared by its segmenters (a worker runs one frame at a
+        // time); `bands-per-frame = 1` spawns no threads.
+        let bands = Arc::new(
+            BandPool::new(cfg.bands_per_frame, &format!("worker-{worker}")).with_context(|| {
+                format!(
+                    "starting {} band helper threads for worker {worker} (bands-per-frame)",
+                    cfg.bands_per_frame - 1
+                )
+            })?,
+        );
         let mut v = Vec::with_capacity(sizes.len());
         for &(w, h) in &sizes {
-            v.push(
-                Segmenter::new(&cfg.model, w, h).with_context(|| {
-                    format!("setting up the grass classifier for {w}x{h} frames")
-                })?,
-            );
+            let mut seg = Segmenter::new(&cfg.model, w, h)
+                .with_context(|| format!("setting up the grass classifier for {w}x{h} frames"))?;
+            if cfg.bands_per_frame > 1 {
+                seg.set_bands(Arc::clone(&bands));
+            }
+            v.push(seg);
         }
         per_worker.push(v);
     }
