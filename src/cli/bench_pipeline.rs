@@ -131,12 +131,13 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
     let p99 = ms(r.latency.quantile_ns(0.99));
     let max = ms(r.latency.max_ns());
     println!(
-        "grassd bench pipeline: {} cameras x {} fps, {:.1} s measured after {:.1} s warm-up, {} workers",
+        "grassd bench pipeline: {} cameras x {} fps, {:.1} s measured after {:.1} s warm-up, {} workers, {} band(s) per frame",
         args.cameras,
         if args.fps == 0.0 { "max".to_string() } else { format!("{}", args.fps) },
         window,
         args.warmup,
-        workers
+        workers,
+        args.bands
     );
     println!(
         "frames: captured {captured} published {published} dropped {dropped}{} unaccounted {unaccounted}; freespace messages {}",

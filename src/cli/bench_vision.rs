@@ -46,6 +46,9 @@ pub struct BenchVisionArgs {
     /// Split each frame over this many threads (1 = one thread).
     #[arg(long, default_value_t = 1)]
     pub bands: usize,
+    /// Write the frame's block sums and votes as JSON (for `benches/opencv_baseline.py --check`).
+    #[arg(long, value_name = "FILE")]
+    pub dump_stats: Option<PathBuf>,
 }
 
 fn to_640x480(img: RgbImage) -> RgbImage {
@@ -201,6 +204,26 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         (WIDTH * HEIGHT) as f64 / med.as_secs_f64() / 1e6,
         1.0 / med.as_secs_f64()
     );
+    if let Some(path) = &args.dump_stats {
+        seg.segment(img.view(), &mut out)?;
+        let cells: Vec<serde_json::Value> = seg
+            .stats()
+            .iter()
+            .zip(&out.votes)
+            .map(|(s, v)| {
+                serde_json::json!({
+                    "hue_grass": s.hue_grass, "area_h": s.area_h, "area_v": s.area_v,
+                    "sum_gx": s.sum_gx, "sum_gy": s.sum_gy, "m00": s.m00, "m10": s.m10,
+                    "m01": s.m01, "vote": v,
+                })
+            })
+            .collect();
+        let doc =
+            serde_json::json!({"cols": g.cols, "rows": g.rows, "block": g.block, "cells": cells});
+        std::fs::write(path, serde_json::to_vec_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("block sums and votes written to {}", path.display());
+    }
     println!("ms_per_frame={:.4}", ms(med));
     Ok(())
 }
