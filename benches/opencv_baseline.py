@@ -17,7 +17,9 @@ Timing: one thread (cv2.setNumThreads(1); run with OMP_NUM_THREADS=1 OPENBLAS_NU
 each frame timed alone, median reported; the last line is `ms_per_frame=<median>` like
 `grassd bench vision`. `--check` compares the block sums and votes with the JSON that
 `grassd bench vision --dump-stats STATS.json` writes for the same image and model, so the
-two programs are shown to compute the same thing before they are compared for speed.
+two programs are shown to compute the same thing before they are compared for speed. Give
+both the same lossless image (a PNG of 640x480): JPEG decoders and resize filters differ
+between OpenCV and grassd, so a JPEG gives slightly different pixels.
 """
 
 import argparse
@@ -147,6 +149,11 @@ class Thesis:
 def check(thesis, rgb, path):
     with open(path) as f:
         want = json.load(f)
+    grid = (want["cols"], want["rows"], want["block"])
+    if grid != (thesis.cols, thesis.rows, thesis.block):
+        print(f"check: {path} is for a {grid} grid (cols, rows, block), this model's is "
+              f"{(thesis.cols, thesis.rows, thesis.block)}")
+        return False
     sums = thesis.sums(rgb)
     votes, _ = thesis.vote(sums)
     bad = 0

@@ -46,7 +46,8 @@ pub struct BenchVisionArgs {
     /// Split each frame over this many threads (1 = one thread).
     #[arg(long, default_value_t = 1)]
     pub bands: usize,
-    /// Write the frame's block sums and votes as JSON (for `benches/opencv_baseline.py --check`).
+    /// Write the frame's thesis block sums and votes as JSON (for
+    /// `benches/opencv_baseline.py --check`); with --bands from the banded segmenter.
     #[arg(long, value_name = "FILE")]
     pub dump_stats: Option<PathBuf>,
 }
@@ -103,6 +104,12 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
             m
         }
     };
+    if args.dump_stats.is_some() && model.classifier.is_some() {
+        return Err(BadInput(
+            "--dump-stats writes the thesis statistics and vote: use it with a thesis model (not a learned --model)".to_owned(),
+        )
+        .into());
+    }
     if args.bands == 0 || args.bands > crate::config::MAX_BANDS_PER_FRAME {
         return Err(BadInput(format!(
             "--bands {}: must be 1..={}",
@@ -161,11 +168,11 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         times.push(t.elapsed());
     }
     // Stages are timed on one thread, on the thesis statistics.
-    let seg = unsplit.as_mut().unwrap_or(&mut seg);
+    let staged = unsplit.as_mut().unwrap_or(&mut seg);
     let stage_runs = args.frames.clamp(1, 300);
     let mut st: [Vec<Duration>; 4] = Default::default();
     for _ in 0..stage_runs {
-        let s = seg.time_stages(img.view(), &mut out)?;
+        let s = staged.time_stages(img.view(), &mut out)?;
         st[0].push(s.intensity_hue);
         st[1].push(s.gradient);
         st[2].push(s.clean_and_moments);
@@ -205,6 +212,7 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         1.0 / med.as_secs_f64()
     );
     if let Some(path) = &args.dump_stats {
+        // From the segmenter that was timed (banded with --bands).
         seg.segment(img.view(), &mut out)?;
         let cells: Vec<serde_json::Value> = seg
             .stats()

@@ -219,7 +219,7 @@ pub struct RawConfig {
     pub log_level: Option<Spanned<String>>,
     /// Grass model file (relative to the config file), or `"builtin:thesis"` (the default).
     pub model: Option<Spanned<String>>,
-    /// Worker threads; 0 or absent = number of CPUs.
+    /// Worker threads; 0 or absent = number of CPUs (divided by `bands-per-frame`).
     pub workers: Option<usize>,
     /// Cores one frame's vision work is split over (bands of block rows; 1 or absent = not
     /// split). Each worker then keeps `bands-per-frame − 1` helper threads.
@@ -537,12 +537,6 @@ fn resolve(
         }
     };
 
-    let workers = match raw.workers {
-        None | Some(0) => std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
-        Some(n) => n,
-    };
     let bands_per_frame = match &raw.bands_per_frame {
         None => 1,
         Some(b) if (1..=MAX_BANDS_PER_FRAME).contains(b.get_ref()) => *b.get_ref(),
@@ -555,6 +549,15 @@ fn resolve(
                 ),
             ))
         }
+    };
+    // Automatic workers share the CPUs with their band helpers: workers x bands <= CPUs.
+    let workers = match raw.workers {
+        None | Some(0) => (std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            / bands_per_frame)
+            .max(1),
+        Some(n) => n,
     };
     let queue_depth = positive(doc, &raw.queue_depth, 2, "must be at least 1")?;
     // 0 / absent: capture's automatic size (queue-depth + workers + 2).

@@ -320,9 +320,10 @@ mod tests {
         unsafe fn abandon_in_place(_this: NonNull<Self>) {}
     }
 
-    /// A type used by no other test, so its free list is this test's alone.
+    /// Free lists are keyed by layout: an odd size that no iceoryx2 state or other test value
+    /// has, so this list is this test's alone.
     #[derive(Debug)]
-    struct OnlyHere([u64; 7], Arc<AtomicU32>);
+    struct OnlyHere([u64; 37], Arc<AtomicU32>);
     impl Drop for OnlyHere {
         fn drop(&mut self) {
             self.1.fetch_add(1, Ordering::SeqCst);
@@ -330,6 +331,62 @@ mod tests {
     }
     impl Abandonable for OnlyHere {
         unsafe fn abandon_in_place(_this: NonNull<Self>) {}
+    }
+
+    /// `PooledIpc` must stay `ipc_threadsafe::Service` in every concept but the thread-safety
+    /// policy, or it would silently stop talking to `ipc::Service` processes after an
+    /// iceoryx2 update. (`iceoryx2` is pinned to `=0.10.0` too; this catches a hand-copy slip.)
+    #[test]
+    fn pooled_ipc_has_exactly_ipc_threadsafes_concepts_but_the_arc_policy() {
+        use core::any::TypeId;
+        use iceoryx2::service::{ipc_threadsafe, Service};
+        type P = PooledIpc;
+        type I = ipc_threadsafe::Service;
+        fn same<A: 'static, B: 'static>() -> bool {
+            TypeId::of::<A>() == TypeId::of::<B>()
+        }
+        assert!(same::<
+            <P as Service>::StaticStorage,
+            <I as Service>::StaticStorage,
+        >());
+        assert!(same::<
+            <P as Service>::ConfigSerializer,
+            <I as Service>::ConfigSerializer,
+        >());
+        assert!(same::<
+            <P as Service>::PersistentDynamicStorage<u64>,
+            <I as Service>::PersistentDynamicStorage<u64>,
+        >());
+        assert!(same::<<P as Service>::Bag, <I as Service>::Bag>());
+        assert!(same::<
+            <P as Service>::DynamicStorage<u64>,
+            <I as Service>::DynamicStorage<u64>,
+        >());
+        assert!(same::<
+            <P as Service>::ServiceNameHasher,
+            <I as Service>::ServiceNameHasher,
+        >());
+        assert!(same::<
+            <P as Service>::SharedMemory,
+            <I as Service>::SharedMemory,
+        >());
+        assert!(same::<
+            <P as Service>::ResizableSharedMemory,
+            <I as Service>::ResizableSharedMemory,
+        >());
+        assert!(same::<<P as Service>::Connection, <I as Service>::Connection>());
+        assert!(same::<<P as Service>::Event, <I as Service>::Event>());
+        assert!(same::<<P as Service>::Monitoring, <I as Service>::Monitoring>());
+        assert!(same::<<P as Service>::Reactor, <I as Service>::Reactor>());
+        assert!(same::<
+            <P as Service>::BlackboardMgmt<u64>,
+            <I as Service>::BlackboardMgmt<u64>,
+        >());
+        assert!(same::<
+            <P as Service>::BlackboardPayload,
+            <I as Service>::BlackboardPayload,
+        >());
+        assert!(same::<<P as Service>::UniqueId, <I as Service>::UniqueId>());
     }
 
     #[test]
@@ -355,19 +412,19 @@ mod tests {
     #[test]
     fn a_released_slot_is_reused_by_the_next_value_of_that_type() {
         let drops = Arc::new(AtomicU32::new(0));
-        let first = PooledArc::new(OnlyHere([1; 7], drops.clone())).unwrap();
+        let first = PooledArc::new(OnlyHere([1; 37], drops.clone())).unwrap();
         let addr = first.slot.as_ptr() as usize;
         let before = free_slots_for::<OnlyHere>();
         drop(first);
         assert_eq!(free_slots_for::<OnlyHere>(), before + 1);
-        let second = PooledArc::new(OnlyHere([2; 7], drops.clone())).unwrap();
+        let second = PooledArc::new(OnlyHere([2; 37], drops.clone())).unwrap();
         assert_eq!(
             second.slot.as_ptr() as usize,
             addr,
             "the freed slot came back"
         );
         assert_eq!(free_slots_for::<OnlyHere>(), before);
-        assert_eq!(second.lock().0, [2; 7], "the new value, not the old one");
+        assert_eq!(second.lock().0, [2; 37], "the new value, not the old one");
         drop(second);
         assert_eq!(drops.load(Ordering::SeqCst), 2);
     }

@@ -3,10 +3,12 @@
 //! A 640x480 frame takes 0.2 ms (thesis method) to 0.8 ms (learned default) on one core, so
 //! six cameras at 60 fps fit one core and the worker pool parallelises across cameras. One
 //! camera at a high rate, or a large sensor, can still want several cores on *one* frame
-//! (`[vision] bands` in the config). The split is by rows of the block grid: band `i` owns
+//! (`bands-per-frame` in the config). The split is by rows of the block grid: band `i` owns
 //! cell rows [`band_range`]`(rows, bands, i)` and writes only their statistics, reading the
-//! image rows those cells need plus a two-row margin above and below (Prewitt's 3x3 window and
-//! the unconnected-pixel test's 3x3 neighbourhood), so the margin rows are computed twice and
+//! image rows those cells cover plus a two-row margin above and below (Prewitt's 3x3 window and
+//! the unconnected-pixel test's 3x3 neighbourhood). Neighbouring bands therefore both compute
+//! the rows they share: the margin (2 rows each side with the default stride = block; with
+//! overlapping blocks, stride < block, also the `block − stride` rows their cells share), and
 //! nothing else is shared. Bands therefore give results identical to one pass (tested bit for
 //! bit), and nothing is merged but disjoint sums.
 //!
@@ -75,8 +77,8 @@ impl Shared {
 /// Persistent helper threads that run the bands of one frame (see the module docs).
 pub struct BandPool {
     bands: usize,
-    /// Held for a whole [`BandPool::run`]: callers sharing a pool (clones of a segmenter)
-    /// take turns instead of mixing generations.
+    /// Held for a whole [`BandPool::run`]: callers sharing a pool (a worker's segmenters, or
+    /// clones of a `FeatureExtractor`) take turns instead of mixing generations.
     run_lock: Mutex<()>,
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,

@@ -105,8 +105,10 @@ pub struct Segmenter {
     plan: Plan,
     scratch: RowScratch,
     stats: Vec<BlockStats>,
-    /// Band-parallel execution (see [`Segmenter::set_bands`]); `None` runs one pass.
+    /// Band-parallel thesis statistics (see [`Segmenter::set_bands`]); `None` runs one pass.
     bands: Option<(Arc<BandPool>, Vec<Mutex<BandWork>>)>,
+    /// Bands each frame is split into (thesis statistics or learned features).
+    band_count: usize,
     /// The model's learned classifier (issue 7), used by `segment` instead of the thesis vote.
     learned: Option<Box<super::classifier::LearnedPath>>,
 }
@@ -173,6 +175,7 @@ impl Segmenter {
             scratch: RowScratch::new(&grid, words),
             stats: vec![BlockStats::default(); grid.len()],
             bands: None,
+            band_count: 1,
             learned: match &model.classifier {
                 Some(c) => Some(Box::new(super::classifier::LearnedPath::new(
                     c,
@@ -197,10 +200,13 @@ impl Segmenter {
     pub fn set_bands(&mut self, pool: Arc<BandPool>) {
         let g = self.plan.grid;
         let n = pool.bands().clamp(1, g.rows);
+        self.band_count = n;
         if let Some(l) = &mut self.learned {
             l.set_bands(Arc::clone(&pool));
         }
-        if n == 1 {
+        // A learned model never computes the thesis statistics per frame (`segment`), and
+        // `compute_stats` alone may then run in one pass.
+        if n == 1 || self.learned.is_some() {
             self.bands = None;
             return;
         }
@@ -219,7 +225,7 @@ impl Segmenter {
 
     /// Number of bands each frame is split into (1 = not split).
     pub fn band_count(&self) -> usize {
-        self.bands.as_ref().map_or(1, |(_, w)| w.len())
+        self.band_count
     }
 
     pub fn model(&self) -> &Model {
