@@ -321,6 +321,18 @@ pub struct Trees {
     pub params: TreeParams,
 }
 
+/// The minimum child hessian [`Trees::train`] applies to `n` samples: `min_child_hessian`,
+/// capped at [`MIN_CHILD_FRACTION`] of `n / 4` (the hessian of `n` samples at p = ½). The
+/// default's 80 suits tens of thousands of blocks (ycor-dev: the cap is 100 or more, so 80
+/// holds); on a few labelled frames (a new camera, the synthetic sets of the tests) it would
+/// forbid every split, and the cap keeps the trees learning there.
+pub fn effective_min_child_hessian(min_child_hessian: f64, n: usize) -> f64 {
+    min_child_hessian.min(MIN_CHILD_FRACTION * n as f64 / 4.0)
+}
+
+/// See [`effective_min_child_hessian`].
+pub const MIN_CHILD_FRACTION: f64 = 0.01;
+
 /// Rows that walk the trees together in [`Trees::score_rows`].
 pub const TREE_LANES: usize = 8;
 
@@ -669,6 +681,7 @@ impl Trees {
         let mut split_threshold = vec![0f32; internal * params.rounds];
         let mut leaf = vec![0f32; (internal + 1) * params.rounds];
         let lam = params.lambda;
+        let min_h = effective_min_child_hessian(params.min_child_hessian, n);
         for round in 0..params.rounds {
             for i in 0..n {
                 let p = sigmoid(f[i]);
@@ -718,7 +731,7 @@ impl Trees {
                         if !last[nd].is_nan() && v > last[nd] {
                             let (glv, hlv) = (gl[nd], hl[nd]);
                             let (grv, hrv) = (gs[nd] - glv, hs[nd] - hlv);
-                            if hlv >= params.min_child_hessian && hrv >= params.min_child_hessian {
+                            if hlv >= min_h && hrv >= min_h {
                                 let gain = glv * glv / (hlv + lam) + grv * grv / (hrv + lam)
                                     - gs[nd] * gs[nd] / (hs[nd] + lam);
                                 if gain > best[nd].0 {
@@ -1565,6 +1578,24 @@ mod tests {
                 proptest::prop_assert_eq!(g.to_bits(), want.to_bits(), "row {}", i);
             }
         }
+    }
+
+    #[test]
+    fn the_minimum_child_hessian_is_capped_for_small_training_sets() {
+        // 40 000 blocks: 1 % of 10 000 = 100 > 80, the default holds.
+        assert_eq!(effective_min_child_hessian(80.0, 40_000), 80.0);
+        // 400 blocks: 1 % of 100 = 1.
+        assert_eq!(effective_min_child_hessian(80.0, 400), 1.0);
+        // With the default parameters a small separable set is still learned (uncapped, 80
+        // would exceed the whole set's hessian of about 100 / 2 per child and forbid any split).
+        let x: Vec<f32> = (0..400).map(|i| i as f32 / 400.0).collect();
+        let y: Vec<bool> = x.iter().map(|&v| v > 0.3).collect();
+        let s = Samples::new(&x, 1, &y).unwrap();
+        let t = Trees::train(&s, &[0], TreeParams::default()).unwrap();
+        let correct = (0..s.len())
+            .filter(|&i| (t.score(s.row(i)) > 0.0) == y[i])
+            .count();
+        assert!(correct >= 396, "{correct}");
     }
 
     #[test]
