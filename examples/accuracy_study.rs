@@ -602,11 +602,12 @@ fn main() -> anyhow::Result<()> {
         return run_cv(&args, &frames, &cfgs);
     }
 
-    let all: Vec<usize> = (0..DIM).collect();
-    let no_row: Vec<usize> = (1..DIM).collect();
-    let thesis7: Vec<usize> = (NUM_FEATURES..DIM).collect();
+    // The table's sets: own features and thesis statistics, never the prototype columns.
+    let all: Vec<usize> = (0..PROTO_AT).collect();
+    let no_row: Vec<usize> = (1..PROTO_AT).collect();
+    let thesis7: Vec<usize> = (NUM_FEATURES..PROTO_AT).collect();
     let own_thesis: Vec<usize> = (0..FIRST_CONTEXT_FEATURE)
-        .chain(NUM_FEATURES..DIM)
+        .chain(NUM_FEATURES..PROTO_AT)
         .collect();
     let own: Vec<usize> = (0..FIRST_CONTEXT_FEATURE).collect();
     let idx = |names: &[&str]| -> Vec<usize> {
@@ -1044,7 +1045,10 @@ fn measure_cost(
         return Ok((f64::NAN, f64::NAN));
     };
     let mut maker = RowMaker::new(first.width, first.height, args, cfg)?;
-    let thesis = clf.features().iter().any(|&f| f >= NUM_FEATURES);
+    let thesis = clf
+        .features()
+        .iter()
+        .any(|&f| (NUM_FEATURES..PROTO_AT).contains(&f));
     let cells = maker.fx.layout().cells();
     let mut rows = vec![0f32; cells * DIM];
     let mut scores = vec![0f32; cells];
@@ -1475,6 +1479,9 @@ fn cv_fold(id: &str, k: usize) -> usize {
     ((fnv1a(&(n / 20).to_le_bytes()) >> 11) % k as u64) as usize
 }
 
+/// Out-of-fold scores of one fold: (pool frame index, score per cell).
+type FoldScores = Vec<(usize, Vec<f32>)>;
+
 /// One grouped-CV configuration: which columns, which tree parameters, optional stacking.
 struct CvConfig {
     name: String,
@@ -1526,13 +1533,13 @@ fn run_cv(args: &Args, frames: &[FrameBlocks], cfgs: &[CvConfig]) -> anyhow::Res
         // Per-frame out-of-fold scores (cells of each pool frame).
         let mut frame_scores: Vec<Vec<f32>> =
             pool.iter().map(|f| vec![0f32; f.cols * f.rows]).collect();
-        let results: Vec<anyhow::Result<Vec<(usize, Vec<f32>)>>> = std::thread::scope(|sc| {
+        let results: Vec<anyhow::Result<FoldScores>> = std::thread::scope(|sc| {
             let hs: Vec<_> = (0..k)
                 .map(|j| {
                     let rows_of = &rows_of;
                     let pool = &pool;
                     let fold = &fold;
-                    sc.spawn(move || -> anyhow::Result<Vec<(usize, Vec<f32>)>> {
+                    sc.spawn(move || -> anyhow::Result<FoldScores> {
                         let (x, y) = rows_of(&|fi| fold[fi] != j);
                         let clf = Trees::train(&Samples::new(&x, DIM, &y)?, &c.features, c.params)?;
                         let mut out = Vec::new();

@@ -323,9 +323,10 @@ pub struct Trees {
 
 /// The minimum child hessian [`Trees::train`] applies to `n` samples: `min_child_hessian`,
 /// capped at [`MIN_CHILD_FRACTION`] of `n / 4` (the hessian of `n` samples at p = ½). The
-/// default's 80 suits tens of thousands of blocks (ycor-dev: the cap is 100 or more, so 80
-/// holds); on a few labelled frames (a new camera, the synthetic sets of the tests) it would
-/// forbid every split, and the cap keeps the trees learning there.
+/// 5 of the default binds only below 2 000 blocks; a larger minimum (40 or 80 were tried in the
+/// study) suits tens of thousands of blocks (ycor-dev: the cap is 100 or more) but on a few
+/// labelled frames (a new camera, the synthetic sets of the tests) would forbid every split,
+/// and the cap keeps the trees learning there.
 pub fn effective_min_child_hessian(min_child_hessian: f64, n: usize) -> f64 {
     min_child_hessian.min(MIN_CHILD_FRACTION * n as f64 / 4.0)
 }
@@ -352,17 +353,18 @@ impl Default for TreeParams {
     fn default() -> Self {
         // Chosen by grouped 5-fold cross-validation over the ycor-dev train + validation frames
         // (accuracy_study --cv 1; pooled out-of-fold obstacle recall at 95 % grass recall):
-        // depth 3 x 80 rounds at 0.2 (the previous default) 0.668, depth 4 0.685, depth 5
-        // 0.690 (160 rounds at 0.06: 0.691, so rounds matter less than depth), depth 6 x 100
-        // at 0.1 with min child hessian 40: 0.699, depth 7: 0.700, depth 6 x 150 rounds with
-        // min child hessian 80: 0.707 (AUC 0.912; the previous default's 0.899). Deeper trees
-        // cost scoring time, which `Trees::score_rows` wins back by walking 8 blocks at once.
+        // depth 3 x 80 rounds at 0.2 (the previous default) 0.668, depth 4 x 120 at 0.1:
+        // 0.685 (AUC 0.903; previous 0.899), depth 5: 0.690, depth 6 x 100: 0.699, depth 6 x
+        // 150: 0.707. Deeper trees do better, but their scoring does not fit the 1 ms budget of
+        // the whole vision step: the tree arrays outgrow the L1 cache (depth 6 x 100: 63 kB,
+        // +130 µs per 640x480 frame against the previous default in the same runs; depth 4 x
+        // 120: 18 kB, +30 µs), so depth 4.
         Self {
-            rounds: 150,
-            depth: 6,
+            rounds: 120,
+            depth: 4,
             learning_rate: 0.1,
             lambda: 1.0,
-            min_child_hessian: 80.0,
+            min_child_hessian: 5.0,
         }
     }
 }
@@ -830,7 +832,9 @@ impl Trees {
     /// bit-identical), but [`TREE_LANES`] rows walk each tree together: a tree walk is a chain
     /// of dependent loads and compares, and interleaving independent rows hides its latency
     /// (the deeper trees of the default model made scoring the largest part of the frame cost).
-    /// Rows beyond `out.len()` or a short last row are left alone.
+    /// Rows beyond `out.len()` or a short last row are left alone. (Measured: little faster
+    /// than row by row, as the trees of one row already overlap in an out-of-order core; kept
+    /// because it is never slower and proven equal.)
     pub fn score_rows(&self, x: &[f32], dim: usize, out: &mut [f32]) {
         if dim == 0 {
             return;
@@ -1582,16 +1586,20 @@ mod tests {
 
     #[test]
     fn the_minimum_child_hessian_is_capped_for_small_training_sets() {
-        // 40 000 blocks: 1 % of 10 000 = 100 > 80, the default holds.
+        // 40 000 blocks: 1 % of 10 000 = 100 > 80, the asked value holds.
         assert_eq!(effective_min_child_hessian(80.0, 40_000), 80.0);
         // 400 blocks: 1 % of 100 = 1.
         assert_eq!(effective_min_child_hessian(80.0, 400), 1.0);
-        // With the default parameters a small separable set is still learned (uncapped, 80
-        // would exceed the whole set's hessian of about 100 / 2 per child and forbid any split).
+        // A large minimum on a small separable set still learns (uncapped, 80 per child would
+        // need more than the whole set's hessian of about 100 on each side of a split).
         let x: Vec<f32> = (0..400).map(|i| i as f32 / 400.0).collect();
         let y: Vec<bool> = x.iter().map(|&v| v > 0.3).collect();
         let s = Samples::new(&x, 1, &y).unwrap();
-        let t = Trees::train(&s, &[0], TreeParams::default()).unwrap();
+        let big = TreeParams {
+            min_child_hessian: 80.0,
+            ..TreeParams::default()
+        };
+        let t = Trees::train(&s, &[0], big).unwrap();
         let correct = (0..s.len())
             .filter(|&i| (t.score(s.row(i)) > 0.0) == y[i])
             .count();
