@@ -11,64 +11,131 @@
 //! Cost: feature extraction + scoring of every block of a 640x480 crop of the test frames, one
 //! thread, median thread CPU time over 3 x 12 runs (µs per 640x480 frame).
 //!
-//! # Results (ycor-dev, block 31, stride 31, subsample 2; 2026-12-14)
-//! `cargo run --release --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2`
-//! (the machine was shared: cost is thread CPU time, inflated by other processes' cache use;
-//! the thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
+//! # Results (ycor-dev, block 31, stride 31, subsample 2; 2026-12-16)
+//! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --per-class 1`
+//! (the machine was shared: cost is thread CPU time, inflated by other processes' cache use
+//! and noisy by ±30 % between runs; the whole-step benchmark below is the cost figure. The
+//! thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
 //! rows using thesis statistics also run the thesis Segmenter).
 //! The last row is the default model's protocol (`grassd train` with no options): trees on
 //! the block's own features, trained on train + validation frames, threshold from 3-fold
 //! out-of-fold scores (its "val" column is those out-of-fold figures). "trees own-block" is
-//! the same classifier with the threshold chosen on the validation frames only.
+//! the same classifier with the threshold chosen on the validation frames only. Trees are the
+//! default parameters (depth 4, 120 rounds at 0.1, min child hessian 5) unless named;
+//! "previous default" is depth 3 x 80 rounds at 0.2, min child hessian 5 (2026-12-14 default,
+//! whose protocol row read 0.957 / 0.706 / 0.832 / 0.456 / 0.927).
 //!
 //! ```text
-//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 1.5 s
+//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 3.0 s
 //! # blocks: train 45434 (23 % grass), validation 23255 (21 %), test 14371 (21 %)
 //! # thesis vote at its own 0.5 threshold on test: grass recall 0.992, obstacle recall 0.105
 //!
 //! ## test split, threshold chosen on validation for grass recall >= 0.95
 //! | classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |
 //! |---|---|---|---|---|---|---|---|---|---|
-//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 722 (NaN) | 0.9 |
-//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1424 (18) | 0.0 |
-//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1402 (6) | 0.0 |
-//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 800 (13) | 0.0 |
-//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1873 (328) | 0.0 |
-//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 2047 (647) | 0.1 |
-//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 796 (18) | 0.4 |
-//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1409 (27) | 0.9 |
-//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1432 (27) | 0.7 |
-//! | trees own-block | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 854 (79) | 10.6 |
-//! | trees own+thesis | 0.966 | 0.655 | 0.810 | 0.422 | 0.922 | 0.966 / 0.655 | 0.950 / 0.656 | 1467 (79) | 13.8 |
-//! | trees all | 0.975 | 0.605 | 0.790 | 0.394 | 0.915 | 0.975 / 0.605 | 0.950 / 0.611 | 1460 (79) | 15.8 |
-//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 1062 (230) | 30.0 |
-//! | trees own-block, train+val, 3-fold threshold | 0.957 | 0.706 | 0.832 | 0.456 | 0.927 |  | 0.950 / 0.679 | 860 (79) | 38.6 |
+//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 295 (NaN) | 0.9 |
+//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1105 (23) | 0.0 |
+//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1062 (8) | 0.0 |
+//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 840 (15) | 0.0 |
+//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1404 (338) | 0.0 |
+//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 1753 (682) | 0.1 |
+//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 841 (21) | 0.5 |
+//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1078 (30) | 0.9 |
+//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1128 (31) | 0.9 |
+//! | trees own-block | 0.970 | 0.656 | 0.813 | 0.425 | 0.923 | 0.970 / 0.656 | 0.950 / 0.665 | 1192 (172) | 31.7 |
+//! | trees own+thesis | 0.972 | 0.651 | 0.812 | 0.422 | 0.922 | 0.972 / 0.651 | 0.950 / 0.658 | 1194 (146) | 50.1 |
+//! | trees all | 0.972 | 0.622 | 0.797 | 0.403 | 0.917 | 0.972 / 0.622 | 0.950 / 0.629 | 1148 (143) | 42.4 |
+//! | trees own-block d3 r80 lr0.2 (previous default) | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 943 (79) | 5.3 |
+//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 989 (210) | 15.2 |
+//! | trees own-block, train+val, 3-fold threshold | 0.958 | 0.710 | 0.834 | 0.460 | 0.929 |  | 0.950 / 0.688 | 1004 (153) | 87.3 |
 //! ```
+//! Whole vision step with the shipped model (`--bench-model fixtures/models/default.json`,
+//! 3000 frames, one thread): median 0.83 / 0.84 / 0.93 ms in three runs (p10 0.80-0.88),
+//! the 2026-12-14 depth-3 model 0.77 / 0.76 / 0.78 ms in the same runs.
+//!
+//! # Grouped cross-validation (the figures the choices were made on)
+//! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --cv 1 --only "own,own d6 r100 lr0.1 h40"`
+//! (`--only` takes a comma list of the config names below). Five folds over the 124
+//! train + validation frames (the test frames stay out), frames grouped by id / 20 (fold
+//! sizes 24 / 30 / 25 / 28 / 17 frames, 68 689 blocks); one model per fold trained on the other
+//! four; the out-of-fold scores of all folds pooled; the threshold for 95 % grass recall read
+//! off the pooled scores; the spread is each fold's figures at that threshold. "own" = the
+//! block's own 39 features with the previous default trees (depth 3, 80 rounds at 0.2, min
+//! child hessian 5); names say what differs.
+//!
+//! ```text
+//! | config | OOF AUC | OOF obstacle recall @ grass 0.95 | per-fold obstacle recall (min..max) | per-fold grass recall (min..max) |
+//! |---|---|---|---|---|
+//! | own (previous default) | 0.899 | 0.668 | 0.608..0.785 | 0.895..0.985 |
+//! | own+coarse (box-downsampled x2/x4/x8 gradient energy and spread) | 0.901 | 0.672 | 0.609..0.786 | 0.898..0.984 |
+//! | own+col (block column) | 0.902 | 0.671 | 0.609..0.786 | 0.897..0.987 |
+//! | own+allproto (all 35 prototype features) | 0.903 | 0.676 | 0.615..0.794 | 0.900..0.987 |
+//! | own stacked (2nd stage on 3x3 out-of-fold scores) | 0.896 | 0.666 | 0.608..0.777 | 0.880..0.993 |
+//! | own+allproto stacked | 0.901 | 0.678 | 0.619..0.791 | 0.881..0.993 |
+//! | own d3 r80 h40 | 0.901 | 0.677 | 0.617..0.788 | 0.904..0.984 |
+//! | own d4 r120 lr0.1 (the new default) | 0.903 | 0.685 | 0.615..0.801 | 0.896..0.983 |
+//! | own+allproto d4 r120 lr0.1 | 0.906 | 0.689 | 0.623..0.804 | 0.901..0.982 |
+//! | own d5 r100 lr0.1 h20 | 0.906 | 0.690 | 0.618..0.808 | 0.898..0.985 |
+//! | own d5 r160 lr0.06 h20 | 0.906 | 0.691 | 0.622..0.806 | 0.897..0.983 |
+//! | own d6 r100 lr0.1 h40 | 0.909 | 0.699 | 0.632..0.812 | 0.905..0.983 |
+//! | own d7 r100 lr0.1 h40 | 0.911 | 0.700 | 0.630..0.812 | 0.902..0.981 |
+//! | own d6 r150 lr0.1 h80 | 0.912 | 0.707 | 0.640..0.812 | 0.909..0.980 |
+//! ```
+//! Where the errors sit (d6 r100 h40, out of fold): of the obstacles passed as grass, 14 021 of
+//! 50 405 pure obstacle blocks (< 10 % grass: 27.8 %) and 1 967 of 2 708 mixed ones (10-90 %
+//! grass: 72.6 %); 4.0 % of pure and 10.3 % of mixed grass blocks are missed (the previous
+//! default: 28.7 % / 74.0 % passed, 4.0 % / 10.0 % missed). The failures are pure obstacle
+//! blocks that look like grass to every cheap feature, not boundary blocks: a finer grid or
+//! sub-block scores would not fix them.
+//!
+//! Choice: deeper trees are the only lever that moved the pooled figure beyond about ±0.01
+//! (0.668 -> 0.685 at depth 4, 0.699 at depth 6, 0.707 at depth 6 x 150 rounds). Cost decided
+//! the depth: the whole vision step (`--bench-model`, same runs, loaded machine, p10 of thread
+//! CPU per frame) took 0.81-0.89 ms with the previous default, 0.87-0.88 ms with depth 4 x 120
+//! trees, 0.88-1.0 ms with depth 5 x 100 and 0.96-1.02 ms with depth 6 x 100 (medians 1.0-1.5
+//! ms on that machine): depth 6 breaks the 1 ms budget, so depth 4 x 120. None of the
+//! prototype feature groups earned its per-pixel cost (+0.004..+0.008); none is in
+//! `vision::features`, so the feature set is unchanged and the 2026-12-14 model files still
+//! load and score as before.
 //!
 //! Other runs (same split unless said; "trees" = trees own-block, threshold on validation):
 //! - subsample 1 / 3 / 4: obstacle recall 0.646 / 0.655 / 0.634 (2: 0.637): split noise; the
 //!   cost falls with fewer pixels, hence subsample 2 as the default;
 //! - block 32 stride 16 (overlapping, 4x the blocks): 0.610, training 277 s; no gain here;
 //! - grid-context features (`nb_*`, `rowrel_*`, in "trees all"): no gain; thesis statistics
-//!   as extra features ("own+thesis"): +0.02 at twice the cost; thesis statistics alone: 0.1;
+//!   as extra features ("own+thesis"): no gain with the new trees (+0.02 with the previous
+//!   ones) at twice the cost; thesis statistics alone: 0.1;
 //! - training without mixed blocks (`--train-margin 0.25`): 0.656, no gain;
 //! - a learned RGB colour table (5 bits per channel, p(grass | colour) summarised per block):
 //!   0.665, +0.03, not adopted (a 32k-entry table in the model file for a gain within noise);
 //! - the ungrouped split of `grassd train/eval` (`STUDY_SPLIT_BY_FRAME=1`): trees 0.717 on
 //!   test: neighbouring near-duplicate frames across the split flatter every figure;
-//! - per YCOR class at the operating point (`--per-class 1`): ~97 % of "non-traversable low
-//!   vegetation" and ~87 % of "obstacle" blocks pass as grass, trails ~40 %, high vegetation
-//!   ~30 %, sky ~5 %; in the image rows that contain grass, 53-73 % of obstacles pass.
+//! - prototype features (`PROTO_NAMES`, computed naively in this example, grouped CV above):
+//!   coarse texture (box-downsampled S at 2x / 4x / 8x: mean gradient |gx|+|gy| and spread per
+//!   block, both over the block's mean intensity), gradient-orientation histograms at 2x and
+//!   4x (4 bins, magnitude-weighted), dark / bright pixel fractions (< 0.5 x frame mean,
+//!   < 0.6 x and > 1.5 x block mean), a 5-bin intensity histogram relative to the frame mean,
+//!   a 4-bin (2G-R-B)/S histogram, a 3x3 chromaticity (r, g) histogram, the block column:
+//!   together +0.008 at depth 3, +0.004 at depth 4; not adopted;
+//! - stacking (a second, 40-round tree stage over the block's own out-of-fold score, the
+//!   mean / min / max of its 8 neighbours' scores, the scores above and below, the row):
+//!   -0.002 (own), +0.002 (own+allproto); not adopted;
+//! - per YCOR class at the operating point (`--per-class 1`, "trees own-block"): 97 % of
+//!   "non-traversable low vegetation" (previous default 97 %) and 84 % of "obstacle" (86 %)
+//!   blocks pass as grass, smooth / rough trail 38 / 39 % (40 / 43 %), high vegetation 28 %
+//!   (30 %), sky 9 % (7 %); in the lowest sixth of the image (most grass) 49 % of obstacles
+//!   pass (54 %). (Depth 6 x 100: "obstacle" 78 %, low vegetation 97 %.)
 //! - the post-filter flipped no test block at the levels chosen on validation (no isolated
 //!   obstacle cell among confident grass occurs at 31x31 on these frames): it is a safe no-op.
 //!
 //! ```text
-//! cargo run --release --example accuracy_study -- [--data DIR] [--block 31] [--stride 31]
-//!     [--target 0.95] [--json OUT.json] [--subsample 1] [--only NAME-PART] [--per-class 1]
-//!     [--train-margin 0.25]
+//! cargo run --release --all-features --example accuracy_study -- [--data DIR] [--block 31]
+//!     [--stride 31] [--target 0.95] [--json OUT.json] [--subsample 1] [--only NAME-PART]
+//!     [--per-class 1] [--train-margin 0.25] [--cv 1 [--cv-folds 5] [--only NAME,NAME]]
 //! cargo run --release --example accuracy_study -- --bench-model fixtures/models/default.json
 //! ```
-//! `--bench-model` times the whole vision step (`Segmenter::segment`) with a model file on the
+//! `--cv 1` runs the grouped cross-validation configs instead of the table (`--only` then
+//! names configs exactly, comma-separated). `--bench-model` times the whole vision step (`Segmenter::segment`) with a model file on the
 //! 640x480 replay fixtures instead of running the study.
 
 use std::path::{Path, PathBuf};
