@@ -358,7 +358,7 @@ impl Default for TreeParams {
         // 150: 0.707. Deeper trees do better, but their scoring does not fit the 1 ms budget of
         // the whole vision step: the tree arrays outgrow the L1 cache (depth 6 x 100: 63 kB,
         // +130 µs per 640x480 frame against the previous default in the same runs; depth 4 x
-        // 120: 18 kB, +30 µs), so depth 4.
+        // 120: 18 kB, +60 µs, 0.83 ms for the whole step), so depth 4.
         Self {
             rounds: 120,
             depth: 4,
@@ -830,11 +830,10 @@ impl Trees {
     /// Scores every row of the row-major matrix `x` (`dim` wide) into `out`, exactly as
     /// [`score`](Self::score) does row by row (same additions in the same order, so
     /// bit-identical), but [`TREE_LANES`] rows walk each tree together: a tree walk is a chain
-    /// of dependent loads and compares, and interleaving independent rows hides its latency
-    /// (the deeper trees of the default model made scoring the largest part of the frame cost).
+    /// of dependent loads and compares, and interleaving independent rows can hide its latency.
     /// Rows beyond `out.len()` or a short last row are left alone. (Measured: little faster
     /// than row by row, as the trees of one row already overlap in an out-of-order core; kept
-    /// because it is never slower and proven equal.)
+    /// because it was not slower in any run and is proven equal.)
     pub fn score_rows(&self, x: &[f32], dim: usize, out: &mut [f32]) {
         if dim == 0 {
             return;
@@ -1482,8 +1481,8 @@ mod tests {
         assert!((g.inv_cov[0] - 0.75).abs() < 1e-12 && g.inv_cov[1].abs() < 1e-12);
     }
 
-    /// Small trees for the 400-sample toy set (the default's minimum child hessian of 40
-    /// would forbid splitting its quadrants).
+    /// Fixed small trees for the 400-sample toy set, so the test does not move with the
+    /// default parameters.
     const XOR_PARAMS: TreeParams = TreeParams {
         rounds: 30,
         depth: 3,
