@@ -51,7 +51,8 @@
 //! ```
 //! Whole vision step with the shipped model (`--bench-model fixtures/models/default.json`,
 //! 3000 frames, one thread): median 0.83 / 0.84 / 0.93 ms in three runs (p10 0.80-0.88),
-//! the 2026-12-14 depth-3 model 0.77 / 0.76 / 0.78 ms in the same runs.
+//! the 2026-12-14 depth-3 model 0.77 / 0.76 / 0.78 ms in the same runs (three more at load
+//! 1.2: 0.90 / 0.90 / 0.91 ms against 0.81 / 0.83 / 0.85 ms).
 //!
 //! # Grouped cross-validation (the figures the choices were made on)
 //! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --cv 1 --only "own,own d6 r100 lr0.1 h40"`
