@@ -40,6 +40,10 @@ pub struct BenchPipelineArgs {
     /// Split each frame's vision work over this many threads per worker (1 = not split).
     #[arg(long, default_value_t = 1)]
     pub bands: usize,
+    /// Grass model file; default: the built-in demo config's (fixtures/models/mower-no-row.json,
+    /// the learned classifier). `builtin:thesis` for the thesis method.
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<String>,
     /// Replay these images instead of the bundled fixtures (640x480 each).
     #[arg(long, value_name = "PATH")]
     pub image: Vec<PathBuf>,
@@ -77,10 +81,23 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
     } else {
         args.image.clone()
     };
+    let model = match &args.model {
+        Some(m) if m.starts_with("builtin:") => m.clone(),
+        Some(m) => std::path::Path::new(m)
+            .canonicalize()
+            .with_context(|| format!("--model {m}"))?
+            .display()
+            .to_string(),
+        None => fixtures_dir()
+            .context("finding the bundled fixtures (set GRASSD_FIXTURES)")?
+            .join("models/mower-no-row.json")
+            .display()
+            .to_string(),
+    };
     let prefix = format!("grassdbench{}", std::process::id());
     let mut text = format!(
-        "workers = {}\nbands-per-frame = {}\nnode-name = \"{prefix}\"\n[publish]\nservice-prefix = \"{prefix}\"\n[fail-safe]\nstats-interval-s = 3600\n",
-        args.workers, args.bands
+        "model = {:?}\nworkers = {}\nbands-per-frame = {}\nnode-name = \"{prefix}\"\n[publish]\nservice-prefix = \"{prefix}\"\n[fail-safe]\nstats-interval-s = 3600\n",
+        model, args.workers, args.bands
     );
     for c in 0..args.cameras {
         let k = c % images.len();
@@ -131,7 +148,7 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
     let p99 = ms(r.latency.quantile_ns(0.99));
     let max = ms(r.latency.max_ns());
     println!(
-        "grassd bench pipeline: {} cameras x {} fps, {:.1} s measured after {:.1} s warm-up, {} workers, {} band(s) per frame",
+        "grassd bench pipeline: {} cameras x {} fps, {:.1} s measured after {:.1} s warm-up, {} workers, {} band(s) per frame, model {model}",
         args.cameras,
         if args.fps == 0.0 { "max".to_string() } else { format!("{}", args.fps) },
         window,
