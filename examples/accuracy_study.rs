@@ -477,6 +477,25 @@ fn main() -> anyhow::Result<()> {
     };
     let t0 = Instant::now();
     let frames = load_frames(&args, cfg)?;
+    if let Some(out) = std::env::var_os("STUDY_DUMP") {
+        // Research dump: per labelled-or-not cell, frame index, cell index, grass fraction
+        // (NaN = skipped) and the DIM-wide row, as little-endian f32.
+        let mut bytes = Vec::new();
+        let mut ids = String::new();
+        for (fi, f) in frames.iter().enumerate() {
+            ids.push_str(&format!("{} {} {} {:?}\n", f.id, f.cols, f.rows, f.part));
+            for (i, row) in f.features.chunks_exact(DIM).enumerate() {
+                let q = f.fractions[i].unwrap_or(f32::NAN);
+                for v in [fi as f32, i as f32, q].iter().chain(row) {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+        std::fs::write(&out, bytes)?;
+        std::fs::write(format!("{}.ids", out.to_string_lossy()), ids)?;
+        println!("# dumped {} columns per cell", DIM + 3);
+        return Ok(());
+    }
     let count = |p: Part| frames.iter().filter(|f| f.part == p).count();
     println!(
         "# {} frames from {} (train {}, validation {}, test {}); block {} stride {} subsample {}; features {:.1} s",
@@ -1749,6 +1768,42 @@ fn run_cv(args: &Args, frames: &[FrameBlocks], cfgs: &[CvConfig]) -> anyhow::Res
             100.0 * pass_mixed as f64 / obst_mixed.max(1) as f64,
             100.0 * miss_pure as f64 / g_pure.max(1) as f64,
             100.0 * miss_mixed as f64 / g_mixed.max(1) as f64,
+        );
+        // Diagnosis: are the grass misses that set the threshold spread over the frames or
+        // concentrated in a few (whose "grass" looks unlike the rest)?
+        let mut per_frame: Vec<(usize, usize, &str)> = pool
+            .iter()
+            .enumerate()
+            .map(|(fi, f)| {
+                let (mut missed, mut grass) = (0, 0);
+                for (i, l) in f.labels.iter().enumerate() {
+                    if *l == Some(true) {
+                        grass += 1;
+                        missed += (frame_scores[fi][i] < thr) as usize;
+                    }
+                }
+                (missed, grass, f.id.as_str())
+            })
+            .collect();
+        per_frame.sort_by_key(|p| std::cmp::Reverse(p.0));
+        let total_missed: usize = per_frame.iter().map(|p| p.0).sum();
+        let (mut acc, mut half) = (0, 0);
+        for p in &per_frame {
+            if 2 * acc >= total_missed {
+                break;
+            }
+            acc += p.0;
+            half += 1;
+        }
+        let top: Vec<String> = per_frame
+            .iter()
+            .take(5)
+            .map(|(m, g, id)| format!("{id} {m}/{g}"))
+            .collect();
+        println!(
+            "#   grass missed per frame: {half} of {} frames hold half of the {total_missed} missed grass blocks; most: {}",
+            pool.len(),
+            top.join(", ")
         );
     }
     Ok(())

@@ -352,19 +352,20 @@ pub struct TreeParams {
 impl Default for TreeParams {
     fn default() -> Self {
         // Chosen by grouped 5-fold cross-validation over the ycor-dev train + validation frames
-        // (accuracy_study --cv 1; pooled out-of-fold obstacle recall at 95 % grass recall):
-        // depth 3 x 80 rounds at 0.2 (the previous default) 0.668, depth 4 x 120 at 0.1:
-        // 0.685 (AUC 0.903; previous 0.899), depth 5: 0.690, depth 6 x 100: 0.699, depth 6 x
-        // 150: 0.707. Deeper trees do better, but their scoring does not fit the 1 ms budget of
-        // the whole vision step: the tree arrays outgrow the L1 cache (depth 6 x 100: 63 kB,
-        // +130 µs per 640x480 frame against the previous default in the same runs; depth 4 x
-        // 120: 18 kB, +60 µs, 0.83 ms for the whole step), so depth 4.
+        // (accuracy_study --cv 1; pooled out-of-fold obstacle recall at 95 % grass recall).
+        // At subsample 2: depth 3 x 80 rounds at 0.2 0.668, depth 4 x 120 at 0.1 0.685 (the
+        // 2026-12-16 default), depth 6 x 150 0.707. Deeper trees were the only lever that
+        // moved the figure, but at subsample 2 their scoring broke the 1 ms budget. At
+        // subsample 4 (DEFAULT_SUBSAMPLE) the features cost a quarter as much and lose nothing
+        // measurable (depth 4 x 120: 0.680, depth 6 x 150: 0.700; subsample 3: 0.684 / 0.700),
+        // which pays for depth 6 x 150 with a min child hessian of 80: the whole step is faster
+        // than the depth-4 default at subsample 2 in the same runs.
         Self {
-            rounds: 120,
-            depth: 4,
+            rounds: 150,
+            depth: 6,
             learning_rate: 0.1,
             lambda: 1.0,
-            min_child_hessian: 5.0,
+            min_child_hessian: 80.0,
         }
     }
 }
@@ -957,10 +958,12 @@ impl ClassifierKind {
 /// 0.1–10 in the study, so the mildest that keeps IRLS well-conditioned).
 pub const LOGISTIC_L2: f64 = 1.0;
 
-/// Default feature subsampling of the learned path: every second pixel in x and y. In the
-/// study (ycor-dev, 31x31) it changed no figure beyond split noise and cut the per-pixel work
-/// to a quarter, which the 1 ms budget needs.
-pub const DEFAULT_SUBSAMPLE: usize = 2;
+/// Default feature subsampling of the learned path: every fourth pixel in x and y. In the
+/// study (ycor-dev, 31x31, grouped CV) subsample 2, 3 and 4 gave the same obstacle recall
+/// within ±0.007, and 4 cuts the per-pixel work to a sixteenth of full resolution, which pays
+/// for deeper trees (see [`TreeParams::default`]). Prewitt still sees full-resolution
+/// neighbours of every sampled pixel.
+pub const DEFAULT_SUBSAMPLE: usize = 4;
 
 /// A learned block classifier as stored in the model file (`Model::classifier`): how to
 /// compute the features, the classifier, its operating point and the post-filter.

@@ -29,8 +29,9 @@
 //!   pixels whose chroma max−min is below [`FeatureConfig::grey_chroma`] (HSI hue undefined).
 //! - Frame-relative features compare the block with the mean over the region the grid covers
 //!   (`[0, (cols−1)·stride + block)` in x and y), not with pixels outside every block.
-//! - `subsample = 2` uses every second pixel in x and y (Prewitt still sees full-resolution
-//!   neighbours): a quarter of the per-pixel work for colour means that barely move.
+//! - `subsample = k` uses every k-th pixel in x and y (Prewitt still sees full-resolution
+//!   neighbours): 1/k² of the per-pixel work for block means that barely move (the learned
+//!   default is 4, see `classifier::DEFAULT_SUBSAMPLE`).
 
 use std::ops::Range;
 use std::sync::{Arc, Mutex};
