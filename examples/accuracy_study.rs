@@ -11,8 +11,8 @@
 //! Cost: feature extraction + scoring of every block of a 640x480 crop of the test frames, one
 //! thread, median thread CPU time over 3 x 12 runs (µs per 640x480 frame).
 //!
-//! # Results (ycor-dev, block 31, stride 31, subsample 2; 2026-12-16)
-//! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --per-class 1`
+//! # Results (ycor-dev, block 31, stride 31, subsample 4; 2026-12-16, second round)
+//! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 4 --per-class 1`
 //! (the machine was shared: cost is thread CPU time, inflated by other processes' cache use
 //! and noisy by ±30 % between runs; the whole-step benchmark below is the cost figure. The
 //! thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
@@ -21,38 +21,41 @@
 //! the block's own features, trained on train + validation frames, threshold from 3-fold
 //! out-of-fold scores (its "val" column is those out-of-fold figures). "trees own-block" is
 //! the same classifier with the threshold chosen on the validation frames only. Trees are the
-//! default parameters (depth 4, 120 rounds at 0.1, min child hessian 5) unless named;
-//! "previous default" is depth 3 x 80 rounds at 0.2, min child hessian 5 (2026-12-14 default,
-//! whose protocol row read 0.957 / 0.706 / 0.832 / 0.456 / 0.927).
+//! default parameters (depth 6, 150 rounds at 0.1, min child hessian 80) unless named;
+//! "d3 r80 lr0.2" is the 2026-12-14 default. The previous default (depth 4 x 120 at
+//! subsample 2, first round of 2026-12-16) read 0.958 / 0.710 / 0.834 / 0.460 / 0.929 in the
+//! protocol row and 0.970 / 0.656 in "trees own-block"; the new one's protocol threshold
+//! lands at 0.945 grass recall on these 26 test frames (0.950 out of fold), so part of its
+//! +0.034 obstacle recall is that lower grass recall; AUC +0.004.
 //!
 //! ```text
-//! # 150 frames from /work/shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 2; features 3.0 s
+//! # 150 frames from ../shared/datasets/ycor-dev (train 82, validation 42, test 26); block 31 stride 31 subsample 4; features 2.7 s
 //! # blocks: train 45434 (23 % grass), validation 23255 (21 %), test 14371 (21 %)
 //! # thesis vote at its own 0.5 threshold on test: grass recall 0.992, obstacle recall 0.105
 //!
 //! ## test split, threshold chosen on validation for grass recall >= 0.95
 //! | classifier | grass recall | obstacle recall | balanced acc | grass IoU | AUC | +postfilter grass/obst recall | val grass/obst recall | µs/frame 640x480 (of which scoring) | train s |
 //! |---|---|---|---|---|---|---|---|---|---|
-//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 295 (NaN) | 0.9 |
-//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1105 (23) | 0.0 |
-//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1062 (8) | 0.0 |
-//! | mahalanobis basic6 | 0.902 | 0.287 | 0.595 | 0.246 | 0.670 | 0.902 / 0.287 | 0.950 / 0.292 | 840 (15) | 0.0 |
-//! | mahalanobis all | 0.965 | 0.269 | 0.617 | 0.259 | 0.745 | 0.965 / 0.269 | 0.950 / 0.321 | 1404 (338) | 0.0 |
-//! | gauss-ratio all | 0.983 | 0.281 | 0.632 | 0.267 | 0.845 | 0.983 / 0.281 | 0.950 / 0.334 | 1753 (682) | 0.1 |
-//! | logistic own-block | 0.949 | 0.539 | 0.744 | 0.349 | 0.864 | 0.949 / 0.539 | 0.950 / 0.573 | 841 (21) | 0.5 |
-//! | logistic all | 0.969 | 0.486 | 0.728 | 0.332 | 0.878 | 0.969 / 0.486 | 0.950 / 0.523 | 1078 (30) | 0.9 |
-//! | logistic all no-row | 0.988 | 0.305 | 0.647 | 0.275 | 0.822 | 0.988 / 0.305 | 0.950 / 0.370 | 1128 (31) | 0.9 |
-//! | trees own-block | 0.970 | 0.656 | 0.813 | 0.425 | 0.923 | 0.970 / 0.656 | 0.950 / 0.665 | 1192 (172) | 31.7 |
-//! | trees own+thesis | 0.972 | 0.651 | 0.812 | 0.422 | 0.922 | 0.972 / 0.651 | 0.950 / 0.658 | 1194 (146) | 50.1 |
-//! | trees all | 0.972 | 0.622 | 0.797 | 0.403 | 0.917 | 0.972 / 0.622 | 0.950 / 0.629 | 1148 (143) | 42.4 |
-//! | trees own-block d3 r80 lr0.2 (previous default) | 0.972 | 0.637 | 0.805 | 0.413 | 0.919 | 0.972 / 0.637 | 0.950 / 0.643 | 943 (79) | 5.3 |
-//! | trees own-block r240 lr0.08 h20 | 0.963 | 0.655 | 0.809 | 0.421 | 0.921 | 0.963 / 0.655 | 0.950 / 0.667 | 989 (210) | 15.2 |
-//! | trees own-block, train+val, 3-fold threshold | 0.958 | 0.710 | 0.834 | 0.460 | 0.929 |  | 0.950 / 0.688 | 1004 (153) | 87.3 |
+//! | thesis vote (trained) | 0.999 | 0.002 | 0.501 | 0.211 | 0.593 |  | 1.000 / 0.004 | 481 (NaN) | 0.8 |
+//! | mahalanobis thesis-stats | 0.996 | 0.109 | 0.553 | 0.230 | 0.618 | 0.996 / 0.109 | 0.950 / 0.110 | 1133 (31) | 0.0 |
+//! | logistic thesis-stats | 0.996 | 0.092 | 0.544 | 0.227 | 0.651 | 0.996 / 0.092 | 0.950 / 0.087 | 1086 (13) | 0.0 |
+//! | mahalanobis basic6 | 0.902 | 0.290 | 0.596 | 0.247 | 0.670 | 0.902 / 0.290 | 0.950 / 0.294 | 378 (14) | 0.0 |
+//! | mahalanobis all | 0.966 | 0.264 | 0.615 | 0.257 | 0.744 | 0.966 / 0.264 | 0.950 / 0.317 | 1486 (525) | 0.0 |
+//! | gauss-ratio all | 0.984 | 0.282 | 0.633 | 0.267 | 0.845 | 0.984 / 0.282 | 0.950 / 0.336 | 1991 (1044) | 0.1 |
+//! | logistic own-block | 0.954 | 0.523 | 0.738 | 0.343 | 0.863 | 0.954 / 0.523 | 0.950 / 0.561 | 524 (30) | 0.4 |
+//! | logistic all | 0.965 | 0.494 | 0.730 | 0.334 | 0.877 | 0.965 / 0.494 | 0.950 / 0.528 | 690 (31) | 0.7 |
+//! | logistic all no-row | 0.985 | 0.313 | 0.649 | 0.276 | 0.818 | 0.985 / 0.313 | 0.950 / 0.379 | 867 (39) | 0.6 |
+//! | trees own-block | 0.969 | 0.664 | 0.817 | 0.430 | 0.923 | 0.969 / 0.664 | 0.950 / 0.672 | 758 (295) | 36.2 |
+//! | trees own+thesis | 0.969 | 0.649 | 0.809 | 0.419 | 0.922 | 0.969 / 0.649 | 0.950 / 0.665 | 948 (287) | 38.7 |
+//! | trees all | 0.964 | 0.623 | 0.794 | 0.400 | 0.918 | 0.964 / 0.623 | 0.950 / 0.638 | 1010 (310) | 47.8 |
+//! | trees own-block d3 r80 lr0.2 (previous default) | 0.969 | 0.643 | 0.806 | 0.416 | 0.920 | 0.969 / 0.643 | 0.950 / 0.646 | 732 (134) | 11.2 |
+//! | trees own-block r240 lr0.08 h20 | 0.962 | 0.652 | 0.807 | 0.419 | 0.920 | 0.962 / 0.652 | 0.950 / 0.662 | 728 (263) | 25.1 |
+//! | trees own-block, train+val, 3-fold threshold | 0.945 | 0.744 | 0.844 | 0.483 | 0.933 |  | 0.950 / 0.712 | 657 (280) | 124.4 |
 //! ```
-//! Whole vision step with the shipped model (`--bench-model fixtures/models/default.json`,
-//! 3000 frames, one thread): median 0.83 / 0.84 / 0.93 ms in three runs (p10 0.80-0.88),
-//! the 2026-12-14 depth-3 model 0.77 / 0.76 / 0.78 ms in the same runs (three more at load
-//! 1.2: 0.90 / 0.90 / 0.91 ms against 0.81 / 0.83 / 0.85 ms).
+//! Whole vision step with the shipped model (`grassd bench vision --frames 3000 --model
+//! fixtures/models/default.json`, one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
+//! three runs (p10 0.53-0.54), the previous default (depth 4 x 120, subsample 2) 0.88 / 1.00 /
+//! 0.88 ms (p10 0.82-0.83) interleaved with them.
 //!
 //! # Grouped cross-validation (the figures the choices were made on)
 //! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --cv 1 --only "own,own d6 r100 lr0.1 h40"`
@@ -81,6 +84,10 @@
 //! | own d6 r100 lr0.1 h40 | 0.909 | 0.699 | 0.632..0.812 | 0.905..0.983 |
 //! | own d7 r100 lr0.1 h40 | 0.911 | 0.700 | 0.630..0.812 | 0.902..0.981 |
 //! | own d6 r150 lr0.1 h80 | 0.912 | 0.707 | 0.640..0.812 | 0.909..0.980 |
+//! | --subsample 3: own default (then depth 4 x 120) | 0.902 | 0.684 | 0.616..0.801 | 0.895..0.984 |
+//! | --subsample 3: own d6 r150 lr0.1 h80 | 0.910 | 0.700 | 0.631..0.809 | 0.903..0.980 |
+//! | --subsample 4: own default (then depth 4 x 120) | 0.902 | 0.680 | 0.612..0.800 | 0.895..0.983 |
+//! | --subsample 4: own d6 r150 lr0.1 h80 (the new default) | 0.910 | 0.700 | 0.631..0.808 | 0.903..0.983 |
 //! ```
 //! Where the errors sit (d6 r100 h40, out of fold): of the obstacles passed as grass, 14 021 of
 //! 50 405 pure obstacle blocks (< 10 % grass: 27.8 %) and 1 967 of 2 708 mixed ones (10-90 %
@@ -89,19 +96,32 @@
 //! blocks that look like grass to every cheap feature, not boundary blocks: a finer grid or
 //! sub-block scores would not fix them.
 //!
-//! Choice: deeper trees are the only lever that moved the pooled figure beyond about ±0.01
-//! (0.668 -> 0.685 at depth 4, 0.699 at depth 6, 0.707 at depth 6 x 150 rounds). Cost decided
-//! the depth: the whole vision step (`--bench-model`, same runs, loaded machine, p10 of thread
-//! CPU per frame) took 0.81-0.89 ms with the previous default, 0.87-0.88 ms with depth 4 x 120
-//! trees, 0.88-1.0 ms with depth 5 x 100 and 0.96-1.02 ms with depth 6 x 100 (medians 1.0-1.5
-//! ms on that machine): depth 6 breaks the 1 ms budget, so depth 4 x 120. None of the
-//! prototype feature groups earned its per-pixel cost (+0.004..+0.008); none is in
-//! `vision::features`, so the feature set is unchanged and the 2026-12-14 model files still
-//! load and score as before.
+//! Choice (first round): deeper trees are the only lever that moved the pooled figure beyond
+//! about ±0.01 (0.668 -> 0.685 at depth 4, 0.699 at depth 6, 0.707 at depth 6 x 150 rounds),
+//! but at subsample 2 depth 6 broke the 1 ms budget (whole step 0.96-1.02 ms p10 with depth 6
+//! x 100 on a loaded machine), so depth 4 x 120 shipped first. None of the prototype feature
+//! groups earned its per-pixel cost (+0.004..+0.008).
+//!
+//! Choice (second round): subsample 3 and 4 lose nothing measurable against 2 (rows above:
+//! 0.700 / 0.700 against 0.707 for depth 6 x 150, within the ±0.01 these figures move by),
+//! and at 4 the per-pixel pass is a quarter of subsample 2's, which pays for the depth-6 x 150
+//! trees: the default is now subsample 4 with depth 6 x 150 (min child hessian 80), faster
+//! than the first round's default in the same runs (see "Measured numbers" in README). The
+//! feature set is unchanged, so older model files load and score as before.
+//!
+//! Where the threshold comes from (`--cv 1` prints it per config): the grass misses that set
+//! the 95 % grass-recall threshold are concentrated: 6 of 124 frames hold half of the 778
+//! missed grass blocks (subsample 4, depth 4 x 120; iid000089 122 of its 146 grass blocks,
+//! iid001160 71 / 172, iid001164 71 / 131, iid001156 53 / 99, iid000732 46 / 246). Looking at
+//! them: YCOR's "traversable grass" there is brown leaf litter on an autumn forest floor
+//! (iid000089) and dark, sparse ground beside a rough trail (iid001156-iid001164), which look
+//! like the trails they border. To keep 95 % of such "grass", the threshold has to pass leaf-
+//! covered trails and bare ground too: that, not the classifier, is most of the gap to the
+//! 80 % target (grass and obstacle blocks have the same median chromaticity g, 0.345).
 //!
 //! Other runs (same split unless said; "trees" = trees own-block, threshold on validation):
-//! - subsample 1 / 3 / 4: obstacle recall 0.646 / 0.655 / 0.634 (2: 0.637): split noise; the
-//!   cost falls with fewer pixels, hence subsample 2 as the default;
+//! - (first round, depth 3 x 80) subsample 1 / 3 / 4: obstacle recall 0.646 / 0.655 / 0.634
+//!   (2: 0.637): split noise; the cost falls with fewer pixels;
 //! - block 32 stride 16 (overlapping, 4x the blocks): 0.610, training 277 s; no gain here;
 //! - grid-context features (`nb_*`, `rowrel_*`, in "trees all"): no gain; thesis statistics
 //!   as extra features ("own+thesis"): no gain with the new trees (+0.02 with the previous
@@ -121,6 +141,11 @@
 //! - stacking (a second, 40-round tree stage over the block's own out-of-fold score, the
 //!   mean / min / max of its 8 neighbours' scores, the scores above and below, the row):
 //!   -0.002 (own), +0.002 (own+allproto); not adopted;
+//! - per YCOR class at the operating point, second round (`--subsample 4 --per-class 1`,
+//!   "trees own-block", depth 6 x 150): 96.5 % of low vegetation, 72.8 % of "obstacle",
+//!   smooth / rough trail 41.8 / 34.2 %, high vegetation 27.4 %, sky 9.1 % pass as grass;
+//!   grass recall by image-row sixth from the top 39 / 96 / 98 / 99.8 / 98.6 % (no grass in
+//!   the top sixth);
 //! - per YCOR class at the operating point (`--per-class 1`, "trees own-block"): 97 % of
 //!   "non-traversable low vegetation" (previous default 97 %) and 84 % of "obstacle" (86 %)
 //!   blocks pass as grass, smooth / rough trail 38 / 39 % (40 / 43 %), high vegetation 28 %
@@ -135,6 +160,9 @@
 //!     [--per-class 1] [--train-margin 0.25] [--cv 1 [--cv-folds 5] [--only NAME,NAME]]
 //! cargo run --release --example accuracy_study -- --bench-model fixtures/models/default.json
 //! ```
+//! With `STUDY_DUMP=FILE` in the environment the study only writes every cell's row (frame
+//! index, cell index, grass fraction or NaN, then the DIM columns; little-endian f32) to FILE
+//! and frame ids to FILE.ids, for `examples/feature_screen.py`.
 //! `--cv 1` runs the grouped cross-validation configs instead of the table (`--only` then
 //! names configs exactly, comma-separated). `--bench-model` times the whole vision step (`Segmenter::segment`) with a model file on the
 //! 640x480 replay fixtures instead of running the study.
@@ -481,7 +509,7 @@ fn main() -> anyhow::Result<()> {
         // Research dump: per labelled-or-not cell, frame index, cell index, grass fraction
         // (NaN = skipped) and the DIM-wide row, as little-endian f32.
         let mut bytes = Vec::new();
-        let mut ids = String::new();
+        let mut ids = format!("columns {}\n", DIM + 3);
         for (fi, f) in frames.iter().enumerate() {
             ids.push_str(&format!("{} {} {} {:?}\n", f.id, f.cols, f.rows, f.part));
             for (i, row) in f.features.chunks_exact(DIM).enumerate() {
