@@ -138,6 +138,11 @@
 //!   < 0.6 x and > 1.5 x block mean), a 5-bin intensity histogram relative to the frame mean,
 //!   a 4-bin (2G-R-B)/S histogram, a 3x3 chromaticity (r, g) histogram, the block column:
 //!   together +0.008 at depth 3, +0.004 at depth 4; not adopted;
+//! - second round, screened with LightGBM on the same folds (`examples/feature_screen.py`,
+//!   its docs hold the table): capacity saturates near 0.70 (63 leaves x 400 rounds: 0.697;
+//!   over all 91 candidate columns: 0.713); learned per-pixel evidence tables (RGB colour,
+//!   local binary patterns, joint) 0.683..0.688; frame-level colour means 0.678; a one-sided
+//!   neighbour spread of scores 0.717 (not built: needs grid-aware training and calibration);
 //! - stacking (a second, 40-round tree stage over the block's own out-of-fold score, the
 //!   mean / min / max of its 8 neighbours' scores, the scores above and below, the row):
 //!   -0.002 (own), +0.002 (own+allproto); not adopted;

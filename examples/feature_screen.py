@@ -18,6 +18,8 @@ Experiments:
   with grassd's own trees on the same CV);
 - capacity: deeper / larger LightGBM models, own features and every dumped column;
 - frame: frame-level means of block features as extra features (scene context);
+- spread: a rule on the block grid after scoring, s' = s + w * min(mean of the 8 neighbours'
+  scores, 0): obstacle evidence spreads to neighbours, grass evidence does not;
 - tables: learned per-pixel evidence tables, p(grass | code) as log-odds summarised per block
   (mean, spread, share > 0), for an RGB colour code (5 bits per channel), 8-neighbour local
   binary patterns at radius 1 and 2, and a joint colour x LBP code. Tables are learned nested
@@ -38,9 +40,15 @@ Results (2026-12-16, dump at subsample 2; grassd's own trees on the same folds: 
 | own + LBP r2 table | 0.903 | 0.683 |
 | own + colour + LBP r1 + r2 tables | 0.904 | 0.688 |
 | own + colour + LBP r1 + r2 + joint colour4 x LBP r2 tables | 0.903 | 0.684 |
+| own, depth 6 x 150, one-sided neighbour spread w = 0 / 0.5 / 1 | - | 0.700 / 0.712 / 0.717 |
 
 Capacity saturates near 0.70 and no cheap per-pixel evidence adds more than +0.006: what is
-left is not in these statistics (see the study's docs on where the threshold comes from).
+left is not in these statistics. The one lead is spatial: the one-sided spread gains +0.017.
+It is not built into grassd yet, because the threshold, post-filter levels, `grassd eval`
+and `grassd calibrate` would all have to score whole frame grids instead of labelled blocks
+(its risk, like the post-filter's: the threshold re-chosen on spread scores is lower, so an
+isolated one-block obstacle scoring between the two thresholds would pass; ycor-dev has one
+such block, too few to measure) (see the study's docs on where the threshold comes from).
 """
 import argparse
 import struct
@@ -191,7 +199,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dump", required=True)
     ap.add_argument("--data", default="../shared/datasets/ycor-dev")
-    ap.add_argument("--only", default="baseline,capacity,frame,tables")
+    ap.add_argument("--only", default="baseline,capacity,frame,tables,spread")
     a = ap.parse_args()
     d = Dump(a.dump)
     own = d.rows[:, :OWN]
@@ -224,6 +232,35 @@ def main():
              [(col, 32768), (l1, 256), (l2, 256), (coarse * 256 + l2, 4096 * 256)]),
         ]:
             cv(d, own, "own + " + name, extra=table_extra(d, px, codes))
+    if "spread" in only:
+        spread(d, own)
+
+
+def spread(d, own):
+    """One-sided neighbour spread of out-of-fold raw scores: s' = s + w * min(mean of the
+    existing 8-neighbours' s, 0). A block's score is only ever lowered by obstacle-looking
+    neighbours, never raised by grass-looking ones."""
+    import lightgbm as lgb
+
+    p = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
+             min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
+    oof = np.zeros(len(own))
+    for j in range(FOLDS):
+        tr = d.pool & (d.fold != j)
+        te = ~d.test & (d.fold == j)
+        oof[te] = lgb.train(p, lgb.Dataset(own[tr], d.grass[tr]), 150).predict(own[te], raw_score=True)
+    cols = max(int(c) for _, c, _, _ in d.ids)
+    rows = max(int(r) for _, _, r, _ in d.ids)
+    grid = np.full((len(d.ids), rows + 2, cols + 2), np.nan)
+    grid[d.frame, 1 + d.cell // cols, 1 + d.cell % cols] = oof
+    nb = np.stack([grid[:, 1 + dy:1 + dy + rows, 1 + dx:1 + dx + cols]
+                   for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
+    mean = np.nanmean(nb, 0)[d.frame, d.cell // cols, d.cell % cols]
+    for w in (0.0, 0.5, 1.0):
+        s = oof + w * np.minimum(np.nan_to_num(mean), 0)
+        sp, y = s[d.pool], d.grass[d.pool]
+        thr = np.quantile(sp[y], 0.05)
+        print(f"| own, depth 6 x 150, one-sided neighbour spread w = {w} | - | {(sp[~y] < thr).mean():.3f} |")
 
 
 if __name__ == "__main__":
