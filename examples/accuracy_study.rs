@@ -52,6 +52,13 @@
 //! | trees own-block r240 lr0.08 h20 | 0.962 | 0.652 | 0.807 | 0.419 | 0.920 | 0.962 / 0.652 | 0.950 / 0.662 | 728 (263) | 25.1 |
 //! | trees own-block, train+val, 3-fold threshold | 0.945 | 0.744 | 0.844 | 0.483 | 0.933 |  | 0.950 / 0.712 | 657 (280) | 124.4 |
 //! ```
+//! Third round (same command with `--only kfold`: the protocol row without and with the
+//! neighbour spread `grassd train` now gives the trees, `vision::postfilter::NeighbourSpread`,
+//! weight 1; OOF and test scores spread per frame as the pipeline does):
+//! ```text
+//! | trees own-block, train+val, 3-fold threshold | 0.945 | 0.744 | 0.844 | 0.483 | 0.933 |  | 0.950 / 0.712 | 933 (398) | 170.1 |
+//! | trees own-block, train+val, 3-fold threshold, neighbour spread 1 | 0.945 | 0.771 | 0.858 | 0.509 | 0.938 |  | 0.950 / 0.729 | 1097 (506) | 154.8 |
+//! ```
 //! Whole vision step with the shipped model (`grassd bench vision --frames 3000 --model
 //! fixtures/models/default.json`, one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
 //! three runs (p10 0.53-0.54), the previous default (depth 4 x 120, subsample 2) 0.88 / 1.00 /
@@ -108,6 +115,13 @@
 //! trees: the default is now subsample 4 with depth 6 x 150 (min child hessian 80), faster
 //! than the first round's default in the same runs (see "Measured numbers" in README). The
 //! feature set is unchanged, so older model files load and score as before.
+//!
+//! Choice (third round): the LightGBM screen's one lead, a one-sided neighbour spread of
+//! scores (`examples/feature_screen.py`: 0.700 -> 0.717), is built: `grassd train` gives
+//! trees weight 1, and training, eval and calibrate score whole frame grids. By this CV
+//! (`--only "own default spread 0.5,own default spread 1,own default spread 2"`): weight 0.5 / 1 / 2 give
+//! pooled out-of-fold obstacle recall 0.712 / 0.713 / 0.713 (AUC 0.914; per fold 0.639-0.820)
+//! against 0.700 (AUC 0.910) without, at subsample 4. Weight 1 is the middle of that plateau.
 //!
 //! Where the threshold comes from (`--cv 1` prints it per config): the grass misses that set
 //! the 95 % grass-recall threshold are concentrated: 6 of 124 frames hold half of the 778
@@ -184,7 +198,7 @@ use grassd::vision::features::{
     FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, NUM_FEATURES,
 };
 use grassd::vision::operating_point::{self, metrics_at, roc_auc, Metrics};
-use grassd::vision::postfilter::PostFilter;
+use grassd::vision::postfilter::{NeighbourSpread, PostFilter};
 use grassd::vision::stats::{self as thesis_stats, BlockStats, Features};
 use grassd::vision::{dataset::Truth, train as thesis_train, BlockGrid, Model, Segmenter};
 
@@ -579,6 +593,7 @@ fn main() -> anyhow::Result<()> {
             features,
             params,
             stack,
+            spread: 0.0,
         };
         let col = vec![PROTO_AT + PROTO_N - 1];
         let cfgs = vec![
@@ -719,6 +734,14 @@ fn main() -> anyhow::Result<()> {
                 false,
             ),
         ];
+        let mut cfgs = cfgs;
+        for w in [0.5, 1.0, 2.0] {
+            cfgs.push(CvConfig {
+                name: format!("own default spread {w}"),
+                spread: w,
+                ..cfg("", own.clone(), TreeParams::default(), false)
+            });
+        }
         return run_cv(&args, &frames, &cfgs);
     }
 
@@ -928,7 +951,13 @@ fn main() -> anyhow::Result<()> {
         .as_ref()
         .is_none_or(|o| "kfold".contains(o.as_str()))
     {
-        rows.push(kfold_row(&args, &frames, &own, cfg, &crops)?);
+        // Without and with the neighbour spread `grassd train` gives the trees.
+        for spread in [
+            NeighbourSpread::default(),
+            grassd::vision::classifier::ClassifierKind::Trees.default_spread(),
+        ] {
+            rows.push(kfold_row(&args, &frames, &own, cfg, &crops, spread)?);
+        }
     }
     print_table(&rows, args.target);
     if let Some(path) = &args.json {
@@ -945,6 +974,7 @@ fn kfold_row(
     own: &[usize],
     cfg: FeatureConfig,
     crops: &[RgbImage],
+    spread: NeighbourSpread,
 ) -> anyhow::Result<Row> {
     let t0 = Instant::now();
     // The folds `grassd train` uses (frame numbers within 20 share a fold).
@@ -970,11 +1000,11 @@ fn kfold_row(
             own,
             TreeParams::default(),
         )?);
-        let (xv, yv) = rows_of(&|f| fold_of(f) == k);
-        let mut sv = vec![0f32; yv.len()];
-        clf.score_all(&xv, DIM, &mut sv);
-        oof_s.extend(sv);
-        oof_y.extend(yv);
+        for f in pool.iter().filter(|f| fold_of(f) == k) {
+            let (sv, yv) = spread_scores(&clf, f, spread);
+            oof_s.extend(sv);
+            oof_y.extend(yv);
+        }
     }
     let op = operating_point::choose(&oof_s, &oof_y, args.target, "3-fold out-of-fold")?;
     let (x, y) = rows_of(&|_| true);
@@ -983,12 +1013,22 @@ fn kfold_row(
         own,
         TreeParams::default(),
     )?);
-    let (xte, yte) = gather(frames, Part::Test, 0.0);
-    let mut ste = vec![0f32; yte.len()];
-    clf.score_all(&xte, DIM, &mut ste);
+    let (mut ste, mut yte) = (Vec::new(), Vec::new());
+    for f in frames.iter().filter(|f| f.part == Part::Test) {
+        let (sv, yv) = spread_scores(&clf, f, spread);
+        ste.extend(sv);
+        yte.extend(yv);
+    }
     let (cost_us, score_us) = measure_cost(crops, args, cfg, &clf)?;
     Ok(Row {
-        name: "trees own-block, train+val, 3-fold threshold".into(),
+        name: if spread.weight > 0.0 {
+            format!(
+                "trees own-block, train+val, 3-fold threshold, neighbour spread {}",
+                spread.weight
+            )
+        } else {
+            "trees own-block, train+val, 3-fold threshold".into()
+        },
         test: metrics_at(&ste, &yte, op.threshold),
         test_auc: roc_auc(&ste, &yte),
         val: op.metrics,
@@ -998,6 +1038,25 @@ fn kfold_row(
         score_us,
         train_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Scores of a frame's labelled cells as the pipeline computes them (every cell scored, then
+/// spread over neighbours), with their labels.
+fn spread_scores(
+    clf: &Classifier,
+    f: &FrameBlocks,
+    spread: NeighbourSpread,
+) -> (Vec<f32>, Vec<bool>) {
+    let cells = f.cols * f.rows;
+    let mut raw = vec![0f32; cells];
+    clf.score_all(&f.features, DIM, &mut raw);
+    let mut out = vec![0f32; cells];
+    spread.apply(f.cols, f.rows, &raw, &mut out);
+    f.labels
+        .iter()
+        .zip(out)
+        .filter_map(|(l, s)| l.map(|g| (s, g)))
+        .unzip()
 }
 
 fn quantile(v: &[f32], q: f64) -> f32 {
@@ -1608,6 +1667,8 @@ struct CvConfig {
     features: Vec<usize>,
     params: TreeParams,
     stack: bool,
+    /// Neighbour spread weight applied to every frame's out-of-fold scores (0 = off).
+    spread: f32,
 }
 
 /// Grouped k-fold CV over the non-test frames: pooled out-of-fold scores -> AUC and obstacle
@@ -1728,6 +1789,13 @@ fn run_cv(args: &Args, frames: &[FrameBlocks], cfgs: &[CvConfig]) -> anyhow::Res
                 }
             }
             frame_scores = out_scores;
+        }
+        if c.spread > 0.0 {
+            let spread = NeighbourSpread { weight: c.spread };
+            for (fi, f) in pool.iter().enumerate() {
+                let raw = frame_scores[fi].clone();
+                spread.apply(f.cols, f.rows, &raw, &mut frame_scores[fi]);
+            }
         }
         let (mut s_all, mut y_all, mut f_all, mut q_all) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());

@@ -43,12 +43,9 @@ Results (2026-12-16, dump at subsample 2; grassd's own trees on the same folds: 
 | own, depth 6 x 150, one-sided neighbour spread w = 0 / 0.5 / 1 | - | 0.700 / 0.712 / 0.717 |
 
 Capacity saturates near 0.70 and no cheap per-pixel evidence adds more than +0.006: what is
-left is not in these statistics. The one lead is spatial: the one-sided spread gains +0.017.
-It is not built into grassd yet, because the threshold, post-filter levels, `grassd eval`
-and `grassd calibrate` would all have to score whole frame grids instead of labelled blocks
-(its risk, like the post-filter's: the threshold re-chosen on spread scores is lower, so an
-isolated one-block obstacle scoring between the two thresholds would pass; ycor-dev has one
-such block, too few to measure) (see the study's docs on where the threshold comes from).
+left is not in these statistics. The one lead is spatial: the one-sided spread gains +0.017,
+and grassd now does it (`vision::postfilter::NeighbourSpread`, weight 1 in the default model;
+see the study's third round and the rule's risk in that module's docs) (see the study's docs on where the threshold comes from).
 """
 import argparse
 import struct

@@ -318,11 +318,15 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
     let cfg = PipelineConfig {
         cameras: (0..3)
             .map(|i| {
+                // 1000 fps for 1000 s: the cameras outrun the 30 ms workers (queues stay
+                // full) but never run out of frames before `stop`, however slowly the workers
+                // get scheduled (unthrottled, a slow machine could capture all the frames first
+                // and leave nothing in flight).
                 CameraSpec::new(
                     &format!("c{i}"),
                     8,
                     8,
-                    replay(raw.clone(), 0.0, 1_000_000, vec![]),
+                    replay(raw.clone(), 1000.0, 1_000_000, vec![]),
                 )
             })
             .collect(),

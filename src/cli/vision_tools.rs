@@ -572,6 +572,7 @@ mod learned {
                 .map_err(|e| bad(format!("{}: {e}", s.image.display())))?;
             set.add_frame(
                 buf,
+                grid.cols,
                 (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()),
             );
         }

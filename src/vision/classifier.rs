@@ -898,7 +898,7 @@ impl Trees {
 
 use super::features::{FeatureConfig, FeatureExtractor, FIRST_CONTEXT_FEATURE, NUM_FEATURES};
 use super::operating_point::{OperatingPoint, OperatingPointError};
-use super::postfilter::PostFilter;
+use super::postfilter::{NeighbourSpread, PostFilter};
 use super::VisionError;
 use crate::frame::RgbView;
 
@@ -942,6 +942,17 @@ impl ClassifierKind {
     ///
     /// # Errors
     /// As the kind's `train`.
+    /// The neighbour spread trained models of this kind get: on for the trees, whose scores
+    /// are log-odds (0 = even odds) and for which it was measured; off for the others.
+    pub fn default_spread(self) -> NeighbourSpread {
+        match self {
+            ClassifierKind::Trees => NeighbourSpread {
+                weight: NeighbourSpread::DEFAULT_WEIGHT,
+            },
+            _ => NeighbourSpread::default(),
+        }
+    }
+
     pub fn train(self, s: &Samples<'_>, features: &[usize]) -> Result<Classifier, ClassifierError> {
         Ok(match self {
             Self::Mahalanobis => Classifier::Mahalanobis(Mahalanobis::train(s, features)?),
@@ -966,12 +977,16 @@ pub const LOGISTIC_L2: f64 = 1.0;
 pub const DEFAULT_SUBSAMPLE: usize = 4;
 
 /// A learned block classifier as stored in the model file (`Model::classifier`): how to
-/// compute the features, the classifier, its operating point and the post-filter.
+/// compute the features, the classifier, the neighbour spread of its scores, its operating
+/// point (on spread scores) and the post-filter.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BlockClassifier {
     pub features: FeatureConfig,
     pub classifier: Classifier,
+    /// Absent in model files written before it existed: off.
+    #[serde(default)]
+    pub spread: NeighbourSpread,
     pub operating_point: OperatingPoint,
     pub postfilter: PostFilter,
 }
@@ -993,6 +1008,13 @@ impl BlockClassifier {
         }
         if self.postfilter.confident_grass.is_nan() || self.postfilter.min_own_score.is_nan() {
             return Err("classifier.postfilter values must be numbers".to_owned());
+        }
+        if !(0.0..=NeighbourSpread::MAX_WEIGHT).contains(&self.spread.weight) {
+            return Err(format!(
+                "classifier.spread.weight = {} (must be 0..={})",
+                self.spread.weight,
+                NeighbourSpread::MAX_WEIGHT
+            ));
         }
         let check_std = |st: &Standardizer| -> Result<usize, String> {
             let d = st.features.len();
@@ -1099,6 +1121,8 @@ pub struct LearnedPath {
     bc: BlockClassifier,
     fx: FeatureExtractor,
     features: Vec<f32>,
+    /// Classifier scores before the neighbour spread.
+    unspread: Vec<f32>,
     scores: Vec<f32>,
     raw: Vec<bool>,
 }
@@ -1153,6 +1177,7 @@ impl LearnedPath {
         Ok(Self {
             bc: bc.clone(),
             features: vec![0.0; fx.output_len()],
+            unspread: vec![0.0; cells],
             scores: vec![0.0; cells],
             raw: vec![false; cells],
             fx,
@@ -1185,7 +1210,10 @@ impl LearnedPath {
         let thr = self.bc.threshold();
         self.bc
             .classifier
-            .score_all(&self.features, NUM_FEATURES, &mut self.scores);
+            .score_all(&self.features, NUM_FEATURES, &mut self.unspread);
+        self.bc
+            .spread
+            .apply(l.cols, l.rows, &self.unspread, &mut self.scores);
         for (r, &s) in self.raw.iter_mut().zip(&self.scores) {
             *r = s >= thr;
         }
@@ -1198,7 +1226,8 @@ impl LearnedPath {
         Ok(())
     }
 
-    /// Scores of the last frame (one per cell).
+    /// Scores of the last frame (one per cell), after the neighbour spread: what the threshold
+    /// decides on.
     pub fn scores(&self) -> &[f32] {
         &self.scores
     }
@@ -1219,24 +1248,73 @@ impl LearnedPath {
     }
 }
 
-/// Labelled blocks gathered frame by frame for training / calibration.
+/// Labelled blocks gathered frame by frame for training / calibration, with each frame's
+/// whole grid kept so scores can be spread over neighbours as the pipeline does.
 #[derive(Clone, Debug, Default)]
 pub struct BlockSet {
-    /// Row-major [`NUM_FEATURES`]-wide rows.
+    /// Row-major [`NUM_FEATURES`]-wide rows of the labelled cells.
     pub x: Vec<f32>,
     pub grass: Vec<bool>,
+    grids: Vec<FrameGrid>,
+}
+
+/// One frame's features of every cell and which cells are labelled (in `BlockSet` order).
+#[derive(Clone, Debug)]
+struct FrameGrid {
+    cols: usize,
+    rows: usize,
+    features: Vec<f32>,
+    labelled: Vec<usize>,
 }
 
 impl BlockSet {
-    /// Adds the labelled cells of one frame (`labels[i]` = None for skipped cells).
-    pub fn add_frame(&mut self, features: &[f32], labels: impl IntoIterator<Item = Option<bool>>) {
-        for (i, l) in labels.into_iter().enumerate() {
+    /// Adds the labelled cells of one frame of `cols` grid columns (`labels[i]` = None for
+    /// skipped cells); `features` holds every cell's row.
+    pub fn add_frame(
+        &mut self,
+        features: &[f32],
+        cols: usize,
+        labels: impl IntoIterator<Item = Option<bool>>,
+    ) {
+        let cells = features.len() / NUM_FEATURES;
+        let mut labelled = Vec::new();
+        for (i, l) in labels.into_iter().enumerate().take(cells) {
             if let Some(g) = l {
                 self.x
                     .extend_from_slice(&features[i * NUM_FEATURES..(i + 1) * NUM_FEATURES]);
                 self.grass.push(g);
+                labelled.push(i);
             }
         }
+        let cols = cols.max(1);
+        self.grids.push(FrameGrid {
+            cols,
+            rows: cells / cols,
+            features: features[..cells * NUM_FEATURES].to_vec(),
+            labelled,
+        });
+    }
+
+    /// Appends every frame of `other`.
+    pub fn extend(&mut self, other: &BlockSet) {
+        self.x.extend_from_slice(&other.x);
+        self.grass.extend_from_slice(&other.grass);
+        self.grids.extend(other.grids.iter().cloned());
+    }
+
+    /// Scores of the labelled cells (in `grass` order) as the pipeline computes them: every
+    /// cell of each frame scored, then spread over its neighbours.
+    pub fn scores(&self, classifier: &Classifier, spread: NeighbourSpread) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.len());
+        for g in &self.grids {
+            let cells = g.cols * g.rows;
+            let mut raw = vec![0f32; cells];
+            classifier.score_all(&g.features, NUM_FEATURES, &mut raw);
+            let mut spread_scores = vec![0f32; cells];
+            spread.apply(g.cols, g.rows, &raw, &mut spread_scores);
+            out.extend(g.labelled.iter().map(|&i| spread_scores[i]));
+        }
+        out
     }
 
     pub fn samples(&self) -> Result<Samples<'_>, ClassifierError> {
@@ -1324,12 +1402,12 @@ pub fn learn_kfold(
         let mut b = BlockSet::default();
         for (f, set) in frames {
             if sel(*f) {
-                b.x.extend_from_slice(&set.x);
-                b.grass.extend_from_slice(&set.grass);
+                b.extend(set);
             }
         }
         b
     };
+    let spread = kind.default_spread();
     let feats = feature_set.to_vec();
     let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
     for fold in 0..k {
@@ -1340,17 +1418,14 @@ pub fn learn_kfold(
             continue;
         }
         let c = kind.train(&tr.samples()?, &feats)?;
-        let mut s = vec![0f32; va.len()];
-        c.score_all(&va.x, NUM_FEATURES, &mut s);
-        oof_s.extend(s);
+        oof_s.extend(va.scores(&c, spread));
         oof_y.extend(va.grass);
     }
     let all = merge(&|_| true);
     let classifier = kind.train(&all.samples()?, &feats)?;
     let mut chosen_on = chosen_on.to_owned();
     if !(oof_y.contains(&true) && oof_y.contains(&false)) {
-        oof_s = vec![0f32; all.len()];
-        classifier.score_all(&all.x, NUM_FEATURES, &mut oof_s);
+        oof_s = all.scores(&classifier, spread);
         oof_y = all.grass.clone();
         chosen_on += " (folds lacked a class: training scores)";
     }
@@ -1359,6 +1434,7 @@ pub fn learn_kfold(
     Ok(BlockClassifier {
         features,
         classifier,
+        spread,
         operating_point,
         postfilter,
     })
@@ -1378,14 +1454,15 @@ pub fn learn(
     chosen_on: &str,
 ) -> Result<BlockClassifier, LearnError> {
     let classifier = kind.train(&train.samples()?, &kind.default_features())?;
-    let mut scores = vec![0f32; validation.len()];
-    classifier.score_all(&validation.x, NUM_FEATURES, &mut scores);
+    let spread = kind.default_spread();
+    let scores = validation.scores(&classifier, spread);
     let operating_point =
         super::operating_point::choose(&scores, &validation.grass, target, chosen_on)?;
     let postfilter = PostFilter::from_validation(&scores, &validation.grass);
     Ok(BlockClassifier {
         features,
         classifier,
+        spread,
         operating_point,
         postfilter,
     })
@@ -1401,6 +1478,61 @@ mod tests {
             mean: vec![0.0; d],
             inv_std: vec![1.0; d],
         }
+    }
+
+    #[test]
+    fn training_scores_spread_like_the_pipeline_on_a_real_photo() {
+        // The threshold is chosen on `BlockSet::scores`; the pipeline decides on
+        // `LearnedPath::scores`: they must be the same numbers.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
+        let m = super::super::Model::load(&root.join("fixtures/models/default.json")).unwrap();
+        let bc = m.classifier.clone().unwrap();
+        assert!(
+            bc.spread.weight > 0.0,
+            "the shipped default spreads its scores"
+        );
+        let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
+        let cells = lp.fx.layout().cells();
+        let cols = lp.fx.layout().cols;
+        let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);
+        lp.run(img.view(), &mut votes, &mut grass).unwrap();
+        // Every third cell labelled, alternating classes.
+        let labels: Vec<Option<bool>> = (0..cells)
+            .map(|i| (i % 3 == 0).then_some(i % 2 == 0))
+            .collect();
+        let mut set = BlockSet::default();
+        set.add_frame(lp.features(), cols, labels.iter().copied());
+        let from_set = set.scores(&bc.classifier, bc.spread);
+        let from_path: Vec<f32> = (0..cells)
+            .filter(|i| labels[*i].is_some())
+            .map(|i| lp.scores()[i])
+            .collect();
+        assert_eq!(from_set, from_path);
+        // And the spread really moved something (the photo has obstacle-looking cells).
+        let mut raw = vec![0f32; cells];
+        bc.classifier
+            .score_all(lp.features(), NUM_FEATURES, &mut raw);
+        assert!(raw.iter().zip(lp.scores()).any(|(r, s)| s < r));
+        assert!(raw.iter().zip(lp.scores()).all(|(r, s)| s <= r));
+    }
+
+    #[test]
+    fn a_model_without_spread_loads_with_it_off_and_a_bad_weight_names_the_key() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("fixtures/models/default.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let c = v["classifier"].as_object_mut().unwrap();
+        c.remove("spread");
+        let bc: BlockClassifier = serde_json::from_value(v["classifier"].clone()).unwrap();
+        assert_eq!(bc.spread, NeighbourSpread::default());
+        assert_eq!(bc.spread.weight, 0.0);
+        let mut bad = bc.clone();
+        bad.spread.weight = 9.0;
+        let err = bad.validate().unwrap_err();
+        assert!(err.contains("classifier.spread.weight"), "{err}");
+        bad.spread.weight = f32::NAN;
+        assert!(bad.validate().is_err());
     }
 
     #[test]

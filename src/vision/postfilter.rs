@@ -25,7 +25,74 @@
 //! `min_own_score` bounds the damage to cells the classifier itself was unsure about; setting
 //! [`PostFilter::disabled`] turns the filter off.
 
+//!
+//! # Neighbour spread (before the threshold)
+//! [`NeighbourSpread`] lowers each cell's score by `weight` times the mean of its existing
+//! 8-neighbours' scores when that mean is below 0 (the classifier's even-odds level):
+//! `s' = s + weight · min(mean_neighbours(s), 0)`. Obstacle evidence spreads to the cells
+//! around it; grass evidence never raises a score, so at a fixed threshold the spread can only
+//! turn grass into obstacle. Obstacles in real frames are regions, and a block beside one is
+//! less likely to be grass than its own statistics say (grouped CV on ycor-dev, obstacle
+//! recall at 95 % grass recall with weight 1: 0.700 -> 0.713 with grassd's trees, 0.700 ->
+//! 0.717 in the LightGBM screen `examples/feature_screen.py`; held-out test frames of the
+//! study: 0.744 -> 0.771).
+//! Risk: the threshold is then chosen on spread scores and lands lower, so an isolated
+//! one-cell obstacle whose own score falls between the two thresholds passes where it would
+//! not have before (ycor-dev has a single such block, too few to measure the effect). Weight 0
+//! (the value of model files written before the spread existed) is the identity.
+
 use serde::{Deserialize, Serialize};
+
+/// The one-sided neighbour spread of scores (module docs). Stored in the model file.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NeighbourSpread {
+    /// 0 = off; the learned default is [`NeighbourSpread::DEFAULT_WEIGHT`].
+    pub weight: f32,
+}
+
+impl Default for NeighbourSpread {
+    /// Off, so model files without the field score exactly as before.
+    fn default() -> Self {
+        Self { weight: 0.0 }
+    }
+}
+
+impl NeighbourSpread {
+    /// Chosen by grouped CV (accuracy_study --cv 1, subsample 4, default trees: weight 0.5 /
+    /// 1 / 2 give 0.712 / 0.713 / 0.713 against 0.700 without); 1 is mid-plateau.
+    pub const DEFAULT_WEIGHT: f32 = 1.0;
+    /// Largest weight a model file may carry.
+    pub const MAX_WEIGHT: f32 = 8.0;
+
+    /// Spreads the scores of a `cols`x`rows` grid (index = row·cols + col) from `scores_in`
+    /// into `scores_out`. NaN neighbours are skipped; a cell whose neighbours are all NaN keeps
+    /// its own score. Allocates nothing.
+    pub fn apply(&self, cols: usize, rows: usize, scores_in: &[f32], scores_out: &mut [f32]) {
+        let n = (cols * rows).min(scores_in.len()).min(scores_out.len());
+        debug_assert!(n == cols * rows, "score slices shorter than the grid");
+        if self.weight == 0.0 || n < cols * rows {
+            scores_out[..n].copy_from_slice(&scores_in[..n]);
+            return;
+        }
+        for r in 0..rows {
+            for c in 0..cols {
+                let (mut sum, mut count) = (0f32, 0u32);
+                for rr in r.saturating_sub(1)..(r + 2).min(rows) {
+                    for cc in c.saturating_sub(1)..(c + 2).min(cols) {
+                        let v = scores_in[rr * cols + cc];
+                        if (rr, cc) != (r, c) && !v.is_nan() {
+                            sum += v;
+                            count += 1;
+                        }
+                    }
+                }
+                let i = r * cols + c;
+                let mean = if count > 0 { sum / count as f32 } else { 0.0 };
+                scores_out[i] = scores_in[i] + self.weight * mean.min(0.0);
+            }
+        }
+    }
+}
 
 /// Parameters of the isolated-cell filter (stored in the model file; scores in the
 /// classifier's units).
@@ -126,6 +193,62 @@ impl PostFilter {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn spread_of_a_hand_computed_3x2_grid() {
+        // 3 cols x 2 rows:  [ 4, -2,  6]
+        //                   [-4,  2, -8]
+        let s = [4.0, -2.0, 6.0, -4.0, 2.0, -8.0];
+        let mut out = [0f32; 6];
+        NeighbourSpread { weight: 0.5 }.apply(3, 2, &s, &mut out);
+        // cell 0: neighbours -2, -4, 2 -> mean -4/3 -> 4 - 2/3
+        // cell 1: 4, 6, -4, 2, -8 -> mean 0 -> unchanged
+        // cell 2: -2, 2, -8 -> mean -8/3 -> 6 - 4/3
+        // cell 3: 4, -2, 2 -> mean 4/3 > 0 -> unchanged (grass evidence never raises)
+        // cell 4: 4, -2, 6, -4, -8 -> mean -4/5 -> 2 - 0.4
+        // cell 5: -2, 6, 2 -> mean 2 -> unchanged
+        let want = [4.0 - 2.0 / 3.0, -2.0, 6.0 - 4.0 / 3.0, -4.0, 1.6, -8.0];
+        for (o, w) in out.iter().zip(want) {
+            assert!((o - w).abs() < 1e-5, "{out:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn spread_weight_zero_is_the_identity_and_nan_neighbours_are_skipped() {
+        let s = [1.0, f32::NAN, -3.0, f32::NAN];
+        let mut out = [0f32; 4];
+        NeighbourSpread::default().apply(2, 2, &s, &mut out);
+        assert_eq!(out[0], 1.0);
+        assert!(out[1].is_nan());
+        NeighbourSpread { weight: 1.0 }.apply(2, 2, &s, &mut out);
+        // cell 0: only -3 counts -> 1 - 3; cell 2: only 1 counts -> unchanged.
+        assert_eq!(out[0], -2.0);
+        assert_eq!(out[2], -3.0);
+        assert!(out[1].is_nan() && out[3].is_nan());
+    }
+
+    proptest! {
+        #[test]
+        fn spread_never_raises_a_score_and_keeps_obstacle_clusters(
+            cols in 1usize..7,
+            rows in 1usize..7,
+            weight in 0f32..4.0,
+            seed in proptest::collection::vec(-10f32..10.0, 49),
+        ) {
+            let s = &seed[..cols * rows];
+            let mut out = vec![0f32; cols * rows];
+            NeighbourSpread { weight }.apply(cols, rows, s, &mut out);
+            for (o, i) in out.iter().zip(s) {
+                prop_assert!(o <= i, "a score was raised: {i} -> {o}");
+            }
+            // At any threshold, a cell below it stays below it.
+            for t in [-2.0f32, 0.0, 2.0] {
+                for (o, i) in out.iter().zip(s) {
+                    prop_assert!(*i >= t || *o < t);
+                }
+            }
+        }
+    }
 
     /// A 5x5 grid from a picture: '#' obstacle, '.' grass.
     fn grid(pic: &[&str]) -> Vec<bool> {
