@@ -110,6 +110,15 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
         None => Model::thesis_default(),
     };
     if let Some(s) = args.stride {
+        if model.classifier.is_some() && s != model.stride {
+            // Threshold, post-filter levels and neighbour spread were chosen at the model's
+            // stride; at another one they are uncalibrated (the spread then mostly recounts a
+            // cell's own evidence: more obstacle, never less).
+            tracing::warn!(
+                "--stride {s}: the model's learned classifier was calibrated at stride {}; its grass recall at stride {s} is unmeasured (re-run grassd calibrate)",
+                model.stride
+            );
+        }
         model.stride = s;
         model
             .validate()

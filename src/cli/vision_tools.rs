@@ -573,6 +573,7 @@ mod learned {
             set.add_frame(
                 buf,
                 grid.cols,
+                grid.rows,
                 (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()),
             );
         }

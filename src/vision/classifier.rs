@@ -938,10 +938,6 @@ impl ClassifierKind {
         (1..FIRST_CONTEXT_FEATURE).collect()
     }
 
-    /// Trains this kind on `s` (rows [`NUM_FEATURES`] wide).
-    ///
-    /// # Errors
-    /// As the kind's `train`.
     /// The neighbour spread trained models of this kind get: on for the trees, whose scores
     /// are log-odds (0 = even odds) and for which it was measured; off for the others.
     pub fn default_spread(self) -> NeighbourSpread {
@@ -953,6 +949,10 @@ impl ClassifierKind {
         }
     }
 
+    /// Trains this kind on `s` (rows [`NUM_FEATURES`] wide).
+    ///
+    /// # Errors
+    /// As the kind's `train`.
     pub fn train(self, s: &Samples<'_>, features: &[usize]) -> Result<Classifier, ClassifierError> {
         Ok(match self {
             Self::Mahalanobis => Classifier::Mahalanobis(Mahalanobis::train(s, features)?),
@@ -1268,15 +1268,24 @@ struct FrameGrid {
 }
 
 impl BlockSet {
-    /// Adds the labelled cells of one frame of `cols` grid columns (`labels[i]` = None for
-    /// skipped cells); `features` holds every cell's row.
+    /// Adds the labelled cells of one `cols`x`rows` frame grid (`labels[i]` = None for
+    /// skipped cells); `features` holds every cell's row. Cells beyond the grid or beyond
+    /// `features` are ignored, so the grid and the kept cells always agree.
     pub fn add_frame(
         &mut self,
         features: &[f32],
         cols: usize,
+        rows: usize,
         labels: impl IntoIterator<Item = Option<bool>>,
     ) {
-        let cells = features.len() / NUM_FEATURES;
+        let (cols, rows) = if cols * rows * NUM_FEATURES <= features.len() {
+            (cols, rows)
+        } else {
+            // Fewer rows than the caller said: keep the whole rows there are.
+            let cells = features.len() / NUM_FEATURES;
+            (cols, cells.checked_div(cols).unwrap_or(0))
+        };
+        let cells = cols * rows;
         let mut labelled = Vec::new();
         for (i, l) in labels.into_iter().enumerate().take(cells) {
             if let Some(g) = l {
@@ -1286,10 +1295,9 @@ impl BlockSet {
                 labelled.push(i);
             }
         }
-        let cols = cols.max(1);
         self.grids.push(FrameGrid {
             cols,
-            rows: cells / cols,
+            rows,
             features: features[..cells * NUM_FEATURES].to_vec(),
             labelled,
         });
@@ -1502,7 +1510,8 @@ mod tests {
             .map(|i| (i % 3 == 0).then_some(i % 2 == 0))
             .collect();
         let mut set = BlockSet::default();
-        set.add_frame(lp.features(), cols, labels.iter().copied());
+        let rows = lp.fx.layout().rows;
+        set.add_frame(lp.features(), cols, rows, labels.iter().copied());
         let from_set = set.scores(&bc.classifier, bc.spread);
         let from_path: Vec<f32> = (0..cells)
             .filter(|i| labels[*i].is_some())
@@ -1515,6 +1524,25 @@ mod tests {
             .score_all(lp.features(), NUM_FEATURES, &mut raw);
         assert!(raw.iter().zip(lp.scores()).any(|(r, s)| s < r));
         assert!(raw.iter().zip(lp.scores()).all(|(r, s)| s <= r));
+    }
+
+    #[test]
+    fn a_block_set_frame_with_fewer_features_than_its_grid_keeps_whole_rows_and_scores() {
+        let mut set = BlockSet::default();
+        // Said 3x3, but features for 2 rows only; labels for all 9 cells.
+        let features: Vec<f32> = (0..6 * NUM_FEATURES).map(|v| v as f32).collect();
+        set.add_frame(&features, 3, 3, (0..9).map(|i| Some(i % 2 == 0)));
+        assert_eq!(set.len(), 6);
+        let clf = Classifier::Logistic(Logistic {
+            standardizer: ident_standardizer(1),
+            weights: vec![1.0],
+            bias: 0.0,
+            l2: 0.0,
+        });
+        let s = set.scores(&clf, NeighbourSpread { weight: 1.0 });
+        assert_eq!(s.len(), 6);
+        set.add_frame(&features, 0, 3, (0..9).map(|_| Some(true)));
+        assert_eq!(set.len(), 6);
     }
 
     #[test]

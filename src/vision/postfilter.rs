@@ -45,6 +45,7 @@ use serde::{Deserialize, Serialize};
 
 /// The one-sided neighbour spread of scores (module docs). Stored in the model file.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NeighbourSpread {
     /// 0 = off; the learned default is [`NeighbourSpread::DEFAULT_WEIGHT`].
     pub weight: f32,
@@ -88,7 +89,13 @@ impl NeighbourSpread {
                 }
                 let i = r * cols + c;
                 let mean = if count > 0 { sum / count as f32 } else { 0.0 };
-                scores_out[i] = scores_in[i] + self.weight * mean.min(0.0);
+                // `!(mean >= 0)` also catches a NaN mean (neighbours at +inf and -inf from a
+                // hostile model file): the cell then scores NaN, which is never grass.
+                scores_out[i] = if mean >= 0.0 {
+                    scores_in[i]
+                } else {
+                    scores_in[i] + self.weight * mean
+                };
             }
         }
     }
@@ -225,6 +232,15 @@ mod tests {
         assert_eq!(out[0], -2.0);
         assert_eq!(out[2], -3.0);
         assert!(out[1].is_nan() && out[3].is_nan());
+    }
+
+    #[test]
+    fn a_nan_neighbour_mean_from_infinite_scores_makes_the_cell_nan_never_grass() {
+        let s = [0.0, f32::INFINITY, f32::NEG_INFINITY];
+        let mut out = [0f32; 3];
+        NeighbourSpread { weight: 1.0 }.apply(3, 1, &s, &mut out);
+        assert!(out[1].is_nan(), "{out:?}"); // its neighbours: 0 and -inf -> -inf mean
+        assert_eq!(out[0], 0.0); // its neighbour is +inf: unchanged
     }
 
     proptest! {
