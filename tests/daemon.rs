@@ -363,16 +363,19 @@ fn assert_never_claims_stale_data(fs: &[FsRec], i: usize, timeout_ns: u64) {
         if f.sector_known[i] > 0 {
             assert!(claimed, "freespace #{} shows camera {i}'s sector as known without the camera being fresh: {f:?}", f.sequence);
         }
-        // Before the subscriber saw any mask of this camera it cannot judge the age.
-        if claimed && f.mask_capture_ns[i] != 0 {
-            let age = f.publish_ns.saturating_sub(f.mask_capture_ns[i]);
-            assert!(
-                age <= timeout_ns,
-                "freespace #{} used camera {i}'s data {} ms old (timeout {} ms): {f:?}",
-                f.sequence,
-                age / 1_000_000,
-                timeout_ns / 1_000_000
-            );
+        if claimed {
+            // Before the subscriber saw any mask of this camera it cannot judge the age (the
+            // freespace service can be read before the mask that went out just ahead of it).
+            if f.mask_capture_ns[i] != 0 {
+                let age = f.publish_ns.saturating_sub(f.mask_capture_ns[i]);
+                assert!(
+                    age <= timeout_ns,
+                    "freespace #{} used camera {i}'s data {} ms old (timeout {} ms): {f:?}",
+                    f.sequence,
+                    age / 1_000_000,
+                    timeout_ns / 1_000_000
+                );
+            }
         } else {
             assert_eq!(
                 f.flags & (flags::DEGRADED | flags::CAMERA_DOWN),
