@@ -17,8 +17,8 @@
 //! and noisy by ±30 % between runs; the whole-step benchmark below is the cost figure. The
 //! thesis row's cost is the whole thesis Segmenter, the others are features + scoring, and
 //! rows using thesis statistics also run the thesis Segmenter).
-//! The last row is the default model's protocol (`grassd train` with no options): trees on
-//! the block's own features, trained on train + validation frames, threshold from 3-fold
+//! The last row is the protocol of the default model of that round (`grassd train` with no
+//! options): trees on the block's own features, trained on train + validation frames, threshold from 3-fold
 //! out-of-fold scores (its "val" column is those out-of-fold figures). "trees own-block" is
 //! the same classifier with the threshold chosen on the validation frames only. Trees are the
 //! default parameters (depth 6, 150 rounds at 0.1, min child hessian 80) unless named;
@@ -59,6 +59,22 @@
 //! | trees own-block, train+val, 3-fold threshold | 0.945 | 0.744 | 0.844 | 0.483 | 0.933 |  | 0.950 / 0.712 | 933 (398) | 170.1 |
 //! | trees own-block, train+val, 3-fold threshold, neighbour spread 1 | 0.945 | 0.771 | 0.858 | 0.509 | 0.938 |  | 0.950 / 0.729 | 1097 (506) | 154.8 |
 //! ```
+//! Fourth round (2026-12-18, same command with `--only kfold`; the own-block rows repeat the
+//! third round's exactly, so the split and the protocol did not move): the block's own
+//! features plus the coarse colour patch around it (`vision::coarse`: the frame shrunk 16x,
+//! normalised per channel, a 6x6 patch around the block centre, 108 features), which
+//! `grassd train` now builds:
+//! ```text
+//! | trees own-block + coarse patch, train+val, 3-fold threshold | 0.951 | 0.749 | 0.850 | 0.490 | 0.936 |  | 0.950 / 0.720 | 854 (316) | 1082.3 |
+//! | trees own-block + coarse patch, train+val, 3-fold threshold, neighbour spread 1 | 0.945 | 0.775 | 0.860 | 0.513 | 0.942 |  | 0.950 / 0.737 | 758 (296) | 1303.6 |
+//! ```
+//! On these 26 test frames the patch adds +0.004 obstacle recall at the same grass recall (AUC
+//! +0.004). The larger sample, grouped 5-fold CV over the 124 train + validation frames
+//! (`--cv 1 --only "own default spread 1,own+patch default spread 0,own+patch default spread 1"`):
+//! pooled out-of-fold obstacle recall at 95 % grass recall 0.714 without the spread (own:
+//! 0.700) and 0.728 with it (own: 0.713), AUC 0.915 / 0.920 (own 0.910 / 0.914); per fold
+//! 0.649-0.834. The trees train 5x longer (147 features instead of 39).
+//!
 //! Whole vision step with the shipped model (`grassd bench vision --frames 3000 --model
 //! fixtures/models/default.json`, one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
 //! three runs (p10 0.53-0.54), the previous default (depth 4 x 120, subsample 2) 0.88 / 1.00 /
@@ -157,6 +173,23 @@
 //!   over all 91 candidate columns: 0.713); learned per-pixel evidence tables (RGB colour,
 //!   local binary patterns, joint) 0.683..0.688; frame-level colour means 0.678; a one-sided
 //!   neighbour spread of scores 0.717 (not built: needs grid-aware training and calibration);
+//! - fourth round, screened with LightGBM (`examples/feature_screen.py`, dump at subsample
+//!   4; pooled OOF obstacle recall without / with the spread, own features 0.695 / 0.708):
+//!   coarse colour patches 1/8 x 12x12 0.716 / 0.730, 1/16 x 6x6 0.711 / 0.728 (built, as
+//!   the cheaper), 1/8 x 8x8 0.712 / 0.723, 1/16 x 8x8 0.712 / 0.724; an auto-context second
+//!   stage on out-of-fold scores (nested folds; neighbour mean / min / max at radius 1-3,
+//!   row and column means, frame score quantiles, rank in frame): 0.678-0.708 with the
+//!   spread's information already in it, i.e. no better than the spread; 3x3 / 5x5
+//!   neighbour means of the own features 0.704 / 0.703 (with spread 0.710 / 0.703);
+//!   frames weighted equally 0.696 / 0.710; obstacles weighted 2x 0.693 / 0.707; a 64-32 MLP
+//!   on the 1/8 patch alone 0.540; multi-class trees on YCOR's classes (grass, trails +
+//!   puddle, obstacle, low vegetation, high vegetation, sky; grass score = log p(grass) −
+//!   log p(rest)): 0.708 / 0.725, but on the test split 0.749 at grass 0.955 against binary
+//!   0.741 at 0.960 (within noise), for 6x the trees per round: not adopted;
+//! - per YCOR class, fourth round (LightGBM, own features, pooled OOF at the 95 % threshold):
+//!   obstacle recall smooth trail 0.740 (of 6 596 blocks), rough trail 0.549 (7 754), high
+//!   vegetation 0.715 (27 573: the most missed blocks, 7 854), low vegetation 0.161 (3 595),
+//!   "obstacle" 0.818 (198), sky 0.995;
 //! - stacking (a second, 40-round tree stage over the block's own out-of-fold score, the
 //!   mean / min / max of its 8 neighbours' scores, the scores above and below, the row):
 //!   -0.002 (own), +0.002 (own+allproto); not adopted;
@@ -195,7 +228,8 @@ use grassd::vision::classifier::{
     Classifier, GaussianRatio, Logistic, Mahalanobis, Samples, TreeParams, Trees,
 };
 use grassd::vision::features::{
-    FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, NUM_FEATURES,
+    FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, FIRST_PATCH_FEATURE,
+    NUM_FEATURES,
 };
 use grassd::vision::operating_point::{self, metrics_at, roc_auc, Metrics};
 use grassd::vision::postfilter::{NeighbourSpread, PostFilter};
@@ -518,8 +552,11 @@ fn main() -> anyhow::Result<()> {
     if let Some(m) = &args.bench_model {
         return bench_model(m);
     }
+    // The coarse patch is computed for every row (only the default's features read it; its
+    // ~20 µs per frame is in every row's cost).
     let cfg = FeatureConfig {
         subsample: args.subsample,
+        coarse_patch: true,
         ..FeatureConfig::default()
     };
     let t0 = Instant::now();
@@ -742,6 +779,15 @@ fn main() -> anyhow::Result<()> {
                 ..cfg("", own.clone(), TreeParams::default(), false)
             });
         }
+        // The fourth round: own features + the coarse colour patch (`grassd train`'s default).
+        let patch = grassd::vision::classifier::ClassifierKind::Trees.default_features();
+        for w in [0.0, 1.0] {
+            cfgs.push(CvConfig {
+                name: format!("own+patch default spread {w}"),
+                spread: w,
+                ..cfg("", patch.clone(), TreeParams::default(), false)
+            });
+        }
         return run_cv(&args, &frames, &cfgs);
     }
 
@@ -952,11 +998,14 @@ fn main() -> anyhow::Result<()> {
         .is_none_or(|o| "kfold".contains(o.as_str()))
     {
         // Without and with the neighbour spread `grassd train` gives the trees.
-        for spread in [
-            NeighbourSpread::default(),
-            grassd::vision::classifier::ClassifierKind::Trees.default_spread(),
-        ] {
+        let trees = grassd::vision::classifier::ClassifierKind::Trees;
+        for spread in [NeighbourSpread::default(), trees.default_spread()] {
             rows.push(kfold_row(&args, &frames, &own, cfg, &crops, spread)?);
+        }
+        // What `grassd train` builds: own features + the coarse patch, with the spread.
+        let default = trees.default_features();
+        for spread in [NeighbourSpread::default(), trees.default_spread()] {
+            rows.push(kfold_row(&args, &frames, &default, cfg, &crops, spread)?);
         }
     }
     print_table(&rows, args.target);
@@ -1020,14 +1069,19 @@ fn kfold_row(
         yte.extend(yv);
     }
     let (cost_us, score_us) = measure_cost(crops, args, cfg, &clf)?;
+    let set = if own.iter().any(|&f| f >= FIRST_PATCH_FEATURE) {
+        "own-block + coarse patch"
+    } else {
+        "own-block"
+    };
     Ok(Row {
         name: if spread.weight > 0.0 {
             format!(
-                "trees own-block, train+val, 3-fold threshold, neighbour spread {}",
+                "trees {set}, train+val, 3-fold threshold, neighbour spread {}",
                 spread.weight
             )
         } else {
-            "trees own-block, train+val, 3-fold threshold".into()
+            format!("trees {set}, train+val, 3-fold threshold")
         },
         test: metrics_at(&ste, &yte, op.threshold),
         test_auc: roc_auc(&ste, &yte),

@@ -8,10 +8,10 @@ quicker loop for asking "is there signal left?" before building a feature into
 over the train + validation frames, never the test frames.
 
     STUDY_DUMP=/tmp/feat.bin cargo run --release --all-features --example accuracy_study -- \
-        --data ../shared/datasets/ycor-dev --subsample 2
+        --data ../shared/datasets/ycor-dev --subsample 2   # the fourth round: --subsample 4
     pip install lightgbm scikit-learn opencv-python-headless   # not needed by grassd or CI
     python3 examples/feature_screen.py --dump /tmp/feat.bin --data ../shared/datasets/ycor-dev \
-        [--only baseline,capacity,frame,tables]
+        [--only baseline,capacity,frame,tables,spread,patch]
 
 Experiments:
 - baseline: the block's own 39 features, LightGBM depth 4 x 120 (checks LightGBM agrees
@@ -20,6 +20,10 @@ Experiments:
 - frame: frame-level means of block features as extra features (scene context);
 - spread: a rule on the block grid after scoring, s' = s + w * min(mean of the 8 neighbours'
   scores, 0): obstacle evidence spreads to neighbours, grass evidence does not;
+- patch: a coarse colour patch around the block (the frame shrunk 8x or 16x, normalised per
+  channel by its mean and std + 1, an 8x8 / 12x12 / 6x6 patch around the block centre) as
+  extra columns, without and with the spread (grassd builds the 1/16 x 6x6 one:
+  `vision::coarse`);
 - tables: learned per-pixel evidence tables, p(grass | code) as log-odds summarised per block
   (mean, spread, share > 0), for an RGB colour code (5 bits per channel), 8-neighbour local
   binary patterns at radius 1 and 2, and a joint colour x LBP code. Tables are learned nested
@@ -42,8 +46,19 @@ Results (2026-12-16, dump at subsample 2; grassd's own trees on the same folds: 
 | own + colour + LBP r1 + r2 + joint colour4 x LBP r2 tables | 0.903 | 0.684 |
 | own, depth 6 x 150, one-sided neighbour spread w = 0 / 0.5 / 1 | - | 0.700 / 0.712 / 0.717 |
 
+Fourth round (2026-12-18, dump at subsample 4, `--only patch`; own features alone 0.695
+without and 0.708 with the spread on this dump):
+
+| experiment | OOF AUC | OOF obstacle recall @ grass 0.95, spread w = 0 / 1 |
+|---|---|---|
+| own + patch 1/8 x 12x12 | 0.916 | 0.716 / 0.730 |
+| own + patch 1/16 x 6x6 (built: `vision::coarse`) | 0.917 | 0.711 / 0.728 |
+| own + patch 1/8 x 8x8 | 0.913 | 0.712 / 0.723 |
+| own + patch 1/16 x 8x8 | 0.916 | 0.712 / 0.724 |
+
 Capacity saturates near 0.70 and no cheap per-pixel evidence adds more than +0.006: what is
-left is not in these statistics. The one lead is spatial: the one-sided spread gains +0.017,
+left is not in these statistics (the coarse patch, context the block statistics do not see,
+adds +0.016..+0.020). The one lead is spatial: the one-sided spread gains +0.017,
 and grassd now does it (`vision::postfilter::NeighbourSpread`, weight 1 in the default model;
 see the study's third round and the rule's risk in that module's docs) (see the study's docs on where the threshold comes from).
 """
@@ -196,7 +211,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dump", required=True)
     ap.add_argument("--data", default="../shared/datasets/ycor-dev")
-    ap.add_argument("--only", default="baseline,capacity,frame,tables,spread")
+    ap.add_argument("--only", default="baseline,capacity,frame,tables,spread,patch")
     a = ap.parse_args()
     d = Dump(a.dump)
     own = d.rows[:, :OWN]
@@ -231,6 +246,8 @@ def main():
             cv(d, own, "own + " + name, extra=table_extra(d, px, codes))
     if "spread" in only:
         spread(d, own)
+    if "patch" in only:
+        patch(d, own, a.data)
 
 
 def spread(d, own):
@@ -258,6 +275,58 @@ def spread(d, own):
         sp, y = s[d.pool], d.grass[d.pool]
         thr = np.quantile(sp[y], 0.05)
         print(f"| own, depth 6 x 150, one-sided neighbour spread w = {w} | - | {(sp[~y] < thr).mean():.3f} |")
+
+
+def coarse_patches(d, data, scale, side):
+    """Per cell: a side x side patch of the frame shrunk `scale` times (area mean), each channel
+    normalised by the shrunk frame's mean and (std + 1), around the block centre with the
+    border replicated (what vision::coarse computes, there from every 4th pixel)."""
+    import cv2
+
+    out = np.zeros((len(d.rows), side * side * 3), np.float32)
+    for f, (frame_id, cols, _, _) in enumerate(d.ids):
+        img = cv2.imread(f"{data}/train/{frame_id}/rgb.jpg")[:, :, ::-1].astype(np.float32)
+        small = cv2.resize(img, (img.shape[1] // scale, img.shape[0] // scale),
+                           interpolation=cv2.INTER_AREA)
+        flat = small.reshape(-1, 3)
+        small = (small - flat.mean(0)) / (flat.std(0) + 1)
+        pad = np.pad(small, ((side, side), (side, side), (0, 0)), mode="edge")
+        for k in np.where(d.frame == f)[0]:
+            r, c = divmod(int(d.cell[k]), int(cols))
+            cy = (r * BLOCK + BLOCK // 2) // scale + side - side // 2
+            cx = (c * BLOCK + BLOCK // 2) // scale + side - side // 2
+            out[k] = pad[cy:cy + side, cx:cx + side].ravel()
+    return out
+
+
+def patch(d, own, data):
+    """Own features + a coarse colour patch around the block, then the one-sided spread."""
+    import lightgbm as lgb
+
+    p = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
+             min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
+    cols = max(int(c) for _, c, _, _ in d.ids)
+    rows = max(int(r) for _, _, r, _ in d.ids)
+    for scale, side in [(8, 12), (16, 6), (8, 8), (16, 8)]:
+        x = np.concatenate([own, coarse_patches(d, data, scale, side)], 1)
+        oof = np.zeros(len(x))
+        for j in range(FOLDS):
+            tr = d.pool & (d.fold != j)
+            te = ~d.test & (d.fold == j)
+            oof[te] = lgb.train(p, lgb.Dataset(x[tr], d.grass[tr]), 150).predict(x[te], raw_score=True)
+        grid = np.full((len(d.ids), rows + 2, cols + 2), np.nan)
+        grid[d.frame, 1 + d.cell // cols, 1 + d.cell % cols] = oof
+        nb = np.stack([grid[:, 1 + dy:1 + dy + rows, 1 + dx:1 + dx + cols]
+                       for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
+        with np.errstate(all="ignore"):
+            mean = np.nanmean(nb, 0)[d.frame, d.cell // cols, d.cell % cols]
+        res = []
+        for w in (0.0, 1.0):
+            s = oof + w * np.minimum(np.nan_to_num(mean), 0)
+            sp, y = s[d.pool], d.grass[d.pool]
+            res.append(f"{(sp[~y] < np.quantile(sp[y], 0.05)).mean():.3f}")
+        print(f"| own + patch 1/{scale} x {side}x{side}, spread w = 0 / 1 | - | {' / '.join(res)} |",
+              flush=True)
 
 
 if __name__ == "__main__":

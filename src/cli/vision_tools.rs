@@ -70,6 +70,10 @@ pub struct TrainArgs {
     /// rows.
     #[arg(long)]
     pub no_row: bool,
+    /// Leave the coarse colour patch around each block out of the trees' features (the
+    /// block statistics alone, as models before it; a little cheaper, less accurate).
+    #[arg(long)]
+    pub no_patch: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -533,7 +537,7 @@ pub fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
 mod learned {
     use super::*;
     use crate::vision::classifier::{self, BlockClassifier, BlockSet, ClassifierKind};
-    use crate::vision::features::{FeatureConfig, FeatureExtractor};
+    use crate::vision::features::{FeatureConfig, FeatureExtractor, FIRST_PATCH_FEATURE};
     use crate::vision::operating_point::{self as op, CurvePoint, Metrics};
     use crate::vision::{stats, BlockGrid};
 
@@ -591,8 +595,17 @@ mod learned {
     ) -> anyhow::Result<String> {
         let kind = ClassifierKind::parse(&args.classifier)
             .ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
+        let mut feature_set = if args.no_row {
+            kind.features_without_row()
+        } else {
+            kind.default_features()
+        };
+        if args.no_patch {
+            feature_set.retain(|&f| f < FIRST_PATCH_FEATURE);
+        }
         let cfg = FeatureConfig {
             subsample: classifier::DEFAULT_SUBSAMPLE,
+            coarse_patch: feature_set.iter().any(|&f| f >= FIRST_PATCH_FEATURE),
             ..FeatureConfig::default()
         };
         let mut pool: Vec<&Sample> = train_set.to_vec();
@@ -623,11 +636,6 @@ mod learned {
             classifier::KFOLD,
             pool.len()
         );
-        let feature_set = if args.no_row {
-            kind.features_without_row()
-        } else {
-            kind.default_features()
-        };
         let bc = classifier::learn_kfold(
             kind,
             cfg,
@@ -650,10 +658,11 @@ mod learned {
             m.obstacle_recall,
             bc.operating_point.auc
         );
-        let note = if args.no_row {
-            note + " (without the image-row feature)"
-        } else {
-            note
+        let note = match (args.no_row, cfg.coarse_patch) {
+            (true, true) => note + " (without the image-row feature)",
+            (true, false) => note + " (without the image-row feature and the coarse patch)",
+            (false, true) => note,
+            (false, false) => note + " (without the coarse patch)",
         };
         model.classifier = Some(bc);
         Ok(note)

@@ -25,7 +25,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 /// Most features one classifier may use (stack buffers in scoring).
-pub const MAX_DIM: usize = 128;
+pub const MAX_DIM: usize = 192;
 
 /// Why a classifier could not be trained.
 #[derive(Debug, thiserror::Error)]
@@ -896,7 +896,9 @@ impl Trees {
 // ---------------------------------------------------------------------------------------------
 // The learned classifier as a stage of the vision pipeline (model file + Segmenter).
 
-use super::features::{FeatureConfig, FeatureExtractor, FIRST_CONTEXT_FEATURE, NUM_FEATURES};
+use super::features::{
+    FeatureConfig, FeatureExtractor, FIRST_CONTEXT_FEATURE, FIRST_PATCH_FEATURE, NUM_FEATURES,
+};
 use super::operating_point::{OperatingPoint, OperatingPointError};
 use super::postfilter::{NeighbourSpread, PostFilter};
 use super::VisionError;
@@ -924,9 +926,15 @@ impl ClassifierKind {
     }
 
     /// The features each kind uses by default: the block's own features (colour, texture,
-    /// row, frame-relative); the grid-context features did not pay off in the study.
+    /// row, frame-relative; the grid-context features did not pay off in the study), and for
+    /// the trees the coarse colour patch around the block ([`super::coarse`]), which they can
+    /// pick pixels from (the Gaussian and linear models would need it summarised).
     pub fn default_features(self) -> Vec<usize> {
-        (0..FIRST_CONTEXT_FEATURE).collect()
+        let own = 0..FIRST_CONTEXT_FEATURE;
+        match self {
+            Self::Trees => own.chain(FIRST_PATCH_FEATURE..NUM_FEATURES).collect(),
+            _ => own.collect(),
+        }
     }
 
     /// The default features without the image row (feature 0). The row is the strongest
@@ -935,7 +943,10 @@ impl ClassifierKind {
     /// such a camera must be trained on its frames, and without the row unless its geometry
     /// matches the training camera's.
     pub fn features_without_row(self) -> Vec<usize> {
-        (1..FIRST_CONTEXT_FEATURE).collect()
+        self.default_features()
+            .into_iter()
+            .filter(|&f| f != 0)
+            .collect()
     }
 
     /// The neighbour spread trained models of this kind get: on for the trees, whose scores
@@ -1033,6 +1044,12 @@ impl BlockClassifier {
             if st.mean.iter().chain(&st.inv_std).any(|v| !v.is_finite()) {
                 return Err("classifier.standardizer has a non-finite value".to_owned());
             }
+            if !self.features.coarse_patch && st.features.iter().any(|&f| f >= FIRST_PATCH_FEATURE)
+            {
+                return Err(format!(
+                    "classifier.standardizer.features: uses coarse-patch features (index >= {FIRST_PATCH_FEATURE}) but classifier.features.coarse_patch is false"
+                ));
+            }
             Ok(d)
         };
         let gauss = |g: &Gaussian, d: usize, key: &str| -> Result<(), String> {
@@ -1082,6 +1099,15 @@ impl BlockClassifier {
                 }
                 if t.split_feature.iter().any(|&f| f as usize >= NUM_FEATURES) {
                     return Err(format!("classifier.split_feature: index >= {NUM_FEATURES}"));
+                }
+                if !self.features.coarse_patch
+                    && t.split_feature
+                        .iter()
+                        .any(|&f| f as usize >= FIRST_PATCH_FEATURE)
+                {
+                    return Err(format!(
+                        "classifier.split_feature: splits on coarse-patch features (index >= {FIRST_PATCH_FEATURE}) but classifier.features.coarse_patch is false"
+                    ));
                 }
                 if t.leaf.iter().any(|v| !v.is_finite())
                     || t.split_threshold.iter().any(|v| v.is_nan())
@@ -1561,6 +1587,42 @@ mod tests {
         assert!(err.contains("classifier.spread.weight"), "{err}");
         bad.spread.weight = f32::NAN;
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn a_model_without_coarse_patch_loads_with_it_off_and_cannot_split_on_the_patch() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("fixtures/models/default.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["classifier"]["features"]
+            .as_object_mut()
+            .unwrap()
+            .remove("coarse_patch");
+        let mut bc: BlockClassifier = serde_json::from_value(v["classifier"].clone()).unwrap();
+        assert!(!bc.features.coarse_patch);
+        let Classifier::Trees(t) = &mut bc.classifier else {
+            panic!("the default is trees")
+        };
+        // Whatever the shipped trees split on, make them own-block only: valid without the patch.
+        t.split_feature
+            .iter_mut()
+            .for_each(|f| *f %= FIRST_CONTEXT_FEATURE as u16);
+        t.standardizer
+            .features
+            .retain(|&f| f < FIRST_CONTEXT_FEATURE);
+        t.standardizer.mean.truncate(t.standardizer.features.len());
+        t.standardizer
+            .inv_std
+            .truncate(t.standardizer.features.len());
+        bc.validate().unwrap();
+        let Classifier::Trees(t) = &mut bc.classifier else {
+            unreachable!()
+        };
+        t.split_feature[0] = FIRST_PATCH_FEATURE as u16 + 5;
+        let err = bc.validate().unwrap_err();
+        assert!(err.contains("classifier.features.coarse_patch"), "{err}");
+        bc.features.coarse_patch = true;
+        bc.validate().unwrap();
     }
 
     #[test]

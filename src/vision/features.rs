@@ -5,7 +5,9 @@
 //! sits in: the block's image row (perspective), values relative to the frame's mean (per-frame
 //! normalisation against exposure and white balance), colour statistics (chromaticity, excess
 //! green, saturation, a coarse hue histogram) and a few edge-magnitude histogram bins. This
-//! module computes exactly those, [`NUM_FEATURES`] `f32` per block, named in [`FEATURE_NAMES`].
+//! module computes exactly those, [`NUM_BLOCK_FEATURES`] `f32` per block, named in
+//! [`FEATURE_NAMES`], followed by the optional coarse colour patch of [`super::coarse`]
+//! ([`NUM_FEATURES`] in all).
 //!
 //! # Shape
 //! Every feature is a function of per-block *sums* of [`NUM_CHANNELS`] integer per-pixel
@@ -37,15 +39,22 @@ use std::ops::Range;
 use std::sync::{Arc, Mutex};
 
 use super::bands::{band_range, BandPanicked, BandPool};
+use super::coarse::{patch_name, CoarseImage, PATCH_LEN};
 use crate::frame::RgbView;
 
 /// Number of integer per-pixel channels summed per block.
 pub const NUM_CHANNELS: usize = 30;
-/// Number of features per block.
-pub const NUM_FEATURES: usize = 49;
+/// Number of named block features (own, frame-relative and grid context), before the patch.
+pub const NUM_BLOCK_FEATURES: usize = 49;
+/// Index of the first coarse-patch feature ([`super::coarse`]), written only when
+/// [`FeatureConfig::coarse_patch`] is on (else 0).
+pub const FIRST_PATCH_FEATURE: usize = NUM_BLOCK_FEATURES;
+/// Number of features per block: the named ones, then the coarse patch.
+pub const NUM_FEATURES: usize = NUM_BLOCK_FEATURES + PATCH_LEN;
 
-/// Feature names, in the order of a block's feature vector.
-pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
+/// Names of the block features `0..NUM_BLOCK_FEATURES`, in the order of a block's feature
+/// vector; [`feature_name`] names every feature.
+pub const FEATURE_NAMES: [&str; NUM_BLOCK_FEATURES] = [
     "row",
     "chroma_r",
     "chroma_g",
@@ -97,6 +106,14 @@ pub const FEATURE_NAMES: [&str; NUM_FEATURES] = [
     "rowrel_saturation",
 ];
 
+/// Name of feature `i` (0..[`NUM_FEATURES`]).
+pub fn feature_name(i: usize) -> String {
+    match FEATURE_NAMES.get(i) {
+        Some(n) => (*n).to_owned(),
+        None => patch_name(i - FIRST_PATCH_FEATURE),
+    }
+}
+
 /// Index of the first block-grid context feature (`nb_*`, `rowrel_*`): features before it are
 /// functions of the block's own pixels and the frame means only.
 pub const FIRST_CONTEXT_FEATURE: usize = 39;
@@ -129,6 +146,10 @@ pub struct FeatureConfig {
     pub subsample: usize,
     /// Pixels with max−min below this (0..=255) go into the grey hue bin.
     pub grey_chroma: u8,
+    /// Compute the coarse-patch features ([`super::coarse`]); absent in model files written
+    /// before they existed: off.
+    #[cfg_attr(feature = "daemon", serde(default))]
+    pub coarse_patch: bool,
 }
 
 impl Default for FeatureConfig {
@@ -136,6 +157,7 @@ impl Default for FeatureConfig {
         Self {
             subsample: 1,
             grey_chroma: 12,
+            coarse_patch: false,
         }
     }
 }
@@ -700,6 +722,7 @@ pub struct FeatureExtractor {
     total: Vec<i64>,
     /// Per grid row means of the context keys: rows * CONTEXT_KEYS.
     row_means: Vec<f32>,
+    coarse: CoarseImage,
 }
 
 impl Clone for FeatureExtractor {
@@ -717,6 +740,7 @@ impl Clone for FeatureExtractor {
             }),
             total: self.total.clone(),
             row_means: self.row_means.clone(),
+            coarse: self.coarse.clone(),
         }
     }
 }
@@ -760,6 +784,7 @@ impl FeatureExtractor {
             split: None,
             total: vec![0; NUM_CHANNELS],
             row_means: vec![0.0; layout.rows * CONTEXT_KEYS],
+            coarse: CoarseImage::new(width, height),
         })
     }
 
@@ -864,7 +889,31 @@ impl FeatureExtractor {
             first_row += band_rows;
         }
         context_features(&l, out, &mut self.row_means);
+        patch_features(&l, self.plan.cfg, img, &mut self.coarse, out);
         Ok(())
+    }
+}
+
+/// Writes (or, with the patch off, zeroes) every cell's coarse-patch features.
+fn patch_features(
+    l: &Layout,
+    cfg: FeatureConfig,
+    img: RgbView<'_>,
+    coarse: &mut CoarseImage,
+    out: &mut [f32],
+) {
+    if cfg.coarse_patch {
+        coarse.build(img, cfg.subsample);
+    }
+    for r in 0..l.rows {
+        for c in 0..l.cols {
+            let f = &mut out[(r * l.cols + c) * NUM_FEATURES..][FIRST_PATCH_FEATURE..NUM_FEATURES];
+            if cfg.coarse_patch {
+                coarse.patch(c * l.stride + l.block / 2, r * l.stride + l.block / 2, f);
+            } else {
+                f.fill(0.0);
+            }
+        }
     }
 }
 
@@ -935,6 +984,9 @@ pub fn extract_reference(
     }
     let mut row_means = vec![0f32; l.rows * CONTEXT_KEYS];
     context_features(&l, &mut out, &mut row_means);
+    // The coarse image is a plain per-pixel mean (its own hand-computed tests in `coarse`).
+    let mut coarse = CoarseImage::new(img.width, img.height);
+    patch_features(&l, cfg, img, &mut coarse, &mut out);
     Ok(out)
 }
 
@@ -1048,6 +1100,48 @@ mod tests {
         assert!(FeatureExtractor::new(8, 8, 9, 2, FeatureConfig::default()).is_err());
     }
 
+    #[test]
+    fn the_coarse_patch_is_the_coarse_image_around_each_block_centre_and_zero_when_off() {
+        // 64x48, left half dark green, right half bright grey; blocks 16, stride 16.
+        let mut img = uniform(64, 48, [20, 90, 30]);
+        for y in 0..48 {
+            for x in 32..64 {
+                img.put_pixel(x, y, [200, 200, 200]);
+            }
+        }
+        let on = FeatureConfig {
+            subsample: 2,
+            coarse_patch: true,
+            ..FeatureConfig::default()
+        };
+        let mut fx = FeatureExtractor::new(64, 48, 16, 16, on).unwrap();
+        let mut out = vec![f32::NAN; fx.output_len()];
+        fx.extract(img.view(), &mut out).unwrap();
+        let mut coarse = CoarseImage::new(64, 48);
+        coarse.build(img.view(), 2);
+        let mut want = vec![0.0; PATCH_LEN];
+        let l = fx.layout();
+        for r in 0..l.rows {
+            for c in 0..l.cols {
+                coarse.patch(c * 16 + 8, r * 16 + 8, &mut want);
+                let i = r * l.cols + c;
+                let got = &out[i * NUM_FEATURES + FIRST_PATCH_FEATURE..(i + 1) * NUM_FEATURES];
+                assert_eq!(got, &want[..], "cell {c},{r}");
+            }
+        }
+        // Block (0,0) is dark green: its own coarse pixel (patch centre, dy = dx = 3) has R
+        // below the frame's mean R; block (3,0) is grey: above.
+        let centre_r = FIRST_PATCH_FEATURE + (3 * 6 + 3) * 3;
+        assert!(out[centre_r] < 0.0 && out[3 * NUM_FEATURES + centre_r] > 0.0);
+        let mut fx = FeatureExtractor::new(64, 48, 16, 16, FeatureConfig::default()).unwrap();
+        fx.extract(img.view(), &mut out).unwrap();
+        assert!(out
+            .chunks_exact(NUM_FEATURES)
+            .all(|f| f[FIRST_PATCH_FEATURE..].iter().all(|&v| v == 0.0)));
+        assert_eq!(feature_name(FIRST_PATCH_FEATURE), "patch_0_0_r");
+        assert_eq!(feature_name(2), "chroma_g");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
@@ -1062,7 +1156,7 @@ mod tests {
                 state ^= state << 13; state ^= state >> 7; state ^= state << 17;
                 *v = (state >> 24) as u8;
             }
-            let cfg = FeatureConfig { subsample: sub, grey_chroma: 12 };
+            let cfg = FeatureConfig { subsample: sub, grey_chroma: 12, coarse_patch: seed % 2 == 0 };
             let want = extract_reference(img.view(), block, stride, cfg).unwrap();
             let mut fx = FeatureExtractor::new(w, h, block, stride, cfg).unwrap();
             let mut got = vec![f32::NAN; fx.output_len()];
@@ -1071,7 +1165,7 @@ mod tests {
             fx.extract(img.view(), &mut got).unwrap();
             for (i, (a, b)) in got.iter().zip(&want).enumerate() {
                 // Both divide identical i64 sums: equal up to f32 rounding.
-                prop_assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "feature {} ({}): {} vs {}", i, FEATURE_NAMES[i % NUM_FEATURES], a, b);
+                prop_assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "feature {} ({}): {} vs {}", i, feature_name(i % NUM_FEATURES), a, b);
             }
         }
     }

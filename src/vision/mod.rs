@@ -75,6 +75,7 @@
 
 pub mod bands;
 pub mod classifier;
+pub mod coarse;
 pub mod dataset;
 pub mod eval;
 pub mod fast;
