@@ -553,7 +553,7 @@ fn main() -> anyhow::Result<()> {
         return bench_model(m);
     }
     // The coarse patch is computed for every row (only the default's features read it; its
-    // ~20 µs per frame is in every row's cost).
+    // ~0.07 ms per frame is in every row's cost).
     let cfg = FeatureConfig {
         subsample: args.subsample,
         coarse_patch: true,
@@ -792,8 +792,14 @@ fn main() -> anyhow::Result<()> {
     }
 
     // The table's sets: own features and thesis statistics, never the prototype columns.
-    let all: Vec<usize> = (0..PROTO_AT).collect();
-    let no_row: Vec<usize> = (1..PROTO_AT).collect();
+    // (The coarse patch is only in the default's rows, so these stay comparable with earlier
+    // rounds.)
+    let all: Vec<usize> = (0..FIRST_PATCH_FEATURE)
+        .chain(NUM_FEATURES..PROTO_AT)
+        .collect();
+    let no_row: Vec<usize> = (1..FIRST_PATCH_FEATURE)
+        .chain(NUM_FEATURES..PROTO_AT)
+        .collect();
     let thesis7: Vec<usize> = (NUM_FEATURES..PROTO_AT).collect();
     let own_thesis: Vec<usize> = (0..FIRST_CONTEXT_FEATURE)
         .chain(NUM_FEATURES..PROTO_AT)

@@ -68,6 +68,8 @@ import struct
 import numpy as np
 
 OWN = 39  # vision::features::FIRST_CONTEXT_FEATURE
+FIRST_PATCH = 49  # vision::features::FIRST_PATCH_FEATURE
+PATCH_LEN = 108  # vision::coarse::PATCH_LEN
 BLOCK = 31
 FOLDS = 5
 
@@ -226,7 +228,9 @@ def main():
         cv(d, own, "own, depth 6 x 150, min hessian 40",
            dict(max_depth=6, num_leaves=64, min_sum_hessian_in_leaf=40), 150)
         cv(d, own, "own, 63 leaves x 400 at 0.05, bagged", big, 400)
-        cv(d, d.rows, "every dumped column, 63 leaves x 400 at 0.05, bagged", big, 400)
+        # Every column but the coarse patch (the dump holds it since the fourth round).
+        cols = np.r_[0:FIRST_PATCH, FIRST_PATCH + PATCH_LEN:d.rows.shape[1]]
+        cv(d, d.rows[:, cols], "every dumped column, 63 leaves x 400 at 0.05, bagged", big, 400)
     if "frame" in only:
         # Columns 1..7 of the feature vector are the block's colour means (FEATURE_NAMES).
         fm = frame_means(d, list(range(1, 1 + len(names))))
@@ -325,7 +329,10 @@ def patch(d, own, data):
             s = oof + w * np.minimum(np.nan_to_num(mean), 0)
             sp, y = s[d.pool], d.grass[d.pool]
             res.append(f"{(sp[~y] < np.quantile(sp[y], 0.05)).mean():.3f}")
-        print(f"| own + patch 1/{scale} x {side}x{side}, spread w = 0 / 1 | - | {' / '.join(res)} |",
+        from sklearn.metrics import roc_auc_score
+
+        auc = roc_auc_score(d.grass[d.pool], oof[d.pool])
+        print(f"| own + patch 1/{scale} x {side}x{side}, spread w = 0 / 1 | {auc:.3f} | {' / '.join(res)} |",
               flush=True)
 
 

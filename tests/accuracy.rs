@@ -185,6 +185,30 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
     );
     assert!(c.classifier.features().contains(&1));
     assert!(m.provenance.notes.contains("without the image-row feature"));
+    assert!(c.features.coarse_patch, "--no-row keeps the coarse patch");
+
+    // The default trees read the coarse patch; --no-patch leaves it out (and off in the file).
+    let first_patch = grassd::vision::features::FIRST_PATCH_FEATURE;
+    let d = Model::load(&model).unwrap().classifier.unwrap();
+    assert!(d.features.coarse_patch);
+    assert!(d.classifier.features().iter().any(|&f| f >= first_patch));
+    let no_patch = dir.path().join("no-patch.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&no_patch),
+        "--block",
+        "16",
+        "--no-patch",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m = Model::load(&no_patch).unwrap();
+    let c = m.classifier.unwrap();
+    assert!(!c.features.coarse_patch);
+    assert!(c.classifier.features().iter().all(|&f| f < first_patch));
+    assert!(m.provenance.notes.contains("without the coarse patch"));
 }
 
 #[test]

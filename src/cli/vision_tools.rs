@@ -658,11 +658,13 @@ mod learned {
             m.obstacle_recall,
             bc.operating_point.auc
         );
-        let note = match (args.no_row, cfg.coarse_patch) {
-            (true, true) => note + " (without the image-row feature)",
-            (true, false) => note + " (without the image-row feature and the coarse patch)",
-            (false, true) => note,
-            (false, false) => note + " (without the coarse patch)",
+        // Only the trees ever read the patch, so only they can be "without" it.
+        let no_patch = kind == ClassifierKind::Trees && !cfg.coarse_patch;
+        let note = match (args.no_row, no_patch) {
+            (true, false) => note + " (without the image-row feature)",
+            (true, true) => note + " (without the image-row feature and the coarse patch)",
+            (false, false) => note,
+            (false, true) => note + " (without the coarse patch)",
         };
         model.classifier = Some(bc);
         Ok(note)

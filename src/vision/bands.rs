@@ -319,7 +319,7 @@ mod tests {
             let stride = match stride_pick { 0 => block, 1 => (block / 2).max(1), _ => block + 3 };
             prop_assume!(block <= w && block <= h && subsample <= block);
             let img = test_image(w, h, seed);
-            let cfg = FeatureConfig { subsample, ..FeatureConfig::default() };
+            let cfg = FeatureConfig { subsample, coarse_patch: seed % 2 == 0, ..FeatureConfig::default() };
             let mut one = FeatureExtractor::new(w, h, block, stride, cfg).unwrap();
             let mut split = one.clone();
             split.set_bands(Arc::new(BandPool::new(bands, "test").unwrap()));

@@ -1,10 +1,11 @@
 //! Coarse colour context of a block (issue 7): the frame shrunk 16× and normalised per
-//! channel, and a 6×6 patch of it around each block's centre as [`PATCH_LEN`] features.
+//! channel, and a 6×6 patch of it at each block's centre (coarse offsets −3..=+2) as
+//! [`PATCH_LEN`] features.
 //!
 //! The block statistics see only a block's own 31×31 pixels and their 8 neighbours' means;
 //! grassd's trees and an independent LightGBM screen both plateau there (about 0.70 pooled
 //! out-of-fold obstacle recall at 95 % grass recall on ycor-dev). Raw, frame-normalised colour
-//! of the surrounding ~96×96 pixels at 1/16 resolution is the one cheap input that moved it:
+//! of the ~96×96 pixels about the block at 1/16 resolution is the one cheap input that moved it:
 //! +0.016 out of fold in the screen (`examples/feature_screen.py --only patch`), the trees
 //! choose which of the patch's pixels matter. A trail, a tree trunk or a patch of sky next to a
 //! block looks the same at this scale in any frame, wherever the block is.
@@ -13,15 +14,17 @@
 //! - Coarse pixel (cx, cy) is the mean R, G, B of the sampled pixels (every `subsample`-th in x
 //!   and y, as the block features) in `[16cx, 16cx+16) × [16cy, 16cy+16)`, clipped to the image;
 //!   the coarse image is `ceil(w/16) × ceil(h/16)`.
-//! - Normalised per channel over the coarse image: `(mean − frame mean) / (frame std + 1)` (0..255
+//! - Normalised per channel over the whole coarse image (the whole frame, unlike the block
+//!   features' frame means, which cover only the grid's region): `(mean − frame mean) / (frame std + 1)` (0..255
 //!   units; the +1 keeps a flat frame finite). A coarse pixel with no sampled pixel (a sliver of
 //!   an edge tile at a large subsample) reads as the frame mean, 0.
 //! - Patch of a block centred at pixel (x, y): coarse pixels `(x/16 − 3 + dx, y/16 − 3 + dy)` for
 //!   dx, dy in 0..6, clamped to the coarse image (the border replicated); feature
 //!   `(dy·6 + dx)·3 + channel`.
 //!
-//! One pass over 1/16² … 1/(16·subsample)² of the pixels, then a gather: about 20 µs for a
-//! 640×480 frame at subsample 4, next to the block features' ~0.4 ms.
+//! One pass over every `subsample`-th pixel in x and y, then a gather: the whole vision step
+//! with the default model went from a median of 0.55-0.56 ms to 0.62-0.63 ms per 640×480 frame
+//! (`grassd bench vision --frames 3000 --model …`, interleaved runs).
 
 use crate::frame::RgbView;
 
@@ -76,6 +79,14 @@ impl CoarseImage {
     /// Builds the normalised coarse image of `img`, sampling every `subsample`-th pixel (≥ 1).
     /// Allocates nothing. `img` must be the size given to [`new`](Self::new).
     pub fn build(&mut self, img: RgbView<'_>, subsample: usize) {
+        debug_assert_eq!(
+            (self.width, self.height),
+            (
+                img.width.div_ceil(SCALE).max(1),
+                img.height.div_ceil(SCALE).max(1)
+            ),
+            "CoarseImage built for another frame size"
+        );
         let sub = subsample.max(1);
         self.sums.fill(0);
         self.counts.fill(0);

@@ -17,7 +17,9 @@
 //! horizontally with a prefix sum per tile row and vertically by adding each tile row into the
 //! block rows that contain it. With stride == block (the default) a tile is a block and the
 //! combination steps are trivial. All sums are `i64`, so the fast path is exact and agrees with
-//! the naive [`extract_reference`] to float rounding of the final division (proptest).
+//! the naive [`extract_reference`] to float rounding of the final division (proptest). The
+//! coarse patch after them ([`super::coarse`]) is not a block sum; the reference computes it
+//! naively from the pixels too.
 //!
 //! [`FeatureExtractor`] owns every buffer; [`FeatureExtractor::extract`] allocates nothing.
 //!
@@ -984,10 +986,68 @@ pub fn extract_reference(
     }
     let mut row_means = vec![0f32; l.rows * CONTEXT_KEYS];
     context_features(&l, &mut out, &mut row_means);
-    // The coarse image is a plain per-pixel mean (its own hand-computed tests in `coarse`).
-    let mut coarse = CoarseImage::new(img.width, img.height);
-    patch_features(&l, cfg, img, &mut coarse, &mut out);
+    if cfg.coarse_patch {
+        reference_patches(img, &l, cfg.subsample, &mut out);
+    }
     Ok(out)
+}
+
+/// Naive coarse patches for [`extract_reference`]: every tile's mean straight from its
+/// sampled pixels, the frame normalisation in two passes in f64, each block's patch indexed
+/// without the fast path's buffers.
+fn reference_patches(img: RgbView<'_>, l: &Layout, sub: usize, out: &mut [f32]) {
+    use super::coarse::{SCALE, SIDE};
+    let (cw, chh) = (
+        img.width.div_ceil(SCALE).max(1),
+        img.height.div_ceil(SCALE).max(1),
+    );
+    let mut tiles: Vec<Option<[f64; 3]>> = vec![None; cw * chh];
+    for ty in 0..chh {
+        for tx in 0..cw {
+            let (mut acc, mut n) = ([0f64; 3], 0usize);
+            for y in ty * SCALE..((ty + 1) * SCALE).min(img.height) {
+                for x in tx * SCALE..((tx + 1) * SCALE).min(img.width) {
+                    if x % sub == 0 && y % sub == 0 {
+                        for (k, a) in acc.iter_mut().enumerate() {
+                            *a += img.data[(y * img.width + x) * 3 + k] as f64;
+                        }
+                        n += 1;
+                    }
+                }
+            }
+            if n > 0 {
+                tiles[ty * cw + tx] = Some(acc.map(|a| a / n as f64));
+            }
+        }
+    }
+    let seen: Vec<[f64; 3]> = tiles.iter().flatten().copied().collect();
+    let count = seen.len().max(1) as f64;
+    let mean: [f64; 3] = std::array::from_fn(|k| seen.iter().map(|t| t[k]).sum::<f64>() / count);
+    let spread: [f64; 3] = std::array::from_fn(|k| {
+        let var = seen.iter().map(|t| (t[k] - mean[k]).powi(2)).sum::<f64>() / count;
+        var.sqrt() + 1.0
+    });
+    for r in 0..l.rows {
+        for c in 0..l.cols {
+            let (cx, cy) = (
+                (c * l.stride + l.block / 2) / SCALE,
+                (r * l.stride + l.block / 2) / SCALE,
+            );
+            for dy in 0..SIDE {
+                for dx in 0..SIDE {
+                    let px = (cx + dx).saturating_sub(SIDE / 2).min(cw - 1);
+                    let py = (cy + dy).saturating_sub(SIDE / 2).min(chh - 1);
+                    for k in 0..3 {
+                        let v = tiles[py * cw + px].map_or(0.0, |t| (t[k] - mean[k]) / spread[k]);
+                        out[(r * l.cols + c) * NUM_FEATURES
+                            + FIRST_PATCH_FEATURE
+                            + (dy * SIDE + dx) * 3
+                            + k] = v as f32;
+                    }
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
