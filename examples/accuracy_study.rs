@@ -178,8 +178,7 @@
 //!   coarse colour patches 1/8 x 12x12 0.716 / 0.730, 1/16 x 6x6 0.711 / 0.728 (built, as
 //!   the cheaper), 1/8 x 8x8 0.712 / 0.723, 1/16 x 8x8 0.712 / 0.724; wider windows do
 //!   not add (1/16 x 12x12 0.716 / 0.727, 1/32 x 6x6 0.706 / 0.721, 1/32 x 4x4 0.711 /
-//!   0.724, 1/16 x 6x6 and 1/32 x 6x6 together 0.713 / 0.725; `/tmp`-only variants of the
-//!   script's `patch`); an auto-context second stage on out-of-fold scores (nested folds; neighbour mean / min / max at radius 1-3,
+//!   0.724); an auto-context second stage on out-of-fold scores (nested folds; neighbour mean / min / max at radius 1-3,
 //!   row and column means, frame score quantiles, rank in frame): 0.678-0.708 with the
 //!   spread's information already in it, i.e. no better than the spread; 3x3 / 5x5
 //!   neighbour means of the own features 0.704 / 0.703 (with spread 0.710 / 0.703);

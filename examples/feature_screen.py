@@ -55,6 +55,9 @@ without and 0.708 with the spread on this dump):
 | own + patch 1/16 x 6x6 (built: `vision::coarse`) | 0.917 | 0.711 / 0.728 |
 | own + patch 1/8 x 8x8 | 0.913 | 0.712 / 0.723 |
 | own + patch 1/16 x 8x8 | 0.916 | 0.712 / 0.724 |
+| own + patch 1/16 x 12x12 | 0.918 | 0.716 / 0.727 |
+| own + patch 1/32 x 6x6 | 0.916 | 0.706 / 0.721 |
+| own + patch 1/32 x 4x4 | 0.916 | 0.711 / 0.724 |
 
 Capacity saturates near 0.70 and no cheap per-pixel evidence adds more than +0.006: what is
 left is not in these statistics (the coarse patch, context the block statistics do not see,
@@ -311,7 +314,7 @@ def patch(d, own, data):
              min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
     cols = max(int(c) for _, c, _, _ in d.ids)
     rows = max(int(r) for _, _, r, _ in d.ids)
-    for scale, side in [(8, 12), (16, 6), (8, 8), (16, 8)]:
+    for scale, side in [(8, 12), (16, 6), (8, 8), (16, 8), (16, 12), (32, 6), (32, 4)]:
         x = np.concatenate([own, coarse_patches(d, data, scale, side)], 1)
         oof = np.zeros(len(x))
         for j in range(FOLDS):
