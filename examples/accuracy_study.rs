@@ -73,7 +73,10 @@
 //! (`--cv 1 --only "own default spread 1,own+patch default spread 0,own+patch default spread 1"`):
 //! pooled out-of-fold obstacle recall at 95 % grass recall 0.714 without the spread (own:
 //! 0.700) and 0.728 with it (own: 0.713), AUC 0.915 / 0.920 (own 0.910 / 0.914); per fold
-//! 0.649-0.834. The trees train 5x longer (147 features instead of 39).
+//! 0.649-0.834. The trees train 5x longer (147 features instead of 39). More capacity for the
+//! wider feature set does not help: min child hessian 40 gives 0.729 (AUC 0.921), 250 rounds
+//! at 0.06 0.729 (0.920), against 0.728 (`--only "own+patch h40 spread 1"`,
+//! `--only "own+patch r250 lr0.06 spread 1"`).
 //!
 //! Whole vision step with the shipped model (`grassd bench vision --frames 3000 --model
 //! fixtures/models/default.json`, one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
@@ -787,6 +790,30 @@ fn main() -> anyhow::Result<()> {
                 name: format!("own+patch default spread {w}"),
                 spread: w,
                 ..cfg("", patch.clone(), TreeParams::default(), false)
+            });
+        }
+        // With 147 features the trees may want other capacity than with 39.
+        for (name, params) in [
+            (
+                "own+patch h40 spread 1",
+                TreeParams {
+                    min_child_hessian: 40.0,
+                    ..TreeParams::default()
+                },
+            ),
+            (
+                "own+patch r250 lr0.06 spread 1",
+                TreeParams {
+                    rounds: 250,
+                    learning_rate: 0.06,
+                    ..TreeParams::default()
+                },
+            ),
+        ] {
+            cfgs.push(CvConfig {
+                name: name.into(),
+                spread: 1.0,
+                ..cfg("", patch.clone(), params, false)
             });
         }
         return run_cv(&args, &frames, &cfgs);
