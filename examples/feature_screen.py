@@ -11,7 +11,10 @@ over the train + validation frames, never the test frames.
         --data ../shared/datasets/ycor-dev --subsample 2   # the fourth round: --subsample 4
     pip install lightgbm scikit-learn opencv-python-headless   # not needed by grassd or CI
     python3 examples/feature_screen.py --dump /tmp/feat.bin --data ../shared/datasets/ycor-dev \
-        [--only baseline,capacity,frame,tables,spread,patch]
+        [--only baseline,capacity,frame,tables,spread,patch,channels,labels,blend,prototype,flip,curve,bootstrap]
+
+The fifth round (channels .. bootstrap) reads the subsample-4 dump, which holds grassd's own
+coarse patch (columns FIRST_PATCH..), and also reports the 26 test frames.
 
 Experiments:
 - baseline: the block's own 39 features, LightGBM depth 4 x 120 (checks LightGBM agrees
@@ -29,6 +32,18 @@ Experiments:
   binary patterns at radius 1 and 2, and a joint colour x LBP code. Tables are learned nested
   inside the CV (a block's table never saw its own fold, nor for training rows their own inner
   fold), so their figures are not flattered by leakage.
+- channels (fifth round, as all below; own + grassd's patch as the base): one more coarse
+  1/16 x 6x6 patch of excess green, Prewitt gradient magnitude, or each tile's intensity std;
+- labels: soft labels (cross-entropy on the block's grass fraction), mixed blocks left out
+  of training, rows weighted by label purity;
+- blend: the trees' logit blended with a logistic regression's;
+- prototype: a second tree stage that also sees the block's features minus its frame's
+  "grass prototype" (the frame's blocks averaged with weights sigmoid(t * first-stage
+  score); nested folds, so no prototype saw its own rows' labels);
+- flip: training rows doubled with the patch of the mirrored frame;
+- curve: a learning curve, grouped 5-fold over all 150 frames with each fold's training
+  frames thinned at random (nothing is chosen on it, so the test frames may take part);
+- bootstrap: frames resampled with replacement, to show how far one figure can be trusted.
 
 Results (2026-12-16, dump at subsample 2; grassd's own trees on the same folds: 0.685):
 
@@ -64,6 +79,39 @@ left is not in these statistics (the coarse patch, context the block statistics 
 adds +0.016..+0.020). The one lead is spatial: the one-sided spread gains +0.017,
 and grassd now does it (`vision::postfilter::NeighbourSpread`, weight 1 in the default model;
 see the study's third round and the rule's risk in that module's docs) (see the study's docs on where the threshold comes from).
+
+Fifth round (2026-12-18, same subsample-4 dump, `--only channels,labels,blend,prototype,flip,curve,bootstrap`,
+10.5 min on 2 vCPUs). Last column: the 26 test frames at the pooled OOF threshold, with the spread.
+
+| experiment | OOF AUC | OOF obstacle recall, spread w = 0 / 1 | test obstacle / grass recall |
+|---|---|---|---|
+| own + patch (grassd's default inputs) | 0.916 | 0.712 / 0.728 | 0.770 / 0.949 |
+| + coarse excess green 1/16 x 6x6 | 0.919 | 0.715 / 0.724 | 0.775 / 0.950 |
+| + coarse gradient magnitude 1/16 x 6x6 | 0.917 | 0.714 / 0.726 | 0.758 / 0.957 |
+| + coarse tile intensity std 1/16 x 6x6 | 0.917 | 0.713 / 0.728 | 0.765 / 0.951 |
+| soft labels (cross-entropy on the grass fraction) | 0.915 | 0.712 / 0.728 | 0.774 / 0.945 |
+| mixed blocks (0.2 < fraction < 0.8) left out of training | 0.915 | 0.707 / 0.717 | 0.759 / 0.949 |
+| rows weighted by purity abs(2f - 1) + 0.1 | 0.915 | 0.708 / 0.722 | 0.765 / 0.954 |
+| trees + logistic regression, linear weight 0.2 / 0.5 / 1 | 0.914 / 0.906 / 0.850 | 0.708 / 0.722, 0.686 / 0.697, 0.540 / 0.550 | 0.762 / 0.955, 0.730 / 0.962, 0.525 / 0.975 |
+| frame grass prototype, weights sigmoid(0.5 s) | 0.916 | 0.712 / 0.712 | 0.766 / 0.946 |
+| frame grass prototype, sigmoid(s) | 0.915 | 0.732 / 0.733 | 0.789 / 0.945 |
+| frame grass prototype, sigmoid(2 s) | 0.905 | 0.711 / 0.712 | 0.737 / 0.939 |
+| frame grass prototype, sigmoid(4 s) | 0.915 | 0.723 / 0.728 | 0.785 / 0.921 |
+| patch from the JPEG (flip's baseline) | 0.917 | 0.711 / 0.728 | 0.769 / 0.952 |
+| training rows doubled with the mirrored frame's patch | 0.915 | 0.710 / 0.724 | 0.768 / 0.955 |
+| learning curve over all 150 frames, ~60 / ~90 / ~120 training frames per fold | - | - / 0.711, 0.741, 0.746 | - |
+| frame bootstrap of own + patch (w = 1): pooled OOF, 124 frames | - | - / 0.730 +- 0.024 (90 %: 0.687..0.764) | - |
+| frame bootstrap, the 26 test frames | - | - / 0.777 +- 0.038 (90 %: 0.721..0.838) | - |
+
+Nothing here is adopted. The frame prototype at sigmoid(s) is the only row above the base
+with the spread (+0.005), and its neighbours at sigmoid(0.5 s) and sigmoid(2 s) fall 0.016
+below the base: that is noise in how 95 % of grass is cut, not a feature. What the table
+does say:
+- the figures are only as good as the frames. One standard error is 0.024 on the 124 pooled
+  frames and 0.038 on the 26 test frames, so the test split cannot tell 0.775 from the 0.80
+  target, and the pooled OOF figure (0.73) is the better estimate;
+- more frames of the same kind would not close the gap. Going from ~90 to ~120 training
+  frames gains +0.006, and the curve is flattening (0.711 at ~60 frames).
 """
 import argparse
 import struct
@@ -216,7 +264,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dump", required=True)
     ap.add_argument("--data", default="../shared/datasets/ycor-dev")
-    ap.add_argument("--only", default="baseline,capacity,frame,tables,spread,patch")
+    ap.add_argument("--only", default="baseline,capacity,frame,tables,spread,patch,"
+                    "channels,labels,blend,prototype,flip,curve,bootstrap")
     a = ap.parse_args()
     d = Dump(a.dump)
     own = d.rows[:, :OWN]
@@ -255,88 +304,298 @@ def main():
         spread(d, own)
     if "patch" in only:
         patch(d, own, a.data)
+    if any(e in only for e in ("channels", "labels", "blend", "prototype", "flip", "curve", "bootstrap")):
+        fifth_round(d, own, a.data, only)
+
+
+DEEP = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
+            min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
+
+
+def grid_shape(d):
+    return max(int(r) for _, _, r, _ in d.ids), max(int(c) for _, c, _, _ in d.ids)
+
+
+def neighbour_mean(d, s):
+    """Per row: the mean of its cell's existing 8 neighbours' scores (NaN where none)."""
+    rows, cols = grid_shape(d)
+    grid = np.full((len(d.ids), rows + 2, cols + 2), np.nan)
+    grid[d.frame, 1 + d.cell // cols, 1 + d.cell % cols] = s
+    nb = np.stack([grid[:, 1 + dy:1 + dy + rows, 1 + dx:1 + dx + cols]
+                   for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
+    with np.errstate(all="ignore"):
+        return np.nanmean(nb, 0)[d.frame, d.cell // cols, d.cell % cols]
+
+
+def spread_scores(d, s, w):
+    """The one-sided spread (vision::postfilter::NeighbourSpread): s + w * min(mean, 0)."""
+    return s + w * np.minimum(np.nan_to_num(neighbour_mean(d, s)), 0)
+
+
+def fit_scores(d, x, params=DEEP, rounds=150, label=None, weight=None, train=None, test=False):
+    """Raw scores: out of fold for every non-test row (training on the pool's other folds,
+    restricted to `train` if given); with `test`, test rows from a model on the whole pool."""
+    import lightgbm as lgb
+
+    label = d.grass if label is None else label
+    out = np.zeros(len(x))
+    for j in list(range(FOLDS)) + ([-1] if test else []):
+        tr = d.pool & (d.fold != j) if j >= 0 else d.pool.copy()
+        te = ~d.test & (d.fold == j) if j >= 0 else d.test
+        if train is not None:
+            tr &= train
+        ds = lgb.Dataset(x[tr], label[tr], weight=None if weight is None else weight[tr])
+        out[te] = lgb.train(params, ds, rounds).predict(x[te], raw_score=True)
+    return out
+
+
+def recall_at_95(d, s, rows=None):
+    """Obstacle recall and grass recall over `rows` (default: the pool) at the threshold that
+    keeps 95 % of the pool's grass."""
+    sp, y = s[d.pool], d.grass[d.pool]
+    thr = np.quantile(sp[y], 0.05)
+    rows = d.pool if rows is None else rows
+    st, yt = s[rows], d.grass[rows]
+    return (st[~yt] < thr).mean(), (st[yt] >= thr).mean()
+
+
+def report(d, name, s):
+    """One fifth-round table row: OOF AUC, OOF obstacle recall without / with the spread, and
+    the test frames' obstacle / grass recall with the spread at the OOF threshold."""
+    from sklearn.metrics import roc_auc_score
+
+    auc = roc_auc_score(d.grass[d.pool], s[d.pool])
+    spread = spread_scores(d, s, 1.0)
+    test_obstacle, test_grass = recall_at_95(d, spread, d.test & d.labelled)
+    print(f"| {name} | {auc:.3f} | {recall_at_95(d, s)[0]:.3f} / {recall_at_95(d, spread)[0]:.3f} "
+          f"| {test_obstacle:.3f} / {test_grass:.3f} |", flush=True)
 
 
 def spread(d, own):
     """One-sided neighbour spread of out-of-fold raw scores: s' = s + w * min(mean of the
     existing 8-neighbours' s, 0). A block's score is only ever lowered by obstacle-looking
     neighbours, never raised by grass-looking ones."""
-    import lightgbm as lgb
-
-    p = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
-             min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
-    oof = np.zeros(len(own))
-    for j in range(FOLDS):
-        tr = d.pool & (d.fold != j)
-        te = ~d.test & (d.fold == j)
-        oof[te] = lgb.train(p, lgb.Dataset(own[tr], d.grass[tr]), 150).predict(own[te], raw_score=True)
-    cols = max(int(c) for _, c, _, _ in d.ids)
-    rows = max(int(r) for _, _, r, _ in d.ids)
-    grid = np.full((len(d.ids), rows + 2, cols + 2), np.nan)
-    grid[d.frame, 1 + d.cell // cols, 1 + d.cell % cols] = oof
-    nb = np.stack([grid[:, 1 + dy:1 + dy + rows, 1 + dx:1 + dx + cols]
-                   for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
-    mean = np.nanmean(nb, 0)[d.frame, d.cell // cols, d.cell % cols]
+    oof = fit_scores(d, own)
     for w in (0.0, 0.5, 1.0):
-        s = oof + w * np.minimum(np.nan_to_num(mean), 0)
-        sp, y = s[d.pool], d.grass[d.pool]
-        thr = np.quantile(sp[y], 0.05)
-        print(f"| own, depth 6 x 150, one-sided neighbour spread w = {w} | - | {(sp[~y] < thr).mean():.3f} |")
+        obstacle = recall_at_95(d, spread_scores(d, oof, w))[0]
+        print(f"| own, depth 6 x 150, one-sided neighbour spread w = {w} | - | {obstacle:.3f} |")
 
 
-def coarse_patches(d, data, scale, side):
-    """Per cell: a side x side patch of the frame shrunk `scale` times (area mean), each channel
-    normalised by the shrunk frame's mean and (std + 1), around the block centre with the
-    border replicated (what vision::coarse computes, there from every 4th pixel)."""
+def coarse_planes(img, kind, scale):
+    """The frame shrunk `scale` times (area mean) as an (h, w, channels) array: "rgb", or
+    per pixel excess green (2g - r - b of the chromaticities), Prewitt gradient magnitude of
+    the intensity, or "tilestd" (each tile's intensity standard deviation)."""
     import cv2
 
-    out = np.zeros((len(d.rows), side * side * 3), np.float32)
+    f = img.astype(np.float32)
+    size = (f.shape[1] // scale, f.shape[0] // scale)
+    shrink = lambda a: cv2.resize(a, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], -1)
+    intensity = f.mean(2)
+    if kind == "rgb":
+        return shrink(f)
+    if kind == "exg":
+        chroma = f / (f.sum(2, keepdims=True) + 1)
+        return shrink(2 * chroma[..., 1] - chroma[..., 0] - chroma[..., 2])
+    if kind == "edge":
+        k = np.array([[-1, 0, 1]] * 3, np.float32)
+        gx, gy = cv2.filter2D(intensity, -1, k), cv2.filter2D(intensity, -1, k.T)
+        return shrink(np.sqrt(gx * gx + gy * gy))
+    if kind == "tilestd":
+        m, m2 = shrink(intensity), shrink(intensity * intensity)
+        return np.sqrt(np.maximum(m2 - m * m, 0))
+    raise ValueError(kind)
+
+
+def coarse_patches(d, data, scale, side, kind="rgb", flip=False):
+    """Per cell: a side x side patch of the frame shrunk `scale` times (area mean), each channel
+    normalised by the shrunk frame's mean and (std + 1), around the block centre with the
+    border replicated (what vision::coarse computes, there from every 4th pixel). With
+    `flip`, the patch is taken from the mirrored frame around the mirrored block centre."""
+    import cv2
+
+    out = None
     for f, (frame_id, cols, _, _) in enumerate(d.ids):
-        img = cv2.imread(f"{data}/train/{frame_id}/rgb.jpg")[:, :, ::-1].astype(np.float32)
-        small = cv2.resize(img, (img.shape[1] // scale, img.shape[0] // scale),
-                           interpolation=cv2.INTER_AREA)
-        flat = small.reshape(-1, 3)
-        small = (small - flat.mean(0)) / (flat.std(0) + 1)
+        img = cv2.imread(f"{data}/train/{frame_id}/rgb.jpg")[:, :, ::-1]
+        width = img.shape[1]
+        small = coarse_planes(img[:, ::-1] if flip else img, kind, scale)
+        flat = small.reshape(-1, small.shape[2])
+        small = (small - flat.mean(0)) / (flat.std(0) + (1 if kind in ("rgb", "edge", "tilestd") else 0.01))
+        if out is None:
+            out = np.zeros((len(d.rows), side * side * small.shape[2]), np.float32)
         pad = np.pad(small, ((side, side), (side, side), (0, 0)), mode="edge")
         for k in np.where(d.frame == f)[0]:
             r, c = divmod(int(d.cell[k]), int(cols))
+            x = c * BLOCK + BLOCK // 2
+            x = width - 1 - x if flip else x
             cy = (r * BLOCK + BLOCK // 2) // scale + side - side // 2
-            cx = (c * BLOCK + BLOCK // 2) // scale + side - side // 2
+            cx = x // scale + side - side // 2
             out[k] = pad[cy:cy + side, cx:cx + side].ravel()
     return out
 
 
 def patch(d, own, data):
     """Own features + a coarse colour patch around the block, then the one-sided spread."""
-    import lightgbm as lgb
+    from sklearn.metrics import roc_auc_score
 
-    p = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
-             min_sum_hessian_in_leaf=40, verbose=-1, num_threads=2)
-    cols = max(int(c) for _, c, _, _ in d.ids)
-    rows = max(int(r) for _, _, r, _ in d.ids)
     for scale, side in [(8, 12), (16, 6), (8, 8), (16, 8), (16, 12), (32, 6), (32, 4)]:
-        x = np.concatenate([own, coarse_patches(d, data, scale, side)], 1)
-        oof = np.zeros(len(x))
-        for j in range(FOLDS):
-            tr = d.pool & (d.fold != j)
-            te = ~d.test & (d.fold == j)
-            oof[te] = lgb.train(p, lgb.Dataset(x[tr], d.grass[tr]), 150).predict(x[te], raw_score=True)
-        grid = np.full((len(d.ids), rows + 2, cols + 2), np.nan)
-        grid[d.frame, 1 + d.cell // cols, 1 + d.cell % cols] = oof
-        nb = np.stack([grid[:, 1 + dy:1 + dy + rows, 1 + dx:1 + dx + cols]
-                       for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
-        with np.errstate(all="ignore"):
-            mean = np.nanmean(nb, 0)[d.frame, d.cell // cols, d.cell % cols]
-        res = []
-        for w in (0.0, 1.0):
-            s = oof + w * np.minimum(np.nan_to_num(mean), 0)
-            sp, y = s[d.pool], d.grass[d.pool]
-            res.append(f"{(sp[~y] < np.quantile(sp[y], 0.05)).mean():.3f}")
-        from sklearn.metrics import roc_auc_score
-
+        oof = fit_scores(d, np.concatenate([own, coarse_patches(d, data, scale, side)], 1))
+        res = [f"{recall_at_95(d, spread_scores(d, oof, w))[0]:.3f}" for w in (0.0, 1.0)]
         auc = roc_auc_score(d.grass[d.pool], oof[d.pool])
         print(f"| own + patch 1/{scale} x {side}x{side}, spread w = 0 / 1 | {auc:.3f} | {' / '.join(res)} |",
               flush=True)
+
+
+def fifth_round(d, own, data, only):
+    """Own features + grassd's patch (from the dump), and what might add to it."""
+    base = np.concatenate([own, d.rows[:, FIRST_PATCH:FIRST_PATCH + PATCH_LEN]], 1)
+    print("\n| experiment | OOF AUC | OOF obstacle recall, spread w = 0 / 1 "
+          "| test obstacle / grass recall (w = 1, OOF threshold) |\n|---|---|---|---|")
+    if "channels" in only or "labels" in only or "blend" in only:
+        report(d, "own + patch (grassd's default inputs)", fit_scores(d, base, test=True))
+    if "channels" in only:
+        for kind in ("exg", "edge", "tilestd"):
+            x = np.concatenate([base, coarse_patches(d, data, 16, 6, kind)], 1)
+            report(d, f"own + patch + coarse {kind} 1/16 x 6x6", fit_scores(d, x, test=True))
+    if "labels" in only:
+        f = np.nan_to_num(d.grass_fraction)
+        report(d, "soft labels (cross-entropy on the grass fraction)",
+               fit_scores(d, base, dict(DEEP, objective="cross_entropy"), label=f, test=True))
+        report(d, "mixed blocks (0.2 < fraction < 0.8) left out of training",
+               fit_scores(d, base, train=(f <= 0.2) | (f >= 0.8), test=True))
+        report(d, "rows weighted by purity abs(2f - 1) + 0.1",
+               fit_scores(d, base, weight=np.abs(2 * f - 1) + 0.1, test=True))
+    if "blend" in only:
+        blend(d, base)
+    if "prototype" in only:
+        for temperature in (0.5, 1.0, 2.0, 4.0):
+            report(d, f"two stages, frame grass prototype, weights sigmoid({temperature} s)",
+                   prototype(d, own, base, temperature))
+    if "flip" in only:
+        trees = fit_scores(d, np.concatenate([own, coarse_patches(d, data, 16, 6)], 1), test=True)
+        report(d, "own + patch 1/16 x 6x6 from the JPEG (as the flip row, not augmented)", trees)
+        report(d, "the same, training rows doubled with the mirrored frame's patch",
+               flip_augmented(d, own, data))
+    if "curve" in only:
+        learning_curve(d, base)
+    if "bootstrap" in only:
+        bootstrap(d, spread_scores(d, fit_scores(d, base, test=True), 1.0))
+
+
+def blend(d, base):
+    """Trees blended with a logistic regression: (1 - a) * tree logit + a * linear logit."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.preprocessing import StandardScaler
+
+    trees = fit_scores(d, base, test=True)
+    linear = np.zeros(len(base))
+    for j in list(range(FOLDS)) + [-1]:
+        tr = d.pool & (d.fold != j) if j >= 0 else d.pool
+        te = ~d.test & (d.fold == j) if j >= 0 else d.test
+        scale = StandardScaler().fit(base[tr])
+        model = LogisticRegression(C=0.1, max_iter=300).fit(scale.transform(base[tr]), d.grass[tr])
+        linear[te] = model.decision_function(scale.transform(base[te]))
+    for a in (0.2, 0.5, 1.0):
+        report(d, f"trees + logistic regression, linear weight {a}", (1 - a) * trees + a * linear)
+
+
+def prototype(d, own, base, temperature):
+    """A second tree stage that also sees each block's own features minus its frame's grass
+    prototype: the mean of the frame's blocks weighted by sigmoid(t * first-stage score), over
+    the global std, plus the frame's summed weight per block. First-stage scores come from
+    nested folds, so no row's prototype saw its own label (nor, for the outer fold j, fold j)."""
+    import lightgbm as lgb
+
+    nf = len(d.ids)
+    scale = own.std(0) + 1e-6
+    cache = {}
+
+    def first_stage(excluded):
+        if excluded not in cache:
+            tr = d.pool.copy()
+            for e in excluded:
+                if e >= 0:
+                    tr &= d.fold != e
+            model = lgb.train(DEEP, lgb.Dataset(base[tr], d.grass[tr]), 150)
+            cache[excluded] = model.predict(base, raw_score=True)
+        return cache[excluded]
+
+    def features(s):
+        w = 1 / (1 + np.exp(-temperature * s))
+        total = np.bincount(d.frame, weights=w, minlength=nf) + 1e-6
+        out = [(own[:, c] - (np.bincount(d.frame, weights=w * own[:, c], minlength=nf) / total)[d.frame])
+               / scale[c] for c in range(1, OWN)]
+        out.append((total / np.bincount(d.frame, minlength=nf))[d.frame])
+        return np.stack(out, 1)
+
+    scores = np.zeros(len(base))
+    for j in list(range(FOLDS)) + [-1]:
+        proto = np.zeros((len(base), OWN))
+        for k in range(FOLDS):
+            rows = d.fold == k
+            proto[rows] = features(first_stage(tuple(sorted({j, k}))))[rows]
+        proto[d.test] = features(first_stage((j,)))[d.test]
+        x = np.concatenate([base, proto], 1)
+        tr = d.pool & (d.fold != j) if j >= 0 else d.pool
+        te = ~d.test & (d.fold == j) if j >= 0 else d.test
+        scores[te] = lgb.train(DEEP, lgb.Dataset(x[tr], d.grass[tr]), 150).predict(x[te], raw_score=True)
+    return scores
+
+
+def flip_augmented(d, own, data):
+    """Training rows doubled: the mirrored frame gives the same block statistics (the
+    Prewitt magnitudes are mirror-symmetric) and a mirrored coarse patch."""
+    import lightgbm as lgb
+
+    plain = np.concatenate([own, coarse_patches(d, data, 16, 6)], 1)
+    mirrored = np.concatenate([own, coarse_patches(d, data, 16, 6, flip=True)], 1)
+    scores = np.zeros(len(plain))
+    for j in list(range(FOLDS)) + [-1]:
+        tr = d.pool & (d.fold != j) if j >= 0 else d.pool
+        te = ~d.test & (d.fold == j) if j >= 0 else d.test
+        ds = lgb.Dataset(np.concatenate([plain[tr], mirrored[tr]]), np.concatenate([d.grass[tr]] * 2))
+        scores[te] = lgb.train(DEEP, ds, 150).predict(plain[te], raw_score=True)
+    return scores
+
+
+def bootstrap(d, s, reps=300):
+    """How far the figures can be trusted: frames resampled with replacement (blocks of one
+    frame are not independent), obstacle recall at each resample's own 95 % grass threshold."""
+    rng = np.random.default_rng(0)
+    for name, rows in (("pooled OOF, train + validation", d.pool), ("test", d.test & d.labelled)):
+        frames = np.unique(d.frame[rows])
+        of_frame = {f: np.where(rows & (d.frame == f))[0] for f in frames}
+        figures = []
+        for _ in range(reps):
+            pick = np.concatenate([of_frame[f] for f in rng.choice(frames, len(frames))])
+            sp, y = s[pick], d.grass[pick]
+            figures.append((sp[~y] < np.quantile(sp[y], 0.05)).mean())
+        lo, hi = np.percentile(figures, [5, 95])
+        print(f"| frame bootstrap, {name} ({len(frames)} frames), own + patch, w = 1 | - | - / "
+              f"{np.mean(figures):.3f} +- {np.std(figures):.3f} (90 %: {lo:.3f}..{hi:.3f}) | - |", flush=True)
+
+
+def learning_curve(d, base):
+    """How much more frames would help: grouped 5-fold CV over all 150 frames (test frames
+    included: nothing here is chosen), each fold's training frames thinned at random."""
+    import lightgbm as lgb
+
+    rng = np.random.default_rng(1)
+    every = d.labelled
+    for share in (0.5, 0.75, 1.0):
+        figures = []
+        for _ in range(2 if share < 1 else 1):
+            keep = rng.random(len(d.ids)) < share
+            scores = np.zeros(len(base))
+            for j in range(FOLDS):
+                tr = every & (d.fold != j) & keep[d.frame]
+                te = d.fold == j
+                scores[te] = lgb.train(DEEP, lgb.Dataset(base[tr], d.grass[tr]), 150).predict(
+                    base[te], raw_score=True)
+            s = spread_scores(d, scores, 1.0)[every]
+            y = d.grass[every]
+            figures.append(f"{(s[~y] < np.quantile(s[y], 0.05)).mean():.3f}")
+        print(f"| learning curve: {share:.0%} of each fold's training frames (~{share * 120:.0f}) "
+              f"| - | - / {', '.join(figures)} (OOF over all 150 frames) | - |", flush=True)
 
 
 if __name__ == "__main__":
