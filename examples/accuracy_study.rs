@@ -190,6 +190,16 @@
 //!   puddle, obstacle, low vegetation, high vegetation, sky; grass score = log p(grass) −
 //!   log p(rest)): 0.708 / 0.725, but on the test split 0.749 at grass 0.955 against binary
 //!   0.741 at 0.960 (within noise), for 6x the trees per round: not adopted;
+//! - fifth round, screened with LightGBM on own features + grassd's patch (`examples/feature_screen.py
+//!   --only channels,labels,blend,prototype,flip,curve,bootstrap`; base 0.712 / 0.728): more
+//!   coarse channels (excess green, gradient magnitude, tile intensity std) 0.724-0.728 with
+//!   the spread; soft labels 0.728, mixed blocks left out 0.717, purity weights 0.722; blends
+//!   with a logistic regression 0.722 and below; a second stage over each block minus its
+//!   frame's grass prototype 0.712-0.733 depending on the prototype's weights (noise, not a
+//!   feature); mirrored-patch augmentation 0.724; none adopted. A frame bootstrap puts one
+//!   standard error at 0.024 on the pooled 124 frames and 0.038 on the 26 test frames, and a
+//!   learning curve over all 150 frames (~60 / ~90 / ~120 training frames per fold: 0.711 /
+//!   0.741 / 0.746) flattens: more frames of the same kind would not reach 0.80;
 //! - per YCOR class, fourth round (LightGBM, own features, pooled OOF at the 95 % threshold):
 //!   obstacle recall smooth trail 0.740 (of 6 596 blocks), rough trail 0.549 (7 754), high
 //!   vegetation 0.715 (27 573: the most missed blocks, 7 854), low vegetation 0.161 (3 595),
