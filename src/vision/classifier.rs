@@ -21,6 +21,8 @@
 //! standardises them with the training mean and spread, so one row layout serves all kinds.
 //! Scoring allocates nothing (stack buffers of [`MAX_DIM`]).
 
+use std::ops::Range;
+
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -830,18 +832,26 @@ impl Trees {
 
     /// Scores every row of the row-major matrix `x` (`dim` wide) into `out`, exactly as
     /// [`score`](Self::score) does row by row (same additions in the same order, so
-    /// bit-identical), but [`TREE_LANES`] rows walk each tree together: a tree walk is a chain
-    /// of dependent loads and compares, and interleaving independent rows can hide its latency.
-    /// Rows beyond `out.len()` or a short last row are left alone. (Measured: little faster
-    /// than row by row, as the trees of one row already overlap in an out-of-order core; kept
-    /// because it was not slower in any run and is proven equal.)
+    /// bit-identical). With AVX2, eight rows walk each tree in vector lanes
+    /// ([`super::fast_trees`]); otherwise, and for the rows left over, [`TREE_LANES`] rows
+    /// walk each tree together in scalar code: a tree walk is a chain of dependent loads and
+    /// compares, and interleaving independent rows can hide its latency. Rows beyond
+    /// `out.len()` or a short last row are left alone.
     pub fn score_rows(&self, x: &[f32], dim: usize, out: &mut [f32]) {
         if dim == 0 {
             return;
         }
-        let internal = (1usize << self.depth) - 1;
         let n = out.len().min(x.len() / dim);
-        let mut start = 0;
+        let start = super::fast_trees::score_rows(self, x, dim, &mut out[..n]);
+        self.score_rows_scalar(x, dim, out, start..n);
+    }
+
+    /// [`score_rows`](Self::score_rows) without SIMD, for `rows` (all of them `< out.len()`
+    /// and complete in `x`): [`TREE_LANES`] rows interleaved, then row by row.
+    fn score_rows_scalar(&self, x: &[f32], dim: usize, out: &mut [f32], rows: Range<usize>) {
+        let internal = (1usize << self.depth) - 1;
+        let n = rows.end;
+        let mut start = rows.start;
         while start + TREE_LANES <= n {
             let rows: [&[f32]; TREE_LANES] =
                 std::array::from_fn(|l| &x[(start + l) * dim..(start + l + 1) * dim]);
@@ -1767,12 +1777,17 @@ mod tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
-        /// The interleaved tree walk of `score_rows` equals `score` row by row, bit for bit,
-        /// for random trees (any depth, NaN features included) and any row count.
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        /// The interleaved tree walk of `score_rows` (AVX2 lanes where the CPU has them,
+        /// scalar lanes otherwise) equals `score` row by row, bit for bit, for random trees of
+        /// depth 1..=8 (the validated range) and any row count. Features and thresholds are
+        /// drawn from one small set, so ties, -0.0 against 0.0, infinities, `f32::MAX` (the
+        /// padding threshold of unsplit nodes) and NaN features all occur; with `past_end`
+        /// one split of the first tree reads past the row's end (NaN in `score`).
         #[test]
         fn interleaved_tree_scoring_equals_scoring_row_by_row(
-            depth in 1usize..7, rounds in 1usize..6, dim in 1usize..9, n in 0usize..30,
+            depth in 1usize..9, rounds in 0usize..10, dim in 1usize..9, n in 0usize..40,
+            past_end in proptest::prelude::any::<bool>(),
             seed in proptest::prelude::any::<u64>(),
         ) {
             let mut state = seed | 1;
@@ -1782,11 +1797,24 @@ mod tests {
                 state ^= state << 17;
                 state
             };
-            let mut unit = || (next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
+            // A value in [-1, 1), or with `edges` one time in three a value of EDGES.
+            const EDGES: [f32; 7] = [-1.0, -0.0, 0.0, 0.5, 1.0, f32::MAX, f32::INFINITY];
+            let mut draw = |edges: bool| {
+                let r = next();
+                if edges && r % 3 == 0 {
+                    EDGES[((r >> 8) % 7) as usize]
+                } else {
+                    (r >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+                }
+            };
             let internal = (1usize << depth) - 1;
-            let split_feature: Vec<u16> = (0..internal * rounds).map(|i| (i * 7 % dim) as u16).collect();
-            let split_threshold: Vec<f32> = (0..internal * rounds).map(|_| unit()).collect();
-            let leaf: Vec<f32> = (0..(internal + 1) * rounds).map(|_| unit()).collect();
+            // `past_end`: one split reads feature `dim` (NaN in `score`, the vector walk
+            // declines and the scalar lanes score every row).
+            let split_feature: Vec<u16> = (0..internal * rounds)
+                .map(|i| if past_end && i == internal / 2 { dim as u16 } else { (i * 7 % dim) as u16 })
+                .collect();
+            let split_threshold: Vec<f32> = (0..internal * rounds).map(|_| draw(true)).collect();
+            let leaf: Vec<f32> = (0..(internal + 1) * rounds).map(|_| draw(false)).collect();
             let t = Trees {
                 standardizer: ident_standardizer(dim),
                 base: 0.25,
@@ -1797,13 +1825,26 @@ mod tests {
                 params: TreeParams::default(),
             };
             let x: Vec<f32> = (0..n * dim)
-                .map(|i| if i % 11 == 5 { f32::NAN } else { unit() })
+                .map(|i| if i % 11 == 5 { f32::NAN } else { draw(true) })
                 .collect();
             let mut got = vec![f32::NAN; n];
             t.score_rows(&x, dim, &mut got);
+            // The vector walk alone, so that its rows are known to have been checked.
+            let mut lanes = vec![f32::NAN; n];
+            let done = super::super::fast_trees::score_rows(&t, &x, dim, &mut lanes);
+            // With no trees there is no split to read past the end.
+            if depth >= 4 && !(past_end && rounds > 0) && super::super::fast_trees::available() {
+                proptest::prop_assert_eq!(done, n / 8 * 8);
+            } else {
+                proptest::prop_assert_eq!(done, 0);
+            }
+            proptest::prop_assert!(lanes[done..].iter().all(|v| v.is_nan()), "wrote past {}", done);
             for (i, g) in got.iter().enumerate() {
                 let want = t.score(&x[i * dim..(i + 1) * dim]);
                 proptest::prop_assert_eq!(g.to_bits(), want.to_bits(), "row {}", i);
+                if i < done {
+                    proptest::prop_assert_eq!(lanes[i].to_bits(), want.to_bits(), "vector row {}", i);
+                }
             }
         }
     }

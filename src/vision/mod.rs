@@ -79,6 +79,7 @@ pub mod coarse;
 pub mod dataset;
 pub mod eval;
 pub mod fast;
+pub mod fast_trees;
 pub mod features;
 pub mod kernels;
 pub mod model;
