@@ -11,7 +11,7 @@
 //! Every descent waits on its gather, so four independent trees descend at once to keep the
 //! core busy. Measured (`grassd bench vision --model fixtures/models/default.json`, 150
 //! trees of depth 6 over 300 blocks): the whole vision step from a median of 0.56-0.59 ms to
-//! 0.47-0.48 ms; one tree at a time was no faster than the scalar lanes.
+//! 0.46-0.48 ms; one tree at a time was no faster than the scalar lanes.
 //!
 //! Reachable only through [`score_rows`], which checks AVX2 at runtime and every bound the
 //! intrinsics rely on, and otherwise scores nothing (the caller falls back to scalar).
