@@ -1563,6 +1563,44 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_models_score_a_real_photo_the_same_in_vector_lanes_and_row_by_row() {
+        // The shipped trees (depth 6, 150 rounds, 157-wide rows) on real features: the AVX2
+        // walk, where this CPU has it, must give every block exactly the scalar score.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
+        for name in ["default.json", "mower-no-row.json"] {
+            let m = super::super::Model::load(&root.join("fixtures/models").join(name)).unwrap();
+            let bc = m.classifier.clone().unwrap();
+            let Classifier::Trees(trees) = &bc.classifier else {
+                panic!("{name}: the shipped model is trees");
+            };
+            let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
+            let cells = lp.fx.layout().cells();
+            let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);
+            lp.run(img.view(), &mut votes, &mut grass).unwrap();
+            let mut lanes = vec![f32::NAN; cells];
+            let done = super::super::fast_trees::score_rows(
+                trees,
+                lp.features(),
+                NUM_FEATURES,
+                &mut lanes,
+            );
+            if super::super::fast_trees::available() {
+                assert_eq!(done, cells / 8 * 8, "{name}");
+            }
+            let mut all = vec![f32::NAN; cells];
+            trees.score_rows(lp.features(), NUM_FEATURES, &mut all);
+            for (i, row) in lp.features().chunks_exact(NUM_FEATURES).enumerate() {
+                let want = trees.score(row);
+                assert_eq!(all[i].to_bits(), want.to_bits(), "{name}: block {i}");
+                if i < done {
+                    assert_eq!(lanes[i].to_bits(), want.to_bits(), "{name}: lane block {i}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn a_block_set_frame_with_fewer_features_than_its_grid_keeps_whole_rows_and_scores() {
         let mut set = BlockSet::default();
         // Said 3x3, but features for 2 rows only; labels for all 9 cells.
