@@ -196,7 +196,8 @@
 //!   the spread; soft labels 0.728, mixed blocks left out 0.717, purity weights 0.722; blends
 //!   with a logistic regression 0.722 and below; a second stage over each block minus its
 //!   frame's grass prototype 0.712-0.733 depending on the prototype's weights (noise, not a
-//!   feature); mirrored-patch augmentation 0.724; none adopted. A frame bootstrap puts one
+//!   feature); mirrored-patch augmentation 0.724, scores averaged over the frame and its
+//!   mirror 0.727; none adopted. A frame bootstrap puts one
 //!   standard error at 0.024 on the pooled 124 frames and 0.038 on the 26 test frames, and a
 //!   learning curve over all 150 frames (~60 / ~90 / ~120 training frames per fold: 0.711 /
 //!   0.741 / 0.746) flattens: more frames of the same kind would not reach 0.80;

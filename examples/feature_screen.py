@@ -40,7 +40,8 @@ Experiments:
 - prototype: a second tree stage that also sees the block's features minus its frame's
   "grass prototype" (the frame's blocks averaged with weights sigmoid(t * first-stage
   score); nested folds, so no prototype saw its own rows' labels);
-- flip: training rows doubled with the patch of the mirrored frame;
+- flip: training rows doubled with the patch of the mirrored frame, and scoring each block as
+  the mean of its score in the frame and in the mirrored frame (test-time augmentation);
 - curve: a learning curve, grouped 5-fold over all 150 frames with each fold's training
   frames thinned at random (nothing is chosen on it, so the test frames may take part);
 - bootstrap: frames resampled with replacement, to show how far one figure can be trusted.
@@ -98,7 +99,9 @@ Fifth round (2026-12-18, same subsample-4 dump, `--only channels,labels,blend,pr
 | frame grass prototype, sigmoid(2 s) | 0.905 | 0.711 / 0.712 | 0.737 / 0.939 |
 | frame grass prototype, sigmoid(4 s) | 0.915 | 0.723 / 0.728 | 0.785 / 0.921 |
 | patch from the JPEG (flip's baseline) | 0.917 | 0.711 / 0.728 | 0.769 / 0.952 |
+| the same, scored as the mean of the frame and its mirror | 0.916 | 0.712 / 0.727 | 0.769 / 0.951 |
 | training rows doubled with the mirrored frame's patch | 0.915 | 0.710 / 0.724 | 0.768 / 0.955 |
+| the same, scored as the mean of the frame and its mirror | 0.915 | 0.711 / 0.727 | 0.770 / 0.953 |
 | learning curve over all 150 frames, ~60 / ~90 / ~120 training frames per fold | - | - / 0.711, 0.741, 0.746 | - |
 | frame bootstrap of own + patch (w = 1): pooled OOF, 124 frames | - | - / 0.730 +- 0.024 (90 %: 0.687..0.764) | - |
 | frame bootstrap, the 26 test frames | - | - / 0.777 +- 0.038 (90 %: 0.721..0.838) | - |
@@ -471,10 +474,11 @@ def fifth_round(d, own, data, only):
             report(d, f"two stages, frame grass prototype, weights sigmoid({temperature} s)",
                    prototype(d, own, base, temperature))
     if "flip" in only:
-        trees = fit_scores(d, np.concatenate([own, coarse_patches(d, data, 16, 6)], 1), test=True)
-        report(d, "own + patch 1/16 x 6x6 from the JPEG (as the flip row, not augmented)", trees)
-        report(d, "the same, training rows doubled with the mirrored frame's patch",
-               flip_augmented(d, own, data))
+        for augment in (False, True):
+            plain, mirrored = flip_scores(d, own, data, augment)
+            trained = "training rows doubled with the mirrored frame's patch" if augment else "not augmented"
+            report(d, f"own + patch 1/16 x 6x6 from the JPEG, {trained}", plain)
+            report(d, f"the same, scored as the mean of the frame and its mirror", (plain + mirrored) / 2)
     if "curve" in only:
         learning_curve(d, base)
     if "bootstrap" in only:
@@ -541,20 +545,25 @@ def prototype(d, own, base, temperature):
     return scores
 
 
-def flip_augmented(d, own, data):
-    """Training rows doubled: the mirrored frame gives the same block statistics (the
-    Prewitt magnitudes are mirror-symmetric) and a mirrored coarse patch."""
+def flip_scores(d, own, data, augment):
+    """Scores of the plain rows and of the same rows with the mirrored frame's patch (the
+    mirrored frame gives the same block statistics: the Prewitt magnitudes are mirror-
+    symmetric). With `augment`, training rows are doubled with their mirrored twins."""
     import lightgbm as lgb
 
     plain = np.concatenate([own, coarse_patches(d, data, 16, 6)], 1)
     mirrored = np.concatenate([own, coarse_patches(d, data, 16, 6, flip=True)], 1)
-    scores = np.zeros(len(plain))
+    scores, mirror_scores = np.zeros(len(plain)), np.zeros(len(plain))
     for j in list(range(FOLDS)) + [-1]:
         tr = d.pool & (d.fold != j) if j >= 0 else d.pool
         te = ~d.test & (d.fold == j) if j >= 0 else d.test
-        ds = lgb.Dataset(np.concatenate([plain[tr], mirrored[tr]]), np.concatenate([d.grass[tr]] * 2))
-        scores[te] = lgb.train(DEEP, ds, 150).predict(plain[te], raw_score=True)
-    return scores
+        x, y = plain[tr], d.grass[tr]
+        if augment:
+            x, y = np.concatenate([x, mirrored[tr]]), np.concatenate([y, y])
+        model = lgb.train(DEEP, lgb.Dataset(x, y), 150)
+        scores[te] = model.predict(plain[te], raw_score=True)
+        mirror_scores[te] = model.predict(mirrored[te], raw_score=True)
+    return scores, mirror_scores
 
 
 def bootstrap(d, s, reps=300):
