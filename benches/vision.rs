@@ -1,6 +1,8 @@
 //! Criterion benches of the vision pipeline at 640x480 (the DFK 21AF04 frame), blocks 21 and
 //! 31, one thread: the production `Segmenter` with every kernel set this CPU runs, next to the
-//! scalar reference as the naive baseline. Throughput is in pixels.
+//! scalar reference as the naive baseline. Throughput is in pixels. And the learned default's
+//! tree walk over one frame's 300 blocks, in AVX2 lanes (`vision::fast_trees`, where the CPU
+//! has it) and in scalar lanes. Throughput is in blocks.
 //!
 //! `cargo bench --bench vision` (add `-- --save-baseline NAME` to compare runs).
 
@@ -8,6 +10,8 @@ use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use grassd::frame::{self, RgbImage};
+use grassd::vision::classifier::Classifier;
+use grassd::vision::features::{FeatureExtractor, NUM_FEATURES};
 use grassd::vision::{kernels, reference, Model, Segmentation, Segmenter};
 
 fn frame_640x480() -> RgbImage {
@@ -50,5 +54,30 @@ fn bench_segment(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_segment);
+fn bench_trees(c: &mut Criterion) {
+    let img = frame_640x480();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/default.json");
+    let m = Model::load(&path).expect("shipped default model");
+    let bc = m.classifier.expect("the default is a learned model");
+    let Classifier::Trees(trees) = &bc.classifier else {
+        panic!("the default model is trees");
+    };
+    let mut fx = FeatureExtractor::new(img.width, img.height, m.block, m.stride, bc.features)
+        .expect("extractor");
+    let mut x = vec![0f32; fx.output_len()];
+    fx.extract(img.view(), &mut x).expect("features");
+    let blocks = x.len() / NUM_FEATURES;
+    let mut out = vec![0f32; blocks];
+    let mut group = c.benchmark_group("vision/default_trees_300_blocks");
+    group.throughput(Throughput::Elements(blocks as u64));
+    group.bench_function("score_rows", |b| {
+        b.iter(|| trees.score_rows(&x, NUM_FEATURES, &mut out))
+    });
+    group.bench_function("scalar_lanes", |b| {
+        b.iter(|| trees.score_rows_scalar(&x, NUM_FEATURES, &mut out, 0..blocks))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_segment, bench_trees);
 criterion_main!(benches);

@@ -847,8 +847,9 @@ impl Trees {
     }
 
     /// [`score_rows`](Self::score_rows) without SIMD, for `rows` (all of them `< out.len()`
-    /// and complete in `x`): [`TREE_LANES`] rows interleaved, then row by row.
-    fn score_rows_scalar(&self, x: &[f32], dim: usize, out: &mut [f32], rows: Range<usize>) {
+    /// and complete in `x`): [`TREE_LANES`] rows interleaved, then row by row. Public for the
+    /// benchmark that compares it with the vector walk (`benches/vision.rs`).
+    pub fn score_rows_scalar(&self, x: &[f32], dim: usize, out: &mut [f32], rows: Range<usize>) {
         let internal = (1usize << self.depth) - 1;
         let n = rows.end;
         let mut start = rows.start;
