@@ -6,9 +6,12 @@
 //! UNKNOWN):
 //! - any OBSTACLE → OBSTACLE at the nearest obstacle range ("the nearer obstacle wins"; an
 //!   obstacle seen by one camera is never cancelled by another camera's grass — anything not
-//!   verified as grass is an obstacle);
-//! - otherwise VIEW_LIMIT at the farthest view limit (each camera saw grass out to its limit;
-//!   on a rig the footprints of cameras that share a bin overlap, so the union is free);
+//!   verified as grass is an obstacle), reported only when the ground between the fused near limit and it was
+//!   seen; otherwise the bin is VIEW_LIMIT at the start of the unseen stretch (next rule);
+//! - otherwise VIEW_LIMIT at the far end of the ground seen without a gap: each scan saw
+//!   `[near limit, range]`; starting from the smallest near limit, a scan extends the seen
+//!   stretch only if its own starts inside it. Two cameras seeing 0.2–1.0 m and 2.0–3.0 m give
+//!   1.0 m, not 3.0 m: nobody saw 1.0–2.0 m;
 //! - no covering fresh scan → UNKNOWN, NaN range and NaN near limit.
 //!
 //! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
@@ -144,40 +147,62 @@ impl PolarScan {
 pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
     out.set_unknown();
     let n = out.len();
-    for scan in scans.iter().flatten() {
-        debug_assert_eq!(scan.len(), n, "scan with a different bin count");
-        if scan.len() != n {
+    let covering = |b: usize| {
+        scans
+            .iter()
+            .flatten()
+            .filter(move |s| s.len() == n && s.kinds[b] != bin_kind::UNKNOWN)
+    };
+    debug_assert!(
+        scans.iter().flatten().all(|s| s.len() == n),
+        "scan with a different bin count"
+    );
+    for b in 0..n {
+        let mut any = false;
+        let mut near = f32::NAN;
+        let mut obstacle = f32::INFINITY;
+        for s in covering(b) {
+            any = true;
+            // `min` that also replaces the NaN of no near limit yet
+            if near.is_nan() || s.near_limits[b] < near {
+                near = s.near_limits[b];
+            }
+            if s.kinds[b] == bin_kind::OBSTACLE && !s.ranges[b].is_nan() {
+                obstacle = obstacle.min(s.ranges[b]);
+            }
+        }
+        if !any {
             continue;
         }
-        for b in 0..n {
-            let kind = scan.kinds[b];
-            if kind == bin_kind::UNKNOWN {
-                continue;
-            }
-            let r = scan.ranges[b];
-            let near = scan.near_limits[b];
-            // `min` that also replaces the NaN of a bin no scan covered yet
-            if out.near_limits[b].is_nan() || near < out.near_limits[b] {
-                out.near_limits[b] = near;
-            }
-            match (out.kinds[b], kind) {
-                (bin_kind::UNKNOWN, _) => {
-                    out.kinds[b] = kind;
-                    out.ranges[b] = r;
+        out.near_limits[b] = near;
+        // Seen ground, chained outwards from the nearest near limit: a scan extends it only
+        // where its own seen stretch [near limit, range] starts inside it, so ground no camera
+        // saw (a gap between two footprints) ends the free stretch. Never past an obstacle.
+        let mut reach = near;
+        if !near.is_nan() {
+            loop {
+                let mut extended = false;
+                for s in covering(b) {
+                    let end = s.ranges[b].min(obstacle);
+                    if s.near_limits[b] <= reach && end > reach {
+                        reach = end;
+                        extended = true;
+                    }
                 }
-                (bin_kind::OBSTACLE, bin_kind::OBSTACLE) => {
-                    out.ranges[b] = out.ranges[b].min(r);
-                }
-                (bin_kind::OBSTACLE, _) => {}
-                (_, bin_kind::OBSTACLE) => {
-                    out.kinds[b] = bin_kind::OBSTACLE;
-                    out.ranges[b] = r;
-                }
-                _ => {
-                    // both VIEW_LIMIT
-                    out.ranges[b] = out.ranges[b].max(r);
+                if !extended {
+                    break;
                 }
             }
+        }
+        if obstacle.is_finite() && (near.is_nan() || obstacle <= reach) {
+            out.kinds[b] = bin_kind::OBSTACLE;
+            out.ranges[b] = obstacle;
+        } else if !reach.is_nan() {
+            out.kinds[b] = bin_kind::VIEW_LIMIT;
+            out.ranges[b] = reach;
+        } else {
+            // covered, but no scan says from where: nothing is verified
+            out.kinds[b] = bin_kind::UNKNOWN;
         }
     }
 }
@@ -269,6 +294,50 @@ mod tests {
         fuse(&[Some(&b), Some(&a)], &mut swapped);
         assert_eq!(swapped.kinds, out.kinds);
         assert_eq!(&swapped.ranges[..5], &out.ranges[..5]);
+    }
+
+    #[test]
+    fn ground_no_camera_saw_ends_the_free_stretch() {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 5,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        // (bin, kind, range, near limit)
+        let near_cam = scan(
+            &bins,
+            &[
+                (0, VIEW_LIMIT, 1.0, 0.2),
+                (1, VIEW_LIMIT, 1.0, 0.2),
+                (2, VIEW_LIMIT, 1.0, 0.2),
+                (3, VIEW_LIMIT, 2.0, 0.2),
+            ],
+        );
+        let far_cam = scan(
+            &bins,
+            &[
+                (0, VIEW_LIMIT, 3.0, 2.0),
+                (1, OBSTACLE, 2.5, 2.0),
+                (2, VIEW_LIMIT, 3.0, 1.0),
+                (3, VIEW_LIMIT, 3.0, 1.5),
+                (4, OBSTACLE, 2.5, f32::NAN),
+            ],
+        );
+        for order in [[&near_cam, &far_cam], [&far_cam, &near_cam]] {
+            let mut out = PolarScan::new(&bins);
+            fuse(&[Some(order[0]), Some(order[1])], &mut out);
+            // 0: a gap 1.0-2.0 m: free only to 1.0; 1: the obstacle lies past the gap, so the
+            // bin says where seen ground ends, not the obstacle; 2: touching stretches chain;
+            // 3: overlapping ones too; 4: an obstacle with no near limit is still an obstacle.
+            assert_eq!(
+                out.kinds,
+                vec![VIEW_LIMIT, VIEW_LIMIT, VIEW_LIMIT, VIEW_LIMIT, OBSTACLE]
+            );
+            assert_eq!(out.ranges, vec![1.0, 1.0, 3.0, 3.0, 2.5]);
+            assert_eq!(&out.near_limits[..4], &[0.2; 4]);
+            assert!(out.near_limits[4].is_nan());
+        }
     }
 
     #[test]
