@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use grassd::capture::convert::{bayer_reference, convert, PixelFormat, ALL_FORMATS};
 use grassd::capture::{
-    CameraSpec, FrameBuf, FrameMeta, FrameProcessor, Pipeline, PipelineConfig, ReplayConfig,
-    ResultSink, SourceConfig,
+    CameraSpec, Delivery, FrameBuf, FrameMeta, FrameProcessor, Pipeline, PipelineConfig,
+    ReplayConfig, ResultSink, SourceConfig,
 };
 
 struct Sum;
@@ -36,13 +36,13 @@ struct Latencies {
 }
 impl ResultSink for Latencies {
     type Output = u64;
-    fn deliver(&mut self, _c: usize, m: &FrameMeta, out: &u64) -> bool {
+    fn deliver(&mut self, _c: usize, m: &FrameMeta, out: &u64) -> Delivery {
         let now = grassd::frame::monotonic_ns();
         if self.ns.len() < self.ns.capacity() {
             self.ns.push(now.saturating_sub(m.capture_monotonic_ns));
         }
         self.checksum = self.checksum.wrapping_add(*out);
-        true
+        Delivery::Published
     }
 }
 

@@ -11,8 +11,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use grassd::capture::{
-    CameraSpec, CameraState, CameraStats, DropReason, Fault, FaultKind, FrameBuf, FrameMeta,
-    FrameProcessor, Pipeline, PipelineConfig, ReplayConfig, ResultSink, SourceConfig,
+    CameraSpec, CameraState, CameraStats, Delivery, DropReason, Fault, FaultKind, FrameBuf,
+    FrameMeta, FrameProcessor, Pipeline, PipelineConfig, ReplayConfig, ResultSink, SourceConfig,
 };
 
 /// Generous upper bound for anything to happen; hitting it is a failure (deadlock, lost frame),
@@ -89,7 +89,7 @@ impl ResultSink for Sink {
     fn started(&mut self, stats: &[Arc<CameraStats>]) {
         self.stats = stats.to_vec();
     }
-    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &(u8, bool)) -> bool {
+    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &(u8, bool)) -> Delivery {
         let mut log = self.log.lock().unwrap();
         log.got
             .entry(camera)
@@ -98,7 +98,7 @@ impl ResultSink for Sink {
         if camera != 0 && self.stats[0].state() == CameraState::Down {
             log.delivered_while_0_down += 1;
         }
-        true
+        Delivery::Published
     }
     fn tick(&mut self, _now: u64) {
         let mut log = self.log.lock().unwrap();
@@ -526,9 +526,9 @@ mod aravis_fake {
     struct Gather(Arc<Mutex<Vec<Seen>>>);
     impl ResultSink for Gather {
         type Output = Seen;
-        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Seen) -> bool {
+        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Seen) -> Delivery {
             self.0.lock().unwrap().push(out.clone());
-            true
+            Delivery::Published
         }
     }
 
@@ -620,11 +620,11 @@ mod hardware {
     struct Last(Arc<Mutex<Vec<u8>>>);
     impl ResultSink for Last {
         type Output = Vec<u8>;
-        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Vec<u8>) -> bool {
+        fn deliver(&mut self, _c: usize, _m: &FrameMeta, out: &Vec<u8>) -> Delivery {
             let mut l = self.0.lock().unwrap();
             l.clear();
             l.extend_from_slice(out);
-            true
+            Delivery::Published
         }
     }
 

@@ -10,8 +10,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use grassd::capture::{
-    CameraSpec, CameraState, FrameBuf, FrameMeta, FrameProcessor, Pipeline, PipelineConfig,
-    ReplayConfig, ResultSink, SourceConfig,
+    CameraSpec, CameraState, Delivery, FrameBuf, FrameMeta, FrameProcessor, Pipeline,
+    PipelineConfig, ReplayConfig, ResultSink, SourceConfig,
 };
 
 #[path = "common/counting_alloc.rs"]
@@ -36,9 +36,9 @@ struct Keep {
 }
 impl ResultSink for Keep {
     type Output = u64;
-    fn deliver(&mut self, c: usize, _m: &FrameMeta, out: &u64) -> bool {
+    fn deliver(&mut self, c: usize, _m: &FrameMeta, out: &u64) -> Delivery {
         self.last[c] = *out;
-        true
+        Delivery::Published
     }
 }
 

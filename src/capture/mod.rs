@@ -41,7 +41,8 @@ pub mod v4l2_plan;
 
 pub use convert::{ConvertError, PixelFormat};
 pub use pipeline::{
-    CameraSpec, FrameProcessor, Pipeline, PipelineConfig, PipelineError, ResultSink, StopReport,
+    CameraSpec, Delivery, FrameProcessor, Pipeline, PipelineConfig, PipelineError, ResultSink,
+    StopReport,
 };
 pub use replay::{Fault, FaultKind, ReplayConfig};
 pub use stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
@@ -210,6 +211,20 @@ pub enum CaptureErrorKind {
 }
 
 impl CaptureErrorKind {
+    /// The config asks for something that cannot work (a missing backend, a bad source
+    /// setting, an unreadable or undecodable replay file, a format the device does not give):
+    /// restarting cannot fix it, unlike a device that is absent or failing.
+    pub fn is_config_error(&self) -> bool {
+        matches!(
+            self,
+            CaptureErrorKind::BackendNotBuilt { .. }
+                | CaptureErrorKind::Config { .. }
+                | CaptureErrorKind::Io { .. }
+                | CaptureErrorKind::Image { .. }
+                | CaptureErrorKind::FormatMismatch { .. }
+        )
+    }
+
     /// The device is gone (or its stream broke): reopen with backoff, report Down meanwhile.
     pub fn is_device_lost(&self) -> bool {
         matches!(

@@ -69,11 +69,22 @@ pub trait FrameProcessor: Send + 'static {
     ) -> Result<(), String>;
 }
 
+/// What became of one delivered result (every answer but `Published` is a counted drop).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Delivery {
+    Published,
+    /// Refused or failed to publish: counted `not_published`.
+    NotPublished,
+    /// Older than the camera's timeout on arrival, so published only as a STALE mask with no
+    /// grass: counted `stale`.
+    Stale,
+}
+
 /// Receives results on the delivery thread, in capture order per camera.
 pub trait ResultSink: Send + 'static {
     type Output;
-    /// One result; return true when it was published (false counts `not_published`).
-    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &Self::Output) -> bool;
+    /// One result, and what became of it.
+    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &Self::Output) -> Delivery;
     /// Called every [`TICK`] (≥ 100 Hz) even without frames: staleness, fusion, watchdog.
     fn tick(&mut self, _now_mono_ns: u64) {}
     /// Called once on the delivery thread before anything else, with every camera's live
@@ -818,7 +829,13 @@ impl<O: Send + 'static> Worker<O> {
                 }
             }
         };
-        let r = processor.process(cam, &frame, &mut out);
+        // A panic in the processor (a bug, not bad input: that is an `Err`) costs this frame,
+        // counted `processing`, not the worker: the output is discarded and every per-frame
+        // state of a processor is rebuilt by its next call, so unwinding past it is sound.
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            processor.process(cam, &frame, &mut out)
+        }))
+        .unwrap_or_else(|_| Err("the frame processor panicked".to_string()));
         let meta = frame.meta;
         let _ = self.free_tx[cam].try_send(frame);
         match r {
@@ -844,7 +861,11 @@ impl<O: Send + 'static> Worker<O> {
             }
             Err(reason) => {
                 stats.add_dropped(DropReason::Processing);
-                debug!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed");
+                if stats.dropped(DropReason::Processing) <= 3 {
+                    warn!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed (first few logged at warn, the rest at debug)");
+                } else {
+                    debug!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed");
+                }
                 let _ = self.out_tx[cam].try_send(out);
             }
         }
@@ -878,13 +899,13 @@ fn deliver_loop<S: ResultSink>(
                     trace!(camera = %s.id, sequence = meta.sequence, "late result dropped");
                 } else {
                     last[camera] = Some(meta.sequence);
-                    let published = sink.deliver(camera, &meta, &out);
+                    let delivery = sink.deliver(camera, &meta, &out);
                     let done = crate::frame::monotonic_ns();
                     s.record_latency_ns(done.saturating_sub(meta.capture_monotonic_ns));
-                    if published {
-                        s.add_published();
-                    } else {
-                        s.add_dropped(DropReason::NotPublished);
+                    match delivery {
+                        Delivery::Published => s.add_published(),
+                        Delivery::NotPublished => s.add_dropped(DropReason::NotPublished),
+                        Delivery::Stale => s.add_dropped(DropReason::Stale),
                     }
                 }
                 let _ = out_tx[camera].try_send(out);
@@ -921,9 +942,9 @@ mod tests {
     }
     impl ResultSink for Collect {
         type Output = u64;
-        fn deliver(&mut self, c: usize, m: &FrameMeta, out: &u64) -> bool {
+        fn deliver(&mut self, c: usize, m: &FrameMeta, out: &u64) -> Delivery {
             self.got.push((c, m.sequence, *out));
-            true
+            Delivery::Published
         }
         fn tick(&mut self, _now: u64) {
             self.ticks += 1;
@@ -976,6 +997,50 @@ mod tests {
             assert_eq!(sum, (seq + 1) * 8 * 4 * 3);
         }
         assert!(sink.ticks > 0);
+    }
+
+    /// Panics on the frame whose bytes are all 3 (sequence 2 of [`raw`]).
+    struct PanicsOnThree;
+    impl FrameProcessor for PanicsOnThree {
+        type Output = u64;
+        fn new_output(&self, _camera: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+            assert_ne!(f.data[0], 3, "a bug in a frame processor");
+            Sum.process(c, f, out)
+        }
+    }
+
+    #[test]
+    fn a_panicking_processor_costs_its_frame_counted_processing_not_the_worker() {
+        let f = raw(8, 4, 5);
+        let src = SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            ..Default::default()
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("a", 8, 4, src)],
+            workers: 1,
+            queue_depth: 8,
+            ..Default::default()
+        };
+        let p = Pipeline::start(cfg, |_| PanicsOnThree, Collect::default()).unwrap();
+        let stats = p.stats();
+        while stats[0].state() != CameraState::Ended {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let r = p.stop(Duration::from_secs(5));
+        assert!(r.clean);
+        let s = &r.stats[0];
+        assert!(s.accounted(), "{s}");
+        assert_eq!(s.captured, 5);
+        assert_eq!(s.dropped(DropReason::Processing), 1, "{s}");
+        assert_eq!(s.published, 4, "{s}");
+        // The one worker lived on: the frames after the panic were delivered.
+        let seqs: Vec<u64> = r.sink.unwrap().got.iter().map(|g| g.1).collect();
+        assert_eq!(seqs, vec![0, 1, 3, 4]);
     }
 
     #[test]
@@ -1032,9 +1097,13 @@ mod delivery_tests {
     struct Seqs(Vec<u64>);
     impl ResultSink for Seqs {
         type Output = ();
-        fn deliver(&mut self, _c: usize, m: &FrameMeta, _o: &()) -> bool {
+        fn deliver(&mut self, _c: usize, m: &FrameMeta, _o: &()) -> Delivery {
             self.0.push(m.sequence);
-            m.sequence != 5
+            if m.sequence == 5 {
+                Delivery::NotPublished
+            } else {
+                Delivery::Published
+            }
         }
     }
 

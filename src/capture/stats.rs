@@ -24,14 +24,18 @@ pub enum DropReason {
     Conversion,
     /// The frame processor returned an error.
     Processing,
-    /// The sink declined to publish it (`ResultSink::deliver` returned false).
+    /// The sink declined to publish it (`ResultSink::deliver` returned
+    /// [`Delivery::NotPublished`](crate::capture::Delivery::NotPublished)).
     NotPublished,
+    /// Its result arrived older than the camera's timeout (an overloaded machine): the sink
+    /// published it as a STALE mask with no grass, never as free space.
+    Stale,
     /// Still in flight when the pipeline stopped.
     Shutdown,
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 8] = [
+    pub const ALL: [DropReason; 9] = [
         DropReason::QueueFull,
         DropReason::Late,
         DropReason::Corrupt,
@@ -39,6 +43,7 @@ impl DropReason {
         DropReason::Conversion,
         DropReason::Processing,
         DropReason::NotPublished,
+        DropReason::Stale,
         DropReason::Shutdown,
     ];
 
@@ -51,6 +56,7 @@ impl DropReason {
             DropReason::Conversion => "conversion",
             DropReason::Processing => "processing",
             DropReason::NotPublished => "not_published",
+            DropReason::Stale => "stale",
             DropReason::Shutdown => "shutdown",
         }
     }
@@ -121,7 +127,7 @@ pub struct CameraStats {
     captured: AtomicU64,
     processed: AtomicU64,
     published: AtomicU64,
-    dropped: [AtomicU64; 8],
+    dropped: [AtomicU64; DropReason::ALL.len()],
     reconnects: AtomicU64,
     state: AtomicU8,
     last_frame_mono_ns: AtomicU64,
@@ -175,6 +181,10 @@ impl CameraStats {
     /// Results published so far.
     pub fn published(&self) -> u64 {
         self.published.load(Relaxed)
+    }
+    /// Frames dropped so far for `reason`.
+    pub fn dropped(&self, reason: DropReason) -> u64 {
+        self.dropped[reason.index()].load(Relaxed)
     }
     /// Reconnects so far.
     pub fn reconnects(&self) -> u64 {
@@ -236,7 +246,7 @@ pub struct StatsSnapshot {
     pub processed: u64,
     pub published: u64,
     /// Indexed by [`DropReason`] (use [`StatsSnapshot::dropped`]).
-    pub dropped: [u64; 8],
+    pub dropped: [u64; DropReason::ALL.len()],
     pub reconnects: u64,
     pub state: CameraState,
     pub last_frame_mono_ns: u64,
@@ -331,7 +341,11 @@ mod tests {
         s.add_captured(2);
         s.add_published();
         let snap = s.snapshot();
-        assert_eq!(snap.dropped_total(), 36);
+        let n = DropReason::ALL.len() as u64;
+        assert_eq!(snap.dropped_total(), n * (n + 1) / 2);
+        for (i, r) in DropReason::ALL.into_iter().enumerate() {
+            assert_eq!(snap.dropped(r), i as u64 + 1, "{}", r.name());
+        }
         assert!(snap.accounted());
         s.add_captured(3);
         assert!(!s.snapshot().accounted());

@@ -212,7 +212,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         .zip(&grids)
         .map(|(c, g)| SinkCamera {
             id: c.id.clone(),
-            timeout_ns: c.timeout.as_nanos() as u64,
+            timeout_ns: u64::try_from(c.timeout.as_nanos()).unwrap_or(u64::MAX),
             grid: *g,
         })
         .collect();
@@ -222,7 +222,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         bins,
         cfg.model.vote_threshold,
         cfg.freespace.rate_hz,
-        cfg.fail_safe.ready_timeout.as_nanos() as u64,
+        u64::try_from(cfg.fail_safe.ready_timeout.as_nanos()).unwrap_or(u64::MAX),
         Notifier::from_env(),
         Arc::clone(&control),
         Arc::clone(&stages),
@@ -412,6 +412,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             conversion = s.dropped(DropReason::Conversion),
             processing = s.dropped(DropReason::Processing),
             not_published = s.dropped(DropReason::NotPublished),
+            stale = s.dropped(DropReason::Stale),
             shutdown = s.dropped(DropReason::Shutdown),
             reconnects = s.reconnects,
             accounted = s.accounted(),

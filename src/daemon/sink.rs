@@ -17,6 +17,9 @@
 //!   never delivered), plus `STALE` when none is; `camera_mask` has the bits of the fresh
 //!   cameras. A camera that turns stale also gets one mask flagged `STALE | CAMERA_DOWN` with
 //!   every cell "not grass", repeated once a second while it stays stale.
+//! - A result already older than its camera's timeout when it reaches the sink (workers
+//!   behind) is never published as OK: its mask goes out flagged `STALE` with every cell "not
+//!   grass", and the pipeline counts the frame dropped as `stale`.
 //! - `WATCHDOG=1` only after a fresh result was actually published (see [`Watchdog`]): when
 //!   every camera stalls, pings stop and systemd restarts the service.
 //! - `READY=1` once every camera delivered a result or was declared down (capture reports it
@@ -34,7 +37,7 @@ use tracing::{info, warn};
 use super::latency::Histogram;
 use super::notify::{Notifier, Watchdog};
 use super::processor::{FrameResult, StageTimes};
-use crate::capture::{CameraState, CameraStats, FrameMeta, ResultSink};
+use crate::capture::{CameraState, CameraStats, Delivery, FrameMeta, ResultSink};
 use crate::frame::monotonic_ns;
 use crate::geometry::{fuse, BinSpec, PolarScan};
 use crate::msg::{self, bin_kind, flags};
@@ -123,6 +126,9 @@ struct CamState {
     last_stale_log_ns: u64,
     /// The last stale episode was logged (so its end is logged too).
     stale_logged: bool,
+    /// Results that arrived older than the timeout, and when that was last logged.
+    stale_results: u64,
+    last_too_old_log_ns: u64,
 }
 
 /// See the module docs.
@@ -177,6 +183,8 @@ impl DaemonSink {
                 stale_episodes: 0,
                 last_stale_log_ns: 0,
                 stale_logged: false,
+                stale_results: 0,
+                last_too_old_log_ns: 0,
             })
             .collect();
         Self {
@@ -332,6 +340,39 @@ impl DaemonSink {
 
     /// A mask with every cell "not grass" (votes 0) and `fl` flags, for a stale or stopping
     /// camera.
+    /// A result that is already older than its camera's timeout when it arrives (workers
+    /// behind on an overloaded machine): what it saw may have changed, so it must not read
+    /// as fresh. Its camera's scan is kept (fusion leaves it out: not fresh), and the mask
+    /// goes out flagged STALE with no grass; the watchdog is not fed.
+    fn deliver_too_old(
+        &mut self,
+        camera: usize,
+        meta: &FrameMeta,
+        age_ns: u64,
+        now: u64,
+    ) -> Delivery {
+        let c = &mut self.cams[camera];
+        c.have = true;
+        c.capture_mono = meta.capture_monotonic_ns;
+        c.capture_real = meta.capture_realtime_ns;
+        c.stale_results += 1;
+        if now.saturating_sub(c.last_too_old_log_ns) >= STALE_LOG_INTERVAL_NS {
+            c.last_too_old_log_ns = now;
+            warn!(
+                camera = %c.cfg.id,
+                age_ms = age_ns / 1_000_000,
+                timeout_ms = c.cfg.timeout_ns / 1_000_000,
+                results = c.stale_results,
+                "result older than the camera's timeout on arrival: published as a STALE mask, counted stale"
+            );
+        }
+        self.publish_blank_mask(camera, flags::STALE);
+        self.refresh(now);
+        self.publish_freespace(now, 0);
+        self.check_ready(now);
+        Delivery::Stale
+    }
+
     fn publish_blank_mask(&mut self, camera: usize, fl: u32) {
         let c = &self.cams[camera];
         let grid = c.cfg.grid;
@@ -415,11 +456,15 @@ impl ResultSink for DaemonSink {
         self.start_ns = monotonic_ns();
     }
 
-    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &FrameResult) -> bool {
+    fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &FrameResult) -> Delivery {
         if self.stopped || camera >= self.cams.len() {
-            return false;
+            return Delivery::NotPublished;
         }
         let t0 = monotonic_ns();
+        let age_ns = t0.saturating_sub(meta.capture_monotonic_ns);
+        if age_ns > self.cams[camera].cfg.timeout_ns {
+            return self.deliver_too_old(camera, meta, age_ns, t0);
+        }
         {
             let c = &mut self.cams[camera];
             c.scan.ranges.copy_from_slice(&out.scan.ranges);
@@ -477,16 +522,17 @@ impl ResultSink for DaemonSink {
         self.refresh(now);
         self.publish_freespace(now, 0);
         self.check_ready(now);
-        if published {
-            self.stages.published.fetch_add(1, Ordering::Relaxed);
-            self.latency.record(monotonic_ns().saturating_sub(mono));
-            // Results really flow: this (and only this) feeds the systemd watchdog, from
-            // READY=1 on (systemd's watchdog applies to a started service).
-            if self.control.ready.load(Ordering::Relaxed) {
-                self.watchdog.on_published(now, &self.notifier);
-            }
+        if !published {
+            return Delivery::NotPublished;
         }
-        published
+        self.stages.published.fetch_add(1, Ordering::Relaxed);
+        self.latency.record(monotonic_ns().saturating_sub(mono));
+        // Fresh results really flow: this (and only this) feeds the systemd watchdog, from
+        // READY=1 on (systemd's watchdog applies to a started service).
+        if self.control.ready.load(Ordering::Relaxed) {
+            self.watchdog.on_published(now, &self.notifier);
+        }
+        Delivery::Published
     }
 
     fn tick(&mut self, now_mono_ns: u64) {
@@ -517,5 +563,107 @@ impl ResultSink for DaemonSink {
             self.publish_freespace(now, 0);
         }
         self.check_ready(now);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use iceoryx2::prelude::ipc;
+
+    use super::*;
+    use crate::msg::Mask;
+    use crate::publish::subscribe::{self, Subscription};
+    use crate::publish::PublishConfig;
+    use crate::vision::Segmentation;
+
+    const TIMEOUT_NS: u64 = 100_000_000;
+
+    /// A real publisher and subscriber (iceoryx2, this process) around one camera's sink.
+    type Subscriber = (
+        Subscription<ipc::Service, Mask>,
+        iceoryx2::node::Node<ipc::Service>,
+    );
+
+    fn sink_and_subscriber(tag: &str) -> (DaemonSink, Subscriber, FrameResult) {
+        let prefix = format!("grassd-sink-test-{tag}-{}", std::process::id());
+        let cfg = PublishConfig {
+            service_prefix: prefix.clone(),
+            ..PublishConfig::default()
+        };
+        let publisher = Publisher::new(&format!("{prefix}-node"), &["cam".to_string()], &cfg)
+            .expect("publisher");
+        let grid = BlockGrid::new(64, 62, 31, 31).unwrap();
+        let bins = BinSpec::default();
+        let sink = DaemonSink::new(
+            publisher,
+            vec![SinkCamera {
+                id: "cam".into(),
+                timeout_ns: TIMEOUT_NS,
+                grid,
+            }],
+            bins,
+            0.5,
+            50.0,
+            5_000_000_000,
+            Notifier::disabled(),
+            Arc::new(SinkControl::default()),
+            Arc::new(StageTimes::default()),
+        );
+        let mut sub = Subscription::new(&msg::service::mask_in(&prefix, "cam")).unwrap();
+        let node = subscribe::node::<ipc::Service>(&format!("{prefix}-sub")).unwrap();
+        assert!(sub.connect(&node).unwrap(), "mask service exists");
+        let mut seg = Segmentation::new(grid);
+        seg.votes.fill(1.0);
+        seg.grass.fill(true); // every cell grass: what a stale mask must not pass on
+        let result = FrameResult {
+            seg,
+            scan: PolarScan::new(&bins),
+            rgb: Vec::new(),
+            width: 64,
+            height: 62,
+        };
+        (sink, (sub, node), result)
+    }
+
+    fn meta_captured_ago(ago_ns: u64) -> FrameMeta {
+        let (mono, real) = crate::frame::now_ns();
+        FrameMeta {
+            capture_monotonic_ns: mono - ago_ns,
+            capture_realtime_ns: real - ago_ns,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_result_older_than_the_timeout_on_arrival_goes_out_stale_with_no_grass() {
+        let (mut sink, (mut sub, _node), result) = sink_and_subscriber("old");
+        let delivery = sink.deliver(0, &meta_captured_ago(2 * TIMEOUT_NS), &result);
+        assert_eq!(delivery, Delivery::Stale);
+        let sample = sub.receive().unwrap().expect("a mask was published");
+        let m: &Mask = &sample;
+        assert_eq!(m.header.flags & flags::STALE, flags::STALE);
+        assert_eq!(m.header.camera_mask, 0);
+        assert_eq!((m.cols, m.rows), (2, 2));
+        assert!(
+            m.grass[..4].iter().all(|&g| g == 0),
+            "no grass in a stale mask"
+        );
+        assert_eq!(
+            sink.latency.count(),
+            0,
+            "a stale result is not a published one"
+        );
+    }
+
+    #[test]
+    fn a_fresh_result_goes_out_ok_with_its_grass() {
+        let (mut sink, (mut sub, _node), result) = sink_and_subscriber("fresh");
+        let delivery = sink.deliver(0, &meta_captured_ago(TIMEOUT_NS / 10), &result);
+        assert_eq!(delivery, Delivery::Published);
+        let sample = sub.receive().unwrap().expect("a mask was published");
+        let m: &Mask = &sample;
+        assert_eq!(m.header.flags, flags::OK);
+        assert_eq!(m.header.camera_mask, 1);
+        assert!(m.grass[..4].iter().all(|&g| g == 1));
     }
 }
