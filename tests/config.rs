@@ -286,3 +286,144 @@ fn bands_per_frame_defaults_to_one_and_out_of_range_names_the_key() {
         assert!(err.to_string().contains("must be 1..=16"), "{err}");
     }
 }
+
+#[test]
+fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
+    // (inserted after `workers = 2` or replacing a line, key, what the message says)
+    let cases = [
+        (
+            "workers = 2",
+            "workers = 100000",
+            "workers",
+            "more than 256",
+        ),
+        (
+            "workers = 2",
+            "workers = 2\nqueue-depth = 1000000000",
+            "queue-depth",
+            "more than 1024",
+        ),
+        (
+            "workers = 2",
+            "workers = 2\nbuffers-per-camera = 1000000000",
+            "buffers-per-camera",
+            "more than 4096",
+        ),
+        (
+            "[freespace]",
+            "[fail-safe]\nstats-interval-s = 1e20\n[freespace]",
+            "fail-safe.stats-interval-s",
+            "one day",
+        ),
+        (
+            "bins = 720",
+            "bins = 720\nangle-min-deg = nan",
+            "freespace.angle-min-deg",
+            "-360..=360",
+        ),
+        (
+            "bins = 720",
+            "bins = 720\nangle-min-deg = 1e39",
+            "freespace.angle-min-deg",
+            "-360..=360",
+        ),
+        (
+            "timeout-ms = 100",
+            "timeout-ms = 100\nwidth = 100000",
+            "camera[0].width",
+            "more than 16384",
+        ),
+    ];
+    for (find, replace, key, says) in cases {
+        let text = good().replace(find, replace);
+        let err = parse(&text).expect_err(replace);
+        let needle = replace
+            .lines()
+            .find(|l| !l.starts_with('[') && !find.contains(*l))
+            .unwrap();
+        assert_names(&err, line_of(&text, needle), key);
+        assert!(err.to_string().contains(says), "{err}");
+    }
+}
+
+#[test]
+fn a_model_whose_grid_overflows_the_mask_message_names_the_camera_and_the_model_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("fine.json");
+    let mut model = grassd::vision::Model::thesis_default();
+    // 640x480 in 5-pixel blocks: 128 x 96 = 12288 cells, more than a mask holds (8192)
+    model.block = 5;
+    model.stride = 5;
+    model.save(&model_path).unwrap();
+    let text = good().replace(
+        "model = \"builtin:thesis\"",
+        &format!("model = {:?}", model_path.display().to_string()),
+    );
+    let err = parse(&text).unwrap_err();
+    let msg = err.to_string();
+    assert_eq!(err.line, Some(line_of(&text, "id = \"front\"")), "{msg}");
+    for says in ["\"front\"", "fine.json", "12288 cells", "8192"] {
+        assert!(msg.contains(says), "{says} not in: {msg}");
+    }
+    // Coarser blocks fit.
+    model.block = 10;
+    model.stride = 10;
+    model.save(&model_path).unwrap();
+    parse(&text).expect("64 x 48 cells fit");
+}
+
+#[test]
+fn a_stride_larger_than_the_block_is_refused_by_check_config_not_at_the_first_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("gappy.json");
+    let mut model = grassd::vision::Model::thesis_default();
+    model.stride = 40; // blocks of 31 leave unseen stripes between them
+    model.save(&model_path).unwrap();
+    let text = good().replace(
+        "model = \"builtin:thesis\"",
+        &format!("model = {:?}", model_path.display().to_string()),
+    );
+    let msg = parse(&text).unwrap_err().to_string();
+    assert!(
+        msg.contains("\"front\"") && msg.contains("ground projection"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn run_and_listen_refuse_durations_they_cannot_hold_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("good.toml");
+    std::fs::write(&path, good()).unwrap();
+    let config = path.display().to_string();
+    for (args, flag) in [
+        (
+            vec!["run", "--config", &config, "--duration", "1e30"],
+            "--duration",
+        ),
+        (
+            vec!["run", "--config", &config, "--duration=-1"],
+            "--duration",
+        ),
+        (
+            vec!["run", "--config", &config, "--status-every", "inf"],
+            "--status-every",
+        ),
+        (
+            vec!["listen", "--prefix", "grassd-never", "--duration", "1e30"],
+            "--duration",
+        ),
+        (
+            vec!["listen", "--prefix", "grassd-never", "--interval", "nan"],
+            "--interval",
+        ),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(flag), "{args:?}: {stderr}");
+    }
+}

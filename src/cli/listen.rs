@@ -454,10 +454,13 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
     }
     let timeout = Duration::from_millis(args.timeout_ms.max(1));
     let check_every = (timeout / 4).clamp(Duration::from_millis(5), Duration::from_millis(100));
-    let interval = Duration::from_secs_f64(args.interval.max(0.05));
-    let deadline = args
-        .duration
-        .map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+    let interval =
+        crate::cli::seconds_flag("--interval", args.interval)?.max(Duration::from_millis(50));
+    // A deadline too far to represent is no deadline.
+    let deadline = match args.duration {
+        Some(d) => Instant::now().checked_add(crate::cli::seconds_flag("--duration", d)?),
+        None => None,
+    };
 
     // SIGINT/SIGTERM end the loop cleanly (summary printed, dump flushed, iceoryx2 node
     // removed) instead of killing the process with its resources left behind.

@@ -66,6 +66,18 @@ pub enum BenchCommand {
 #[error("{0}")]
 pub struct BadInput(pub String);
 
+/// A command-line number of seconds: finite, above zero, and not beyond what a
+/// [`std::time::Duration`] holds.
+pub(crate) fn seconds_flag(flag: &str, secs: f64) -> Result<std::time::Duration, BadInput> {
+    if !(secs.is_finite() && secs > 0.0) {
+        return Err(BadInput(format!(
+            "{flag} {secs}: must be a positive number of seconds"
+        )));
+    }
+    std::time::Duration::try_from_secs_f64(secs)
+        .map_err(|e| BadInput(format!("{flag} {secs}: {e}")))
+}
+
 /// Exit code for bad input (config, model, image files, usage).
 pub const EXIT_BAD_INPUT: u8 = 2;
 
@@ -97,13 +109,16 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Bad input is any error chain that contains a [`BadInput`] or one of the library's input
-/// error types (config, model, image file).
+/// Bad input is any error chain that contains a [`BadInput`], one of the library's input
+/// error types (config, model, image file), or a camera source the config set up wrongly
+/// ([`crate::capture::CaptureErrorKind::is_config_error`]).
 fn is_bad_input(err: &anyhow::Error) -> bool {
     err.chain().any(|e| {
         e.is::<BadInput>()
             || e.is::<crate::frame::FrameError>()
             || e.is::<crate::config::ConfigError>()
             || e.is::<crate::vision::ModelError>()
+            || e.downcast_ref::<crate::capture::CaptureError>()
+                .is_some_and(|c| c.kind.is_config_error())
     })
 }

@@ -30,7 +30,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Print a readable status line this often (seconds); default 1 for the demo, off otherwise
-    /// (the INFO stats line every 10 s is always logged).
+    /// (the INFO stats line every 10 s is always logged); 0 turns it off.
     #[arg(long, value_name = "SECS")]
     pub status_every: Option<f64>,
 }
@@ -79,22 +79,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
         );
     }
-    if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(crate::cli::BadInput(format!(
-                "--duration {d}: must be a positive number of seconds"
-            ))
-            .into());
-        }
-    }
+    let duration = args
+        .duration
+        .map(|d| crate::cli::seconds_flag("--duration", d))
+        .transpose()?;
     let status_every = match args.status_every {
-        Some(s) if s > 0.0 && s.is_finite() => Some(Duration::from_secs_f64(s)),
-        Some(_) => None,
+        Some(0.0) => None,
+        Some(s) => Some(crate::cli::seconds_flag("--status-every", s)?),
         None if cfg.is_demo => Some(Duration::from_secs(1)),
         None => None,
     };
     let opts = crate::daemon::RunOptions {
-        duration: args.duration.map(Duration::from_secs_f64),
+        duration,
         once: args.once,
         out_dir: args.out,
         status_every,

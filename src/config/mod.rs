@@ -220,7 +220,7 @@ pub struct RawConfig {
     /// Grass model file (relative to the config file), or `"builtin:thesis"` (the default).
     pub model: Option<Spanned<String>>,
     /// Worker threads; 0 or absent = number of CPUs (divided by `bands-per-frame`).
-    pub workers: Option<usize>,
+    pub workers: Option<Spanned<usize>>,
     /// Cores one frame's vision work is split over (bands of block rows; 1 or absent = not
     /// split). Each worker then keeps `bands-per-frame − 1` helper threads.
     pub bands_per_frame: Option<Spanned<usize>>,
@@ -246,7 +246,7 @@ pub struct RawFreespace {
     /// Number of bins over 360° (default 720, at most `msg::MAX_BINS`).
     pub bins: Option<Spanned<usize>>,
     /// Bearing of the start of bin 0 in degrees (default -180).
-    pub angle_min_deg: Option<f64>,
+    pub angle_min_deg: Option<Spanned<f64>>,
     /// Fused freespace published at least this often, also without new frames (default 50).
     pub rate_hz: Option<Spanned<f64>>,
 }
@@ -551,15 +551,28 @@ fn resolve(
         }
     };
     // Automatic workers share the CPUs with their band helpers: workers x bands <= CPUs.
-    let workers = match raw.workers {
-        None | Some(0) => (std::thread::available_parallelism()
+    let workers = match raw.workers.as_ref().map(|w| (*w.get_ref(), w.span())) {
+        None | Some((0, _)) => (std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
             / bands_per_frame)
             .max(1),
-        Some(n) => n,
+        Some((n, _)) if n <= MAX_WORKERS => n,
+        Some((n, span)) => {
+            return Err(doc.invalid(
+                span,
+                format!("workers = {n} is more than {MAX_WORKERS} (0 = one per CPU)"),
+            ))
+        }
     };
     let queue_depth = positive(doc, &raw.queue_depth, 2, "must be at least 1")?;
+    at_most(doc, &raw.queue_depth, MAX_QUEUE_DEPTH, "queue-depth")?;
+    at_most(
+        doc,
+        &raw.buffers_per_camera,
+        MAX_BUFFERS_PER_CAMERA,
+        "buffers-per-camera",
+    )?;
     // 0 / absent: capture's automatic size (queue-depth + workers + 2).
     let buffers_per_camera = match &raw.buffers_per_camera {
         None => 0,
@@ -593,7 +606,16 @@ fn resolve(
             ))
         }
     };
-    let angle_min_deg = raw.freespace.angle_min_deg.unwrap_or(-180.0);
+    let angle_min_deg = match &raw.freespace.angle_min_deg {
+        None => -180.0,
+        Some(a) if a.get_ref().is_finite() && a.get_ref().abs() <= 360.0 => *a.get_ref(),
+        Some(a) => {
+            return Err(doc.invalid(
+                a.span(),
+                format!("angle-min-deg = {} must be within -360..=360", a.get_ref()),
+            ))
+        }
+    };
     let rate_hz = match &raw.freespace.rate_hz {
         None => 50.0,
         Some(r) if r.get_ref().is_finite() && *r.get_ref() > 0.0 && *r.get_ref() <= 1000.0 => {
@@ -628,10 +650,15 @@ fn resolve(
     }
     let stats_interval = match &fsr.stats_interval_s {
         None => Duration::from_secs(10),
-        Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => {
+        Some(s) if *s.get_ref() > 0.0 && *s.get_ref() <= MAX_STATS_INTERVAL_S => {
             Duration::from_secs_f64(*s.get_ref())
         }
-        Some(s) => return Err(doc.invalid(s.span(), "stats-interval-s must be > 0")),
+        Some(s) => {
+            return Err(doc.invalid(
+                s.span(),
+                format!("stats-interval-s must be in (0, {MAX_STATS_INTERVAL_S}] (one day)"),
+            ))
+        }
     };
     let fail_safe = FailSafeConfig {
         ready_timeout: ms(
@@ -714,6 +741,8 @@ fn resolve(
         }
         let width = positive(doc, &cam.width, 640, "must be at least 1")?;
         let height = positive(doc, &cam.height, 480, "must be at least 1")?;
+        at_most(doc, &cam.width, MAX_IMAGE_SIDE, "width")?;
+        at_most(doc, &cam.height, MAX_IMAGE_SIDE, "height")?;
         let timeout = match &cam.timeout_ms {
             None => default_timeout,
             Some(t) if *t.get_ref() > 0 => Duration::from_millis(*t.get_ref()),
@@ -756,6 +785,15 @@ fn resolve(
                 },
             ));
         }
+        check_model_fits(
+            doc,
+            id_span.start,
+            &id,
+            &model,
+            &model_source,
+            &resolved,
+            &freespace,
+        )?;
         cameras.push(CameraConfig {
             id,
             width,
@@ -790,6 +828,75 @@ fn resolve(
 /// `camera[1].id` → `camera[1]`.
 fn parent_key(key: &str) -> &str {
     key.rsplit_once('.').map(|(p, _)| p).unwrap_or(key)
+}
+
+/// Upper bounds of values that size memory up front (channels, buffer pools, frames).
+const MAX_WORKERS: usize = 256;
+const MAX_QUEUE_DEPTH: usize = 1024;
+const MAX_BUFFERS_PER_CAMERA: usize = 4096;
+const MAX_IMAGE_SIDE: usize = 16384;
+const MAX_STATS_INTERVAL_S: f64 = 86_400.0;
+
+fn at_most(
+    doc: &Doc<'_>,
+    v: &Option<Spanned<usize>>,
+    max: usize,
+    key: &str,
+) -> Result<(), ConfigError> {
+    match v {
+        Some(s) if *s.get_ref() > max => Err(doc.invalid(
+            s.span(),
+            format!("{key} = {} is more than {max}", s.get_ref()),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The model's block grid over this camera's frames fits the mask message, and every cell can
+/// be put on the ground: checked here so that `check-config` catches it, not the first frame.
+fn check_model_fits(
+    doc: &Doc<'_>,
+    at: usize,
+    camera: &str,
+    model: &crate::vision::Model,
+    source: &ModelSource,
+    calibration: &crate::geometry::CameraCalibration,
+    freespace: &FreespaceConfig,
+) -> Result<(), ConfigError> {
+    let (w, h) = (calibration.intrinsics.width, calibration.intrinsics.height);
+    let model_name = match source {
+        ModelSource::ThesisDefault => "builtin:thesis".to_string(),
+        ModelSource::File(p) => p.display().to_string(),
+    };
+    let bad = |reason: String| {
+        doc.at(
+            at,
+            ConfigErrorKind::Invalid {
+                reason: format!("camera {camera:?} with model {model_name}: {reason}"),
+            },
+        )
+    };
+    let grid = crate::vision::BlockGrid::new(w, h, model.block, model.stride)
+        .map_err(|e| bad(e.to_string()))?;
+    if grid.len() > crate::msg::MAX_CELLS {
+        return Err(bad(format!(
+            "{}x{} blocks of {} pixels at stride {} over {w}x{h} frames are {} cells, more than a mask message holds ({}); use a larger block or stride",
+            grid.cols,
+            grid.rows,
+            model.block,
+            model.stride,
+            grid.len(),
+            crate::msg::MAX_CELLS
+        )));
+    }
+    let bins = crate::geometry::BinSpec {
+        count: freespace.bins,
+        angle_min: freespace.angle_min_rad,
+        increment: freespace.increment_rad,
+    };
+    crate::geometry::GroundProjector::with_grid(calibration, grid, &bins)
+        .map(|_| ())
+        .map_err(|e| bad(format!("ground projection: {e}")))
 }
 
 fn positive(
