@@ -103,6 +103,8 @@ impl FreespaceSummary {
 
 /// At most one "camera stale" WARN per camera per this interval (the rest are counted).
 const STALE_LOG_INTERVAL_NS: u64 = 5_000_000_000;
+/// How often `tick` hands new subscribers their history ([`Publisher::update_connections`]).
+const CONNECTIONS_PERIOD_NS: u64 = 100_000_000;
 
 /// Static facts about one camera the sink needs.
 #[derive(Clone, Debug)]
@@ -148,6 +150,7 @@ pub struct DaemonSink {
     freespace_period_ns: u64,
     last_freespace_ns: u64,
     last_summary_ns: u64,
+    last_connections_ns: u64,
     stopped: bool,
     publish_errors: u64,
     /// Capture → published latency of every published mask.
@@ -203,6 +206,7 @@ impl DaemonSink {
             freespace_period_ns: (1e9 / rate_hz.max(0.001)) as u64,
             last_freespace_ns: 0,
             last_summary_ns: 0,
+            last_connections_ns: 0,
             stopped: false,
             publish_errors: 0,
             latency: Histogram::new(),
@@ -548,6 +552,14 @@ impl ResultSink for DaemonSink {
         if self.control.reset_latency.swap(false, Ordering::Relaxed) {
             self.latency.clear();
         }
+        if now.saturating_sub(self.last_connections_ns) >= CONNECTIONS_PERIOD_NS {
+            // A controller that subscribes while a camera is down still gets that camera's
+            // latest mask now, not at its next once-a-second STALE mask.
+            self.last_connections_ns = now;
+            if let Err(e) = self.publisher.update_connections() {
+                self.publish_failed("connection update", &e);
+            }
+        }
         let changed = self.refresh(now);
         for i in 0..self.cams.len() {
             let c = &self.cams[i];
@@ -665,5 +677,29 @@ mod tests {
         assert_eq!(m.header.flags, flags::OK);
         assert_eq!(m.header.camera_mask, 1);
         assert!(m.grass[..4].iter().all(|&g| g == 1));
+    }
+
+    #[test]
+    fn a_controller_that_subscribes_late_gets_the_latest_mask_at_the_next_tick() {
+        let (mut sink, (_early, _node), result) = sink_and_subscriber("late");
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        let prefix = format!("grassd-sink-test-late-{}", std::process::id());
+        let node = subscribe::node::<ipc::Service>(&format!("{prefix}-late")).unwrap();
+        let mut late: Subscription<ipc::Service, Mask> =
+            Subscription::new(&msg::service::mask_in(&prefix, "cam")).unwrap();
+        assert!(late.connect(&node).unwrap());
+        assert!(
+            late.receive().unwrap().is_none(),
+            "nothing before the publisher acts"
+        );
+        sink.tick(monotonic_ns());
+        let sample = late
+            .receive()
+            .unwrap()
+            .expect("the latest mask, from history");
+        assert_eq!(sample.header.flags, flags::OK);
     }
 }
