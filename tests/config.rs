@@ -427,3 +427,34 @@ fn run_and_listen_refuse_durations_they_cannot_hold_with_exit_2() {
         assert!(stderr.contains(flag), "{args:?}: {stderr}");
     }
 }
+
+#[test]
+fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_when_one_cannot_be() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("no-images");
+    std::fs::create_dir(&empty).unwrap();
+    let path = dir.path().join("replay.toml");
+    std::fs::write(
+        &path,
+        good().replace(
+            "dir = \"/tmp\"",
+            &format!("dir = {:?}", empty.display().to_string()),
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .arg("check-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "{}:8: camera \"front\": replay source",
+            path.display()
+        )),
+        "{stderr}"
+    );
+    assert!(stderr.contains("no-images"), "{stderr}");
+}

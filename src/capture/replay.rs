@@ -218,7 +218,11 @@ impl ReplaySource {
                 _ => unreachable!("checked above"),
             };
             if paths.is_empty() {
-                return Err(cfg_err("dir/images", "no PNG or JPEG images found".into()));
+                let reason = match &cfg.dir {
+                    Some(dir) => format!("no PNG or JPEG images found in {}", dir.display()),
+                    None => "the image list is empty".to_string(),
+                };
+                return Err(cfg_err("dir/images", reason));
             }
             let mut frames = Vec::with_capacity(paths.len());
             for p in &paths {

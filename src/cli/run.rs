@@ -121,6 +121,23 @@ pub struct CheckConfigArgs {
 
 pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
     let cfg = Config::load(&args.path)?;
+    // Replay sources are files: load them as `run` would, so a missing directory, an image
+    // that does not decode or a bad fps fails here too. Hardware is not opened (that would
+    // take the device from a running daemon).
+    for c in &cfg.cameras {
+        if let crate::capture::SourceConfig::Replay(r) = &c.source {
+            crate::capture::replay::ReplaySource::open(&c.id, c.width, c.height, r).with_context(
+                || {
+                    format!(
+                        "{}:{}: camera {:?}: replay source",
+                        cfg.origin.display(),
+                        c.line,
+                        c.id
+                    )
+                },
+            )?;
+        }
+    }
     print!("{}", cfg.describe());
     println!(
         "\n# OK: {} is valid ({} camera(s))",
