@@ -201,6 +201,15 @@
 //!   standard error at 0.024 on the pooled 124 frames and 0.038 on the 26 test frames, and a
 //!   learning curve over all 150 frames (~60 / ~90 / ~120 training frames per fold: 0.711 /
 //!   0.741 / 0.746) flattens: more frames of the same kind would not reach 0.80;
+//! - sixth round, a convolutional network over the whole frame (`examples/cnn_screen.py`,
+//!   PyTorch, trained from scratch on the masks' dense labels, same folds and blocks): alone
+//!   0.716 without the spread (trees 0.712), so no better; averaged with the trees (a = 0.5)
+//!   0.756 with the spread, test 0.810 at grass 0.962 (177 M multiply-adds per 640x480
+//!   frame); a depthwise-separable one of 5 921 weights (10.4 M) averaged 0.746 / 0.748 in
+//!   two seeds, test 0.800 / 0.953 and 0.809 / 0.951, gain over the trees +0.020 +- 0.012
+//!   (paired frame bootstrap), without batch norm 0.730; as a tree feature instead 0.719.
+//!   The lead for the issue; not
+//!   built (it needs training and SIMD inference in Rust);
 //! - per YCOR class, fourth round (LightGBM, own features, pooled OOF at the 95 % threshold):
 //!   obstacle recall smooth trail 0.740 (of 6 596 blocks), rough trail 0.549 (7 754), high
 //!   vegetation 0.715 (27 573: the most missed blocks, 7 854), low vegetation 0.161 (3 595),
