@@ -12,7 +12,9 @@
 //!   `[near limit, range]`; starting from the smallest near limit, a scan extends the seen
 //!   stretch only if its own starts inside it. Two cameras seeing 0.2–1.0 m and 2.0–3.0 m give
 //!   1.0 m, not 3.0 m: nobody saw 1.0–2.0 m;
-//! - no covering fresh scan → UNKNOWN, NaN range and NaN near limit.
+//! - no covering fresh scan, or none with a finite stretch of seen ground → UNKNOWN, NaN range
+//!   and NaN near limit. A covering OBSTACLE whose range is not finite is an obstacle at its
+//!   near limit (at 0 without one).
 //!
 //! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
 //! passed as `None` by the caller (the daemon's fuser decides staleness with its clock), so the
@@ -160,33 +162,48 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
     for b in 0..n {
         let mut any = false;
         let mut near = f32::NAN;
-        let mut obstacle = f32::INFINITY;
+        let mut obstacle: Option<f32> = None;
         for s in covering(b) {
             any = true;
-            // `min` that also replaces the NaN of no near limit yet
-            if near.is_nan() || s.near_limits[b] < near {
-                near = s.near_limits[b];
+            let (range, near_limit) = (s.ranges[b], s.near_limits[b]);
+            if near_limit.is_finite() && (near.is_nan() || near_limit < near) {
+                near = near_limit;
             }
-            if s.kinds[b] == bin_kind::OBSTACLE && !s.ranges[b].is_nan() {
-                obstacle = obstacle.min(s.ranges[b]);
+            if s.kinds[b] == bin_kind::OBSTACLE {
+                // An obstacle whose range is not a number is still an obstacle: as near as the
+                // scan can tell (its near limit, else at the mower).
+                let at = if range.is_finite() {
+                    range
+                } else if near_limit.is_finite() {
+                    near_limit
+                } else {
+                    0.0
+                };
+                obstacle = Some(obstacle.map_or(at, |o| o.min(at)));
             }
         }
         if !any {
             continue;
         }
-        out.near_limits[b] = near;
         // Seen ground, chained outwards from the nearest near limit: a scan extends it only
         // where its own seen stretch [near limit, range] starts inside it, so ground no camera
-        // saw (a gap between two footprints) ends the free stretch. Never past an obstacle.
+        // saw (a gap between two footprints) ends the free stretch. Never past an obstacle; a
+        // stretch with a bound that is not a finite number extends nothing.
         let mut reach = near;
-        if !near.is_nan() {
+        let mut seen = false;
+        if near.is_finite() {
             loop {
                 let mut extended = false;
                 for s in covering(b) {
-                    let end = s.ranges[b].min(obstacle);
-                    if s.near_limits[b] <= reach && end > reach {
+                    let (range, near_limit) = (s.ranges[b], s.near_limits[b]);
+                    if !(range.is_finite() && near_limit.is_finite()) {
+                        continue;
+                    }
+                    let end = obstacle.map_or(range, |o| range.min(o));
+                    if near_limit <= reach && end > reach {
                         reach = end;
                         extended = true;
+                        seen = true;
                     }
                 }
                 if !extended {
@@ -194,16 +211,15 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
                 }
             }
         }
-        if obstacle.is_finite() && (near.is_nan() || obstacle <= reach) {
-            out.kinds[b] = bin_kind::OBSTACLE;
-            out.ranges[b] = obstacle;
-        } else if !reach.is_nan() {
-            out.kinds[b] = bin_kind::VIEW_LIMIT;
-            out.ranges[b] = reach;
-        } else {
-            // covered, but no scan says from where: nothing is verified
-            out.kinds[b] = bin_kind::UNKNOWN;
-        }
+        let (kind, range) = match obstacle {
+            Some(o) if !near.is_finite() || o <= reach => (bin_kind::OBSTACLE, o),
+            _ if seen => (bin_kind::VIEW_LIMIT, reach),
+            // covered, but no usable stretch of seen ground: nothing is verified
+            _ => continue,
+        };
+        out.kinds[b] = kind;
+        out.ranges[b] = range;
+        out.near_limits[b] = near;
     }
 }
 
@@ -338,6 +354,60 @@ mod tests {
             assert_eq!(&out.near_limits[..4], &[0.2; 4]);
             assert!(out.near_limits[4].is_nan());
         }
+    }
+
+    #[test]
+    fn chaining_needs_no_particular_camera_order() {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 1,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let near = scan(&bins, &[(0, VIEW_LIMIT, 1.0, 0.2)]);
+        let middle = scan(&bins, &[(0, VIEW_LIMIT, 2.0, 1.0)]);
+        let far = scan(&bins, &[(0, VIEW_LIMIT, 3.0, 2.0)]);
+        // Farthest first: each pass over the scans extends the stretch by one of them.
+        let mut out = PolarScan::new(&bins);
+        fuse(&[Some(&far), Some(&middle), Some(&near)], &mut out);
+        assert_eq!(
+            (out.kinds[0], out.ranges[0], out.near_limits[0]),
+            (VIEW_LIMIT, 3.0, 0.2)
+        );
+    }
+
+    #[test]
+    fn ranges_that_are_not_finite_numbers_never_read_as_free() {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 4,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        let good = scan(
+            &bins,
+            &[
+                (0, VIEW_LIMIT, 1.0, 0.2),
+                (1, VIEW_LIMIT, 1.0, 0.2),
+                (2, VIEW_LIMIT, 1.0, 0.2),
+            ],
+        );
+        let bad = scan(
+            &bins,
+            &[
+                (0, VIEW_LIMIT, f32::NAN, 0.5),
+                (1, OBSTACLE, f32::INFINITY, 0.5),
+                (2, OBSTACLE, f32::NAN, 0.6),
+                (3, VIEW_LIMIT, f32::INFINITY, 0.3),
+            ],
+        );
+        let mut out = PolarScan::new(&bins);
+        fuse(&[Some(&good), Some(&bad)], &mut out);
+        // 0: a NaN stretch extends nothing; 1, 2: an obstacle without a usable range is one at
+        // its near limit; 3: "free to infinity" is not a seen stretch, so nothing is known.
+        assert_eq!(out.kinds, vec![VIEW_LIMIT, OBSTACLE, OBSTACLE, UNKNOWN]);
+        assert_eq!(&out.ranges[..3], &[1.0, 0.5, 0.6]);
+        assert!(out.ranges[3].is_nan() && out.near_limits[3].is_nan());
     }
 
     #[test]
