@@ -212,8 +212,10 @@ pub enum CaptureErrorKind {
 
 impl CaptureErrorKind {
     /// The config asks for something that cannot work (a missing backend, a bad source
-    /// setting, an unreadable or undecodable replay file, a format the device does not give):
-    /// restarting cannot fix it, unlike a device that is absent or failing.
+    /// setting, an unreadable or undecodable replay file): restarting cannot fix it, unlike a
+    /// device that is absent or failing. A format the device did not take is not counted here:
+    /// a GigE camera refuses a pixel format while another client holds control, and that
+    /// passes, so the service keeps restarting for it.
     pub fn is_config_error(&self) -> bool {
         matches!(
             self,
@@ -221,7 +223,6 @@ impl CaptureErrorKind {
                 | CaptureErrorKind::Config { .. }
                 | CaptureErrorKind::Io { .. }
                 | CaptureErrorKind::Image { .. }
-                | CaptureErrorKind::FormatMismatch { .. }
         )
     }
 

@@ -60,7 +60,9 @@ pub trait FrameProcessor: Send + 'static {
     /// A fresh output for frames of `camera` (index into [`PipelineConfig::cameras`]).
     fn new_output(&self, camera: usize) -> Self::Output;
     /// Processes one well-formed frame (size already checked against the camera's).
-    /// An `Err` drops the frame, counted `processing`.
+    /// An `Err` drops the frame, counted `processing`. A panic is caught by the worker and
+    /// counted the same way, and the processor is called again for the next frame: so every
+    /// per-frame state must be rebuilt by each call, never carried over from the last one.
     fn process(
         &mut self,
         camera: usize,

@@ -342,12 +342,10 @@ impl DaemonSink {
             .fetch_add(monotonic_ns() - t0, Ordering::Relaxed);
     }
 
-    /// A mask with every cell "not grass" (votes 0) and `fl` flags, for a stale or stopping
-    /// camera.
     /// A result that is already older than its camera's timeout when it arrives (workers
     /// behind on an overloaded machine): what it saw may have changed, so it must not read
-    /// as fresh. Its camera's scan is kept (fusion leaves it out: not fresh), and the mask
-    /// goes out flagged STALE with no grass; the watchdog is not fed.
+    /// as fresh. Its camera is not fresh (fusion leaves its sector UNKNOWN), the mask goes
+    /// out flagged STALE with no grass, and the watchdog is not fed.
     fn deliver_too_old(
         &mut self,
         camera: usize,
@@ -377,6 +375,8 @@ impl DaemonSink {
         Delivery::Stale
     }
 
+    /// A mask with every cell "not grass" (votes 0) and `fl` flags, for a stale or stopping
+    /// camera.
     fn publish_blank_mask(&mut self, camera: usize, fl: u32) {
         let c = &self.cams[camera];
         let grid = c.cfg.grid;
@@ -583,21 +583,31 @@ mod tests {
     use iceoryx2::prelude::ipc;
 
     use super::*;
-    use crate::msg::Mask;
+    use crate::msg::{Freespace, Mask};
     use crate::publish::subscribe::{self, Subscription};
     use crate::publish::PublishConfig;
     use crate::vision::Segmentation;
 
-    const TIMEOUT_NS: u64 = 100_000_000;
+    /// Long enough that a loaded test machine never makes a fresh result stale.
+    const TIMEOUT_NS: u64 = 1_000_000_000;
+    /// The bin the camera's scan sees as free.
+    const SEEN_BIN: usize = 360;
 
-    /// A real publisher and subscriber (iceoryx2, this process) around one camera's sink.
-    type Subscriber = (
-        Subscription<ipc::Service, Mask>,
-        iceoryx2::node::Node<ipc::Service>,
-    );
+    struct Subscribers {
+        mask: Subscription<ipc::Service, Mask>,
+        freespace: Subscription<ipc::Service, Freespace>,
+        /// The subscribers' node: kept alive with them.
+        _node: iceoryx2::node::Node<ipc::Service>,
+    }
 
-    fn sink_and_subscriber(tag: &str) -> (DaemonSink, Subscriber, FrameResult) {
-        let prefix = format!("grassd-sink-test-{tag}-{}", std::process::id());
+    fn prefix(tag: &str) -> String {
+        format!("grassd-sink-test-{tag}-{}", std::process::id())
+    }
+
+    /// A real publisher and subscribers (iceoryx2, this process) around one camera's sink,
+    /// and a result whose every cell is grass and whose scan sees bin [`SEEN_BIN`] free.
+    fn sink_and_subscribers(tag: &str) -> (DaemonSink, Subscribers, FrameResult) {
+        let prefix = prefix(tag);
         let cfg = PublishConfig {
             service_prefix: prefix.clone(),
             ..PublishConfig::default()
@@ -621,45 +631,72 @@ mod tests {
             Arc::new(SinkControl::default()),
             Arc::new(StageTimes::default()),
         );
-        let mut sub = Subscription::new(&msg::service::mask_in(&prefix, "cam")).unwrap();
         let node = subscribe::node::<ipc::Service>(&format!("{prefix}-sub")).unwrap();
-        assert!(sub.connect(&node).unwrap(), "mask service exists");
+        let mut mask = Subscription::new(&msg::service::mask_in(&prefix, "cam")).unwrap();
+        let mut freespace = Subscription::new(&msg::service::freespace_in(&prefix)).unwrap();
+        assert!(mask.connect(&node).unwrap() && freespace.connect(&node).unwrap());
         let mut seg = Segmentation::new(grid);
         seg.votes.fill(1.0);
         seg.grass.fill(true); // every cell grass: what a stale mask must not pass on
+        let mut scan = PolarScan::new(&bins);
+        scan.kinds[SEEN_BIN] = bin_kind::VIEW_LIMIT;
+        scan.ranges[SEEN_BIN] = 2.0;
+        scan.near_limits[SEEN_BIN] = 0.5;
         let result = FrameResult {
             seg,
-            scan: PolarScan::new(&bins),
+            scan,
             rgb: Vec::new(),
             width: 64,
             height: 62,
         };
-        (sink, (sub, node), result)
+        let subs = Subscribers {
+            mask,
+            freespace,
+            _node: node,
+        };
+        (sink, subs, result)
     }
 
     fn meta_captured_ago(ago_ns: u64) -> FrameMeta {
         let (mono, real) = crate::frame::now_ns();
         FrameMeta {
-            capture_monotonic_ns: mono - ago_ns,
-            capture_realtime_ns: real - ago_ns,
+            capture_monotonic_ns: mono.saturating_sub(ago_ns),
+            capture_realtime_ns: real.saturating_sub(ago_ns),
             ..Default::default()
         }
     }
 
+    /// The newest freespace message published so far.
+    fn latest_freespace(subs: &mut Subscribers) -> (u32, u8, f32) {
+        let mut latest = None;
+        while let Some(sample) = subs.freespace.receive().unwrap() {
+            latest = Some((
+                sample.header.flags,
+                sample.kinds[SEEN_BIN],
+                sample.ranges[SEEN_BIN],
+            ));
+        }
+        latest.expect("a freespace message was published")
+    }
+
     #[test]
     fn a_result_older_than_the_timeout_on_arrival_goes_out_stale_with_no_grass() {
-        let (mut sink, (mut sub, _node), result) = sink_and_subscriber("old");
+        let (mut sink, mut subs, result) = sink_and_subscribers("old");
         let delivery = sink.deliver(0, &meta_captured_ago(2 * TIMEOUT_NS), &result);
         assert_eq!(delivery, Delivery::Stale);
-        let sample = sub.receive().unwrap().expect("a mask was published");
-        let m: &Mask = &sample;
-        assert_eq!(m.header.flags & flags::STALE, flags::STALE);
-        assert_eq!(m.header.camera_mask, 0);
-        assert_eq!((m.cols, m.rows), (2, 2));
+        let sample = subs.mask.receive().unwrap().expect("a mask was published");
+        assert_eq!(sample.header.flags & flags::STALE, flags::STALE);
+        assert_eq!(sample.header.camera_mask, 0);
+        assert_eq!((sample.cols, sample.rows), (2, 2));
         assert!(
-            m.grass[..4].iter().all(|&g| g == 0),
+            sample.grass[..4].iter().all(|&g| g == 0),
             "no grass in a stale mask"
         );
+        // Its free bin stays UNKNOWN in the freespace, flagged as coming from no fresh camera.
+        let (fl, kind, range) = latest_freespace(&mut subs);
+        assert_eq!(kind, bin_kind::UNKNOWN);
+        assert!(range.is_nan());
+        assert_eq!(fl & flags::STALE, flags::STALE);
         assert_eq!(
             sink.latency.count(),
             0,
@@ -668,25 +705,29 @@ mod tests {
     }
 
     #[test]
-    fn a_fresh_result_goes_out_ok_with_its_grass() {
-        let (mut sink, (mut sub, _node), result) = sink_and_subscriber("fresh");
-        let delivery = sink.deliver(0, &meta_captured_ago(TIMEOUT_NS / 10), &result);
+    fn a_fresh_result_goes_out_ok_with_its_grass_and_its_free_bin() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("fresh");
+        let delivery = sink.deliver(0, &meta_captured_ago(0), &result);
         assert_eq!(delivery, Delivery::Published);
-        let sample = sub.receive().unwrap().expect("a mask was published");
-        let m: &Mask = &sample;
-        assert_eq!(m.header.flags, flags::OK);
-        assert_eq!(m.header.camera_mask, 1);
-        assert!(m.grass[..4].iter().all(|&g| g == 1));
+        let sample = subs.mask.receive().unwrap().expect("a mask was published");
+        assert_eq!(sample.header.flags, flags::OK);
+        assert_eq!(sample.header.camera_mask, 1);
+        assert!(sample.grass[..4].iter().all(|&g| g == 1));
+        assert_eq!(
+            latest_freespace(&mut subs),
+            (flags::OK, bin_kind::VIEW_LIMIT, 2.0)
+        );
+        assert_eq!(sink.latency.count(), 1);
     }
 
     #[test]
     fn a_controller_that_subscribes_late_gets_the_latest_mask_at_the_next_tick() {
-        let (mut sink, (_early, _node), result) = sink_and_subscriber("late");
+        let (mut sink, _early, result) = sink_and_subscribers("late");
         assert_eq!(
             sink.deliver(0, &meta_captured_ago(0), &result),
             Delivery::Published
         );
-        let prefix = format!("grassd-sink-test-late-{}", std::process::id());
+        let prefix = prefix("late");
         let node = subscribe::node::<ipc::Service>(&format!("{prefix}-late")).unwrap();
         let mut late: Subscription<ipc::Service, Mask> =
             Subscription::new(&msg::service::mask_in(&prefix, "cam")).unwrap();
@@ -695,6 +736,8 @@ mod tests {
             late.receive().unwrap().is_none(),
             "nothing before the publisher acts"
         );
+        // Within the camera's timeout no STALE mask is due, so only the connection update
+        // can hand the OK mask over.
         sink.tick(monotonic_ns());
         let sample = late
             .receive()
