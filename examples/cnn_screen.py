@@ -48,12 +48,14 @@ LightGBM depth 6 x 150, OOF 0.712 / 0.728, test 0.770 / 0.949):
 | separable, 1/4, 100 epochs | 5 921 | 10.4 M, 1.7 ms | 0.921, 0.711 / 0.713, 0.759 / 0.955 | 0.933, 0.750 / 0.746, 0.800 / 0.953 |
 | the same, second seed | 5 921 | | 0.911, 0.679 / 0.683, 0.735 / 0.973 | 0.927, 0.748 / 0.748, 0.809 / 0.951 |
 | the same without batch norm (biases instead) | 5 777 | 10.4 M | 0.894, 0.661 / 0.664, 0.740 / 0.955 | 0.923, 0.726 / 0.730, 0.794 / 0.955 |
+| the same with batch norm, an 8-channel stem (`--stem 8`) | 5 073 | 7.6 M | 0.910, 0.655 / 0.655, 0.710 / 0.973 | 0.929, 0.737 / 0.739, 0.800 / 0.955 |
 
 Other rows: a = 0.25 / 0.75 with the big network 0.748 / 0.741 (w = 1), with the separable
 one 0.744 / 0.736 and 0.744 / 0.728; stacking the big network's score into the trees 0.714 /
 0.719 (test 0.770 / 0.975), into the own features alone 0.711 / 0.719. Paired frame bootstrap
 of the averaged separable network's gain over the trees (second seed, pooled OOF, w = 1, 300
-resamples): +0.020 +- 0.012, 90 %: -0.000..+0.039, a gain in 95 % of resamples.
+resamples): +0.020 +- 0.012, 90 %: -0.000..+0.039, a gain in 95 % of resamples; with the
+8-channel stem +0.011 +- 0.013 (78 %).
 
 What it says:
 - a network that sees the frame, trained with dense labels, is as good alone as everything
@@ -67,10 +69,13 @@ What it says:
 - capacity at full 1/4 resolution matters: 8-channel networks add little (0.723-0.734), the
   separable network keeps most of the big one's gain at 1/17 of its MACs, but only when
   trained with batch norm (without it: 0.730, paired gain +0.001 +- 0.012);
-- cost: the separable network is ~10 M multiply-adds per 640x480 frame, against the vision
-  step's 0.47 ms today. grassd would need it in Rust, trained by `grassd train` (backprop
-  through batch norm, folded into the weights at export), with SIMD kernels to stay inside
-  the 1 ms budget. Not built.
+- cost: the separable network is 10.4 M multiply-adds per 640x480 frame. Its forward pass in
+  Rust, channels-last with autovectorised AVX2 + FMA loops (`examples/net_cost.rs`, random
+  weights), takes a median of 0.80-0.83 ms (8-channel stem: 0.68-0.71 ms) in four runs on this machine, next to the
+  vision step's 0.45 ms: ~1.3 ms together, over the 1 ms budget. grassd would need it
+  trained by `grassd train` (backprop through batch norm, folded into the weights at
+  export) and faster kernels (register-blocked pointwise layers, the input taken from the
+  pixels the block pass already samples). Not built.
 """
 import argparse
 import os
@@ -109,7 +114,7 @@ def load_frames(d, data, scale_in):
     return np.stack(inputs), np.stack(targets), np.stack(weights)
 
 
-def network(channels, width, scale_in, tiny=False):
+def network(channels, width, scale_in, tiny=False, stem=None):
     """Stride-2 stages from 1/scale_in down to 1/16, then dilated 3x3s and a 1x1 logit. `tiny`:
     `width` channels throughout, no batch norm (what grassd could afford per frame and train
     itself): 3x3 convolutions of stride 2 down to 1/16, then 3x3 dilated 1, 2, 4, 8, then 1x1."""
@@ -132,7 +137,8 @@ def network(channels, width, scale_in, tiny=False):
                     nn.Conv2d(cin, cout, 1, bias=not bn), *norm, nn.ReLU(inplace=True)]
 
         assert scale_in == 4
-        layers = block(channels, width, 2) + separable(width, 2 * width, 2)
+        stem = stem or width
+        layers = block(channels, stem, 2) + separable(stem, 2 * width, 2)
         for dilation in (2, 4, 8):
             layers += separable(2 * width, 2 * width, 1, dilation)
         return nn.Sequential(*layers, nn.Conv2d(2 * width, 1, 1))
@@ -156,12 +162,12 @@ def network(channels, width, scale_in, tiny=False):
                          *block(3 * w, 3 * w, 1, 8), nn.Conv2d(3 * w, 1, 1))
 
 
-def train(x, t, wt, epochs, width, scale_in, seed, tiny=False, lr=3e-3):
+def train(x, t, wt, epochs, width, scale_in, seed, tiny=False, lr=3e-3, stem=None):
     import torch
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    net = network(x.shape[1], width, scale_in, tiny)
+    net = network(x.shape[1], width, scale_in, tiny, stem)
     opt = torch.optim.AdamW(net.parameters(), lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=epochs * ((len(x) + 7) // 8))
     xt, tt, wtt = map(torch.from_numpy, (x, t, wt))
@@ -241,6 +247,7 @@ def main():
     ap.add_argument("--tiny", action="store_true")
     ap.add_argument("--separable", action="store_true")
     ap.add_argument("--no-bn", action="store_true", help="with --separable: no batch norm")
+    ap.add_argument("--stem", type=int, default=None, help="with --separable: stem channels (default: width)")
     ap.add_argument("--stack", action="store_true")
     ap.add_argument("--trees-cache", default="")
     ap.add_argument("--lr", type=float, default=3e-3)
@@ -264,16 +271,16 @@ def main():
         tr = np.where(~frame_test & (frame_fold != j))[0]
         te = np.where(~frame_test & (frame_fold == j))[0]
         t1 = time.time()
-        net = train(x[tr], t[tr], wt[tr], a.epochs, a.width, a.scale_in, seed=j + 100 * a.seed, tiny=("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny, lr=a.lr)
+        net = train(x[tr], t[tr], wt[tr], a.epochs, a.width, a.scale_in, seed=j + 100 * a.seed, tiny=("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny, lr=a.lr, stem=a.stem)
         s = block_scores(net, x, d, te, a.scale_in)
         oof[np.isin(d.frame, te)] = s[np.isin(d.frame, te)]
         test_sum += block_scores(net, x, d, test_frames, a.scale_in)
         print(f"# fold {j}: {len(tr)} training frames, {time.time() - t1:.0f} s", flush=True)
     oof[d.test] = test_sum[d.test] / fs.FOLDS
-    params = sum(p.numel() for p in network(x.shape[1], a.width, a.scale_in, ("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny).parameters())
+    params = sum(p.numel() for p in network(x.shape[1], a.width, a.scale_in, ("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny, a.stem).parameters())
     print(f"\n| experiment | OOF AUC | OOF obstacle recall, spread w = 0 / 1 | test obstacle / grass recall |\n"
           f"|---|---|---|---|")
-    fs.report(d, f"network alone ({('separable, no batch norm, ' if a.no_bn else 'separable, ') if a.separable else 'tiny, ' if a.tiny else ''}input 1/{a.scale_in}, width {a.width}, {params} weights, {a.epochs} epochs)", oof)
+    fs.report(d, f"network alone ({('separable, no batch norm, ' if a.no_bn else 'separable, ') if a.separable else 'tiny, ' if a.tiny else ''}input 1/{a.scale_in}, width {a.width}{f', stem {a.stem}' if a.stem else ''}, {params} weights, {a.epochs} epochs)", oof)
     np.save(f"/tmp/cnn_oof_s{a.seed}_{'sep_' if a.separable else 'tiny_' if a.tiny else ''}{a.scale_in}_{a.width}_{a.epochs}.npy", oof)
     if not a.no_stack:
         base = np.concatenate([d.rows[:, :fs.OWN], d.rows[:, fs.FIRST_PATCH:fs.FIRST_PATCH + fs.PATCH_LEN]], 1)
