@@ -48,6 +48,7 @@ LightGBM depth 6 x 150, OOF 0.712 / 0.728, test 0.770 / 0.949):
 | separable, 1/4, 100 epochs | 5 921 | 10.4 M, 1.7 ms | 0.921, 0.711 / 0.713, 0.759 / 0.955 | 0.933, 0.750 / 0.746, 0.800 / 0.953 |
 | the same, second seed | 5 921 | | 0.911, 0.679 / 0.683, 0.735 / 0.973 | 0.927, 0.748 / 0.748, 0.809 / 0.951 |
 | the same without batch norm (biases instead) | 5 777 | 10.4 M | 0.894, 0.661 / 0.664, 0.740 / 0.955 | 0.923, 0.726 / 0.730, 0.794 / 0.955 |
+| second seed, a block scored by the logit at its centre (`--centre`, as `examples/net_cost.rs`) | 5 921 | | 0.910, 0.673 / 0.681, 0.730 / 0.974 | 0.927, 0.745 / 0.747, 0.806 / 0.953 |
 | the same with batch norm, an 8-channel stem (`--stem 8`) | 5 073 | 7.6 M | 0.910, 0.655 / 0.655, 0.710 / 0.973 | 0.929, 0.737 / 0.739, 0.800 / 0.955 |
 
 Other rows: a = 0.25 / 0.75 with the big network 0.748 / 0.741 (w = 1), with the separable
@@ -191,8 +192,9 @@ def train(x, t, wt, epochs, width, scale_in, seed, tiny=False, lr=3e-3, stem=Non
     return net
 
 
-def block_scores(net, x, d, frames, scale_in):
-    """Per dump row of `frames`: mean upsampled logit over the row's 31x31 block."""
+def block_scores(net, x, d, frames, scale_in, centre=False):
+    """Per dump row of `frames`: mean upsampled logit over the row's 31x31 block, or with
+    `centre` the logit map sampled bilinearly at the block's centre (`examples/net_cost.rs`)."""
     import torch
     import torch.nn.functional as F
 
@@ -204,7 +206,11 @@ def block_scores(net, x, d, frames, scale_in):
             logit = net(torch.from_numpy(x[f:f + 1]))
             h, w = x.shape[2] * scale_in, x.shape[3] * scale_in
             full = F.interpolate(logit, size=(h, w), mode="bilinear", align_corners=False)
-            blocks = F.avg_pool2d(full[:, :, :rows * fs.BLOCK, :cols * fs.BLOCK], fs.BLOCK)[0, 0]
+            if centre:
+                c = fs.BLOCK // 2
+                blocks = full[0, 0, c:rows * fs.BLOCK:fs.BLOCK, c:cols * fs.BLOCK:fs.BLOCK]
+            else:
+                blocks = F.avg_pool2d(full[:, :, :rows * fs.BLOCK, :cols * fs.BLOCK], fs.BLOCK)[0, 0]
             out[f] = blocks.numpy().ravel()
     s = np.zeros(len(d.rows))
     for f, grid in out.items():
@@ -252,6 +258,8 @@ def main():
     ap.add_argument("--trees-cache", default="")
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--centre", action="store_true",
+                    help="score a block by the logit at its centre, not its mean")
     a = ap.parse_args()
     torch.set_num_threads(2)
     d = fs.Dump(a.dump)
@@ -272,9 +280,9 @@ def main():
         te = np.where(~frame_test & (frame_fold == j))[0]
         t1 = time.time()
         net = train(x[tr], t[tr], wt[tr], a.epochs, a.width, a.scale_in, seed=j + 100 * a.seed, tiny=("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny, lr=a.lr, stem=a.stem)
-        s = block_scores(net, x, d, te, a.scale_in)
+        s = block_scores(net, x, d, te, a.scale_in, a.centre)
         oof[np.isin(d.frame, te)] = s[np.isin(d.frame, te)]
-        test_sum += block_scores(net, x, d, test_frames, a.scale_in)
+        test_sum += block_scores(net, x, d, test_frames, a.scale_in, a.centre)
         print(f"# fold {j}: {len(tr)} training frames, {time.time() - t1:.0f} s", flush=True)
     oof[d.test] = test_sum[d.test] / fs.FOLDS
     params = sum(p.numel() for p in network(x.shape[1], a.width, a.scale_in, ("separable-no-bn" if a.no_bn else "separable") if a.separable else a.tiny, a.stem).parameters())
