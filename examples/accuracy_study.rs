@@ -248,7 +248,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use grassd::frame::{load_gray, load_rgb, RgbImage};
+use grassd::frame::{load_mask, load_rgb, RgbImage};
 use grassd::vision::classifier::{
     Classifier, GaussianRatio, Logistic, Mahalanobis, Samples, TreeParams, Trees,
 };
@@ -503,7 +503,7 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
             .to_string_lossy()
             .into_owned();
         let img = load_rgb(&dir.join("rgb.jpg"))?;
-        let mask = load_gray(&dir.join("grass_mask.png"))?;
+        let mask = load_mask(&dir.join("grass_mask.png"))?;
         if (mask.width, mask.height) != (img.width, img.height) {
             bail!("{}: mask size differs from image", dir.display());
         }

@@ -54,6 +54,8 @@ pub enum FrameError {
     },
     #[error("image is empty (0x0)")]
     Empty,
+    #[error("{}: not a grass mask: {reason} (a mask is an 8-bit greyscale PNG of 255 = grass, 0 = not grass, 128 = ignore)", path.display())]
+    Mask { path: PathBuf, reason: String },
 }
 
 impl RgbImage {
@@ -183,6 +185,40 @@ pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage, FrameError> {
 /// Reads a PNG or JPEG file as RGB8.
 pub fn load_rgb(path: &Path) -> Result<RgbImage, FrameError> {
     decode_rgb(path, &read_bytes(path)?)
+}
+
+/// The values a grass mask may hold: grass, not grass, ignore.
+pub const MASK_VALUES: [u8; 3] = [255, 0, 128];
+
+/// Reads a grass mask: an 8-bit greyscale image whose every pixel is one of
+/// [`MASK_VALUES`]. Anything else is refused, never converted: a colour, 16-bit or 0/1 mask
+/// read by luma would silently turn grass into "ignore" or "not grass".
+pub fn load_mask(path: &Path) -> Result<GrayImage, FrameError> {
+    let bytes = read_bytes(path)?;
+    check_jpeg_complete(path, &bytes)?;
+    let img = decode(path, &bytes)?;
+    let bad = |reason: String| FrameError::Mask {
+        path: path.to_owned(),
+        reason,
+    };
+    let image::DynamicImage::ImageLuma8(img) = img else {
+        return Err(bad(format!("its pixels are {:?}", img.color())));
+    };
+    let (w, h) = img.dimensions();
+    let data = img.into_raw();
+    if let Some(i) = data.iter().position(|v| !MASK_VALUES.contains(v)) {
+        return Err(bad(format!(
+            "pixel ({}, {}) is {}",
+            i % w as usize,
+            i / w as usize,
+            data[i]
+        )));
+    }
+    Ok(GrayImage {
+        width: w as usize,
+        height: h as usize,
+        data,
+    })
 }
 
 /// Reads a PNG or JPEG file as 8-bit grey (a colour file is converted by luma).

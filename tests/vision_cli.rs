@@ -431,3 +431,154 @@ fn ycor_dev_trains_and_evaluates_when_the_shared_dataset_is_present() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(j["blocks"].as_u64().unwrap() > 0);
 }
+
+/// A frames dataset of 2 frames whose masks go through `edit` first.
+fn frames_with_masks(root: &Path, edit: impl Fn(&mut GrayImage)) {
+    for i in 0..2 {
+        let d = root.join(format!("frame{i:03}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let (img, mut mask) = synthetic_frame(96, 72, 7 + i as u64);
+        edit(&mut mask);
+        frame::save_rgb_png(&d.join("rgb.png"), &img).unwrap();
+        frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    }
+}
+
+#[test]
+fn a_mask_that_is_not_0_128_255_greyscale_is_bad_input_naming_the_mask_and_the_pixel() {
+    let dir = tempfile::tempdir().unwrap();
+    // A 0/1 mask: read by value it would be "not grass" everywhere.
+    let ones = dir.path().join("ones");
+    frames_with_masks(&ones, |m| {
+        m.data.iter_mut().for_each(|v| *v = (*v == 255) as u8)
+    });
+    assert_bad_input(
+        &["eval", "--data", s(&ones), "--split", "all"],
+        &[
+            "frame000/grass_mask.png",
+            "not a grass mask",
+            "pixel (0, 0) is 1",
+        ],
+    );
+    // A colour mask: by luma, green grass would turn into "ignore".
+    let colour = dir.path().join("colour");
+    frames_with_masks(&colour, |_| {});
+    let (_, mask) = synthetic_frame(96, 72, 7);
+    let mut rgb = RgbImage::new(96, 72);
+    for (i, &v) in mask.data.iter().enumerate() {
+        rgb.put_pixel(i % 96, i / 96, [0, v, 0]);
+    }
+    frame::save_rgb_png(&colour.join("frame000/grass_mask.png"), &rgb).unwrap();
+    assert_bad_input(
+        &["eval", "--data", s(&colour), "--split", "all"],
+        &["frame000/grass_mask.png", "not a grass mask", "Rgb8"],
+    );
+}
+
+#[test]
+fn a_frame_folder_without_its_mask_is_bad_input_not_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 3);
+    std::fs::remove_file(data.join("frame001/grass_mask.png")).unwrap();
+    assert_bad_input(
+        &["eval", "--data", s(&data), "--split", "all"],
+        &["frame001/rgb.png", "frame folder has no mask"],
+    );
+}
+
+#[test]
+fn eval_on_masks_that_label_nothing_is_bad_input_not_a_table_of_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("void");
+    frames_with_masks(&data, |m| m.data.fill(128));
+    assert_bad_input(
+        &["eval", "--data", s(&data), "--split", "all"],
+        &["no labelled blocks in the 2 frame(s)"],
+    );
+}
+
+#[test]
+fn calibrate_without_obstacle_blocks_is_bad_input_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("all-grass");
+    frames_with_masks(&data, |m| m.data.fill(255));
+    let out = dir.path().join("calibrated.json");
+    assert_bad_input(
+        &[
+            "calibrate",
+            "--data",
+            s(&data),
+            "--model",
+            s(&fixture("models/default.json")),
+            "--out",
+            s(&out),
+        ],
+        &["no obstacle blocks"],
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn outputs_that_cannot_be_written_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 2);
+    let missing = dir.path().join("no-such-folder");
+    let json = missing.join("eval.json");
+    let model = missing.join("model.json");
+    assert_bad_input(
+        &[
+            "eval",
+            "--data",
+            s(&data),
+            "--split",
+            "all",
+            "--json",
+            s(&json),
+        ],
+        &["--json", "no-such-folder", "does not exist"],
+    );
+    assert_bad_input(
+        &[
+            "train",
+            "--data",
+            s(&data),
+            "--block",
+            "16",
+            "--out",
+            s(&model),
+        ],
+        &["--out", "no-such-folder", "does not exist"],
+    );
+}
+
+#[test]
+fn models_whose_scores_cannot_be_trusted_are_bad_input_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(fixture("models/default.json")).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Weights that sum past 1: votes beyond 0..1, the threshold meaningless.
+    let mut heavy = json.clone();
+    heavy["weights"]["hue"] = serde_json::json!(5.0);
+    // A tree base that overflows the 32-bit score: every block +inf, all "grass".
+    json["classifier"]["classifier"]["base"] = serde_json::json!(1e300);
+    for (name, model, says) in [
+        ("heavy.json", heavy, "weights sum to"),
+        ("overflow.json", json, "overflow a 32-bit score"),
+    ] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, serde_json::to_string(&model).unwrap()).unwrap();
+        assert_bad_input(
+            &[
+                "segment",
+                s(&fixture("replay/weed00.jpg")),
+                "--model",
+                s(&path),
+                "--out",
+                s(&dir.path().join("p.png")),
+            ],
+            &[name, says],
+        );
+    }
+}

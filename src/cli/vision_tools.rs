@@ -134,6 +134,26 @@ fn bad(msg: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(BadInput(msg.into()))
 }
 
+/// Refuses an output file that cannot be written (its folder is missing, or it is a folder)
+/// before any work is done, so a long training run does not end in a path error.
+fn check_output_file(flag: &str, path: &Path) -> anyhow::Result<()> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        return Err(bad(format!(
+            "{flag} {}: folder {} does not exist",
+            path.display(),
+            parent.display()
+        )));
+    }
+    if path.is_dir() {
+        return Err(bad(format!("{flag} {}: is a folder", path.display())));
+    }
+    Ok(())
+}
+
 fn load_model(path: Option<&Path>) -> anyhow::Result<(Model, String)> {
     match path {
         Some(p) => Ok((Model::load(p)?, p.display().to_string())),
@@ -198,6 +218,9 @@ fn segmenter_error(e: VisionError, image: &Path, model: &str) -> anyhow::Error {
             "{}: {e} (block size from {model})",
             image.display()
         )),
+        VisionError::InvalidModel { .. } | VisionError::InvalidGrid { .. } => {
+            bad(format!("{model}: {e}"))
+        }
         other => anyhow::Error::new(other).context(format!("segmenting {}", image.display())),
     }
 }
@@ -276,6 +299,7 @@ fn utc_date() -> String {
 }
 
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
+    check_output_file("--out", &args.out)?;
     let samples = discover(&args.data)?;
     let mut base = Model::thesis_default();
     base.block = args.block;
@@ -450,6 +474,17 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    for (flag, p) in [("--json", &args.json), ("--curve", &args.curve)] {
+        if let Some(p) = p {
+            check_output_file(flag, p)?;
+        }
+    }
+    if let Some(p) = args.plots.as_ref().filter(|p| p.exists() && !p.is_dir()) {
+        return Err(bad(format!(
+            "--plots {}: is a file, not a folder",
+            p.display()
+        )));
+    }
     let (model, model_name) = load_model(args.model.as_deref())?;
     let samples: Vec<Sample> = discover(&args.data)?
         .into_iter()
@@ -474,6 +509,13 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         side.add_frame(&l, &s.image)?;
         progress.step();
     }
+    if side.labelled_blocks() == 0 {
+        return Err(bad(format!(
+            "no labelled blocks in the {} frame(s) of the {} split: every block is at least half \"ignore\" (128) in its mask, so nothing can be measured",
+            samples.len(),
+            args.split
+        )));
+    }
     println!(
         "model: {model_name} (split {}, {} frames)",
         args.split,
@@ -491,10 +533,10 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         j["split"] = serde_json::json!(args.split);
         side.add_json(&mut j);
         let text = serde_json::to_string_pretty(&j)? + "\n";
-        std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, text).map_err(|e| bad(format!("--json {}: {e}", p.display())))?;
     }
     if let Some(dir) = &args.plots {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::create_dir_all(dir).map_err(|e| bad(format!("--plots {}: {e}", dir.display())))?;
         for p in plot::write_all(dir, model.block, &report.points)? {
             println!("plot: {}", p.display());
         }
@@ -730,6 +772,11 @@ mod learned {
     }
 
     impl SideBySide {
+        /// Blocks with a label (not mostly "ignore") seen so far.
+        pub(super) fn labelled_blocks(&self) -> usize {
+            self.labels.len()
+        }
+
         pub(super) fn new(
             model: &Model,
             model_name: &str,
@@ -927,6 +974,7 @@ mod learned {
         }
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
+        check_output_file("--out", &args.out)?;
         for s in &samples {
             let l = load_sample(s)?;
             side.add_frame(&l, &s.image)?;
@@ -952,6 +1000,12 @@ mod learned {
                 .unwrap_or(Path::new("?"))
                 .display()
         );
+        if !side.labels.iter().any(|g| !g) {
+            // The threshold is chosen on grass alone; what it passes of obstacles must be seen.
+            return Err(bad(format!(
+                "{chosen_on}: no obstacle blocks, so what the new threshold lets through cannot be measured; label frames that show obstacles too"
+            )));
+        }
         let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on)
             .map_err(|err| bad(format!("{chosen_on}: {err}")))?;
         let old = e.threshold();

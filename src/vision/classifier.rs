@@ -1126,6 +1126,19 @@ impl BlockClassifier {
                 {
                     return Err("classifier: a tree holds a non-finite value".to_owned());
                 }
+                // Scores are summed in f32: the largest possible one must be a finite f32, or
+                // every block would score ±inf and the threshold would mean nothing.
+                let bound = t.base.abs()
+                    + t.leaf
+                        .chunks_exact(internal + 1)
+                        .map(|l| l.iter().fold(0f64, |m, v| m.max(v.abs() as f64)))
+                        .sum::<f64>();
+                if bound >= f32::MAX as f64 {
+                    return Err(format!(
+                        "classifier: base {} plus the largest leaves ({bound:e} in all) overflow a 32-bit score",
+                        t.base
+                    ));
+                }
                 Ok(())
             }
         }

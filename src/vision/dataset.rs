@@ -37,6 +37,8 @@ pub enum DatasetError {
         width: usize,
         height: usize,
     },
+    #[error("{}: frame folder has no mask {}", image.display(), mask.display())]
+    FrameWithoutMask { image: PathBuf, mask: PathBuf },
     #[error("{}: image has no mask {} in the mask folder", image.display(), expected.display())]
     MissingMask { image: PathBuf, expected: PathBuf },
     #[error(transparent)]
@@ -183,16 +185,22 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
         Layout::Frames | Layout::Auto => {
             for d in subdirs {
                 let mask = d.join("grass_mask.png");
-                if let (Some(image), true) = (frame_image(d), mask.is_file()) {
-                    out.push(Sample {
-                        name: d
-                            .file_name()
-                            .map(|s| s.to_string_lossy().into_owned())
-                            .unwrap_or_default(),
-                        image,
-                        label: Label::Mask(mask),
-                    });
+                let Some(image) = frame_image(d) else {
+                    continue; // not a frame folder
+                };
+                if !mask.is_file() {
+                    // Never skipped silently: a frame without its truth would vanish from the
+                    // figures unnoticed.
+                    return Err(DatasetError::FrameWithoutMask { image, mask });
                 }
+                out.push(Sample {
+                    name: d
+                        .file_name()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_default(),
+                    image,
+                    label: Label::Mask(mask),
+                });
             }
         }
         Layout::Patches => {
@@ -271,7 +279,7 @@ pub fn load(sample: &Sample) -> Result<Loaded, DatasetError> {
     let image = frame::load_rgb(&sample.image)?;
     let truth = match &sample.label {
         Label::Mask(p) => {
-            let m = frame::load_gray(p)?;
+            let m = frame::load_mask(p)?;
             if m.width != image.width || m.height != image.height {
                 return Err(DatasetError::MaskSize {
                     mask: p.clone(),

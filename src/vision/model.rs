@@ -385,11 +385,19 @@ impl Model {
                 ));
             }
         }
-        if w.iter().sum::<f64>() <= 0.0 {
-            return Err("weights are all zero".to_owned());
+        // Eq. 15 normalises the weights, so the vote is a share in 0..=1 and so is its threshold.
+        let sum = w.iter().sum::<f64>();
+        if (sum - 1.0).abs() > 0.01 {
+            return Err(format!("weights sum to {sum} (they must sum to 1, eq. 15)"));
         }
         if let Some(c) = &self.classifier {
             c.validate()?;
+            if c.features.subsample > self.block {
+                return Err(format!(
+                    "classifier.features.subsample = {} is larger than the block ({})",
+                    c.features.subsample, self.block
+                ));
+            }
         }
         if !(self.vote_threshold.is_finite() && (0.0..=1.0).contains(&self.vote_threshold)) {
             return Err(format!(

@@ -90,6 +90,21 @@ fn random_model(block: usize, stride: usize, seed: u64) -> Model {
     m.texture.centroid_y.sigma = 1.0;
     m.weights.mean_h = 0.05;
     m.weights.mean_v = 0.05;
+    // Renormalised to sum 1 (eq. 15), as every model must.
+    let sum: f64 = m.weight_array().iter().sum();
+    let w = &mut m.weights;
+    for v in [
+        &mut w.hue,
+        &mut w.var_h,
+        &mut w.var_v,
+        &mut w.area_h,
+        &mut w.area_v,
+        &mut w.centroid,
+        &mut w.mean_h,
+        &mut w.mean_v,
+    ] {
+        *v /= sum;
+    }
     m
 }
 
