@@ -54,7 +54,7 @@ pub enum FrameError {
     },
     #[error("image is empty (0x0)")]
     Empty,
-    #[error("{}: not a grass mask: {reason} (a mask is an 8-bit greyscale PNG of 255 = grass, 0 = not grass, 128 = ignore)", path.display())]
+    #[error("{}: not a grass mask: {reason} (a mask is a grey image of 255 = grass, 0 = not grass, 128 = ignore)", path.display())]
     Mask { path: PathBuf, reason: String },
 }
 
@@ -190,29 +190,34 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, FrameError> {
 /// The values a grass mask may hold: grass, not grass, ignore.
 pub const MASK_VALUES: [u8; 3] = [255, 0, 128];
 
-/// Reads a grass mask: an 8-bit greyscale image whose every pixel is one of
-/// [`MASK_VALUES`]. Anything else is refused, never converted: a colour, 16-bit or 0/1 mask
-/// read by luma would silently turn grass into "ignore" or "not grass".
+/// Reads a grass mask: an image whose every pixel is grey (any PNG encoding: 8- or 16-bit,
+/// grey, palette or RGB, opaque) with a value in [`MASK_VALUES`]. Anything else is refused,
+/// never converted: a colour or 0/1 mask read by luma would silently turn grass into "ignore"
+/// or "not grass".
 pub fn load_mask(path: &Path) -> Result<GrayImage, FrameError> {
     let bytes = read_bytes(path)?;
     check_jpeg_complete(path, &bytes)?;
     let img = decode(path, &bytes)?;
-    let bad = |reason: String| FrameError::Mask {
-        path: path.to_owned(),
-        reason,
-    };
-    let image::DynamicImage::ImageLuma8(img) = img else {
-        return Err(bad(format!("its pixels are {:?}", img.color())));
-    };
-    let (w, h) = img.dimensions();
-    let data = img.into_raw();
-    if let Some(i) = data.iter().position(|v| !MASK_VALUES.contains(v)) {
-        return Err(bad(format!(
-            "pixel ({}, {}) is {}",
-            i % w as usize,
-            i / w as usize,
-            data[i]
-        )));
+    let colour = img.color();
+    let rgba = img.into_rgba8();
+    let (w, h) = rgba.dimensions();
+    let mut data = Vec::with_capacity(w as usize * h as usize);
+    for (i, p) in rgba.pixels().enumerate() {
+        let [r, g, b, a] = p.0;
+        if r != g || g != b || a != 255 || !MASK_VALUES.contains(&r) {
+            let what = if a != 255 {
+                format!("transparent (alpha {a})")
+            } else if r != g || g != b {
+                format!("the colour ({r}, {g}, {b}) in a {colour:?} image")
+            } else {
+                format!("{r}")
+            };
+            return Err(FrameError::Mask {
+                path: path.to_owned(),
+                reason: format!("pixel ({}, {}) is {what}", i % w as usize, i / w as usize),
+            });
+        }
+        data.push(r);
     }
     Ok(GrayImage {
         width: w as usize,
@@ -287,4 +292,58 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
         libc::clock_gettime(clock, &mut ts);
     }
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mask_may_be_any_grey_encoding_of_the_three_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let values = [255u8, 0, 128, 255, 0, 128];
+        // RGB with equal channels
+        let mut rgb = RgbImage::new(3, 2);
+        for (i, &v) in values.iter().enumerate() {
+            rgb.put_pixel(i % 3, i / 3, [v, v, v]);
+        }
+        let rgb_path = dir.path().join("rgb.png");
+        save_rgb_png(&rgb_path, &rgb).unwrap();
+        // 16-bit grey (v * 257 is v at 8 bits)
+        let deep = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(3, 2, |x, y| {
+            image::Luma([values[(y * 3 + x) as usize] as u16 * 257])
+        });
+        let deep_path = dir.path().join("deep.png");
+        deep.save(&deep_path).unwrap();
+        for p in [&rgb_path, &deep_path] {
+            let m = load_mask(p).unwrap();
+            assert_eq!(
+                (m.width, m.height, m.data.as_slice()),
+                (3, 2, &values[..]),
+                "{p:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_mask_with_any_other_value_colour_or_transparency_is_refused_naming_the_pixel() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases: [([u8; 4], &str); 3] = [
+            ([1, 1, 1, 255], "pixel (1, 0) is 1"),
+            ([0, 255, 0, 255], "pixel (1, 0) is the colour (0, 255, 0)"),
+            ([255, 255, 255, 0], "pixel (1, 0) is transparent (alpha 0)"),
+        ];
+        for (k, (bad, says)) in cases.into_iter().enumerate() {
+            let img = image::RgbaImage::from_fn(2, 1, |x, _| {
+                image::Rgba(if x == 1 { bad } else { [255, 255, 255, 255] })
+            });
+            let path = dir.path().join(format!("bad{k}.png"));
+            img.save(&path).unwrap();
+            let err = load_mask(&path).unwrap_err().to_string();
+            assert!(
+                err.contains(&format!("bad{k}.png")) && err.contains(says),
+                "{err}"
+            );
+        }
+    }
 }

@@ -471,7 +471,11 @@ fn a_mask_that_is_not_0_128_255_greyscale_is_bad_input_naming_the_mask_and_the_p
     frame::save_rgb_png(&colour.join("frame000/grass_mask.png"), &rgb).unwrap();
     assert_bad_input(
         &["eval", "--data", s(&colour), "--split", "all"],
-        &["frame000/grass_mask.png", "not a grass mask", "Rgb8"],
+        &[
+            "frame000/grass_mask.png",
+            "not a grass mask",
+            "the colour (0, 255, 0) in a Rgb8 image",
+        ],
     );
 }
 
