@@ -151,17 +151,40 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
 
 /// Refuses a JPEG that lacks its end-of-image marker: the decoder would otherwise fill the
 /// missing part with grey and report success, and a half-grey frame must never be classified.
+///
+/// The marker segments are walked up to the first scan (so an EXIF thumbnail's own marker
+/// does not count), then the end-of-image marker is looked for anywhere after it: inside
+/// entropy-coded data an FF byte is always stuffed as FF 00, so FF D9 cannot appear there,
+/// and bytes after it (padding some cameras append) do not matter.
 fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
-    if bytes.starts_with(&[0xFF, 0xD8]) {
-        // EOI (FF D9) ends the file, allowing a little trailing padding; inside entropy-coded
-        // data an FF byte is always stuffed as FF 00, so FF D9 cannot appear there.
-        let tail = &bytes[bytes.len().saturating_sub(64)..];
-        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
-            return Err(FrameError::Decode {
-                path: path.to_owned(),
-                reason: "truncated JPEG (no end-of-image marker)".to_owned(),
-            });
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return Ok(());
+    }
+    let truncated = |what: &str| FrameError::Decode {
+        path: path.to_owned(),
+        reason: format!("truncated JPEG ({what})"),
+    };
+    let mut i = 2;
+    let scan = loop {
+        while bytes.get(i) == Some(&0xFF) && bytes.get(i + 1) == Some(&0xFF) {
+            i += 1; // fill bytes before a marker
         }
+        match (bytes.get(i), bytes.get(i + 1)) {
+            (Some(0xFF), Some(0xDA)) => break i,
+            (Some(0xFF), Some(0x01 | 0xD0..=0xD8)) => i += 2,
+            (Some(0xFF), Some(_)) => {
+                let Some(len) = bytes.get(i + 2..i + 4) else {
+                    return Err(truncated("ends inside a marker"));
+                };
+                i += 2 + u16::from_be_bytes([len[0], len[1]]) as usize;
+            }
+            (None, _) | (_, None) => return Err(truncated("no image data")),
+            // Not a marker where one must be: let the decoder name the damage.
+            _ => return Ok(()),
+        }
+    };
+    if !bytes[scan..].windows(2).any(|w| w == [0xFF, 0xD9]) {
+        return Err(truncated("no end-of-image marker"));
     }
     Ok(())
 }
@@ -297,6 +320,30 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_jpeg_is_complete_when_its_scan_ends_whatever_follows_and_truncated_otherwise() {
+        let photo = std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/fixtures/replay/weed00.jpg"
+        ))
+        .unwrap();
+        let p = Path::new("weed00.jpg");
+        assert!(check_jpeg_complete(p, &photo).is_ok());
+        let mut padded = photo.clone();
+        padded.extend_from_slice(&[0; 100]);
+        assert!(
+            check_jpeg_complete(p, &padded).is_ok(),
+            "padding after the end"
+        );
+        assert!(decode_rgb(p, &padded).is_ok());
+        for cut in [photo.len() - 2, photo.len() / 2, 600, 20, 3] {
+            let err = check_jpeg_complete(p, &photo[..cut])
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("truncated JPEG"), "cut at {cut}: {err}");
+        }
+    }
 
     #[test]
     fn a_mask_may_be_any_grey_encoding_of_the_three_values() {
