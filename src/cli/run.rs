@@ -65,6 +65,32 @@ pub fn log_filter(level: &str) -> String {
     }
 }
 
+/// A bug that panics on every frame (the worker catches it and counts the frame
+/// `processing`) must not flood the journal: the first 10 panics are reported in full by the
+/// standard hook, then every 1000th, with the running count.
+fn limit_panic_reports() {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static PANICS: AtomicU64 = AtomicU64::new(0);
+    let report = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let n = PANICS.fetch_add(1, Ordering::Relaxed) + 1;
+        if panic_report_due(n) {
+            report(info);
+            if n >= 10 {
+                tracing::error!(
+                    panics = n,
+                    "panics so far; only every 1000th is reported now"
+                );
+            }
+        }
+    }));
+}
+
+/// Whether the `n`th panic (from 1) is reported.
+fn panic_report_due(n: u64) -> bool {
+    n <= 10 || n % 1000 == 0
+}
+
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let loaded = load_for_run(args.config.as_deref());
     let filter = match &loaded {
@@ -72,6 +98,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Err(_) => crate::cli::logging::DEFAULT_FILTER.to_string(),
     };
     crate::cli::logging::init(&filter);
+    limit_panic_reports();
     let (cfg, demo) = loaded?;
     if demo {
         tracing::info!(
@@ -145,4 +172,15 @@ pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
         cfg.cameras.len()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn panics_are_reported_in_full_ten_times_then_every_thousandth() {
+        let reported: Vec<u64> = (1..=5000).filter(|&n| super::panic_report_due(n)).collect();
+        let mut want: Vec<u64> = (1..=10).collect();
+        want.extend([1000, 2000, 3000, 4000, 5000]);
+        assert_eq!(reported, want);
+    }
 }
