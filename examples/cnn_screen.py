@@ -56,7 +56,8 @@ one 0.744 / 0.736 and 0.744 / 0.728; stacking the big network's score into the t
 0.719 (test 0.770 / 0.975), into the own features alone 0.711 / 0.719. Paired frame bootstrap
 of the averaged separable network's gain over the trees (second seed, pooled OOF, w = 1, 300
 resamples): +0.020 +- 0.012, 90 %: -0.000..+0.039, a gain in 95 % of resamples; with the
-8-channel stem +0.011 +- 0.013 (78 %).
+8-channel stem +0.011 +- 0.013 (78 %). Control: other tree models averaged with the base
+(`feature_screen.py --only diversity`) give 0.704-0.733, so the gain is the network's.
 
 What it says:
 - a network that sees the frame, trained with dense labels, is as good alone as everything

@@ -11,7 +11,7 @@ over the train + validation frames, never the test frames.
         --data ../shared/datasets/ycor-dev --subsample 2   # the fourth round: --subsample 4
     pip install lightgbm scikit-learn opencv-python-headless   # not needed by grassd or CI
     python3 examples/feature_screen.py --dump /tmp/feat.bin --data ../shared/datasets/ycor-dev \
-        [--only baseline,capacity,frame,tables,spread,patch,channels,labels,blend,prototype,flip,curve,bootstrap]
+        [--only baseline,capacity,frame,tables,spread,patch,channels,labels,blend,prototype,flip,curve,bootstrap,diversity]
 
 The fifth round (channels .. bootstrap) reads the subsample-4 dump, which holds grassd's own
 coarse patch (columns FIRST_PATCH..), and also reports the 26 test frames.
@@ -44,7 +44,12 @@ Experiments:
   the mean of its score in the frame and in the mirrored frame (test-time augmentation);
 - curve: a learning curve, grouped 5-fold over all 150 frames with each fold's training
   frames thinned at random (nothing is chosen on it, so the test frames may take part);
-- bootstrap: frames resampled with replacement, to show how far one figure can be trusted.
+- bootstrap: frames resampled with replacement, to show how far one figure can be trusted;
+- diversity (sixth round's control): other tree models averaged with the base, against the
+  network of `examples/cnn_screen.py` (a = 0.5, w = 1; 2026-12-18, 6 min): trees on the patch
+  alone 0.457 alone, averaged 0.704; trees on a 3x3 context label 0.706 alone, averaged 0.720;
+  deep bagged trees (depth 8, 300 x 0.05, half the features) 0.734 alone, averaged 0.733. None
+  comes near the network's 0.746-0.756.
 
 Results (2026-12-16, dump at subsample 2; grassd's own trees on the same folds: 0.685):
 
@@ -268,7 +273,7 @@ def main():
     ap.add_argument("--dump", required=True)
     ap.add_argument("--data", default="../shared/datasets/ycor-dev")
     ap.add_argument("--only", default="baseline,capacity,frame,tables,spread,patch,"
-                    "channels,labels,blend,prototype,flip,curve,bootstrap")
+                    "channels,labels,blend,prototype,flip,curve,bootstrap,diversity")
     a = ap.parse_args()
     d = Dump(a.dump)
     own = d.rows[:, :OWN]
@@ -309,6 +314,33 @@ def main():
         patch(d, own, a.data)
     if any(e in only for e in ("channels", "labels", "blend", "prototype", "flip", "curve", "bootstrap")):
         fifth_round(d, own, a.data, only)
+    if "diversity" in only:
+        tree_diversity(d, own)
+
+
+def tree_diversity(d, own):
+    """Sixth round's control (`examples/cnn_screen.py` averages the trees with a network): do
+    other tree models, averaged with the base, give the same gain? Trees on the patch alone,
+    trees on a context label (the block's grass fraction mixed 1:8 with its neighbours' mean),
+    and deep bagged trees."""
+    patch = d.rows[:, FIRST_PATCH:FIRST_PATCH + PATCH_LEN]
+    base = np.concatenate([own, patch], 1)
+    trees = fit_scores(d, base, test=True)
+    report(d, "own + patch (the base)", trees)
+    f = np.nan_to_num(d.grass_fraction)
+    with np.errstate(all="ignore"):
+        nb = neighbour_mean(d, np.where(d.labelled, f, np.nan))
+    context = np.where(np.isnan(nb), f, (f + 8 * np.nan_to_num(nb)) / 9)
+    deep = dict(DEEP, max_depth=8, num_leaves=255, learning_rate=0.05, feature_fraction=0.5,
+                bagging_fraction=0.7, bagging_freq=1, seed=7)
+    for name, other in [
+        ("trees on the patch alone", fit_scores(d, patch, test=True)),
+        ("trees on the 3x3 context label", fit_scores(d, base, dict(DEEP, objective="cross_entropy"),
+                                                      label=context, test=True)),
+        ("deep bagged trees (depth 8, 300 x 0.05, half the features)", fit_scores(d, base, deep, rounds=300, test=True)),
+    ]:
+        report(d, name, other)
+        report(d, f"the base averaged with {name}, a = 0.5", (trees + other) / 2)
 
 
 DEEP = dict(objective="binary", learning_rate=0.1, num_leaves=64, max_depth=6,
