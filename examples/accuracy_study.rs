@@ -209,8 +209,8 @@
 //!   two seeds, test 0.800 / 0.953 and 0.809 / 0.951, gain over the trees +0.020 +- 0.012
 //!   (paired frame bootstrap), without batch norm 0.730; as a tree feature instead 0.719.
 //!   The lead for the issue; not built: it needs training in Rust, and its forward pass
-//!   (`examples/net_cost.rs`: 0.80-0.83 ms per 640x480 frame, autovectorised AVX2) with the
-//!   trees' 0.45 ms exceeds the 1 ms budget;
+//!   (`examples/net_cost.rs`: 0.55-0.58 ms per 640x480 frame with AVX2 + FMA kernels) with
+//!   the trees' 0.45 ms sits at the 1 ms budget;
 //! - per YCOR class, fourth round (LightGBM, own features, pooled OOF at the 95 % threshold):
 //!   obstacle recall smooth trail 0.740 (of 6 596 blocks), rough trail 0.549 (7 754), high
 //!   vegetation 0.715 (27 573: the most missed blocks, 7 854), low vegetation 0.161 (3 595),

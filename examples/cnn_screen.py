@@ -72,12 +72,12 @@ What it says:
   separable network keeps most of the big one's gain at 1/17 of its MACs, but only when
   trained with batch norm (without it: 0.730, paired gain +0.001 +- 0.012);
 - cost: the separable network is 10.4 M multiply-adds per 640x480 frame. Its forward pass in
-  Rust, channels-last with autovectorised AVX2 + FMA loops (`examples/net_cost.rs`, random
-  weights), takes a median of 0.80-0.83 ms (8-channel stem: 0.68-0.71 ms) in four runs on this machine, next to the
-  vision step's 0.45 ms: ~1.3 ms together, over the 1 ms budget. grassd would need it
-  trained by `grassd train` (backprop through batch norm, folded into the weights at
-  export) and faster kernels (register-blocked pointwise layers, the input taken from the
-  pixels the block pass already samples). Not built.
+  Rust (`examples/net_cost.rs`, random weights, channels-last) takes a median of 0.55-0.58 ms
+  with explicit AVX2 + FMA kernels (0.14 ms of it the scalar 1/4-scale input; autovectorised
+  loops 0.80-0.83 ms), next to the vision step's 0.45 ms: ~1.0 ms together, at the 1 ms
+  budget. grassd would need it trained by `grassd train` (backprop through batch norm, folded
+  into the weights at export) and its input taken from the pixels the block pass already
+  samples. Not built.
 """
 import argparse
 import os

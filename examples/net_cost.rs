@@ -5,8 +5,9 @@
 //! lifts pooled out-of-fold obstacle recall from 0.728 to ~0.75. Before building it, this
 //! times its forward pass the way grassd would run it: one 640x480 RGB frame, one thread,
 //! batch norm folded into the weights (so every layer is a convolution, a bias and a ReLU),
-//! activations channels-last so the inner loops run over contiguous channels and vectorise
-//! (AVX2 + FMA when the CPU has them, chosen at runtime like `vision::kernels`).
+//! activations channels-last. Two versions: plain loops over contiguous channels (compiled for
+//! baseline x86-64) and explicit AVX2 + FMA kernels that keep each output pixel's accumulators
+//! in registers (used when the CPU has them, chosen at runtime like `vision::kernels`).
 //!
 //! Layers (as in the script): the frame at 1/4 (160x120 area means; 7 planes: RGB normalised
 //! by the frame's mean and std + 1, RGB / 255, the row), a 3x3 stride-2 stem to `stem`
@@ -17,15 +18,19 @@
 //! ```text
 //! cargo run --release --example net_cost -- [--stem 16] [--frames 2000]
 //! ```
-//! Measured 2026-12-18 on this project's 2-vCPU machine, `--frames 3000`, four runs: 10.4 M
-//! multiply-adds, median 0.80-0.83 ms with AVX2 + FMA (1.15-1.20 ms baseline x86-64); with
-//! `--stem 8` 7.6 M, 0.68-0.71 ms. The vision step itself takes 0.45 ms, so the two together
-//! exceed the 1 ms budget.
+//! Measured 2026-12-18 on this project's 2-vCPU machine, `--frames 3000`: 10.4 M
+//! multiply-adds; explicit AVX2 + FMA kernels (accumulators in registers) median 0.55-0.58 ms
+//! in five runs, of which 0.14 ms is the scalar 1/4-scale input; the same loops left to the
+//! autovectoriser 0.80-0.83 ms, baseline x86-64 1.13-1.20 ms; `--stem 8` (7.6 M) 0.55 ms. The
+//! vision step itself takes 0.45 ms: together ~1.0 ms, at the 1 ms budget, so a port needs the
+//! input taken from the pixels the block pass already reads (or vectorised) to fit.
 use std::time::Instant;
 
 const W: usize = 640;
 const H: usize = 480;
 const WIDTH: usize = 32;
+/// The stages after the first, with their dilations.
+const DILATED: [(usize, usize); 3] = [(1, 2), (2, 4), (3, 8)];
 
 struct Net {
     stem: usize,
@@ -60,6 +65,31 @@ impl Net {
             pw: ins.map(|c| random(c * WIDTH, &mut s, 0.3)),
             pw_b: ins.map(|_| random(WIDTH, &mut s, 0.1)),
             head: random(WIDTH + 1, &mut s, 0.3),
+        }
+    }
+}
+
+/// One separable stage's weights: depthwise taps, pointwise matrix, biases.
+#[derive(Clone, Copy)]
+struct Stage<'a> {
+    dw: &'a [f32],
+    pw: &'a [f32],
+    bias: &'a [f32],
+}
+
+/// How a separable stage samples its input.
+#[derive(Clone, Copy)]
+struct Step {
+    stride: usize,
+    dilation: usize,
+}
+
+impl Net {
+    fn stage(&self, i: usize) -> Stage<'_> {
+        Stage {
+            dw: &self.dw[i],
+            pw: &self.pw[i],
+            bias: &self.pw_b[i],
         }
     }
 }
@@ -178,19 +208,15 @@ fn conv3x3_s2<const CIN: usize, const COUT: usize>(
 
 /// Depthwise 3x3 (stride 1 or 2, dilation d, padding d) on `C` channels, then pointwise to
 /// WIDTH with ReLU.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn separable<const C: usize>(
     x: &[f32],
-    w: usize,
-    h: usize,
-    stride: usize,
-    d: usize,
-    dw: &[f32],
-    pw: &[f32],
-    bias: &[f32],
+    (w, h): (usize, usize),
+    at: Step,
+    st: Stage,
     out: &mut [f32],
 ) {
+    let (stride, d, dw, pw, bias) = (at.stride, at.dilation, st.dw, st.pw, st.bias);
     let (wo, ho) = (w / stride, h / stride);
     let bias: &[f32; WIDTH] = bias.try_into().expect("WIDTH biases");
     for oy in 0..ho {
@@ -216,8 +242,11 @@ fn separable<const C: usize>(
 fn stem_stage<const S: usize>(net: &Net, s: &mut Scratch) {
     let (w4, h4) = (W / 4, H / 4);
     conv3x3_s2::<7, S>(&s.input, w4, h4, &net.stem_w, &net.stem_b, &mut s.stem);
-    let (dw, pw, b) = (&net.dw[0], &net.pw[0], &net.pw_b[0]);
-    separable::<S>(&s.stem, w4 / 2, h4 / 2, 2, 1, dw, pw, b, &mut s.a);
+    let down = Step {
+        stride: 2,
+        dilation: 1,
+    };
+    separable::<S>(&s.stem, (w4 / 2, h4 / 2), down, net.stage(0), &mut s.a);
 }
 
 #[inline(always)]
@@ -229,25 +258,24 @@ fn forward(net: &Net, rgb: &[u8], s: &mut Scratch) {
     } else {
         stem_stage::<16>(net, s);
     }
-    for (i, d) in [2, 4, 8].into_iter().enumerate() {
-        let l = i + 1;
-        separable::<WIDTH>(
-            &s.a,
-            w16,
-            h16,
-            1,
-            d,
-            &net.dw[l],
-            &net.pw[l],
-            &net.pw_b[l],
-            &mut s.b,
-        );
+    for (l, dilation) in DILATED {
+        let at = Step {
+            stride: 1,
+            dilation,
+        };
+        separable::<WIDTH>(&s.a, (w16, h16), at, net.stage(l), &mut s.b);
         std::mem::swap(&mut s.a, &mut s.b);
     }
+    head_and_blocks(net, s);
+}
+
+/// The 1x1 head, then a bilinear sample of the 1/16 logit map at each block's centre.
+#[inline(always)]
+fn head_and_blocks(net: &Net, s: &mut Scratch) {
+    let (w16, h16) = (W / 16, H / 16);
     for (p, l) in s.a.chunks_exact(WIDTH).zip(s.logit.iter_mut()) {
         *l = net.head[WIDTH] + p.iter().zip(&net.head).map(|(a, b)| a * b).sum::<f32>();
     }
-    // Bilinear sample of the 1/16 logit map at each block's centre.
     let (cols, rows) = ((W - 31) / 31 + 1, (H - 31) / 31 + 1);
     for r in 0..rows {
         for c in 0..cols {
@@ -263,12 +291,152 @@ fn forward(net: &Net, rgb: &[u8], s: &mut Scratch) {
     }
 }
 
-/// The same code compiled for AVX2 + FMA (the kernels are inlined into it).
+/// The same layers with explicit AVX2 + FMA kernels: per output pixel every accumulator
+/// stays in a register (8 channels each) across all taps.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
-unsafe fn forward_avx2(net: &Net, rgb: &[u8], s: &mut Scratch) {
-    forward(net, rgb, s)
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{head_and_blocks, prepare, tap, Net, Scratch, Stage, Step, DILATED, H, W, WIDTH};
+
+    /// Dense 3x3, stride 2, padding 1, `CIN` -> `8 * V` channels, then ReLU.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn conv3x3_s2<const CIN: usize, const V: usize>(
+        x: &[f32],
+        (w, h): (usize, usize),
+        k: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
+        let cout = 8 * V;
+        let (wo, ho) = (w / 2, h / 2);
+        assert!(x.len() >= w * h * CIN && k.len() >= 9 * CIN * cout && bias.len() >= cout);
+        assert!(out.len() >= wo * ho * cout);
+        for oy in 0..ho {
+            for ox in 0..wo {
+                // SAFETY (every load and store below): the asserts above bound each offset:
+                // bias < cout, tap pixel i < w * h so i * CIN + ci < x.len(), kernel
+                // (t * CIN + ci) * cout + 8 * v + 8 <= 9 * CIN * cout, output pixel
+                // (oy * wo + ox) * cout + cout <= wo * ho * cout.
+                let mut acc = [_mm256_setzero_ps(); V];
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_loadu_ps(bias.as_ptr().add(8 * v));
+                }
+                for t in 0..9 {
+                    let Some(i) = tap(ox, oy, t % 3, t / 3, 2, 1, w, h) else {
+                        continue;
+                    };
+                    let px = x.as_ptr().add(i * CIN);
+                    let kt = k.as_ptr().add(t * CIN * cout);
+                    for ci in 0..CIN {
+                        let b = _mm256_set1_ps(*px.add(ci));
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let kv = _mm256_loadu_ps(kt.add(ci * cout + 8 * v));
+                            *a = _mm256_fmadd_ps(b, kv, *a);
+                        }
+                    }
+                }
+                let o = out.as_mut_ptr().add((oy * wo + ox) * cout);
+                for (v, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                }
+            }
+        }
+    }
+
+    /// Depthwise 3x3 (stride, dilation d, padding d) on `8 * V` channels, then pointwise to
+    /// WIDTH (32) with ReLU.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn separable<const V: usize>(
+        x: &[f32],
+        (w, h): (usize, usize),
+        at: Step,
+        st: Stage,
+        out: &mut [f32],
+    ) {
+        let (stride, d, dw, pw, bias) = (at.stride, at.dilation, st.dw, st.pw, st.bias);
+        let c = 8 * V;
+        let (wo, ho) = (w / stride, h / stride);
+        assert!(c <= WIDTH && x.len() >= w * h * c && dw.len() >= 9 * c);
+        assert!(pw.len() >= c * WIDTH && bias.len() >= WIDTH && out.len() >= wo * ho * WIDTH);
+        let mut mid = [0f32; WIDTH];
+        for oy in 0..ho {
+            for ox in 0..wo {
+                // SAFETY (every load and store below): bounded by the asserts above as in
+                // `conv3x3_s2`: tap pixel i < w * h, depthwise taps t * c + 8 * v + 8 <= 9 * c,
+                // `mid` holds c <= WIDTH values, pointwise rows ci * WIDTH + 32 <= c * WIDTH,
+                // output pixel (oy * wo + ox) * WIDTH + WIDTH <= wo * ho * WIDTH.
+                let mut m = [_mm256_setzero_ps(); V];
+                for t in 0..9 {
+                    let Some(i) = tap(ox, oy, t % 3, t / 3, stride, d, w, h) else {
+                        continue;
+                    };
+                    let px = x.as_ptr().add(i * c);
+                    for (v, a) in m.iter_mut().enumerate() {
+                        let k = _mm256_loadu_ps(dw.as_ptr().add(t * c + 8 * v));
+                        *a = _mm256_fmadd_ps(_mm256_loadu_ps(px.add(8 * v)), k, *a);
+                    }
+                }
+                for (v, a) in m.iter().enumerate() {
+                    _mm256_storeu_ps(mid.as_mut_ptr().add(8 * v), *a);
+                }
+                let mut acc = [_mm256_setzero_ps(); WIDTH / 8];
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_loadu_ps(bias.as_ptr().add(8 * v));
+                }
+                for (ci, &mv) in mid[..c].iter().enumerate() {
+                    let b = _mm256_set1_ps(mv);
+                    let row = pw.as_ptr().add(ci * WIDTH);
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_fmadd_ps(b, _mm256_loadu_ps(row.add(8 * v)), *a);
+                    }
+                }
+                let o = out.as_mut_ptr().add((oy * wo + ox) * WIDTH);
+                for (v, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                }
+            }
+        }
+    }
+
+    /// [`super::forward`] with these kernels (the input, head and block sampling are shared).
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn forward(net: &Net, rgb: &[u8], s: &mut Scratch) {
+        let (w4, h4) = (W / 4, H / 4);
+        prepare(rgb, &mut s.input);
+        let (sw, sb) = (&net.stem_w, &net.stem_b);
+        let down = Step {
+            stride: 2,
+            dilation: 1,
+        };
+        // SAFETY (the kernel calls): AVX2 and FMA, this function's own contract.
+        if net.stem == 8 {
+            conv3x3_s2::<7, 1>(&s.input, (w4, h4), sw, sb, &mut s.stem);
+            separable::<1>(&s.stem, (w4 / 2, h4 / 2), down, net.stage(0), &mut s.a);
+        } else {
+            conv3x3_s2::<7, 2>(&s.input, (w4, h4), sw, sb, &mut s.stem);
+            separable::<2>(&s.stem, (w4 / 2, h4 / 2), down, net.stage(0), &mut s.a);
+        }
+        for (l, dilation) in DILATED {
+            let at = Step {
+                stride: 1,
+                dilation,
+            };
+            separable::<4>(&s.a, (W / 16, H / 16), at, net.stage(l), &mut s.b);
+            std::mem::swap(&mut s.a, &mut s.b);
+        }
+        head_and_blocks(net, s);
+    }
 }
 
 fn main() {
@@ -309,6 +477,36 @@ fn main() {
         + (W / 16 * H / 16) * (9 * stem + stem * WIDTH)
         + 3 * (W / 16 * H / 16) * (9 * WIDTH + WIDTH * WIDTH)
         + (W / 16 * H / 16) * WIDTH;
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // The two versions must compute the same network (up to FMA rounding).
+        forward(&net, &rgb, &mut s);
+        let scalar = s.blocks.clone();
+        // SAFETY: AVX2 and FMA were detected on this CPU above.
+        #[allow(unsafe_code)]
+        unsafe {
+            avx2::forward(&net, &rgb, &mut s)
+        };
+        let diff = scalar
+            .iter()
+            .zip(&s.blocks)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let scale = scalar.iter().map(|v| v.abs()).fold(0f32, f32::max);
+        println!("block logits, AVX2 against plain loops: max difference {diff:.2e} (largest logit {scale:.3})");
+        assert!(diff <= 1e-4 * scale.max(1.0), "the AVX2 kernels disagree");
+    }
+    let mut prep = Vec::with_capacity(frames);
+    for _ in 0..frames {
+        let t = Instant::now();
+        prepare(&rgb, &mut s.input);
+        prep.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    prep.sort_by(f64::total_cmp);
+    println!(
+        "of which the 1/4-scale input alone (scalar): median {:.3} ms",
+        prep[frames / 2]
+    );
     for vector in [false, true] {
         if vector && !avx2 {
             continue;
@@ -321,7 +519,7 @@ fn main() {
                 // SAFETY: AVX2 and FMA were detected on this CPU just above.
                 #[allow(unsafe_code)]
                 unsafe {
-                    forward_avx2(&net, &rgb, &mut s)
+                    avx2::forward(&net, &rgb, &mut s)
                 };
             } else {
                 forward(&net, &rgb, &mut s);
