@@ -586,3 +586,34 @@ fn models_whose_scores_cannot_be_trusted_are_bad_input_naming_the_file() {
         );
     }
 }
+
+#[test]
+fn segment_into_a_folder_and_an_alpha_no_better_than_chance_are_bad_input_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_bad_input(
+        &[
+            "segment",
+            s(&fixture("replay/weed00.jpg")),
+            "--out",
+            s(dir.path()),
+        ],
+        &["--out", "is a folder"],
+    );
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 2);
+    for alpha in ["NaN", "2", "-1", "0.2"] {
+        assert_bad_input(
+            &[
+                "train",
+                "--data",
+                s(&data),
+                "--block",
+                "16",
+                "--out",
+                s(&dir.path().join("m.json")),
+                &format!("--min-alpha={alpha}"),
+            ],
+            &["--min-alpha", "must be in 0.5..1"],
+        );
+    }
+}

@@ -308,6 +308,12 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     base.vote_threshold = args.vote_threshold;
     base.validate()
         .map_err(|r| bad(format!("training options: {r}")))?;
+    if !(0.5..1.0).contains(&args.min_alpha) {
+        return Err(bad(format!(
+            "--min-alpha {}: must be in 0.5..1 (alpha is an identifier's balanced accuracy; at 0.5 or below it is no better than chance)",
+            args.min_alpha
+        )));
+    }
     let train_set: Vec<&Sample> = samples
         .iter()
         .filter(|s| dataset::split_of(&s.name) == Split::Train)
@@ -545,6 +551,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
 }
 
 pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
+    check_output_file("--out", &args.out)?;
     let (model, model_name) = load_model(args.model.as_deref())?;
     let img = crate::frame::load_rgb(&args.image)?;
     let mut seg = Segmenter::new(&model, img.width, img.height)
