@@ -617,3 +617,45 @@ fn segment_into_a_folder_and_an_alpha_no_better_than_chance_are_bad_input_up_fro
         );
     }
 }
+
+#[test]
+fn a_block_larger_than_every_training_image_is_bad_input_not_a_model_of_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 3);
+    let out = dir.path().join("m.json");
+    assert_bad_input(
+        &[
+            "train",
+            "--data",
+            s(&data),
+            "--block",
+            "100",
+            "--out",
+            s(&out),
+        ],
+        &["--block 100", "larger than every training image"],
+    );
+    assert!(!out.exists(), "no model is written");
+}
+
+#[test]
+fn training_on_frames_that_are_all_grass_says_so_rather_than_blaming_the_identifiers() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("all-grass");
+    frames_with_masks(&data, |m| m.data.fill(255));
+    let out = dir.path().join("m.json");
+    assert_bad_input(
+        &[
+            "train",
+            "--data",
+            s(&data),
+            "--block",
+            "16",
+            "--out",
+            s(&out),
+        ],
+        &["validation split", "0 obstacle blocks", "alpha needs both"],
+    );
+    assert!(!out.exists(), "no model is written");
+}

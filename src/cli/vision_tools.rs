@@ -360,6 +360,12 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         let grid = seg.grid();
         grass.add_frame(&base, &l.image, &grid, seg.stats(), &l.truth);
     }
+    if skipped_small == train_set.len() {
+        return Err(bad(format!(
+            "--block {}: larger than every training image ({} skipped as too small)",
+            base.block, skipped_small
+        )));
+    }
     let mut model = grass.apply(&base).map_err(|r| {
         bad(format!(
             "{}: {r}",
@@ -387,6 +393,16 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         seg.compute_stats(l.image.view())?;
         let grid = seg.grid();
         alpha.add_frame(&scoring, &grid, seg.stats(), &l.truth);
+    }
+    let labelled = &alpha.report.combined;
+    if labelled.grass() == 0 || labelled.obstacles() == 0 {
+        return Err(bad(format!(
+            "the validation split ({} frames) has {} grass and {} obstacle blocks: alpha needs both \
+             (label more of those frames, or give more frames so the split holds some)",
+            val_set.len(),
+            labelled.grass(),
+            labelled.obstacles()
+        )));
     }
     let alphas = alpha.alphas();
     let (weights, cut) = train::normalised_weights(&alphas, args.min_alpha).ok_or_else(|| {
