@@ -41,6 +41,10 @@ struct Args {
     /// First frame number (so a restarted publisher can send different content).
     #[arg(long, default_value_t = 0)]
     first_frame: u64,
+    /// Start publishing only once every service has this many subscribers (or 60 s passed),
+    /// so subscribers that start slowly on a loaded machine still see the same frames.
+    #[arg(long, default_value_t = 0)]
+    wait_subscribers: usize,
 }
 
 /// Freespace bins the fake publishes (0.5° each).
@@ -124,6 +128,22 @@ fn main() -> anyhow::Result<()> {
     };
     println!("ready");
     std::io::stdout().flush()?;
+    let waiting = Instant::now();
+    let connected = |p: &Publisher| {
+        p.freespace_subscribers() >= args.wait_subscribers
+            && (0..args.cameras.len()).all(|c| p.mask_subscribers(c) >= args.wait_subscribers)
+    };
+    while !connected(&publisher) {
+        if waiting.elapsed() > Duration::from_secs(60) {
+            eprintln!(
+                "fake_publisher: fewer than {} subscribers after 60 s; publishing anyway",
+                args.wait_subscribers
+            );
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    publisher.update_connections()?;
 
     let period = Duration::from_secs_f64(1.0 / args.rate_hz.max(0.001));
     let start = Instant::now();

@@ -494,6 +494,8 @@ fn the_python_subscriber_decodes_the_same_values_as_the_rust_listener_for_each_s
             "100",
             "--count",
             "600",
+            "--wait-subscribers",
+            "2",
             "--dump",
             pub_dump.to_str().unwrap(),
         ],
