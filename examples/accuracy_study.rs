@@ -256,6 +256,7 @@ use grassd::vision::features::{
     FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, FIRST_PATCH_FEATURE,
     NUM_FEATURES,
 };
+use grassd::vision::net::{self, Example, Net, TrainParams as NetParams, Trainer};
 use grassd::vision::operating_point::{self, metrics_at, roc_auc, Metrics};
 use grassd::vision::postfilter::{NeighbourSpread, PostFilter};
 use grassd::vision::stats::{self as thesis_stats, BlockStats, Features};
@@ -395,6 +396,8 @@ struct FrameBlocks {
     fractions: Vec<Option<f32>>,
     thesis: Vec<BlockStats>,
     mask: grassd::frame::GrayImage,
+    /// The frame as `vision::net` sees it, and its dense target.
+    net: Example,
 }
 
 /// Per cell: `None` when skipped, else the grass fraction of its non-ignored pixels.
@@ -447,6 +450,10 @@ struct Args {
     /// Run the grouped cross-validation experiments instead of the table.
     cv: bool,
     cv_folds: usize,
+    /// The `network` rows: epochs, blend weight, seed.
+    net_epochs: usize,
+    net_blend: f32,
+    net_seed: u64,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -463,6 +470,9 @@ fn parse_args() -> anyhow::Result<Args> {
         bench_model: None,
         cv: false,
         cv_folds: 5,
+        net_epochs: NetParams::default().epochs,
+        net_blend: 0.5,
+        net_seed: 0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -480,6 +490,9 @@ fn parse_args() -> anyhow::Result<Args> {
             "--bench-model" => a.bench_model = Some(v.into()),
             "--cv" => a.cv = v == "1",
             "--cv-folds" => a.cv_folds = v.parse()?,
+            "--net-epochs" => a.net_epochs = v.parse()?,
+            "--net-blend" => a.net_blend = v.parse()?,
+            "--net-seed" => a.net_seed = v.parse()?,
             _ => bail!("unknown option {k}"),
         }
     }
@@ -523,6 +536,11 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
             row[PROTO_AT..].copy_from_slice(p);
         }
         let fractions = block_labels(&mask.data, img.width, l.block, l.stride, l.cols, l.rows);
+        let net = Example {
+            input: net::net_input(&img.data, img.width, img.height)
+                .with_context(|| format!("{}: too small for the network", dir.display()))?,
+            target: net::Target::from_mask(&mask.data, img.width, img.height),
+        };
         let labels = fractions.iter().map(|f| f.map(|g| g >= 0.5)).collect();
         frames.push(FrameBlocks {
             part: part_of(&id),
@@ -534,6 +552,7 @@ fn load_frames(args: &Args, cfg: FeatureConfig) -> anyhow::Result<Vec<FrameBlock
             fractions,
             thesis: m.seg.stats().to_vec(),
             mask,
+            net,
         });
     }
     Ok(frames)
@@ -1063,6 +1082,13 @@ fn main() -> anyhow::Result<()> {
             rows.push(kfold_row(&args, &frames, &default, cfg, &crops, spread)?);
         }
     }
+    if args
+        .only
+        .as_ref()
+        .is_some_and(|o| "network".contains(o.as_str()))
+    {
+        rows.extend(network_rows(&args, &frames, cfg, &crops)?);
+    }
     print_table(&rows, args.target);
     if let Some(path) = &args.json {
         write_json(path, &args, &rows)?;
@@ -1084,18 +1110,7 @@ fn kfold_row(
     // The folds `grassd train` uses (frame numbers within 20 share a fold).
     let fold_of = |f: &FrameBlocks| grassd::vision::classifier::fold_of(&f.id, 3);
     let pool: Vec<&FrameBlocks> = frames.iter().filter(|f| f.part != Part::Test).collect();
-    let rows_of = |sel: &dyn Fn(&FrameBlocks) -> bool| -> (Vec<f32>, Vec<bool>) {
-        let (mut x, mut y) = (Vec::new(), Vec::new());
-        for f in pool.iter().filter(|f| sel(f)) {
-            for (i, l) in f.labels.iter().enumerate() {
-                if let Some(g) = l {
-                    x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
-                    y.push(*g);
-                }
-            }
-        }
-        (x, y)
-    };
+    let rows_of = |sel: &dyn Fn(&FrameBlocks) -> bool| labelled_rows(&pool, sel);
     let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
     for k in 0..3 {
         let (x, y) = rows_of(&|f| fold_of(f) != k);
@@ -1147,6 +1162,180 @@ fn kfold_row(
         score_us,
         train_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// The network of `vision::net` alone and averaged with the default trees, by the default
+/// protocol (`kfold_row`): nets trained on the 3 folds' complements give out-of-fold block
+/// logits for the threshold, a net trained on every train + validation frame scores the test
+/// frames. A block's network score is its logit map sampled at the block centre. Averaged:
+/// `(1 - a) * trees + a * network` per block, then the trees' neighbour spread.
+fn network_rows(
+    args: &Args,
+    frames: &[FrameBlocks],
+    cfg: FeatureConfig,
+    crops: &[RgbImage],
+) -> anyhow::Result<Vec<Row>> {
+    let t0 = Instant::now();
+    let kind = grassd::vision::classifier::ClassifierKind::Trees;
+    let (features, spread) = (kind.default_features(), kind.default_spread());
+    let fold_of = |f: &FrameBlocks| grassd::vision::classifier::fold_of(&f.id, 3);
+    let pool: Vec<&FrameBlocks> = frames.iter().filter(|f| f.part != Part::Test).collect();
+    let params = NetParams {
+        epochs: args.net_epochs,
+        seed: args.net_seed,
+        ..NetParams::default()
+    };
+    // Jobs 0..3 leave fold k out; job 3 sees every pool frame. Two at a time (one per core).
+    let train_net = |job: usize| -> (Net, Vec<f64>) {
+        let examples: Vec<Example> = pool
+            .iter()
+            .filter(|f| job == 3 || fold_of(f) != job)
+            .map(|f| f.net.clone())
+            .collect();
+        let mut t = Trainer::new(Net::init(args.net_seed * 100 + job as u64));
+        let losses = t.train(
+            &examples,
+            &NetParams {
+                seed: params.seed * 100 + job as u64,
+                ..params
+            },
+        );
+        (t.net, losses)
+    };
+    let nets: Vec<(Net, Vec<f64>)> = std::thread::scope(|s| {
+        let mut out = Vec::new();
+        for pair in [[0, 1], [2, 3]] {
+            let handles = pair.map(|j| s.spawn(move || train_net(j)));
+            for h in handles {
+                out.push(h.join().expect("training thread"));
+            }
+        }
+        out
+    });
+    for (j, (_, l)) in nets.iter().enumerate() {
+        eprintln!(
+            "network job {j}: loss {:.4} after epoch 1, {:.4} after epoch {}",
+            l.first().unwrap_or(&f64::NAN),
+            l.last().unwrap_or(&f64::NAN),
+            l.len()
+        );
+    }
+    let logits_of = |n: &Net, f: &FrameBlocks| -> Vec<f32> {
+        let map = n.forward(&f.net.input);
+        let c = args.block / 2;
+        (0..f.rows * f.cols)
+            .map(|i| {
+                let (r, col) = (i / f.cols, i % f.cols);
+                net::sample_at(
+                    &map,
+                    &f.net.input,
+                    col * args.stride + c,
+                    r * args.stride + c,
+                )
+            })
+            .collect()
+    };
+    let mut out_rows = Vec::new();
+    for blend in [1.0f32, args.net_blend] {
+        let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+        let (mut ste, mut yte) = (Vec::new(), Vec::new());
+        let score =
+            |f: &FrameBlocks, n: &Net, trees: Option<&Classifier>| -> (Vec<f32>, Vec<bool>) {
+                let net_logit = logits_of(n, f);
+                let cells = f.cols * f.rows;
+                let mut raw = vec![0f32; cells];
+                if let Some(t) = trees {
+                    t.score_all(&f.features, DIM, &mut raw);
+                }
+                for (r, z) in raw.iter_mut().zip(&net_logit) {
+                    *r = (1.0 - blend) * *r + blend * z;
+                }
+                let mut spread_out = vec![0f32; cells];
+                spread.apply(f.cols, f.rows, &raw, &mut spread_out);
+                f.labels
+                    .iter()
+                    .zip(spread_out)
+                    .filter_map(|(l, s)| l.map(|g| (s, g)))
+                    .unzip()
+            };
+        let train_trees = |sel: &dyn Fn(&FrameBlocks) -> bool| -> anyhow::Result<Classifier> {
+            let (x, y) = labelled_rows(&pool, sel);
+            Ok(Classifier::Trees(Trees::train(
+                &Samples::new(&x, DIM, &y)?,
+                &features,
+                TreeParams::default(),
+            )?))
+        };
+        for (k, (fold_net, _)) in nets.iter().take(3).enumerate() {
+            let trees = if blend < 1.0 {
+                Some(train_trees(&|f| fold_of(f) != k)?)
+            } else {
+                None
+            };
+            for f in pool.iter().filter(|f| fold_of(f) == k) {
+                let (sv, yv) = score(f, fold_net, trees.as_ref());
+                oof_s.extend(sv);
+                oof_y.extend(yv);
+            }
+        }
+        let op = operating_point::choose(&oof_s, &oof_y, args.target, "3-fold out-of-fold")?;
+        let trees = if blend < 1.0 {
+            Some(train_trees(&|_| true)?)
+        } else {
+            None
+        };
+        for f in frames.iter().filter(|f| f.part == Part::Test) {
+            let (sv, yv) = score(f, &nets[3].0, trees.as_ref());
+            ste.extend(sv);
+            yte.extend(yv);
+        }
+        let (cost_us, score_us) = match &trees {
+            Some(t) => measure_cost(crops, args, cfg, t)?,
+            None => (f64::NAN, f64::NAN),
+        };
+        out_rows.push(Row {
+            name: if blend < 1.0 {
+                format!(
+                    "{:.2} x trees own-block + coarse patch + {blend:.2} x network ({} epochs, seed {}), 3-fold threshold, spread {}",
+                    1.0 - blend,
+                    params.epochs,
+                    params.seed,
+                    spread.weight
+                )
+            } else {
+                format!(
+                    "network alone ({} epochs, seed {}), 3-fold threshold, spread {}",
+                    params.epochs, params.seed, spread.weight
+                )
+            },
+            test: metrics_at(&ste, &yte, op.threshold),
+            test_auc: roc_auc(&ste, &yte),
+            val: op.metrics,
+            threshold: op.threshold,
+            filtered: None,
+            cost_us,
+            score_us,
+            train_s: t0.elapsed().as_secs_f64(),
+        });
+    }
+    Ok(out_rows)
+}
+
+/// Feature rows and labels of the labelled blocks of the frames of `pool` that `sel` picks.
+fn labelled_rows(
+    pool: &[&FrameBlocks],
+    sel: &dyn Fn(&FrameBlocks) -> bool,
+) -> (Vec<f32>, Vec<bool>) {
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for f in pool.iter().filter(|f| sel(f)) {
+        for (i, l) in f.labels.iter().enumerate() {
+            if let Some(g) = l {
+                x.extend_from_slice(&f.features[i * DIM..(i + 1) * DIM]);
+                y.push(*g);
+            }
+        }
+    }
+    (x, y)
 }
 
 /// Scores of a frame's labelled cells as the pipeline computes them (every cell scored, then

@@ -83,6 +83,7 @@ pub mod fast_trees;
 pub mod features;
 pub mod kernels;
 pub mod model;
+pub mod net;
 pub mod operating_point;
 pub mod plot;
 pub mod postfilter;
