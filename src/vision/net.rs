@@ -24,7 +24,13 @@
 //! them alike.
 //!
 //! Not yet used by the daemon or `grassd train`: the accuracy study trains it with the default
-//! protocol to measure whether it earns its place (see `examples/accuracy_study.rs`).
+//! protocol to measure whether it earns its place (`examples/accuracy_study.rs --only
+//! network`, figures there). What using it needs: a `network` entry in the model file (these
+//! vectors; the loader calls [`Net::validate`]), `grassd train` training the three fold
+//! networks and the full one, and a fast forward pass with batch norm folded into the weights
+//! (`examples/net_cost.rs`, 0.55-0.58 ms per 640x480 frame with AVX2 + FMA kernels) checked
+//! against [`Net::forward`]. Training cost, measured: ~50 ms per frame and step on one core
+//! (about 7 min per network for 100 epochs over 83 ycor-dev frames).
 
 /// Planes of the network input.
 pub const INPUT_PLANES: usize = 7;
