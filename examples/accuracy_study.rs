@@ -211,6 +211,18 @@
 //!   The lead for the issue; not built: it needs training in Rust, and its forward pass
 //!   (`examples/net_cost.rs`: 0.55-0.58 ms per 640x480 frame with AVX2 + FMA kernels) with
 //!   the trees' 0.45 ms sits at the 1 ms budget;
+//! - seventh round, the sixth round's separable network trained in Rust (`vision::net`, by
+//!   the default protocol: three fold networks for the 3-fold threshold, one on all 124
+//!   train + validation frames for the test frames, 100 epochs, block score = the logit at
+//!   the block centre; `--only network [--net-seed S] [--net-epochs N] [--net-blend A]`,
+//!   2026-12-18, seed 0, 96 min on a shared machine of which the trees ~80): alone, test
+//!   grass 0.973 / obstacle 0.703, AUC 0.939 (3-fold OOF 0.950 / 0.658); averaged with the
+//!   default trees (a = 0.5, then the spread) test 0.963 / 0.779, balanced accuracy 0.871,
+//!   grass IoU 0.528, AUC 0.951, against the trees' 0.945 / 0.775 / AUC 0.942, but 3-fold OOF
+//!   0.950 / 0.725 against the trees' 0.737 (each fold network sees only ~83 frames). So it
+//!   reproduces PyTorch's gain on the test frames (AUC +0.009, more obstacles rejected at
+//!   higher grass recall) while the out-of-fold threshold figure does not move: one seed, not
+//!   adopted yet;
 //! - per YCOR class, fourth round (LightGBM, own features, pooled OOF at the 95 % threshold):
 //!   obstacle recall smooth trail 0.740 (of 6 596 blocks), rough trail 0.549 (7 754), high
 //!   vegetation 0.715 (27 573: the most missed blocks, 7 854), low vegetation 0.161 (3 595),

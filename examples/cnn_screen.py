@@ -77,7 +77,9 @@ What it says:
   loops 0.80-0.83 ms), next to the vision step's 0.45 ms: ~1.0 ms together, at the 1 ms
   budget. grassd would need it trained by `grassd train` (backprop through batch norm, folded
   into the weights at export) and its input taken from the pixels the block pass already
-  samples. Not built.
+  samples. Trained in Rust since (`src/vision/net.rs`, `accuracy_study --only network`):
+  averaged with the trees, test 0.779 at grass 0.963, AUC 0.951 (trees 0.775 / 0.945, AUC
+  0.942), but 3-fold OOF 0.725 against the trees' 0.737; not yet used by `grassd train`.
 """
 import argparse
 import os
