@@ -1199,10 +1199,10 @@ fn network_rows(
     };
     // Jobs 0..3 leave fold k out; job 3 sees every pool frame. Two at a time (one per core).
     let train_net = |job: usize| -> (Net, Vec<f64>) {
-        let examples: Vec<Example> = pool
+        let examples: Vec<&Example> = pool
             .iter()
             .filter(|f| job == 3 || fold_of(f) != job)
-            .map(|f| f.net.clone())
+            .map(|f| &f.net)
             .collect();
         let mut t = Trainer::new(Net::init(args.net_seed * 100 + job as u64));
         let losses = t.train(

@@ -84,6 +84,7 @@ pub mod features;
 pub mod kernels;
 pub mod model;
 pub mod net;
+pub mod net_infer;
 pub mod operating_point;
 pub mod plot;
 pub mod postfilter;

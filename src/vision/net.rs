@@ -23,14 +23,14 @@
 //! equal). Parameters live in one flat vector ([`Layout`]) so AdamW and the model file treat
 //! them alike.
 //!
-//! Not yet used by the daemon or `grassd train`: the accuracy study trains it with the default
-//! protocol to measure whether it earns its place (`examples/accuracy_study.rs --only
-//! network`, figures there). What using it needs: a `network` entry in the model file (these
-//! vectors; the loader calls [`Net::validate`]), `grassd train` training the three fold
-//! networks and the full one, and a fast forward pass with batch norm folded into the weights
-//! (`examples/net_cost.rs`, 0.55-0.58 ms per 640x480 frame with AVX2 + FMA kernels) checked
-//! against [`Net::forward`]. Training cost, measured: ~50 ms per frame and step on one core
-//! (about 7 min per network for 100 epochs over 83 ycor-dev frames).
+//! How it is used: `grassd train --network` trains one network per fold and one on every
+//! frame alongside the trees ([`super::classifier::learn_kfold`]), and stores the last as the
+//! model file's `classifier.network` ([`NetworkTerm`]: the network and its blend weight; the
+//! loader calls [`Net::validate`]). The pipeline runs it through [`super::net_infer`] (batch
+//! norm folded, AVX2 + FMA kernels, checked against [`Net::forward`]). The accuracy study
+//! measures it with the default protocol (`examples/accuracy_study.rs --only network`).
+//! Training cost, measured: ~50 ms per frame and step on one core (about 7 min per network for
+//! 100 epochs over 83 ycor-dev frames).
 
 /// Planes of the network input.
 pub const INPUT_PLANES: usize = 7;
@@ -151,7 +151,8 @@ impl Layout {
 }
 
 /// The learned network: parameters (see [`Layout`]) and batch norm's running statistics.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Net {
     pub params: Vec<f32>,
     pub running_mean: Vec<f32>,
@@ -272,6 +273,46 @@ impl Net {
         }
     }
 
+    /// The weights with each batch norm folded into the layer before it (inference only):
+    /// every layer becomes a convolution, a bias and a ReLU, as [`super::net_infer`] runs it.
+    pub(super) fn folded(&self) -> Folded {
+        let p = &self.params;
+        let bn = |layer: usize| -> (Vec<f32>, Vec<f32>) {
+            let (at, c) = Layout::bn_offsets(layer);
+            let (g, b) = self.gamma_beta(layer);
+            let scale: Vec<f32> = (0..c)
+                .map(|k| g[k] / (self.running_var[at + k] + BN_EPS).sqrt())
+                .collect();
+            let shift = (0..c)
+                .map(|k| b[k] - self.running_mean[at + k] * scale[k])
+                .collect();
+            (scale, shift)
+        };
+        // Weights laid out [..][out]: scale each output channel.
+        let scaled = |w: &[f32], scale: &[f32]| -> Vec<f32> {
+            w.iter()
+                .enumerate()
+                .map(|(i, v)| v * scale[i % scale.len()])
+                .collect()
+        };
+        let (stem_scale, stem_b) = bn(0);
+        let stage = |i: usize| {
+            let s = Layout::stage(i);
+            let (scale, shift) = bn(i + 1);
+            FoldedStage {
+                dw: p[s.dw..s.pw].to_vec(),
+                pw: scaled(&p[s.pw..s.gamma], &scale),
+                bias: shift,
+            }
+        };
+        Folded {
+            stem_w: scaled(&p[Layout::STEM_W..Layout::STEM_GAMMA], &stem_scale),
+            stem_b,
+            stages: [stage(0), stage(1), stage(2), stage(3)],
+            head: p[Layout::head()..Layout::head() + WIDTH + 1].to_vec(),
+        }
+    }
+
     fn gamma_beta(&self, layer: usize) -> (&[f32], &[f32]) {
         let p = &self.params;
         if layer == 0 {
@@ -283,6 +324,73 @@ impl Net {
             let s = Layout::stage(layer - 1);
             (&p[s.gamma..s.beta], &p[s.beta..s.beta + WIDTH])
         }
+    }
+}
+
+/// [`Net`]'s weights for inference, batch norm folded in (see [`Net::folded`]).
+#[derive(Clone, Debug)]
+pub(super) struct Folded {
+    /// `[tap][in][STEM]`.
+    pub stem_w: Vec<f32>,
+    pub stem_b: Vec<f32>,
+    pub stages: [FoldedStage; 4],
+    /// `WIDTH` weights, then the bias.
+    pub head: Vec<f32>,
+}
+
+/// One separable stage, folded: depthwise `[tap][in]`, pointwise `[in][WIDTH]`, its bias.
+#[derive(Clone, Debug)]
+pub(super) struct FoldedStage {
+    pub dw: Vec<f32>,
+    pub pw: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// The network as one term of a learned block classifier's score (`classifier.network` in the
+/// model file): a block's score before the neighbour spread is
+/// `(1 − blend) × classifier score + blend × the network's logit at the block's centre`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkTerm {
+    pub blend: f32,
+    pub net: Net,
+}
+
+impl NetworkTerm {
+    /// Checks the blend weight and the network; the reason names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.blend > 0.0 && self.blend <= 1.0) {
+            return Err(format!(
+                "classifier.network.blend = {} (must be above 0 and at most 1)",
+                self.blend
+            ));
+        }
+        self.net
+            .validate()
+            .map_err(|r| format!("classifier.network.net.{r}"))
+    }
+
+    /// `scores[i] = (1 − blend) · scores[i] + blend · logits[i]`.
+    pub fn blend_into(&self, logits: &[f32], scores: &mut [f32]) {
+        for (s, &z) in scores.iter_mut().zip(logits) {
+            *s = (1.0 - self.blend) * *s + self.blend * z;
+        }
+    }
+}
+
+/// The logit map sampled at the centre of every cell of a `cols` x `rows` grid of
+/// `block`-pixel cells `stride` apart (row-major into `out`), as [`sample_at`].
+pub fn cell_logits(
+    logit: &Map,
+    input: &Map,
+    (cols, rows): (usize, usize),
+    (block, stride): (usize, usize),
+    out: &mut [f32],
+) {
+    let c = block / 2;
+    for (i, o) in out.iter_mut().enumerate().take(cols * rows) {
+        let (r, col) = (i / cols, i % cols);
+        *o = sample_at(logit, input, col * stride + c, r * stride + c);
     }
 }
 
@@ -430,11 +538,19 @@ fn head(x: &Map, w: &[f32]) -> Map {
 /// 1/4 (means of 4x4 pixels; a partial last row or column of tiles is dropped), 7 planes.
 /// `None` when the frame is smaller than one input tile or `rgb` is too short.
 pub fn net_input(rgb: &[u8], width: usize, height: usize) -> Option<Map> {
+    let mut out = Map::default();
+    net_input_into(rgb, width, height, &mut out).then_some(out)
+}
+
+/// [`net_input`] into `out`, reusing its buffer (no allocation once it has the frame's size);
+/// false (and `out` untouched) when the frame is too small or `rgb` too short.
+pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool {
     let (w4, h4) = (width / IN_SCALE, height / IN_SCALE);
     if w4 == 0 || h4 == 0 || rgb.len() < width * height * 3 {
-        return None;
+        return false;
     }
-    let mut out = Map::zeros(h4, w4, INPUT_PLANES);
+    (out.h, out.w, out.c) = (h4, w4, INPUT_PLANES);
+    out.data.resize(h4 * w4 * INPUT_PLANES, 0.0);
     let mut sum = [0f64; 3];
     let mut sq = [0f64; 3];
     for y in 0..h4 {
@@ -472,7 +588,7 @@ pub fn net_input(rgb: &[u8], width: usize, height: usize) -> Option<Map> {
             o[3 + c] = (v / 255.0) as f32;
         }
     }
-    Some(out)
+    true
 }
 
 /// The logit map sampled bilinearly at full-resolution pixel `(x, y)` of a `width` x `height`
@@ -1017,7 +1133,7 @@ impl Trainer {
 
     /// Trains on `examples` (mirrored at random, raw colour planes scaled by a random gain in
     /// 0.8..1.2); returns the mean loss of each epoch.
-    pub fn train(&mut self, examples: &[Example], params: &TrainParams) -> Vec<f64> {
+    pub fn train(&mut self, examples: &[&Example], params: &TrainParams) -> Vec<f64> {
         let mut rng = Rng::new(params.seed ^ 0x5eed);
         let batches = examples.len().div_ceil(params.batch.max(1));
         let total = (params.epochs * batches).max(1);
@@ -1342,7 +1458,8 @@ mod tests {
             max_lr: 1e-2,
             ..TrainParams::default()
         };
-        let losses = t.train(&examples, &params);
+        let refs: Vec<&Example> = examples.iter().collect();
+        let losses = t.train(&refs, &params);
         assert!(
             losses.last().unwrap() < &(losses[0] * 0.5),
             "loss {losses:?}"

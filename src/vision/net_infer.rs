@@ -1,0 +1,430 @@
+//! The network's inference pass as the pipeline runs it (issue 7): batch norm folded into the
+//! weights, every buffer allocated once, and AVX2 + FMA kernels when the CPU has them.
+//!
+//! [`Net::forward`](super::net::Net::forward) is the reference: plain layers, batch norm
+//! applied as its own step, a fresh map per layer. This runs the same network with each
+//! layer a convolution, a bias and a ReLU, in buffers kept between frames, so a frame costs
+//! no allocation. Two builds of the layers: plain loops with the channel counts as constants
+//! (the scalar path, and what a CPU without AVX2 runs) and explicit AVX2 + FMA kernels that
+//! keep each output pixel's accumulators in registers across all taps (the shape measured by
+//! `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes agree with the
+//! reference to a relative 1e-4, not bit for bit (proptest below, every kernel set).
+
+use super::net::{self, Folded, Map, NetworkTerm, INPUT_PLANES, STAGES, STEM, WIDTH};
+
+/// Which build of the layers runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernels {
+    Plain,
+    /// AVX2 + FMA (x86-64, detected at runtime).
+    Avx2Fma,
+}
+
+impl Kernels {
+    /// The fastest set this CPU runs.
+    pub fn detect() -> Kernels {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return Kernels::Avx2Fma;
+        }
+        Kernels::Plain
+    }
+
+    /// Every set this CPU runs (for the tests).
+    pub fn available() -> Vec<Kernels> {
+        let mut v = vec![Kernels::Plain];
+        if Kernels::detect() == Kernels::Avx2Fma {
+            v.push(Kernels::Avx2Fma);
+        }
+        v
+    }
+}
+
+/// A network ready to score frames: folded weights and the per-frame buffers.
+#[derive(Clone, Debug)]
+pub struct NetRunner {
+    weights: Folded,
+    kernels: Kernels,
+    input: Map,
+    stem: Map,
+    a: Map,
+    b: Map,
+    logit: Map,
+}
+
+/// Output side of a 3x3 convolution with padding = dilation (as the reference).
+fn out_len(n: usize, stride: usize) -> usize {
+    n.div_ceil(stride)
+}
+
+fn reshape(m: &mut Map, h: usize, w: usize, c: usize) {
+    (m.h, m.w, m.c) = (h, w, c);
+    m.data.resize(h * w * c, 0.0);
+}
+
+impl NetRunner {
+    pub fn new(term: &NetworkTerm, kernels: Kernels) -> NetRunner {
+        NetRunner {
+            weights: term.net.folded(),
+            kernels,
+            input: Map::default(),
+            stem: Map::default(),
+            a: Map::default(),
+            b: Map::default(),
+            logit: Map::default(),
+        }
+    }
+
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
+    }
+
+    /// Scores one RGB frame: the network's logit at the centre of every cell of the
+    /// `cols` x `rows` grid of `block`-pixel cells `stride` apart, into `out`. False when the
+    /// frame is smaller than one input tile or `rgb` is short (then `out` is untouched).
+    pub fn cell_logits(
+        &mut self,
+        rgb: &[u8],
+        (width, height): (usize, usize),
+        grid: (usize, usize),
+        cells: (usize, usize),
+        out: &mut [f32],
+    ) -> bool {
+        let mut input = std::mem::take(&mut self.input);
+        if !net::net_input_into(rgb, width, height, &mut input) {
+            self.input = input;
+            return false;
+        }
+        self.forward(&input);
+        net::cell_logits(&self.logit, &input, grid, cells, out);
+        self.input = input;
+        true
+    }
+
+    /// The logit map of one input (from [`net::net_input`]): what
+    /// [`Net::forward`](super::net::Net::forward) computes, in this runner's buffers.
+    pub fn forward(&mut self, input: &Map) -> &Map {
+        assert_eq!(input.c, INPUT_PLANES, "network input planes");
+        let (h8, w8) = (out_len(input.h, 2), out_len(input.w, 2));
+        reshape(&mut self.stem, h8, w8, STEM);
+        let (h16, w16) = (out_len(h8, 2), out_len(w8, 2));
+        reshape(&mut self.a, h16, w16, WIDTH);
+        reshape(&mut self.b, h16, w16, WIDTH);
+        reshape(&mut self.logit, h16, w16, 1);
+        let w = &self.weights;
+        match self.kernels {
+            Kernels::Plain => {
+                stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem);
+                separable_plain::<STEM>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
+                for (i, &step) in STAGES.iter().enumerate().skip(1) {
+                    separable_plain::<WIDTH>(&self.a, step, &w.stages[i], &mut self.b);
+                    std::mem::swap(&mut self.a, &mut self.b);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2Fma => {
+                // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that
+                // this CPU has AVX2 and FMA, the kernels' one requirement.
+                #[allow(unsafe_code)]
+                unsafe {
+                    avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem);
+                    avx2::separable::<2>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
+                    for (i, &step) in STAGES.iter().enumerate().skip(1) {
+                        avx2::separable::<4>(&self.a, step, &w.stages[i], &mut self.b);
+                        std::mem::swap(&mut self.a, &mut self.b);
+                    }
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+        }
+        head(&self.a, &w.head, &mut self.logit);
+        &self.logit
+    }
+}
+
+/// The input pixel index read by tap `t` of output `(ox, oy)` at this stride and dilation
+/// (padding = dilation), or `None` in the padding.
+#[inline(always)]
+fn tap(ox: usize, oy: usize, t: usize, (stride, d): (usize, usize), x: &Map) -> Option<usize> {
+    let ix = (stride * ox + d * (t % 3)).checked_sub(d)?;
+    let iy = (stride * oy + d * (t / 3)).checked_sub(d)?;
+    (ix < x.w && iy < x.h).then_some(iy * x.w + ix)
+}
+
+/// `o += x · w`, `w` laid out `[CIN][COUT]`.
+#[inline(always)]
+fn mat_vec<const CIN: usize, const COUT: usize>(o: &mut [f32; COUT], x: &[f32], w: &[f32]) {
+    for ci in 0..CIN {
+        let row = &w[ci * COUT..][..COUT];
+        for co in 0..COUT {
+            o[co] += x[ci] * row[co];
+        }
+    }
+}
+
+#[inline(always)]
+fn store_relu<const N: usize>(out: &mut [f32], p: usize, o: &[f32; N]) {
+    for (d, v) in out[p * N..][..N].iter_mut().zip(o) {
+        *d = v.max(0.0);
+    }
+}
+
+/// Dense 3x3, stride 2, padding 1, 7 planes -> STEM, bias, ReLU.
+fn stem_plain(x: &Map, k: &[f32], bias: &[f32], out: &mut Map) {
+    let bias: [f32; STEM] = bias.try_into().expect("STEM biases");
+    for oy in 0..out.h {
+        for ox in 0..out.w {
+            let mut o = bias;
+            for t in 0..9 {
+                if let Some(i) = tap(ox, oy, t, (2, 1), x) {
+                    let px = &x.data[i * INPUT_PLANES..][..INPUT_PLANES];
+                    let kt = &k[t * INPUT_PLANES * STEM..][..INPUT_PLANES * STEM];
+                    mat_vec::<INPUT_PLANES, STEM>(&mut o, px, kt);
+                }
+            }
+            store_relu(&mut out.data, oy * out.w + ox, &o);
+        }
+    }
+}
+
+/// Depthwise 3x3 on `C` channels (stride, dilation; padding = dilation), then pointwise to
+/// WIDTH, bias, ReLU.
+fn separable_plain<const C: usize>(
+    x: &Map,
+    step: (usize, usize),
+    st: &net::FoldedStage,
+    out: &mut Map,
+) {
+    let bias: [f32; WIDTH] = st.bias.as_slice().try_into().expect("WIDTH biases");
+    for oy in 0..out.h {
+        for ox in 0..out.w {
+            let mut m = [0f32; C];
+            for t in 0..9 {
+                if let Some(i) = tap(ox, oy, t, step, x) {
+                    let px = &x.data[i * C..][..C];
+                    for ((acc, v), k) in m.iter_mut().zip(px).zip(&st.dw[t * C..][..C]) {
+                        *acc += v * k;
+                    }
+                }
+            }
+            let mut o = bias;
+            mat_vec::<C, WIDTH>(&mut o, &m, &st.pw);
+            store_relu(&mut out.data, oy * out.w + ox, &o);
+        }
+    }
+}
+
+/// 1x1 to one logit plus bias.
+fn head(x: &Map, w: &[f32], out: &mut Map) {
+    for (px, o) in x.data.chunks_exact(WIDTH).zip(out.data.iter_mut()) {
+        *o = w[WIDTH] + px.iter().zip(w).map(|(a, b)| a * b).sum::<f32>();
+    }
+}
+
+/// The same layers with explicit AVX2 + FMA kernels: per output pixel every accumulator
+/// stays in a register (8 channels each) across all taps.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{tap, Map, INPUT_PLANES, STEM, WIDTH};
+    use crate::vision::net::FoldedStage;
+
+    /// Dense 3x3, stride 2, padding 1, 7 planes -> STEM (16), bias, ReLU.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn stem(x: &Map, k: &[f32], bias: &[f32], out: &mut Map) {
+        const V: usize = STEM / 8;
+        let cin = INPUT_PLANES;
+        assert!(x.c == cin && x.data.len() >= x.w * x.h * cin);
+        assert!(k.len() >= 9 * cin * STEM && bias.len() >= STEM);
+        assert!(out.c == STEM && out.data.len() >= out.w * out.h * STEM);
+        for oy in 0..out.h {
+            for ox in 0..out.w {
+                // SAFETY (every load and store below): the asserts above bound each offset:
+                // bias < STEM; tap pixel i < x.w * x.h so i * cin + ci < x.data.len();
+                // kernel (t * cin + ci) * STEM + 8 * v + 8 <= 9 * cin * STEM; output pixel
+                // (oy * out.w + ox) * STEM + STEM <= out.data.len().
+                let mut acc = [_mm256_setzero_ps(); V];
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_loadu_ps(bias.as_ptr().add(8 * v));
+                }
+                for t in 0..9 {
+                    let Some(i) = tap(ox, oy, t, (2, 1), x) else {
+                        continue;
+                    };
+                    let px = x.data.as_ptr().add(i * cin);
+                    let kt = k.as_ptr().add(t * cin * STEM);
+                    for ci in 0..cin {
+                        let b = _mm256_set1_ps(*px.add(ci));
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let kv = _mm256_loadu_ps(kt.add(ci * STEM + 8 * v));
+                            *a = _mm256_fmadd_ps(b, kv, *a);
+                        }
+                    }
+                }
+                let o = out.data.as_mut_ptr().add((oy * out.w + ox) * STEM);
+                for (v, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                }
+            }
+        }
+    }
+
+    /// Depthwise 3x3 on `8 * V` channels (stride, dilation; padding = dilation), then
+    /// pointwise to WIDTH (32), bias, ReLU.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn separable<const V: usize>(
+        x: &Map,
+        step: (usize, usize),
+        st: &FoldedStage,
+        out: &mut Map,
+    ) {
+        let c = 8 * V;
+        assert!(c <= WIDTH && x.c == c && x.data.len() >= x.w * x.h * c);
+        assert!(st.dw.len() >= 9 * c && st.pw.len() >= c * WIDTH && st.bias.len() >= WIDTH);
+        assert!(out.c == WIDTH && out.data.len() >= out.w * out.h * WIDTH);
+        let mut mid = [0f32; WIDTH];
+        for oy in 0..out.h {
+            for ox in 0..out.w {
+                // SAFETY (every load and store below): bounded by the asserts above as in
+                // `stem`: tap pixel i < x.w * x.h; depthwise taps t * c + 8 * v + 8 <= 9 * c;
+                // `mid` holds c <= WIDTH values; pointwise rows ci * WIDTH + 32 <= c * WIDTH;
+                // output pixel (oy * out.w + ox) * WIDTH + WIDTH <= out.data.len().
+                let mut m = [_mm256_setzero_ps(); V];
+                for t in 0..9 {
+                    let Some(i) = tap(ox, oy, t, step, x) else {
+                        continue;
+                    };
+                    let px = x.data.as_ptr().add(i * c);
+                    for (v, a) in m.iter_mut().enumerate() {
+                        let k = _mm256_loadu_ps(st.dw.as_ptr().add(t * c + 8 * v));
+                        *a = _mm256_fmadd_ps(_mm256_loadu_ps(px.add(8 * v)), k, *a);
+                    }
+                }
+                for (v, a) in m.iter().enumerate() {
+                    _mm256_storeu_ps(mid.as_mut_ptr().add(8 * v), *a);
+                }
+                let mut acc = [_mm256_setzero_ps(); WIDTH / 8];
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_loadu_ps(st.bias.as_ptr().add(8 * v));
+                }
+                for (ci, &mv) in mid[..c].iter().enumerate() {
+                    let b = _mm256_set1_ps(mv);
+                    let row = st.pw.as_ptr().add(ci * WIDTH);
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_fmadd_ps(b, _mm256_loadu_ps(row.add(8 * v)), *a);
+                    }
+                }
+                let o = out.data.as_mut_ptr().add((oy * out.w + ox) * WIDTH);
+                for (v, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::net::{Layout, Net, Rng};
+    use proptest::prelude::*;
+
+    /// A network with every parameter and running statistic drawn at random (not just the
+    /// initialisation, whose batch norm is the identity and so would not test the folding).
+    fn random_net(seed: u64) -> Net {
+        let mut rng = Rng::new(seed);
+        let mut n = Net::init(seed);
+        for p in &mut n.params {
+            *p += (rng.unit() as f32 - 0.5) * 0.6;
+        }
+        for m in &mut n.running_mean {
+            *m = (rng.unit() as f32 - 0.5) * 2.0;
+        }
+        for v in &mut n.running_var {
+            *v = 0.05 + rng.unit() as f32 * 3.0;
+        }
+        assert_eq!(n.params.len(), Layout::len());
+        n
+    }
+
+    fn rgb(seed: u64, w: usize, h: usize) -> Vec<u8> {
+        let mut rng = Rng::new(seed);
+        // Smooth structure plus noise, so activations are neither all zero nor all noise.
+        (0..w * h * 3)
+            .map(|i| {
+                let (p, c) = (i / 3, i % 3);
+                let (x, y) = (p % w, p / w);
+                let base = 60.0 + 40.0 * c as f64 + ((x + 2 * y) % 37) as f64 * 2.0;
+                (base + rng.unit() * 50.0).min(255.0) as u8
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Every kernel set equals the reference `Net::forward` (batch norm as its own step)
+        /// to a relative 1e-4, for frame sizes that divide evenly and ones that do not.
+        #[test]
+        fn every_kernel_set_computes_the_reference_network(
+            seed in 0u64..1_000_000,
+            w in 4usize..200,
+            h in 4usize..140,
+        ) {
+            let net = random_net(seed);
+            let img = rgb(seed ^ 1, w, h);
+            let input = net::net_input(&img, w, h).expect("at least one tile");
+            let want = net.forward(&input);
+            let scale = want.data.iter().fold(1f32, |m, v| m.max(v.abs()));
+            let term = NetworkTerm { blend: 0.5, net };
+            for k in Kernels::available() {
+                let mut runner = NetRunner::new(&term, k);
+                let got = runner.forward(&input).clone();
+                prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
+                for (i, (g, r)) in got.data.iter().zip(&want.data).enumerate() {
+                    prop_assert!((g - r).abs() <= 1e-4 * scale, "{k:?} logit {i}: {g} vs {r} (scale {scale})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn cell_logits_sample_the_map_at_each_block_centre_and_reuse_buffers() {
+        let term = NetworkTerm {
+            blend: 0.5,
+            net: random_net(3),
+        };
+        let (w, h) = (640, 480);
+        let img = rgb(9, w, h);
+        let input = net::net_input(&img, w, h).unwrap();
+        let map = term.net.forward(&input);
+        let (cols, rows) = ((w - 31) / 31 + 1, (h - 31) / 31 + 1);
+        let mut want = vec![0f32; cols * rows];
+        for r in 0..rows {
+            for c in 0..cols {
+                want[r * cols + c] = net::sample_at(&map, &input, c * 31 + 15, r * 31 + 15);
+            }
+        }
+        let mut runner = NetRunner::new(&term, Kernels::detect());
+        let mut got = vec![0f32; cols * rows];
+        for _ in 0..2 {
+            assert!(runner.cell_logits(&img, (w, h), (cols, rows), (31, 31), &mut got));
+            for (g, r) in got.iter().zip(&want) {
+                assert!((g - r).abs() <= 1e-4 * r.abs().max(1.0), "{g} vs {r}");
+            }
+        }
+        // A frame too small for one input tile, or a short buffer, is refused.
+        let before = got.clone();
+        assert!(!runner.cell_logits(&img[..10], (w, h), (cols, rows), (31, 31), &mut got));
+        assert!(!runner.cell_logits(&img, (3, 3), (1, 1), (3, 3), &mut got));
+        assert_eq!(got, before);
+    }
+}
