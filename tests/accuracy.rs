@@ -8,7 +8,6 @@
 //! obstacle on the right), so the tests run without the shared dataset.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 
 use grassd::frame::{self, GrayImage, RgbImage};
 use grassd::vision::classifier::Classifier;
@@ -16,7 +15,7 @@ use grassd::vision::{Model, Segmentation, Segmenter};
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
-use counting_alloc::{ALLOCATIONS, COUNTING};
+use counting_alloc::assert_allocates_nothing;
 #[path = "common/cli.rs"]
 mod cli;
 use cli::{grassd, s, stderr, stdout};
@@ -341,19 +340,7 @@ fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_de
     let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
     let mut out = Segmentation::new(seg.grid());
     seg.segment(img.view(), &mut out).unwrap();
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
-    for _ in 0..3 {
-        seg.segment(img.view(), &mut out).unwrap();
-    }
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
-    // The counter does count (so the zero above is not vacuous).
-    COUNTING.with(|c| c.set(true));
-    let v = std::hint::black_box(vec![1u8; 10]);
-    COUNTING.with(|c| c.set(false));
-    drop(v);
-    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before);
+    assert_allocates_nothing(|| seg.segment(img.view(), &mut out).unwrap());
     // Vote 0.5 is the operating point; the post-filter may only turn obstacle into grass.
     let learned = seg.learned().unwrap();
     let thr = learned.classifier().threshold();

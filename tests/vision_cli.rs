@@ -3,14 +3,13 @@
 //! and the reason, exit code 2) and the Segmenter's zero-allocation promise.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 
 use grassd::frame::{self, GrayImage, RgbImage};
 use grassd::vision::{Model, Segmentation, Segmenter};
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
-use counting_alloc::{ALLOCATIONS, COUNTING};
+use counting_alloc::assert_allocates_nothing;
 #[path = "common/cli.rs"]
 mod cli;
 use cli::{assert_bad_input, fixture, grassd, s, stderr};
@@ -379,19 +378,7 @@ fn the_segmenter_allocates_nothing_per_frame() {
     let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
     let mut out = Segmentation::new(seg.grid());
     seg.segment(img.view(), &mut out).unwrap();
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
-    for _ in 0..3 {
-        seg.segment(img.view(), &mut out).unwrap();
-    }
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
-    // And the counter does count (so the zero above is not vacuous).
-    COUNTING.with(|c| c.set(true));
-    let v = std::hint::black_box(vec![1u8; 10]);
-    COUNTING.with(|c| c.set(false));
-    drop(v);
-    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before);
+    assert_allocates_nothing(|| seg.segment(img.view(), &mut out).unwrap());
 }
 
 #[test]
@@ -658,4 +645,115 @@ fn training_on_frames_that_are_all_grass_says_so_rather_than_blaming_the_identif
         &["validation split", "0 obstacle blocks", "alpha needs both"],
     );
     assert!(!out.exists(), "no model is written");
+}
+
+#[test]
+fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_nothing_per_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 16);
+    let model = dir.path().join("m.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&model),
+        "--block",
+        "16",
+        "--network",
+        "--net-epochs",
+        "3",
+        "--net-blend",
+        "0.4",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("trees + network"), "{out}");
+    let m = Model::load(&model).unwrap();
+    let bc = m.classifier.as_ref().expect("a learned classifier");
+    let term = bc
+        .network
+        .as_ref()
+        .expect("the network is in the model file");
+    assert_eq!(term.blend, 0.4);
+    assert_eq!(
+        term.net.params.len(),
+        grassd::vision::net::Layout::len(),
+        "a whole network"
+    );
+    // Trained: batch norm's running statistics moved off their initial 0 and 1.
+    assert!(term.net.running_mean.iter().any(|&v| v != 0.0));
+    assert!(
+        m.provenance
+            .notes
+            .contains("averaged with the frame network"),
+        "{}",
+        m.provenance.notes
+    );
+
+    // The daemon's segmenter runs it, allocating nothing once warm.
+    let (img, _) = synthetic_frame(96, 72, 99);
+    let mut seg = Segmenter::new(&m, img.width, img.height).unwrap();
+    let mut seg_out = Segmentation::new(seg.grid());
+    seg.segment(img.view(), &mut seg_out).unwrap();
+    assert_allocates_nothing(|| seg.segment(img.view(), &mut seg_out).unwrap());
+
+    // eval names it and scores the separable synthetic classes well.
+    let json = dir.path().join("eval.json");
+    let o = grassd(&[
+        "eval",
+        "--data",
+        s(&data),
+        "--model",
+        s(&model),
+        "--split",
+        "all",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&json).unwrap();
+    assert!(text.contains("trees + network"), "{text}");
+
+    // A model file whose network is broken is bad input naming the key.
+    let mut j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
+    j["classifier"]["network"]["net"]["running_var"][2] = serde_json::json!(-1.0);
+    let broken = dir.path().join("broken.json");
+    std::fs::write(&broken, serde_json::to_string(&j).unwrap()).unwrap();
+    assert_bad_input(
+        &[
+            "segment",
+            s(&fixture("replay/weed00.jpg")),
+            "--model",
+            s(&broken),
+            "--out",
+            s(&dir.path().join("p.png")),
+        ],
+        &[
+            "broken.json",
+            "classifier.network.net.running_var[2] is negative",
+        ],
+    );
+}
+
+#[test]
+fn network_options_that_cannot_work_are_bad_input_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 4);
+    let out = dir.path().join("m.json");
+    let train = |extra: &[&str], says: &[&str]| {
+        let mut args = vec!["train", "--data", s(&data), "--out", s(&out), "--network"];
+        args.extend_from_slice(extra);
+        assert_bad_input(&args, says);
+        assert!(!out.exists(), "nothing written for {extra:?}");
+    };
+    train(
+        &["--classifier", "thesis"],
+        &["--network", "--classifier thesis"],
+    );
+    train(&["--net-blend", "0"], &["--net-blend 0", "above 0"]);
+    train(&["--net-epochs", "0"], &["--net-epochs 0"]);
 }

@@ -143,7 +143,7 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         unsplit = Some(std::mem::replace(&mut seg, split));
     }
     let classifier = match &model.classifier {
-        Some(c) => format!("learned {} classifier", c.classifier.kind()),
+        Some(c) => format!("learned {} classifier", c.name()),
         None => "thesis vote".to_owned(),
     };
     let threads = match seg.band_count() {

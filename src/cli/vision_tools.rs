@@ -74,6 +74,21 @@ pub struct TrainArgs {
     /// block statistics alone, as models before it; a little cheaper, less accurate).
     #[arg(long)]
     pub no_patch: bool,
+    /// Also train the small convolutional network that sees the whole frame
+    /// (`vision::net`) and average its logit with the classifier's score (learned
+    /// classifiers only). Four networks are trained (one per fold and one on every frame),
+    /// about 7 minutes each on one core for ycor-dev's 124 frames.
+    #[arg(long)]
+    pub network: bool,
+    /// Training epochs of each network (with --network).
+    #[arg(long, default_value_t = 100, requires = "network")]
+    pub net_epochs: usize,
+    /// Weight of the network's logit in the score, above 0 and at most 1 (with --network).
+    #[arg(long, default_value_t = 0.5, requires = "network")]
+    pub net_blend: f32,
+    /// Seed of the networks' initialisation and augmentation (with --network).
+    #[arg(long, default_value_t = 0, requires = "network")]
+    pub net_seed: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -300,6 +315,12 @@ fn utc_date() -> String {
 
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     check_output_file("--out", &args.out)?;
+    if args.network && args.classifier == "thesis" {
+        return Err(bad(
+            "--network averages the network with a learned classifier; --classifier thesis has none (use trees, logistic, ...)",
+        ));
+    }
+    learned::network_plan(&args)?;
     let samples = discover(&args.data)?;
     let mut base = Model::thesis_default();
     base.block = args.block;
@@ -601,18 +622,21 @@ pub fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
 /// Issue 7: the learned block classifiers in `train` / `eval` / `calibrate`.
 mod learned {
     use super::*;
-    use crate::vision::classifier::{self, BlockClassifier, BlockSet, ClassifierKind};
+    use crate::vision::classifier::{self, BlockClassifier, BlockSet, ClassifierKind, NetFrame};
     use crate::vision::features::{FeatureConfig, FeatureExtractor, FIRST_PATCH_FEATURE};
+    use crate::vision::net;
     use crate::vision::operating_point::{self as op, CurvePoint, Metrics};
     use crate::vision::{stats, BlockGrid};
 
-    /// Feature rows and labels of the labelled blocks of `samples`.
+    /// Feature rows and labels of the labelled blocks of `samples` (and each frame's network
+    /// input and target when `network`).
     fn gather(
         samples: &[&Sample],
         block: usize,
         stride: usize,
         cfg: FeatureConfig,
         label: Option<&'static str>,
+        network: bool,
     ) -> anyhow::Result<BlockSet> {
         let mut set = BlockSet::default();
         let mut by_size: HashMap<(usize, usize), (FeatureExtractor, Vec<f32>)> = HashMap::new();
@@ -645,8 +669,68 @@ mod learned {
                 grid.rows,
                 (0..grid.len()).map(|i| dataset::block_counts(&l.truth, &grid, i).is_grass()),
             );
+            if network {
+                set.set_network_input(network_frame(&l, block, stride).ok_or_else(|| {
+                    bad(format!(
+                        "{}: {w}x{h} is too small for the network (at least {}x{} pixels)",
+                        s.image.display(),
+                        net::IN_SCALE,
+                        net::IN_SCALE
+                    ))
+                })?);
+            }
         }
         Ok(set)
+    }
+
+    /// The network training `args` ask for (`--network`), its options checked.
+    pub(super) fn network_plan(
+        args: &TrainArgs,
+    ) -> anyhow::Result<Option<classifier::NetworkPlan>> {
+        args.network
+            .then(|| {
+                if !(args.net_blend > 0.0 && args.net_blend <= 1.0) {
+                    return Err(bad(format!(
+                        "--net-blend {}: must be above 0 and at most 1",
+                        args.net_blend
+                    )));
+                }
+                if !(1..=10_000).contains(&args.net_epochs) {
+                    return Err(bad(format!(
+                        "--net-epochs {}: must be 1..=10000",
+                        args.net_epochs
+                    )));
+                }
+                Ok(classifier::NetworkPlan {
+                    train: net::TrainParams {
+                        epochs: args.net_epochs,
+                        seed: args.net_seed,
+                        ..net::TrainParams::default()
+                    },
+                    blend: args.net_blend,
+                })
+            })
+            .transpose()
+    }
+
+    /// The network's input and dense target of one loaded frame; `None` when the frame is
+    /// smaller than one input tile.
+    fn network_frame(l: &dataset::Loaded, block: usize, stride: usize) -> Option<NetFrame> {
+        let (w, h) = (l.image.width, l.image.height);
+        let target = match &l.truth {
+            dataset::Truth::Mask(m) => net::Target::from_mask(&m.data, w, h),
+            dataset::Truth::Whole { grass } => {
+                net::Target::from_mask(&vec![if *grass { 255 } else { 0 }; w * h], w, h)
+            }
+        };
+        Some(NetFrame {
+            example: net::Example {
+                input: net::net_input(&l.image.data, w, h)?,
+                target,
+            },
+            block,
+            stride,
+        })
     }
 
     /// Trains the classifier `args.classifier` into `model` on the training + validation
@@ -660,6 +744,7 @@ mod learned {
     ) -> anyhow::Result<String> {
         let kind = ClassifierKind::parse(&args.classifier)
             .ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
+        let network = network_plan(args)?;
         let mut feature_set = if args.no_row {
             kind.features_without_row()
         } else {
@@ -691,6 +776,7 @@ mod learned {
                 model.stride,
                 cfg,
                 None,
+                args.network,
             )?;
             progress.step();
             blocks += set.len();
@@ -701,6 +787,23 @@ mod learned {
             classifier::KFOLD,
             pool.len()
         );
+        // The fit prints nothing until it ends: say what it is doing and roughly how long.
+        eprintln!(
+            "train: fitting the {} classifier {}-fold{}",
+            args.classifier,
+            classifier::KFOLD,
+            match &network {
+                Some(_) => format!(
+                    " and {} frame networks alongside (~{} min of CPU for {} epochs)",
+                    classifier::KFOLD + 1,
+                    // Measured: ~50 ms per frame and epoch on one core.
+                    (pool.len() * args.net_epochs * (classifier::KFOLD + 1) * 50 / 1000 / 60)
+                        .max(1),
+                    args.net_epochs
+                ),
+                None => String::new(),
+            }
+        );
         let bc = classifier::learn_kfold(
             kind,
             cfg,
@@ -709,12 +812,13 @@ mod learned {
             classifier::KFOLD,
             args.target_recall,
             &chosen_on,
+            network,
         )
         .map_err(|e| bad(e.to_string()))?;
         let m = &bc.operating_point.metrics;
         let note = format!(
             "; classifier {} trained on {blocks} blocks of {} frames, threshold {:.4} for grass recall {} chosen on {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
-            bc.classifier.kind(),
+            bc.name(),
             pool.len(),
             bc.threshold(),
             args.target_recall,
@@ -731,6 +835,13 @@ mod learned {
             (false, false) => note,
             (false, true) => note + " (without the coarse patch)",
         };
+        let note = match &bc.network {
+            Some(n) => format!(
+                "{note}; averaged with the frame network (vision::net, {} epochs, seed {}, blend {}; one network per fold for the threshold)",
+                args.net_epochs, args.net_seed, n.blend
+            ),
+            None => note,
+        };
         model.classifier = Some(bc);
         Ok(note)
     }
@@ -739,7 +850,7 @@ mod learned {
         let m = &c.operating_point.metrics;
         println!(
             "classifier {}: threshold {:.4} (target grass recall {}, chosen on the {}); validation grass recall {:.3}, obstacle recall {:.3}, balanced accuracy {:.3}, grass IoU {:.3}, AUC {:.3}",
-            c.classifier.kind(),
+            c.name(),
             c.threshold(),
             c.operating_point.target_grass_recall,
             c.operating_point.chosen_on,
@@ -835,7 +946,7 @@ mod learned {
                 });
                 if let Some(c) = &m.classifier {
                     entries.push(Entry {
-                        name: format!("{} ({name})", c.classifier.kind()),
+                        name: format!("{} ({name})", c.name()),
                         model: m.clone(),
                         model_name: name,
                         learned: true,
@@ -967,7 +1078,7 @@ mod learned {
                 j["combined"] = serde_json::json!({
                     "grass_recall": m.grass_recall, "obstacle_recall": m.obstacle_recall,
                     "balanced_accuracy": m.balanced_accuracy, "grass_iou": m.grass_iou,
-                    "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn, "classifier": e.model.classifier.as_ref().map(|c| c.classifier.kind()),
+                    "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn, "classifier": e.model.classifier.as_ref().map(|c| c.name()),
                 });
                 j["auc"] = serde_json::json!(auc);
             }

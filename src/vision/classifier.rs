@@ -20,11 +20,19 @@
 //! A classifier reads only its own `features` (indices into the block's full feature row) and
 //! standardises them with the training mean and spread, so one row layout serves all kinds.
 //! Scoring allocates nothing (stack buffers of [`MAX_DIM`]).
+//!
+//! A [`BlockClassifier`] may also carry a network that sees the whole frame
+//! ([`super::net::NetworkTerm`]): its logit at each block's centre is averaged with the
+//! classifier's score before the neighbour spread, in the pipeline ([`LearnedPath`]) and in
+//! training ([`BlockSet::scores`], [`learn_kfold`]) alike.
 
 use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+
+use super::net::{self, Example, NetworkTerm};
+use super::net_infer::{Kernels, NetRunner};
 
 /// Most features one classifier may use (stack buffers in scoring).
 pub const MAX_DIM: usize = 192;
@@ -1011,6 +1019,9 @@ pub struct BlockClassifier {
     pub spread: NeighbourSpread,
     pub operating_point: OperatingPoint,
     pub postfilter: PostFilter,
+    /// The frame-level network averaged into the scores (absent: the classifier alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network: Option<NetworkTerm>,
 }
 
 impl BlockClassifier {
@@ -1030,6 +1041,9 @@ impl BlockClassifier {
         }
         if self.postfilter.confident_grass.is_nan() || self.postfilter.min_own_score.is_nan() {
             return Err("classifier.postfilter values must be numbers".to_owned());
+        }
+        if let Some(n) = &self.network {
+            n.validate()?;
         }
         if !(0.0..=NeighbourSpread::MAX_WEIGHT).contains(&self.spread.weight) {
             return Err(format!(
@@ -1144,6 +1158,14 @@ impl BlockClassifier {
         }
     }
 
+    /// The classifier's kind, with "+ network" when a network is averaged in.
+    pub fn name(&self) -> String {
+        match &self.network {
+            Some(_) => format!("{} + network", self.classifier.kind()),
+            None => self.classifier.kind().to_owned(),
+        }
+    }
+
     /// The decision threshold on the score.
     pub fn threshold(&self) -> f32 {
         self.operating_point.threshold
@@ -1175,6 +1197,8 @@ pub struct LearnedPath {
     unspread: Vec<f32>,
     scores: Vec<f32>,
     raw: Vec<bool>,
+    /// The model's network and its logit at each cell, when it has one.
+    network: Option<(NetRunner, Vec<f32>)>,
 }
 
 fn vision_error(e: super::features::FeatureError) -> VisionError {
@@ -1224,12 +1248,25 @@ impl LearnedPath {
         let fx = FeatureExtractor::new(width, height, block, stride, bc.features)
             .map_err(vision_error)?;
         let cells = fx.layout().cells();
+        if bc.network.is_some() && (width < net::IN_SCALE || height < net::IN_SCALE) {
+            return Err(VisionError::InvalidModel {
+                reason: format!(
+                    "classifier.network needs frames of at least {0}x{0} pixels, not {width}x{height}",
+                    net::IN_SCALE
+                ),
+            });
+        }
+        let network = bc
+            .network
+            .as_ref()
+            .map(|n| (NetRunner::new(n, Kernels::detect()), vec![0.0; cells]));
         Ok(Self {
             bc: bc.clone(),
             features: vec![0.0; fx.output_len()],
             unspread: vec![0.0; cells],
             scores: vec![0.0; cells],
             raw: vec![false; cells],
+            network,
             fx,
         })
     }
@@ -1261,6 +1298,18 @@ impl LearnedPath {
         self.bc
             .classifier
             .score_all(&self.features, NUM_FEATURES, &mut self.unspread);
+        if let (Some((runner, logits)), Some(term)) = (&mut self.network, &self.bc.network) {
+            // The frame's size was checked above and in `new`, so the network always runs.
+            let ran = runner.cell_logits(
+                img.data,
+                (img.width, img.height),
+                (l.cols, l.rows),
+                (l.block, l.stride),
+                logits,
+            );
+            debug_assert!(ran, "frame size checked at construction");
+            term.blend_into(logits, &mut self.unspread);
+        }
         self.bc
             .spread
             .apply(l.cols, l.rows, &self.unspread, &mut self.scores);
@@ -1315,6 +1364,16 @@ struct FrameGrid {
     rows: usize,
     features: Vec<f32>,
     labelled: Vec<usize>,
+    /// The frame's network input and target, for a classifier with a network.
+    net: Option<NetFrame>,
+}
+
+/// What the network needs of one frame: its input and dense target, and where its cells are.
+#[derive(Clone, Debug)]
+pub struct NetFrame {
+    pub example: Example,
+    pub block: usize,
+    pub stride: usize,
 }
 
 impl BlockSet {
@@ -1350,7 +1409,27 @@ impl BlockSet {
             rows,
             features: features[..cells * NUM_FEATURES].to_vec(),
             labelled,
+            net: None,
         });
+    }
+
+    /// Gives the frame added last its network input (see [`NetFrame`]).
+    pub fn set_network_input(&mut self, frame: NetFrame) {
+        if let Some(g) = self.grids.last_mut() {
+            g.net = Some(frame);
+        }
+    }
+
+    /// Whether every frame has its network input.
+    pub fn has_network_inputs(&self) -> bool {
+        self.grids.iter().all(|g| g.net.is_some())
+    }
+
+    /// The network examples of every frame that has one.
+    pub fn network_examples(&self) -> impl Iterator<Item = &Example> {
+        self.grids
+            .iter()
+            .filter_map(|g| g.net.as_ref().map(|n| &n.example))
     }
 
     /// Appends every frame of `other`.
@@ -1361,13 +1440,41 @@ impl BlockSet {
     }
 
     /// Scores of the labelled cells (in `grass` order) as the pipeline computes them: every
-    /// cell of each frame scored, then spread over its neighbours.
-    pub fn scores(&self, classifier: &Classifier, spread: NeighbourSpread) -> Vec<f32> {
+    /// cell of each frame scored (averaged with `network`'s logits if given), then spread over
+    /// its neighbours.
+    ///
+    /// # Panics
+    /// With a `network`, when a frame lacks its network input ([`Self::set_network_input`]):
+    /// the caller gathered the set for a classifier without one.
+    pub fn scores(
+        &self,
+        classifier: &Classifier,
+        network: Option<&NetworkTerm>,
+        spread: NeighbourSpread,
+    ) -> Vec<f32> {
         let mut out = Vec::with_capacity(self.len());
+        let mut runner = network.map(|n| NetRunner::new(n, Kernels::detect()));
         for g in &self.grids {
             let cells = g.cols * g.rows;
             let mut raw = vec![0f32; cells];
             classifier.score_all(&g.features, NUM_FEATURES, &mut raw);
+            if let (Some(r), Some(term)) = (&mut runner, network) {
+                let nf = g
+                    .net
+                    .as_ref()
+                    .expect("a block set scored with a network holds every frame's input");
+                let mut logits = vec![0f32; cells];
+                let input = &nf.example.input;
+                let map = r.forward(input);
+                net::cell_logits(
+                    map,
+                    input,
+                    (g.cols, g.rows),
+                    (nf.block, nf.stride),
+                    &mut logits,
+                );
+                term.blend_into(&logits, &mut raw);
+            }
             let mut spread_scores = vec![0f32; cells];
             spread.apply(g.cols, g.rows, &raw, &mut spread_scores);
             out.extend(g.labelled.iter().map(|&i| spread_scores[i]));
@@ -1395,6 +1502,8 @@ pub enum LearnError {
     Train(#[from] ClassifierError),
     #[error("choosing the operating point on the validation blocks: {0}")]
     OperatingPoint(#[from] OperatingPointError),
+    #[error("training the network: a frame lacks its network input, or a fold's training frames are empty")]
+    NetworkInput,
 }
 
 /// Folds of [`learn_kfold`].
@@ -1436,6 +1545,14 @@ pub fn assign_folds(names: &[&str], k: usize) -> Vec<usize> {
     names.iter().map(|n| fold_of(&format!("{n}#"), k)).collect()
 }
 
+/// How [`learn_kfold`] trains the network averaged into a classifier's scores.
+#[derive(Clone, Copy, Debug)]
+pub struct NetworkPlan {
+    pub train: net::TrainParams,
+    /// Weight of the network's logit in the score (see [`NetworkTerm`]).
+    pub blend: f32,
+}
+
 /// Trains `kind` on all `frames` (each with its fold), choosing the threshold for `target`
 /// grass recall on out-of-fold scores: for each fold a model trained on the other folds scores
 /// it, the threshold is picked on all those scores, and the final model (trained on every
@@ -1445,8 +1562,15 @@ pub fn assign_folds(names: &[&str], k: usize) -> Vec<usize> {
 /// grass recall closer to the target). Falls back to the training scores when a fold lacks a
 /// class.
 ///
+/// With a `network` plan, a network is trained the same way (one per fold, from seed
+/// `seed * 100 + fold`, and one on every frame), each on its own thread while the classifier
+/// trains, and the out-of-fold scores average each fold's classifier with that fold's network.
+/// The frames then need their network inputs ([`BlockSet::set_network_input`]).
+///
 /// # Errors
-/// [`LearnError`] when a class is missing or the operating point cannot be chosen.
+/// [`LearnError`] when a class is missing, a frame lacks its network input, or the operating
+/// point cannot be chosen.
+#[allow(clippy::too_many_arguments)]
 pub fn learn_kfold(
     kind: ClassifierKind,
     features: FeatureConfig,
@@ -1455,6 +1579,7 @@ pub fn learn_kfold(
     k: usize,
     target: f64,
     chosen_on: &str,
+    network: Option<NetworkPlan>,
 ) -> Result<BlockClassifier, LearnError> {
     let merge = |sel: &dyn Fn(usize) -> bool| {
         let mut b = BlockSet::default();
@@ -1465,36 +1590,82 @@ pub fn learn_kfold(
         }
         b
     };
+    if network.is_some() && !frames.iter().all(|(_, s)| s.has_network_inputs()) {
+        return Err(LearnError::NetworkInput);
+    }
     let spread = kind.default_spread();
     let feats = feature_set.to_vec();
-    let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
-    for fold in 0..k {
-        let tr = merge(&|f| f != fold);
-        let va = merge(&|f| f == fold);
-        let both = |b: &BlockSet| b.grass.contains(&true) && b.grass.contains(&false);
-        if va.is_empty() || !both(&tr) {
-            continue;
+    // Network jobs 0..k leave fold j out; job k sees every frame.
+    let train_net = |job: usize, plan: NetworkPlan| -> Option<NetworkTerm> {
+        let examples: Vec<&Example> = frames
+            .iter()
+            .filter(|(f, _)| job == k || *f != job)
+            .flat_map(|(_, s)| s.network_examples())
+            .collect();
+        if examples.is_empty() {
+            return None;
         }
-        let c = kind.train(&tr.samples()?, &feats)?;
-        oof_s.extend(va.scores(&c, spread));
-        oof_y.extend(va.grass);
-    }
-    let all = merge(&|_| true);
-    let classifier = kind.train(&all.samples()?, &feats)?;
-    let mut chosen_on = chosen_on.to_owned();
-    if !(oof_y.contains(&true) && oof_y.contains(&false)) {
-        oof_s = all.scores(&classifier, spread);
-        oof_y = all.grass.clone();
-        chosen_on += " (folds lacked a class: training scores)";
-    }
-    let operating_point = super::operating_point::choose(&oof_s, &oof_y, target, &chosen_on)?;
-    let postfilter = PostFilter::from_validation(&oof_s, &oof_y);
-    Ok(BlockClassifier {
-        features,
-        classifier,
-        spread,
-        operating_point,
-        postfilter,
+        let seed = plan.train.seed * 100 + job as u64;
+        let mut t = net::Trainer::new(net::Net::init(seed));
+        t.train(&examples, &net::TrainParams { seed, ..plan.train });
+        Some(NetworkTerm {
+            blend: plan.blend,
+            net: t.net,
+        })
+    };
+    std::thread::scope(|scope| {
+        let jobs: Vec<_> = match network {
+            Some(plan) => (0..=k)
+                .map(|job| scope.spawn(move || train_net(job, plan)))
+                .collect(),
+            None => Vec::new(),
+        };
+        let mut fold_classifiers = Vec::with_capacity(k);
+        for fold in 0..k {
+            let tr = merge(&|f| f != fold);
+            let va = merge(&|f| f == fold);
+            let both = |b: &BlockSet| b.grass.contains(&true) && b.grass.contains(&false);
+            if va.is_empty() || !both(&tr) {
+                fold_classifiers.push(None);
+                continue;
+            }
+            fold_classifiers.push(Some((kind.train(&tr.samples()?, &feats)?, va)));
+        }
+        let all = merge(&|_| true);
+        let classifier = kind.train(&all.samples()?, &feats)?;
+        let mut nets: Vec<Option<NetworkTerm>> = Vec::with_capacity(jobs.len());
+        for j in jobs {
+            // A panic in a training thread is a bug; carry it to the caller's thread.
+            nets.push(j.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        }
+        if network.is_some() && nets.iter().any(Option::is_none) {
+            return Err(LearnError::NetworkInput);
+        }
+        let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+        for (fold, fc) in fold_classifiers.into_iter().enumerate() {
+            if let Some((c, va)) = fc {
+                let n = nets.get(fold).and_then(Option::as_ref);
+                oof_s.extend(va.scores(&c, n, spread));
+                oof_y.extend(va.grass);
+            }
+        }
+        let final_net = nets.pop().flatten();
+        let mut chosen_on = chosen_on.to_owned();
+        if !(oof_y.contains(&true) && oof_y.contains(&false)) {
+            oof_s = all.scores(&classifier, final_net.as_ref(), spread);
+            oof_y = all.grass.clone();
+            chosen_on += " (folds lacked a class: training scores)";
+        }
+        let operating_point = super::operating_point::choose(&oof_s, &oof_y, target, &chosen_on)?;
+        let postfilter = PostFilter::from_validation(&oof_s, &oof_y);
+        Ok(BlockClassifier {
+            features,
+            classifier,
+            spread,
+            operating_point,
+            postfilter,
+            network: final_net,
+        })
     })
 }
 
@@ -1513,7 +1684,7 @@ pub fn learn(
 ) -> Result<BlockClassifier, LearnError> {
     let classifier = kind.train(&train.samples()?, &kind.default_features())?;
     let spread = kind.default_spread();
-    let scores = validation.scores(&classifier, spread);
+    let scores = validation.scores(&classifier, None, spread);
     let operating_point =
         super::operating_point::choose(&scores, &validation.grass, target, chosen_on)?;
     let postfilter = PostFilter::from_validation(&scores, &validation.grass);
@@ -1523,6 +1694,7 @@ pub fn learn(
         spread,
         operating_point,
         postfilter,
+        network: None,
     })
 }
 
@@ -1562,7 +1734,7 @@ mod tests {
         let mut set = BlockSet::default();
         let rows = lp.fx.layout().rows;
         set.add_frame(lp.features(), cols, rows, labels.iter().copied());
-        let from_set = set.scores(&bc.classifier, bc.spread);
+        let from_set = set.scores(&bc.classifier, bc.network.as_ref(), bc.spread);
         let from_path: Vec<f32> = (0..cells)
             .filter(|i| labels[*i].is_some())
             .map(|i| lp.scores()[i])
@@ -1574,6 +1746,103 @@ mod tests {
             .score_all(lp.features(), NUM_FEATURES, &mut raw);
         assert!(raw.iter().zip(lp.scores()).any(|(r, s)| s < r));
         assert!(raw.iter().zip(lp.scores()).all(|(r, s)| s <= r));
+    }
+
+    #[test]
+    fn a_network_is_averaged_into_the_scores_before_the_spread_in_the_pipeline_and_in_training() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
+        let m = super::super::Model::load(&root.join("fixtures/models/default.json")).unwrap();
+        let mut bc = m.classifier.clone().unwrap();
+        // A trained-looking network: initialised, then moved off batch norm's identity.
+        let mut n = net::Net::init(5);
+        for (i, v) in n.running_mean.iter_mut().enumerate() {
+            *v = (i % 7) as f32 * 0.1 - 0.3;
+        }
+        let term = NetworkTerm { blend: 0.3, net: n };
+        bc.network = Some(term.clone());
+        bc.validate().unwrap();
+        let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
+        let l = lp.fx.layout();
+        let cells = l.cells();
+        let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);
+        lp.run(img.view(), &mut votes, &mut grass).unwrap();
+
+        // By hand, from the reference network: (1 - b) * trees + b * logit, then the spread.
+        let input = net::net_input(&img.data, img.width, img.height).unwrap();
+        let map = term.net.forward(&input);
+        let mut want = vec![0f32; cells];
+        bc.classifier
+            .score_all(lp.features(), NUM_FEATURES, &mut want);
+        let mut trees_only = vec![0f32; cells];
+        bc.spread.apply(l.cols, l.rows, &want, &mut trees_only);
+        for (i, w) in want.iter_mut().enumerate() {
+            let (r, c) = (i / l.cols, i % l.cols);
+            let z = net::sample_at(
+                &map,
+                &input,
+                c * l.stride + l.block / 2,
+                r * l.stride + l.block / 2,
+            );
+            *w = 0.7 * *w + 0.3 * z;
+        }
+        let mut spread = vec![0f32; cells];
+        bc.spread.apply(l.cols, l.rows, &want, &mut spread);
+        for (g, w) in lp.scores().iter().zip(&spread) {
+            assert!((g - w).abs() <= 1e-4 * w.abs().max(1.0), "{g} vs {w}");
+        }
+        assert!(
+            lp.scores()
+                .iter()
+                .zip(&trees_only)
+                .any(|(a, b)| (a - b).abs() > 0.01),
+            "the network changed no score"
+        );
+
+        // Training scores the same frame with the same network to the same bits.
+        let labels: Vec<Option<bool>> = (0..cells).map(|i| Some(i % 2 == 0)).collect();
+        let mut set = BlockSet::default();
+        set.add_frame(lp.features(), l.cols, l.rows, labels.iter().copied());
+        assert!(!set.has_network_inputs());
+        set.set_network_input(NetFrame {
+            example: Example {
+                target: net::Target::from_mask(
+                    &vec![255; img.width * img.height],
+                    img.width,
+                    img.height,
+                ),
+                input,
+            },
+            block: l.block,
+            stride: l.stride,
+        });
+        assert!(set.has_network_inputs());
+        assert_eq!(
+            set.scores(&bc.classifier, bc.network.as_ref(), bc.spread),
+            lp.scores()
+        );
+
+        // The model file keeps it; a bad one names its key.
+        let json = serde_json::to_string(&bc).unwrap();
+        let back: BlockClassifier = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, bc);
+        let mut bad = bc.clone();
+        bad.network.as_mut().unwrap().blend = 0.0;
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .contains("classifier.network.blend"));
+        let mut bad = bc.clone();
+        bad.network.as_mut().unwrap().net.params.pop();
+        let e = bad.validate().unwrap_err();
+        assert!(
+            e.contains("classifier.network.net.params has 5920 values"),
+            "{e}"
+        );
+        let mut bad = bc;
+        bad.network.as_mut().unwrap().net.running_var[3] = f32::NAN;
+        let e = bad.validate().unwrap_err();
+        assert!(e.contains("classifier.network.net.running_var[3]"), "{e}");
     }
 
     #[test]
@@ -1627,7 +1896,7 @@ mod tests {
             bias: 0.0,
             l2: 0.0,
         });
-        let s = set.scores(&clf, NeighbourSpread { weight: 1.0 });
+        let s = set.scores(&clf, None, NeighbourSpread { weight: 1.0 });
         assert_eq!(s.len(), 6);
         set.add_frame(&features, 0, 3, (0..9).map(|_| Some(true)));
         assert_eq!(set.len(), 6);

@@ -20,6 +20,32 @@ thread_local! {
     pub static COUNTING: Cell<bool> = const { Cell::new(false) };
 }
 
+/// Heap allocations `f` makes on this thread.
+#[allow(dead_code)] // not every binary that counts uses it
+pub fn allocations_on_this_thread(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCATIONS.load(Ordering::Relaxed) - before
+}
+
+/// Checks that `segment` allocates nothing on this thread over three calls, and that the
+/// counter does count (so the zero is not vacuous).
+#[allow(dead_code)]
+pub fn assert_allocates_nothing(mut segment: impl FnMut()) {
+    assert_eq!(
+        allocations_on_this_thread(|| {
+            for _ in 0..3 {
+                segment();
+            }
+        }),
+        0
+    );
+    let counted = allocations_on_this_thread(|| drop(std::hint::black_box(vec![1u8; 10])));
+    assert!(counted > 0, "the counter counts nothing");
+}
+
 pub struct CountingAlloc;
 
 fn count() {
