@@ -551,44 +551,81 @@ pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) ->
     }
     (out.h, out.w, out.c) = (h4, w4, INPUT_PLANES);
     out.data.resize(h4 * w4 * INPUT_PLANES, 0.0);
-    let mut sum = [0f64; 3];
-    let mut sq = [0f64; 3];
+    // The frame's moments in integers: a tile's mean is its sum / 16, so the sums of means and
+    // of squared means are these integers / 16 and / 256, exactly (as an f64 sum of the means
+    // would be: every term is a multiple of 1/256 far below 2^53), without a chain of dependent
+    // floating-point adds per tile.
+    let mut sum = [0u64; 3];
+    let mut sq = [0u64; 3];
+    let area = (IN_SCALE * IN_SCALE) as f32;
     for y in 0..h4 {
-        for x in 0..w4 {
-            let mut acc = [0u32; 3];
+        let row_plane = if h4 > 1 {
+            y as f32 / (h4 - 1) as f32
+        } else {
+            0.0
+        };
+        // Column sums of the tile row's 4 pixel rows, a chunk of tiles at a time (a loop the
+        // compiler vectorises), then 4 columns per tile.
+        const CHUNK: usize = 64;
+        let mut cols = [0u16; CHUNK * IN_SCALE * 3];
+        let mut x0 = 0;
+        while x0 < w4 {
+            let tiles = CHUNK.min(w4 - x0);
+            let n = tiles * IN_SCALE * 3;
+            let first = (IN_SCALE * y * width + IN_SCALE * x0) * 3;
+            cols[..n].fill(0);
             for dy in 0..IN_SCALE {
-                let row = &rgb[((IN_SCALE * y + dy) * width + IN_SCALE * x) * 3..][..3 * IN_SCALE];
-                for px in row.chunks_exact(3) {
+                let row = &rgb[first + dy * width * 3..][..n];
+                for (s, &b) in cols[..n].iter_mut().zip(row) {
+                    *s += b as u16;
+                }
+            }
+            for (t, tile) in cols[..n].chunks_exact(IN_SCALE * 3).enumerate() {
+                let mut acc = [0u32; 3];
+                for px in tile.chunks_exact(3) {
                     for c in 0..3 {
                         acc[c] += px[c] as u32;
                     }
                 }
+                let o = &mut out.data[(y * w4 + x0 + t) * INPUT_PLANES..][..INPUT_PLANES];
+                for c in 0..3 {
+                    o[3 + c] = acc[c] as f32 / area;
+                    sum[c] += acc[c] as u64;
+                    sq[c] += acc[c] as u64 * acc[c] as u64;
+                }
+                o[6] = row_plane;
             }
-            let o = &mut out.data[(y * w4 + x) * INPUT_PLANES..][..INPUT_PLANES];
-            for c in 0..3 {
-                let v = acc[c] as f32 / (IN_SCALE * IN_SCALE) as f32;
-                o[3 + c] = v;
-                sum[c] += v as f64;
-                sq[c] += v as f64 * v as f64;
-            }
-            o[6] = if h4 > 1 {
-                y as f32 / (h4 - 1) as f32
-            } else {
-                0.0
-            };
+            x0 += tiles;
         }
     }
     let n = (w4 * h4) as f64;
-    let mean = sum.map(|s| s / n);
-    let inv = [0, 1, 2].map(|c| 1.0 / ((sq[c] / n - mean[c] * mean[c]).max(0.0).sqrt() + 1.0));
+    let mean = sum.map(|s| s as f64 / area as f64 / n);
+    let inv = [0, 1, 2].map(|c| {
+        let var = sq[c] as f64 / (area as f64 * area as f64) / n - mean[c] * mean[c];
+        1.0 / (var.max(0.0).sqrt() + 1.0)
+    });
+    let scaled = scaled_tile_means();
     for o in out.data.chunks_exact_mut(INPUT_PLANES) {
         for c in 0..3 {
-            let v = o[3 + c] as f64;
-            o[c] = ((v - mean[c]) * inv[c]) as f32;
-            o[3 + c] = (v / 255.0) as f32;
+            let v = o[3 + c];
+            o[c] = ((v as f64 - mean[c]) * inv[c]) as f32;
+            // v * 16 is the tile's integer sum, exactly.
+            o[3 + c] = scaled[(v * area) as usize];
         }
     }
     true
+}
+
+/// `(sum / 16) / 255` for every possible 4x4 tile sum, as `f32`: the raw colour planes of
+/// [`net_input`] by lookup instead of a division per value (the same bits).
+fn scaled_tile_means() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let area = (IN_SCALE * IN_SCALE) as f32;
+        (0..=255 * IN_SCALE * IN_SCALE)
+            .map(|s| ((s as f32 / area) as f64 / 255.0) as f32)
+            .collect()
+    })
 }
 
 /// The logit map sampled bilinearly at full-resolution pixel `(x, y)` of a `width` x `height`
@@ -1288,6 +1325,78 @@ mod tests {
         assert_eq!((at(0, 2, 6), at(1, 2, 6)), (0.0, 1.0));
         assert!(net_input(&rgb, 3, 8).is_none(), "too narrow for one tile");
         assert!(net_input(&rgb[..10], 16, 8).is_none(), "too few bytes");
+    }
+
+    /// The input as first written (and as the networks in the model files were trained on):
+    /// f64 sums of the tile means, a division per raw value.
+    fn reference_input(rgb: &[u8], width: usize, height: usize) -> Map {
+        let (w4, h4) = (width / IN_SCALE, height / IN_SCALE);
+        let mut out = Map::zeros(h4, w4, INPUT_PLANES);
+        let (mut sum, mut sq) = ([0f64; 3], [0f64; 3]);
+        for y in 0..h4 {
+            for x in 0..w4 {
+                let mut acc = [0u32; 3];
+                for dy in 0..IN_SCALE {
+                    let row = &rgb[((IN_SCALE * y + dy) * width + IN_SCALE * x) * 3..][..12];
+                    for px in row.chunks_exact(3) {
+                        for c in 0..3 {
+                            acc[c] += px[c] as u32;
+                        }
+                    }
+                }
+                let o = &mut out.data[(y * w4 + x) * INPUT_PLANES..][..INPUT_PLANES];
+                for c in 0..3 {
+                    let v = acc[c] as f32 / 16.0;
+                    o[3 + c] = v;
+                    sum[c] += v as f64;
+                    sq[c] += v as f64 * v as f64;
+                }
+                o[6] = if h4 > 1 {
+                    y as f32 / (h4 - 1) as f32
+                } else {
+                    0.0
+                };
+            }
+        }
+        let n = (w4 * h4) as f64;
+        let mean = sum.map(|s| s / n);
+        let inv = [0, 1, 2].map(|c| 1.0 / ((sq[c] / n - mean[c] * mean[c]).max(0.0).sqrt() + 1.0));
+        for o in out.data.chunks_exact_mut(INPUT_PLANES) {
+            for c in 0..3 {
+                let v = o[3 + c] as f64;
+                o[c] = ((v - mean[c]) * inv[c]) as f32;
+                o[3 + c] = (v / 255.0) as f32;
+            }
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Integer moments and the lookup give the reference's bits, for any pixels and
+        /// sizes, including extreme frames (all 0, all 255) and a reused buffer.
+        #[test]
+        fn the_input_equals_the_reference_to_the_bit(
+            seed in 0u64..u64::MAX,
+            w in 4usize..90,
+            h in 4usize..70,
+            extreme in 0u8..4,
+        ) {
+            let mut rng = Rng::new(seed);
+            let rgb: Vec<u8> = (0..w * h * 3)
+                .map(|_| match extreme {
+                    0 => 0,
+                    1 => 255,
+                    _ => rng.below(256) as u8,
+                })
+                .collect();
+            let want = reference_input(&rgb, w, h);
+            let mut got = net_input(&rgb, 90, 70).unwrap_or_default();
+            proptest::prop_assert!(net_input_into(&rgb, w, h, &mut got));
+            proptest::prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
+            let bits = |m: &Map| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            proptest::prop_assert_eq!(bits(&got), bits(&want));
+        }
     }
 
     #[test]
