@@ -12,7 +12,9 @@
 //! Measured 2026-12-18 on this project's 2-vCPU machine, `--frames 3000`, before this pass
 //! moved into the library (same kernels, fixed 640x480): 10.4 M multiply-adds; AVX2 + FMA
 //! median 0.55-0.58 ms in five runs, of which 0.14 ms is the scalar 1/4-scale input; the
-//! plain loops 0.80-0.83 ms.
+//! plain loops 0.80-0.83 ms. The library pass, later the same day on a host ~2.5x slower (the
+//! default model's vision step 1.42 ms there against its usual 0.45-0.47): AVX2 + FMA 1.36 ms,
+//! plain 2.71 ms, the input 0.49 ms.
 use std::time::Instant;
 
 use grassd::vision::net::{self, Map, Net, NetworkTerm, Rng};

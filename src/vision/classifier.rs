@@ -1851,12 +1851,13 @@ mod tests {
         // walk, where this CPU has it, must give every block exactly the scalar score.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
-        for name in ["default.json", "mower-no-row.json"] {
+        for name in ["default.json", "mower-no-row.json", "network.json"] {
             let m = super::super::Model::load(&root.join("fixtures/models").join(name)).unwrap();
             let bc = m.classifier.clone().unwrap();
             let Classifier::Trees(trees) = &bc.classifier else {
                 panic!("{name}: the shipped model is trees");
             };
+            assert_eq!(bc.network.is_some(), name == "network.json", "{name}");
             let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
             let cells = lp.fx.layout().cells();
             let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);
