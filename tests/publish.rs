@@ -648,6 +648,36 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
 }
 
 #[test]
+fn a_listener_started_before_the_publisher_finds_its_masks_without_waiting_a_report_interval() {
+    let prefix = unique_prefix("discover");
+    // Started first, with no --cameras and a report interval longer than the watchdog: the mask
+    // services do not exist yet, so they must be looked for again soon, not once per report.
+    let mut listener = listen(&prefix, &["--interval", "600"]);
+    listener.expect("waiting for freespace", |l| l.starts_with("waiting: "));
+    let publisher = fake_publisher(&prefix, "front,rear", &["--rate-hz", "100"]);
+    let masks = ["front", "rear"].map(|c| grassd::msg::service::mask_in(&prefix, c));
+    listener.expect_all(
+        "both mask publishers seen",
+        &masks
+            .iter()
+            .map(|m| format!("publisher: {m} "))
+            .collect::<Vec<_>>(),
+    );
+    listener.signal(libc::SIGTERM);
+    let (ok, lines) = listener.finish();
+    assert!(ok, "listen did not exit cleanly:\n{}", lines.join("\n"));
+    drop(publisher);
+    let sums = summaries(&lines);
+    for m in &masks {
+        assert!(
+            sums[m.as_str()]["received"] >= 1,
+            "{m}: {:?}",
+            sums[m.as_str()]
+        );
+    }
+}
+
+#[test]
 fn a_controller_without_default_features_pulls_in_no_camera_vision_or_image_crates() {
     // The controller's view: grassd as a dependency with default-features = false.
     let dir = tempfile::tempdir().unwrap();

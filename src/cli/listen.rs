@@ -38,13 +38,17 @@ use crate::publish::subscribe::{self, Liveness, Subscription};
 /// Poll period of the receive loop.
 pub const POLL: Duration = Duration::from_micros(200);
 
+/// How often mask services are looked for when no cameras are given. Not the report interval:
+/// a listener started before the daemon would otherwise miss up to one interval of masks.
+const DISCOVER_EVERY: Duration = Duration::from_secs(1);
+
 #[derive(Debug, clap::Args)]
 pub struct ListenArgs {
     /// Report a service silent after this long without a sample, in milliseconds.
     #[arg(long, default_value_t = 500)]
     pub timeout_ms: u64,
     /// Camera ids whose masks to follow, comma-separated (default: every
-    /// `<prefix>/<camera>/mask` service that exists, rediscovered every interval).
+    /// `<prefix>/<camera>/mask` service that exists, rediscovered every second).
     #[arg(long, value_delimiter = ',')]
     pub cameras: Vec<String>,
     /// Do not follow masks, only freespace.
@@ -502,7 +506,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
     let mut last_discover: Option<Instant> = None;
     loop {
         let now = Instant::now();
-        if discover && last_discover.is_none_or(|t| now.duration_since(t) >= interval) {
+        if discover && last_discover.is_none_or(|t| now.duration_since(t) >= DISCOVER_EVERY) {
             last_discover = Some(now);
             for cam in subscribe::discover_mask_cameras::<ipc::Service>(&args.prefix) {
                 if !masks.contains_key(&cam) {
