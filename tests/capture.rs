@@ -506,6 +506,8 @@ mod aravis_fake {
         lit: bool,
         worker_thread: bool,
         device_ts: bool,
+        /// Now minus the frame's capture time on each clock (None: in the future).
+        age_ns: (Option<u64>, Option<u64>),
     }
     impl FrameProcessor for Inspect {
         type Output = Seen;
@@ -520,6 +522,11 @@ mod aravis_fake {
                 .name()
                 .is_some_and(|n| n.starts_with("worker-"));
             out.device_ts = f.meta.device_timestamp_ns.is_some();
+            let (mono, real) = grassd::frame::now_ns();
+            out.age_ns = (
+                mono.checked_sub(f.meta.capture_monotonic_ns),
+                real.checked_sub(f.meta.capture_realtime_ns),
+            );
             Ok(())
         }
     }
@@ -585,6 +592,13 @@ mod aravis_fake {
             for s in &seen {
                 assert_eq!(s.size, (640, 480), "{format}");
                 assert!(s.worker_thread && s.lit && s.device_ts, "{format}: {s:?}");
+                // Aged by Aravis's own host stamp: in the past, recent, the same moment on
+                // both clocks.
+                let (Some(mono), Some(real)) = s.age_ns else {
+                    panic!("{format}: a capture time in the future: {s:?}");
+                };
+                assert!(mono < 2_000_000_000, "{format}: {s:?}");
+                assert!(mono.abs_diff(real) < 50_000_000, "{format}: {s:?}");
             }
             // Mono8 becomes grey RGB; the colour formats are not all grey.
             assert_eq!(

@@ -240,7 +240,12 @@ impl AravisSource {
         let dst = into.prepare(self.width, self.height);
         convert(self.format, self.width, self.height, 0, data, dst)
             .map_err(|source| CaptureErrorKind::Conversion { source })?;
-        let (mono, real) = crate::frame::now_ns();
+        // Aravis stamps each buffer with the host's wall clock when it completed.
+        let system = buf.system_timestamp();
+        let (mono, real) = super::capture_times(
+            (system != 0).then_some(super::HostStamp::Realtime(system)),
+            crate::frame::now_ns(),
+        );
         let ts = buf.timestamp();
         Ok(FrameMeta {
             sequence: buf.frame_id(),

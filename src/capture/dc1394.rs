@@ -442,7 +442,11 @@ impl FrameSource for Dc1394Source {
             (r, ts)
         };
         result.map_err(|k| self.err(k))?;
-        let (mono, real) = crate::frame::now_ns();
+        // libdc1394 stamps each frame with the host's wall clock (µs) when its DMA completed.
+        let (mono, real) = super::capture_times(
+            (ts != 0).then(|| super::HostStamp::Realtime(ts.saturating_mul(1000))),
+            crate::frame::now_ns(),
+        );
         let m = FrameMeta {
             sequence: 0,
             capture_monotonic_ns: mono,

@@ -54,12 +54,38 @@ pub struct FrameMeta {
     /// Per camera, 0, 1, 2, … per captured frame (assigned by the pipeline's capture thread, so
     /// it stays monotonic across reconnects; sources number their own frames the same way).
     pub sequence: u64,
-    /// Host CLOCK_MONOTONIC when the frame arrived (ns).
+    /// Host CLOCK_MONOTONIC when the frame arrived (ns): when the driver received it where
+    /// the driver stamps frames with a host clock ([`capture_times`]), else when it was taken.
     pub capture_monotonic_ns: u64,
-    /// Host CLOCK_REALTIME when the frame arrived (ns).
+    /// Host CLOCK_REALTIME of the same moment (ns).
     pub capture_realtime_ns: u64,
     /// The camera's or driver's own timestamp (ns, backend-defined epoch), where it has one.
     pub device_timestamp_ns: Option<u64>,
+}
+
+/// A driver's host-clock timestamp of a frame: when the driver received it, before it waited
+/// in the driver's queue for the capture thread.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HostStamp {
+    /// CLOCK_MONOTONIC, ns (V4L2 buffers flagged `TIMESTAMP_MONOTONIC`).
+    Monotonic(u64),
+    /// CLOCK_REALTIME, ns (libdc1394's frame timestamp, Aravis's system timestamp).
+    Realtime(u64),
+}
+
+/// A frame's capture time on both clocks, given the host clocks `now` (monotonic, realtime)
+/// when the capture thread took it and the driver's own host timestamp, if any. The frame is
+/// as old as the driver says: a frame that waited in the driver's queue while the thread was
+/// held up must not read as fresh, so the age the stamp implies moves both clocks back. A stamp
+/// in the future (a clock stepped, a broken driver) counts as age 0: never later than now.
+pub fn capture_times(stamp: Option<HostStamp>, now: (u64, u64)) -> (u64, u64) {
+    let (mono, real) = now;
+    let age = match stamp {
+        Some(HostStamp::Monotonic(t)) => mono.saturating_sub(t),
+        Some(HostStamp::Realtime(t)) => real.saturating_sub(t),
+        None => 0,
+    };
+    (mono.saturating_sub(age), real.saturating_sub(age))
 }
 
 /// A pooled RGB8 frame buffer. Sources resize `data` within its capacity (allocated once by
@@ -424,6 +450,34 @@ pub fn open(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_frame_that_waited_in_the_driver_is_as_old_as_its_stamp_and_never_in_the_future() {
+        let now = (5_000_000_000, 1_700_000_000_000_000_000);
+        assert_eq!(capture_times(None, now), now);
+        // Received 40 ms before the thread took it, on either clock: both move back 40 ms.
+        let back = (now.0 - 40_000_000, now.1 - 40_000_000);
+        assert_eq!(
+            capture_times(Some(HostStamp::Monotonic(now.0 - 40_000_000)), now),
+            back
+        );
+        assert_eq!(
+            capture_times(Some(HostStamp::Realtime(now.1 - 40_000_000)), now),
+            back
+        );
+        // A stamp after now (a stepped clock) is now, not later.
+        assert_eq!(
+            capture_times(Some(HostStamp::Monotonic(now.0 + 7)), now),
+            now
+        );
+        assert_eq!(
+            capture_times(Some(HostStamp::Realtime(now.1 + 7)), now),
+            now
+        );
+        // A realtime stamp from before the monotonic clock's epoch ages the frame to 0, not
+        // around.
+        assert_eq!(capture_times(Some(HostStamp::Realtime(1)), now).0, 0);
+    }
 
     #[test]
     fn every_backend_variant_parses_whatever_features_are_built() {

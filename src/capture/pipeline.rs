@@ -635,10 +635,11 @@ impl Capture {
             match r {
                 Ok(None) => spare = Some(buf),
                 Ok(Some(meta)) => {
-                    let mono = if meta.capture_monotonic_ns == 0 {
-                        crate::frame::monotonic_ns()
-                    } else {
-                        meta.capture_monotonic_ns
+                    // Never later than now: a source's clock cannot make a frame younger.
+                    let now = crate::frame::monotonic_ns();
+                    let mono = match meta.capture_monotonic_ns {
+                        0 => now,
+                        t => t.min(now),
                     };
                     self.stats.add_captured(mono);
                     buf.meta = FrameMeta {

@@ -24,8 +24,8 @@ use v4l::{Device, FourCC};
 
 use super::convert::{convert, PixelFormat};
 use super::v4l2_plan::{
-    check_negotiated, classify_buffer, parse_pixel_format, plan_controls, timestamp_ns,
-    BufferVerdict, ControlInfo, Negotiated, V4l2Config,
+    check_negotiated, classify_buffer, monotonic_stamp, parse_pixel_format, plan_controls,
+    timestamp_ns, BufferVerdict, ControlInfo, Negotiated, V4l2Config,
 };
 use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
 
@@ -223,12 +223,18 @@ impl FrameSource for V4l2Source {
         if let Some(k) = kind {
             return Err(self.err(k));
         }
-        let (mono, real) = crate::frame::now_ns();
+        let device = timestamp_ns(sec, usec);
+        let (mono, real) = super::capture_times(
+            device
+                .filter(|_| monotonic_stamp(meta.flags.bits()))
+                .map(super::HostStamp::Monotonic),
+            crate::frame::now_ns(),
+        );
         let m = FrameMeta {
             sequence,
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
-            device_timestamp_ns: timestamp_ns(sec, usec),
+            device_timestamp_ns: device,
         };
         into.meta = m;
         Ok(Some(m))

@@ -254,6 +254,14 @@ pub fn classify_buffer(error_flag: bool, bytesused: usize, need: Option<usize>) 
     }
 }
 
+/// Whether a V4L2 buffer's timestamp is CLOCK_MONOTONIC (`V4L2_BUF_FLAG_TIMESTAMP_MASK` of
+/// its flags is `TIMESTAMP_MONOTONIC`; `COPY` and `UNKNOWN` stamps are not host clock).
+pub fn monotonic_stamp(flags: u32) -> bool {
+    const MASK: u32 = 0xe000;
+    const MONOTONIC: u32 = 0x2000;
+    flags & MASK == MONOTONIC
+}
+
 /// A V4L2 buffer timestamp (timeval; CLOCK_MONOTONIC for drivers that set
 /// V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC, which is all current ones) in ns; `None` when unset.
 pub fn timestamp_ns(sec: i64, usec: i64) -> Option<u64> {
@@ -275,6 +283,15 @@ mod tests {
             height: h,
             stride: 0,
         }
+    }
+
+    #[test]
+    fn only_a_monotonic_buffer_stamp_counts_as_host_clock() {
+        assert!(monotonic_stamp(0x2000));
+        assert!(monotonic_stamp(0x2000 | 0x0001 | 0x0100)); // with MAPPED, KEYFRAME
+        assert!(!monotonic_stamp(0x0000)); // UNKNOWN
+        assert!(!monotonic_stamp(0x4000)); // COPY: the application's clock
+        assert!(!monotonic_stamp(0x6000)); // not a defined type
     }
 
     #[test]
