@@ -333,6 +333,25 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
             "camera[0].width",
             "more than 16384",
         ),
+        // A result an hour old must never count as the camera's current view.
+        (
+            "timeout-ms = 100",
+            "timeout-ms = 3600000",
+            "camera[0].timeout-ms",
+            "must be in 1..=5000 (ms)",
+        ),
+        (
+            "timeout-ms = 100",
+            "timeout-ms = 0",
+            "camera[0].timeout-ms",
+            "must be in 1..=5000 (ms)",
+        ),
+        (
+            "[freespace]",
+            "[fail-safe]\ncamera-timeout-ms = 5001\n[freespace]",
+            "fail-safe.camera-timeout-ms",
+            "must be in 1..=5000 (ms)",
+        ),
     ];
     for (find, replace, key, says) in cases {
         let text = good().replace(find, replace);

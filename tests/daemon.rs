@@ -552,6 +552,78 @@ fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_publishe
 }
 
 #[test]
+fn a_lost_cameras_sector_goes_unknown_when_it_is_lost_not_a_timeout_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("lost");
+    // The longest timeout a config may set; the camera is down for less than that.
+    const LONG_MS: u64 = 5000;
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "{ at-frame = 20, kind = \"disconnect\", down-for-ms = 3000 }",
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: "",
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, LONG_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    let w = Duration::from_secs(60);
+    let known = |f: &FsRec| f.sector_known[0] > 0 && f.camera_mask & 1 != 0;
+    // Front left out while its newest result is still younger than its timeout: only the
+    // camera's state can have said so.
+    let lost_early = |f: &FsRec| {
+        f.flags & flags::STOPPING == 0
+            && f.camera_mask & 1 == 0
+            && f.mask_capture_ns[0] != 0
+            && f.publish_ns.saturating_sub(f.mask_capture_ns[0]) < LONG_MS * 1_000_000 / 2
+    };
+    collector.wait_until(
+        "the front sector UNKNOWN while the camera is down, well within its timeout",
+        w,
+        &daemon,
+        |fs, _| {
+            fs.iter()
+                .position(known)
+                .is_some_and(|k| fs[k..].iter().any(lost_early))
+        },
+    );
+    collector.wait_until(
+        "the front sector known again after the reconnect",
+        w,
+        &daemon,
+        |fs, _| {
+            fs.iter()
+                .position(lost_early)
+                .is_some_and(|u| fs[u..].iter().any(known))
+        },
+    );
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    let (fs, _) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    let lost = fs.iter().find(|f| lost_early(f)).expect("seen above");
+    assert_eq!(lost.sector_known[0], 0, "{lost:?}");
+    assert_eq!(
+        lost.flags & (flags::DEGRADED | flags::CAMERA_DOWN),
+        flags::DEGRADED | flags::CAMERA_DOWN,
+        "{lost:?}"
+    );
+    assert!(
+        daemon
+            .log()
+            .contains("camera not streaming: its sector is UNKNOWN"),
+        "log:\n{}",
+        daemon.log()
+    );
+    assert_never_claims_stale_data(&fs, 0, LONG_MS * 1_000_000);
+}
+
+#[test]
 fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique("term");

@@ -43,6 +43,9 @@ pub use crate::publish::PublishConfig;
 /// Default per-camera staleness timeout: a camera whose newest result is older than this
 /// counts as stale, its sector goes UNKNOWN (DESIGN.md: "within its timeout (default 100 ms)").
 pub const DEFAULT_CAMERA_TIMEOUT: Duration = Duration::from_millis(100);
+/// The longest staleness timeout a config may set: a camera's result older than this must
+/// never count as the current view (a mower crosses metres in that time).
+pub const MAX_CAMERA_TIMEOUT_MS: u64 = 5000;
 /// How long startup waits for a camera's first frame before declaring it down (READY=1 is sent
 /// when every camera delivered a frame or was declared down).
 pub const DEFAULT_READY_TIMEOUT: Duration = Duration::from_secs(5);
@@ -639,13 +642,14 @@ fn resolve(
         &fsr.camera_timeout_ms,
         DEFAULT_CAMERA_TIMEOUT.as_millis() as u64,
     );
-    if default_timeout.is_zero() {
+    let timeout_range = format!("must be in 1..={MAX_CAMERA_TIMEOUT_MS}");
+    if default_timeout.is_zero() || default_timeout.as_millis() > MAX_CAMERA_TIMEOUT_MS as u128 {
         return Err(doc.invalid(
             fsr.camera_timeout_ms
                 .as_ref()
                 .map(|s| s.span())
                 .unwrap_or(0..0),
-            "must be > 0",
+            format!("{timeout_range} (ms)"),
         ));
     }
     let stats_interval = match &fsr.stats_interval_s {
@@ -745,8 +749,10 @@ fn resolve(
         at_most(doc, &cam.height, MAX_IMAGE_SIDE, "height")?;
         let timeout = match &cam.timeout_ms {
             None => default_timeout,
-            Some(t) if *t.get_ref() > 0 => Duration::from_millis(*t.get_ref()),
-            Some(t) => return Err(doc.invalid(t.span(), "timeout-ms must be > 0")),
+            Some(t) if (1..=MAX_CAMERA_TIMEOUT_MS).contains(t.get_ref()) => {
+                Duration::from_millis(*t.get_ref())
+            }
+            Some(t) => return Err(doc.invalid(t.span(), format!("{timeout_range} (ms)"))),
         };
 
         let source_span = cam.source.span();

@@ -244,7 +244,12 @@ impl DaemonSink {
     fn refresh(&mut self, now: u64) -> bool {
         let mut changed = false;
         for (i, c) in self.cams.iter_mut().enumerate() {
-            let fresh = c.have && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
+            // A camera known to be lost, ended or stopped is not current however recent its
+            // last result: its sector goes UNKNOWN now, not a timeout later.
+            let state = self.stats.get(i).map(|s| s.state());
+            let streaming = state.is_none_or(|s| s == CameraState::Up);
+            let fresh =
+                c.have && streaming && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
             if fresh == c.fresh {
                 continue;
             }
@@ -262,14 +267,22 @@ impl DaemonSink {
                 c.stale_episodes += 1;
                 self.control.stale_episodes.fetch_add(1, Ordering::Relaxed);
                 if now.saturating_sub(c.last_stale_log_ns) >= STALE_LOG_INTERVAL_NS {
-                    let state = self.stats.get(i).map(|s| s.state());
-                    warn!(
-                        camera = %c.cfg.id,
-                        state = ?state,
-                        timeout_ms = c.cfg.timeout_ns / 1_000_000,
-                        episodes = c.stale_episodes,
-                        "camera stale: no result within its timeout, its sector is UNKNOWN"
-                    );
+                    if streaming {
+                        warn!(
+                            camera = %c.cfg.id,
+                            state = ?state,
+                            timeout_ms = c.cfg.timeout_ns / 1_000_000,
+                            episodes = c.stale_episodes,
+                            "camera stale: no result within its timeout, its sector is UNKNOWN"
+                        );
+                    } else {
+                        warn!(
+                            camera = %c.cfg.id,
+                            state = ?state,
+                            episodes = c.stale_episodes,
+                            "camera not streaming: its sector is UNKNOWN"
+                        );
+                    }
                     c.last_stale_log_ns = now;
                     c.stale_logged = true;
                 }
