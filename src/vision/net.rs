@@ -1378,8 +1378,9 @@ mod tests {
         #[test]
         fn the_input_equals_the_reference_to_the_bit(
             seed in 0u64..u64::MAX,
-            w in 4usize..90,
-            h in 4usize..70,
+            // Up to 150 tiles a row: across the input pass's 64-tile chunks.
+            w in 4usize..600,
+            h in 4usize..40,
             extreme in 0u8..4,
         ) {
             let mut rng = Rng::new(seed);
@@ -1391,7 +1392,7 @@ mod tests {
                 })
                 .collect();
             let want = reference_input(&rgb, w, h);
-            let mut got = net_input(&rgb, 90, 70).unwrap_or_default();
+            let mut got = net_input(&[7u8; 64 * 48 * 3], 64, 48).expect("a 64x48 frame"); // reused
             proptest::prop_assert!(net_input_into(&rgb, w, h, &mut got));
             proptest::prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
             let bits = |m: &Map| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
