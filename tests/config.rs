@@ -272,6 +272,42 @@ fn an_unknown_key_in_a_camera_source_names_the_source_key() {
 }
 
 #[test]
+fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_when_loaded() {
+    let long = "n".repeat(300);
+    let cases = [
+        (
+            format!("workers = 2\nnode-name = \"{long}\""),
+            "node-name",
+            "invalid node name",
+        ),
+        (
+            format!("workers = 2\n[publish]\nservice-prefix = \"{long}\""),
+            "publish.service-prefix",
+            "invalid service name",
+        ),
+        (
+            "workers = 2\n[publish]\nmax-subscribers = 100000000".to_string(),
+            "publish.max-subscribers",
+            "is not in 1..=64",
+        ),
+    ];
+    for (replace, key, says) in cases {
+        // The [publish] table must come before [freespace]'s, so it goes at the top.
+        let text = good().replacen("workers = 2", &replace, 1);
+        let text = if replace.contains("[publish]") {
+            let (publish, rest) = text.split_once("\nmodel = ").unwrap();
+            let (head, table) = publish.split_once("\n[publish]").unwrap();
+            format!("{head}\nmodel = {rest}\n[publish]{table}\n")
+        } else {
+            text
+        };
+        let err = parse(&text).expect_err(key);
+        assert_eq!(err.key, key, "{err}");
+        assert!(err.to_string().contains(says), "{err}");
+    }
+}
+
+#[test]
 fn bands_per_frame_defaults_to_one_and_out_of_range_names_the_key() {
     assert_eq!(parse(&good()).unwrap().bands_per_frame, 1);
     let text = good().replace("workers = 2", "workers = 2\nbands-per-frame = 3");
@@ -352,6 +388,19 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
             "fail-safe.camera-timeout-ms",
             "must be in 1..=5000 (ms)",
         ),
+        // Values that used to pass check-config and fail only when the daemon started.
+        (
+            "[freespace]",
+            "[fail-safe]\nreopen-backoff-initial-ms = 0\n[freespace]",
+            "fail-safe.reopen-backoff-initial-ms",
+            "must be > 0",
+        ),
+        (
+            "workers = 2",
+            "workers = 2\nlog-level = \"verbose\"",
+            "log-level",
+            "is not a level",
+        ),
     ];
     for (find, replace, key, says) in cases {
         let text = good().replace(find, replace);
@@ -410,7 +459,7 @@ fn a_stride_larger_than_the_block_is_refused_by_check_config_not_at_the_first_fr
 }
 
 #[test]
-fn run_and_listen_refuse_durations_they_cannot_hold_with_exit_2() {
+fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("good.toml");
     std::fs::write(&path, good()).unwrap();
@@ -435,6 +484,33 @@ fn run_and_listen_refuse_durations_they_cannot_hold_with_exit_2() {
         (
             vec!["listen", "--prefix", "grassd-never", "--interval", "nan"],
             "--interval",
+        ),
+        // Sizes that used to be allocated or turned into a Duration before being checked.
+        (
+            vec![
+                "listen",
+                "--prefix",
+                "grassd-never",
+                "--sectors",
+                "100000000000",
+            ],
+            "--sectors",
+        ),
+        (
+            vec!["bench", "pipeline", "--cameras", "1", "--seconds", "1e300"],
+            "--seconds",
+        ),
+        (
+            vec!["bench", "pipeline", "--cameras", "1", "--warmup", "1e300"],
+            "--warmup",
+        ),
+        (
+            vec!["bench", "pipeline", "--cameras", "1", "--fps", "1e-300"],
+            "--fps",
+        ),
+        (
+            vec!["bench", "vision", "--frames", "100000000000000"],
+            "--frames",
         ),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_grassd"))

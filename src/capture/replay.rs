@@ -43,6 +43,13 @@ use serde::Deserialize;
 
 use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
 
+/// Paced replay rates a config may ask for (frames per second): one frame in ~17 minutes up
+/// to far beyond any camera.
+const MIN_FPS: f64 = 0.001;
+const MAX_FPS: f64 = 10_000.0;
+/// The largest side of a `wrong-size` fault's frame.
+const MAX_FAULT_SIDE: usize = 16_384;
+
 /// `backend = "replay"` source config.
 #[derive(Deserialize, Clone, Debug, PartialEq)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -196,10 +203,13 @@ impl ReplaySource {
         let period = match cfg.fps {
             None => None,
             Some(0.0) => None,
-            Some(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => {
-                Some(Duration::from_secs_f64(1.0 / f))
+            Some(f) if (MIN_FPS..=MAX_FPS).contains(&f) => Some(Duration::from_secs_f64(1.0 / f)),
+            Some(f) => {
+                return Err(cfg_err(
+                    "fps",
+                    format!("{f} is not in [{MIN_FPS}, {MAX_FPS}] (or 0: as fast as taken)"),
+                ))
             }
-            Some(f) => return Err(cfg_err("fps", format!("{f} is not in (0, 10000]"))),
         };
         for (i, f) in cfg.faults.iter().enumerate() {
             if f.at_frame.is_some() == f.at_ms.is_some() {
@@ -207,6 +217,18 @@ impl ReplaySource {
                     "faults",
                     format!("fault #{i} needs exactly one of `at-frame` or `at-ms`"),
                 ));
+            }
+            if let FaultKind::WrongSize { width, height } = f.kind {
+                // The frame is really made: its size must fit a frame buffer.
+                if !(1..=MAX_FAULT_SIDE).contains(&width) || !(1..=MAX_FAULT_SIDE).contains(&height)
+                {
+                    return Err(cfg_err(
+                        "faults",
+                        format!(
+                            "fault #{i}: wrong-size {width}x{height}: each side must be 1..={MAX_FAULT_SIDE}"
+                        ),
+                    ));
+                }
             }
         }
         let frames = if let Some(raw) = &cfg.raw {
@@ -597,6 +619,39 @@ mod tests {
         assert_eq!(e.camera, "cam7");
         let msg = e.kind.to_string();
         assert!(msg.contains("72 bytes") && msg.contains("5x2"), "{msg}");
+    }
+
+    #[test]
+    fn rates_and_fault_sizes_that_cannot_be_made_are_refused_naming_the_field() {
+        let refused = |cfg: &ReplayConfig, field: &str| {
+            let e = ReplaySource::open("c", 4, 2, cfg).map(|_| ()).unwrap_err();
+            let msg = e.kind.to_string();
+            assert!(
+                matches!(&e.kind, CaptureErrorKind::Config { field: f, .. } if *f == field),
+                "{msg}"
+            );
+            msg
+        };
+        let f = raw_file(4, 2, 1);
+        for fps in [1e-300, -1.0, f64::NAN, f64::INFINITY, 1e9] {
+            let mut cfg = cfg_raw(f.path());
+            cfg.fps = Some(fps);
+            let msg = refused(&cfg, "fps");
+            assert!(msg.contains("[0.001, 10000]"), "{msg}");
+        }
+        for (w, h) in [(100_000_000, 100_000), (0, 2), (2, 20_000)] {
+            let mut cfg = cfg_raw(f.path());
+            cfg.faults = vec![Fault {
+                at_frame: Some(1),
+                at_ms: None,
+                kind: FaultKind::WrongSize {
+                    width: w,
+                    height: h,
+                },
+            }];
+            let msg = refused(&cfg, "faults");
+            assert!(msg.contains(&format!("wrong-size {w}x{h}")), "{msg}");
+        }
     }
 
     #[test]

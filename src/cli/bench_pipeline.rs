@@ -63,15 +63,21 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let times_ok = args.seconds > 0.0
-        && args.seconds.is_finite()
-        && args.warmup >= 0.0
-        && args.warmup.is_finite();
-    if !times_ok {
-        return Err(crate::cli::BadInput("--seconds must be > 0 and --warmup >= 0".into()).into());
-    }
-    if !(args.fps >= 0.0 && args.fps.is_finite()) {
-        return Err(crate::cli::BadInput(format!("--fps {}: must be >= 0", args.fps)).into());
+    let measured = crate::cli::seconds_flag("--seconds", args.seconds)?;
+    let warmup = if args.warmup == 0.0 {
+        Duration::ZERO
+    } else {
+        crate::cli::seconds_flag("--warmup", args.warmup)?
+    };
+    let total = warmup
+        .checked_add(measured)
+        .ok_or_else(|| crate::cli::BadInput("--warmup + --seconds: too long".into()))?;
+    if !(args.fps == 0.0 || (0.001..=10_000.0).contains(&args.fps)) {
+        return Err(crate::cli::BadInput(format!(
+            "--fps {}: must be 0 (as fast as taken) or in [0.001, 10000]",
+            args.fps
+        ))
+        .into());
     }
     let images: Vec<PathBuf> = if args.image.is_empty() {
         let dir = fixtures_dir()
@@ -116,8 +122,8 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
     let cfg = Config::from_toml_str(&text, std::path::Path::new("<bench pipeline>"))?;
     let workers = cfg.workers;
     let opts = RunOptions {
-        duration: Some(Duration::from_secs_f64(args.warmup + args.seconds)),
-        warmup: Duration::from_secs_f64(args.warmup),
+        duration: Some(total),
+        warmup,
         shutdown: Some(Shutdown::manual()),
         ..Default::default()
     };

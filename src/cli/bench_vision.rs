@@ -77,13 +77,20 @@ fn median(v: &mut [Duration]) -> Duration {
     v[v.len() / 2]
 }
 
+/// Frames one run may time (each keeps its time for the percentiles).
+const MAX_FRAMES: usize = 10_000_000;
+
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
 pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
-    if args.frames == 0 {
-        return Err(BadInput("--frames must be at least 1".to_owned()).into());
+    if !(1..=MAX_FRAMES).contains(&args.frames) {
+        return Err(BadInput(format!(
+            "--frames {}: must be 1..={MAX_FRAMES}",
+            args.frames
+        ))
+        .into());
     }
     let (img, source) = match &args.image {
         Some(p) => (crate::frame::load_rgb(p)?, p.display().to_string()),

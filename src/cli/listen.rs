@@ -453,8 +453,13 @@ fn connect<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
 
 pub fn run(args: ListenArgs) -> anyhow::Result<()> {
     crate::publish::validate_prefix(&args.prefix)?;
-    if args.sectors == 0 {
-        return Err(crate::cli::BadInput("--sectors must be at least 1".into()).into());
+    if !(1..=msg::MAX_BINS).contains(&args.sectors) {
+        return Err(crate::cli::BadInput(format!(
+            "--sectors {}: must be 1..={} (one per freespace bin at most)",
+            args.sectors,
+            msg::MAX_BINS
+        ))
+        .into());
     }
     let timeout = Duration::from_millis(args.timeout_ms.max(1));
     let check_every = (timeout / 4).clamp(Duration::from_millis(5), Duration::from_millis(100));

@@ -55,16 +55,6 @@ pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<(Config, bool)> {
     }
 }
 
-/// The tracing filter for a config's `log-level`: a bare level (`"debug"`) applies to grassd
-/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter.
-pub fn log_filter(level: &str) -> String {
-    if level.contains('=') || level.contains(',') {
-        level.to_string()
-    } else {
-        format!("grassd={level},iceoryx2=warn")
-    }
-}
-
 /// A bug that panics on every frame (the worker catches it and counts the frame
 /// `processing`) must not flood the journal: the first 10 panics are reported in full by the
 /// standard hook, then every 1000th, with the running count.
@@ -94,7 +84,7 @@ fn panic_report_due(n: u64) -> bool {
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let loaded = load_for_run(args.config.as_deref());
     let filter = match &loaded {
-        Ok((cfg, _)) => log_filter(&cfg.log_level),
+        Ok((cfg, _)) => crate::config::log_filter(&cfg.log_level),
         Err(_) => crate::cli::logging::DEFAULT_FILTER.to_string(),
     };
     crate::cli::logging::init(&filter);

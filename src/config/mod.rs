@@ -505,16 +505,39 @@ impl Config {
 // ---------------------------------------------------------------------------------------------
 // Resolution and validation
 
+/// The tracing filter for a config's `log-level`: a bare level (`"debug"`) applies to grassd
+/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter.
+pub fn log_filter(level: &str) -> String {
+    if level.contains('=') || level.contains(',') {
+        level.to_string()
+    } else {
+        format!("grassd={level},iceoryx2=warn")
+    }
+}
+
 fn resolve(
     doc: &Doc<'_>,
     raw: RawConfig,
     origin: &Path,
     base_dir: PathBuf,
 ) -> Result<Config, ConfigError> {
-    let log_level = raw
-        .log_level
-        .map(|s| s.into_inner())
-        .unwrap_or_else(|| "info".to_string());
+    let log_level = match raw.log_level {
+        None => "info".to_string(),
+        Some(s) => {
+            // A filter that does not parse would drop every log line, warnings included.
+            let directive = log_filter(s.get_ref());
+            if let Err(e) = tracing_subscriber::EnvFilter::builder().parse(&directive) {
+                return Err(doc.invalid(
+                    s.span(),
+                    format!(
+                        "{:?} is not a level (trace, debug, info, warn, error, off) or a tracing filter: {e}",
+                        s.get_ref()
+                    ),
+                ));
+            }
+            s.into_inner()
+        }
+    };
 
     let (model_source, model) = match &raw.model {
         None => (
@@ -673,6 +696,14 @@ fn resolve(
         reopen_backoff_max: ms(&fsr.reopen_backoff_max_ms, 5000),
         stats_interval,
     };
+    if fail_safe.reopen_backoff_initial.is_zero() {
+        let span = fsr
+            .reopen_backoff_initial_ms
+            .as_ref()
+            .map(|s| s.span())
+            .unwrap_or(0..0);
+        return Err(doc.invalid(span, "must be > 0 (ms)"));
+    }
     if fail_safe.reopen_backoff_max < fail_safe.reopen_backoff_initial {
         let span = fsr
             .reopen_backoff_max_ms
@@ -686,6 +717,20 @@ fn resolve(
     }
 
     let publish = raw.publish.map(|p| p.into_inner()).unwrap_or_default();
+    if !(1..=crate::publish::MAX_SUBSCRIBERS).contains(&publish.max_subscribers) {
+        return Err(ConfigError {
+            file: origin.to_path_buf(),
+            line: None,
+            key: "publish.max-subscribers".into(),
+            kind: ConfigErrorKind::Invalid {
+                reason: format!(
+                    "{} is not in 1..={}",
+                    publish.max_subscribers,
+                    crate::publish::MAX_SUBSCRIBERS
+                ),
+            },
+        });
+    }
     if let Err(e) = crate::publish::validate_prefix(&publish.service_prefix) {
         return Err(ConfigError {
             file: origin.to_path_buf(),
@@ -810,6 +855,24 @@ fn resolve(
             resolved,
             line,
         });
+    }
+
+    let names_err = |key: &str, reason: String| ConfigError {
+        file: origin.to_path_buf(),
+        line: None,
+        key: key.into(),
+        kind: ConfigErrorKind::Invalid { reason },
+    };
+    let ids: Vec<&str> = cameras.iter().map(|c| c.id.as_str()).collect();
+    if let Err(e) = crate::publish::check_names(&node_name, &ids, &publish) {
+        let key = match &e {
+            crate::publish::PublishError::InvalidName { what: "node", .. } => "node-name",
+            _ => "publish.service-prefix",
+        };
+        let cause = std::error::Error::source(&e)
+            .map(|c| format!(": {c}"))
+            .unwrap_or_default();
+        return Err(names_err(key, format!("{e}{cause}")));
     }
 
     Ok(Config {

@@ -402,6 +402,37 @@ fn service_name(name: &str) -> Result<ServiceName, PublishError> {
     })
 }
 
+/// The most subscribers a config may give each service: every one costs shared memory for its
+/// buffer and borrows in each publisher's pool.
+pub const MAX_SUBSCRIBERS: usize = 64;
+
+/// Checks, before anything is created, every iceoryx2 name a daemon with this node name,
+/// cameras and publish settings would use, so a config that cannot be published is refused
+/// when it is loaded (with its key), not when the daemon starts.
+///
+/// # Errors
+/// [`PublishError::InvalidName`] (`what` = "node" or "service") or
+/// [`PublishError::InvalidPrefix`].
+pub fn check_names(
+    node_name: &str,
+    camera_ids: &[&str],
+    cfg: &PublishConfig,
+) -> Result<(), PublishError> {
+    validate_prefix(&cfg.service_prefix)?;
+    NodeName::new(node_name).map_err(|source| PublishError::InvalidName {
+        what: "node",
+        name: node_name.to_owned(),
+        source: Box::new(source),
+    })?;
+    let prefix = &cfg.service_prefix;
+    service_name(&msg::service::freespace_in(prefix))?;
+    for id in camera_ids {
+        service_name(&msg::service::mask_in(prefix, id))?;
+        service_name(&msg::service::frame_in(prefix, id))?;
+    }
+    Ok(())
+}
+
 /// Checks a service prefix (non-empty, no `/`).
 pub fn validate_prefix(prefix: &str) -> Result<(), PublishError> {
     if prefix.is_empty() || prefix.contains('/') {
