@@ -134,8 +134,57 @@ fn check_len(width: usize, height: usize, got: usize) -> Result<(), FrameError> 
     Ok(())
 }
 
+/// Largest text input (config, calibration) grassd reads.
+pub const MAX_TEXT_FILE: u64 = 16 << 20;
+/// Largest model file or image grassd reads.
+pub const MAX_DATA_FILE: u64 = 512 << 20;
+/// Largest raw replay capture grassd reads (it is held in memory whole).
+pub const MAX_RAW_FILE: u64 = 8 << 30;
+
+/// Reads an input file whole, refusing what is not a regular file (a FIFO or a device would
+/// block or never end) or is larger than `max` bytes, with the reason in the error.
+pub fn read_input(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::{Error, ErrorKind, Read};
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        let what = if meta.is_dir() {
+            "a directory"
+        } else {
+            "not a regular file"
+        };
+        return Err(Error::new(ErrorKind::InvalidInput, what));
+    }
+    if meta.len() > max {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "{} bytes, more than the {max} this input may have",
+                meta.len()
+            ),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // `take`: a file that grows while it is read still stops at the bound.
+    std::fs::File::open(path)?
+        .take(max + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!("grew past the {max} bytes this input may have while being read"),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// [`read_input`] of a text file (UTF-8).
+pub fn read_input_text(path: &Path, max: u64) -> std::io::Result<String> {
+    String::from_utf8(read_input(path, max)?)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
+}
+
 fn read_bytes(path: &Path) -> Result<Vec<u8>, FrameError> {
-    std::fs::read(path).map_err(|source| FrameError::Read {
+    read_input(path, MAX_DATA_FILE).map_err(|source| FrameError::Read {
         path: path.to_owned(),
         source,
     })
@@ -320,6 +369,35 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inputs_that_are_not_bounded_regular_files_are_refused_not_read_forever() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("f");
+        std::fs::write(&file, b"12345").unwrap();
+        assert_eq!(read_input(&file, 5).unwrap(), b"12345");
+        assert_eq!(read_input_text(&file, 5).unwrap(), "12345");
+        let too_big = read_input(&file, 4).unwrap_err().to_string();
+        assert!(too_big.contains("5 bytes, more than the 4"), "{too_big}");
+        let d = read_input(dir.path(), 100).unwrap_err().to_string();
+        assert!(d.contains("a directory"), "{d}");
+        // A FIFO with no writer: opening it would block for ever.
+        let fifo = dir.path().join("fifo");
+        let c = std::ffi::CString::new(fifo.as_os_str().as_encoded_bytes()).unwrap();
+        // SAFETY: `c` is a valid NUL-terminated path; mkfifo only creates a file there.
+        #[allow(unsafe_code)]
+        let r = unsafe { libc::mkfifo(c.as_ptr(), 0o600) };
+        assert_eq!(r, 0);
+        let f = read_input(&fifo, 100).unwrap_err().to_string();
+        assert!(f.contains("not a regular file"), "{f}");
+        let dev = read_input(Path::new("/dev/zero"), 100)
+            .unwrap_err()
+            .to_string();
+        assert!(dev.contains("not a regular file"), "{dev}");
+        std::fs::write(&file, [0xff, 0xfe]).unwrap();
+        let t = read_input_text(&file, 5).unwrap_err().to_string();
+        assert!(t.contains("not UTF-8"), "{t}");
+    }
 
     #[test]
     fn a_jpeg_is_complete_when_its_scan_ends_whatever_follows_and_truncated_otherwise() {

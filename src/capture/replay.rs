@@ -248,12 +248,13 @@ impl ReplaySource {
             }
             let mut frames = Vec::with_capacity(paths.len());
             for p in &paths {
-                let bytes = std::fs::read(p).map_err(|source| {
-                    err(CaptureErrorKind::Io {
-                        path: p.clone(),
-                        source,
-                    })
-                })?;
+                let bytes =
+                    crate::frame::read_input(p, crate::frame::MAX_DATA_FILE).map_err(|source| {
+                        err(CaptureErrorKind::Io {
+                            path: p.clone(),
+                            source,
+                        })
+                    })?;
                 let img = crate::frame::decode_rgb(p, &bytes)
                     .map_err(|source| err(CaptureErrorKind::Image { source }))?;
                 frames.push(Frame {
@@ -372,9 +373,11 @@ fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, CaptureErrorKind> {
 }
 
 fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, CaptureErrorKind> {
-    let bytes = std::fs::read(path).map_err(|source| CaptureErrorKind::Io {
-        path: path.to_owned(),
-        source,
+    let bytes = crate::frame::read_input(path, crate::frame::MAX_RAW_FILE).map_err(|source| {
+        CaptureErrorKind::Io {
+            path: path.to_owned(),
+            source,
+        }
     })?;
     let size = width * height * 3;
     if bytes.is_empty() || bytes.len() % size != 0 {

@@ -262,7 +262,7 @@ fn segmentation_from_mask(
 /// `[[camera]]` ids and calibrations and `[freespace]` are read; the rest of the file is the
 /// daemon's business (`grassd check-config` validates all of it).
 fn load_rig(path: &Path) -> anyhow::Result<(Vec<RigCamera>, BinSpec)> {
-    let text = std::fs::read_to_string(path)
+    let text = crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE)
         .with_context(|| format!("reading config {}", path.display()))?;
     let doc: toml::Table =
         toml::from_str(&text).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;

@@ -371,12 +371,15 @@ impl Config {
     /// # Errors
     /// [`ConfigError`] naming the file, and for problems inside it the line and key.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_path_buf(),
-            line: None,
-            key: String::new(),
-            kind: ConfigErrorKind::Read(e),
-        })?;
+        let text =
+            crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|e| {
+                ConfigError {
+                    file: path.to_path_buf(),
+                    line: None,
+                    key: String::new(),
+                    kind: ConfigErrorKind::Read(e),
+                }
+            })?;
         Self::from_toml_str(&text, path)
     }
 

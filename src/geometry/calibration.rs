@@ -256,10 +256,13 @@ impl CameraCalibration {
     /// rectified stream's projection instead), or a number is invalid. The error names the
     /// file and the field.
     pub fn load_camera_info_yaml(path: &Path) -> Result<Intrinsics, GeometryError> {
-        let text = std::fs::read_to_string(path).map_err(|error| GeometryError::Read {
-            path: path.to_owned(),
-            error,
-        })?;
+        let text =
+            crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
+                GeometryError::Read {
+                    path: path.to_owned(),
+                    error,
+                }
+            })?;
         let y: CameraInfoYaml = serde_yaml::from_str(&text).map_err(|e| GeometryError::Parse {
             path: path.to_owned(),
             reason: e.to_string(),
@@ -340,10 +343,13 @@ impl CameraCalibration {
     /// Unreadable file, TOML syntax or unknown/missing key (the message names the key and
     /// line), or invalid numbers.
     pub fn load_intrinsics_toml(path: &Path) -> Result<Intrinsics, GeometryError> {
-        let text = std::fs::read_to_string(path).map_err(|error| GeometryError::Read {
-            path: path.to_owned(),
-            error,
-        })?;
+        let text =
+            crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
+                GeometryError::Read {
+                    path: path.to_owned(),
+                    error,
+                }
+            })?;
         let f: IntrinsicsFile = toml::from_str(&text).map_err(|e| GeometryError::Parse {
             path: path.to_owned(),
             reason: e.to_string(),

@@ -259,7 +259,7 @@ impl Model {
     /// [`ModelError`] naming the file: missing/unreadable, not JSON, not a grassd model, wrong
     /// version, or invalid values.
     pub fn load(path: &Path) -> Result<Model, ModelError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::frame::read_input_text(path, crate::frame::MAX_DATA_FILE)
             .map_err(|e| ModelError::new(path, ModelErrorKind::Read(e)))?;
         Self::from_json_str(&text).map_err(|kind| ModelError::new(path, kind))
     }
