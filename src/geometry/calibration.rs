@@ -256,13 +256,7 @@ impl CameraCalibration {
     /// rectified stream's projection instead), or a number is invalid. The error names the
     /// file and the field.
     pub fn load_camera_info_yaml(path: &Path) -> Result<Intrinsics, GeometryError> {
-        let text =
-            crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
-                GeometryError::Read {
-                    path: path.to_owned(),
-                    error,
-                }
-            })?;
+        let text = read_text(path)?;
         let y: CameraInfoYaml = serde_yaml::from_str(&text).map_err(|e| GeometryError::Parse {
             path: path.to_owned(),
             reason: e.to_string(),
@@ -343,13 +337,7 @@ impl CameraCalibration {
     /// Unreadable file, TOML syntax or unknown/missing key (the message names the key and
     /// line), or invalid numbers.
     pub fn load_intrinsics_toml(path: &Path) -> Result<Intrinsics, GeometryError> {
-        let text =
-            crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
-                GeometryError::Read {
-                    path: path.to_owned(),
-                    error,
-                }
-            })?;
+        let text = read_text(path)?;
         let f: IntrinsicsFile = toml::from_str(&text).map_err(|e| GeometryError::Parse {
             path: path.to_owned(),
             reason: e.to_string(),
@@ -358,4 +346,13 @@ impl CameraCalibration {
         intr.validate(&path.display().to_string())?;
         Ok(intr)
     }
+}
+/// A calibration file's text (bounded, a regular file), the error naming the file.
+fn read_text(path: &Path) -> Result<String, GeometryError> {
+    crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
+        GeometryError::Read {
+            path: path.to_owned(),
+            error,
+        }
+    })
 }
