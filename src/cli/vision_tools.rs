@@ -607,7 +607,7 @@ pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
         g.rows,
         g.block,
         g.len(),
-        model.vote_threshold,
+        model.published_vote_threshold(),
         panel.width,
         panel.height,
         args.out.display()

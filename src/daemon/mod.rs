@@ -220,7 +220,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         publisher,
         sink_cams,
         bins,
-        cfg.model.vote_threshold,
+        cfg.model.published_vote_threshold(),
         cfg.freespace.rate_hz,
         u64::try_from(cfg.fail_safe.ready_timeout.as_nanos()).unwrap_or(u64::MAX),
         Notifier::from_env(),

@@ -243,6 +243,18 @@ impl Model {
         self.stride
     }
 
+    /// The threshold a mask message states for this model's votes (`grass` is
+    /// `votes > threshold`, 0–1 here): the thesis vote's `vote_threshold`; for a learned
+    /// classifier, whose vote 0.5 is its operating point whatever `vote_threshold` says, 0.5.
+    /// Rounded to the message's 0–255 scale it errs towards "not grass" for both.
+    pub fn published_vote_threshold(&self) -> f64 {
+        if self.classifier.is_some() {
+            0.5
+        } else {
+            self.vote_threshold
+        }
+    }
+
     /// The weights in [`Identifier::ALL`] order.
     pub fn weight_array(&self) -> [f64; 8] {
         self.weights.as_array()

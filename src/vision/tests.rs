@@ -429,6 +429,18 @@ fn segment_rejects_a_frame_of_the_wrong_size() {
 }
 
 #[test]
+fn the_published_vote_threshold_is_the_thesis_vote_s_or_a_learned_models_operating_point() {
+    let mut thesis = Model::thesis_default();
+    thesis.vote_threshold = 0.3;
+    assert_eq!(thesis.published_vote_threshold(), 0.3);
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut learned = Model::load(&root.join("fixtures/models/default.json")).unwrap();
+    // `train --vote-threshold 0.3` stores 0.3; the learned path ignores it (vote >= 0.5).
+    learned.vote_threshold = 0.3;
+    assert_eq!(learned.published_vote_threshold(), 0.5);
+}
+
+#[test]
 fn a_model_survives_save_and_load() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("m.json");
