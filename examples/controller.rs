@@ -3,9 +3,12 @@
 //! `grassd::msg` and iceoryx2 — no other part of grassd — and shows the three rules of the
 //! contract:
 //! 1. refuse a message whose `header.version` you do not know;
-//! 2. judge freshness yourself: a message whose capture time is older than your deadline is
-//!    no message (the daemon may be stuck, dead, or its cameras down);
-//! 3. drive only where a bin is known (`OBSTACLE`/`VIEW_LIMIT` range), never into `UNKNOWN`.
+//! 2. judge freshness yourself, before using anything in the message: one whose capture time
+//!    (`msg::monotonic_ns()` minus `capture_monotonic_ns`) is older than your deadline is no
+//!    message (the daemon may be stuck, dead, behind, or its cameras down);
+//! 3. drive only where a bin is known (`OBSTACLE`/`VIEW_LIMIT` range), never into `UNKNOWN`;
+//!    and nearer than a bin's `near_limits` the rig cannot see at all: what is there must have
+//!    been seen on the way in.
 //!
 //! It also notices a dead daemon through iceoryx2's node liveness.
 //!
@@ -17,21 +20,6 @@ use std::time::Duration;
 
 use grassd::msg::{self, bin_kind, flags, Freespace};
 use iceoryx2::prelude::*;
-
-/// CLOCK_MONOTONIC in ns, the clock of every `*_monotonic_ns` field. A real controller reads
-/// it with `libc::clock_gettime(CLOCK_MONOTONIC)` (or `nix`); this example borrows grassd's
-/// helper when built with the default features and otherwise returns `None`, leaving only
-/// the arrival-time rule (no sample for `deadline` → stop).
-fn monotonic_ns() -> Option<u64> {
-    #[cfg(feature = "daemon")]
-    {
-        Some(grassd::frame::monotonic_ns())
-    }
-    #[cfg(not(feature = "daemon"))]
-    {
-        None
-    }
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -62,19 +50,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let deadline = Duration::from_millis(deadline_ms);
     let mut last_node = None;
-    let mut last_arrival = std::time::Instant::now();
+    let mut last_fresh = std::time::Instant::now();
     let mut last_capture = 0u64;
     let mut stopped = true;
     while node.wait(Duration::from_millis(10)).is_ok() {
         while let Some(sample) = subscriber.receive()? {
             let f: &Freespace = sample.payload();
+            // Rule 1.
             if f.header.version != msg::FORMAT_VERSION {
                 return Err(format!("unknown grassd format version {}", f.header.version).into());
             }
             last_node = Some(sample.header().node_id());
-            last_arrival = std::time::Instant::now();
+            // Rule 2, before anything else is read: a sample that waited (in the buffer, in a
+            // stuck daemon) or was captured long ago does not count, not even as a heartbeat.
+            let age_ns = msg::monotonic_ns().saturating_sub(f.header.capture_monotonic_ns);
+            if f.header.capture_monotonic_ns == 0 || age_ns > deadline_ms * 1_000_000 {
+                println!(
+                    "seq {} captured {} ms ago: older than the deadline, ignored",
+                    f.header.sequence,
+                    age_ns / 1_000_000
+                );
+                continue;
+            }
+            last_fresh = std::time::Instant::now();
             last_capture = f.header.capture_monotonic_ns;
             stopped = false;
+            // Rule 3.
             let ahead = free_range_ahead(f);
             println!(
                 "seq {} flags {:#x}{} free ahead {}",
@@ -85,12 +86,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 } else {
                     ""
                 },
-                ahead.map_or("unknown: stop".into(), |r| format!("{r:.2} m")),
+                ahead.map_or("unknown: stop".into(), |(r, blind)| format!(
+                    "{r:.2} m (unseen nearer than {blind:.2} m)"
+                )),
             );
         }
-        let too_old = monotonic_ns()
-            .is_some_and(|now| now.saturating_sub(last_capture) > deadline_ms * 1_000_000);
-        if !stopped && (last_arrival.elapsed() > deadline || too_old) {
+        let too_old = msg::monotonic_ns().saturating_sub(last_capture) > deadline_ms * 1_000_000;
+        if !stopped && (last_fresh.elapsed() > deadline || too_old) {
             println!("stale: no freespace captured within {deadline_ms} ms: stop the blades");
             stopped = true;
         }
@@ -113,10 +115,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 }
 
 /// Minimum known free range over the bins within ±15° of straight ahead (REP 103: bearing 0
-/// is +x, forward). `None` when any of them is UNKNOWN: unknown is not free.
-fn free_range_ahead(f: &Freespace) -> Option<f32> {
+/// is +x, forward), with the farthest near limit among them (nearer than that the rig does not
+/// see). `None` when any of them is UNKNOWN: unknown is not free.
+fn free_range_ahead(f: &Freespace) -> Option<(f32, f32)> {
     let half = 15f32.to_radians();
-    let mut best: Option<f32> = None;
+    let mut best: Option<(f32, f32)> = None;
     for i in 0..(f.bin_count as usize).min(msg::MAX_BINS) {
         let bearing = f.angle_min + (i as f32 + 0.5) * f.angle_increment;
         let bearing = (bearing + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
@@ -124,10 +127,13 @@ fn free_range_ahead(f: &Freespace) -> Option<f32> {
         if bearing.abs() > half {
             continue;
         }
-        if f.kinds[i] == bin_kind::UNKNOWN || !f.ranges[i].is_finite() {
+        let (range, near) = (f.ranges[i], f.near_limits[i]);
+        if f.kinds[i] == bin_kind::UNKNOWN || !range.is_finite() {
             return None;
         }
-        best = Some(best.map_or(f.ranges[i], |b| b.min(f.ranges[i])));
+        // A near limit that is not a number: count the whole bin as unseen.
+        let near = if near.is_finite() { near } else { range };
+        best = Some(best.map_or((range, near), |(r, n)| (r.min(range), n.max(near))));
     }
     best
 }

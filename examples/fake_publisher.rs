@@ -45,6 +45,9 @@ struct Args {
     /// so subscribers that start slowly on a loaded machine still see the same frames.
     #[arg(long, default_value_t = 0)]
     wait_subscribers: usize,
+    /// How long before publishing the freespace was captured, in ms (a daemon that is behind).
+    #[arg(long, default_value_t = 3)]
+    freespace_age_ms: u64,
 }
 
 /// Freespace bins the fake publishes (0.5° each).
@@ -74,10 +77,11 @@ fn fill_mask(m: &mut msg::Mask, camera: usize, frame: u64) {
     }
 }
 
-fn fill_freespace(f: &mut msg::Freespace, cameras: usize, frame: u64) {
+fn fill_freespace(f: &mut msg::Freespace, cameras: usize, frame: u64, age_ms: u64) {
     let (mono, real) = grassd_now();
-    f.header.capture_monotonic_ns = mono.saturating_sub(3_000_000);
-    f.header.capture_realtime_ns = real.saturating_sub(3_000_000);
+    let age = age_ms.saturating_mul(1_000_000);
+    f.header.capture_monotonic_ns = mono.saturating_sub(age);
+    f.header.capture_realtime_ns = real.saturating_sub(age);
     f.header.camera_mask = (1u32 << cameras) - 1;
     f.angle_min = -PI;
     f.angle_increment = 2.0 * PI / BINS as f32;
@@ -169,7 +173,7 @@ fn main() -> anyhow::Result<()> {
         let name = msg::service::freespace_in(&args.prefix);
         let ncams = args.cameras.len();
         let seq = publisher.publish_freespace(|f| {
-            fill_freespace(f, ncams, frame);
+            fill_freespace(f, ncams, frame, args.freespace_age_ms);
             if dump_file.is_some() {
                 f.header.camera_index = u32::MAX;
                 rec = Some(dump::freespace_record(&name, f, None));

@@ -205,11 +205,14 @@ def freespace_record(service: str, f: Freespace, rx_ns: int) -> dict:
 
 
 def min_free(f: Freespace) -> str:
-    best = math.nan
-    for i in range(min(f.bin_count, MAX_BINS)):
-        if f.kinds[i] != KIND_UNKNOWN and math.isfinite(f.ranges[i]):
-            best = f.ranges[i] if math.isnan(best) else min(best, f.ranges[i])
-    return "?" if math.isnan(best) else f"{best:.2f} m"
+    """The nearest range over all bins, or "?" with the unknown share when any bin is UNKNOWN:
+    a bearing that was not seen is not free, so no free range can be claimed for the scan."""
+    n = min(f.bin_count, MAX_BINS)
+    unknown = sum(1 for i in range(n)
+                  if f.kinds[i] == KIND_UNKNOWN or not math.isfinite(f.ranges[i]))
+    if n == 0 or unknown:
+        return f"? ({unknown} of {n} bins unknown)"
+    return f"{min(f.ranges[i] for i in range(n)):.2f} m"
 
 
 class Follow:
@@ -302,8 +305,13 @@ def main() -> int:
                         rec = (mask_record(fo.name, msg, rx_ns) if fo.payload is Mask
                                else freespace_record(fo.name, msg, rx_ns))
                         dump.write(json.dumps(rec, sort_keys=True) + "\n")
-                    if fo.payload is Freespace and fo.interval_count == 1:
-                        fo.last_min = min_free(msg)
+                    if fo.payload is Freespace:
+                        # The latest sample, with its age: a controller judges freshness by
+                        # capture time (same CLOCK_MONOTONIC as here), not by arrival.
+                        cap = msg.header.capture_monotonic_ns
+                        age = f"{(rx_ns - cap) / 1e6:.0f} ms" if cap else "never"
+                        fo.last_min = (f"{min_free(msg)} (captured {age} ago, "
+                                       f"flags {msg.header.flags:#x})")
                     sample.delete()
             now = time.monotonic()
             for fo in follows:

@@ -339,32 +339,7 @@ pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
     })
 }
 
-/// Current CLOCK_MONOTONIC and CLOCK_REALTIME in nanoseconds.
-pub fn now_ns() -> (u64, u64) {
-    (
-        clock_ns(libc::CLOCK_MONOTONIC),
-        clock_ns(libc::CLOCK_REALTIME),
-    )
-}
-
-/// CLOCK_MONOTONIC in nanoseconds (the clock of every `*_monotonic_ns` field).
-pub fn monotonic_ns() -> u64 {
-    clock_ns(libc::CLOCK_MONOTONIC)
-}
-
-fn clock_ns(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it and cannot
-    // fail for CLOCK_MONOTONIC / CLOCK_REALTIME on Linux.
-    #[allow(unsafe_code)]
-    unsafe {
-        libc::clock_gettime(clock, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use crate::msg::{monotonic_ns, now_ns};
 
 #[cfg(test)]
 mod tests {

@@ -648,6 +648,56 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
 }
 
 #[test]
+fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale() {
+    let prefix = unique_prefix("ctl");
+    let mut cmd = Command::new(example("controller"));
+    cmd.args([prefix.as_str(), "200"]);
+    // Started first: it waits for the service (on stderr) until the publisher creates it.
+    let mut controller = Proc::spawn("controller", &mut cmd);
+    let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "100"]);
+    controller.expect("connected", |l| l.starts_with("controller: following"));
+    let line = controller.expect("a fresh sample used", |l| l.contains(" free ahead "));
+    assert!(
+        line.contains("unknown: stop") || line.contains("unseen nearer than"),
+        "{line}"
+    );
+    let (ok, _) = publisher.finish();
+    assert!(ok, "fake_publisher failed");
+    // No new capture within the deadline once the publisher is gone: the blades stop.
+    controller.expect("stop once nothing fresh arrives", |l| {
+        l.starts_with("stale: no freespace captured within 200 ms")
+    });
+    // A publisher that is behind: samples keep arriving, each captured 500 ms before. None is
+    // used, none counts as a heartbeat.
+    let before = controller.seen.len();
+    let behind = fake_publisher(
+        &prefix,
+        "front",
+        &[
+            "--rate-hz",
+            "50",
+            "--count",
+            "100",
+            "--freespace-age-ms",
+            "500",
+            "--first-frame",
+            "1000",
+        ],
+    );
+    let line = controller.expect("a late sample", |l| l.starts_with("seq "));
+    assert!(line.contains("older than the deadline, ignored"), "{line}");
+    let (ok, _) = behind.finish();
+    assert!(ok, "fake_publisher failed");
+    controller.signal(libc::SIGKILL);
+    let (_, lines) = controller.finish();
+    let used: Vec<&String> = lines[before..]
+        .iter()
+        .filter(|l| l.contains(" free ahead "))
+        .collect();
+    assert!(used.is_empty(), "late samples used: {used:?}");
+}
+
+#[test]
 fn a_listener_started_before_the_publisher_finds_its_masks_without_waiting_a_report_interval() {
     let prefix = unique_prefix("discover");
     // Started first, with no --cameras and a report interval longer than the watchdog: the mask

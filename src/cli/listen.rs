@@ -100,7 +100,7 @@ struct Stats {
     flags_seen: u32,
     pub_lat: Vec<u64>,
     cap_lat: Vec<u64>,
-    sector_min: Vec<(f32, bool)>,
+    sector_min: Vec<Option<(f32, bool)>>,
     grass_fraction: Option<f32>,
 }
 
@@ -337,22 +337,27 @@ fn sector_label(i: usize, n: usize) -> String {
 }
 
 /// Minimum free range per sector, sectors centred on 0, 360/n, … degrees (REP 103:
-/// counter-clockwise from forward). `(NaN, _)`: nothing known; `true`: limited by an obstacle.
-fn sector_minimums(f: &Freespace, n: usize, out: &mut Vec<(f32, bool)>) {
+/// counter-clockwise from forward): `Some((range, limited by an obstacle))`, or `None` when any
+/// bin of the sector is UNKNOWN (or it has none): part of it was not seen, so it is not free.
+fn sector_minimums(f: &Freespace, n: usize, out: &mut Vec<Option<(f32, bool)>>) {
     out.clear();
-    out.resize(n, (f32::NAN, false));
+    out.resize(n, Some((f32::INFINITY, false)));
     let w = 2.0 * PI / n as f32;
     for i in 0..dump::freespace_bins(f) {
-        let kind = f.kinds[i];
-        let r = f.ranges[i];
-        if kind == bin_kind::UNKNOWN || !r.is_finite() {
-            continue;
-        }
         let bearing = f.angle_min + (i as f32 + 0.5) * f.angle_increment;
         let s = ((bearing + w / 2.0).rem_euclid(2.0 * PI) / w) as usize % n;
-        let cur = out[s];
-        if cur.0.is_nan() || r < cur.0 {
-            out[s] = (r, kind == bin_kind::OBSTACLE);
+        let (kind, r) = (f.kinds[i], f.ranges[i]);
+        if kind == bin_kind::UNKNOWN || !r.is_finite() {
+            out[s] = None;
+        } else if let Some(cur) = out[s] {
+            if r < cur.0 {
+                out[s] = Some((r, kind == bin_kind::OBSTACLE));
+            }
+        }
+    }
+    for o in out.iter_mut() {
+        if o.is_some_and(|(r, _)| r.is_infinite()) {
+            *o = None; // no bin at all
         }
     }
 }
@@ -403,15 +408,14 @@ fn report<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     }
     if !s.sector_min.is_empty() {
         line.push_str("\n  free:");
-        for (i, (r, obstacle)) in s.sector_min.iter().enumerate().take(sectors) {
+        for (i, m) in s.sector_min.iter().enumerate().take(sectors) {
             let label = sector_label(i, sectors);
-            if r.is_nan() {
-                line.push_str(&format!(" {label} ?"));
-            } else {
-                line.push_str(&format!(
+            match m {
+                None => line.push_str(&format!(" {label} ?")),
+                Some((r, obstacle)) => line.push_str(&format!(
                     " {label} {r:.2}m{}",
                     if *obstacle { "*" } else { "" }
-                ));
+                )),
             }
         }
     }
@@ -663,7 +667,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sector_minimums_take_the_nearest_known_bin_and_skip_unknown_ones() {
+    fn sector_minimums_take_the_nearest_bin_and_a_sector_with_an_unknown_bin_is_unknown() {
         let mut f = Box::new(Freespace {
             header: Header::new(),
             angle_min: -PI,
@@ -679,14 +683,29 @@ mod tests {
         f.ranges[4] = 1.0;
         f.kinds[0] = bin_kind::VIEW_LIMIT;
         f.ranges[0] = 2.0;
-        f.kinds[1] = bin_kind::UNKNOWN;
-        f.ranges[1] = 0.1; // ignored: unknown
+        f.kinds[3] = bin_kind::VIEW_LIMIT;
+        f.ranges[3] = 3.0;
         let mut out = Vec::new();
         sector_minimums(&f, 4, &mut out);
-        // 4 sectors centred on 0, 90, 180, 270 (each ±45°).
-        assert_eq!(out[0], (1.0, true)); // 22.5° is in the front sector
-        assert_eq!(out[2], (2.0, false)); // -157.5° = 202.5° is in the rear sector
-        assert!(out[1].0.is_nan() && out[3].0.is_nan());
+        // 4 sectors centred on 0, 90, 180, 270 (each ±45°): front = bins 3 and 4 (-22.5°,
+        // 22.5°), left = 5, 6, rear = 7, 0, right = 1, 2.
+        assert_eq!(out[0], Some((1.0, true))); // the nearer of 1.0 (obstacle) and 3.0
+        assert_eq!(out, vec![Some((1.0, true)), None, None, None]);
+        // Rear: bin 0 is seen to 2 m, but bin 7 is UNKNOWN: the sector is not free.
+        f.kinds[7] = bin_kind::VIEW_LIMIT;
+        f.ranges[7] = 4.0;
+        sector_minimums(&f, 4, &mut out);
+        assert_eq!(out[2], Some((2.0, false)));
+        // One unknown bin makes a known sector unknown, whatever the other bin says.
+        f.kinds[3] = bin_kind::UNKNOWN;
+        f.ranges[3] = 0.1;
+        sector_minimums(&f, 4, &mut out);
+        assert_eq!(out[0], None);
+        // A seen range that is not a number is unknown too.
+        f.kinds[0] = bin_kind::VIEW_LIMIT;
+        f.ranges[0] = f32::NAN;
+        sector_minimums(&f, 4, &mut out);
+        assert_eq!(out[2], None);
     }
 
     #[test]
