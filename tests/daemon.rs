@@ -624,6 +624,49 @@ fn a_lost_cameras_sector_goes_unknown_when_it_is_lost_not_a_timeout_later() {
 }
 
 #[test]
+fn a_second_daemon_on_the_same_services_refuses_to_start_and_the_first_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("twice");
+    let cams = [Cam {
+        id: "front",
+        yaw: 0.0,
+        faults: "",
+    }];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0)]);
+    let mut first = Daemon::spawn(&cfg, &[]);
+    let w = Duration::from_secs(60);
+    collector.wait_until("the first daemon publishing", w, &first, |fs, _| {
+        !fs.is_empty()
+    });
+    let mut second = Daemon::spawn(&cfg, &[]);
+    let status = second.wait(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(1), "log:\n{}", second.log());
+    let log = second.log();
+    assert!(
+        log.contains("already has a publisher in a live process") && log.contains(&prefix),
+        "log:\n{log}"
+    );
+    let before = collector.freespace().len();
+    collector.wait_until("the first daemon still publishing", w, &first, |fs, _| {
+        fs.len() > before + 10
+    });
+    first.sigterm();
+    assert_eq!(
+        first.wait(Duration::from_secs(20)).code(),
+        Some(0),
+        "log:\n{}",
+        first.log()
+    );
+    let (fs, _) = collector.finish();
+    // Only the first daemon's samples: one numbering, strictly increasing.
+    assert!(
+        fs.windows(2).all(|p| p[1].sequence > p[0].sequence),
+        "interleaved sequences"
+    );
+}
+
+#[test]
 fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique("term");

@@ -79,7 +79,7 @@
 
 use std::fmt::Debug;
 
-use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::node::{NodeCreationFailure, NodeView};
 use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, SendError};
@@ -182,6 +182,12 @@ pub enum PublishError {
     InvalidPrefix { prefix: String },
     #[error("{count} cameras configured, at most {max} can be published", max = msg::MAX_CAMERAS)]
     TooManyCameras { count: usize },
+    #[error(
+        "service {service:?} already has a publisher in a live process (node {node}): another \
+         grassd with the same [publish] service-prefix is running; stop it, or give this one \
+         another service-prefix"
+    )]
+    AlreadyPublished { service: String, node: String },
     #[error("cannot create iceoryx2 node {node:?}")]
     Node {
         node: String,
@@ -712,7 +718,7 @@ fn open_typed<S: Service, T: Debug + ZeroCopySend + 'static>(
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(|e| map_service_err(&name, e))?;
-    warn_if_published(&factory, &name);
+    refuse_if_published(&factory, &name)?;
     let port = factory
         .publisher_builder()
         .max_loaned_samples(1)
@@ -746,7 +752,7 @@ fn open_frame<S: Service>(
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(|e| map_service_err(&name, e))?;
-    warn_if_published(&factory, &name);
+    refuse_if_published(&factory, &name)?;
     let port = factory
         .publisher_builder()
         .max_loaned_samples(1)
@@ -765,24 +771,57 @@ fn open_frame<S: Service>(
     })
 }
 
-/// Two live daemons on one service would interleave their sequence numbers; say so.
-fn warn_if_published<
+/// Refuses a service that a live process already publishes on: two daemons would interleave
+/// their samples (a mower daemon and a demo, say) and a controller could not tell them apart.
+/// A dead predecessor's publisher is allowed (its slot is why `MAX_PUBLISHERS` is 2) and
+/// reported.
+fn refuse_if_published<
     S: Service,
     P: Debug + IceoryxSend + ?Sized + 'static,
     U: Debug + ZeroCopySend,
 >(
     factory: &PubSubFactory<S, P, U>,
     name: &str,
-) {
-    let n = factory.dynamic_config().number_of_publishers();
-    if n > 0 {
-        tracing::warn!(
-            service = name,
-            publishers = n,
-            "another publisher is already attached to this service (a second grassd with the \
-             same service-prefix, or a dead one not yet cleaned up)"
-        );
+) -> Result<(), PublishError> {
+    let mut publisher_nodes = Vec::new();
+    factory.dynamic_config().list_publishers(|p| {
+        publisher_nodes.push(p.node_id);
+        CallbackProgression::Continue
+    });
+    if publisher_nodes.is_empty() {
+        return Ok(());
     }
+    let mut live = None;
+    // A failure to list the nodes leaves `live` empty: the warning below still tells.
+    let _ = factory.nodes(|n| {
+        if let NodeState::Alive(view) = &n {
+            if publisher_nodes.contains(view.id()) {
+                let pid = view
+                    .id()
+                    .pid::<S>()
+                    .map_or_else(|_| "unknown".to_owned(), |p| p.value().to_string());
+                live = Some(match view.details() {
+                    Some(d) => format!("{:?}, pid {pid}", d.name().as_str()),
+                    None => format!("pid {pid}"),
+                });
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Some(node) = live {
+        return Err(PublishError::AlreadyPublished {
+            service: name.to_owned(),
+            node,
+        });
+    }
+    tracing::warn!(
+        service = name,
+        publishers = publisher_nodes.len(),
+        "a publisher of a process that is gone is still attached to this service (a grassd \
+         that was killed); publishing beside it"
+    );
+    Ok(())
 }
 
 #[cfg(test)]
