@@ -312,6 +312,99 @@ fn a_disconnected_camera_is_down_meanwhile_others_carry_on_and_it_comes_back_aft
 }
 
 #[test]
+fn a_backend_that_panics_leaves_its_camera_down_and_reopened_not_dead_and_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (16, 8);
+    let raw = raw_capture(&dir, "cap.rgb", w, h, 3);
+    let cfg = PipelineConfig {
+        cameras: vec![CameraSpec::new(
+            "buggy",
+            w,
+            h,
+            replay(raw, 200.0, 1000, vec![at(5, FaultKind::Panic {})]),
+        )],
+        workers: 1,
+        queue_depth: 4,
+        buffers_per_camera: 0,
+        reopen_backoff_initial: Duration::from_millis(10),
+        reopen_backoff_max: Duration::from_millis(200),
+    };
+    let (sink, log) = sink();
+    let p = Pipeline::start(
+        cfg,
+        |_| Checker {
+            delay: Duration::ZERO,
+        },
+        sink,
+    )
+    .unwrap();
+    // Reopened from scratch each time, the replay panics again at its frame 5: three rounds.
+    let end = Instant::now() + WATCHDOG;
+    while p.stats()[0].reconnects() < 3 || p.stats()[0].captured() < 16 {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let report = p.stop(Duration::from_secs(10));
+    let log = log.lock().unwrap();
+    let s = &report.stats[0];
+    assert!(s.accounted(), "{s}");
+    assert!(s.published >= 15, "{s}");
+    // Seen down after each panic, and up again.
+    let states = &log.states[&0];
+    let downs = states
+        .windows(2)
+        .filter(|p| p == &[CameraState::Up, CameraState::Down])
+        .count();
+    assert!(downs >= 2, "{states:?}");
+    assert!(states.contains(&CameraState::Up), "{states:?}");
+}
+
+#[test]
+fn a_result_sink_that_panics_is_seen_as_no_longer_delivering() {
+    struct Breaks(u32);
+    impl ResultSink for Breaks {
+        type Output = u64;
+        fn deliver(&mut self, _c: usize, _m: &FrameMeta, _out: &u64) -> Delivery {
+            self.0 += 1;
+            assert!(self.0 < 3, "a bug in the sink");
+            Delivery::Published
+        }
+    }
+    struct Count;
+    impl FrameProcessor for Count {
+        type Output = u64;
+        fn new_output(&self, _c: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+            *out = f.meta.sequence;
+            Ok(())
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let raw = raw_capture(&dir, "cap.rgb", 16, 8, 3);
+    let cfg = PipelineConfig {
+        cameras: vec![CameraSpec::new(
+            "c",
+            16,
+            8,
+            replay(raw, 200.0, 1000, vec![]),
+        )],
+        workers: 1,
+        ..Default::default()
+    };
+    let p = Pipeline::start(cfg, |_| Count, Breaks(0)).unwrap();
+    assert!(p.delivery_running());
+    let end = Instant::now() + WATCHDOG;
+    while p.delivery_running() {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let report = p.stop(Duration::from_secs(1));
+    assert!(report.sink.is_none(), "the sink died with its thread");
+}
+
+#[test]
 fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
     let dir = tempfile::tempdir().unwrap();
     let raw = raw_capture(&dir, "cap.rgb", 8, 8, 2);

@@ -32,13 +32,14 @@
 //!   in flight, and, past its deadline, aborts: whatever is still queued or in flight is counted
 //!   `shutdown`. Hence `captured = published + Σ dropped` holds exactly after `stop`.
 
+use std::panic::{self, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
-use tracing::{debug, info, info_span, trace, warn};
+use tracing::{debug, error, info, info_span, trace, warn};
 
 use super::stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
 use super::{open, CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource, SourceConfig};
@@ -410,6 +411,13 @@ where
         self.stats.clone()
     }
 
+    /// Whether the delivery thread (the result sink) still runs. It ends only at
+    /// [`Pipeline::stop`], or when the sink panicked: then nothing is delivered any more, and
+    /// the owner must stop rather than carry on looking healthy.
+    pub fn delivery_running(&self) -> bool {
+        self.delivery.as_ref().is_some_and(|h| !h.is_finished())
+    }
+
     /// Snapshots of all cameras' counters.
     pub fn snapshot(&self) -> Vec<StatsSnapshot> {
         self.stats.iter().map(|s| s.snapshot()).collect()
@@ -574,10 +582,43 @@ impl Capture {
         let span = info_span!("capture", camera = %self.spec.id);
         let _enter = span.enter();
         warm_thread();
+        // A panic in a backend (a driver binding's bug) must not end the camera for good while
+        // its state still reads "up": the camera is marked down and reopened after the longest
+        // backoff, and the frame buffer the panic took with it is replaced.
+        let mut panics = 0u64;
+        // The frame numbering survives reopening, after a loss or a panic alike.
+        let mut sequence = 0u64;
+        while let Err(payload) =
+            panic::catch_unwind(AssertUnwindSafe(|| self.capture(&mut sequence)))
+        {
+            panics += 1;
+            self.stats.set_state(CameraState::Down);
+            let what = payload
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            error!(panics, panic = %what, "capture panicked (a backend bug): camera down, reopening");
+            // Reopened from scratch: the driver object may be in any state after the panic.
+            let _ = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source()));
+            self.source = None;
+            let _ = self
+                .free_tx
+                .try_send(FrameBuf::new(self.spec.width, self.spec.height));
+            if !self.sleep(self.backoff_max) {
+                break;
+            }
+        }
+        let _ = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source()));
+        debug!("capture thread exits");
+    }
+
+    /// The capture loop: opens the source (again after a loss, with backoff), captures into
+    /// pooled buffers and queues them until stopped or the source ends.
+    fn capture(&mut self, sequence: &mut u64) {
         let mut backoff = self.backoff_initial;
         let mut streaming = false;
         let mut was_up = false;
-        let mut sequence = 0u64;
         let mut spare: Option<FrameBuf> = None;
         let (w, h) = (self.spec.width, self.spec.height);
         'main: while !self.stopping() {
@@ -643,18 +684,28 @@ impl Capture {
                     };
                     self.stats.add_captured(mono);
                     buf.meta = FrameMeta {
-                        sequence,
+                        sequence: *sequence,
                         capture_monotonic_ns: mono,
                         ..meta
                     };
-                    sequence += 1;
+                    *sequence += 1;
                     if buf.width != w || buf.height != h {
                         self.stats.add_dropped(DropReason::WrongSize);
-                        trace!(
-                            width = buf.width,
-                            height = buf.height,
-                            "wrong-size frame dropped"
-                        );
+                        // Said with both sizes, the first time and every 1000th: a camera
+                        // whose every frame is the wrong size is a config mistake to fix.
+                        let n = self.stats.dropped(DropReason::WrongSize);
+                        if n == 1 || n % 1000 == 0 {
+                            warn!(
+                                width = buf.width,
+                                height = buf.height,
+                                configured_width = w,
+                                configured_height = h,
+                                dropped = n,
+                                "frame of the wrong size dropped: the camera delivers {}x{}, the config says {w}x{h}",
+                                buf.width,
+                                buf.height
+                            );
+                        }
                         spare = Some(buf);
                     } else if !buf.is_well_formed() {
                         self.stats.add_dropped(DropReason::Corrupt);
@@ -669,7 +720,7 @@ impl Capture {
                     spare = Some(buf);
                     if let Some(reason) = e.kind.drop_reason() {
                         self.stats.add_captured(crate::frame::monotonic_ns());
-                        sequence += 1;
+                        *sequence += 1;
                         self.stats.add_dropped(reason);
                         trace!(error = &e as &dyn std::error::Error, "frame dropped");
                     } else if matches!(e.kind, CaptureErrorKind::EndOfStream) {
@@ -695,9 +746,7 @@ impl Capture {
                 }
             }
         }
-        self.stop_source();
         drop(spare);
-        debug!("capture thread exits");
     }
 
     fn stop_source(&mut self) {

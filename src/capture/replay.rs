@@ -34,7 +34,8 @@
 //! - `truncated`: the frame arrives short (half its bytes) as `Ok`, so the pipeline's own size
 //!   check must catch it;
 //! - `wrong-size { width, height }`: one frame of another size (grey pattern);
-//! - `burst { count }`: the next `count` frames come back to back, ignoring pacing.
+//! - `burst { count }`: the next `count` frames come back to back, ignoring pacing;
+//! - `panic`: `next_frame` panics, as a backend bug would (the pipeline must contain it).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -130,6 +131,7 @@ pub enum FaultKind {
     Burst {
         count: u64,
     },
+    Panic {},
 }
 
 /// A replay camera (see the module docs).
@@ -461,6 +463,12 @@ impl FrameSource for ReplaySource {
                 }));
             }
             Some(FaultKind::Burst { count }) => self.burst_left += count,
+            Some(FaultKind::Panic {}) => {
+                panic!(
+                    "injected panic in camera {} at frame {}",
+                    self.camera, self.index
+                )
+            }
             Some(kind) => return self.emit_faulty(kind, now, into),
             None => {}
         }

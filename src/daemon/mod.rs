@@ -308,6 +308,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         if shutdown.requested() {
             break "signal";
         }
+        if !pipeline.delivery_running() {
+            break DELIVERY_ENDED;
+        }
         if opts.duration.is_some_and(|d| start.elapsed() >= d) {
             break "--duration elapsed";
         }
@@ -425,6 +428,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         published = totals.published,
         dropped = totals.dropped,
         corrupt = totals.corrupt,
+        wrong_size = totals.wrong_size,
         reconnects = totals.reconnects,
         unaccounted,
         shutdown_ms = shutdown_took.as_millis() as u64,
@@ -453,6 +457,10 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     };
     drop(report.sink);
+    if reason == DELIVERY_ENDED {
+        // Exit non-zero so systemd restarts the daemon: it was publishing nothing.
+        anyhow::bail!("{DELIVERY_ENDED}; stopped");
+    }
     Ok(RunReport {
         stats: report.stats,
         latency,
@@ -466,6 +474,10 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         freespace_published,
     })
 }
+
+/// Why the daemon stops when its result sink's thread has died.
+const DELIVERY_ENDED: &str =
+    "the delivery thread ended (a panic in the result sink): nothing is published any more";
 
 fn summary_of(control: &SinkControl) -> FreespaceSummary {
     control.summary.lock().map(|g| *g).unwrap_or_default()
@@ -507,6 +519,7 @@ struct Totals {
     published: u64,
     dropped: u64,
     corrupt: u64,
+    wrong_size: u64,
     reconnects: u64,
     up: usize,
     p50_us: u64,
@@ -520,7 +533,8 @@ impl Totals {
             t.captured += s.captured;
             t.published += s.published;
             t.dropped += s.dropped_total();
-            t.corrupt += s.dropped(DropReason::Corrupt) + s.dropped(DropReason::WrongSize);
+            t.corrupt += s.dropped(DropReason::Corrupt);
+            t.wrong_size += s.dropped(DropReason::WrongSize);
             t.reconnects += s.reconnects;
             t.up += matches!(s.state, CameraState::Up) as usize;
             t.p50_us = t.p50_us.max(s.latency_p50_us.unwrap_or(0));

@@ -424,7 +424,16 @@ impl DaemonSink {
                 .is_some_and(|s| matches!(s.state(), CameraState::Down | CameraState::Ended));
             if down || timed_out {
                 c.declared_down = true;
-                warn!(camera = %c.cfg.id, "camera declared down at startup (no frame yet); its sector is UNKNOWN until it delivers");
+                let (captured, dropped) = self
+                    .stats
+                    .get(i)
+                    .map_or((0, 0), |s| (s.captured(), s.snapshot().dropped_total()));
+                warn!(
+                    camera = %c.cfg.id,
+                    captured,
+                    dropped,
+                    "camera declared down at startup (no result yet: {captured} frames captured, {dropped} dropped); its sector is UNKNOWN until it delivers"
+                );
             } else {
                 all = false;
             }
