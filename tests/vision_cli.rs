@@ -552,10 +552,16 @@ fn models_whose_scores_cannot_be_trusted_are_bad_input_naming_the_file() {
     // Weights that sum past 1: votes beyond 0..1, the threshold meaningless.
     let mut heavy = json.clone();
     heavy["weights"]["hue"] = serde_json::json!(5.0);
+    // No trees: every block scores the base, one verdict (all "grass" here) for the frame.
+    let mut treeless = json.clone();
+    for key in ["split_feature", "split_threshold", "leaf"] {
+        treeless["classifier"]["classifier"][key] = serde_json::json!([]);
+    }
     // A tree base that overflows the 32-bit score: every block +inf, all "grass".
     json["classifier"]["classifier"]["base"] = serde_json::json!(1e300);
     for (name, model, says) in [
         ("heavy.json", heavy, "weights sum to"),
+        ("treeless.json", treeless, "holds no trees"),
         ("overflow.json", json, "overflow a 32-bit score"),
     ] {
         let path = dir.path().join(name);

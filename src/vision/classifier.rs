@@ -1114,6 +1114,10 @@ impl BlockClassifier {
                 }
                 let internal = (1usize << t.depth) - 1;
                 let rounds = t.leaf.len() / (internal + 1);
+                // No trees: every block would score the base, one verdict for the whole frame.
+                if rounds == 0 {
+                    return Err("classifier: the trees model holds no trees".to_owned());
+                }
                 if t.leaf.len() != rounds * (internal + 1)
                     || t.split_feature.len() != rounds * internal
                     || t.split_threshold.len() != rounds * internal

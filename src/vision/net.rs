@@ -45,6 +45,8 @@ pub const WIDTH: usize = 32;
 /// Depthwise stages: (stride, dilation).
 pub const STAGES: [(usize, usize); 4] = [(2, 1), (1, 2), (1, 4), (1, 8)];
 const BN_EPS: f32 = 1e-5;
+/// The largest magnitude a stored parameter or batch-norm statistic may have.
+const MAX_VALUE: f32 = 1e4;
 const BN_MOMENTUM: f32 = 0.1;
 const TAPS: usize = 9;
 
@@ -233,6 +235,14 @@ impl Net {
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 return Err(format!("{name}[{i}] is not a finite number"));
             }
+            // A trained network's values are of order 1; huge ones overflow f32 through the
+            // layers and would score every block +inf.
+            if let Some(i) = v.iter().position(|x| x.abs() > MAX_VALUE) {
+                return Err(format!(
+                    "{name}[{i}] = {} is beyond ±{MAX_VALUE:e} (not a trained network)",
+                    v[i]
+                ));
+            }
         }
         if let Some(i) = self.running_var.iter().position(|&v| v < 0.0) {
             return Err(format!("running_var[{i}] is negative"));
@@ -370,9 +380,11 @@ impl NetworkTerm {
             .map_err(|r| format!("classifier.network.net.{r}"))
     }
 
-    /// `scores[i] = (1 − blend) · scores[i] + blend · logits[i]`.
+    /// `scores[i] = (1 − blend) · scores[i] + blend · logits[i]`; a logit that is not a finite
+    /// number (an overflow) counts as certainly not grass, never as certainly grass.
     pub fn blend_into(&self, logits: &[f32], scores: &mut [f32]) {
         for (s, &z) in scores.iter_mut().zip(logits) {
+            let z = if z.is_finite() { z } else { f32::NEG_INFINITY };
             *s = (1.0 - self.blend) * *s + self.blend * z;
         }
     }
@@ -1635,5 +1647,30 @@ mod tests {
         let mut n = Net::init(0);
         n.running_var[3] = f32::NAN;
         assert!(n.validate().unwrap_err().contains("running_var[3]"));
+        let mut n = Net::init(0);
+        n.params[7] = 3e38;
+        let e = n.validate().unwrap_err();
+        assert!(
+            e.contains("params[7] = 300000000000000000000000000000000000000"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_logit_that_overflowed_blends_to_not_grass() {
+        let term = NetworkTerm {
+            blend: 0.5,
+            net: Net::init(0),
+        };
+        let mut scores = [1.0, 1.0, 1.0, 1.0];
+        term.blend_into(
+            &[2.0, f32::INFINITY, f32::NAN, f32::NEG_INFINITY],
+            &mut scores,
+        );
+        assert_eq!(scores[0], 1.5);
+        assert!(
+            scores[1..].iter().all(|&s| s == f32::NEG_INFINITY),
+            "{scores:?}"
+        );
     }
 }
