@@ -191,11 +191,47 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>, FrameError> {
 }
 
 fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> {
-    // No EXIF rotation: pixels are used in their stored orientation (datasets/README.md).
-    image::load_from_memory(bytes).map_err(|e| FrameError::Decode {
+    let err = |reason: String| FrameError::Decode {
         path: path.to_owned(),
-        reason: e.to_string(),
-    })
+        reason,
+    };
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        let (mut dec, w, h) = jpeg_decoder(bytes).map_err(err)?;
+        let mut rgb = vec![0u8; w * h * 3];
+        dec.decode_into(&mut rgb).map_err(|e| err(e.to_string()))?;
+        let img = image::RgbImage::from_raw(w as u32, h as u32, rgb)
+            .ok_or_else(|| err("decoded size does not match the header".into()))?;
+        return Ok(image::DynamicImage::ImageRgb8(img));
+    }
+    // No EXIF rotation: pixels are used in their stored orientation (datasets/README.md).
+    image::load_from_memory(bytes).map_err(|e| err(e.to_string()))
+}
+
+/// A strict JPEG decoder over `bytes`, headers read, RGB8 out, with the image's width and
+/// height. Strict: damaged entropy-coded data (a bad Huffman code, a marker in the wrong
+/// place) is an error; `image`'s own JPEG path decodes it leniently into garbage pixels,
+/// which a classifier must never see. Frames bigger than 16384 on a side are refused.
+pub fn jpeg_decoder(
+    bytes: &[u8],
+) -> Result<
+    (
+        zune_jpeg::JpegDecoder<zune_core::bytestream::ZCursor<&[u8]>>,
+        usize,
+        usize,
+    ),
+    String,
+> {
+    use zune_core::options::DecoderOptions;
+    let opts = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(16_384)
+        .set_max_height(16_384)
+        .jpeg_set_out_colorspace(zune_core::colorspace::ColorSpace::RGB);
+    let mut dec =
+        zune_jpeg::JpegDecoder::new_with_options(zune_core::bytestream::ZCursor::new(bytes), opts);
+    dec.decode_headers().map_err(|e| e.to_string())?;
+    let info = dec.info().ok_or("no image header")?;
+    Ok((dec, info.width as usize, info.height as usize))
 }
 
 /// Refuses a JPEG that lacks its end-of-image marker: the decoder would otherwise fill the
@@ -205,7 +241,7 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
 /// does not count), then the end-of-image marker is looked for anywhere after it: inside
 /// entropy-coded data an FF byte is always stuffed as FF 00, so FF D9 cannot appear there,
 /// and bytes after it (padding some cameras append) do not matter.
-fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
+pub fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
     if !bytes.starts_with(&[0xFF, 0xD8]) {
         return Ok(());
     }
@@ -372,6 +408,45 @@ mod tests {
         std::fs::write(&file, [0xff, 0xfe]).unwrap();
         let t = read_input_text(&file, 5).unwrap_err().to_string();
         assert!(t.contains("not UTF-8"), "{t}");
+    }
+
+    #[test]
+    fn a_jpeg_whose_data_is_damaged_is_refused_where_a_lenient_decoder_makes_pixels_up() {
+        let photo = std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/fixtures/replay/weed00.jpg"
+        ))
+        .unwrap();
+        let p = Path::new("weed00.jpg");
+        let good = decode_rgb(p, &photo).unwrap();
+        // The same pixels as the `image` crate's own decoder gives.
+        let lenient = image::load_from_memory(&photo).unwrap().into_rgb8();
+        assert_eq!(good.data, lenient.into_raw());
+        // Markers strewn through the middle of the entropy-coded data; the end stays intact.
+        let mut damaged = photo.clone();
+        let mid = photo.len() / 2;
+        for i in (mid..mid + 64).step_by(2) {
+            damaged[i] = 0xFF;
+            damaged[i + 1] = 0xB1;
+        }
+        assert!(
+            image::load_from_memory(&damaged).is_ok(),
+            "the lenient decoder accepts it"
+        );
+        let err = decode_rgb(p, &damaged).unwrap_err().to_string();
+        assert!(err.contains("weed00.jpg"), "{err}");
+        // A grey JPEG comes out as RGB with equal channels.
+        let grey: Vec<u8> = (0..64 * 48).map(|i| (i % 251) as u8).collect();
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+            .encode(&grey, 64, 48, image::ExtendedColorType::L8)
+            .unwrap();
+        let rgb = decode_rgb(Path::new("grey.jpg"), &jpeg).unwrap();
+        assert_eq!((rgb.width, rgb.height), (64, 48));
+        assert!(rgb
+            .data
+            .chunks_exact(3)
+            .all(|px| px[0] == px[1] && px[1] == px[2]));
     }
 
     #[test]

@@ -17,8 +17,6 @@
 //!   reference, and a proptest checks they agree on every size.
 //! - `stride`: bytes from one row to the next in `src` (V4L2 `bytesperline`); 0 = packed.
 
-use image::ImageDecoder;
-
 /// Pixel formats the backends deliver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum PixelFormat {
@@ -428,35 +426,21 @@ fn bayer_fast(
 /// internal buffers of its own, so this path allocates per frame (MJPEG cameras are the
 /// exception to the zero-allocation rule; raw formats are preferred on the mower).
 fn mjpeg(width: usize, height: usize, src: &[u8], dst: &mut [u8]) -> Result<(), ConvertError> {
-    let jpeg_err = |e: image::ImageError| ConvertError::Jpeg {
-        reason: e.to_string(),
-    };
-    let dec = image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(src)).map_err(jpeg_err)?;
-    let (w, h) = dec.dimensions();
-    if (w as usize, h as usize) != (width, height) {
+    let jpeg_err = |reason: String| ConvertError::Jpeg { reason };
+    // A short frame (the driver cut it) would decode with a grey tail: refused, as for files.
+    crate::frame::check_jpeg_complete(std::path::Path::new("frame"), src)
+        .map_err(|e| jpeg_err(e.to_string()))?;
+    let (mut dec, w, h) = crate::frame::jpeg_decoder(src).map_err(jpeg_err)?;
+    if (w, h) != (width, height) {
         return Err(ConvertError::JpegSize {
             width,
             height,
-            got_width: w as usize,
-            got_height: h as usize,
+            got_width: w,
+            got_height: h,
         });
     }
-    match dec.color_type() {
-        image::ColorType::Rgb8 => dec.read_image(dst).map_err(jpeg_err),
-        image::ColorType::L8 => {
-            let n = width * height;
-            dec.read_image(&mut dst[..n]).map_err(jpeg_err)?;
-            // Expand grey in place from the back so no sample is overwritten before it is read.
-            for i in (0..n).rev() {
-                let v = dst[i];
-                dst[i * 3..i * 3 + 3].fill(v);
-            }
-            Ok(())
-        }
-        other => Err(ConvertError::Jpeg {
-            reason: format!("unsupported JPEG colour type {other:?}"),
-        }),
-    }
+    dec.decode_into(&mut dst[..width * height * 3])
+        .map_err(|e| jpeg_err(e.to_string()))
 }
 
 #[cfg(test)]
@@ -610,6 +594,20 @@ mod tests {
             convert(PixelFormat::Mjpeg, 4, 4, 0, &bytes, &mut d),
             Err(ConvertError::JpegSize { .. })
         ));
+        // A frame the driver cut short would decode with a grey tail: refused.
+        let mut d = vec![0; want.data.len()];
+        let cut = convert(
+            PixelFormat::Mjpeg,
+            want.width,
+            want.height,
+            0,
+            &bytes[..bytes.len() / 2],
+            &mut d,
+        );
+        assert!(
+            matches!(&cut, Err(ConvertError::Jpeg { reason }) if reason.contains("truncated JPEG")),
+            "{cut:?}"
+        );
     }
 
     #[test]
