@@ -207,20 +207,14 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
     image::load_from_memory(bytes).map_err(|e| err(e.to_string()))
 }
 
+/// The strict JPEG decoder of [`jpeg_decoder`], reading from a byte slice.
+pub type JpegDecoder<'a> = zune_jpeg::JpegDecoder<zune_core::bytestream::ZCursor<&'a [u8]>>;
+
 /// A strict JPEG decoder over `bytes`, headers read, RGB8 out, with the image's width and
 /// height. Strict: damaged entropy-coded data (a bad Huffman code, a marker in the wrong
 /// place) is an error; `image`'s own JPEG path decodes it leniently into garbage pixels,
 /// which a classifier must never see. Frames bigger than 16384 on a side are refused.
-pub fn jpeg_decoder(
-    bytes: &[u8],
-) -> Result<
-    (
-        zune_jpeg::JpegDecoder<zune_core::bytestream::ZCursor<&[u8]>>,
-        usize,
-        usize,
-    ),
-    String,
-> {
+pub fn jpeg_decoder(bytes: &[u8]) -> Result<(JpegDecoder<'_>, usize, usize), String> {
     use zune_core::options::DecoderOptions;
     let opts = DecoderOptions::default()
         .set_strict_mode(true)
