@@ -512,6 +512,20 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
             vec!["bench", "vision", "--frames", "100000000000000"],
             "--frames",
         ),
+        (
+            vec!["run", "--config", &config, "--status-every", "1e-9"],
+            "--status-every",
+        ),
+        (
+            vec!["listen", "--prefix", "grassd-never", "--cameras", "a/b,,x"],
+            "--cameras",
+        ),
+        (vec!["listen", "--prefix", ""], "--prefix"),
+        (vec!["run", "--config", &config, "--out", &config], "--out"),
+        (
+            vec!["listen", "--prefix", "grassd-never", "--timeout-ms", "0"],
+            "--timeout-ms",
+        ),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
             .args(&args)

@@ -581,6 +581,44 @@ fn models_whose_scores_cannot_be_trusted_are_bad_input_naming_the_file() {
 }
 
 #[test]
+fn options_that_would_fail_after_the_work_are_bad_input_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 2);
+    let model = dir.path().join("m.json");
+    assert_bad_input(
+        &[
+            "segment",
+            s(&fixture("replay/weed00.jpg")),
+            "--out",
+            s(&dir.path().join("panel")),
+        ],
+        &["--out", "must end in .png"],
+    );
+    assert_bad_input(
+        &[
+            "eval",
+            "--data",
+            s(&data),
+            "--split",
+            "all",
+            "--curve",
+            s(&dir.path().join("curve")),
+        ],
+        &["--curve", "must end in .png"],
+    );
+    for (extra, says) in [
+        (["--target-recall", "2"], "--target-recall 2 must be in (0, 1]"),
+        (["--block", "3"], "--block 3: a learned classifier samples"),
+    ] {
+        let mut args = vec!["train", "--data", s(&data), "--out", s(&model)];
+        args.extend(extra);
+        assert_bad_input(&args, &[says]);
+    }
+    assert!(!model.exists(), "nothing trained");
+}
+
+#[test]
 fn segment_into_a_folder_and_an_alpha_no_better_than_chance_are_bad_input_up_front() {
     let dir = tempfile::tempdir().unwrap();
     assert_bad_input(

@@ -263,7 +263,7 @@ fn segmentation_from_mask(
 /// daemon's business (`grassd check-config` validates all of it).
 fn load_rig(path: &Path) -> anyhow::Result<(Vec<RigCamera>, BinSpec)> {
     let text = crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE)
-        .with_context(|| format!("reading config {}", path.display()))?;
+        .map_err(|e| BadInput(format!("{}: cannot read config: {e}", path.display())))?;
     let doc: toml::Table =
         toml::from_str(&text).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
     let base = path.parent().unwrap_or(Path::new("."));

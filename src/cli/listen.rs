@@ -456,7 +456,18 @@ fn connect<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
 }
 
 pub fn run(args: ListenArgs) -> anyhow::Result<()> {
-    crate::publish::validate_prefix(&args.prefix)?;
+    crate::publish::validate_prefix(&args.prefix)
+        .map_err(|e| crate::cli::BadInput(format!("--prefix: {e}")))?;
+    if let Some(id) = args.cameras.iter().find(|id| !msg::is_valid_camera_id(id)) {
+        return Err(crate::cli::BadInput(format!(
+            "--cameras: {id:?} is not a camera id (1..={} characters of [A-Za-z0-9_-])",
+            msg::CAMERA_ID_LEN
+        ))
+        .into());
+    }
+    if args.timeout_ms == 0 {
+        return Err(crate::cli::BadInput("--timeout-ms must be at least 1".into()).into());
+    }
     if !(1..=msg::MAX_BINS).contains(&args.sectors) {
         return Err(crate::cli::BadInput(format!(
             "--sectors {}: must be 1..={} (one per freespace bin at most)",
@@ -465,7 +476,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let timeout = Duration::from_millis(args.timeout_ms.max(1));
+    let timeout = Duration::from_millis(args.timeout_ms);
     let check_every = (timeout / 4).clamp(Duration::from_millis(5), Duration::from_millis(100));
     let interval =
         crate::cli::seconds_flag("--interval", args.interval)?.max(Duration::from_millis(50));

@@ -100,8 +100,23 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .duration
         .map(|d| crate::cli::seconds_flag("--duration", d))
         .transpose()?;
+    // The pictures are written at shutdown: a path that cannot be a folder fails now, not then.
+    if let Some(out) = args.out.as_ref().filter(|p| p.exists() && !p.is_dir()) {
+        return Err(crate::cli::BadInput(format!(
+            "--out {}: is a file, not a folder",
+            out.display()
+        ))
+        .into());
+    }
     let status_every = match args.status_every {
         Some(0.0) => None,
+        // Below a tenth of a second the status lines would flood the journal.
+        Some(s) if s < 0.1 => {
+            return Err(crate::cli::BadInput(format!(
+                "--status-every {s}: must be 0 (off) or at least 0.1 seconds"
+            ))
+            .into())
+        }
         Some(s) => Some(crate::cli::seconds_flag("--status-every", s)?),
         None if cfg.is_demo => Some(Duration::from_secs(1)),
         None => None,

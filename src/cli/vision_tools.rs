@@ -169,6 +169,22 @@ fn check_output_file(flag: &str, path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// [`check_output_file`] for a picture: it must also be named `.png`, the format it is
+/// written in (else the write fails after all the work).
+fn check_png_output(flag: &str, path: &Path) -> anyhow::Result<()> {
+    check_output_file(flag, path)?;
+    let png = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !png {
+        return Err(bad(format!(
+            "{flag} {}: must end in .png (the picture is written as PNG)",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
 fn load_model(path: Option<&Path>) -> anyhow::Result<(Model, String)> {
     match path {
         Some(p) => Ok((Model::load(p)?, p.display().to_string())),
@@ -321,6 +337,19 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         ));
     }
     learned::network_plan(&args)?;
+    if !(args.target_recall > 0.0 && args.target_recall <= 1.0) {
+        return Err(bad(format!(
+            "--target-recall {} must be in (0, 1]",
+            args.target_recall
+        )));
+    }
+    let subsample = crate::vision::classifier::DEFAULT_SUBSAMPLE;
+    if args.classifier != "thesis" && args.block < subsample {
+        return Err(bad(format!(
+            "--block {}: a learned classifier samples every {subsample}th pixel each way, so the block must be at least {subsample} pixels",
+            args.block
+        )));
+    }
     let samples = discover(&args.data)?;
     let mut base = Model::thesis_default();
     base.block = args.block;
@@ -517,10 +546,11 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    for (flag, p) in [("--json", &args.json), ("--curve", &args.curve)] {
-        if let Some(p) = p {
-            check_output_file(flag, p)?;
-        }
+    if let Some(p) = &args.json {
+        check_output_file("--json", p)?;
+    }
+    if let Some(p) = &args.curve {
+        check_png_output("--curve", p)?;
     }
     if let Some(p) = args.plots.as_ref().filter(|p| p.exists() && !p.is_dir()) {
         return Err(bad(format!(
@@ -588,7 +618,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
 }
 
 pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
-    check_output_file("--out", &args.out)?;
+    check_png_output("--out", &args.out)?;
     let (model, model_name) = load_model(args.model.as_deref())?;
     let img = crate::frame::load_rgb(&args.image)?;
     let mut seg = Segmenter::new(&model, img.width, img.height)

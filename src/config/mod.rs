@@ -680,13 +680,15 @@ fn resolve(
     }
     let stats_interval = match &fsr.stats_interval_s {
         None => Duration::from_secs(10),
-        Some(s) if *s.get_ref() > 0.0 && *s.get_ref() <= MAX_STATS_INTERVAL_S => {
+        Some(s) if (MIN_STATS_INTERVAL_S..=MAX_STATS_INTERVAL_S).contains(s.get_ref()) => {
             Duration::from_secs_f64(*s.get_ref())
         }
         Some(s) => {
             return Err(doc.invalid(
                 s.span(),
-                format!("stats-interval-s must be in (0, {MAX_STATS_INTERVAL_S}] (one day)"),
+                format!(
+                    "stats-interval-s must be in [{MIN_STATS_INTERVAL_S}, {MAX_STATS_INTERVAL_S}] (a tenth of a second to one day)"
+                ),
             ))
         }
     };
@@ -768,12 +770,7 @@ fn resolve(
         let id_span = cam.id.span();
         let id = cam.id.into_inner();
         let line = locate::line_of(doc.text, id_span.start);
-        if id.is_empty()
-            || id.len() > crate::msg::CAMERA_ID_LEN
-            || !id
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
+        if !crate::msg::is_valid_camera_id(&id) {
             return Err(doc.invalid(
                 id_span,
                 format!(
@@ -908,6 +905,8 @@ const MAX_QUEUE_DEPTH: usize = 1024;
 const MAX_BUFFERS_PER_CAMERA: usize = 4096;
 const MAX_IMAGE_SIDE: usize = 16384;
 const MAX_STATS_INTERVAL_S: f64 = 86_400.0;
+/// Below this the statistics lines would flood the journal.
+const MIN_STATS_INTERVAL_S: f64 = 0.1;
 
 fn at_most(
     doc: &Doc<'_>,

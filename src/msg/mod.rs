@@ -51,6 +51,16 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Whether `id` may name a camera: it becomes part of iceoryx2 service names
+/// (`<prefix>/<id>/mask`) and fills [`CAMERA_ID_LEN`] bytes of a header.
+pub fn is_valid_camera_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= CAMERA_ID_LEN
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
 /// Bumped on every incompatible change to any message in this module.
 pub const FORMAT_VERSION: u32 = 1;
 
