@@ -353,6 +353,12 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
         ),
         (
             "bins = 720",
+            "bins = 2",
+            "freespace.bins",
+            "out of range 36..=1440",
+        ),
+        (
+            "bins = 720",
             "bins = 720\nangle-min-deg = nan",
             "freespace.angle-min-deg",
             "-360..=360",

@@ -608,7 +608,10 @@ fn options_that_would_fail_after_the_work_are_bad_input_up_front() {
         &["--curve", "must end in .png"],
     );
     for (extra, says) in [
-        (["--target-recall", "2"], "--target-recall 2 must be in (0, 1]"),
+        (
+            ["--target-recall", "2"],
+            "--target-recall 2 must be in (0, 1]",
+        ),
         (["--block", "3"], "--block 3: a learned classifier samples"),
     ] {
         let mut args = vec!["train", "--data", s(&data), "--out", s(&model)];

@@ -271,10 +271,15 @@ fn load_rig(path: &Path) -> anyhow::Result<(Vec<RigCamera>, BinSpec)> {
     let mut bins = BinSpec::default();
     if let Some(fs) = doc.get("freespace").and_then(|v| v.as_table()) {
         if let Some(n) = fs.get("bins") {
+            let (lo, hi) = (crate::config::MIN_BINS, crate::msg::MAX_BINS);
             let n = n
                 .as_integer()
-                .filter(|&n| n > 0)
-                .ok_or_else(|| bad(format!("freespace.bins = {n}: not a positive integer")))?;
+                .filter(|&n| (lo as i64..=hi as i64).contains(&n))
+                .ok_or_else(|| {
+                    bad(format!(
+                        "freespace.bins = {n}: not an integer in {lo}..={hi}"
+                    ))
+                })?;
             bins.count = n as usize;
             bins.increment = (std::f64::consts::TAU / n as f64) as f32;
         }

@@ -623,12 +623,12 @@ fn resolve(
 
     let bins = match &raw.freespace.bins {
         None => 720,
-        Some(b) if *b.get_ref() >= 1 && *b.get_ref() <= crate::msg::MAX_BINS => *b.get_ref(),
+        Some(b) if (MIN_BINS..=crate::msg::MAX_BINS).contains(b.get_ref()) => *b.get_ref(),
         Some(b) => {
             return Err(doc.invalid(
                 b.span(),
                 format!(
-                    "bins = {} is out of range 1..={}",
+                    "bins = {} is out of range {MIN_BINS}..={} (a bin wider than 10° is too coarse to steer by, and may hold no camera's view at all)",
                     b.get_ref(),
                     crate::msg::MAX_BINS
                 ),
@@ -904,6 +904,8 @@ const MAX_WORKERS: usize = 256;
 const MAX_QUEUE_DEPTH: usize = 1024;
 const MAX_BUFFERS_PER_CAMERA: usize = 4096;
 const MAX_IMAGE_SIDE: usize = 16384;
+/// The fewest freespace bins a config may ask for (10° each).
+pub const MIN_BINS: usize = 36;
 const MAX_STATS_INTERVAL_S: f64 = 86_400.0;
 /// Below this the statistics lines would flood the journal.
 const MIN_STATS_INTERVAL_S: f64 = 0.1;
