@@ -78,6 +78,12 @@ pub const DFK21AF04_PITCH_DEG: f64 = 45.0;
 /// it is declared outside the model's domain (≈ 84° off axis; no lens we support sees that).
 const MAX_NORMALIZED_RADIUS: f64 = 10.0;
 
+/// Focal lengths a lens can have, in pixels.
+const MIN_FOCAL_PX: f64 = 1.0;
+const MAX_FOCAL_PX: f64 = 1e6;
+/// The largest magnitude of a `plumb_bob` distortion coefficient.
+const MAX_DISTORTION: f64 = 1e3;
+
 impl Intrinsics {
     /// The DFK 21AF04 with its 4.0 mm lens, uncalibrated: `fx = fy = 4.0 / 0.0056 = 714.29 px`,
     /// no distortion, principal point at the exact centre of the sensor.
@@ -123,6 +129,41 @@ impl Intrinsics {
                 return Err(bad(
                     field,
                     format!("focal length {v} must be finite and > 0"),
+                ));
+            }
+            // Beyond these the field of view is a few hundredths of a degree, or one pixel
+            // spans 45°: no lens, a unit mistake (mm for pixels, or the reverse).
+            if !(MIN_FOCAL_PX..=MAX_FOCAL_PX).contains(&v) {
+                return Err(bad(
+                    field,
+                    format!(
+                        "focal length {v} px is outside {MIN_FOCAL_PX}..={MAX_FOCAL_PX:e} (in pixels, not mm?)"
+                    ),
+                ));
+            }
+        }
+        for (field, v, side) in [
+            ("cx", self.cx, self.width as f64),
+            ("cy", self.cy, self.height as f64),
+        ] {
+            if v.is_finite() && !(0.0..=side).contains(&v) {
+                return Err(bad(
+                    field,
+                    format!("principal point {v} is outside the image (0..={side})"),
+                ));
+            }
+        }
+        for (field, v) in [
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("p1", self.p1),
+            ("p2", self.p2),
+            ("k3", self.k3),
+        ] {
+            if v.is_finite() && v.abs() > MAX_DISTORTION {
+                return Err(bad(
+                    field,
+                    format!("distortion coefficient {v} is beyond ±{MAX_DISTORTION} (plumb_bob)"),
                 ));
             }
         }
@@ -369,6 +410,30 @@ pub fn reference_rig() -> Vec<(&'static str, CameraCalibration)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn intrinsics_no_lens_can_have_are_refused_naming_the_field() {
+        let good = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+            .intrinsics;
+        assert!(good.validate("t").is_ok());
+        let cases: [(fn(&mut Intrinsics), &str, &str); 5] = [
+            (|i| i.cx = 10_000.0, "cx", "outside the image"),
+            (|i| i.fx = 1e300, "fx", "outside 1..="),
+            (|i| i.fy = 1e-300, "fy", "outside 1..="),
+            (|i| i.k1 = 1e300, "k1", "beyond ±1000"),
+            (|i| i.cy = -1.0, "cy", "outside the image"),
+        ];
+        for (spoil, field, says) in cases {
+            let mut i = good;
+            spoil(&mut i);
+            let e = i.validate("t").unwrap_err();
+            assert!(
+                matches!(&e, GeometryError::Field { field: f, .. } if *f == field),
+                "{e}"
+            );
+            assert!(e.to_string().contains(says), "{e}");
+        }
+    }
 
     #[test]
     fn the_pose_angles_follow_the_documented_signs() {
