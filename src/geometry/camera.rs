@@ -416,7 +416,8 @@ mod tests {
         let good = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
             .intrinsics;
         assert!(good.validate("t").is_ok());
-        let cases: [(fn(&mut Intrinsics), &str, &str); 5] = [
+        type Spoil = fn(&mut Intrinsics);
+        let cases: [(Spoil, &str, &str); 5] = [
             (|i| i.cx = 10_000.0, "cx", "outside the image"),
             (|i| i.fx = 1e300, "fx", "outside 1..="),
             (|i| i.fy = 1e-300, "fy", "outside 1..="),
