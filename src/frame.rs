@@ -177,9 +177,14 @@ pub fn read_input(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// [`read_input`] of a text file (UTF-8).
+/// [`read_input`] of a text file (UTF-8; a leading byte-order mark, which some Windows
+/// editors write, is dropped rather than reported as a syntax error at line 1).
 pub fn read_input_text(path: &Path, max: u64) -> std::io::Result<String> {
-    String::from_utf8(read_input(path, max)?)
+    let mut bytes = read_input(path, max)?;
+    if bytes.starts_with("\u{feff}".as_bytes()) {
+        bytes.drain(..3);
+    }
+    String::from_utf8(bytes)
         .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
 }
 
@@ -402,6 +407,8 @@ mod tests {
         std::fs::write(&file, [0xff, 0xfe]).unwrap();
         let t = read_input_text(&file, 5).unwrap_err().to_string();
         assert!(t.contains("not UTF-8"), "{t}");
+        std::fs::write(&file, "\u{feff}ab").unwrap();
+        assert_eq!(read_input_text(&file, 5).unwrap(), "ab");
     }
 
     #[test]

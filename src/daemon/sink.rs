@@ -291,8 +291,9 @@ impl DaemonSink {
         changed
     }
 
-    /// Fuses the fresh cameras and publishes the freespace with `extra` flags.
-    fn publish_freespace(&mut self, now: u64, extra: u32) {
+    /// Fuses the fresh cameras and publishes the freespace with `extra` flags; whether it went
+    /// out.
+    fn publish_freespace(&mut self, now: u64, extra: u32) -> bool {
         let t0 = monotonic_ns();
         let n = self.cams.len();
         let mut refs: [Option<&PolarScan>; msg::MAX_CAMERAS] = [None; msg::MAX_CAMERAS];
@@ -334,14 +335,18 @@ impl DaemonSink {
             f.camera_count = n as u32;
             fused.write_to(f);
         });
-        match r {
+        let sent = match r {
             Ok(_) => {
                 self.control
                     .freespace_published
                     .fetch_add(1, Ordering::Relaxed);
+                true
             }
-            Err(e) => self.publish_failed("freespace", &e),
-        }
+            Err(e) => {
+                self.publish_failed("freespace", &e);
+                false
+            }
+        };
         self.last_freespace_ns = now;
         if now.saturating_sub(self.last_summary_ns) >= 100_000_000 || extra & flags::STOPPING != 0 {
             self.last_summary_ns = now;
@@ -353,6 +358,7 @@ impl DaemonSink {
         self.stages
             .publish_ns
             .fetch_add(monotonic_ns() - t0, Ordering::Relaxed);
+        sent
     }
 
     /// A result that is already older than its camera's timeout when it arrives (workers
@@ -383,7 +389,7 @@ impl DaemonSink {
         }
         self.publish_blank_mask(camera, flags::STALE);
         self.refresh(now);
-        self.publish_freespace(now, 0);
+        let _ = self.publish_freespace(now, 0);
         self.check_ready(now);
         Delivery::Stale
     }
@@ -455,7 +461,7 @@ impl DaemonSink {
             self.publish_blank_mask(i, flags::STOPPING | flags::STALE);
         }
         self.refresh(now);
-        self.publish_freespace(now, flags::STOPPING);
+        let _ = self.publish_freespace(now, flags::STOPPING);
         self.stopped = true;
         self.control
             .stopping_published
@@ -546,16 +552,17 @@ impl ResultSink for DaemonSink {
             .fetch_add(monotonic_ns() - t0, Ordering::Relaxed);
         let now = monotonic_ns();
         self.refresh(now);
-        self.publish_freespace(now, 0);
+        let freespace_sent = self.publish_freespace(now, 0);
         self.check_ready(now);
         if !published {
             return Delivery::NotPublished;
         }
         self.stages.published.fetch_add(1, Ordering::Relaxed);
         self.latency.record(monotonic_ns().saturating_sub(mono));
-        // Fresh results really flow: this (and only this) feeds the systemd watchdog, from
-        // READY=1 on (systemd's watchdog applies to a started service).
-        if self.control.ready.load(Ordering::Relaxed) {
+        // Fresh results really flow, mask and freespace: this (and only this) feeds the
+        // systemd watchdog, from READY=1 on (systemd's watchdog applies to a started service).
+        // A daemon whose freespace cannot be published is not healthy, whatever its masks do.
+        if freespace_sent && self.control.ready.load(Ordering::Relaxed) {
             self.watchdog.on_published(now, &self.notifier);
         }
         Delivery::Published
@@ -594,7 +601,7 @@ impl ResultSink for DaemonSink {
             }
         }
         if changed || now.saturating_sub(self.last_freespace_ns) >= self.freespace_period_ns {
-            self.publish_freespace(now, 0);
+            let _ = self.publish_freespace(now, 0);
         }
         self.check_ready(now);
     }

@@ -37,6 +37,8 @@ pub enum ModelErrorKind {
     Write(std::io::Error),
     #[error("not valid JSON: {0}")]
     Parse(String),
+    #[error("a value has the wrong type or shape: {0}")]
+    Shape(String),
     #[error("not a grassd vision model (format is {found:?}, expected {MODEL_FORMAT:?})")]
     Format { found: String },
     #[error("unsupported model version {found} (this grassd reads version {MODEL_VERSION})")]
@@ -186,6 +188,20 @@ pub struct Model {
     pub classifier: Option<super::classifier::BlockClassifier>,
 }
 
+/// Which top-level key of a model file holds the value serde refused (its message names the
+/// value, not where it is): each key is tried alone in the built-in thesis model.
+fn locate_shape_error(value: &serde_json::Value) -> Option<String> {
+    let template = serde_json::to_value(Model::thesis_default()).ok()?;
+    for (key, v) in value.as_object()? {
+        let mut t = template.clone();
+        t.as_object_mut()?.insert(key.clone(), v.clone());
+        if let Err(e) = serde_json::from_value::<Model>(t) {
+            return Some(format!("in `{key}`: {e}"));
+        }
+    }
+    None
+}
+
 impl Model {
     /// The thesis's 31x31 illuminated-grass model: hue 180.04 / 30.08 (eq. 16–17), Table 1
     /// texture statistics, Table 4 weights (mean-texture identifiers weighted 0), threshold 0.5.
@@ -309,8 +325,14 @@ impl Model {
                 })
             }
         }
-        let model: Model =
-            serde_json::from_value(value).map_err(|e| ModelErrorKind::Parse(e.to_string()))?;
+        let model: Model = match serde_json::from_value(value.clone()) {
+            Ok(m) => m,
+            Err(e) => {
+                return Err(ModelErrorKind::Shape(
+                    locate_shape_error(&value).unwrap_or_else(|| e.to_string()),
+                ))
+            }
+        };
         model.validate().map_err(ModelErrorKind::Invalid)?;
         Ok(model)
     }

@@ -464,6 +464,18 @@ fn model_errors_name_the_file_and_the_reason() {
     assert!(matches!(e.kind, ModelErrorKind::Parse(_)));
     assert!(e.to_string().contains("bad.json"));
 
+    // Valid JSON, a value of the wrong type deep inside: the key that holds it is named.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("fixtures/models/default.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["classifier"]["classifier"]["split_feature"][3] = (-1).into();
+    std::fs::write(&p, v.to_string()).unwrap();
+    let e = Model::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("wrong type or shape: in `classifier`") && e.contains("expected u16"),
+        "{e}"
+    );
+
     let mut v: serde_json::Value =
         serde_json::from_str(&Model::thesis_default().to_json_string()).unwrap();
     v["version"] = 7.into();
