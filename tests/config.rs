@@ -261,6 +261,28 @@ fn a_missing_required_key_names_its_table_and_the_key() {
 }
 
 #[test]
+fn a_wrong_value_inside_a_camera_source_names_its_key_and_line_not_the_section() {
+    for (add, key, says) in [
+        ("fps = \"ten\"", "camera[0].source.fps", "expected f64"),
+        (
+            "loop = \"yes\"",
+            "camera[0].source.loop",
+            "expected a boolean",
+        ),
+        (
+            "faults = [ { at-frame = 1, kind = \"stall\" } ]",
+            "camera[0].source.faults",
+            "missing field `duration-ms`",
+        ),
+    ] {
+        let text = good().replace("dir = \"/tmp\"", &format!("dir = \"/tmp\"\n{add}"));
+        let err = parse(&text).expect_err(add);
+        assert_names(&err, line_of(&text, add), key);
+        assert!(err.to_string().contains(says), "{err}");
+    }
+}
+
+#[test]
 fn an_unknown_key_in_a_camera_source_names_the_source_key() {
     let text = good().replace("dir = \"/tmp\"", "dir = \"/tmp\"\nframerate = 30");
     let err = parse(&text).unwrap_err();

@@ -294,13 +294,45 @@ impl CaptureErrorKind {
 /// # aravis: device = "192.168.1.20", pixel-format = "BayerRG8", frame-rate, exposure-us, gain-db, stream-buffers, packet-size
 /// # dc1394: guid = "0x000a4701…", frame-rate = 30 (15/30/60), dma-buffers
 /// ```
-#[derive(Deserialize, Clone, Debug, PartialEq)]
-#[serde(tag = "backend", rename_all = "kebab-case", deny_unknown_fields)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum SourceConfig {
     Replay(ReplayConfig),
     V4l2(V4l2Config),
     Aravis(AravisConfig),
     Dc1394(Dc1394Config),
+}
+
+/// The backends' names, as `backend = "…"` spells them.
+const BACKENDS: &[&str] = &["replay", "v4l2", "aravis", "dc1394"];
+
+/// By `backend`, then the backend's own table. Not serde's internally tagged enum: that buffers
+/// the table and its errors lose the key (`invalid type: string "ten", expected f64` with no
+/// `fps`); deserialized this way they say ``in `fps` `` and the config names the line.
+impl<'de> Deserialize<'de> for SourceConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let mut table = toml::Table::deserialize(d)?;
+        let backend = match table.remove("backend") {
+            Some(toml::Value::String(b)) => b,
+            Some(other) => {
+                return Err(D::Error::custom(format!(
+                    "backend must be a string (one of {}), not {}",
+                    BACKENDS.join(", "),
+                    other.type_str()
+                )))
+            }
+            None => return Err(D::Error::missing_field("backend")),
+        };
+        let rest = toml::Value::Table(table);
+        let parsed = match backend.as_str() {
+            "replay" => ReplayConfig::deserialize(rest).map(SourceConfig::Replay),
+            "v4l2" => V4l2Config::deserialize(rest).map(SourceConfig::V4l2),
+            "aravis" => AravisConfig::deserialize(rest).map(SourceConfig::Aravis),
+            "dc1394" => Dc1394Config::deserialize(rest).map(SourceConfig::Dc1394),
+            other => return Err(D::Error::unknown_variant(other, BACKENDS)),
+        };
+        parsed.map_err(|e| D::Error::custom(e.to_string().trim_end().replace('\n', " ")))
+    }
 }
 
 impl SourceConfig {

@@ -183,6 +183,10 @@ impl Doc<'_> {
         if let Some(field) = quoted_after(&message, "unknown field `") {
             return self.at_key(span, &field, kind);
         }
+        // A camera source's own table (see `SourceConfig`'s Deserialize): "… in `fps`".
+        if let Some(field) = quoted_after(&message, "in `") {
+            return self.at_key(span, &field, kind);
+        }
         if let Some(field) = quoted_after(&message, "missing field `") {
             let mut e = self.at(span.start, kind);
             e.key = if e.key.is_empty() {
