@@ -303,6 +303,14 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     assert!(a.operating_point.effective_target > 0.95);
     assert!(a.operating_point.metrics.grass_recall >= a.operating_point.effective_target - 1e-9);
     assert!(after.provenance.notes.contains("re-calibrated"));
+    // A model that rejects under half of the new camera's obstacles is said to be unfit.
+    let warned = stderr(&o).contains("does not tell this camera's obstacles from its grass");
+    assert_eq!(
+        warned,
+        a.operating_point.metrics.obstacle_recall < 0.5,
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]

@@ -1205,6 +1205,16 @@ mod learned {
             point.effective_target,
             side.labels.len()
         );
+        if point.metrics.obstacle_recall < WEAK_OBSTACLE_RECALL {
+            eprintln!(
+                "warning: at this threshold the model passes {:.0} % of these frames' obstacle blocks as grass: it does not tell this camera's obstacles from its grass; train a model on this camera's frames (grassd train) before relying on it",
+                (1.0 - point.metrics.obstacle_recall) * 100.0
+            );
+        }
         Ok(())
     }
+
+    /// Below this share of obstacles rejected, `calibrate` warns that the model does not work
+    /// on the frames it was given.
+    const WEAK_OBSTACLE_RECALL: f64 = 0.5;
 }
