@@ -74,8 +74,12 @@ pub(crate) fn seconds_flag(flag: &str, secs: f64) -> Result<std::time::Duration,
             "{flag} {secs}: must be a positive number of seconds"
         )));
     }
-    std::time::Duration::try_from_secs_f64(secs)
-        .map_err(|e| BadInput(format!("{flag} {secs}: {e}")))
+    std::time::Duration::try_from_secs_f64(secs).map_err(|_| {
+        BadInput(format!(
+            "{flag} {secs:e}: too long (at most {:e} seconds)",
+            u64::MAX as f64
+        ))
+    })
 }
 
 /// Exit code for bad input (config, model, image files, usage).
