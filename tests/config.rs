@@ -283,6 +283,21 @@ fn a_wrong_value_inside_a_camera_source_names_its_key_and_line_not_the_section()
 }
 
 #[test]
+fn inline_intrinsics_no_lens_can_have_name_the_field_and_its_line() {
+    let text = good().replace(
+        "profile = \"dfk21af04\"\n",
+        "",
+    ) + "[camera.calibration.intrinsics]\nwidth = 640\nheight = 480\nfx = 800.0\nfy = 800.0\ncx = 10000.0\ncy = 240.0\n";
+    let err = parse(&text).unwrap_err();
+    assert_names(
+        &err,
+        line_of(&text, "cx = 10000.0"),
+        "camera[0].calibration.intrinsics.cx",
+    );
+    assert!(err.to_string().contains("outside the image"), "{err}");
+}
+
+#[test]
 fn an_unknown_key_in_a_camera_source_names_the_source_key() {
     let text = good().replace("dir = \"/tmp\"", "dir = \"/tmp\"\nframerate = 30");
     let err = parse(&text).unwrap_err();

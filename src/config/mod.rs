@@ -820,13 +820,24 @@ fn resolve(
         let cal_span = calibration.span();
         let calibration = calibration.into_inner();
         let resolved = calibration.resolve(&base_dir).map_err(|e| {
-            doc.at(
-                cal_span.start,
-                ConfigErrorKind::BadCalibration {
-                    camera: id.clone(),
-                    reason: e.to_string(),
-                },
-            )
+            let kind = ConfigErrorKind::BadCalibration {
+                camera: id.clone(),
+                reason: e.to_string(),
+            };
+            match &e {
+                // Inline intrinsics: the line of the field itself (a file's field is not in
+                // this text, and the error names the file).
+                crate::geometry::GeometryError::Field { field, .. } => {
+                    // The span of a table written as `[camera.calibration]` does not cover its
+                    // `[camera.calibration.intrinsics]` sub-table: look up to the next camera.
+                    let rest = &doc.text[cal_span.start.min(doc.text.len())..];
+                    let end = rest
+                        .find("\n[[")
+                        .map_or(doc.text.len(), |i| cal_span.start + i);
+                    doc.at_key(cal_span.start..end, field, kind)
+                }
+                _ => doc.at(cal_span.start, kind),
+            }
         })?;
         if resolved.intrinsics.width != width || resolved.intrinsics.height != height {
             return Err(doc.at(
