@@ -703,6 +703,45 @@ mod aravis_fake {
     }
 }
 
+/// libdc1394 runs here with no FireWire bus: a camera that is not on it must be a camera that
+/// is down, reopened with backoff, never a crash of the process.
+#[cfg(feature = "dc1394")]
+#[test]
+fn a_firewire_camera_that_is_not_on_the_bus_is_down_not_a_crash() {
+    let src = SourceConfig::Dc1394(grassd::capture::Dc1394Config {
+        guid: "0x000a47010000dead".into(),
+        frame_rate: 15.0,
+        dma_buffers: None,
+    });
+    let cfg = PipelineConfig {
+        cameras: vec![CameraSpec::new("fw", 640, 480, src)],
+        workers: 1,
+        reopen_backoff_initial: Duration::from_millis(10),
+        reopen_backoff_max: Duration::from_millis(20),
+        ..Default::default()
+    };
+    let (sink, _log) = sink();
+    let p = Pipeline::start(
+        cfg,
+        |_| Checker {
+            delay: Duration::ZERO,
+        },
+        sink,
+    )
+    .unwrap();
+    // Down, and still down after several reopen attempts (each one looked the camera up).
+    let end = Instant::now() + WATCHDOG;
+    while p.stats()[0].state() != CameraState::Down {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(p.stats()[0].state(), CameraState::Down);
+    let report = p.stop(Duration::from_secs(5));
+    let s = &report.stats[0];
+    assert!(s.accounted() && s.captured == 0, "{s}");
+}
+
 /// Hardware checks: `#[ignore]`d because they need a real camera; `hw/check-dc1394.sh` (and, for
 /// V4L2, `GRASSD_V4L2_DEVICE=/dev/video0 cargo test --features v4l2 --test capture -- --ignored`)
 /// run them on a machine that has one. Each runs the camera through the real pipeline for a few

@@ -90,7 +90,13 @@ impl Context {
         // SAFETY: plain constructor; NULL on failure, checked.
         #[allow(unsafe_code)]
         let p = unsafe { ffi::dc1394_new() };
-        (!p.is_null()).then_some(Self(p))
+        // Not `then_some`: it would build the handle first, and dropping a handle of NULL
+        // calls dc1394_free(NULL), which crashes.
+        if p.is_null() {
+            None
+        } else {
+            Some(Self(p))
+        }
     }
 
     /// (GUID, unit) of every camera on the bus.
@@ -123,10 +129,16 @@ impl Context {
         // SAFETY: live context; NULL when no camera with that GUID is on the bus.
         #[allow(unsafe_code)]
         let p = unsafe { ffi::dc1394_camera_new(self.0, guid) };
-        (!p.is_null()).then_some(Cam {
-            ptr: p,
-            capturing: false,
-        })
+        // Not `then_some` (see `Context::new`): a `Cam` of NULL would be dropped, calling
+        // dc1394_camera_free(NULL) — every camera not on the bus crashed the daemon.
+        if p.is_null() {
+            None
+        } else {
+            Some(Cam {
+                ptr: p,
+                capturing: false,
+            })
+        }
     }
 }
 
