@@ -1,6 +1,6 @@
 //! FireWire IIDC cameras through libdc1394 (feature `dc1394`), for the reference mower's
-//! The Imaging Source DFK 21AF04: 640x480 YUV 4:2:2 (IIDC byte order U Y V Y) at 15, 30 or 60
-//! fps.
+//! The Imaging Source DFK 21AF04: 640x480 YUV 4:2:2 (IIDC byte order U Y V Y) at 15 or 30 fps
+//! (60 fps in this mode needs more than an S400 isochronous packet holds: `hw/README.md`).
 //!
 //! Shape: a small RAII layer ([`Context`], [`Cam`]) owns the two libdc1394 handles and frees them
 //! on drop, so the `unsafe` FFI calls stay in this file, each with its `SAFETY` note. The camera
@@ -39,13 +39,13 @@ pub fn parse_guid(s: &str) -> Option<u64> {
         .or_else(|| u64::from_str_radix(t, 16).ok())
 }
 
-/// The IIDC frame-rate code for 15, 30 or 60 fps (the rates the DFK 21AF04 offers in this mode).
+/// The IIDC frame-rate code for 15 or 30 fps: the rates of 640x480 YUV422 on an S400 bus (at
+/// 60 fps a cycle's packet would be 5120 bytes, beyond S400's 4096).
 pub fn framerate_code(fps: f64) -> Option<ffi::dc1394framerate_t::Type> {
     use ffi::dc1394framerate_t as f;
     [
         (15.0, f::DC1394_FRAMERATE_15),
         (30.0, f::DC1394_FRAMERATE_30),
-        (60.0, f::DC1394_FRAMERATE_60),
     ]
     .into_iter()
     .find(|(r, _)| (fps - r).abs() < 0.01)
@@ -256,7 +256,7 @@ impl Dc1394Source {
             err(CaptureErrorKind::Config {
                 field: "frame-rate",
                 reason: format!(
-                    "{} fps: 640x480 YUV422 runs at 15, 30 or 60",
+                    "{} fps: 640x480 YUV422 over FireWire 400 runs at 15 or 30 (60 needs more than an S400 packet holds)",
                     cfg.frame_rate
                 ),
             })
@@ -496,7 +496,10 @@ mod tests {
     fn only_the_dfk_21af04_rates_are_accepted() {
         assert!(framerate_code(15.0).is_some());
         assert!(framerate_code(30.0).is_some());
-        assert!(framerate_code(60.0).is_some());
+        assert!(
+            framerate_code(60.0).is_none(),
+            "5120-byte packets do not fit S400"
+        );
         assert!(framerate_code(25.0).is_none());
     }
 

@@ -292,7 +292,7 @@ impl CaptureErrorKind {
 /// ]
 /// # v4l2:   device = "/dev/v4l/by-id/…", pixel-format = "YUYV", fps, buffers, exposure, gain, white-balance
 /// # aravis: device = "192.168.1.20", pixel-format = "BayerRG8", frame-rate, exposure-us, gain-db, stream-buffers, packet-size
-/// # dc1394: guid = "0x000a4701…", frame-rate = 30 (15/30/60), dma-buffers
+/// # dc1394: guid = "0x000a4701…", frame-rate = 30 (15 or 30), dma-buffers
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceConfig {
@@ -405,7 +405,7 @@ pub struct AravisConfig {
 pub struct Dc1394Config {
     /// 64-bit IEEE 1394 GUID (hex string "0x…" or decimal). Required.
     pub guid: String,
-    /// 15, 30 or 60 (frames per second); `fps` is accepted too.
+    /// 15 or 30 (frames per second); `fps` is accepted too.
     #[serde(default = "default_dc1394_rate", alias = "fps")]
     pub frame_rate: f64,
     /// DMA ring buffers (default 4).
