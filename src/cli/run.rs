@@ -33,11 +33,21 @@ pub struct RunArgs {
     /// (the INFO stats line every 10 s is always logged); 0 turns it off.
     #[arg(long, value_name = "SECS")]
     pub status_every: Option<f64>,
+    /// Run the built-in demo (six replay cameras on the bundled fixtures) even where
+    /// /etc/grassd/grassd.toml exists, as on an installed mower.
+    #[arg(long, conflicts_with = "config")]
+    pub demo: bool,
 }
 
 /// Loads the config `grassd run` should use; the flag says it is the built-in demo because
 /// no config file exists (logged once logging is set up).
-pub fn load_for_run(path: Option<&Path>) -> anyhow::Result<(Config, bool)> {
+pub fn load_for_run(path: Option<&Path>, demo: bool) -> anyhow::Result<(Config, bool)> {
+    if demo {
+        return Ok((
+            Config::builtin_demo().context("building the built-in demo config")?,
+            true,
+        ));
+    }
     match path {
         Some(p) => Ok((
             Config::load(p).with_context(|| format!("loading config {}", p.display()))?,
@@ -82,7 +92,7 @@ fn panic_report_due(n: u64) -> bool {
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let loaded = load_for_run(args.config.as_deref());
+    let loaded = load_for_run(args.config.as_deref(), args.demo);
     let filter = match &loaded {
         Ok((cfg, _)) => crate::config::log_filter(&cfg.log_level),
         Err(_) => crate::cli::logging::DEFAULT_FILTER.to_string(),
@@ -90,7 +100,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     crate::cli::logging::init(&filter);
     limit_panic_reports();
     let (cfg, demo) = loaded?;
-    if demo {
+    if demo && args.demo {
+        tracing::info!(
+            fixtures = %cfg.base_dir.display(),
+            "--demo: running the built-in demo (six replay cameras on the bundled fixtures)"
+        );
+    } else if demo {
         tracing::info!(
             fixtures = %cfg.base_dir.display(),
             "no config file at {DEFAULT_CONFIG}: running the built-in demo (six replay cameras on the bundled fixtures); pass --config PATH for a real rig"
