@@ -16,12 +16,13 @@
 //! origin, and the hidden region also caps the bins it crosses (conservative, never optimistic).
 //!
 //! Footprint per bin (the visible ground, independent of the frame): rays from the robot origin
-//! inside the bin (4 sub-rays) are marched outwards and each point is projected into the
-//! image; the ground a ray sees is where it lands inside the grid's pixel coverage (the block
-//! grid may leave a few pixels at the right/bottom edge uncovered; those are not seen) and
-//! within `max_range`. A bin is in the footprint only when every sub-ray sees ground; its near
-//! limit is the nearest entry and its far limit (the VIEW_LIMIT range) the nearest exit of
-//! the sub-rays. For a down-tilted camera the far exit is the ground under the grid's top
+//! across the bin (5 sub-rays, both edges included) are marched outwards and each point is
+//! projected into the image; the ground a ray sees is where it lands inside the grid's pixel
+//! coverage (the block grid may leave a few pixels at the right/bottom edge uncovered; those
+//! are not seen) and within `max_range`. A bin is in the footprint only when every sub-ray sees
+//! ground; its near limit is the farthest entry and its far limit (the VIEW_LIMIT range) the
+//! nearest exit of the sub-rays, so the whole bin is seen between the two (checked against 33
+//! rays per bin; the entry is largest at a bin edge where the view's near boundary is convex). For a down-tilted camera the far exit is the ground under the grid's top
 //! edge; for one that sees the horizon it is `max_range`.
 //!
 //! Block quantisation ([`ContactRow`]): the contract's contact is the bottom edge of the lowest
@@ -98,7 +99,8 @@ impl Default for ProjectorOptions {
     }
 }
 
-/// Sub-rays per bin used to find the footprint.
+/// Intervals between the sub-rays per bin used to find the footprint (so `SUBRAYS + 1` rays,
+/// both bin edges included).
 const SUBRAYS: usize = 4;
 /// Step of the footprint ray march (m); each crossing is then refined by bisection.
 const MARCH_STEP: f64 = 0.01;
@@ -318,11 +320,8 @@ impl GroundProjector {
         };
         let steps = (self.max_range / MARCH_STEP).ceil() as usize;
         for b in 0..self.bins.count {
-            let (mut near, mut event, mut obstacle, mut all) =
-                (f64::INFINITY, f64::INFINITY, false, true);
-            for j in 0..SUBRAYS {
-                let bearing = self.bins.start(b)
-                    + self.bins.increment as f64 * (j as f64 + 0.5) / SUBRAYS as f64;
+            let (mut near, mut event, mut obstacle, mut all) = (0.0f64, f64::INFINITY, false, true);
+            for bearing in subray_bearings(&self.bins, b) {
                 let sees = |r: f64| view.pixel(bearing, r).is_some();
                 let hit = |r: f64| view.pixel(bearing, r).is_some_and(blocked);
                 let mut entered = None;
@@ -354,7 +353,7 @@ impl GroundProjector {
                     all = false;
                     break;
                 };
-                near = near.min(e);
+                near = near.max(e);
                 let (r, is_obstacle) = first.unwrap_or((self.max_range, false));
                 if r < event {
                     event = r;
@@ -568,54 +567,23 @@ fn footprint(
         }
     }
     let view = View::new(model, grid);
-    let sees = |bearing: f64, r: f64| view.pixel(bearing, r).is_some();
-    let bisect = |bearing: f64, mut outside: f64, mut inside: f64| -> f64 {
-        for _ in 0..40 {
-            let mid = 0.5 * (outside + inside);
-            if sees(bearing, mid) {
-                inside = mid;
-            } else {
-                outside = mid;
-            }
-        }
-        inside
-    };
     for b in 0..n {
         if !candidate[b] {
             continue;
         }
-        let mut b_near = f64::INFINITY;
+        // Every sub-ray must see ground. The near limit is the farthest entry: nearer than it,
+        // some part of the bin is not seen, so no obstacle there could be (the safe side).
+        // The far limit is the nearest exit, for the same reason.
+        let mut b_near: f64 = 0.0;
         let mut b_far = f64::INFINITY;
         let mut all = true;
-        for j in 0..SUBRAYS {
-            let bearing = bins.start(b) + bins.increment as f64 * (j as f64 + 0.5) / SUBRAYS as f64;
-            let steps = (max_range / MARCH_STEP).ceil() as usize;
-            let mut enter = None;
-            let mut exit = None;
-            let mut prev = 0.0;
-            for s in 1..=steps {
-                let r = (s as f64 * MARCH_STEP).min(max_range);
-                let inside = sees(bearing, r);
-                match (enter, inside) {
-                    (None, true) => enter = Some(bisect(bearing, prev, r)),
-                    (Some(_), false) => {
-                        exit = Some(bisect(bearing, r, prev));
-                        break;
-                    }
-                    _ => {}
-                }
-                prev = r;
-            }
-            match enter {
-                Some(e) => {
-                    b_near = b_near.min(e);
-                    b_far = b_far.min(exit.unwrap_or(max_range));
-                }
-                None => {
-                    all = false;
-                    break;
-                }
-            }
+        for bearing in subray_bearings(bins, b) {
+            let Some((enter, exit)) = march_through_view(&view, bearing, max_range) else {
+                all = false;
+                break;
+            };
+            b_near = b_near.max(enter);
+            b_far = b_far.min(exit);
         }
         if all {
             near[b] = b_near as f32;
@@ -624,6 +592,47 @@ fn footprint(
         }
     }
     (near, far, kinds)
+}
+
+/// The bearings of bin `b`'s sub-rays: both edges and [`SUBRAYS`] - 1 between them. The
+/// edges are included because the entry range over a bin is largest at one of them wherever
+/// the near boundary of the view is convex (the ground under the image's bottom row), so
+/// sampling them makes the near limit exact there rather than up to a bin's width optimistic.
+fn subray_bearings(bins: &BinSpec, b: usize) -> impl Iterator<Item = f64> + '_ {
+    let start = bins.start(b);
+    let increment = bins.increment as f64;
+    (0..=SUBRAYS).map(move |j| start + increment * j as f64 / SUBRAYS as f64)
+}
+
+/// Marches one ray from the robot origin outwards: where it first sees ground and where it
+/// leaves the view again (`max_range` if it does not), each crossing refined by bisection;
+/// `None` when it sees no ground within `max_range`.
+fn march_through_view(view: &View, bearing: f64, max_range: f64) -> Option<(f64, f64)> {
+    let sees = |r: f64| view.pixel(bearing, r).is_some();
+    let bisect = |mut outside: f64, mut inside: f64| -> f64 {
+        for _ in 0..40 {
+            let mid = 0.5 * (outside + inside);
+            if sees(mid) {
+                inside = mid;
+            } else {
+                outside = mid;
+            }
+        }
+        inside
+    };
+    let steps = (max_range / MARCH_STEP).ceil() as usize;
+    let mut enter = None;
+    let mut prev = 0.0;
+    for s in 1..=steps {
+        let r = (s as f64 * MARCH_STEP).min(max_range);
+        match (enter, sees(r)) {
+            (None, true) => enter = Some(bisect(prev, r)),
+            (Some(e), false) => return Some((e, bisect(r, prev))),
+            _ => {}
+        }
+        prev = r;
+    }
+    enter.map(|e| (e, max_range))
 }
 
 /// For each cell (k, c): the bins touched by column c's region from cell k's bottom edge to the
@@ -711,7 +720,7 @@ mod tests {
         /// bound is ≥ 2/3 because CI met a stride-8 mask with many obstacle columns at 74 of
         /// 99, saved in proptest-regressions). The rest are bins that a column boundary
         /// crosses: the tables take the nearest point anywhere in the bin's wedge, the oracle
-        /// only sees its 4 sub-rays (so the tables are nearer, never farther: asserted on every
+        /// only sees its 5 sub-rays (so the tables are nearer, never farther: asserted on every
         /// bin above, and that is the safety property).
         #[test]
         fn the_table_scan_agrees_with_the_ray_marching_oracle(
@@ -793,5 +802,46 @@ mod tests {
         let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
         let err = GroundProjector::with_grid(&cal, wrong, &BinSpec::default()).unwrap_err();
         assert!(err.to_string().contains("320x240"), "{err}");
+    }
+
+    /// The footprint's limits are safe over the whole bin, not just at its sampled rays: no
+    /// ray of 33 across the bin enters the view farther than the near limit or leaves it
+    /// nearer than the far limit (1 mm: the bisection). With the bin's 4 inner rays and the
+    /// nearest entry, as before, the reference rig's near limits were up to 3.1 mm too near.
+    #[test]
+    fn the_footprint_limits_hold_on_every_ray_of_the_bin_not_only_the_sampled_ones() {
+        let bins = BinSpec::default();
+        let cameras = [
+            CameraCalibration::dfk21af04(Pose::from_degrees(0.30, 0.0, 0.75, 0.0, 45.0, 0.0)),
+            CameraCalibration {
+                intrinsics: distorted(),
+                pose: Pose::from_degrees(-0.15, 0.26, 0.75, 120.0, 50.0, 3.0),
+            },
+        ];
+        for cal in &cameras {
+            let grid = BlockGrid::new(640, 480, 31, 31).unwrap();
+            let p = GroundProjector::with_grid(cal, grid, &bins).unwrap();
+            let model = cal.model();
+            let view = View::new(&model, &grid);
+            let mut covered = 0;
+            for b in (0..bins.count).filter(|&b| p.covers(b)) {
+                covered += 1;
+                let (near, far) = (p.near_limits()[b] as f64, p.far_limits()[b] as f64);
+                for j in 0..=32 {
+                    let bearing = bins.start(b) + bins.increment as f64 * j as f64 / 32.0;
+                    let (enter, exit) = march_through_view(&view, bearing, p.max_range())
+                        .unwrap_or_else(|| panic!("bin {b}: ray {j} sees no ground"));
+                    assert!(
+                        enter <= near + 1e-3,
+                        "bin {b} ray {j}: enters at {enter}, near limit {near}"
+                    );
+                    assert!(
+                        exit >= far - 1e-3,
+                        "bin {b} ray {j}: leaves at {exit}, far limit {far}"
+                    );
+                }
+            }
+            assert!(covered > 50, "only {covered} bins in the footprint");
+        }
     }
 }
