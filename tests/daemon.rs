@@ -204,6 +204,7 @@ struct FsRec {
     flags: u32,
     camera_mask: u32,
     publish_ns: u64,
+    capture_ns: u64,
     /// Per camera: bins of its own sector that are not UNKNOWN.
     sector_known: Vec<usize>,
     /// Per camera: newest capture time of an OK mask received by the time this was evaluated.
@@ -280,6 +281,7 @@ impl Collector {
                         flags: f.header.flags,
                         camera_mask: f.header.camera_mask,
                         publish_ns: f.header.publish_monotonic_ns,
+                        capture_ns: f.header.capture_monotonic_ns,
                         sector_known,
                         mask_capture_ns: Vec::new(),
                     });
@@ -367,6 +369,15 @@ fn assert_never_claims_stale_data(fs: &[FsRec], i: usize, timeout_ns: u64) {
             // Before the subscriber saw any mask of this camera it cannot judge the age (the
             // freespace service can be read before the mask that went out just ahead of it).
             if f.mask_capture_ns[i] != 0 {
+                // The header's capture time is the oldest contributing camera's, so a
+                // controller that judges the message by it never uses a sector older than that.
+                assert!(
+                    f.capture_ns <= f.mask_capture_ns[i],
+                    "freespace #{} claims capture at {} ns, newer than camera {i}'s data ({} ns): {f:?}",
+                    f.sequence,
+                    f.capture_ns,
+                    f.mask_capture_ns[i]
+                );
                 let age = f.publish_ns.saturating_sub(f.mask_capture_ns[i]);
                 assert!(
                     age <= timeout_ns,

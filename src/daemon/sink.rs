@@ -15,8 +15,10 @@
 //!   plus one tick even when every camera stalls.
 //! - Freespace flags: `DEGRADED | CAMERA_DOWN` when any camera is not fresh (stalled, lost,
 //!   never delivered), plus `STALE` when none is; `camera_mask` has the bits of the fresh
-//!   cameras. A camera that turns stale also gets one mask flagged `STALE | CAMERA_DOWN` with
-//!   every cell "not grass", repeated once a second while it stays stale.
+//!   cameras, and the header's capture time is the oldest fresh camera's (so every known bin
+//!   is at most as old as the message says). A camera that turns stale also gets one mask
+//!   flagged `STALE | CAMERA_DOWN` with every cell "not grass", repeated once a second while
+//!   it stays stale.
 //! - A result already older than its camera's timeout when it reaches the sink (workers
 //!   behind) is never published as OK: its mask goes out flagged `STALE` with every cell "not
 //!   grass", and the pipeline counts the frame dropped as `stale`.
@@ -299,7 +301,10 @@ impl DaemonSink {
         let mut refs: [Option<&PolarScan>; msg::MAX_CAMERAS] = [None; msg::MAX_CAMERAS];
         let mut mask = 0u32;
         let mut fresh = 0usize;
-        let (mut cap_mono, mut cap_real) = (0u64, 0u64);
+        // The header carries the oldest fresh camera's capture time: a controller that judges
+        // the message by its age then never uses a sector older than that. Without a fresh
+        // camera (all UNKNOWN, STALE) it is the newest capture of any camera, for the record.
+        let (mut cap_mono, mut cap_real) = (u64::MAX, 0u64);
         let (mut any_mono, mut any_real) = (0u64, 0u64);
         for (i, c) in self.cams.iter().enumerate() {
             if c.capture_mono > any_mono {
@@ -309,7 +314,7 @@ impl DaemonSink {
                 refs[i] = Some(&c.scan);
                 mask |= 1 << i;
                 fresh += 1;
-                if c.capture_mono > cap_mono {
+                if c.capture_mono < cap_mono {
                     (cap_mono, cap_real) = (c.capture_mono, c.capture_real);
                 }
             }

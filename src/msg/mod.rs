@@ -143,7 +143,9 @@ pub struct Header {
     /// Per-service sequence number, +1 per published sample; a gap means samples were
     /// overwritten before you read them (latest wins).
     pub sequence: u64,
-    /// When the (newest) source frame was captured, CLOCK_MONOTONIC ns.
+    /// When the source frame was captured, CLOCK_MONOTONIC ns. For the fused freespace: the
+    /// oldest of the fresh cameras' frames it was built from, so no known bin is older than
+    /// this (with no fresh camera, `STALE`: the newest frame of any camera).
     pub capture_monotonic_ns: u64,
     /// The same instant, CLOCK_REALTIME ns.
     pub capture_realtime_ns: u64,
