@@ -1145,3 +1145,195 @@ fn listen_reports_a_sigkilled_daemon_dead_and_picks_up_the_restarted_daemon() {
     let s = &summaries(&lines)[&fs];
     assert!(s["deaths"] >= 1 && s["restarts"] >= 1, "{s:?}");
 }
+
+/// `examples/grassd_msg.h`, the C/C++ mirror of `grassd::msg`, compiled as C and as C++: every
+/// field's offset and size and every struct's size and alignment equal Rust's `offset_of!` /
+/// `size_of` (not numbers copied into this test), and the C++ wrappers carry the type names
+/// the Rust types publish under. iceoryx2 compares only name, size and alignment, so a field
+/// moved in one language would otherwise go unnoticed.
+#[test]
+fn the_c_header_mirrors_the_rust_message_layout() {
+    use core::mem::{align_of, offset_of, size_of};
+    use grassd::msg::{FrameHeader, Freespace, Header, Mask};
+    use iceoryx2::prelude::ZeroCopySend;
+
+    macro_rules! field {
+        ($out:ident, $t:ty, $c:literal, $f:ident) => {{
+            let size = {
+                let v = core::mem::MaybeUninit::<$t>::uninit();
+                // SAFETY: only the address of a field of an uninitialised value is taken
+                // (`addr_of!` reads nothing), to learn the field's size.
+                #[allow(unsafe_code)]
+                let p = unsafe { core::ptr::addr_of!((*v.as_ptr()).$f) };
+                fn size_of_pointee<T>(_: *const T) -> usize {
+                    size_of::<T>()
+                }
+                size_of_pointee(p)
+            };
+            $out.push(format!(
+                "{}.{} {} {}",
+                $c,
+                stringify!($f),
+                offset_of!($t, $f),
+                size
+            ));
+        }};
+    }
+    let mut expected = Vec::new();
+    for (c, size, align) in [
+        ("grassd_header", size_of::<Header>(), align_of::<Header>()),
+        ("grassd_mask", size_of::<Mask>(), align_of::<Mask>()),
+        (
+            "grassd_freespace",
+            size_of::<Freespace>(),
+            align_of::<Freespace>(),
+        ),
+        (
+            "grassd_frame_header",
+            size_of::<FrameHeader>(),
+            align_of::<FrameHeader>(),
+        ),
+    ] {
+        expected.push(format!("{c} {size} {align}"));
+    }
+    field!(expected, Header, "grassd_header", version);
+    field!(expected, Header, "grassd_header", flags);
+    field!(expected, Header, "grassd_header", sequence);
+    field!(expected, Header, "grassd_header", capture_monotonic_ns);
+    field!(expected, Header, "grassd_header", capture_realtime_ns);
+    field!(expected, Header, "grassd_header", publish_monotonic_ns);
+    field!(expected, Header, "grassd_header", publish_realtime_ns);
+    field!(expected, Header, "grassd_header", camera_mask);
+    field!(expected, Header, "grassd_header", camera_index);
+    field!(expected, Mask, "grassd_mask", header);
+    field!(expected, Mask, "grassd_mask", camera_id);
+    field!(expected, Mask, "grassd_mask", image_width);
+    field!(expected, Mask, "grassd_mask", image_height);
+    field!(expected, Mask, "grassd_mask", block);
+    field!(expected, Mask, "grassd_mask", stride);
+    field!(expected, Mask, "grassd_mask", cols);
+    field!(expected, Mask, "grassd_mask", rows);
+    field!(expected, Mask, "grassd_mask", vote_threshold);
+    field!(expected, Mask, "grassd_mask", reserved);
+    field!(expected, Mask, "grassd_mask", votes);
+    field!(expected, Mask, "grassd_mask", grass);
+    field!(expected, Freespace, "grassd_freespace", header);
+    field!(expected, Freespace, "grassd_freespace", angle_min);
+    field!(expected, Freespace, "grassd_freespace", angle_increment);
+    field!(expected, Freespace, "grassd_freespace", bin_count);
+    field!(expected, Freespace, "grassd_freespace", camera_count);
+    field!(expected, Freespace, "grassd_freespace", ranges);
+    field!(expected, Freespace, "grassd_freespace", near_limits);
+    field!(expected, Freespace, "grassd_freespace", kinds);
+    field!(expected, FrameHeader, "grassd_frame_header", header);
+    field!(expected, FrameHeader, "grassd_frame_header", camera_id);
+    field!(expected, FrameHeader, "grassd_frame_header", width);
+    field!(expected, FrameHeader, "grassd_frame_header", height);
+    field!(expected, FrameHeader, "grassd_frame_header", stride);
+    field!(expected, FrameHeader, "grassd_frame_header", format);
+    let consts = [
+        ("GRASSD_FORMAT_VERSION", grassd::msg::FORMAT_VERSION as u64),
+        ("GRASSD_MAX_CAMERAS", grassd::msg::MAX_CAMERAS as u64),
+        ("GRASSD_CAMERA_ID_LEN", grassd::msg::CAMERA_ID_LEN as u64),
+        ("GRASSD_MAX_CELLS", grassd::msg::MAX_CELLS as u64),
+        ("GRASSD_MAX_BINS", grassd::msg::MAX_BINS as u64),
+        ("GRASSD_FLAG_DEGRADED", grassd::msg::flags::DEGRADED as u64),
+        ("GRASSD_FLAG_STALE", grassd::msg::flags::STALE as u64),
+        (
+            "GRASSD_FLAG_CAMERA_DOWN",
+            grassd::msg::flags::CAMERA_DOWN as u64,
+        ),
+        ("GRASSD_FLAG_STOPPING", grassd::msg::flags::STOPPING as u64),
+        ("GRASSD_BIN_UNKNOWN", grassd::msg::bin_kind::UNKNOWN as u64),
+        (
+            "GRASSD_BIN_OBSTACLE",
+            grassd::msg::bin_kind::OBSTACLE as u64,
+        ),
+        (
+            "GRASSD_BIN_VIEW_LIMIT",
+            grassd::msg::bin_kind::VIEW_LIMIT as u64,
+        ),
+        ("GRASSD_PIXEL_RGB8", grassd::msg::pixel_format::RGB8 as u64),
+    ];
+    for (name, value) in consts {
+        expected.push(format!("{name} {value}"));
+    }
+    // SAFETY: `type_name` only returns a static string; its `unsafe` is the promise that every
+    // language's definition has the same layout, which this test checks.
+    #[allow(unsafe_code)]
+    let names = unsafe {
+        [
+            ("Mask", <Mask as ZeroCopySend>::type_name()),
+            ("Freespace", <Freespace as ZeroCopySend>::type_name()),
+            ("FrameHeader", <FrameHeader as ZeroCopySend>::type_name()),
+        ]
+    };
+
+    // The program prints the same lines from the header's point of view.
+    let mut program = String::from(
+        "#include <stdio.h>\n#include \"grassd_msg.h\"\n\
+         #define S(t) printf(#t \" %zu %zu\\n\", sizeof(t), (size_t)GRASSD_ALIGNOF(t));\n\
+         #define F(t, f) printf(#t \".\" #f \" %zu %zu\\n\", offsetof(t, f), sizeof(((t *)0)->f));\n\
+         #define C(c) printf(#c \" %llu\\n\", (unsigned long long)(c));\n\
+         int main(void) {\n",
+    );
+    for line in &expected {
+        let mut words = line.split(' ');
+        let what = words.next().unwrap();
+        let stmt = match what.split_once('.') {
+            Some((t, f)) => format!("F({t}, {f})"),
+            None if what.starts_with("GRASSD_") => format!("C({what})"),
+            None => format!("S({what})"),
+        };
+        program.push_str(&format!("    {stmt}\n"));
+    }
+    program.push_str("#ifdef __cplusplus\n");
+    for (cpp, _) in names {
+        program.push_str(&format!(
+            "    printf(\"grassd::{cpp} %s\\n\", grassd::{cpp}::IOX2_TYPE_NAME);\n"
+        ));
+    }
+    program.push_str("#endif\n    return 0;\n}\n");
+    let mut cpp_expected = expected.clone();
+    for (cpp, name) in names {
+        cpp_expected.push(format!("grassd::{cpp} {name}"));
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("layout.c");
+    std::fs::write(&source, &program).unwrap();
+    let include = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+    for (compiler, flags, want) in [
+        ("cc", &["-std=c11"][..], &expected),
+        ("c++", &["-x", "c++", "-std=c++17"][..], &cpp_expected),
+    ] {
+        let exe = dir.path().join(format!("layout-{compiler}"));
+        let out = Command::new(compiler)
+            .args(flags)
+            .args(["-Wall", "-Wextra", "-Werror", "-I"])
+            .arg(&include)
+            .arg(&source)
+            .arg("-o")
+            .arg(&exe)
+            .output()
+            .unwrap_or_else(|e| {
+                panic!("{compiler} did not run (scripts/setup-system installs it): {e}")
+            });
+        assert!(
+            out.status.success(),
+            "{compiler} failed on examples/grassd_msg.h:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let run = Command::new(&exe).output().unwrap();
+        assert!(run.status.success());
+        let got: Vec<String> = String::from_utf8(run.stdout)
+            .unwrap()
+            .lines()
+            .map(str::to_string)
+            .collect();
+        assert_eq!(
+            &got, want,
+            "{compiler}: the C header differs from grassd::msg"
+        );
+    }
+}

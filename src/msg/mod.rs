@@ -6,7 +6,8 @@
 //! derives iceoryx2's [`ZeroCopySend`], so Rust, C, C++ and Python subscribers map the same
 //! bytes in shared memory without copying. iceoryx2 matches the `type_name`, size and
 //! alignment of a payload, not its field layout, so the layout is pinned by tests
-//! (`layout_is_pinned`) and by the ctypes mirror in `examples/python_subscriber.py`.
+//! (`layout_is_pinned`), by the ctypes mirror in `examples/python_subscriber.py` and by the C/C++
+//! header `examples/grassd_msg.h` (compiled and compared field by field in `tests/publish.rs`).
 //!
 //! Conventions (ROS REP 103 / REP 117):
 //! - Robot frame: x forward, y left, z up, origin on the ground under the mower's centre.
