@@ -309,7 +309,7 @@ fn an_unknown_key_in_a_camera_source_names_the_source_key() {
 }
 
 #[test]
-fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_when_loaded() {
+fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_at_their_own_line() {
     let long = "n".repeat(300);
     let cases = [
         (
@@ -318,12 +318,17 @@ fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_when_loaded(
             "invalid node name",
         ),
         (
-            format!("workers = 2\n[publish]\nservice-prefix = \"{long}\""),
+            format!("workers = 2\n[publish]\nframes = false\nservice-prefix = \"{long}\""),
             "publish.service-prefix",
             "invalid service name",
         ),
         (
-            "workers = 2\n[publish]\nmax-subscribers = 100000000".to_string(),
+            "workers = 2\n[publish]\nframes = false\nservice-prefix = \"a/b\"".to_string(),
+            "publish.service-prefix",
+            "contain no '/'",
+        ),
+        (
+            "workers = 2\n[publish]\nframes = false\nmax-subscribers = 100000000".to_string(),
             "publish.max-subscribers",
             "is not in 1..=64",
         ),
@@ -339,7 +344,9 @@ fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_when_loaded(
             text
         };
         let err = parse(&text).expect_err(key);
-        assert_eq!(err.key, key, "{err}");
+        // The error points at the key's own line, not the table's or none.
+        let leaf = key.rsplit('.').next().unwrap();
+        assert_names(&err, line_of(&text, &format!("{leaf} = ")), key);
         assert!(err.to_string().contains(says), "{err}");
     }
 }

@@ -620,6 +620,7 @@ fn resolve(
             ))
         }
     };
+    let node_name_span = raw.node_name.as_ref().map(|s| s.span());
     let node_name = raw
         .node_name
         .map(|s| s.into_inner())
@@ -725,30 +726,33 @@ fn resolve(
         ));
     }
 
+    // Errors in [publish] point at the key's line (the table's, if the key is not found).
+    let publish_span = raw.publish.as_ref().map(|p| p.span());
+    let publish_error = |key: &str, reason: String| {
+        let kind = ConfigErrorKind::Invalid { reason };
+        match &publish_span {
+            Some(span) => doc.at_key(span.clone(), key, kind),
+            None => ConfigError {
+                file: origin.to_path_buf(),
+                line: None,
+                key: format!("publish.{key}"),
+                kind,
+            },
+        }
+    };
     let publish = raw.publish.map(|p| p.into_inner()).unwrap_or_default();
     if !(1..=crate::publish::MAX_SUBSCRIBERS).contains(&publish.max_subscribers) {
-        return Err(ConfigError {
-            file: origin.to_path_buf(),
-            line: None,
-            key: "publish.max-subscribers".into(),
-            kind: ConfigErrorKind::Invalid {
-                reason: format!(
-                    "{} is not in 1..={}",
-                    publish.max_subscribers,
-                    crate::publish::MAX_SUBSCRIBERS
-                ),
-            },
-        });
+        return Err(publish_error(
+            "max-subscribers",
+            format!(
+                "{} is not in 1..={}",
+                publish.max_subscribers,
+                crate::publish::MAX_SUBSCRIBERS
+            ),
+        ));
     }
     if let Err(e) = crate::publish::validate_prefix(&publish.service_prefix) {
-        return Err(ConfigError {
-            file: origin.to_path_buf(),
-            line: None,
-            key: "publish.service-prefix".into(),
-            kind: ConfigErrorKind::Invalid {
-                reason: e.to_string(),
-            },
-        });
+        return Err(publish_error("service-prefix", e.to_string()));
     }
 
     if raw.cameras.is_empty() {
@@ -872,22 +876,18 @@ fn resolve(
         });
     }
 
-    let names_err = |key: &str, reason: String| ConfigError {
-        file: origin.to_path_buf(),
-        line: None,
-        key: key.into(),
-        kind: ConfigErrorKind::Invalid { reason },
-    };
     let ids: Vec<&str> = cameras.iter().map(|c| c.id.as_str()).collect();
     if let Err(e) = crate::publish::check_names(&node_name, &ids, &publish) {
-        let key = match &e {
-            crate::publish::PublishError::InvalidName { what: "node", .. } => "node-name",
-            _ => "publish.service-prefix",
-        };
         let cause = std::error::Error::source(&e)
             .map(|c| format!(": {c}"))
             .unwrap_or_default();
-        return Err(names_err(key, format!("{e}{cause}")));
+        let reason = format!("{e}{cause}");
+        return Err(match (&e, &node_name_span) {
+            (crate::publish::PublishError::InvalidName { what: "node", .. }, Some(span)) => {
+                doc.invalid(span.clone(), reason)
+            }
+            _ => publish_error("service-prefix", reason),
+        });
     }
 
     Ok(Config {
