@@ -784,20 +784,21 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
         ],
     );
 
-    let mut events: Vec<(Instant, String)> = Vec::new();
+    // Each datagram with its arrival on CLOCK_MONOTONIC, the clock of the messages' stamps.
+    let mut events: Vec<(u64, String)> = Vec::new();
     let end = Instant::now() + Duration::from_secs(60);
     let mut buf = [0u8; 4096];
     // Collect until watchdog pings came back after a silence of more than a second.
-    let resumed = |ev: &[(Instant, String)]| {
-        let pings: Vec<Instant> = ev
-            .iter()
+    let pings_of = |ev: &[(u64, String)]| -> Vec<u64> {
+        ev.iter()
             .filter(|(_, m)| m == "WATCHDOG=1")
             .map(|(t, _)| *t)
-            .collect();
-        pings
-            .windows(2)
-            .position(|p| p[1] - p[0] > Duration::from_millis(1500))
-            .is_some_and(|g| pings.len() > g + 3)
+            .collect()
+    };
+    let silence_of = |pings: &[u64]| pings.windows(2).position(|p| p[1] - p[0] > 1_500_000_000);
+    let resumed = |ev: &[(u64, String)]| {
+        let pings = pings_of(ev);
+        silence_of(&pings).is_some_and(|g| pings.len() > g + 3)
     };
     while !resumed(&events) {
         assert!(
@@ -807,7 +808,7 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
             daemon.log()
         );
         if let Ok(n) = sock.recv(&mut buf) {
-            let now = Instant::now();
+            let now = msg::monotonic_ns();
             for line in String::from_utf8_lossy(&buf[..n]).lines() {
                 events.push((now, line.to_string()));
             }
@@ -817,10 +818,10 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
     let status = daemon.wait(Duration::from_secs(20));
     while let Ok(n) = sock.recv(&mut buf) {
         for line in String::from_utf8_lossy(&buf[..n]).lines() {
-            events.push((Instant::now(), line.to_string()));
+            events.push((msg::monotonic_ns(), line.to_string()));
         }
     }
-    let (fs, _) = collector.finish();
+    let (fs, masks) = collector.finish();
     assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
 
     let ready = events
@@ -840,7 +841,17 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
         ready < first_ping,
         "READY=1 comes before the first WATCHDOG=1"
     );
-    assert!(fs.iter().any(|f| f.camera_mask != 0), "frames flowed");
+    // READY=1 after the first frames: by then every camera had published a result captured
+    // before it (neither camera is declared down in this run).
+    let ready_ns = events[ready].0;
+    for (i, id) in ["front", "rear"].iter().enumerate() {
+        assert!(
+            masks
+                .iter()
+                .any(|m| m.camera == i && m.flags == flags::OK && m.capture_ns < ready_ns),
+            "READY=1 came before any result of camera {id}"
+        );
+    }
     assert!(
         events.iter().any(|(_, m)| m.starts_with("STATUS=")),
         "STATUS= sent"
@@ -849,22 +860,42 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
         events.iter().any(|(_, m)| m == "STOPPING=1"),
         "STOPPING=1 sent on SIGTERM"
     );
-    // During the silence no fresh result was published: every freespace in that window shows
-    // both cameras missing.
-    let pings: Vec<Instant> = events
-        .iter()
-        .filter(|(_, m)| m == "WATCHDOG=1")
-        .map(|(t, _)| *t)
-        .collect();
-    let g = pings
-        .windows(2)
-        .position(|p| p[1] - p[0] > Duration::from_millis(1500))
-        .unwrap();
+    // The silence is the stall: while it lasts, no fresh result is published. Every freespace
+    // from the last ping + one ping period (a result may follow a ping unpinged) + the
+    // camera timeout + slack, up to the next ping - one period (the first fresh result after
+    // the stall may precede its ping by that much), shows both cameras missing.
+    let pings = pings_of(&events);
+    let g = silence_of(&pings).unwrap();
     assert!(
         g >= 2,
         "pings arrived repeatedly while frames flowed (got {} before the silence)",
         g + 1
     );
+    const PERIOD_NS: u64 = 200_000_000; // half of WATCHDOG_USEC
+    let from = pings[g] + PERIOD_NS + TIMEOUT_MS * 1_000_000 + 100_000_000;
+    let to = pings[g + 1] - PERIOD_NS - 50_000_000;
+    let during: Vec<&FsRec> = fs
+        .iter()
+        .filter(|f| (from..to).contains(&f.publish_ns))
+        .collect();
+    assert!(
+        during.len() >= 10,
+        "only {} freespace messages during the silence",
+        during.len()
+    );
+    for f in during {
+        assert_eq!(
+            f.camera_mask, 0,
+            "freespace #{} during the stall: {f:?}",
+            f.sequence
+        );
+        assert_ne!(
+            f.flags & flags::STALE,
+            0,
+            "freespace #{} during the stall: {f:?}",
+            f.sequence
+        );
+    }
 }
 
 // ---- zero allocation per frame -------------------------------------------------------------

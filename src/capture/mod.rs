@@ -440,6 +440,18 @@ pub fn open(
     height: usize,
     cfg: &SourceConfig,
 ) -> Result<Box<dyn FrameSource>, CaptureError> {
+    open_if_built(camera_id, width, height, cfg, backend_built(cfg))
+}
+
+/// [`open`], told whether the backend is built (tests pass `false` to reach the error a build
+/// without the feature gives).
+fn open_if_built(
+    camera_id: &str,
+    width: usize,
+    height: usize,
+    cfg: &SourceConfig,
+    built: bool,
+) -> Result<Box<dyn FrameSource>, CaptureError> {
     if width == 0 || height == 0 {
         return Err(CaptureError::new(
             camera_id,
@@ -449,7 +461,7 @@ pub fn open(
             },
         ));
     }
-    if !backend_built(cfg) {
+    if !(built && backend_built(cfg)) {
         return Err(CaptureError::new(
             camera_id,
             CaptureErrorKind::BackendNotBuilt {
@@ -582,10 +594,8 @@ mod tests {
             stream_buffers: None,
             packet_size: None,
         });
-        if backend_built(&cfg) {
-            return; // built with --features aravis: covered by the fake-camera tests
-        }
-        let err = open("front", 640, 480, &cfg).err().unwrap();
+        // Whether or not this build has the feature, the error a build without it gives.
+        let err = open_if_built("front", 640, 480, &cfg, false).err().unwrap();
         assert_eq!(err.camera, "front");
         let msg = format!("{}", err.kind);
         assert!(
@@ -616,7 +626,8 @@ mod tests {
         let ptr = b.data.as_ptr();
         b.prepare(2, 2);
         assert_eq!(b.data.len(), 12);
-        assert!(!b.is_well_formed() || b.width == 2);
+        assert_eq!((b.width, b.height), (2, 2));
+        assert!(b.is_well_formed());
         b.prepare(4, 4);
         assert_eq!((b.data.capacity(), b.data.as_ptr()), (cap, ptr));
         assert!(b.is_well_formed());

@@ -254,7 +254,7 @@ impl GroundProjector {
     pub fn scan_mask(&self, grass: &[bool], out: &mut PolarScan) {
         let n = self.bins.count;
         if out.len() != n || grass.len() != self.grid.len() {
-            debug_assert!(false, "scan_mask: mask or scan of the wrong size");
+            // The same in debug and release builds, so the test below covers what runs.
             out.set_unknown();
             return;
         }
@@ -783,13 +783,19 @@ mod tests {
         let mut scan = PolarScan::new(&bins);
         p.scan_mask(&vec![true; grid.len()], &mut scan);
         assert!(scan.kinds.contains(&bin_kind::VIEW_LIMIT));
-        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            p.scan_mask(&[true; 3], &mut scan);
-        }));
-        // debug builds assert; release builds return UNKNOWN everywhere
-        if result.is_ok() {
-            assert!(scan.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
-        }
+        p.scan_mask(&[true; 3], &mut scan);
+        assert!(scan.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
+        assert!(scan.ranges.iter().all(|r| r.is_nan()));
+        // and a scan of the wrong bin count is reset the same way
+        let mut short = PolarScan::new(&BinSpec {
+            count: 36,
+            ..BinSpec::default()
+        });
+        short.kinds.fill(bin_kind::VIEW_LIMIT);
+        short.ranges.fill(1.0);
+        p.scan_mask(&vec![true; grid.len()], &mut short);
+        assert!(short.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
+        assert!(short.ranges.iter().all(|r| r.is_nan()));
     }
 
     #[test]

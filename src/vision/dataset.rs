@@ -378,7 +378,18 @@ mod tests {
     fn the_split_is_deterministic_and_roughly_sixty_twenty_twenty() {
         let names: Vec<String> = (0..1000).map(|i| format!("iid{i:06}")).collect();
         let count = |s: Split| names.iter().filter(|n| split_of(n) == s).count();
-        assert_eq!(split_of("iid000004"), split_of("iid000004"));
+        // Pinned, so the shipped model's validation split cannot move between runs or
+        // machines: FNV-1a 64 mod 100 computed independently (Python; "a" hashes to
+        // 0xaf63dc4c8601ec8c, the published FNV-1a test vector): 96, 77, 66, 18, 93.
+        for (name, split) in [
+            ("a", Split::Test),
+            ("iid000004", Split::Validation),
+            ("iid000005", Split::Validation),
+            ("iid000100", Split::Train),
+            ("iid001234", Split::Test),
+        ] {
+            assert_eq!(split_of(name), split, "{name}");
+        }
         let (tr, va, te) = (
             count(Split::Train),
             count(Split::Validation),
