@@ -572,11 +572,8 @@ fn grassd_cameras_says_what_each_built_backend_found() {
             .find(|l| l.contains(name))
             .unwrap_or_else(|| panic!("no {name} line: {text}"));
         if feature {
-            // No cameras on this machine: each backend says so.
-            assert!(
-                line.contains("no ") || text.contains("none found"),
-                "{text}"
-            );
+            // No cameras on this machine: each backend says so on its own line.
+            assert!(line.contains(": no "), "{name}: {line}");
         } else {
             assert!(line.contains("not built"), "{text}");
         }

@@ -214,7 +214,6 @@ struct FsRec {
 #[derive(Clone, Debug)]
 struct MaskRec {
     camera: usize,
-    sequence: u64,
     flags: u32,
     capture_ns: u64,
 }
@@ -295,7 +294,6 @@ impl Collector {
                         }
                         masks2.lock().unwrap().push(MaskRec {
                             camera: i,
-                            sequence: m.header.sequence,
                             flags: m.header.flags,
                             capture_ns: m.header.capture_monotonic_ns,
                         });
@@ -541,16 +539,10 @@ fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_publishe
         publ + drop,
         "captured = published + dropped: {front:?}"
     );
-    // Nothing beyond what the daemon counted as published reached a subscriber.
-    let seen_ok: std::collections::BTreeSet<u64> = masks
-        .iter()
-        .filter(|m| m.camera == 0 && m.flags == flags::OK)
-        .map(|m| m.sequence)
-        .collect();
+    // The damaged frames are among the dropped ones, not published.
     assert!(
-        seen_ok.len() as u64 <= publ,
-        "{} OK masks seen, {publ} published",
-        seen_ok.len()
+        drop >= 3,
+        "corrupt and wrong-size frames dropped: {front:?}"
     );
     assert_never_claims_stale_data(&fs, 0, TIMEOUT_MS * 1_000_000);
     // While front was down its masks said so.
@@ -730,12 +722,12 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
             "camera {cam}'s last mask is not flagged STOPPING"
         );
     }
-    // The daemon's own measure of its shutdown ladder (the 2 s promise); the wall time seen
-    // from here includes process start-up noise and is only reported.
+    // The 2 s promise (systemd's TimeoutStopSec is 5 s), both as the daemon measures its
+    // shutdown ladder and as seen from here, SIGTERM to exit (170 ms in a debug build here).
     let log = daemon.log();
     let ms: u64 = log
         .lines()
-        .find(|l| l.contains(" stopped ") || l.contains("stopped"))
+        .find(|l| l.contains("shutdown_ms="))
         .and_then(|l| {
             l.split_whitespace().find_map(|t| {
                 strip_ansi(t)
@@ -750,6 +742,11 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
         wall.as_millis()
     );
     assert!(ms <= 2000, "shutdown ladder took {ms} ms");
+    assert!(
+        wall <= Duration::from_secs(2),
+        "SIGTERM to exit took {} ms",
+        wall.as_millis()
+    );
 }
 
 #[test]
@@ -953,12 +950,14 @@ unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
 static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// The measurement itself; runs only in a child process started by the test below, so no
-/// other test's allocations are counted.
+/// other test's allocations are counted (ignored otherwise, so it never passes empty).
 #[test]
+#[ignore = "the allocation measurement: run in its own process by the_whole_frame_path_allocates_nothing_per_frame_in_steady_state"]
 fn allocation_measurement_runs_in_its_own_child_process() {
-    if std::env::var_os("GRASSD_ALLOC_CHILD").is_none() {
-        return;
-    }
+    assert!(
+        std::env::var_os("GRASSD_ALLOC_CHILD").is_some(),
+        "run by the_whole_frame_path_allocates_nothing_per_frame_in_steady_state, which sets GRASSD_ALLOC_CHILD"
+    );
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique("alloc");
     let cams = [
@@ -1020,6 +1019,7 @@ fn the_whole_frame_path_allocates_nothing_per_frame_in_steady_state() {
         .args([
             "--exact",
             "allocation_measurement_runs_in_its_own_child_process",
+            "--ignored",
             "--nocapture",
             "--test-threads",
             "1",

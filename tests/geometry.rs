@@ -706,6 +706,7 @@ fn the_built_in_reference_rig_matches_the_rig_file_in_hw() {
             (file.pose.z, cal.pose.z),
             (file.pose.yaw, cal.pose.yaw),
             (file.pose.pitch, cal.pose.pitch),
+            (file.pose.roll, cal.pose.roll),
         ] {
             assert!((a - b).abs() < 1e-12, "{id}: {a} vs {b}");
         }

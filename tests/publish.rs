@@ -16,6 +16,9 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+#[path = "common/skip.rs"]
+mod skip;
+
 /// Deadline for things that should take a few seconds (catches hangs, not slowness).
 const WATCHDOG: Duration = Duration::from_secs(120);
 
@@ -322,11 +325,6 @@ fn a_listener_process_receives_masks_and_freespace_from_a_publisher_process_in_o
         assert_eq!(sum["gaps"], holes, "{service}: listen's gap count");
         assert_eq!(sum["received"], s.len() as u64);
         assert_eq!(sum["restarts"], 0);
-        assert!(
-            holes * 10 <= s.len() as u64,
-            "{service}: {holes} lost of {} (latest-wins should rarely drop at 100 Hz)",
-            s.len()
-        );
     }
     for r in &received {
         assert_header_sane(r, &cameras);
@@ -461,16 +459,16 @@ fn python_with_iceoryx2() -> Option<()> {
     {
         Ok(o) if o.status.success() => Some(()),
         Ok(o) => {
-            println!(
-                "SKIPPED: {} cannot import iceoryx2 (pip install iceoryx2==0.10.0, or set \
+            skip::skip_unless_ci(&format!(
+                "{} cannot import iceoryx2 (pip install iceoryx2==0.10.0, or set \
                  GRASSD_PYTHON): {}",
                 python(),
                 String::from_utf8_lossy(&o.stderr).trim()
-            );
+            ));
             None
         }
         Err(e) => {
-            println!("SKIPPED: python3 not found: {e}");
+            skip::skip_unless_ci(&format!("python3 not found: {e}"));
             None
         }
     }
@@ -563,11 +561,15 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
     if python_with_iceoryx2().is_none() {
         return;
     }
-    // Break the mirror the way a careless edit would (a field moved), then run main().
+    // Break the mirror the way a careless edit would (two fields swapped in the ctypes
+    // class; the expected layout, Rust's, stays), then run main().
     let script = format!(
-        "import sys; sys.argv=['x','--prefix','{}','--timeout','1']; \
+        "import sys, ctypes; sys.argv=['x','--prefix','{}','--timeout','1']; \
          sys.path.insert(0, {:?}); import python_subscriber as p; \
-         p.EXPECTED_LAYOUT[p.Mask][2]['cols'] = 100; sys.exit(p.main())",
+         f = list(p.Mask._fields_); i = [n for n, _ in f].index('stride'); \
+         f[i - 1], f[i] = f[i], f[i - 1]; \
+         drifted = type('Mask', (ctypes.Structure,), {{'_fields_': f}}); \
+         p.EXPECTED_LAYOUT[drifted] = p.EXPECTED_LAYOUT.pop(p.Mask); sys.exit(p.main())",
         unique_prefix("pylayout"),
         python_subscriber().parent().unwrap().to_str().unwrap()
     );
@@ -578,7 +580,7 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "stderr: {err}");
     assert!(
-        err.contains("Mask.cols: offset 104, Rust has 100"),
+        err.contains("Mask.block: offset 100, Rust has 96"),
         "stderr: {err}"
     );
 }

@@ -382,7 +382,7 @@ fn the_segmenter_allocates_nothing_per_frame() {
 }
 
 #[test]
-fn ycor_dev_trains_and_evaluates_when_the_shared_dataset_is_present() {
+fn eval_reads_ycor_dev_frames_when_the_shared_dataset_is_present() {
     // Optional: the shared dataset is outside the repository and must not be copied into it.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/ycor-dev/train");
     let root = if root.is_dir() {
@@ -417,6 +417,12 @@ fn ycor_dev_trains_and_evaluates_when_the_shared_dataset_is_present() {
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(j["blocks"].as_u64().unwrap() > 0);
+    for key in ["grass_recall", "obstacle_recall"] {
+        let v = j["combined"][key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no combined.{key} in {j}"));
+        assert!((0.0..=1.0).contains(&v), "{key} = {v}");
+    }
 }
 
 /// A frames dataset of 2 frames whose masks go through `edit` first.

@@ -521,11 +521,12 @@ mod tests {
     }
 
     #[test]
-    fn enumeration_works_and_finds_no_camera_here() {
-        // No FireWire hardware on CI: either libdc1394 cannot initialise or it finds nothing.
+    fn enumeration_lists_cameras_by_guid_or_says_libdc1394_could_not_look() {
+        // CI has no FireWire bus: this returns an empty list or libdc1394's error. On a mower
+        // it lists the cameras, each with its GUID.
         match list_cameras() {
-            Ok(list) => assert!(list.iter().all(|(g, _, _)| *g != 0)),
-            Err(why) => assert!(why.contains("libdc1394")),
+            Ok(list) => assert!(list.iter().all(|(g, _, _)| *g != 0), "{list:?}"),
+            Err(why) => assert!(why.contains("libdc1394"), "{why}"),
         }
     }
 }

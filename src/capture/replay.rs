@@ -576,14 +576,24 @@ mod tests {
         let mut s = ReplaySource::open("c", 640, 480, &cfg).unwrap();
         assert_eq!(s.len(), 12); // weed0N.jpg + weed0N_rumex.png
         s.start().unwrap();
-        let mut b = FrameBuf::new(640, 480);
-        let m = s
-            .next_frame(Duration::from_secs(1), &mut b)
+        let mut names: Vec<PathBuf> = std::fs::read_dir(fixtures())
             .unwrap()
-            .unwrap();
-        let want = crate::frame::load_rgb(&fixtures().join("weed00.jpg")).unwrap();
-        assert_eq!(b.data, want.data);
-        assert_eq!(m.sequence, 0);
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "jpg" || x == "png"))
+            .collect();
+        names.sort();
+        assert_eq!(names.len(), 12);
+        let mut b = FrameBuf::new(640, 480);
+        for (i, name) in names.iter().enumerate() {
+            let m = s
+                .next_frame(Duration::from_secs(1), &mut b)
+                .unwrap()
+                .unwrap();
+            let want = crate::frame::load_rgb(name).unwrap();
+            assert_eq!(b.data, want.data, "frame {i} is not {}", name.display());
+            assert_eq!(m.sequence, i as u64);
+        }
     }
 
     #[test]

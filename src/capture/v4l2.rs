@@ -342,8 +342,12 @@ mod tests {
     fn listing_devices_on_a_machine_without_any_returns_an_empty_list() {
         // Whatever exists, listing must not fail or panic; CI has no /dev/video*.
         let l = list_devices();
-        if !std::path::Path::new("/dev/video0").exists() {
-            assert!(l.is_empty());
+        let any_video_node = std::fs::read_dir("/dev").is_ok_and(|d| {
+            d.flatten()
+                .any(|e| e.file_name().to_string_lossy().starts_with("video"))
+        });
+        if !any_video_node {
+            assert!(l.is_empty(), "{l:?}");
         }
     }
 }

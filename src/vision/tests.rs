@@ -524,6 +524,7 @@ fn the_default_model_fixture_is_the_thesis_model() {
         .join("fixtures/models/thesis-31x31.model.json");
     if std::env::var_os("REGENERATE").is_some() {
         Model::thesis_default().save(&path).unwrap();
+        return; // rewritten from the code: comparing it with the code would check nothing
     }
     assert_eq!(Model::load(&path).unwrap(), Model::thesis_default());
 }
