@@ -220,14 +220,35 @@ fn check_config_exits_2_on_a_bad_file_and_prints_the_location() {
 }
 
 #[test]
-fn check_config_prints_the_resolved_config_of_every_shipped_config() {
+fn check_config_prints_every_shipped_config_and_warns_where_real_cameras_get_the_thesis_model() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for rel in [
-        "systemd/grassd.toml",
-        "hw/rigs/six-dfk21af04.toml",
-        "fixtures/configs/replay-two.toml",
+    // systemd/grassd.toml as the install steps lay it out: /etc/grassd/ with model.json.
+    let etc = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root.join("systemd/grassd.toml"),
+        etc.path().join("grassd.toml"),
+    )
+    .unwrap();
+    std::fs::copy(
+        root.join("fixtures/models/default.json"),
+        etc.path().join("model.json"),
+    )
+    .unwrap();
+    for (rel, path, warned) in [
+        ("systemd/grassd.toml", etc.path().join("grassd.toml"), false),
+        // the rig file names the thesis model for `grassd freespace`: as a daemon config, it
+        // is warned about
+        (
+            "hw/rigs/six-dfk21af04.toml",
+            root.join("hw/rigs/six-dfk21af04.toml"),
+            true,
+        ),
+        (
+            "fixtures/configs/replay-two.toml",
+            root.join("fixtures/configs/replay-two.toml"),
+            false,
+        ),
     ] {
-        let path = root.join(rel);
         let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
             .arg("check-config")
             .arg(&path)
@@ -242,6 +263,11 @@ fn check_config_prints_the_resolved_config_of_every_shipped_config() {
         }
         assert!(out.status.success(), "{rel}: {stderr}");
         assert!(stdout.contains("[[camera]]"), "{rel}: {stdout}");
+        assert_eq!(
+            stdout.contains("# WARNING: the model is the thesis method"),
+            warned,
+            "{rel}: {stdout}"
+        );
     }
 }
 

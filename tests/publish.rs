@@ -987,11 +987,12 @@ fn daemon_config(dir: &Path, prefix: &str) -> PathBuf {
     path
 }
 
-fn daemon(config: &Path) -> Proc {
+fn daemon(config: &Path, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(grassd());
     cmd.arg("run")
         .arg("--config")
         .arg(config)
+        .args(extra)
         .env("RUST_LOG", "grassd=warn,iceoryx2=error")
         .env("NO_COLOR", "1")
         .env_remove("NOTIFY_SOCKET")
@@ -1003,10 +1004,12 @@ fn daemon(config: &Path) -> Proc {
 fn the_daemon_process_feeds_listen_and_python_the_same_masks_and_freespace_in_order() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("daemon");
-    let config = daemon_config(dir.path(), &prefix);
+    // The config names another prefix: `--service-prefix` overrides it (as a demo or a check
+    // beside a running service does), and every subscriber below follows the flag's.
+    let config = daemon_config(dir.path(), &format!("{prefix}-cfg"));
     let rust_dump = dir.path().join("rust.jsonl");
     let py_dump = dir.path().join("python.jsonl");
-    let grassd_run = daemon(&config);
+    let grassd_run = daemon(&config, &["--service-prefix", &prefix]);
     let rust = listen(
         &prefix,
         &[
@@ -1108,7 +1111,7 @@ fn listen_reports_a_sigkilled_daemon_dead_and_picks_up_the_restarted_daemon() {
     let prefix = unique_prefix("daemonkill");
     let config = daemon_config(dir.path(), &prefix);
     let fs = grassd::msg::service::freespace_in(&prefix);
-    let mut first = daemon(&config);
+    let mut first = daemon(&config, &[]);
     let mut listener = listen(
         &prefix,
         &[
@@ -1133,7 +1136,7 @@ fn listen_reports_a_sigkilled_daemon_dead_and_picks_up_the_restarted_daemon() {
             l.starts_with(&format!("dead: {fs} "))
         });
     }
-    let second = daemon(&config);
+    let second = daemon(&config, &[]);
     listener.expect("back", |l| l.starts_with(&format!("back: {fs} ")));
     listener.expect("restart noticed", |l| {
         l.starts_with(&format!("restart: {fs} "))

@@ -37,6 +37,10 @@ pub struct RunArgs {
     /// /etc/grassd/grassd.toml exists, as on an installed mower.
     #[arg(long, conflicts_with = "config")]
     pub demo: bool,
+    /// Publish under this service prefix instead of the config's `publish.service-prefix`
+    /// (e.g. a demo or a check beside the running service, which keeps `grassd`).
+    #[arg(long, value_name = "PREFIX")]
+    pub service_prefix: Option<String>,
 }
 
 /// Loads the config `grassd run` should use; the flag says it is the built-in demo because
@@ -99,7 +103,19 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     crate::cli::logging::init(&filter);
     limit_panic_reports();
-    let (cfg, demo) = loaded?;
+    let (mut cfg, demo) = loaded?;
+    if let Some(prefix) = args.service_prefix {
+        let mut publish = cfg.publish.clone();
+        publish.service_prefix = prefix;
+        let ids: Vec<&str> = cfg.cameras.iter().map(|c| c.id.as_str()).collect();
+        crate::publish::check_names(&cfg.node_name, &ids, &publish).map_err(|e| {
+            crate::cli::BadInput(format!(
+                "--service-prefix {:?}: {e}",
+                publish.service_prefix
+            ))
+        })?;
+        cfg.publish = publish;
+    }
     if demo && args.demo {
         tracing::info!(
             fixtures = %cfg.base_dir.display(),
@@ -186,6 +202,9 @@ pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
         }
     }
     print!("{}", cfg.describe());
+    if let Some(why) = cfg.model_warning() {
+        println!("\n# WARNING: {why}");
+    }
     println!(
         "\n# OK: {} is valid ({} camera(s))",
         args.path.display(),

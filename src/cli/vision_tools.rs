@@ -77,7 +77,8 @@ pub struct TrainArgs {
     /// Also train the small convolutional network that sees the whole frame
     /// (`vision::net`) and average its logit with the classifier's score (learned
     /// classifiers only). Four networks are trained (one per fold and one on every frame),
-    /// about 7 minutes each on one core for ycor-dev's 124 frames.
+    /// on threads beside the trees: 39-46 minutes in all for ycor-dev's 124 frames on a
+    /// 2-core machine, against ~10 without.
     #[arg(long)]
     pub network: bool,
     /// Training epochs of each network (with --network).

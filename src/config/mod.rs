@@ -449,6 +449,23 @@ impl Config {
         self.cameras.iter().position(|c| c.id == id)
     }
 
+    /// Why this config's model is unsafe on real cameras, if it is: without a `model` key (or
+    /// with `builtin:thesis`) the daemon runs the thesis method as written, which on real, varied ground passes most
+    /// obstacles as grass. Replay-only configs (demos, tests) are not warned about.
+    pub fn model_warning(&self) -> Option<String> {
+        let real_cameras = self
+            .cameras
+            .iter()
+            .any(|c| !matches!(c.source, SourceConfig::Replay(_)));
+        (self.model_source == ModelSource::ThesisDefault && real_cameras).then(|| {
+            "the model is the thesis method as written (no `model` key, or builtin:thesis), \
+             which on real, varied ground passes most obstacles as grass (README: Accuracy); \
+             set model = \"model.json\" to a learned model (e.g. fixtures/models/default.json) \
+             re-calibrated for these cameras with grassd calibrate"
+                .to_string()
+        })
+    }
+
     /// The resolved configuration as readable text (for `grassd check-config`).
     pub fn describe(&self) -> String {
         use std::fmt::Write as _;

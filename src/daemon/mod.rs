@@ -135,6 +135,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     }
     debug!(config = %cfg.describe(), "resolved configuration");
+    if let Some(why) = cfg.model_warning() {
+        warn!(config = %cfg.origin.display(), "{why}");
+    }
 
     let bins = BinSpec {
         count: cfg.freespace.bins,
