@@ -698,6 +698,61 @@ mod aravis_fake {
             );
         }
     }
+
+    /// A capture thread that fell behind does not work through the frames that piled up in
+    /// Aravis's queue one by one: it gets the newest, the older ones are handed back to Aravis
+    /// and reported superseded, and the next frame is a fresh one, not the next stale one.
+    #[test]
+    fn a_capture_thread_that_fell_behind_skips_to_the_newest_frame_and_reports_the_rest() {
+        let _fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-DRAIN"));
+        let src = SourceConfig::Aravis(AravisConfig {
+            device: "127.0.0.1".into(),
+            pixel_format: "Mono8".into(),
+            frame_rate: Some(30.0),
+            exposure_us: None,
+            gain_db: None,
+            stream_buffers: Some(6),
+            packet_size: None,
+        });
+        let mut cam = grassd::capture::open("gige", 640, 480, &src).expect("fake camera");
+        cam.start().expect("streaming");
+        let mut buf = FrameBuf::new(640, 480);
+        let wait = Duration::from_secs(5);
+        // Streaming: take one frame, then stop reading while ~15 frame periods pass.
+        let mut first = None;
+        let end = Instant::now() + WATCHDOG;
+        while first.is_none() {
+            assert!(
+                Instant::now() < end,
+                "watchdog: no frame from the fake camera"
+            );
+            first = cam.next_frame(wait, &mut buf).expect("first frame");
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let behind = cam
+            .next_frame(wait, &mut buf)
+            .expect("frame after the pause")
+            .expect("frames were waiting");
+        assert!(
+            behind.superseded >= 2,
+            "the queue held several frames, only the newest is delivered: {behind:?}"
+        );
+        // The next frame was captured after the pause, not one of the queued ones: younger
+        // than 250 ms. The 6 buffers filled within 200 ms of the pause's start, so
+        // the frames that waited are all at least 300 ms old.
+        let next = loop {
+            if let Some(m) = cam.next_frame(wait, &mut buf).expect("frame after") {
+                break m;
+            }
+        };
+        let age_ms =
+            grassd::frame::monotonic_ns().saturating_sub(next.capture_monotonic_ns) as f64 / 1e6;
+        assert!(
+            age_ms < 133.0,
+            "the frame after the skip is {age_ms} ms old: {next:?}"
+        );
+        cam.stop().unwrap();
+    }
 }
 
 /// libdc1394 runs here with no FireWire bus: a camera that is not on it must be a camera that

@@ -252,6 +252,7 @@ impl AravisSource {
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
             device_timestamp_ns: (ts != 0).then_some(ts),
+            superseded: 0,
         })
     }
 }
@@ -287,7 +288,7 @@ impl FrameSource for AravisSource {
                 reason: "not streaming".into(),
             }));
         };
-        let Some(buf) = stream.timeout_pop_buffer(timeout.as_micros() as u64) else {
+        let Some(mut buf) = stream.timeout_pop_buffer(timeout.as_micros() as u64) else {
             let now = Instant::now();
             if now - self.last_frame > Duration::from_secs(1)
                 && now - self.last_probe > Duration::from_secs(1)
@@ -305,11 +306,19 @@ impl FrameSource for AravisSource {
             }
             return Ok(None);
         };
+        // Newer buffers already waiting (this thread fell behind): deliver the newest, hand
+        // the older ones back to Aravis and report them as superseded.
+        let mut superseded = 0u32;
+        while let Some(newer) = stream.try_pop_buffer() {
+            stream.push_buffer(std::mem::replace(&mut buf, newer));
+            superseded += 1;
+        }
         let r = self.take(&buf, into);
         stream.push_buffer(buf);
         match r {
             Ok(meta) => {
                 self.last_frame = Instant::now();
+                let meta = FrameMeta { superseded, ..meta };
                 into.meta = meta;
                 Ok(Some(meta))
             }

@@ -419,6 +419,29 @@ impl FrameSource for Dc1394Source {
         if frame.is_null() {
             return Ok(None);
         }
+        // Newer frames already waiting in the DMA ring (this thread fell behind): deliver the
+        // newest, hand the older ones back and report them as superseded.
+        let mut superseded = 0u32;
+        // SAFETY: `frame` is a dequeued frame of this live camera (non-null, checked above):
+        // reading its `frames_behind` is reading our own frame. Each newer frame is dequeued
+        // before the older one is enqueued back, so `frame` always points at a frame we hold.
+        #[allow(unsafe_code)]
+        unsafe {
+            while (*frame).frames_behind > 0 {
+                let mut newer: *mut ffi::dc1394video_frame_t = std::ptr::null_mut();
+                let e = ffi::dc1394_capture_dequeue(
+                    p,
+                    ffi::dc1394capture_policy_t::DC1394_CAPTURE_POLICY_POLL,
+                    &mut newer,
+                );
+                if e != ffi::dc1394error_t::DC1394_SUCCESS || newer.is_null() {
+                    break;
+                }
+                ffi::dc1394_capture_enqueue(p, frame);
+                frame = newer;
+                superseded += 1;
+            }
+        }
         // SAFETY: `frame` is a dequeued frame: its image buffer holds `image_bytes` bytes and
         // stays ours until dc1394_capture_enqueue, which we call right after converting.
         #[allow(unsafe_code)]
@@ -464,6 +487,7 @@ impl FrameSource for Dc1394Source {
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
             device_timestamp_ns: (ts != 0).then(|| ts.saturating_mul(1000)),
+            superseded,
         };
         into.meta = m;
         Ok(Some(m))

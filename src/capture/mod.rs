@@ -61,6 +61,10 @@ pub struct FrameMeta {
     pub capture_realtime_ns: u64,
     /// The camera's or driver's own timestamp (ns, backend-defined epoch), where it has one.
     pub device_timestamp_ns: Option<u64>,
+    /// Frames that were waiting in the driver's queue before this one and were skipped so
+    /// that this, the newest, is delivered (set by the source; the pipeline counts each as
+    /// captured and dropped `superseded`, and numbers them, so the sequence jumps past them).
+    pub superseded: u32,
 }
 
 /// A driver's host-clock timestamp of a frame: when the driver received it, before it waited
@@ -139,7 +143,9 @@ pub trait FrameSource: Send {
     /// Acquires the device and starts streaming. Called again after `stop` to reconnect.
     fn start(&mut self) -> Result<(), CaptureError>;
     /// Waits up to `timeout` for the next frame and writes it (RGB8) into `into`.
-    /// `Ok(None)`: the timeout elapsed. Device loss is an `Err`, never `None`.
+    /// `Ok(None)`: the timeout elapsed. Device loss is an `Err`, never `None`. Where the driver
+    /// already holds newer frames (the thread fell behind), a source may deliver the newest
+    /// and set [`FrameMeta::superseded`] to the number it skipped.
     fn next_frame(
         &mut self,
         timeout: Duration,

@@ -682,6 +682,14 @@ impl Capture {
                         0 => now,
                         t => t.min(now),
                     };
+                    // Frames the source skipped in the driver's queue to deliver this newest
+                    // one were captured too: numbered and counted, never silently lost.
+                    let skipped = meta.superseded as u64;
+                    if skipped > 0 {
+                        self.stats.add_captured_n(skipped, mono);
+                        self.stats.add_dropped_n(DropReason::Superseded, skipped);
+                        *sequence += skipped;
+                    }
                     self.stats.add_captured(mono);
                     buf.meta = FrameMeta {
                         sequence: *sequence,
@@ -1049,6 +1057,47 @@ mod tests {
             assert_eq!(sum, (seq + 1) * 8 * 4 * 3);
         }
         assert!(sink.ticks > 0);
+    }
+
+    /// Frames a source skipped in its driver queue (replay's `backlog` fault, as the FireWire
+    /// and GigE backends do when the capture thread falls behind) are captured, numbered and
+    /// dropped `superseded`: the delivered frame keeps the sequence of its own position.
+    #[test]
+    fn frames_skipped_in_the_driver_queue_are_numbered_and_counted_superseded() {
+        let f = raw(8, 4, 12);
+        let src = SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            faults: vec![crate::capture::replay::Fault {
+                at_frame: Some(3),
+                at_ms: None,
+                kind: crate::capture::replay::FaultKind::Backlog { frames: 4 },
+            }],
+            ..Default::default()
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("a", 8, 4, src)],
+            workers: 1,
+            queue_depth: 16,
+            ..Default::default()
+        };
+        let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
+        while p.stats()[0].state() != CameraState::Ended {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let r = p.stop(Duration::from_secs(5));
+        let s = &r.stats[0];
+        assert!(s.accounted(), "{s}");
+        assert_eq!(s.captured, 12, "{s}");
+        assert_eq!(s.dropped(DropReason::Superseded), 4, "{s}");
+        assert_eq!(s.published, 8, "{s}");
+        let sink = r.sink.unwrap();
+        let seqs: Vec<u64> = sink.got.iter().map(|g| g.1).collect();
+        assert_eq!(seqs, [0, 1, 2, 7, 8, 9, 10, 11]);
+        // and each is the frame of that position (frame k holds the value k + 1)
+        for &(_, seq, sum) in &sink.got {
+            assert_eq!(sum, (seq + 1) * 8 * 4 * 3, "frame {seq}");
+        }
     }
 
     /// Panics on the frame whose bytes are all 3 (sequence 2 of [`raw`]).

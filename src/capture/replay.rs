@@ -35,6 +35,9 @@
 //!   check must catch it;
 //! - `wrong-size { width, height }`: one frame of another size (grey pattern);
 //! - `burst { count }`: the next `count` frames come back to back, ignoring pacing;
+//! - `backlog { frames }`: `frames` frames waited in the "driver queue" behind the next one:
+//!   the source skips them and delivers the newest, reporting them as superseded, as the
+//!   FireWire and GigE backends do when their capture thread falls behind;
 //! - `panic`: `next_frame` panics, as a backend bug would (the pipeline must contain it).
 
 use std::path::{Path, PathBuf};
@@ -130,6 +133,12 @@ pub enum FaultKind {
     },
     Burst {
         count: u64,
+    },
+    /// The capture thread fell behind while `frames` more frames arrived: like the FireWire
+    /// and GigE backends, the source skips to the newest and reports the skipped ones as
+    /// superseded (the pipeline counts them dropped `superseded`).
+    Backlog {
+        frames: u32,
     },
     Panic {},
 }
@@ -336,6 +345,7 @@ impl ReplaySource {
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
             device_timestamp_ns: Some(device),
+            superseded: 0,
         }
     }
 
@@ -450,6 +460,7 @@ impl FrameSource for ReplaySource {
             self.base_index = self.index;
         }
         let now = Instant::now();
+        let mut superseded = 0;
         match self.due_fault(now) {
             Some(FaultKind::Stall { duration_ms }) => {
                 self.stall_until = Some(now + Duration::from_millis(duration_ms));
@@ -463,6 +474,19 @@ impl FrameSource for ReplaySource {
                 }));
             }
             Some(FaultKind::Burst { count }) => self.burst_left += count,
+            Some(FaultKind::Backlog { frames }) => {
+                // Frames index .. index + frames were received and are skipped; the schedule
+                // moves with them, so the newest is due now. A finite replay skips no further
+                // than its last frame.
+                let mut last = self.max_frames.unwrap_or(u64::MAX);
+                if !self.looping {
+                    last = last.min(self.frames.len() as u64);
+                }
+                let skip = (frames as u64).min(last.saturating_sub(self.index + 1));
+                self.index += skip;
+                self.base_index += skip;
+                superseded = skip as u32;
+            }
             Some(FaultKind::Panic {}) => {
                 panic!(
                     "injected panic in camera {} at frame {}",
@@ -490,7 +514,10 @@ impl FrameSource for ReplaySource {
             }
         }
         let now = Instant::now();
-        let meta = self.stamp(now);
+        let meta = FrameMeta {
+            superseded,
+            ..self.stamp(now)
+        };
         let f = &self.frames[(self.index % self.frames.len() as u64) as usize];
         into.prepare(f.width, f.height).copy_from_slice(&f.rgb);
         into.meta = meta;
@@ -707,11 +734,13 @@ mod tests {
               { at-frame = 8, kind = "truncated" },
               { at-frame = 9, kind = "wrong-size", width = 2, height = 2 },
               { at-frame = 10, kind = "burst", count = 5 },
+              { at-frame = 11, kind = "backlog", frames = 3 },
             ]
             "#,
         )
         .unwrap();
-        assert_eq!(c.faults.len(), 6);
+        assert_eq!(c.faults.len(), 7);
+        assert_eq!(c.faults[6].kind, FaultKind::Backlog { frames: 3 });
         assert_eq!(c.faults[1].kind, FaultKind::Disconnect { down_for_ms: 300 });
         assert!(!c.looping);
         assert!(toml::from_str::<ReplayConfig>(

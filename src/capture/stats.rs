@@ -32,10 +32,13 @@ pub enum DropReason {
     Stale,
     /// Still in flight when the pipeline stopped.
     Shutdown,
+    /// Waited in the driver's queue behind a newer frame of the same camera (the capture
+    /// thread fell behind): the source skipped to the newest and reported the older ones.
+    Superseded,
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 9] = [
+    pub const ALL: [DropReason; 10] = [
         DropReason::QueueFull,
         DropReason::Late,
         DropReason::Corrupt,
@@ -45,6 +48,7 @@ impl DropReason {
         DropReason::NotPublished,
         DropReason::Stale,
         DropReason::Shutdown,
+        DropReason::Superseded,
     ];
 
     pub fn name(self) -> &'static str {
@@ -58,6 +62,7 @@ impl DropReason {
             DropReason::NotPublished => "not_published",
             DropReason::Stale => "stale",
             DropReason::Shutdown => "shutdown",
+            DropReason::Superseded => "superseded",
         }
     }
 
@@ -150,7 +155,11 @@ impl CameraStats {
     }
 
     pub fn add_captured(&self, mono_ns: u64) {
-        self.captured.fetch_add(1, Relaxed);
+        self.add_captured_n(1, mono_ns);
+    }
+    /// `n` frames captured, the newest at `mono_ns`.
+    pub fn add_captured_n(&self, n: u64, mono_ns: u64) {
+        self.captured.fetch_add(n, Relaxed);
         self.last_frame_mono_ns.store(mono_ns, Relaxed);
     }
     pub fn add_processed(&self) {

@@ -235,6 +235,9 @@ impl FrameSource for V4l2Source {
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
             device_timestamp_ns: device,
+            // Not drained here: the v4l crate's stream gives no way to look for a newer
+            // buffer without blocking; frames that waited are aged by their own stamps.
+            superseded: 0,
         };
         into.meta = m;
         Ok(Some(m))

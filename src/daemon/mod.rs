@@ -420,6 +420,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             not_published = s.dropped(DropReason::NotPublished),
             stale = s.dropped(DropReason::Stale),
             shutdown = s.dropped(DropReason::Shutdown),
+            superseded = s.dropped(DropReason::Superseded),
             reconnects = s.reconnects,
             accounted = s.accounted(),
             "final counters"
