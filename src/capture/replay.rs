@@ -37,7 +37,7 @@
 //! - `burst { count }`: the next `count` frames come back to back, ignoring pacing;
 //! - `backlog { frames }`: `frames` frames waited in the "driver queue" behind the next one:
 //!   the source skips them and delivers the newest, reporting them as superseded, as the
-//!   FireWire and GigE backends do when their capture thread falls behind;
+//!   hardware backends do when their capture thread falls behind;
 //! - `panic`: `next_frame` panics, as a backend bug would (the pipeline must contain it).
 
 use std::path::{Path, PathBuf};
@@ -134,8 +134,8 @@ pub enum FaultKind {
     Burst {
         count: u64,
     },
-    /// The capture thread fell behind while `frames` more frames arrived: like the FireWire
-    /// and GigE backends, the source skips to the newest and reports the skipped ones as
+    /// The capture thread fell behind while `frames` more frames arrived: like the hardware
+    /// backends, the source skips to the newest and reports the skipped ones as
     /// superseded (the pipeline counts them dropped `superseded`).
     Backlog {
         frames: u32,

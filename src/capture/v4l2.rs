@@ -8,7 +8,9 @@
 //! driver negotiated and refuses a mismatch** ("negotiated YUYV 320x240, config requires YUYV
 //! 640x480"), sets the frame rate and the exposure/gain/white-balance controls the device has.
 //! `start` maps the buffers and starts streaming; `next_frame` dequeues one buffer (the
-//! `v4l` stream re-queues the previous one), skips and reports buffers flagged as errors or
+//! `v4l` stream re-queues the previous one; while a newer buffer is already done, it skips to
+//! that, at most buffers − 1 times, and reports the skipped ones as superseded), skips and
+//! reports buffers flagged as errors or
 //! empty, converts into the pooled [`FrameBuf`] and uses the driver timestamp
 //! (CLOCK_MONOTONIC) as `device_timestamp_ns`. An I/O error other than a timeout means the
 //! device is gone (ENODEV on unplug): the node is closed and `start` reopens it.
@@ -39,6 +41,9 @@ pub struct V4l2Source {
     stride: usize,
     device: Option<Device>,
     stream: Option<Stream<'static>>,
+    /// Buffers skipped for a newer one but not yet reported (a skip whose next dequeue
+    /// failed): added to the next delivered frame's `superseded`.
+    pending_superseded: u32,
 }
 
 impl V4l2Source {
@@ -64,6 +69,7 @@ impl V4l2Source {
             stride: 0,
             device: None,
             stream: None,
+            pending_superseded: 0,
         };
         s.connect().map_err(|k| CaptureError::new(camera_id, k))?;
         Ok(s)
@@ -183,15 +189,30 @@ impl FrameSource for V4l2Source {
             }));
         };
         stream.set_timeout(timeout);
-        let r = stream.next();
-        let (data, meta) = match r {
-            Ok(x) => x,
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(None),
-            Err(e) => {
-                let reason = format!("VIDIOC_DQBUF: {e}");
-                self.drop_stream();
-                self.device = None;
-                return Err(self.err(CaptureErrorKind::DeviceLost { reason }));
+        let handle = stream.handle();
+        // At most this many skips per call, so a driver whose poll always says "ready" costs
+        // frames, never the thread.
+        let max_skips = self.cfg.buffers.unwrap_or(4).saturating_sub(1);
+        let mut skipped = 0u32;
+        let (data, meta) = loop {
+            let r = stream.next();
+            match r {
+                // Another buffer is already done (this thread fell behind): skip to it, the
+                // stream queues this one back. Reported as superseded with the delivered one.
+                Ok(_)
+                    if skipped < max_skips && handle.poll(libc::POLLIN, 0).is_ok_and(|n| n > 0) =>
+                {
+                    skipped += 1;
+                    self.pending_superseded += 1;
+                }
+                Ok(x) => break x,
+                Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(None),
+                Err(e) => {
+                    let reason = format!("VIDIOC_DQBUF: {e}");
+                    self.drop_stream();
+                    self.device = None;
+                    return Err(self.err(CaptureErrorKind::DeviceLost { reason }));
+                }
             }
         };
         let used = (meta.bytesused as usize).min(data.len());
@@ -235,9 +256,7 @@ impl FrameSource for V4l2Source {
             capture_monotonic_ns: mono,
             capture_realtime_ns: real,
             device_timestamp_ns: device,
-            // Not drained here: the v4l crate's stream gives no way to look for a newer
-            // buffer without blocking; frames that waited are aged by their own stamps.
-            superseded: 0,
+            superseded: std::mem::take(&mut self.pending_superseded),
         };
         into.meta = m;
         Ok(Some(m))
