@@ -643,3 +643,43 @@ fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_when_one_cann
     );
     assert!(stderr.contains("no-images"), "{stderr}");
 }
+
+/// Every relative replay path (`path`, `dir`, `images`, `raw`) is relative to the config file's
+/// folder, not the working directory (a service runs in `/`): check-config, which opens replay
+/// sources, succeeds from another directory.
+#[test]
+fn relative_replay_paths_are_relative_to_the_config_file_whatever_the_working_directory() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("imgs")).unwrap();
+    std::fs::copy(
+        root.join("fixtures/replay/weed00.jpg"),
+        dir.path().join("imgs/weed00.jpg"),
+    )
+    .unwrap();
+    for source in [
+        "path = \"imgs\"",
+        "path = \"imgs/weed00.jpg\"",
+        "dir = \"imgs\"",
+        "images = [\"imgs/weed00.jpg\"]",
+    ] {
+        let text = format!(
+            "[[camera]]\nid = \"front\"\n[camera.source]\nbackend = \"replay\"\n{source}\n\
+             [camera.calibration]\nprofile = \"dfk21af04\"\n\
+             pose = {{ x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }}\n"
+        );
+        let cfg = dir.path().join("grassd.toml");
+        std::fs::write(&cfg, text).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .arg("check-config")
+            .arg(&cfg)
+            .current_dir("/")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{source}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

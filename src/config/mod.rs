@@ -828,7 +828,9 @@ fn resolve(
         let source_span = cam.source.span();
         let mut source = cam.source.into_inner();
         check_backend(doc, &id, &source, source_span)?;
-        resolve_source_paths(&mut source, &base_dir);
+        // Relative replay paths are relative to the config file's folder (the backend would
+        // take them against the working directory, which for a service is `/`).
+        source.resolve_paths(&base_dir);
 
         let Some(calibration) = cam.calibration else {
             let mut e = doc.at(
@@ -1037,27 +1039,6 @@ fn check_backend(
         ));
     }
     Ok(())
-}
-
-/// Makes a replay source's relative paths relative to the config file's folder (the capture
-/// backend resolves relative paths against the working directory, which for a service is `/`).
-fn resolve_source_paths(source: &mut SourceConfig, base_dir: &Path) {
-    if let SourceConfig::Replay(r) = source {
-        let abs = |p: &mut PathBuf| {
-            if p.is_relative() {
-                *p = base_dir.join(&*p);
-            }
-        };
-        if let Some(d) = r.dir.as_mut() {
-            abs(d);
-        }
-        if let Some(list) = r.images.as_mut() {
-            list.iter_mut().for_each(abs);
-        }
-        if let Some(raw) = r.raw.as_mut() {
-            abs(raw);
-        }
-    }
 }
 
 /// Loads a model file; the reason it cannot be used otherwise.
