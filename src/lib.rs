@@ -9,6 +9,7 @@
 //! - [`publish`]: iceoryx2 publishers of [`msg`] types.
 //! - [`msg`]: the message contract with the controller (the only module without the `daemon`
 //!   feature).
+//! - [`frame`]: RGB8 images, the bounded reader of input files, strict JPEG decoding, clocks.
 //! - [`config`], [`daemon`], [`cli`]: the service around it.
 
 pub mod msg;
@@ -29,3 +30,16 @@ pub mod geometry;
 pub mod publish;
 #[cfg(feature = "daemon")]
 pub mod vision;
+
+/// An error and its causes as one line ("what: why: why"), for messages and logs that carry
+/// a library error as text (errors name only themselves in `Display`; the causes are their
+/// `source()` chain).
+pub fn error_with_causes(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text += &format!(": {c}");
+        cause = c.source();
+    }
+    text
+}

@@ -647,7 +647,7 @@ mod aravis_fake {
         };
         let seen = Arc::new(Mutex::new(Vec::new()));
         let p = Pipeline::start(cfg, |_| Inspect, Gather(seen.clone()))
-            .unwrap_or_else(|e| panic!("{format}: {:#}", anyhow_chain(&e)));
+            .unwrap_or_else(|e| panic!("{format}: {}", grassd::error_with_causes(&e)));
         let end = Instant::now() + WATCHDOG;
         while p.stats()[0].published() < 5 {
             assert!(
@@ -660,16 +660,6 @@ mod aravis_fake {
         let r = p.stop(Duration::from_secs(5));
         let v = seen.lock().unwrap().clone();
         (v, r.stats[0].clone())
-    }
-
-    fn anyhow_chain(e: &dyn std::error::Error) -> String {
-        let mut s = e.to_string();
-        let mut src = e.source();
-        while let Some(c) = src {
-            s += &format!(": {c}");
-            src = c.source();
-        }
-        s
     }
 
     #[test]

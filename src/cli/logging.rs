@@ -1,6 +1,7 @@
-//! Logging set-up shared by every subcommand: `tracing` with an `EnvFilter` (`RUST_LOG`,
-//! default `grassd=info,iceoryx2=warn`), to journald when systemd gave us a journal stream,
-//! otherwise to stderr. iceoryx2's own logs arrive through its `tracing` feature.
+//! Logging set-up shared by every subcommand: `tracing` with an `EnvFilter` (`RUST_LOG`, else
+//! the command's default: the config's `log-level` for `run`, warnings only for the tools),
+//! to journald when systemd gave us a journal stream, otherwise to stderr. iceoryx2's own logs
+//! arrive through its `tracing` feature.
 
 use std::io::IsTerminal;
 

@@ -85,8 +85,18 @@ pub(crate) fn seconds_flag(flag: &str, secs: f64) -> Result<std::time::Duration,
 /// Exit code for bad input (config, model, image files, usage).
 pub const EXIT_BAD_INPUT: u8 = 2;
 
+/// Log filter of the tools (everything but `run` and `bench pipeline`, which set up their own
+/// from the config): the library's warnings reach stderr, its INFO lines do not.
+const TOOL_FILTER: &str = "grassd=warn,iceoryx2=warn";
+
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(
+        cli.command,
+        Command::Run(_) | Command::Bench(BenchCommand::Pipeline(_))
+    ) {
+        logging::init(TOOL_FILTER);
+    }
     let result = match cli.command {
         Command::Run(args) => run::run(args),
         Command::CheckConfig(args) => run::check_config(args),

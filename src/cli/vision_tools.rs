@@ -206,13 +206,13 @@ fn discover(args: &DataArgs) -> anyhow::Result<Vec<Sample>> {
         (None, Some(i), Some(m)) => dataset::discover_paired(i, m),
         _ => return Err(bad("give --data DIR or --images DIR --masks DIR")),
     };
-    r.map_err(|e| bad(e.to_string()))
+    r.map_err(|e| bad(crate::error_with_causes(&e)))
 }
 
 fn load_sample(s: &Sample) -> anyhow::Result<dataset::Loaded> {
     dataset::load(s).map_err(|e| match e {
         dataset::DatasetError::Frame(f) => anyhow::Error::new(f),
-        other => bad(other.to_string()),
+        other => bad(crate::error_with_causes(&other)),
     })
 }
 
@@ -845,7 +845,7 @@ mod learned {
             &chosen_on,
             network,
         )
-        .map_err(|e| bad(e.to_string()))?;
+        .map_err(|e| bad(crate::error_with_causes(&e)))?;
         let m = &bc.operating_point.metrics;
         let note = format!(
             "; classifier {} trained on {blocks} blocks of {} frames, threshold {:.4} for grass recall {} chosen on {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",

@@ -114,7 +114,7 @@ impl FrameProcessor for DaemonProcessor {
         let t0 = monotonic_ns();
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
         seg.segment(frame.view(), &mut out.seg)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| crate::error_with_causes(&e))?;
         let t1 = monotonic_ns();
         self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
         let t2 = monotonic_ns();

@@ -1502,9 +1502,9 @@ impl BlockSet {
 /// Why a learned classifier could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
-    #[error("training: {0}")]
+    #[error("training")]
     Train(#[from] ClassifierError),
-    #[error("choosing the operating point on the validation blocks: {0}")]
+    #[error("choosing the operating point on the validation blocks")]
     OperatingPoint(#[from] OperatingPointError),
     #[error("training the network: a frame lacks its network input, or a fold's training frames are empty")]
     NetworkInput,

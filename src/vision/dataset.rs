@@ -20,7 +20,7 @@ use crate::frame::{self, FrameError, GrayImage, RgbImage};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum DatasetError {
-    #[error("{}: cannot list folder: {source}", path.display())]
+    #[error("{}: cannot list folder", path.display())]
     List {
         path: PathBuf,
         #[source]

@@ -134,7 +134,7 @@ pub enum VisionError {
     },
     #[error("invalid model: {reason}")]
     InvalidModel { reason: String },
-    #[error("frame not segmented: {source}")]
+    #[error("frame not segmented")]
     Band { source: bands::BandPanicked },
 }
 
