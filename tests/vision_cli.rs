@@ -586,6 +586,40 @@ fn models_whose_scores_cannot_be_trusted_are_bad_input_naming_the_file() {
     }
 }
 
+/// A misspelt key anywhere inside a learned classifier is refused with its name, not ignored
+/// (an ignored key silently falls back to a default the model was not validated with).
+#[test]
+fn a_misspelt_key_inside_a_learned_classifier_is_bad_input_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(fixture("models/default.json")).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (path, key) in [
+        (&["features"][..], "subsampel"),
+        (&["operating_point"][..], "treshold"),
+        (&["classifier"][..], "learning_rate"),
+    ] {
+        let mut bad = json.clone();
+        let mut at = &mut bad["classifier"];
+        for p in path {
+            at = &mut at[*p];
+        }
+        at[key] = serde_json::json!(1);
+        let file = dir.path().join(format!("{key}.json"));
+        std::fs::write(&file, serde_json::to_string(&bad).unwrap()).unwrap();
+        assert_bad_input(
+            &[
+                "segment",
+                s(&fixture("replay/weed00.jpg")),
+                "--model",
+                s(&file),
+                "--out",
+                s(&dir.path().join("p.png")),
+            ],
+            &[&format!("{key}.json"), key],
+        );
+    }
+}
+
 #[test]
 fn options_that_would_fail_after_the_work_are_bad_input_up_front() {
     let dir = tempfile::tempdir().unwrap();

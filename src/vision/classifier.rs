@@ -96,6 +96,7 @@ impl<'a> Samples<'a> {
 
 /// Per-feature centring and scaling learnt on the training set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Standardizer {
     /// Indices into the full feature row.
     pub features: Vec<usize>,
@@ -155,6 +156,7 @@ impl Standardizer {
 
 /// A Gaussian (mean, inverse covariance, log-determinant) in standardised feature space.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Gaussian {
     pub mean: Vec<f64>,
     /// Row-major inverse of the (regularised) covariance.
@@ -274,6 +276,7 @@ impl Gaussian {
 
 /// Score = −(squared Mahalanobis distance to grass).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Mahalanobis {
     pub standardizer: Standardizer,
     pub grass: Gaussian,
@@ -281,6 +284,7 @@ pub struct Mahalanobis {
 
 /// Score = log N(x; grass) − log N(x; not grass).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GaussianRatio {
     pub standardizer: Standardizer,
     pub grass: Gaussian,
@@ -289,6 +293,7 @@ pub struct GaussianRatio {
 
 /// Score = bias + w·z (the logit of P(grass)).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Logistic {
     pub standardizer: Standardizer,
     pub weights: Vec<f64>,
@@ -316,6 +321,7 @@ struct TreeNode {
 /// (threshold `f32::MAX`) onto copies of its value. Scoring is then branch-free: `depth` comparisons
 /// per tree, `k = 2k + 1 + (x >= t)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Trees {
     /// Only `features` is used; trees split on raw values (no scaling needed), so mean = 0 and
     /// inv_std = 1.
@@ -349,6 +355,7 @@ pub const TREE_LANES: usize = 8;
 
 /// Hyper-parameters of [`Trees`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TreeParams {
     pub rounds: usize,
     pub depth: usize,

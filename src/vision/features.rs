@@ -143,6 +143,7 @@ const EDGE_CUTS_S: [i32; 3] = [63, 189, 567];
 /// Knobs of the feature extraction (stored in the model file with the classifier).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "daemon", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "daemon", serde(deny_unknown_fields))]
 pub struct FeatureConfig {
     /// 1 = every pixel; 2 = every second pixel in x and y.
     pub subsample: usize,

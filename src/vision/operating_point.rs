@@ -184,6 +184,7 @@ pub fn tradeoff_curve(scores: &[f32], grass: &[bool], points: usize) -> Vec<Curv
 
 /// A chosen threshold and the figures it had on the data it was chosen on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct OperatingPoint {
     pub threshold: f32,
     pub target_grass_recall: f64,

@@ -104,6 +104,7 @@ impl NeighbourSpread {
 /// Parameters of the isolated-cell filter (stored in the model file; scores in the
 /// classifier's units).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PostFilter {
     /// Every neighbour's score must reach this for the centre to flip.
     pub confident_grass: f32,
