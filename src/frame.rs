@@ -3,7 +3,9 @@
 //!
 //! Every stage works on [`RgbView`] (a borrowed `&[u8]`, 3 bytes per pixel, rows packed with no
 //! padding) so capture buffers, decoded files and synthetic scenes all flow through the same
-//! code without copies. Decoding goes through the `image` crate with only PNG and JPEG built in.
+//! code without copies. Input files are read through one bounded reader ([`read_input`]: regular
+//! files only, with a size limit); JPEG is decoded strictly by zune-jpeg ([`jpeg_decoder`]:
+//! damaged data is an error, not grey blocks), PNG by the `image` crate.
 
 use std::path::{Path, PathBuf};
 

@@ -1,5 +1,5 @@
-//! The `grassd` binary: parse the command line, set up logging, dispatch, choose the exit code.
-//! Everything else lives in the library (`grassd::cli` and below).
+//! The `grassd` binary: hands over to `grassd::cli::main`, which parses the command line, sets
+//! up logging, dispatches and chooses the exit code. Everything lives in the library.
 
 use std::process::ExitCode;
 

@@ -422,7 +422,8 @@ fn bayer_fast(
     }
 }
 
-/// MJPEG: decode with the `image` crate's JPEG decoder straight into `dst`. The decoder keeps
+/// MJPEG: decode with the strict JPEG decoder ([`crate::frame::jpeg_decoder`]) straight into
+/// `dst`. The decoder keeps
 /// internal buffers of its own, so this path allocates per frame (MJPEG cameras are the
 /// exception to the zero-allocation rule; raw formats are preferred on the mower).
 fn mjpeg(width: usize, height: usize, src: &[u8], dst: &mut [u8]) -> Result<(), ConvertError> {

@@ -100,7 +100,7 @@ impl CameraState {
 }
 
 /// Latency histogram buckets: 8 linear sub-buckets per power of two of microseconds, from
-/// < 1 µs up to 2^30 µs (~18 min); anything longer lands in the last bucket. Resolution is
+/// < 1 µs up to 2^33 µs (~2.4 h); anything longer lands in the last bucket. Resolution is
 /// 12.5 % of the value, which is plenty for p50/p99 against a 5 ms target.
 const SUB: usize = 8;
 const OCTAVES: usize = 31;

@@ -26,7 +26,7 @@ use crate::vision::{BlockGrid, Model, Segmentation, Segmenter};
 
 #[derive(Debug, clap::Args)]
 pub struct FreespaceArgs {
-    /// grassd config whose cameras' calibrations (and [freespace] bins) define the rig;
+    /// grassd config whose cameras' calibrations (and `[freespace]` bins) define the rig;
     /// default: the reference rig of hw/rigs/six-dfk21af04.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,

@@ -2,7 +2,8 @@
 //!
 //! `run` loads the config (default `/etc/grassd/grassd.toml`; when that default does not exist
 //! it runs the built-in replay demo and says so), sets up logging and hands over to
-//! [`crate::daemon::run`]. `check-config` validates a file and prints the resolved config.
+//! [`crate::daemon::run_with_report`]. `check-config` validates a file and prints the resolved
+//! config.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

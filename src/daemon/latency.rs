@@ -3,12 +3,12 @@
 //! end of a run or for a stats line.
 //!
 //! Buckets are log-linear (HdrHistogram-style): 16 linear sub-buckets per power of two from
-//! 1 µs, so any value is reported within 1/16 (≈ 6 %) of itself, up to ≈ 68 s. Values below
-//! 1 µs land in the first bucket. `max` is kept exactly.
+//! 1 µs, so any value is reported within 1/16 (≈ 6 %) of itself, up to 2^30 µs (≈ 18 min).
+//! Values below 1 µs land in the first bucket. `max` is kept exactly.
 
 /// Sub-buckets per power of two.
 const SUB: usize = 16;
-/// Powers of two covered above 1 µs (2^26 µs ≈ 67 s).
+/// Octaves of 16 sub-buckets above the first 16 µs (the last ends at 2^30 µs ≈ 18 min).
 const OCTAVES: usize = 26;
 const BUCKETS: usize = SUB * (OCTAVES + 1);
 

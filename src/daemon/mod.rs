@@ -103,20 +103,10 @@ pub struct RunReport {
     pub freespace_published: u64,
 }
 
-/// Runs the daemon until a signal (or the options) stop it.
+/// Runs the daemon until a signal (or the options) stop it, and says what happened.
 ///
 /// # Errors
 /// When the model, calibration, publisher or pipeline cannot be set up.
-pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<()> {
-    let report = run_with_report(cfg, opts)?;
-    let _ = report;
-    Ok(())
-}
-
-/// [`run`], returning what happened.
-///
-/// # Errors
-/// As [`run`].
 pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let shutdown = match &opts.shutdown {
         Some(s) => s.clone(),

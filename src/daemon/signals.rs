@@ -1,9 +1,9 @@
 //! SIGTERM/SIGINT handling for the daemon.
 //!
 //! The daemon owns signals (iceoryx2's own handling is disabled in the publisher): the handler
-//! only sets an [`AtomicBool`] (async-signal-safe, via `signal-hook`), and the sink thread,
-//! which polls it at least every 10 ms, runs the shutdown ladder in ordinary code: publish a
-//! last message flagged STOPPING, stop the pipeline with a deadline, exit 0. A second signal
+//! only sets an [`AtomicBool`] (async-signal-safe, via `signal-hook`), and the daemon's main
+//! thread, which polls it every 20 ms, runs the shutdown ladder in ordinary code: have the sink
+//! publish a last message flagged STOPPING, stop the pipeline with a deadline, exit 0. A second signal
 //! while that runs terminates at once with exit code 130 (the operator pressed Ctrl-C twice, or
 //! systemd escalates), so a wedged shutdown can never hold the process.
 

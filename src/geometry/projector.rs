@@ -405,20 +405,6 @@ impl GroundProjector {
     pub fn far_limits(&self) -> &[f32] {
         &self.far
     }
-
-    /// Bins and nearest ranges that an obstacle whose lowest cell is (col, row) blocks.
-    pub fn cell_entries(&self, col: usize, row: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
-        let cell = row * self.grid.cols + col;
-        let (a, b) = if col < self.grid.cols && row < self.grid.rows {
-            (self.offsets[cell] as usize, self.offsets[cell + 1] as usize)
-        } else {
-            (0, 0)
-        };
-        self.entry_bins[a..b]
-            .iter()
-            .zip(&self.entry_ranges[a..b])
-            .map(|(&b, &r)| (b as usize, r))
-    }
 }
 
 /// Ground projections of image points on a lattice: x at every half-integer (pixel edges) of

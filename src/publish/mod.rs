@@ -660,16 +660,6 @@ impl<S: Service> Publisher<S> {
             .map_or(0, |c| c.factory.dynamic_config().number_of_subscribers())
     }
 
-    /// The service names this publisher serves, masks first, then freespace, then frames.
-    pub fn service_names(&self) -> Vec<String> {
-        let mut v: Vec<String> = self.masks.iter().map(|c| c.name.clone()).collect();
-        v.push(self.freespace.name.clone());
-        if let Some(f) = &self.frames {
-            v.extend(f.iter().map(|c| c.name.clone()));
-        }
-        v
-    }
-
     /// The iceoryx2 node (its id appears in every sample's iceoryx2 header).
     pub fn node(&self) -> &Node<S> {
         &self.node

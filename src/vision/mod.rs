@@ -2,7 +2,7 @@
 //! texture, seven block statistics, per-identifier decisions and the weighted vote.
 //!
 //! It is shaped as three layers so that the fast code can be proved equal to the plain code:
-//! - [`reference`]: a plain, per-pixel, allocate-freely scalar oracle that follows the equations
+//! - [`reference`](mod@reference): a plain, per-pixel, allocate-freely scalar oracle that follows the equations
 //!   line by line. Nothing in production calls it per frame.
 //! - [`Segmenter`] ([`segmenter`]): the production path. It owns every scratch buffer (sized at
 //!   [`Segmenter::new`]), streams the frame row by row with bit-packed binary rows and popcounts,
@@ -15,6 +15,12 @@
 //!
 //! [`model`] holds the versioned model file and the thesis defaults; [`dataset`], [`eval`] and
 //! [`plot`] are the offline tools behind `grassd train/eval/segment`.
+//!
+//! A model file may instead carry a learned block classifier (issue 7, the shipped default:
+//! [`classifier`] over [`features`], with [`coarse`] context, [`postfilter`], optionally the
+//! frame network of [`net`] / [`net_infer`]). The [`Segmenter`] then runs that path
+//! ([`classifier::LearnedPath`]) and not the thesis statistics and vote above; the three layers
+//! (reference, fast path, proptests that they agree) hold for it the same way.
 //!
 //! # Choices where the thesis is ambiguous (each is tested or asserted in this module's tests)
 //! - **Hue (eq. 3–6)**: the normalisation by `R+G+B` (eq. 4–6) cancels exactly in the ratio of

@@ -1,7 +1,10 @@
 //! The production classifier: one [`Segmenter`] per camera (or per worker), sized once, then
 //! `segment` per frame with no heap allocation.
 //!
-//! It streams the frame top to bottom keeping only three rows of everything:
+//! With a learned model (the shipped default) `segment` hands the frame to the learned path
+//! ([`super::classifier::LearnedPath`]: block features, trees, neighbour spread, optional frame
+//! network) and the thesis pass below is not run. With the thesis model it streams the frame
+//! top to bottom keeping only three rows of everything:
 //! 1. per image row: `S = R+G+B` (u16) and the hue decision as one bit per pixel. Hue is a
 //!    function of `(R−G, G−B)` only, so it is decided by a 511×511-bit table (32 KiB) built at
 //!    construction from [`reference::hue_from_diffs`] (exact by construction: no trigonometry
@@ -230,11 +233,6 @@ impl Segmenter {
 
     pub fn model(&self) -> &Model {
         &self.model
-    }
-
-    /// The hue decision table (and its sector form, if the SIMD kernels can use it).
-    pub fn hue_table(&self) -> &HueTable {
-        &self.plan.hue
     }
 
     /// Which row kernels this segmenter uses.
