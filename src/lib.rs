@@ -43,3 +43,27 @@ pub fn error_with_causes(e: &(dyn std::error::Error + 'static)) -> String {
     }
     text
 }
+
+/// FNV-1a, 64 bit: the one hash behind dataset splits, cross-validation folds and the dump's
+/// checksums (stable across runs, machines and languages: `examples/python_subscriber.py`
+/// computes the same).
+pub fn fnv1a64(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    //! The helpers every module shares.
+
+    #[test]
+    fn fnv1a64_matches_the_published_test_vectors() {
+        assert_eq!(super::fnv1a64(*b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(super::fnv1a64(*b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(super::fnv1a64(*b"foobar"), 0x8594_4171_f739_67e8);
+    }
+}

@@ -12,28 +12,15 @@ use serde_json::{json, Value};
 
 use crate::msg::{self, Freespace, Header, Mask};
 
-/// FNV-1a 64-bit hash.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+use crate::fnv1a64;
 
 fn fnv_hex(bytes: &[u8]) -> String {
-    format!("{:016x}", fnv1a64(bytes))
+    format!("{:016x}", fnv1a64(bytes.iter().copied()))
 }
 
+/// Over the values' little-endian bits.
 fn f32s_hex(v: &[f32]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for x in v {
-        for b in x.to_bits().to_le_bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
+    let h = fnv1a64(v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
     format!("{h:016x}")
 }
 
@@ -125,19 +112,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn fnv1a64_matches_the_published_test_vectors() {
-        assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
-        assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
-        assert_eq!(fnv1a64(b"foobar"), 0x8594_4171_f739_67e8);
-    }
-
-    #[test]
     fn f32_checksum_is_over_little_endian_bits() {
         let v = [1.5f32, f32::NAN, -0.0];
         let mut bytes = Vec::new();
         for x in v {
             bytes.extend_from_slice(&x.to_bits().to_le_bytes());
         }
-        assert_eq!(f32s_hex(&v), format!("{:016x}", fnv1a64(&bytes)));
+        assert_eq!(f32s_hex(&v), format!("{:016x}", fnv1a64(bytes)));
     }
 }

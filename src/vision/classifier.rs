@@ -1536,12 +1536,7 @@ pub fn fold_of(name: &str, k: usize) -> usize {
         Ok(n) => format!("{}#{}", &name[..name.len() - digits.len()], n / 20),
         Err(_) => name.to_owned(),
     };
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in key.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    ((h >> 7) % k.max(1) as u64) as usize
+    ((crate::fnv1a64(key.bytes()) >> 7) % k.max(1) as u64) as usize
 }
 
 /// Folds for frames named `names`: [`fold_of`] (neighbouring numbers together) when that fills

@@ -111,12 +111,7 @@ pub const VALIDATION_PERCENT: u64 = 20;
 /// The split of a frame: FNV-1a 64 of its name, mod 100: `< 60` train, `< 80` validation,
 /// else test.
 pub fn split_of(name: &str) -> Split {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in name.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    match h % 100 {
+    match crate::fnv1a64(name.bytes()) % 100 {
         x if x < TRAIN_PERCENT => Split::Train,
         x if x < TRAIN_PERCENT + VALIDATION_PERCENT => Split::Validation,
         _ => Split::Test,
