@@ -486,7 +486,8 @@ pub fn cpu_time() -> Duration {
 /// (user, system) CPU time of this process.
 #[allow(unsafe_code)]
 pub fn rusage() -> (Duration, Duration) {
-    // SAFETY: getrusage writes into the zeroed struct we pass and reads nothing else.
+    // SAFETY: `rusage` is a plain C struct of integers (timevals and longs): all-zero bytes
+    // are a valid value of it.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
     // SAFETY: RUSAGE_SELF with a valid pointer to a properly sized rusage.
     let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };

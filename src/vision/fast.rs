@@ -72,6 +72,10 @@ mod avx2 {
 
     /// The generic body compiled with hardware `popcnt` (baseline x86_64 has none, so
     /// `count_ones` would otherwise be a dozen bit operations).
+    ///
+    /// # Safety
+    /// The CPU must have POPCNT and BMI2. Slices are only indexed with bounds checks or
+    /// within the windows `fits` has bounded.
     #[allow(unsafe_code)]
     #[target_feature(enable = "popcnt,bmi2")]
     unsafe fn cell_popcounts_popcnt(bits: &[u64], span: CellSpan, out: &mut [u32]) {
@@ -99,6 +103,9 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// The CPU must have POPCNT, AVX2 and BMI2. Rows that `fits` does not bound go to the
+    /// generic kernel.
     #[allow(unsafe_code)]
     #[target_feature(enable = "popcnt,avx2,bmi2")]
     unsafe fn clean_cells_popcnt(
@@ -197,6 +204,10 @@ mod avx2 {
     /// layout of `madd`, so `L = p·(R−G) + q·(G−B)` comes out per pixel in 32-bit lanes with
     /// no further shuffling, and `S = (R+G) + B` from a `madd` by ones and a shift. Lanes are
     /// loaded so that the 32→16→8-bit packs land in pixel order (one `vpermq` at the end).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, and `s.len() >= w`, `hue.len() * 64 >= w` for `w = rgb.len() / 3`
+    /// (what `intensity_hue` asserts).
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2")]
     unsafe fn intensity_hue_pairs(
@@ -282,6 +293,8 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// As [`intensity_hue_pairs`]: AVX2, and the lengths `intensity_hue` asserts.
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2")]
     unsafe fn intensity_hue_avx2(rgb: &[u8], table: &HueTable, s: &mut [u16], hue: &mut [u64]) {
@@ -502,6 +515,9 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// The CPU must have AVX2; `up`, `mid` and `down` hold at least `w` values and `bh`, `bv`
+    /// at least `w + 64` bits (one spare word), as `gradient` asserts.
     #[allow(unsafe_code, clippy::too_many_arguments)]
     #[target_feature(enable = "avx2")]
     unsafe fn gradient_avx2(
