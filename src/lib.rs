@@ -56,9 +56,23 @@ pub fn fnv1a64(bytes: impl IntoIterator<Item = u8>) -> u64 {
     h
 }
 
+/// Whether the `count`th occurrence (from 1) of a repeated problem is logged: the first
+/// `first`, then every 1000th, so a fault on every frame cannot flood the journal but never
+/// goes quiet either (each logged line carries the running count).
+pub fn report_due(count: u64, first: u64) -> bool {
+    count <= first || count % 1000 == 0
+}
+
 #[cfg(test)]
 mod tests {
     //! The helpers every module shares.
+
+    #[test]
+    fn repeated_problems_are_reported_first_few_then_every_thousandth() {
+        let due: Vec<u64> = (1..=3000).filter(|&n| super::report_due(n, 3)).collect();
+        assert_eq!(due, [1, 2, 3, 1000, 2000, 3000]);
+        assert!(!super::report_due(1, 0) && super::report_due(1000, 0));
+    }
 
     #[test]
     fn fnv1a64_matches_the_published_test_vectors() {

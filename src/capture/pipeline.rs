@@ -702,7 +702,7 @@ impl Capture {
                         // Said with both sizes, the first time and every 1000th: a camera
                         // whose every frame is the wrong size is a config mistake to fix.
                         let n = self.stats.dropped(DropReason::WrongSize);
-                        if n == 1 || n % 1000 == 0 {
+                        if crate::report_due(n, 1) {
                             warn!(
                                 width = buf.width,
                                 height = buf.height,
@@ -921,8 +921,9 @@ impl<O: Send + 'static> Worker<O> {
             }
             Err(reason) => {
                 stats.add_dropped(DropReason::Processing);
-                if stats.dropped(DropReason::Processing) <= 3 {
-                    warn!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed (first few logged at warn, the rest at debug)");
+                let failed = stats.dropped(DropReason::Processing);
+                if crate::report_due(failed, 3) {
+                    warn!(camera = %stats.id, sequence = meta.sequence, failed, %reason, "frame processing failed (the first 3 and every 1000th are logged; all are counted)");
                 } else {
                     debug!(camera = %stats.id, sequence = meta.sequence, %reason, "frame processing failed");
                 }

@@ -93,7 +93,7 @@ fn limit_panic_reports() {
 
 /// Whether the `n`th panic (from 1) is reported.
 fn panic_report_due(n: u64) -> bool {
-    n <= 10 || n % 1000 == 0
+    crate::report_due(n, 10)
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {

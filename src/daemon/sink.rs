@@ -232,8 +232,7 @@ impl DaemonSink {
 
     fn publish_failed(&mut self, what: &str, e: &(dyn std::error::Error + 'static)) {
         self.publish_errors += 1;
-        // Rate-limit: the first few, then every 1000th.
-        if self.publish_errors <= 3 || self.publish_errors % 1000 == 0 {
+        if crate::report_due(self.publish_errors, 3) {
             warn!(
                 error = e,
                 count = self.publish_errors,
