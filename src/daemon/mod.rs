@@ -281,12 +281,15 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     // ---- watch ----
     let start = Instant::now();
     let mut status_notifier = Notifier::from_env();
-    let mut last_stats = Instant::now();
-    let mut last_status_line = Instant::now();
-    let mut last_sd_status = Instant::now() - STATUS_PERIOD;
-    let mut prev_sd_snap: Option<Vec<StatsSnapshot>> = None;
-    let mut prev_stats_snap: Vec<StatsSnapshot> = pipeline.snapshot();
-    let mut prev_line_snap: Vec<StatsSnapshot> = prev_stats_snap.clone();
+    // Three reports of the same line, each with rates over its own period: systemd's STATUS=
+    // (from the start), the readable status line (`--status-every`), the INFO stats line.
+    let first = pipeline.snapshot();
+    let mut sd_status = PeriodicStatus::new(STATUS_PERIOD, None);
+    sd_status.last -= STATUS_PERIOD;
+    let mut status_line = opts
+        .status_every
+        .map(|every| PeriodicStatus::new(every, Some(first.clone())));
+    let mut stats_line = PeriodicStatus::new(cfg.fail_safe.stats_interval, Some(first));
     let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
         Some((start, cpu_time()))
     } else {
@@ -299,68 +302,38 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             window_start = Some((Instant::now(), cpu_time()));
         }
         if shutdown.requested() {
-            break "signal";
+            break StopReason::Signal;
         }
         if !pipeline.delivery_running() {
-            break DELIVERY_ENDED;
+            break StopReason::DeliveryEnded;
         }
         if opts.duration.is_some_and(|d| start.elapsed() >= d) {
-            break "--duration elapsed";
+            break StopReason::DurationElapsed;
         }
         if opts.once
             && stats
                 .iter()
                 .all(|s| matches!(s.state(), CameraState::Ended))
         {
-            break "--once: every replay camera finished its pass";
+            break StopReason::OncePassDone;
         }
-        if last_sd_status.elapsed() >= STATUS_PERIOD && status_notifier.enabled() {
-            let secs = last_sd_status.elapsed().as_secs_f64();
-            last_sd_status = Instant::now();
-            let snap = pipeline.snapshot();
-            let summary = summary_of(&control);
-            status_notifier.status(format_args!(
-                "{}",
-                StatusLine {
-                    stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
-                    snap: &snap,
-                    prev: prev_sd_snap.as_deref(),
-                    secs,
-                    summary: &summary
-                }
-            ));
-            prev_sd_snap = Some(snap);
-        }
-        if let Some(every) = opts.status_every {
-            if last_status_line.elapsed() >= every {
-                let secs = last_status_line.elapsed().as_secs_f64();
-                last_status_line = Instant::now();
-                let snap = pipeline.snapshot();
-                let summary = summary_of(&control);
-                info!(
-                    "{}",
-                    StatusLine {
-                        stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
-                        snap: &snap,
-                        prev: Some(&prev_line_snap),
-                        secs,
-                        summary: &summary
-                    }
-                );
-                prev_line_snap = snap;
+        if status_notifier.enabled() {
+            if let Some(line) = sd_status.due(|| pipeline.snapshot(), &control) {
+                status_notifier.status(format_args!("{line}"));
             }
         }
-        if last_stats.elapsed() >= cfg.fail_safe.stats_interval {
-            let secs = last_stats.elapsed().as_secs_f64();
-            last_stats = Instant::now();
-            let snap = pipeline.snapshot();
-            let summary = summary_of(&control);
-            info!(target: "grassd::stats", "stats: {}", StatusLine { stale_episodes: control.stale_episodes.load(Ordering::Relaxed), snap: &snap, prev: Some(&prev_stats_snap), secs, summary: &summary });
-            prev_stats_snap = snap;
+        if let Some(line) = status_line
+            .as_mut()
+            .and_then(|s| s.due(|| pipeline.snapshot(), &control))
+        {
+            info!("{line}");
+        }
+        if let Some(line) = stats_line.due(|| pipeline.snapshot(), &control) {
+            info!(target: "grassd::stats", "stats: {line}");
         }
     };
 
-    if reason.starts_with("--once") {
+    if reason == StopReason::OncePassDone {
         // Every source has ended: let the frames still in flight reach the subscribers
         // before the STOPPING messages close the services.
         let end = Instant::now() + ONCE_DRAIN;
@@ -374,7 +347,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let (window_t0, cpu_t0) = window_start.unwrap_or((stop_at, cpu_time()));
     let window = stop_at.saturating_duration_since(window_t0);
     let cpu = cpu_time().saturating_sub(cpu_t0);
-    info!(reason, "stopping");
+    info!(reason = %reason, "stopping");
     status_notifier.stopping();
     control.stop_requested.store(true, Ordering::SeqCst);
     let wait_end = Instant::now() + STOPPING_MESSAGE_WAIT;
@@ -451,9 +424,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     };
     drop(report.sink);
-    if reason == DELIVERY_ENDED {
+    if reason == StopReason::DeliveryEnded {
         // Exit non-zero so systemd restarts the daemon: it was publishing nothing.
-        anyhow::bail!("{DELIVERY_ENDED}; stopped");
+        anyhow::bail!("{reason}; stopped");
     }
     Ok(RunReport {
         stats: report.stats,
@@ -469,9 +442,32 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     })
 }
 
-/// Why the daemon stops when its result sink's thread has died.
-const DELIVERY_ENDED: &str =
-    "the delivery thread ended (a panic in the result sink): nothing is published any more";
+/// Why the daemon's main loop ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum StopReason {
+    /// SIGTERM or SIGINT.
+    Signal,
+    /// `--duration` elapsed.
+    DurationElapsed,
+    /// `--once`: every replay camera finished its pass.
+    OncePassDone,
+    /// The result sink's thread died (a panic): nothing is published any more, so the daemon
+    /// exits non-zero and systemd restarts it.
+    DeliveryEnded,
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StopReason::Signal => "signal",
+            StopReason::DurationElapsed => "--duration elapsed",
+            StopReason::OncePassDone => "--once: every replay camera finished its pass",
+            StopReason::DeliveryEnded => {
+                "the delivery thread ended (a panic in the result sink): nothing is published any more"
+            }
+        })
+    }
+}
 
 fn summary_of(control: &SinkControl) -> FreespaceSummary {
     control.summary.lock().map(|g| *g).unwrap_or_default()
@@ -540,6 +536,47 @@ impl Totals {
 }
 
 /// One readable line: cameras up, rates, drops, latency, freespace summary.
+/// A status report due every `period`, its rates over the time since the previous one.
+struct PeriodicStatus {
+    period: Duration,
+    last: Instant,
+    prev: Option<Vec<StatsSnapshot>>,
+}
+
+impl PeriodicStatus {
+    fn new(period: Duration, prev: Option<Vec<StatsSnapshot>>) -> Self {
+        Self {
+            period,
+            last: Instant::now(),
+            prev,
+        }
+    }
+
+    /// The line, when the period has passed (once a second at most: one small allocation).
+    fn due(
+        &mut self,
+        snapshot: impl FnOnce() -> Vec<StatsSnapshot>,
+        control: &SinkControl,
+    ) -> Option<String> {
+        if self.last.elapsed() < self.period {
+            return None;
+        }
+        let secs = self.last.elapsed().as_secs_f64();
+        self.last = Instant::now();
+        let snap = snapshot();
+        let line = StatusLine {
+            stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
+            snap: &snap,
+            prev: self.prev.as_deref(),
+            secs,
+            summary: &summary_of(control),
+        }
+        .to_string();
+        self.prev = Some(snap);
+        Some(line)
+    }
+}
+
 struct StatusLine<'a> {
     stale_episodes: u64,
     snap: &'a [StatsSnapshot],
