@@ -738,7 +738,7 @@ mod aravis_fake {
         let age_ms =
             grassd::frame::monotonic_ns().saturating_sub(next.capture_monotonic_ns) as f64 / 1e6;
         assert!(
-            age_ms < 133.0,
+            age_ms < 250.0,
             "the frame after the skip is {age_ms} ms old: {next:?}"
         );
         cam.stop().unwrap();

@@ -1320,10 +1320,16 @@ fn the_c_header_mirrors_the_rust_message_layout() {
             .arg(&source)
             .arg("-o")
             .arg(&exe)
-            .output()
-            .unwrap_or_else(|e| {
-                panic!("{compiler} did not run (scripts/setup-system installs it): {e}")
-            });
+            .output();
+        let out = match out {
+            Ok(out) => out,
+            Err(e) => {
+                skip::skip_unless_ci(&format!(
+                    "{compiler} did not run (scripts/setup-system installs it): {e}"
+                ));
+                continue;
+            }
+        };
         assert!(
             out.status.success(),
             "{compiler} failed on examples/grassd_msg.h:\n{}",

@@ -322,7 +322,7 @@ impl FrameSource for AravisSource {
                 into.meta = meta;
                 Ok(Some(meta))
             }
-            Err(k) => Err(self.err(k)),
+            Err(k) => Err(self.err(k).with_superseded(superseded)),
         }
     }
 

@@ -420,14 +420,16 @@ impl FrameSource for Dc1394Source {
             return Ok(None);
         }
         // Newer frames already waiting in the DMA ring (this thread fell behind): deliver the
-        // newest, hand the older ones back and report them as superseded.
+        // newest, hand the older ones back and report them as superseded. Polled until the
+        // ring is empty: the juju (firewire-core) backend leaves `frames_behind` at 0.
         let mut superseded = 0u32;
-        // SAFETY: `frame` is a dequeued frame of this live camera (non-null, checked above):
-        // reading its `frames_behind` is reading our own frame. Each newer frame is dequeued
-        // before the older one is enqueued back, so `frame` always points at a frame we hold.
+        let max_skips = self.dma_buffers.saturating_sub(1);
+        // SAFETY: live camera with capture set up; `frame` is a frame we dequeued (non-null,
+        // checked above). Each newer frame is dequeued before the older one is enqueued back,
+        // so `frame` always points at a frame we hold, and frames go back in ring order.
         #[allow(unsafe_code)]
         unsafe {
-            while (*frame).frames_behind > 0 {
+            while superseded < max_skips {
                 let mut newer: *mut ffi::dc1394video_frame_t = std::ptr::null_mut();
                 let e = ffi::dc1394_capture_dequeue(
                     p,
@@ -476,7 +478,7 @@ impl FrameSource for Dc1394Source {
             ffi::dc1394_capture_enqueue(p, frame);
             (r, ts)
         };
-        result.map_err(|k| self.err(k))?;
+        result.map_err(|k| self.err(k).with_superseded(superseded))?;
         // libdc1394 stamps each frame with the host's wall clock (µs) when its DMA completed.
         let (mono, real) = super::capture_times(
             (ts != 0).then(|| super::HostStamp::Realtime(ts.saturating_mul(1000))),

@@ -162,6 +162,9 @@ pub struct CaptureError {
     pub camera: String,
     #[source]
     pub kind: CaptureErrorKind,
+    /// Frames the source skipped in the driver's queue before it met this error (see
+    /// [`FrameMeta::superseded`]): counted by the pipeline whatever the error is.
+    pub superseded: u32,
 }
 
 impl CaptureError {
@@ -169,6 +172,15 @@ impl CaptureError {
         Self {
             camera: camera.to_owned(),
             kind,
+            superseded: 0,
+        }
+    }
+
+    /// The same error, reporting `n` frames skipped before it.
+    pub fn with_superseded(self, n: u32) -> Self {
+        Self {
+            superseded: n,
+            ..self
         }
     }
 }

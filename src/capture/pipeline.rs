@@ -682,14 +682,7 @@ impl Capture {
                         0 => now,
                         t => t.min(now),
                     };
-                    // Frames the source skipped in the driver's queue to deliver this newest
-                    // one were captured too: numbered and counted, never silently lost.
-                    let skipped = meta.superseded as u64;
-                    if skipped > 0 {
-                        self.stats.add_captured_n(skipped, mono);
-                        self.stats.add_dropped_n(DropReason::Superseded, skipped);
-                        *sequence += skipped;
-                    }
+                    self.count_superseded(meta.superseded, sequence, mono);
                     self.stats.add_captured(mono);
                     buf.meta = FrameMeta {
                         sequence: *sequence,
@@ -726,6 +719,7 @@ impl Capture {
                 }
                 Err(e) => {
                     spare = Some(buf);
+                    self.count_superseded(e.superseded, sequence, crate::frame::monotonic_ns());
                     if let Some(reason) = e.kind.drop_reason() {
                         self.stats.add_captured(crate::frame::monotonic_ns());
                         *sequence += 1;
@@ -755,6 +749,17 @@ impl Capture {
             }
         }
         drop(spare);
+    }
+
+    /// Frames the source skipped in the driver's queue (before a frame or an error) were
+    /// captured too: numbered and counted dropped `superseded`, never silently lost.
+    fn count_superseded(&self, skipped: u32, sequence: &mut u64, mono: u64) {
+        if skipped > 0 {
+            let n = u64::from(skipped);
+            self.stats.add_captured_n(n, mono);
+            self.stats.add_dropped_n(DropReason::Superseded, n);
+            *sequence += n;
+        }
     }
 
     fn stop_source(&mut self) {
@@ -1063,17 +1068,37 @@ mod tests {
     /// Frames a source skipped in its driver queue (replay's `backlog` fault, as the FireWire
     /// and GigE backends do when the capture thread falls behind) are captured, numbered and
     /// dropped `superseded`: the delivered frame keeps the sequence of its own position.
+    /// Unpaced, and paced at 4 fps, slower than the 100 ms a `next_frame` call waits: the
+    /// skip happens in one call and the frame comes in a later one, so the count must carry.
+    /// And with the newest frame damaged (paced, so the skip and the damaged frame come in
+    /// different calls): the skipped ones are counted with the error.
     #[test]
     fn frames_skipped_in_the_driver_queue_are_numbered_and_counted_superseded() {
+        for (fps, corrupt_newest) in [(None, false), (Some(4.0), false), (Some(4.0), true)] {
+            skipped_frames_are_counted(fps, corrupt_newest);
+        }
+    }
+
+    fn skipped_frames_are_counted(fps: Option<f64>, corrupt_newest: bool) {
+        use crate::capture::replay::{Fault, FaultKind};
         let f = raw(8, 4, 12);
+        let mut faults = vec![Fault {
+            at_frame: Some(3),
+            at_ms: None,
+            kind: FaultKind::Backlog { frames: 4 },
+        }];
+        if corrupt_newest {
+            faults.push(Fault {
+                at_frame: Some(7),
+                at_ms: None,
+                kind: FaultKind::Corrupt {},
+            });
+        }
         let src = SourceConfig::Replay(ReplayConfig {
             raw: Some(f.path().to_owned()),
             looping: false,
-            faults: vec![crate::capture::replay::Fault {
-                at_frame: Some(3),
-                at_ms: None,
-                kind: crate::capture::replay::FaultKind::Backlog { frames: 4 },
-            }],
+            fps,
+            faults,
             ..Default::default()
         });
         let cfg = PipelineConfig {
@@ -1088,16 +1113,23 @@ mod tests {
         }
         let r = p.stop(Duration::from_secs(5));
         let s = &r.stats[0];
-        assert!(s.accounted(), "{s}");
-        assert_eq!(s.captured, 12, "{s}");
-        assert_eq!(s.dropped(DropReason::Superseded), 4, "{s}");
-        assert_eq!(s.published, 8, "{s}");
+        assert!(s.accounted(), "{fps:?}: {s}");
+        assert_eq!(s.captured, 12, "{fps:?}: {s}");
+        assert_eq!(s.dropped(DropReason::Superseded), 4, "{fps:?}: {s}");
+        let corrupt = u64::from(corrupt_newest);
+        assert_eq!(s.dropped(DropReason::Corrupt), corrupt, "{fps:?}: {s}");
+        assert_eq!(s.published, 8 - corrupt, "{fps:?}: {s}");
         let sink = r.sink.unwrap();
         let seqs: Vec<u64> = sink.got.iter().map(|g| g.1).collect();
-        assert_eq!(seqs, [0, 1, 2, 7, 8, 9, 10, 11]);
+        let want: &[u64] = if corrupt_newest {
+            &[0, 1, 2, 8, 9, 10, 11]
+        } else {
+            &[0, 1, 2, 7, 8, 9, 10, 11]
+        };
+        assert_eq!(seqs, want, "{fps:?}");
         // and each is the frame of that position (frame k holds the value k + 1)
         for &(_, seq, sum) in &sink.got {
-            assert_eq!(sum, (seq + 1) * 8 * 4 * 3, "frame {seq}");
+            assert_eq!(sum, (seq + 1) * 8 * 4 * 3, "{fps:?}: frame {seq}");
         }
     }
 

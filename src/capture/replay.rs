@@ -163,6 +163,9 @@ pub struct ReplaySource {
     stall_until: Option<Instant>,
     down_until: Option<Instant>,
     burst_left: u64,
+    /// Frames a `backlog` fault skipped, reported with the next frame or error emitted (the
+    /// pacing wait in between may time out first).
+    pending_superseded: u32,
 }
 
 struct Frame {
@@ -294,6 +297,7 @@ impl ReplaySource {
             stall_until: None,
             down_until: None,
             burst_left: 0,
+            pending_superseded: 0,
         })
     }
 
@@ -460,7 +464,6 @@ impl FrameSource for ReplaySource {
             self.base_index = self.index;
         }
         let now = Instant::now();
-        let mut superseded = 0;
         match self.due_fault(now) {
             Some(FaultKind::Stall { duration_ms }) => {
                 self.stall_until = Some(now + Duration::from_millis(duration_ms));
@@ -485,7 +488,7 @@ impl FrameSource for ReplaySource {
                 let skip = (frames as u64).min(last.saturating_sub(self.index + 1));
                 self.index += skip;
                 self.base_index += skip;
-                superseded = skip as u32;
+                self.pending_superseded += skip as u32;
             }
             Some(FaultKind::Panic {}) => {
                 panic!(
@@ -515,7 +518,7 @@ impl FrameSource for ReplaySource {
         }
         let now = Instant::now();
         let meta = FrameMeta {
-            superseded,
+            superseded: std::mem::take(&mut self.pending_superseded),
             ..self.stamp(now)
         };
         let f = &self.frames[(self.index % self.frames.len() as u64) as usize];
@@ -538,13 +541,18 @@ impl ReplaySource {
         now: Instant,
         into: &mut FrameBuf,
     ) -> Result<Option<FrameMeta>, CaptureError> {
-        let meta = self.stamp(now);
+        let meta = FrameMeta {
+            superseded: std::mem::take(&mut self.pending_superseded),
+            ..self.stamp(now)
+        };
         let at = self.index;
         self.index += 1;
         match kind {
-            FaultKind::Corrupt {} => Err(self.error(CaptureErrorKind::Corrupt {
-                reason: format!("injected corrupt frame {at}"),
-            })),
+            FaultKind::Corrupt {} => Err(self
+                .error(CaptureErrorKind::Corrupt {
+                    reason: format!("injected corrupt frame {at}"),
+                })
+                .with_superseded(meta.superseded)),
             FaultKind::Truncated {} => {
                 let f = &self.frames[(at % self.frames.len() as u64) as usize];
                 let d = into.prepare(f.width, f.height);

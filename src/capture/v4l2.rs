@@ -165,6 +165,20 @@ impl V4l2Source {
     }
 }
 
+/// Whether a filled buffer is waiting on the capture fd right now (POLLIN, not an error or
+/// an event: those must not make a good frame be skipped).
+fn buffer_ready(fd: std::os::raw::c_int) -> bool {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, count 1, no wait.
+    #[allow(unsafe_code)]
+    let n = unsafe { libc::poll(&mut pfd, 1, 0) };
+    n > 0 && pfd.revents & libc::POLLIN != 0 && pfd.revents & (libc::POLLERR | libc::POLLNVAL) == 0
+}
+
 impl FrameSource for V4l2Source {
     fn start(&mut self) -> Result<(), CaptureError> {
         if self.device.is_none() {
@@ -189,7 +203,7 @@ impl FrameSource for V4l2Source {
             }));
         };
         stream.set_timeout(timeout);
-        let handle = stream.handle();
+        let fd = stream.handle().fd();
         // At most this many skips per call, so a driver whose poll always says "ready" costs
         // frames, never the thread.
         let max_skips = self.cfg.buffers.unwrap_or(4).saturating_sub(1);
@@ -198,10 +212,9 @@ impl FrameSource for V4l2Source {
             let r = stream.next();
             match r {
                 // Another buffer is already done (this thread fell behind): skip to it, the
-                // stream queues this one back. Reported as superseded with the delivered one.
-                Ok(_)
-                    if skipped < max_skips && handle.poll(libc::POLLIN, 0).is_ok_and(|n| n > 0) =>
-                {
+                // stream queues this one back. Reported as superseded with what comes next
+                // (a frame or an error; a timeout keeps the count for the call after).
+                Ok(_) if skipped < max_skips && buffer_ready(fd) => {
                     skipped += 1;
                     self.pending_superseded += 1;
                 }
@@ -211,7 +224,10 @@ impl FrameSource for V4l2Source {
                     let reason = format!("VIDIOC_DQBUF: {e}");
                     self.drop_stream();
                     self.device = None;
-                    return Err(self.err(CaptureErrorKind::DeviceLost { reason }));
+                    let skipped = std::mem::take(&mut self.pending_superseded);
+                    return Err(self
+                        .err(CaptureErrorKind::DeviceLost { reason })
+                        .with_superseded(skipped));
                 }
             }
         };
@@ -242,7 +258,8 @@ impl FrameSource for V4l2Source {
             }),
         };
         if let Some(k) = kind {
-            return Err(self.err(k));
+            let skipped = std::mem::take(&mut self.pending_superseded);
+            return Err(self.err(k).with_superseded(skipped));
         }
         let device = timestamp_ns(sec, usec);
         let (mono, real) = super::capture_times(

@@ -1,7 +1,8 @@
 //! `grassd listen`: a subscriber for operators and tests. It follows `<prefix>/freespace` and
 //! the per-camera masks (given with `--cameras`, or discovered), and prints per service every
 //! `--interval` seconds: rate, latency publish→receive and capture→receive (CLOCK_MONOTONIC,
-//! the same clock as the headers), sequence gaps, status flags, and for freespace the
+//! the same clock as the headers; for freespace from its oldest contributing camera's capture,
+//! so it is the age of the stalest known bin), sequence gaps, status flags, and for freespace the
 //! minimum free range per sector. It prints an event line when a service appears, falls
 //! silent beyond `--timeout-ms`, when its publisher's iceoryx2 node is dead (it then removes
 //! the node's stale resources) or gone, and when a (restarted) publisher is back — it never

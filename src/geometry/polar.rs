@@ -13,8 +13,8 @@
 //!   stretch only if its own starts inside it. Two cameras seeing 0.2–1.0 m and 2.0–3.0 m give
 //!   1.0 m, not 3.0 m: nobody saw 1.0–2.0 m;
 //! - no covering fresh scan, or none with a finite stretch of seen ground → UNKNOWN, NaN range
-//!   and NaN near limit. A covering OBSTACLE whose range is not finite is an obstacle at its
-//!   near limit (at 0 without one).
+//!   and NaN near limit. A covering OBSTACLE whose range is not finite is an obstacle at 0
+//!   (a scan's near limit is where its whole bin is seen; part of it may be seen nearer).
 //!
 //! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
 //! passed as `None` by the caller (the daemon's fuser decides staleness with its clock), so the
@@ -170,15 +170,9 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
                 near = near_limit;
             }
             if s.kinds[b] == bin_kind::OBSTACLE {
-                // An obstacle whose range is not a number is still an obstacle: as near as the
-                // scan can tell (its near limit, else at the mower).
-                let at = if range.is_finite() {
-                    range
-                } else if near_limit.is_finite() {
-                    near_limit
-                } else {
-                    0.0
-                };
+                // An obstacle whose range is not a number is still an obstacle, at the mower:
+                // the near limit is where the whole bin is seen, part of it may be seen nearer.
+                let at = if range.is_finite() { range } else { 0.0 };
                 obstacle = Some(obstacle.map_or(at, |o| o.min(at)));
             }
         }
@@ -404,9 +398,9 @@ mod tests {
         let mut out = PolarScan::new(&bins);
         fuse(&[Some(&good), Some(&bad)], &mut out);
         // 0: a NaN stretch extends nothing; 1, 2: an obstacle without a usable range is one at
-        // its near limit; 3: "free to infinity" is not a seen stretch, so nothing is known.
+        // the mower; 3: "free to infinity" is not a seen stretch, so nothing is known.
         assert_eq!(out.kinds, vec![VIEW_LIMIT, OBSTACLE, OBSTACLE, UNKNOWN]);
-        assert_eq!(&out.ranges[..3], &[1.0, 0.5, 0.6]);
+        assert_eq!(&out.ranges[..3], &[1.0, 0.0, 0.0]);
         assert!(out.ranges[3].is_nan() && out.near_limits[3].is_nan());
     }
 

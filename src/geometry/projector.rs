@@ -321,6 +321,7 @@ impl GroundProjector {
         let steps = (self.max_range / MARCH_STEP).ceil() as usize;
         for b in 0..self.bins.count {
             let (mut near, mut event, mut obstacle, mut all) = (0.0f64, f64::INFINITY, false, true);
+            let mut exit = f64::INFINITY;
             for bearing in subray_bearings(&self.bins, b) {
                 let sees = |r: f64| view.pixel(bearing, r).is_some();
                 let hit = |r: f64| view.pixel(bearing, r).is_some_and(blocked);
@@ -354,13 +355,17 @@ impl GroundProjector {
                     break;
                 };
                 near = near.max(e);
+                // Where the ray leaves the view, past any obstacle (for the bin's coverage).
+                exit = exit.min(
+                    march_through_view(&view, bearing, self.max_range).map_or(e, |(_, out)| out),
+                );
                 let (r, is_obstacle) = first.unwrap_or((self.max_range, false));
                 if r < event {
                     event = r;
                     obstacle = is_obstacle;
                 }
             }
-            if all {
+            if all && near < exit {
                 out.near_limits[b] = near as f32;
                 out.ranges[b] = event as f32;
                 out.kinds[b] = if obstacle {
@@ -571,7 +576,9 @@ fn footprint(
             b_near = b_near.max(enter);
             b_far = b_far.min(exit);
         }
-        if all {
+        // A sliver at a corner of the view, where one edge ray enters beyond the point where
+        // another leaves, has no stretch seen by the whole bin: not in the footprint.
+        if all && b_near < b_far {
             near[b] = b_near as f32;
             far[b] = b_far as f32;
             kinds[b] = bin_kind::VIEW_LIMIT;
@@ -819,6 +826,10 @@ mod tests {
             for b in (0..bins.count).filter(|&b| p.covers(b)) {
                 covered += 1;
                 let (near, far) = (p.near_limits()[b] as f64, p.far_limits()[b] as f64);
+                assert!(
+                    near < far,
+                    "bin {b}: near limit {near} not below far limit {far}"
+                );
                 for j in 0..=32 {
                     let bearing = bins.start(b) + bins.increment as f64 * j as f64 / 32.0;
                     let (enter, exit) = march_through_view(&view, bearing, p.max_range())
