@@ -144,8 +144,8 @@ impl Context {
 
 impl Drop for Context {
     fn drop(&mut self) {
-        // SAFETY: we own the context; every camera made from it is dropped first (field order
-        // in Dc1394Source: `cam` before `ctx`).
+        // SAFETY: we own the context; every camera made from it is dropped first
+        // (`Drop for Dc1394Source`; `list_cameras` drops its cameras inside the iterator).
         #[allow(unsafe_code)]
         unsafe {
             ffi::dc1394_free(self.0)
@@ -228,9 +228,18 @@ pub struct Dc1394Source {
     guid: u64,
     rate: ffi::dc1394framerate_t::Type,
     dma_buffers: u32,
-    // Field order matters: `cam` must drop before `ctx`.
+    // `cam` must be freed before `ctx`: ensured by `Drop for Dc1394Source` (and by this field
+    // order); `ctx` is never replaced while a camera exists.
     cam: Option<Cam>,
     ctx: Option<Context>,
+}
+
+impl Drop for Dc1394Source {
+    fn drop(&mut self) {
+        // The camera handle first, whatever the field order: libdc1394 frees a camera through
+        // its context.
+        self.cam = None;
+    }
 }
 
 impl Dc1394Source {
