@@ -86,8 +86,10 @@ pub(crate) fn seconds_flag(flag: &str, secs: f64) -> Result<std::time::Duration,
 pub const EXIT_BAD_INPUT: u8 = 2;
 
 /// Log filter of the tools (everything but `run` and `bench pipeline`, which set up their own
-/// from the config): the library's warnings reach stderr, its INFO lines do not.
-const TOOL_FILTER: &str = "grassd=warn,iceoryx2=warn";
+/// from the config): grassd's warnings reach stderr, its INFO lines do not; of iceoryx2 only
+/// errors (its warning that no iceoryx2.toml exists would open every `grassd listen`; the
+/// tools report iceoryx2 failures themselves).
+const TOOL_FILTER: &str = "grassd=warn,iceoryx2=error";
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
