@@ -10,6 +10,7 @@
 //! - [`msg`]: the message contract with the controller (the only module without the `daemon`
 //!   feature).
 //! - [`frame`]: RGB8 images, the bounded reader of input files, strict JPEG decoding, clocks.
+//! - [`latency`]: the latency histograms the capture counters and the daemon's sink share.
 //! - [`config`], [`daemon`], [`cli`]: the service around it.
 
 pub mod msg;
@@ -26,6 +27,8 @@ pub mod daemon;
 pub mod frame;
 #[cfg(feature = "daemon")]
 pub mod geometry;
+#[cfg(feature = "daemon")]
+pub mod latency;
 #[cfg(feature = "daemon")]
 pub mod publish;
 #[cfg(feature = "daemon")]

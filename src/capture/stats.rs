@@ -1,6 +1,6 @@
 //! Per-camera counters shared by the capture thread, the workers and the delivery stage.
 //!
-//! Why atomics and a fixed-bucket histogram: every stage updates them from its own thread on
+//! Why atomics and a fixed-bucket histogram ([`AtomicHistogram`]): every stage updates them from its own thread on
 //! every frame, readers (the 10 s INFO line, sd_notify STATUS=, tests) snapshot them at any
 //! time, and none of that may lock or allocate. The accounting identity
 //! `captured = published + Σ dropped[reason]` is what [`StatsSnapshot::accounted`] checks; the
@@ -8,6 +8,8 @@
 //! right-hand side smaller).
 
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering::Relaxed};
+
+use crate::latency::AtomicHistogram;
 
 /// Why a captured frame was not published.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -99,32 +101,6 @@ impl CameraState {
     }
 }
 
-/// Latency histogram buckets: 8 linear sub-buckets per power of two of microseconds, from
-/// < 1 µs up to 2^33 µs (~2.4 h); anything longer lands in the last bucket. Resolution is
-/// 12.5 % of the value, which is plenty for p50/p99 against a 5 ms target.
-const SUB: usize = 8;
-const OCTAVES: usize = 31;
-pub const LATENCY_BUCKETS: usize = SUB * OCTAVES;
-
-fn bucket_of(us: u64) -> usize {
-    if us < SUB as u64 {
-        return us as usize;
-    }
-    let oct = 63 - us.leading_zeros() as usize; // floor(log2), >= 3
-    let sub = ((us >> (oct - 3)) & (SUB as u64 - 1)) as usize;
-    ((oct - 2) * SUB + sub).min(LATENCY_BUCKETS - 1)
-}
-
-/// Upper bound (exclusive, µs) of a bucket.
-fn bucket_upper_us(b: usize) -> u64 {
-    if b < SUB {
-        return b as u64 + 1;
-    }
-    let oct = b / SUB + 2;
-    let sub = (b % SUB) as u64;
-    (SUB as u64 + sub + 1) << (oct - 3)
-}
-
 /// Counters of one camera (see the module docs).
 #[derive(Debug)]
 pub struct CameraStats {
@@ -136,7 +112,7 @@ pub struct CameraStats {
     reconnects: AtomicU64,
     state: AtomicU8,
     last_frame_mono_ns: AtomicU64,
-    latency: [AtomicU64; LATENCY_BUCKETS],
+    latency: AtomicHistogram,
 }
 
 impl CameraStats {
@@ -150,7 +126,7 @@ impl CameraStats {
             reconnects: AtomicU64::new(0),
             state: AtomicU8::new(CameraState::Starting as u8),
             last_frame_mono_ns: AtomicU64::new(0),
-            latency: std::array::from_fn(|_| AtomicU64::new(0)),
+            latency: AtomicHistogram::new(),
         }
     }
 
@@ -205,15 +181,12 @@ impl CameraStats {
     }
     /// Records one capture → result latency.
     pub fn record_latency_ns(&self, ns: u64) {
-        self.latency[bucket_of(ns / 1000)].fetch_add(1, Relaxed);
+        self.latency.record(ns);
     }
 
     /// A consistent-enough copy of all counters (each read atomically, not all at one instant).
     pub fn snapshot(&self) -> StatsSnapshot {
-        let mut hist = [0u64; LATENCY_BUCKETS];
-        for (h, a) in hist.iter_mut().zip(&self.latency) {
-            *h = a.load(Relaxed);
-        }
+        let latency = self.latency.load();
         let dropped = std::array::from_fn(|i| self.dropped[i].load(Relaxed));
         StatsSnapshot {
             id: self.id.clone(),
@@ -224,27 +197,16 @@ impl CameraStats {
             reconnects: self.reconnects.load(Relaxed),
             state: self.state(),
             last_frame_mono_ns: self.last_frame_mono_ns(),
-            latency_p50_us: percentile(&hist, 0.50),
-            latency_p99_us: percentile(&hist, 0.99),
-            latency_samples: hist.iter().sum(),
+            latency_p50_us: latency.quantile_ns(0.50).map(ns_to_us_above),
+            latency_p99_us: latency.quantile_ns(0.99).map(ns_to_us_above),
+            latency_samples: latency.total(),
         }
     }
 }
 
-fn percentile(hist: &[u64], q: f64) -> Option<u64> {
-    let n: u64 = hist.iter().sum();
-    if n == 0 {
-        return None;
-    }
-    let rank = ((n as f64) * q).ceil().max(1.0) as u64;
-    let mut acc = 0;
-    for (b, &c) in hist.iter().enumerate() {
-        acc += c;
-        if acc >= rank {
-            return Some(bucket_upper_us(b));
-        }
-    }
-    Some(bucket_upper_us(hist.len() - 1))
+/// Whole microseconds at or above `ns`.
+fn ns_to_us_above(ns: u64) -> u64 {
+    ns.div_ceil(1000)
 }
 
 /// Plain numbers copied out of [`CameraStats`].
@@ -303,25 +265,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn histogram_buckets_are_monotonic_and_bound_their_values() {
-        let mut last = 0;
-        for us in (0..5_000_000u64).step_by(997) {
-            let b = bucket_of(us);
-            assert!(b >= last);
-            last = b;
-            assert!(
-                us < bucket_upper_us(b),
-                "{us} -> {b} -> {}",
-                bucket_upper_us(b)
-            );
-            if b > 0 {
-                assert!(us >= bucket_upper_us(b - 1), "{us} below bucket {b}");
-            }
-        }
-        assert_eq!(bucket_of(u64::MAX / 1000), LATENCY_BUCKETS - 1);
-    }
-
-    #[test]
     fn percentiles_come_from_the_recorded_latencies() {
         let s = CameraStats::new("c");
         assert_eq!(s.snapshot().latency_p50_us, None);
@@ -332,9 +275,9 @@ mod tests {
         s.record_latency_ns(20_000_000);
         let snap = s.snapshot();
         let p50 = snap.latency_p50_us.unwrap();
-        assert!((1000..=1125).contains(&p50), "{p50}");
+        assert!((1000..=1063).contains(&p50), "{p50}");
         let p99 = snap.latency_p99_us.unwrap();
-        assert!((20_000..=22_500).contains(&p99), "{p99}");
+        assert!((20_000..=21_250).contains(&p99), "{p99}");
         assert_eq!(snap.latency_samples, 100);
     }
 

@@ -32,6 +32,7 @@ use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::prelude::{ipc, PayloadHeader};
 
 use crate::frame::monotonic_ns;
+use crate::latency::Histogram;
 use crate::msg::{self, bin_kind, flags, Freespace, Header, Mask};
 use crate::publish::dump;
 use crate::publish::subscribe::{self, Liveness, Subscription};
@@ -99,8 +100,8 @@ struct Stats {
     deaths: u64,
     silences: u64,
     flags_seen: u32,
-    pub_lat: Vec<u64>,
-    cap_lat: Vec<u64>,
+    pub_lat: Histogram,
+    cap_lat: Histogram,
     sector_min: Vec<Option<(f32, bool)>>,
     grass_fraction: Option<f32>,
 }
@@ -110,10 +111,10 @@ impl Stats {
     /// yet" (e.g. a freespace published before any camera delivered) and is not a latency.
     fn record_latency(&mut self, h: &Header, rx_ns: u64) {
         self.pub_lat
-            .push(rx_ns.saturating_sub(h.publish_monotonic_ns));
+            .record(rx_ns.saturating_sub(h.publish_monotonic_ns));
         if h.capture_monotonic_ns > 0 {
             self.cap_lat
-                .push(rx_ns.saturating_sub(h.capture_monotonic_ns));
+                .record(rx_ns.saturating_sub(h.capture_monotonic_ns));
         }
     }
 }
@@ -279,14 +280,6 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Follow<T> {
     }
 }
 
-fn percentile(sorted: &[u64], p: f64) -> u64 {
-    if sorted.is_empty() {
-        return 0;
-    }
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 fn fmt_ns(ns: u64) -> String {
     if ns >= 10_000_000 {
         format!("{:.0}ms", ns as f64 / 1e6)
@@ -382,17 +375,15 @@ fn report<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
         println!("{name}  0 samples ({state})");
         return;
     }
-    s.pub_lat.sort_unstable();
-    s.cap_lat.sort_unstable();
-    let lat = |v: &[u64]| {
-        if v.is_empty() {
+    let lat = |h: &Histogram| {
+        if h.count() == 0 {
             "-".to_owned()
         } else {
             format!(
                 "p50 {} p99 {} max {}",
-                fmt_ns(percentile(v, 0.5)),
-                fmt_ns(percentile(v, 0.99)),
-                fmt_ns(v[v.len() - 1])
+                fmt_ns(h.quantile_ns(0.5)),
+                fmt_ns(h.quantile_ns(0.99)),
+                fmt_ns(h.max_ns())
             )
         }
     };
@@ -725,13 +716,5 @@ mod tests {
         assert_eq!(flag_names(0), "OK");
         assert_eq!(flag_names(flags::STALE | flags::STOPPING), "STALE|STOPPING");
         assert_eq!(flag_names(1 << 9), "0x200");
-    }
-
-    #[test]
-    fn percentile_picks_from_sorted_samples() {
-        let v: Vec<u64> = (1..=100).collect();
-        assert_eq!(percentile(&v, 0.5), 51);
-        assert_eq!(percentile(&v, 0.99), 99);
-        assert_eq!(percentile(&[], 0.5), 0);
     }
 }

@@ -19,7 +19,6 @@
 //!    whatever remains is counted as a shutdown drop so the accounting identity holds;
 //! 3. drop the publisher (iceoryx2 ports, then node), log the final counters, exit 0.
 
-pub mod latency;
 pub mod notify;
 pub mod processor;
 pub mod signals;
@@ -42,7 +41,7 @@ use crate::publish::Publisher;
 use crate::vision::bands::BandPool;
 use crate::vision::{BlockGrid, Segmentation, Segmenter};
 
-use latency::Histogram;
+use crate::latency::Histogram;
 use notify::Notifier;
 use processor::{DaemonProcessor, StageTimes};
 use signals::Shutdown;

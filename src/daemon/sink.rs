@@ -36,12 +36,12 @@ use std::sync::{Arc, Mutex};
 
 use tracing::{info, warn};
 
-use super::latency::Histogram;
 use super::notify::{Notifier, Watchdog};
 use super::processor::{FrameResult, StageTimes};
 use crate::capture::{CameraState, CameraStats, Delivery, FrameMeta, ResultSink};
 use crate::frame::monotonic_ns;
 use crate::geometry::{fuse, BinSpec, PolarScan};
+use crate::latency::Histogram;
 use crate::msg::{self, bin_kind, flags};
 use crate::publish::Publisher;
 use crate::vision::BlockGrid;
