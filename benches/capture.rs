@@ -20,10 +20,11 @@ use grassd::capture::{
 struct Sum;
 impl FrameProcessor for Sum {
     type Output = u64;
+    type Error = std::convert::Infallible;
     fn new_output(&self, _c: usize) -> u64 {
         0
     }
-    fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+    fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
         *out = f.data.iter().map(|&v| v as u64).sum();
         Ok(())
     }

@@ -54,10 +54,16 @@ struct Checker {
 
 impl FrameProcessor for Checker {
     type Output = (u8, bool);
+    type Error = std::convert::Infallible;
     fn new_output(&self, _camera: usize) -> (u8, bool) {
         (0, false)
     }
-    fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut (u8, bool)) -> Result<(), String> {
+    fn process(
+        &mut self,
+        _c: usize,
+        f: &FrameBuf,
+        out: &mut (u8, bool),
+    ) -> Result<(), Self::Error> {
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);
         }
@@ -373,10 +379,11 @@ fn a_result_sink_that_panics_is_seen_as_no_longer_delivering() {
     struct Count;
     impl FrameProcessor for Count {
         type Output = u64;
+        type Error = std::convert::Infallible;
         fn new_output(&self, _c: usize) -> u64 {
             0
         }
-        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
             *out = f.meta.sequence;
             Ok(())
         }
@@ -601,10 +608,11 @@ mod aravis_fake {
     }
     impl FrameProcessor for Inspect {
         type Output = Seen;
+        type Error = std::convert::Infallible;
         fn new_output(&self, _c: usize) -> Seen {
             Seen::default()
         }
-        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut Seen) -> Result<(), String> {
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut Seen) -> Result<(), Self::Error> {
             out.size = (f.width, f.height);
             out.grey = f.data.chunks_exact(3).all(|p| p[0] == p[1] && p[1] == p[2]);
             out.lit = f.data.iter().any(|&v| v != 0);
@@ -796,10 +804,16 @@ mod hardware {
     struct Snap;
     impl FrameProcessor for Snap {
         type Output = Vec<u8>;
+        type Error = std::convert::Infallible;
         fn new_output(&self, _c: usize) -> Vec<u8> {
             Vec::new()
         }
-        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut Vec<u8>) -> Result<(), String> {
+        fn process(
+            &mut self,
+            _c: usize,
+            f: &FrameBuf,
+            out: &mut Vec<u8>,
+        ) -> Result<(), Self::Error> {
             out.clear();
             out.extend_from_slice(&f.data);
             Ok(())

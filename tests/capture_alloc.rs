@@ -22,10 +22,11 @@ use counting_alloc::ALL_THREADS as ALLOCS;
 struct Sum;
 impl FrameProcessor for Sum {
     type Output = u64;
+    type Error = std::convert::Infallible;
     fn new_output(&self, _camera: usize) -> u64 {
         0
     }
-    fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+    fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
         *out = f.data.iter().map(|&v| v as u64).sum();
         Ok(())
     }

@@ -60,6 +60,8 @@ pub trait FrameProcessor: Send + 'static {
     type Output: Send + 'static;
     /// A fresh output for frames of `camera` (index into [`PipelineConfig::cameras`]).
     fn new_output(&self, camera: usize) -> Self::Output;
+    /// Why a frame could not be processed (logged with its causes).
+    type Error: std::error::Error + Send + 'static;
     /// Processes one well-formed frame (size already checked against the camera's).
     /// An `Err` drops the frame, counted `processing`. A panic is caught by the worker and
     /// counted the same way, and the processor is called again for the next frame: so every
@@ -69,7 +71,22 @@ pub trait FrameProcessor: Send + 'static {
         camera: usize,
         frame: &FrameBuf,
         out: &mut Self::Output,
-    ) -> Result<(), String>;
+    ) -> Result<(), Self::Error>;
+}
+
+/// Why a worker dropped a frame as `processing`.
+enum ProcessFailure<E> {
+    Failed(E),
+    Panicked,
+}
+
+impl<E: std::error::Error + 'static> std::fmt::Display for ProcessFailure<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ProcessFailure::Failed(e) => f.write_str(&crate::error_with_causes(e)),
+            ProcessFailure::Panicked => f.write_str("the frame processor panicked"),
+        }
+    }
 }
 
 /// What became of one delivered result (every answer but `Published` is a counted drop).
@@ -897,10 +914,13 @@ impl<O: Send + 'static> Worker<O> {
         // A panic in the processor (a bug, not bad input: that is an `Err`) costs this frame,
         // counted `processing`, not the worker: the output is discarded and every per-frame
         // state of a processor is rebuilt by its next call, so unwinding past it is sound.
-        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let r = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             processor.process(cam, &frame, &mut out)
-        }))
-        .unwrap_or_else(|_| Err("the frame processor panicked".to_string()));
+        })) {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(ProcessFailure::Failed(e)),
+            Err(_) => Err(ProcessFailure::Panicked),
+        };
         let meta = frame.meta;
         let _ = self.free_tx[cam].try_send(frame);
         match r {
@@ -992,10 +1012,11 @@ mod tests {
     struct Sum;
     impl FrameProcessor for Sum {
         type Output = u64;
+        type Error = std::convert::Infallible;
         fn new_output(&self, _camera: usize) -> u64 {
             0
         }
-        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+        fn process(&mut self, _c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
             *out = f.data.iter().map(|&v| v as u64).sum();
             Ok(())
         }
@@ -1137,10 +1158,11 @@ mod tests {
     struct PanicsOnThree;
     impl FrameProcessor for PanicsOnThree {
         type Output = u64;
+        type Error = std::convert::Infallible;
         fn new_output(&self, _camera: usize) -> u64 {
             0
         }
-        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), String> {
+        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
             assert_ne!(f.data[0], 3, "a bug in a frame processor");
             Sum.process(c, f, out)
         }

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use crate::capture::{FrameBuf, FrameProcessor};
 use crate::frame::monotonic_ns;
 use crate::geometry::{BinSpec, GroundProjector, PolarScan};
-use crate::vision::{Segmentation, Segmenter};
+use crate::vision::{Segmentation, Segmenter, VisionError};
 
 /// What one frame becomes.
 pub struct FrameResult {
@@ -87,6 +87,7 @@ impl DaemonProcessor {
 
 impl FrameProcessor for DaemonProcessor {
     type Output = FrameResult;
+    type Error = VisionError;
 
     fn new_output(&self, camera: usize) -> FrameResult {
         let s = &self.segmenters[self.seg_of_camera[camera]];
@@ -110,11 +111,10 @@ impl FrameProcessor for DaemonProcessor {
         camera: usize,
         frame: &FrameBuf,
         out: &mut FrameResult,
-    ) -> Result<(), String> {
+    ) -> Result<(), VisionError> {
         let t0 = monotonic_ns();
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
-        seg.segment(frame.view(), &mut out.seg)
-            .map_err(|e| crate::error_with_causes(&e))?;
+        seg.segment(frame.view(), &mut out.seg)?;
         let t1 = monotonic_ns();
         self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
         let t2 = monotonic_ns();
