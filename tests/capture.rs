@@ -292,6 +292,7 @@ fn a_disconnected_camera_is_down_meanwhile_others_carry_on_and_it_comes_back_aft
         reopen_backoff_max: Duration::from_millis(40),
     };
     let (sink, log) = sink();
+    let started = std::time::Instant::now();
     let p = Pipeline::start(
         cfg,
         |_| Checker {
@@ -302,8 +303,25 @@ fn a_disconnected_camera_is_down_meanwhile_others_carry_on_and_it_comes_back_aft
     .unwrap();
     wait_until_ended(&p);
     let report = p.stop(Duration::from_secs(10));
+    let elapsed = started.elapsed();
     let log = log.lock().unwrap();
     let lost = &report.stats[0];
+    // The reopen attempts back off: after the loss the camera waits 10 ms, then 20, then 40
+    // for every failed attempt. Waits are never shorter than asked, so no more attempts fit in
+    // the whole run than this schedule allows (a retry every 10 ms would make ~30 in the
+    // 300 ms the camera is unplugged; the exact schedule is the pipeline's unit test).
+    let (mut at, mut wait, mut most) = (Duration::from_millis(10), Duration::from_millis(20), 0);
+    while at < elapsed {
+        most += 1;
+        at += wait;
+        wait = (wait * 2).min(Duration::from_millis(40));
+    }
+    assert!(
+        (1..=most).contains(&lost.open_failures),
+        "{} failed opens in {elapsed:?} (at most {most} with backoff)",
+        lost.open_failures
+    );
+    assert_eq!(report.stats[1].open_failures, 0);
     assert!(lost.accounted() && report.stats[1].accounted());
     // Reopen attempts fail while the camera is unplugged; it comes back once, with its frames
     // continuing where they stopped.

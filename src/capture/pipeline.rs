@@ -395,8 +395,7 @@ where
                 free_tx: free_tx[i].clone(),
                 free_rx: free_rx[i].clone(),
                 token_tx: token_tx.clone(),
-                backoff_initial: cfg.reopen_backoff_initial,
-                backoff_max: cfg.reopen_backoff_max,
+                backoff: Backoff::new(cfg.reopen_backoff_initial, cfg.reopen_backoff_max),
             };
             let h = spawn(format!("cap-{}", spec.id), move || c.run());
             match h {
@@ -571,8 +570,38 @@ struct Capture {
     free_tx: Sender<FrameBuf>,
     free_rx: Receiver<FrameBuf>,
     token_tx: Sender<usize>,
-    backoff_initial: Duration,
-    backoff_max: Duration,
+    backoff: Backoff,
+}
+
+/// The wait between attempts to reopen a camera: `initial`, doubling after each failed
+/// attempt up to `max`, and back to `initial` once the camera streams. Exponential so a camera
+/// that is gone for good costs almost nothing; capped so one that comes back is found soon.
+#[derive(Clone, Copy, Debug)]
+struct Backoff {
+    initial: Duration,
+    max: Duration,
+    next: Duration,
+}
+
+impl Backoff {
+    fn new(initial: Duration, max: Duration) -> Backoff {
+        Backoff {
+            initial,
+            max,
+            next: initial,
+        }
+    }
+
+    /// The wait before the next attempt (the one after it is twice as long, up to `max`).
+    fn next_delay(&mut self) -> Duration {
+        let d = self.next;
+        self.next = (d * 2).min(self.max);
+        d
+    }
+
+    fn reset(&mut self) {
+        self.next = self.initial;
+    }
 }
 
 impl Capture {
@@ -622,7 +651,7 @@ impl Capture {
             let _ = self
                 .free_tx
                 .try_send(FrameBuf::new(self.spec.width, self.spec.height));
-            if !self.sleep(self.backoff_max) {
+            if !self.sleep(self.backoff.max) {
                 break;
             }
         }
@@ -633,7 +662,7 @@ impl Capture {
     /// The capture loop: opens the source (again after a loss, with backoff), captures into
     /// pooled buffers and queues them until stopped or the source ends.
     fn capture(&mut self, sequence: &mut u64) {
-        let mut backoff = self.backoff_initial;
+        self.backoff.reset();
         let mut streaming = false;
         let mut was_up = false;
         let mut spare: Option<FrameBuf> = None;
@@ -651,9 +680,11 @@ impl Capture {
                         }
                         was_up = true;
                         self.stats.set_state(CameraState::Up);
-                        backoff = self.backoff_initial;
+                        self.backoff.reset();
                     }
                     Err(e) => {
+                        self.stats.add_open_failure();
+                        let wait = self.backoff.next_delay();
                         if self.stats.state() != CameraState::Down {
                             warn!(
                                 error = &e as &dyn std::error::Error,
@@ -662,15 +693,14 @@ impl Capture {
                         } else {
                             debug!(
                                 error = &e as &dyn std::error::Error,
-                                backoff_ms = backoff.as_millis() as u64,
+                                backoff_ms = wait.as_millis() as u64,
                                 "camera still down"
                             );
                         }
                         self.stats.set_state(CameraState::Down);
-                        if !self.sleep(backoff) {
+                        if !self.sleep(wait) {
                             break;
                         }
-                        backoff = (backoff * 2).min(self.backoff_max);
                         continue;
                     }
                 }
@@ -756,11 +786,11 @@ impl Capture {
                         self.stats.set_state(CameraState::Down);
                         self.stop_source();
                         streaming = false;
-                        backoff = self.backoff_initial;
-                        if !self.sleep(backoff) {
+                        self.backoff.reset();
+                        let wait = self.backoff.next_delay();
+                        if !self.sleep(wait) {
                             break;
                         }
-                        backoff = (backoff * 2).min(self.backoff_max);
                     }
                 }
             }
@@ -1008,6 +1038,16 @@ fn deliver_loop<S: ResultSink>(
 mod tests {
     use super::*;
     use crate::capture::replay::ReplayConfig;
+
+    #[test]
+    fn reopen_waits_double_from_initial_up_to_max_and_start_over_once_streaming() {
+        let ms = Duration::from_millis;
+        let mut b = Backoff::new(ms(10), ms(45));
+        let waits: Vec<Duration> = (0..5).map(|_| b.next_delay()).collect();
+        assert_eq!(waits, [ms(10), ms(20), ms(40), ms(45), ms(45)]);
+        b.reset();
+        assert_eq!((b.next_delay(), b.next_delay()), (ms(10), ms(20)));
+    }
 
     struct Sum;
     impl FrameProcessor for Sum {

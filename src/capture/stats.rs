@@ -110,6 +110,7 @@ pub struct CameraStats {
     published: AtomicU64,
     dropped: [AtomicU64; DropReason::ALL.len()],
     reconnects: AtomicU64,
+    open_failures: AtomicU64,
     state: AtomicU8,
     last_frame_mono_ns: AtomicU64,
     latency: AtomicHistogram,
@@ -124,6 +125,7 @@ impl CameraStats {
             published: AtomicU64::new(0),
             dropped: std::array::from_fn(|_| AtomicU64::new(0)),
             reconnects: AtomicU64::new(0),
+            open_failures: AtomicU64::new(0),
             state: AtomicU8::new(CameraState::Starting as u8),
             last_frame_mono_ns: AtomicU64::new(0),
             latency: AtomicHistogram::new(),
@@ -175,6 +177,14 @@ impl CameraStats {
     pub fn reconnects(&self) -> u64 {
         self.reconnects.load(Relaxed)
     }
+    /// One attempt to open (or reopen) the camera failed.
+    pub fn add_open_failure(&self) {
+        self.open_failures.fetch_add(1, Relaxed);
+    }
+    /// Failed attempts to open the camera so far (each followed by a backoff wait).
+    pub fn open_failures(&self) -> u64 {
+        self.open_failures.load(Relaxed)
+    }
     /// Host monotonic time of the last captured frame (0: none yet).
     pub fn last_frame_mono_ns(&self) -> u64 {
         self.last_frame_mono_ns.load(Relaxed)
@@ -195,6 +205,7 @@ impl CameraStats {
             published: self.published.load(Relaxed),
             dropped,
             reconnects: self.reconnects.load(Relaxed),
+            open_failures: self.open_failures(),
             state: self.state(),
             last_frame_mono_ns: self.last_frame_mono_ns(),
             latency_p50_us: latency.quantile_ns(0.50).map(ns_to_us_above),
@@ -219,6 +230,8 @@ pub struct StatsSnapshot {
     /// Indexed by [`DropReason`] (use [`StatsSnapshot::dropped`]).
     pub dropped: [u64; DropReason::ALL.len()],
     pub reconnects: u64,
+    /// Failed attempts to open the camera (each followed by a backoff wait).
+    pub open_failures: u64,
     pub state: CameraState,
     pub last_frame_mono_ns: u64,
     /// Capture → result latency percentiles (bucket upper bounds, µs); `None` before any result.
@@ -247,6 +260,9 @@ impl std::fmt::Display for StatsSnapshot {
             "{}: {:?} captured {} processed {} published {} reconnects {}",
             self.id, self.state, self.captured, self.processed, self.published, self.reconnects
         )?;
+        if self.open_failures > 0 {
+            write!(f, " failed opens {}", self.open_failures)?;
+        }
         for r in DropReason::ALL {
             let n = self.dropped(r);
             if n > 0 {

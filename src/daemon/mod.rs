@@ -384,6 +384,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             shutdown = s.dropped(DropReason::Shutdown),
             superseded = s.dropped(DropReason::Superseded),
             reconnects = s.reconnects,
+            open_failures = s.open_failures,
             accounted = s.accounted(),
             "final counters"
         );
