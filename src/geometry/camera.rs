@@ -180,7 +180,75 @@ impl Intrinsics {
                 return Err(bad(field, format!("{v} is not a finite number")));
             }
         }
+        // Every pixel must be the image of one ray. Where the radial polynomial turns back
+        // inside the picture, the pixels beyond its turning point are the image of no ray, and
+        // ground beyond it would be imaged a second time onto real pixels: a ghost view the
+        // footprint would count as seen. Radius grows towards the border, so the border decides.
+        if self.has_distortion() {
+            let fold = self.fold_radius();
+            let (w, h) = (self.width as f64 - 0.5, self.height as f64 - 0.5);
+            let border = (0..=self.width)
+                .flat_map(|i| {
+                    let u = i as f64 - 0.5;
+                    [(u, -0.5), (u, h)]
+                })
+                .chain((0..=self.height).flat_map(|j| {
+                    let v = j as f64 - 0.5;
+                    [(-0.5, v), (w, v)]
+                }));
+            for (u, v) in border {
+                if self
+                    .undistort_within((u - self.cx) / self.fx, (v - self.cy) / self.fy, fold)
+                    .is_none()
+                {
+                    return Err(bad(
+                        "k1",
+                        format!(
+                            "the distortion (k1 {}, k2 {}, k3 {}, p1 {}, p2 {}) folds back inside the {}x{} image: the pixel at ({u}, {v}) is the image of no ray (the polynomial turns back at {:.1}° off axis); check the coefficients, the focal lengths and the image size the calibration was made for",
+                            self.k1,
+                            self.k2,
+                            self.k3,
+                            self.p1,
+                            self.p2,
+                            self.width,
+                            self.height,
+                            fold.atan().to_degrees()
+                        ),
+                    ));
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// The undistorted normalised radius at which the radial distortion
+    /// `r (1 + k1 r² + k2 r⁴ + k3 r⁶)` stops growing ([`MAX_NORMALIZED_RADIUS`] when it grows
+    /// that far). Inside it the lens maps each ray to its own point; beyond it the polynomial
+    /// folds back and would image rays a second time onto pixels that belong to others.
+    pub fn fold_radius(&self) -> f64 {
+        // d/dr of r·radial(r²) = 1 + 3 k1 s + 5 k2 s² + 7 k3 s³ with s = r²: its first zero.
+        let slope = |s: f64| 1.0 + s * (3.0 * self.k1 + s * (5.0 * self.k2 + s * 7.0 * self.k3));
+        let s_max = MAX_NORMALIZED_RADIUS * MAX_NORMALIZED_RADIUS;
+        const STEPS: usize = 2000;
+        let mut lo = 0.0;
+        for i in 1..=STEPS {
+            // Finer near the axis, where real lenses turn (s up to ~4).
+            let hi = s_max * (i as f64 / STEPS as f64).powi(2);
+            if slope(hi) <= 0.0 {
+                let mut hi = hi;
+                for _ in 0..60 {
+                    let mid = 0.5 * (lo + hi);
+                    if slope(mid) > 0.0 {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                return lo.sqrt();
+            }
+            lo = hi;
+        }
+        MAX_NORMALIZED_RADIUS
     }
 
     fn has_distortion(&self) -> bool {
@@ -210,14 +278,40 @@ impl Intrinsics {
     }
 
     /// Inverts the distortion: the undistorted normalised coordinates whose distortion is
-    /// (xd, yd). `None` when Newton's method does not converge to a point inside the model's
-    /// domain (far outside the calibrated field of view, where the polynomial folds over).
+    /// (xd, yd). `None` when there is no such point inside [`Self::fold_radius`] (where the
+    /// polynomial folds over, outside the calibrated field of view).
     pub fn undistort_normalized(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
+        self.undistort_within(xd, yd, self.fold_radius())
+    }
+
+    /// [`Self::undistort_normalized`] with the fold radius already known (it costs a search).
+    pub fn undistort_within(&self, xd: f64, yd: f64, fold_radius: f64) -> Option<(f64, f64)> {
         if !self.has_distortion() {
             return Some((xd, yd));
         }
         let target = Vector2::new(xd, yd);
+        // Start Newton from the radial part's own inverse (bisection inside the fold radius,
+        // where it is monotonic): started from (xd, yd) it can run past the fold to a ghost root.
+        let rd = target.norm();
+        let radial_image = |r: f64| {
+            let s = r * r;
+            r * (1.0 + s * (self.k1 + s * (self.k2 + s * self.k3)))
+        };
         let mut p = target;
+        if rd > 0.0 {
+            let (mut lo, mut hi) = (0.0, fold_radius);
+            if radial_image(hi) >= rd {
+                for _ in 0..60 {
+                    let mid = 0.5 * (lo + hi);
+                    if radial_image(mid) < rd {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                p = target * (0.5 * (lo + hi) / rd);
+            }
+        }
         for _ in 0..50 {
             let (fx, fy) = self.distort_normalized(p.x, p.y);
             let residual = Vector2::new(fx, fy) - target;
@@ -234,11 +328,18 @@ impl Intrinsics {
         if (Vector2::new(fx, fy) - target).norm() > 1e-10 {
             return None;
         }
-        // A fold-over solution (Jacobian not positive) is not the physical one.
-        if self.distort_jacobian(p.x, p.y).determinant() <= 0.0 {
+        // A fold-over solution (beyond the fold radius, or a Jacobian not positive) is not the
+        // physical one.
+        if !self.in_fold_free_domain(p.x, p.y, fold_radius) {
             return None;
         }
         Some((p.x, p.y))
+    }
+
+    /// Whether undistorted normalised (x, y) lies where the lens images each ray once: inside
+    /// the fold radius, with a positive Jacobian.
+    pub fn in_fold_free_domain(&self, x: f64, y: f64, fold_radius: f64) -> bool {
+        x.hypot(y) < fold_radius && self.distort_jacobian(x, y).determinant() > 0.0
     }
 
     /// Pixel → undistorted normalised coordinates (x/z, y/z in the optical frame).
@@ -318,6 +419,7 @@ impl CameraCalibration {
             intrinsics: self.intrinsics,
             position: self.pose.position(),
             robot_from_optical: self.pose.robot_from_optical(),
+            fold_radius: self.intrinsics.fold_radius(),
         }
     }
 }
@@ -329,12 +431,15 @@ pub struct CameraModel {
     pub intrinsics: Intrinsics,
     pub position: Point3<f64>,
     pub robot_from_optical: Matrix3<f64>,
+    /// [`Intrinsics::fold_radius`], computed once.
+    pub fold_radius: f64,
 }
 
 impl CameraModel {
     /// Unit-free direction (not normalised) in the robot frame of the ray through pixel (u, v).
     pub fn pixel_ray(&self, u: f64, v: f64) -> Option<Vector3<f64>> {
-        let (x, y) = self.intrinsics.pixel_to_normalized(u, v)?;
+        let i = &self.intrinsics;
+        let (x, y) = i.undistort_within((u - i.cx) / i.fx, (v - i.cy) / i.fy, self.fold_radius)?;
         Some(self.robot_from_optical * Vector3::new(x, y, 1.0))
     }
 
@@ -434,6 +539,47 @@ mod tests {
             );
             assert!(e.to_string().contains(says), "{e}");
         }
+    }
+
+    /// k1 = -0.3 alone: r (1 - 0.3 r²) grows while 1 - 0.9 r² > 0, so it turns back at
+    /// r = sqrt(1 / 0.9) = 1.05409 and reaches at most 1.05409 x 0.7 = 0.73786 there. With
+    /// fx = fy = 400 the image's corners (distorted radius 1.0) and its side edges (0.8) are
+    /// beyond that: no ray lands there, and what lands near them is ghost ground imaged a
+    /// second time. Such a calibration is refused; before, its side lobes read as free ground.
+    #[test]
+    fn a_lens_that_folds_back_inside_the_image_is_refused_naming_the_distortion() {
+        let folding = Intrinsics {
+            fx: 400.0,
+            fy: 400.0,
+            cx: 319.5,
+            cy: 239.5,
+            k1: -0.30,
+            ..Intrinsics::dfk21af04()
+        };
+        assert!((folding.fold_radius() - (1.0f64 / 0.9).sqrt()).abs() < 1e-9);
+        // The side edge's distorted radius 0.8 has no undistorted point inside the fold; the
+        // polynomial's far, mirrored root (about -2.15) is not the ray.
+        assert_eq!(folding.undistort_normalized(0.8, 0.0), None);
+        let e = folding.validate("cal.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("cal.toml")
+                && e.contains("`k1`")
+                && e.contains("folds back inside the 640x480 image"),
+            "{e}"
+        );
+        // A milder lens on the same sensor turns back beyond its corners and is accepted;
+        // inside the fold, undistorting inverts distorting.
+        let mild = Intrinsics {
+            k1: -0.145,
+            ..folding
+        };
+        assert!(mild.validate("cal.toml").is_ok());
+        let (x, y) = mild
+            .undistort_normalized(0.8, 0.6)
+            .expect("the corner's ray");
+        assert!(x.hypot(y) < mild.fold_radius());
+        let (xd, yd) = mild.distort_normalized(x, y);
+        assert!((xd - 0.8).abs() < 1e-9 && (yd - 0.6).abs() < 1e-9);
     }
 
     #[test]

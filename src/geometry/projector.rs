@@ -502,7 +502,11 @@ impl<'a> View<'a> {
             (-0.5, intr.cy),
             (w, intr.cy),
         ] {
-            if let Some((x, y)) = intr.pixel_to_normalized(u, v) {
+            if let Some((x, y)) = intr.undistort_within(
+                (u - intr.cx) / intr.fx,
+                (v - intr.cy) / intr.fy,
+                model.fold_radius,
+            ) {
                 lim_x = lim_x.max(x.abs());
                 lim_y = lim_y.max(y.abs());
             }
@@ -521,8 +525,14 @@ impl<'a> View<'a> {
     fn pixel(&self, bearing: f64, r: f64) -> Option<(f64, f64)> {
         let p = Point3::new(r * bearing.cos(), r * bearing.sin(), 0.0);
         let ((u, v), (x, y)) = self.model.project_with_normalized(p)?;
+        // Beyond the fold the polynomial images ground a second time onto real pixels (a
+        // ghost the camera does not see): never part of the footprint.
         (x.abs() <= self.lim_x
             && y.abs() <= self.lim_y
+            && self
+                .model
+                .intrinsics
+                .in_fold_free_domain(x, y, self.model.fold_radius)
             && (-0.5..=self.umax).contains(&u)
             && (-0.5..=self.vmax).contains(&v))
         .then_some((u, v))
@@ -801,6 +811,61 @@ mod tests {
         let cal = CameraCalibration::dfk21af04(Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0));
         let err = GroundProjector::with_grid(&cal, wrong, &BinSpec::default()).unwrap_err();
         assert!(err.to_string().contains("320x240"), "{err}");
+    }
+
+    /// Every ground point the footprint counts as seen is the one its pixel sees, and with
+    /// every block an obstacle no bin reads as a view limit: for a wide lens whose distortion
+    /// turns back just outside the picture (beyond the fold it would image ground a second
+    /// time onto real pixels, see `View::pixel`) and for the distorted test lens.
+    #[test]
+    fn every_ground_point_the_footprint_counts_as_seen_is_the_one_its_pixel_sees() {
+        let wide = CameraCalibration {
+            intrinsics: Intrinsics {
+                fx: 400.0,
+                fy: 400.0,
+                cx: 319.5,
+                cy: 239.5,
+                k1: -0.145,
+                ..Intrinsics::dfk21af04()
+            },
+            pose: Pose::from_degrees(0.0, 0.0, 0.75, 0.0, 45.0, 0.0),
+        };
+        let tilted = CameraCalibration {
+            intrinsics: distorted(),
+            pose: Pose::from_degrees(-0.15, 0.26, 0.75, 120.0, 50.0, 3.0),
+        };
+        for cal in [wide, tilted] {
+            let grid = BlockGrid::new(640, 480, 32, 32).unwrap();
+            let bins = BinSpec::default();
+            let p = GroundProjector::with_grid(&cal, grid, &bins).unwrap();
+            let mut scan = PolarScan::new(&bins);
+            p.scan_mask(&vec![false; grid.len()], &mut scan);
+            let free: Vec<usize> = (0..bins.count)
+                .filter(|&b| scan.kinds[b] == bin_kind::VIEW_LIMIT)
+                .collect();
+            assert!(
+                free.is_empty(),
+                "bins free with every block an obstacle: {free:?}"
+            );
+            let model = cal.model();
+            let view = View::new(&model, &grid);
+            let mut checked = 0;
+            for b in (0..bins.count).filter(|&b| p.covers(b)) {
+                let bearing = bins.start(b) + 0.5 * bins.increment as f64;
+                let (near, far) = (p.near_limits()[b] as f64, p.far_limits()[b] as f64);
+                for r in [near, 0.5 * (near + far), far] {
+                    let (u, v) = view.pixel(bearing, r).expect("a seen point has a pixel");
+                    let (gx, gy) = model.pixel_to_ground(u, v).expect("its pixel sees ground");
+                    let miss = (gx - r * bearing.cos()).hypot(gy - r * bearing.sin());
+                    assert!(
+                        miss < 1e-3,
+                        "bin {b} at {r:.3} m: its pixel sees ground {miss:.3} m away"
+                    );
+                    checked += 1;
+                }
+            }
+            assert!(checked > 150, "only {checked} points checked");
+        }
     }
 
     /// The footprint's limits are safe over the whole bin, not just at its sampled rays: no
