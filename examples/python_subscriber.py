@@ -5,7 +5,9 @@
     python3 examples/python_subscriber.py --prefix grassd --cameras front --count 100
 
 It follows `<prefix>/freespace` and `<prefix>/<camera>/mask`, prints one line per second and
-service, and with `--dump FILE` writes one JSON line per sample in the format of
+service (for the freespace, what a controller may take from the latest sample by the rules of
+examples/controller.rs: no free range from a sample older than --deadline-ms or with an
+UNKNOWN bin, and the near limit with the range), and with `--dump FILE` writes one JSON line per sample in the format of
 `grassd::publish::dump` (the same fields and FNV-1a checksums `grassd listen --dump` writes), so
 tests can compare what Python decoded with what Rust decoded for the same sequence numbers.
 
@@ -204,15 +206,29 @@ def freespace_record(service: str, f: Freespace, rx_ns: int) -> dict:
     return rec
 
 
-def min_free(f: Freespace) -> str:
-    """The nearest range over all bins, or "?" with the unknown share when any bin is UNKNOWN:
-    a bearing that was not seen is not free, so no free range can be claimed for the scan."""
+def free_summary(f: Freespace, rx_ns: int, deadline_ms: int) -> str:
+    """What a controller may take from one freespace, by the rules of examples/controller.rs:
+    nothing when it is not fresh (never captured, or captured longer ago than the deadline:
+    the daemon may be stuck, behind or its cameras down); "?" when any bin is UNKNOWN (a
+    bearing that was not seen is not free); else the nearest range, with the farthest near
+    limit (nearer than that the rig does not see: what is there was seen on the way in)."""
+    cap = f.header.capture_monotonic_ns
+    if cap == 0:
+        return "none: nothing captured yet"
+    age_ms = (rx_ns - cap) / 1e6
+    if age_ms > deadline_ms:
+        return f"none: captured {age_ms:.0f} ms ago, past the {deadline_ms} ms deadline"
+    fresh = f"captured {age_ms:.0f} ms ago, flags {f.header.flags:#x}"
     n = min(f.bin_count, MAX_BINS)
     unknown = sum(1 for i in range(n)
                   if f.kinds[i] == KIND_UNKNOWN or not math.isfinite(f.ranges[i]))
     if n == 0 or unknown:
-        return f"? ({unknown} of {n} bins unknown)"
-    return f"{min(f.ranges[i] for i in range(n)):.2f} m"
+        return f"? ({unknown} of {n} bins unknown), {fresh}"
+    nearest = min(f.ranges[i] for i in range(n))
+    # A near limit that is not a number: the whole bin counts as unseen.
+    blind = max(f.near_limits[i] if math.isfinite(f.near_limits[i]) else f.ranges[i]
+                for i in range(n))
+    return f"{nearest:.2f} m (unseen nearer than {blind:.2f} m), {fresh}"
 
 
 class Follow:
@@ -255,6 +271,8 @@ def main() -> int:
                     help="give up after this many seconds (0: run until interrupted)")
     ap.add_argument("--silent-ms", type=int, default=500,
                     help="report a service silent after this long without a sample")
+    ap.add_argument("--deadline-ms", type=int, default=200,
+                    help="a freespace captured longer ago than this gives no free range")
     ap.add_argument("--dump", help="write one JSON line per sample to this file")
     args = ap.parse_args()
 
@@ -306,12 +324,9 @@ def main() -> int:
                                else freespace_record(fo.name, msg, rx_ns))
                         dump.write(json.dumps(rec, sort_keys=True) + "\n")
                     if fo.payload is Freespace:
-                        # The latest sample, with its age: a controller judges freshness by
-                        # capture time (same CLOCK_MONOTONIC as here), not by arrival.
-                        cap = msg.header.capture_monotonic_ns
-                        age = f"{(rx_ns - cap) / 1e6:.0f} ms" if cap else "never"
-                        fo.last_min = (f"{min_free(msg)} (captured {age} ago, "
-                                       f"flags {msg.header.flags:#x})")
+                        # A controller judges freshness by capture time (the same
+                        # CLOCK_MONOTONIC as here), not by arrival.
+                        fo.last_min = free_summary(msg, rx_ns, args.deadline_ms)
                     sample.delete()
             now = time.monotonic()
             for fo in follows:
@@ -321,7 +336,7 @@ def main() -> int:
                     print(f"silent: {fo.name} no sample for {args.silent_ms} ms", flush=True)
             if now - last_report >= 1.0:
                 for fo in follows:
-                    extra = f"  min free {fo.last_min}" if hasattr(fo, "last_min") else ""
+                    extra = f"  free {fo.last_min}" if hasattr(fo, "last_min") else ""
                     print(f"{fo.name}  {fo.interval_count / (now - last_report):.1f} Hz  "
                           f"gaps {fo.gaps}{extra}", flush=True)
                     fo.interval_count = 0

@@ -649,6 +649,70 @@ fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_re
     }
 }
 
+/// The Python subscriber's summary follows the controller's rules: a fresh freespace gives a
+/// free range with its near limit (or "?" when a bin is unknown), one captured 500 ms before
+/// it arrives gives none.
+#[test]
+fn the_python_subscriber_takes_no_free_range_from_a_late_freespace() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    for (age_ms, late) in [("0", false), ("500", true)] {
+        let prefix = unique_prefix("pylate");
+        let mut cmd = Command::new(python());
+        cmd.arg(python_subscriber()).args([
+            "--prefix",
+            &prefix,
+            "--count",
+            "100",
+            "--timeout",
+            "60",
+            "--deadline-ms",
+            "200",
+        ]);
+        // Started first: it waits until the publisher creates the service.
+        let python = Proc::spawn("python_subscriber.py", &mut cmd);
+        let publisher = fake_publisher(
+            &prefix,
+            "front",
+            &[
+                "--rate-hz",
+                "50",
+                "--count",
+                "250",
+                "--freespace-age-ms",
+                age_ms,
+            ],
+        );
+        let (ok, lines) = python.finish();
+        assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
+        let (ok, _) = publisher.finish();
+        assert!(ok, "fake_publisher failed");
+        let summaries: Vec<&String> = lines
+            .iter()
+            .filter(|l| l.starts_with(&format!("{prefix}/freespace ")) && l.contains(" free "))
+            .collect();
+        assert!(
+            !summaries.is_empty(),
+            "no freespace summary:\n{}",
+            lines.join("\n")
+        );
+        for l in summaries {
+            if late {
+                assert!(
+                    l.contains("free none: captured") && l.contains("past the 200 ms deadline"),
+                    "{l}"
+                );
+            } else {
+                assert!(
+                    l.contains("unseen nearer than") || l.contains("bins unknown"),
+                    "{l}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale() {
     let prefix = unique_prefix("ctl");
