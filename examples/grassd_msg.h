@@ -64,7 +64,8 @@
 typedef struct grassd_header {
     uint32_t version;              /* GRASSD_FORMAT_VERSION of the publisher */
     uint32_t flags;                /* GRASSD_FLAG_* */
-    uint64_t sequence;             /* +1 per sample on this service; a gap = overwritten */
+    uint64_t sequence;             /* +1 per sample on this service; a gap = samples not
+                                      received (overwritten, or a failed send) */
     uint64_t capture_monotonic_ns; /* source frame capture, CLOCK_MONOTONIC */
     uint64_t capture_realtime_ns;  /* the same instant, CLOCK_REALTIME */
     uint64_t publish_monotonic_ns; /* when this sample was published, CLOCK_MONOTONIC */

@@ -141,8 +141,9 @@ pub struct Header {
     pub version: u32,
     /// Bit set of [`flags`].
     pub flags: u32,
-    /// Per-service sequence number, +1 per published sample; a gap means samples were
-    /// overwritten before you read them (latest wins).
+    /// Per-service sequence number, +1 per published sample; a gap means samples you did not
+    /// get: overwritten before you read them (latest wins) or, rarely, a send that failed (the
+    /// daemon logs it; a mask's frame is then counted `not_published`).
     pub sequence: u64,
     /// When the source frame was captured, CLOCK_MONOTONIC ns. For the fused freespace: the
     /// oldest of the fresh cameras' frames it was built from, so no known bin is older than
