@@ -126,6 +126,17 @@ fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validat
         "{}",
         m.provenance.notes
     );
+    // No shipped model turns an obstacle cell into grass: the isolated-cell post-filter is
+    // off in each (`grassd train --postfilter` would store it).
+    for name in ["default", "mower-no-row", "network"] {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/models/{name}.json"));
+        let m = Model::load(&path).unwrap();
+        assert!(
+            m.classifier.unwrap().postfilter.is_disabled(),
+            "{name}.json flips cells"
+        );
+    }
 }
 
 #[test]
@@ -138,6 +149,7 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
         .as_ref()
         .expect("learned classifier by default");
     assert_eq!(c.classifier.kind(), "trees");
+    assert!(c.postfilter.is_disabled(), "{:?}", c.postfilter);
     assert!(c.operating_point.metrics.grass_recall >= 0.95);
     // Synthetic classes are easy: the learned classifier must reject most obstacles.
     assert!(
@@ -303,6 +315,10 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     assert!(a.operating_point.effective_target > 0.95);
     assert!(a.operating_point.metrics.grass_recall >= a.operating_point.effective_target - 1e-9);
     assert!(after.provenance.notes.contains("re-calibrated"));
+    assert!(
+        a.postfilter.is_disabled(),
+        "calibrate turned the post-filter on"
+    );
     // A model that rejects under half of the new camera's obstacles is said to be unfit.
     let warned = stderr(&o).contains("does not tell this camera's obstacles from its grass");
     assert_eq!(
@@ -349,13 +365,38 @@ fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_de
     let mut out = Segmentation::new(seg.grid());
     seg.segment(img.view(), &mut out).unwrap();
     assert_allocates_nothing(|| seg.segment(img.view(), &mut out).unwrap());
-    // Vote 0.5 is the operating point; the post-filter may only turn obstacle into grass.
+    // Vote 0.5 is the operating point, and without a post-filter a cell is grass exactly
+    // where its score reaches the threshold.
     let learned = seg.learned().unwrap();
     let thr = learned.classifier().threshold();
     for (i, &s) in learned.scores().iter().enumerate() {
         assert_eq!(out.votes[i] >= 0.5, s >= thr, "cell {i}");
-        if s >= thr {
-            assert!(out.grass[i], "cell {i}");
-        }
+        assert_eq!(out.grass[i], s >= thr, "cell {i}");
     }
+}
+
+#[test]
+fn a_post_filter_level_that_is_not_finite_is_bad_input_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(default_model_path()).unwrap();
+    let mut j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Beyond f32: it would load as -inf, which flips every isolated cell.
+    j["classifier"]["postfilter"]["min_own_score"] = serde_json::json!(-1e39);
+    let bad = dir.path().join("pf.json");
+    std::fs::write(&bad, serde_json::to_string(&j).unwrap()).unwrap();
+    let img = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay/weed00.jpg");
+    let o = grassd(&[
+        "segment",
+        s(&img),
+        "--model",
+        s(&bad),
+        "--out",
+        s(&dir.path().join("p.png")),
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("pf.json") && err.contains("classifier.postfilter.min_own_score"),
+        "{err}"
+    );
 }

@@ -203,6 +203,30 @@ fn write_frames_dataset(root: &Path, frames: usize) {
 }
 
 #[test]
+fn train_stores_the_isolated_cell_post_filter_only_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 16);
+    for (extra, on) in [(None, false), (Some("--postfilter"), true)] {
+        let model = dir.path().join("m.json");
+        let mut args = vec![
+            "train",
+            "--data",
+            s(&data),
+            "--out",
+            s(&model),
+            "--block",
+            "16",
+        ];
+        args.extend(extra);
+        let o = grassd(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let pf = Model::load(&model).unwrap().classifier.unwrap().postfilter;
+        assert_eq!(!pf.is_disabled(), on, "{extra:?}: {pf:?}");
+    }
+}
+
+#[test]
 fn train_then_eval_on_frame_folders_prints_both_tables_and_the_json_shape() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("frames");

@@ -74,6 +74,12 @@ pub struct TrainArgs {
     /// block statistics alone, as models before it; a little cheaper, less accurate).
     #[arg(long)]
     pub no_patch: bool,
+    /// Also store the isolated-cell post-filter (`vision::postfilter::PostFilter`, levels from
+    /// the out-of-fold scores): an interior obstacle cell whose 8 neighbours are all
+    /// confidently grass is published as grass. Off by default: it can delete a real
+    /// one-cell obstacle, and on ycor-dev it changed none of 83 060 blocks.
+    #[arg(long)]
+    pub postfilter: bool,
     /// Also train the small convolutional network that sees the whole frame
     /// (`vision::net`) and average its logit with the classifier's score (learned
     /// classifiers only). Four networks are trained (one per fold and one on every frame),
@@ -835,7 +841,7 @@ mod learned {
                 None => String::new(),
             }
         );
-        let bc = classifier::learn_kfold(
+        let mut bc = classifier::learn_kfold(
             kind,
             cfg,
             &feature_set,
@@ -846,6 +852,9 @@ mod learned {
             network,
         )
         .map_err(|e| bad(crate::error_with_causes(&e)))?;
+        if !args.postfilter {
+            bc.postfilter = crate::vision::postfilter::PostFilter::disabled();
+        }
         let m = &bc.operating_point.metrics;
         let note = format!(
             "; classifier {} trained on {blocks} blocks of {} frames, threshold {:.4} for grass recall {} chosen on {}: grass recall {:.3}, obstacle recall {:.3}, AUC {:.3}",
@@ -1176,7 +1185,8 @@ mod learned {
         let old = e.threshold();
         match &mut model.classifier {
             Some(c) => {
-                if side.labels.iter().any(|g| !g) {
+                // Re-levelled for the new camera only where the model uses it at all.
+                if !c.postfilter.is_disabled() {
                     c.postfilter = crate::vision::postfilter::PostFilter::from_validation(
                         &e.scores,
                         &side.labels,

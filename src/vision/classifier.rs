@@ -1046,8 +1046,18 @@ impl BlockClassifier {
         if !self.operating_point.threshold.is_finite() {
             return Err("classifier.operating_point.threshold must be finite".to_owned());
         }
-        if self.postfilter.confident_grass.is_nan() || self.postfilter.min_own_score.is_nan() {
-            return Err("classifier.postfilter values must be numbers".to_owned());
+        // Finite: at -inf (a JSON -1e39 becomes one) every isolated cell would be flipped,
+        // even one scored -inf, which means "certainly not grass".
+        for (key, v) in [
+            ("confident_grass", self.postfilter.confident_grass),
+            ("min_own_score", self.postfilter.min_own_score),
+        ] {
+            if !v.is_finite() {
+                return Err(format!(
+                    "classifier.postfilter.{key} = {v} (must be a finite number; {} turns the filter off)",
+                    f32::MAX
+                ));
+            }
         }
         if let Some(n) = &self.network {
             n.validate()?;

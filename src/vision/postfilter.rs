@@ -24,6 +24,15 @@
 //! neighbouring cells and survives; with stride = block a small object can fall in one cell.
 //! `min_own_score` bounds the damage to cells the classifier itself was unsure about; setting
 //! [`PostFilter::disabled`] turns the filter off.
+//!
+//! # Off by default
+//! It publishes as grass a cell the classifier did not call grass, against the rule that
+//! anything not verified as grass is an obstacle, and it buys nothing measurable: with the
+//! levels `grassd train` chose, it changed none of ycor-dev's 83 060 blocks (150 frames;
+//! the neighbour spread below already lowers the cells around an obstacle cell, so they
+//! rarely reach `confident_grass`). `grassd train` stores it disabled unless given
+//! `--postfilter`, `grassd calibrate` re-levels it only where a model has it on, and no
+//! shipped model has it on.
 
 //!
 //! # Neighbour spread (before the threshold)
@@ -120,6 +129,11 @@ impl PostFilter {
             confident_grass: f32::MAX,
             min_own_score: f32::MAX,
         }
+    }
+
+    /// Whether this filter can flip nothing (no score reaches its levels).
+    pub fn is_disabled(&self) -> bool {
+        self.confident_grass == f32::MAX || self.min_own_score == f32::MAX
     }
 
     /// Levels from validation scores: neighbours must score at least what only 5 % of
