@@ -214,19 +214,24 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, FrameError> 
     image::load_from_memory(bytes).map_err(|e| err(e.to_string()))
 }
 
+/// The largest image side grassd accepts anywhere (camera frames, replay images, calibrations,
+/// fault injections): beyond any camera, and what keeps one image's buffers bounded.
+pub const MAX_IMAGE_SIDE: usize = 16_384;
+
 /// The strict JPEG decoder of [`jpeg_decoder`], reading from a byte slice.
 pub type JpegDecoder<'a> = zune_jpeg::JpegDecoder<zune_core::bytestream::ZCursor<&'a [u8]>>;
 
 /// A strict JPEG decoder over `bytes`, headers read, RGB8 out, with the image's width and
 /// height. Strict: damaged entropy-coded data (a bad Huffman code, a marker in the wrong
 /// place) is an error; `image`'s own JPEG path decodes it leniently into garbage pixels,
-/// which a classifier must never see. Frames bigger than 16384 on a side are refused.
+/// which a classifier must never see. Frames bigger than [`MAX_IMAGE_SIDE`] on a side are
+/// refused.
 pub fn jpeg_decoder(bytes: &[u8]) -> Result<(JpegDecoder<'_>, usize, usize), String> {
     use zune_core::options::DecoderOptions;
     let opts = DecoderOptions::default()
         .set_strict_mode(true)
-        .set_max_width(16_384)
-        .set_max_height(16_384)
+        .set_max_width(MAX_IMAGE_SIDE)
+        .set_max_height(MAX_IMAGE_SIDE)
         .jpeg_set_out_colorspace(zune_core::colorspace::ColorSpace::RGB);
     let mut dec =
         zune_jpeg::JpegDecoder::new_with_options(zune_core::bytestream::ZCursor::new(bytes), opts);

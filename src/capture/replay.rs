@@ -52,7 +52,7 @@ use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
 const MIN_FPS: f64 = 0.001;
 const MAX_FPS: f64 = 10_000.0;
 /// The largest side of a `wrong-size` fault's frame.
-const MAX_FAULT_SIDE: usize = 16_384;
+const MAX_FAULT_SIDE: usize = crate::frame::MAX_IMAGE_SIDE;
 
 /// `backend = "replay"` source config.
 #[derive(Deserialize, Clone, Debug, PartialEq)]

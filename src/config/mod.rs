@@ -34,6 +34,8 @@ use std::time::Duration;
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::frame::MAX_IMAGE_SIDE;
+
 pub use locate::Location;
 
 pub use crate::capture::SourceConfig;
@@ -937,7 +939,6 @@ fn parent_key(key: &str) -> &str {
 const MAX_WORKERS: usize = 256;
 const MAX_QUEUE_DEPTH: usize = 1024;
 const MAX_BUFFERS_PER_CAMERA: usize = 4096;
-const MAX_IMAGE_SIDE: usize = 16384;
 /// The fewest freespace bins a config may ask for (10° each).
 pub const MIN_BINS: usize = 36;
 const MAX_STATS_INTERVAL_S: f64 = 86_400.0;

@@ -124,6 +124,16 @@ impl Intrinsics {
                 format!("image size {}x{} is empty", self.width, self.height),
             ));
         }
+        let max = crate::frame::MAX_IMAGE_SIDE;
+        if self.width > max || self.height > max {
+            return Err(bad(
+                "width/height",
+                format!(
+                    "image size {}x{} is larger than any camera's ({max} on a side at most)",
+                    self.width, self.height
+                ),
+            ));
+        }
         for (field, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(
@@ -522,7 +532,9 @@ mod tests {
             .intrinsics;
         assert!(good.validate("t").is_ok());
         type Spoil = fn(&mut Intrinsics);
-        let cases: [(Spoil, &str, &str); 5] = [
+        let cases: [(Spoil, &str, &str); 6] = [
+            // Refused before its border is walked for the distortion check (it took minutes).
+            (|i| i.width = 100_000_000_000, "width/height", "larger than any camera"),
             (|i| i.cx = 10_000.0, "cx", "outside the image"),
             (|i| i.fx = 1e300, "fx", "outside 1..="),
             (|i| i.fy = 1e-300, "fy", "outside 1..="),
