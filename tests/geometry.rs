@@ -666,6 +666,49 @@ fn grassd_freespace_renders_the_plot_of_a_replay_frame_and_prints_where() {
     );
 }
 
+/// `--mask` reads training's mask format: "ignore" (128) is not verified grass, so a mask of
+/// it frees nothing, exactly like one of obstacles (it used to be grass: mean above 127).
+#[test]
+fn grassd_freespace_counts_an_ignore_mask_as_not_grass_and_refuses_other_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let fused = |value: u8| {
+        let path = dir.path().join(format!("mask{value}.png"));
+        let mask = grassd::frame::GrayImage {
+            width: 640,
+            height: 480,
+            data: vec![value; 640 * 480],
+        };
+        grassd::frame::save_gray_png(&path, &mask).unwrap();
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args(["freespace", "--mask"])
+            .arg(&path)
+            .arg("-o")
+            .arg(dir.path().join("fs.png"))
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with("fused: "))
+            .map(str::to_owned);
+        (run.status.code(), line, stderr)
+    };
+    let (code, grass, err) = fused(255);
+    assert_eq!(code, Some(0), "{err}");
+    let grass = grass.unwrap();
+    assert!(!grass.contains(" 0 view-limit"), "{grass}");
+    let (_, obstacle, _) = fused(0);
+    let (code, ignore, err) = fused(128);
+    assert_eq!(code, Some(0), "{err}");
+    let ignore = ignore.unwrap();
+    assert!(ignore.contains(" 0 view-limit"), "{ignore}");
+    assert_eq!(Some(ignore), obstacle);
+    let (code, _, err) = fused(77);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("mask77.png") && err.contains("is 77"), "{err}");
+}
+
 #[test]
 fn grassd_freespace_exits_2_on_a_missing_image_or_an_unknown_camera() {
     for args in [

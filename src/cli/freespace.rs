@@ -7,7 +7,9 @@
 //! `hw/rigs/six-dfk21af04.toml`. Each camera's frame is, in order of preference: its
 //! `--image` (given once per camera in rig order; `-` skips a camera), or a synthetic render of
 //! the demo scene (`--synthetic`), else the camera counts as down (its sector UNKNOWN). A
-//! `--mask` PNG per camera (white = grass) replaces the classifier for that camera. Frames go
+//! `--mask` PNG per camera (training's mask format: 255 grass, 0 not grass, 128 ignore)
+//! replaces the classifier for that camera; a cell is grass only when most of its pixels are
+//! 255 ("ignore" is not verified grass, so it never makes a cell free). Frames go
 //! through the real `vision::Segmenter` (`--model`, default the thesis model; `--stride` to
 //! overlap blocks).
 
@@ -33,8 +35,9 @@ pub struct FreespaceArgs {
     /// Image for the next camera of the rig (repeat, in rig order; `-` = no frame: camera down).
     #[arg(long = "image", value_name = "PATH")]
     pub images: Vec<String>,
-    /// Grass mask PNG for the next camera (repeat, rig order; white = grass; `-` = use the
-    /// classifier). Replaces the classifier for that camera.
+    /// Grass mask PNG for the next camera (repeat, rig order; `-` = use the classifier):
+    /// grey pixels of 255 grass, 0 not grass, 128 ignore (counted as not grass), as `train`
+    /// reads. Replaces the classifier for that camera.
     #[arg(long = "mask", value_name = "PNG")]
     pub masks: Vec<String>,
     /// Render the built-in synthetic demo scene for every camera that has no --image.
@@ -145,7 +148,7 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
         };
         let mask = match args.masks.get(i).map(String::as_str) {
             None | Some("-") => None,
-            Some(path) => Some(frame::load_gray(Path::new(path))?),
+            Some(path) => Some(frame::load_mask(Path::new(path))?),
         };
         if let Some(f) = &frame {
             if (f.width, f.height) != (intr.width, intr.height) {
@@ -231,7 +234,8 @@ fn nearest_obstacle(scan: &PolarScan, bins: &BinSpec) -> Option<(f32, f64)> {
         .map(|b| (scan.ranges[b], bins.centre(b).to_degrees()))
 }
 
-/// A cell is grass when the mean of its mask pixels is above 127.
+/// A cell is grass when more than half of its mask pixels are grass (255); "ignore" (128)
+/// counts as not grass. Its vote is its grass share.
 fn segmentation_from_mask(
     camera: &str,
     grid: BlockGrid,
@@ -246,14 +250,13 @@ fn segmentation_from_mask(
     let mut seg = Segmentation::new(grid);
     for i in 0..grid.len() {
         let (x0, y0) = grid.origin(i);
-        let mut sum = 0u64;
+        let mut grass = 0usize;
         for y in y0..y0 + grid.block {
             let row = &mask.data[y * mask.width + x0..y * mask.width + x0 + grid.block];
-            sum += row.iter().map(|&v| v as u64).sum::<u64>();
+            grass += row.iter().filter(|&&v| v == 255).count();
         }
-        let mean = sum as f64 / grid.block_area() as f64 / 255.0;
-        seg.votes[i] = mean as f32;
-        seg.grass[i] = mean > 0.5;
+        seg.votes[i] = (grass as f64 / grid.block_area() as f64) as f32;
+        seg.grass[i] = 2 * grass > grid.block_area();
     }
     Ok(seg)
 }

@@ -534,7 +534,11 @@ mod tests {
         type Spoil = fn(&mut Intrinsics);
         let cases: [(Spoil, &str, &str); 6] = [
             // Refused before its border is walked for the distortion check (it took minutes).
-            (|i| i.width = 100_000_000_000, "width/height", "larger than any camera"),
+            (
+                |i| i.width = 100_000_000_000,
+                "width/height",
+                "larger than any camera",
+            ),
             (|i| i.cx = 10_000.0, "cx", "outside the image"),
             (|i| i.fx = 1e300, "fx", "outside 1..="),
             (|i| i.fy = 1e-300, "fy", "outside 1..="),
