@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 
 use grassd::capture::{
     CameraSpec, CameraState, CameraStats, Delivery, DropReason, Fault, FaultKind, FrameBuf,
-    FrameMeta, FrameProcessor, Pipeline, PipelineConfig, ReplayConfig, ResultSink, SourceConfig,
+    FrameMeta, FrameProcessor, Pipeline, PipelineConfig, ReplayConfig, ReplaySource, ResultSink,
+    SourceConfig,
 };
 
 /// Generous upper bound for anything to happen; hitting it is a failure (deadlock, lost frame),
@@ -480,32 +481,33 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
 }
 
 #[test]
-fn replay_images_of_another_size_are_counted_wrong_size_not_a_panic() {
-    let src = SourceConfig::Replay(ReplayConfig {
+fn replay_images_of_another_size_are_refused_naming_the_file_and_both_sizes() {
+    let cfg = ReplayConfig {
         images: Some(vec![fixture("weed00.jpg"), fixture("weed01.jpg")]),
         looping: false,
         ..Default::default()
-    });
-    let cfg = PipelineConfig {
-        cameras: vec![CameraSpec::new("small", 320, 240, src)],
-        workers: 1,
-        ..Default::default()
     };
-    let (sink, log) = sink();
-    let p = Pipeline::start(
-        cfg,
-        |_| Checker {
-            delay: Duration::ZERO,
-        },
-        sink,
-    )
-    .unwrap();
-    wait_until_ended(&p);
-    let r = p.stop(Duration::from_secs(5));
-    assert_eq!(r.stats[0].captured, 2);
-    assert_eq!(r.stats[0].dropped(DropReason::WrongSize), 2);
-    assert!(r.stats[0].accounted());
-    assert!(log.lock().unwrap().got.is_empty());
+    let e = match ReplaySource::open("small", 320, 240, &cfg) {
+        Ok(_) => panic!("640x480 images opened for a 320x240 camera"),
+        Err(e) => grassd::error_with_causes(&e),
+    };
+    assert!(
+        e.contains("small") && e.contains("weed00.jpg is 640x480") && e.contains("320x240"),
+        "{e}"
+    );
+    // More frames than a replay camera may hold are refused before any is decoded.
+    let many = ReplayConfig {
+        images: Some(vec![fixture("weed00.jpg"); 10_000]),
+        ..cfg
+    };
+    let e = match ReplaySource::open("many", 640, 480, &many) {
+        Ok(_) => panic!("10 000 frames opened"),
+        Err(e) => grassd::error_with_causes(&e),
+    };
+    assert!(
+        e.contains("10000 images of 640x480") && e.contains("MiB"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -611,6 +613,20 @@ fn grassd_cameras_says_what_each_built_backend_found() {
 mod aravis_fake {
     use super::*;
     use grassd::capture::AravisConfig;
+    use std::os::fd::AsRawFd;
+
+    /// Every fake camera listens on 127.0.0.1's GVCP port, so two tests (nextest runs each in
+    /// its own process) must not run one at the same time: a pipeline would talk to the other
+    /// test's camera (seen: a 60 s watchdog under load). Held until the returned file drops.
+    fn one_fake_camera_at_a_time() -> std::fs::File {
+        let path = std::env::temp_dir().join("grassd-test-aravis-fake.lock");
+        let lock = std::fs::File::create(&path).expect("lock file");
+        // SAFETY: `flock` on a file descriptor this function owns for the duration of the call.
+        #[allow(unsafe_code)]
+        let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+        assert_eq!(rc, 0, "flock {}", path.display());
+        lock
+    }
 
     /// Records what the worker saw.
     struct Inspect;
@@ -690,6 +706,7 @@ mod aravis_fake {
 
     #[test]
     fn the_fake_gige_camera_delivers_mono8_rgb8_and_bayer_frames_through_the_worker_pool() {
+        let _one = one_fake_camera_at_a_time();
         let _fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-TEST"));
         for format in ["Mono8", "RGB8", "BayerRG8"] {
             let (seen, stats) = run(format);
@@ -720,6 +737,7 @@ mod aravis_fake {
     /// and reported superseded, and the next frame is a fresh one, not the next stale one.
     #[test]
     fn a_capture_thread_that_fell_behind_skips_to_the_newest_frame_and_reports_the_rest() {
+        let _one = one_fake_camera_at_a_time();
         let _fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-DRAIN"));
         let src = SourceConfig::Aravis(AravisConfig {
             device: "127.0.0.1".into(),

@@ -44,7 +44,7 @@ pub use pipeline::{
     CameraSpec, Delivery, FrameProcessor, Pipeline, PipelineConfig, PipelineError, ResultSink,
     StopReport,
 };
-pub use replay::{Fault, FaultKind, ReplayConfig};
+pub use replay::{Fault, FaultKind, ReplayConfig, ReplaySource};
 pub use stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
 pub use v4l2_plan::V4l2Config;
 

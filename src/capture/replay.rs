@@ -19,8 +19,9 @@
 //! Relative paths resolve against the process's working directory (the config layer makes them
 //! relative to the config file before building the source).
 //!
-//! Image files of another size than the camera's are kept and delivered as they are: the
-//! pipeline counts them as `wrong_size` drops, exactly as it would a misconfigured camera.
+//! An image file of another size than the camera's is a config mistake, refused by `open`
+//! naming the file and both sizes (the `wrong-size` fault makes such frames on purpose). So is
+//! a source that would hold more than [`MAX_REPLAY_BYTES`] of frames in memory.
 //!
 //! Synthetic timestamps: `device_timestamp_ns` is `frame_index * 1e9 / fps` (the frame's slot in
 //! an ideal stream; with no fps, the host time since `start`), host times are taken at emission.
@@ -51,6 +52,9 @@ use super::{CaptureError, CaptureErrorKind, FrameBuf, FrameMeta, FrameSource};
 /// to far beyond any camera.
 const MIN_FPS: f64 = 0.001;
 const MAX_FPS: f64 = 10_000.0;
+/// The most frame bytes one replay camera holds in memory (what the largest raw capture
+/// holds): 8 GiB is ~9 000 frames of 640x480, 5 minutes at 30 fps.
+pub const MAX_REPLAY_BYTES: u64 = crate::frame::MAX_RAW_FILE;
 /// The largest side of a `wrong-size` fault's frame.
 const MAX_FAULT_SIDE: usize = crate::frame::MAX_IMAGE_SIDE;
 
@@ -260,6 +264,19 @@ impl ReplaySource {
                 };
                 return Err(cfg_err("dir/images", reason));
             }
+            let frame_bytes = (width * height * 3) as u64;
+            let total = paths.len() as u64 * frame_bytes;
+            if total > MAX_REPLAY_BYTES {
+                return Err(cfg_err(
+                    "dir/images",
+                    format!(
+                        "{} images of {width}x{height} are {} MiB decoded, more than the {} MiB a replay camera holds in memory; replay fewer",
+                        paths.len(),
+                        total >> 20,
+                        MAX_REPLAY_BYTES >> 20
+                    ),
+                ));
+            }
             let mut frames = Vec::with_capacity(paths.len());
             for p in &paths {
                 let bytes =
@@ -271,6 +288,17 @@ impl ReplaySource {
                     })?;
                 let img = crate::frame::decode_rgb(p, &bytes)
                     .map_err(|source| err(CaptureErrorKind::Image { source }))?;
+                if (img.width, img.height) != (width, height) {
+                    return Err(cfg_err(
+                        "dir/images",
+                        format!(
+                            "{} is {}x{}, the camera's frames are {width}x{height}",
+                            p.display(),
+                            img.width,
+                            img.height
+                        ),
+                    ));
+                }
                 frames.push(Frame {
                     width: img.width,
                     height: img.height,
