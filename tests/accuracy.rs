@@ -375,6 +375,42 @@ fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_de
     }
 }
 
+/// Models that call everything grass load without a field being out of range: a threshold
+/// below every score, trees whose every leaf is 0 over a high base. Each is refused by the
+/// segmenter's probe (uniform black, grey and white frames all grass), naming the file.
+#[test]
+fn a_model_that_calls_every_block_grass_is_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(default_model_path()).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut low = j.clone();
+    low["classifier"]["operating_point"]["threshold"] = serde_json::json!(-1e30);
+    let mut constant = j;
+    let trees = &mut constant["classifier"]["classifier"];
+    let leaves = trees["leaf"].as_array().unwrap().len();
+    trees["leaf"] = serde_json::json!(vec![0.0; leaves]);
+    trees["base"] = serde_json::json!(10.0);
+    let img = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay/weed00.jpg");
+    for (name, model) in [("low.json", low), ("constant.json", constant)] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, serde_json::to_string(&model).unwrap()).unwrap();
+        let o = grassd(&[
+            "segment",
+            s(&img),
+            "--model",
+            s(&path),
+            "--out",
+            s(&dir.path().join("p.png")),
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
+        assert!(
+            err.contains(name) && err.contains("tells nothing from grass"),
+            "{err}"
+        );
+    }
+}
+
 #[test]
 fn a_post_filter_level_that_is_not_finite_is_bad_input_naming_the_key() {
     let dir = tempfile::tempdir().unwrap();

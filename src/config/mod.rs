@@ -986,6 +986,9 @@ fn check_model_fits(
     };
     let grid = crate::vision::BlockGrid::new(w, h, model.block, model.stride)
         .map_err(|e| bad(e.to_string()))?;
+    // The segmenter refuses a model that calls everything grass: said here, at the model's
+    // camera, rather than when the pipeline starts.
+    crate::vision::Segmenter::new(model, w, h).map_err(|e| bad(crate::error_with_causes(&e)))?;
     if grid.len() > crate::msg::MAX_CELLS {
         return Err(bad(format!(
             "{}x{} blocks of {} pixels at stride {} over {w}x{h} frames are {} cells, more than a mask message holds ({}); use a larger block or stride",

@@ -1054,7 +1054,7 @@ impl BlockClassifier {
         ] {
             if !v.is_finite() {
                 return Err(format!(
-                    "classifier.postfilter.{key} = {v} (must be a finite number; {} turns the filter off)",
+                    "classifier.postfilter.{key} = {v} (must be a finite number; {:e} turns the filter off)",
                     f32::MAX
                 ));
             }

@@ -157,7 +157,7 @@ impl Segmenter {
         let threshold = t.min(i16::MAX as i32) as i16;
         let words = width.div_ceil(64);
         let (sum_terms, sum_term_start) = sum_plan(&grid);
-        Ok(Segmenter {
+        let mut segmenter = Segmenter {
             model: model.clone(),
             weights: model.weight_array(),
             plan: Plan {
@@ -189,6 +189,33 @@ impl Segmenter {
                 )?)),
                 None => None,
             },
+        };
+        segmenter.refuse_if_everything_is_grass()?;
+        Ok(segmenter)
+    }
+
+    /// A model that calls every block grass even in uniform black, grey and white frames
+    /// tells nothing from grass (a threshold below every score it can give, a classifier that
+    /// scores everything alike) and would publish every obstacle as free ground: refused.
+    /// Models that work stop at the first frame (every shipped one calls black not grass).
+    fn refuse_if_everything_is_grass(&mut self) -> Result<(), VisionError> {
+        let grid = self.plan.grid;
+        let mut out = Segmentation::new(grid);
+        let mut frame = vec![0u8; grid.width * grid.height * 3];
+        for level in [0u8, 128, 255] {
+            frame.fill(level);
+            let view = RgbView {
+                width: grid.width,
+                height: grid.height,
+                data: &frame,
+            };
+            self.segment(view, &mut out)?;
+            if out.grass.iter().any(|&g| !g) {
+                return Ok(());
+            }
+        }
+        Err(VisionError::InvalidModel {
+            reason: "it calls every block grass, even in uniform black, grey and white frames: it tells nothing from grass (is its threshold below every score its classifier gives?)".into(),
         })
     }
 
