@@ -11,7 +11,9 @@
 //! the part of the column's pixel span from cell k's bottom edge up to the top of the grid.
 //! The tables hold, for each cell (k, c), every bin that region's ground projection touches and
 //! the nearest range it reaches in that bin (sampled at 1 px across the column and at every cell
-//! edge plus every 2 px vertically). With a camera at the robot origin the nearest point is the
+//! edge plus every 2 px vertically; a bin that leaves the region through a column side between
+//! two sampled rows is given the lower row's nearest range, so sampling never makes a range
+//! farther than the obstacle). With a camera at the robot origin the nearest point is the
 //! contact edge itself; with an offset camera the column's rays are not radial from the robot
 //! origin, and the hidden region also caps the bins it crosses (conservative, never optimistic).
 //!
@@ -651,6 +653,7 @@ fn cell_tables(
     let mut per_cell: Vec<Vec<(u16, f32)>> = vec![Vec::new(); cells];
     let mut best = vec![f32::INFINITY; bins.count];
     let mut touched: Vec<usize> = Vec::new();
+    let (mut above, mut here): (Vec<usize>, Vec<usize>) = (Vec::new(), Vec::new());
     for c in 0..grid.cols {
         let x0 = c * grid.stride;
         let x1 = x0 + grid.block; // inclusive lattice index of the right edge
@@ -658,10 +661,14 @@ fn cell_tables(
             best[b] = f32::INFINITY;
         }
         touched.clear();
+        above.clear();
         for (yi, edge) in lattice.edge_row.iter().enumerate() {
             let row = &lattice.hits[yi * lattice.nx..(yi + 1) * lattice.nx];
+            here.clear();
+            let mut row_nearest = f32::INFINITY;
             for &(b, r) in row[x0..=x1].iter().flatten() {
                 let b = b as usize;
+                row_nearest = row_nearest.min(r);
                 if base_kinds[b] == bin_kind::UNKNOWN {
                     continue;
                 }
@@ -671,7 +678,18 @@ fn cell_tables(
                 if r < best[b] {
                     best[b] = r;
                 }
+                here.push(b);
             }
+            // A bin in the row above but not in this one leaves the strip through a column
+            // side between the two rows, nearer than any sampled point of it: bounded by this
+            // row's nearest point (ranges fall towards the image bottom), so a side hit is
+            // never farther than the obstacle it stands for.
+            for &b in &above {
+                if !here.contains(&b) && row_nearest < best[b] {
+                    best[b] = row_nearest;
+                }
+            }
+            std::mem::swap(&mut above, &mut here);
             if let Some(k) = *edge {
                 let mut list: Vec<(u16, f32)> =
                     touched.iter().map(|&b| (b as u16, best[b])).collect();
@@ -718,8 +736,10 @@ mod tests {
         #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
 
         /// The table walk agrees with the first-principles oracle: the same footprint, never a
-        /// farther range than the oracle (beyond the tables' 2-px vertical sampling of column
-        /// sides), and the same kind and range (1 cm) on most bins (typically 85–95 %; the
+        /// farther range than the oracle (5 mm for rounding; before a bin leaving a column side
+        /// between two lattice rows was bounded by the next row, the tables' 2-px vertical
+        /// sampling let one be 16 mm farther, saved in proptest-regressions), and the same kind
+        /// and range (1 cm) on most bins (typically 85–95 %; the
         /// bound is ≥ 2/3 because CI met a stride-8 mask with many obstacle columns at 74 of
         /// 99, saved in proptest-regressions). The rest are bins that a column boundary
         /// crosses: the tables take the nearest point anywhere in the bin's wedge, the oracle
@@ -766,7 +786,7 @@ mod tests {
                 }
                 covered += 1;
                 prop_assert!((fast.near_limits[b] - slow.near_limits[b]).abs() < 1e-4);
-                prop_assert!(fast.ranges[b] <= slow.ranges[b] + 0.015,
+                prop_assert!(fast.ranges[b] <= slow.ranges[b] + 0.005,
                     "bin {}: table {} ({}) farther than oracle {} ({})", b, fast.ranges[b], fast.kinds[b], slow.ranges[b], slow.kinds[b]);
                 if fast.kinds[b] == slow.kinds[b] && (fast.ranges[b] - slow.ranges[b]).abs() <= 0.01 {
                     agree += 1;
