@@ -989,12 +989,25 @@ fn allocation_measurement_runs_in_its_own_child_process() {
     assert_eq!(cfg.bands_per_frame, 2);
     assert!(cfg.model.classifier.is_some(), "the learned default model");
     let shutdown = grassd::daemon::signals::Shutdown::manual();
+    let ready = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let opts = grassd::daemon::RunOptions {
         shutdown: Some(shutdown.clone()),
+        ready: Some(ready.clone()),
         ..Default::default()
     };
     let run = std::thread::spawn(move || grassd::daemon::run_with_report(cfg, opts).unwrap());
-    std::thread::sleep(Duration::from_secs(4)); // warm-up: every pool and service used once
+    // Warm-up, every pool and service used once: counted from READY (each camera's first
+    // result), not from the start. On a loaded machine, building the segmenters and decoding
+    // the replay images took longer than a fixed 4 s, and the window caught them.
+    let started = std::time::Instant::now();
+    while !ready.load(Ordering::Relaxed) {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "not ready in 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_secs(3));
     let loans_before = grassd::publish::pooled::loans();
     COUNTING.store(true, Ordering::SeqCst);
     std::thread::sleep(Duration::from_secs(4));

@@ -164,8 +164,16 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
                 println!("frame {}: {}", cam.id, out.display());
             }
         }
+        // A model that cannot be used is bad input (exit 2), as in `check-config` and `run`.
         let mut segmenter = Segmenter::new(&model, intr.width, intr.height)
-            .with_context(|| format!("camera {}: building the segmenter", cam.id))?;
+            .and_then(|mut s| s.refuse_if_everything_is_grass().map(|()| s))
+            .map_err(|e| {
+                BadInput(format!(
+                    "camera {}: the model: {}",
+                    cam.id,
+                    crate::error_with_causes(&e)
+                ))
+            })?;
         let grid = segmenter.grid();
         let projector = GroundProjector::with_options(&cam.calibration, grid, &bins, options)
             .with_context(|| format!("camera {}: ground projection", cam.id))?;

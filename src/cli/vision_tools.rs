@@ -629,6 +629,7 @@ pub fn segment(args: SegmentArgs) -> anyhow::Result<()> {
     let (model, model_name) = load_model(args.model.as_deref())?;
     let img = crate::frame::load_rgb(&args.image)?;
     let mut seg = Segmenter::new(&model, img.width, img.height)
+        .and_then(|mut s| s.refuse_if_everything_is_grass().map(|()| s))
         .map_err(|e| segmenter_error(e, &args.image, &model_name))?;
     let mut out = Segmentation::new(seg.grid());
     seg.segment(img.view(), &mut out)

@@ -988,7 +988,9 @@ fn check_model_fits(
         .map_err(|e| bad(e.to_string()))?;
     // The segmenter refuses a model that calls everything grass: said here, at the model's
     // camera, rather than when the pipeline starts.
-    crate::vision::Segmenter::new(model, w, h).map_err(|e| bad(crate::error_with_causes(&e)))?;
+    crate::vision::Segmenter::new(model, w, h)
+        .and_then(|mut s| s.refuse_if_everything_is_grass())
+        .map_err(|e| bad(crate::error_with_causes(&e)))?;
     if grid.len() > crate::msg::MAX_CELLS {
         return Err(bad(format!(
             "{}x{} blocks of {} pixels at stride {} over {w}x{h} frames are {} cells, more than a mask message holds ({}); use a larger block or stride",

@@ -77,6 +77,9 @@ pub struct RunOptions {
     pub shutdown: Option<Shutdown>,
     /// Exclude this much from the start of the run from the latency and CPU figures.
     pub warmup: Duration,
+    /// Set once READY=1 is sent (every camera delivered a result or was declared down):
+    /// lets a caller in the same process (tests, benches) wait for the pipeline to run.
+    pub ready: Option<Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// What a run did (for `bench pipeline` and the CLI's closing lines).
@@ -299,6 +302,11 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         if window_start.is_none() && start.elapsed() >= opts.warmup {
             control.reset_latency.store(true, Ordering::SeqCst);
             window_start = Some((Instant::now(), cpu_time()));
+        }
+        if let Some(ready) = &opts.ready {
+            if control.ready.load(Ordering::Relaxed) {
+                ready.store(true, Ordering::Relaxed);
+            }
         }
         if shutdown.requested() {
             break StopReason::Signal;

@@ -157,7 +157,7 @@ impl Segmenter {
         let threshold = t.min(i16::MAX as i32) as i16;
         let words = width.div_ceil(64);
         let (sum_terms, sum_term_start) = sum_plan(&grid);
-        let mut segmenter = Segmenter {
+        Ok(Segmenter {
             model: model.clone(),
             weights: model.weight_array(),
             plan: Plan {
@@ -189,16 +189,16 @@ impl Segmenter {
                 )?)),
                 None => None,
             },
-        };
-        segmenter.refuse_if_everything_is_grass()?;
-        Ok(segmenter)
+        })
     }
 
     /// A model that calls every block grass even in uniform black, grey and white frames
     /// tells nothing from grass (a threshold below every score it can give, a classifier that
-    /// scores everything alike) and would publish every obstacle as free ground: refused.
+    /// scores everything alike) and would publish every obstacle as free ground: an error.
     /// Models that work stop at the first frame (every shipped one calls black not grass).
-    fn refuse_if_everything_is_grass(&mut self) -> Result<(), VisionError> {
+    /// Called where a model's decisions are used (the config check, `segment`, `freespace`),
+    /// not where a model in training is only measured.
+    pub fn refuse_if_everything_is_grass(&mut self) -> Result<(), VisionError> {
         let grid = self.plan.grid;
         let mut out = Segmentation::new(grid);
         let mut frame = vec![0u8; grid.width * grid.height * 3];
