@@ -509,6 +509,24 @@ fn a_frame_folder_without_its_mask_is_bad_input_not_skipped() {
 }
 
 #[test]
+fn a_frame_folder_without_its_image_or_with_two_is_bad_input_not_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 3);
+    std::fs::remove_file(data.join("frame001/rgb.png")).unwrap();
+    assert_bad_input(
+        &["eval", "--data", s(&data), "--split", "all"],
+        &["frame001", "has no image file"],
+    );
+    std::fs::copy(data.join("frame000/rgb.png"), data.join("frame001/rgb.png")).unwrap();
+    std::fs::copy(data.join("frame000/rgb.png"), data.join("frame002/rgb.jpg")).unwrap();
+    assert_bad_input(
+        &["eval", "--data", s(&data), "--split", "all"],
+        &["frame002", "more than one image (rgb.jpg, rgb.png)"],
+    );
+}
+
+#[test]
 fn eval_on_masks_that_label_nothing_is_bad_input_not_a_table_of_nan() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("void");

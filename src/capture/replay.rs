@@ -229,6 +229,12 @@ impl ReplaySource {
                 ))
             }
         };
+        if cfg.max_frames == Some(0) {
+            return Err(cfg_err(
+                "max-frames",
+                "0 would end the camera before its first frame (leave it out for no limit)".into(),
+            ));
+        }
         for (i, f) in cfg.faults.iter().enumerate() {
             if f.at_frame.is_some() == f.at_ms.is_some() {
                 return Err(cfg_err(
@@ -736,6 +742,9 @@ mod tests {
             let msg = refused(&cfg, "faults");
             assert!(msg.contains(&format!("wrong-size {w}x{h}")), "{msg}");
         }
+        let mut cfg = cfg_raw(f.path());
+        cfg.max_frames = Some(0);
+        assert!(refused(&cfg, "max-frames").contains("before its first frame"));
     }
 
     #[test]

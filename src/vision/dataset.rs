@@ -39,6 +39,10 @@ pub enum DatasetError {
     },
     #[error("{}: frame folder has no mask {}", image.display(), mask.display())]
     FrameWithoutMask { image: PathBuf, mask: PathBuf },
+    #[error("{}: frame folder has no image file (rgb.jpg, rgb.png or rgb.jpeg) for its mask", dir.display())]
+    FrameWithoutImage { dir: PathBuf },
+    #[error("{}: frame folder has more than one image ({found}): keep one", dir.display())]
+    FrameWithTwoImages { dir: PathBuf, found: String },
     #[error("{}: image has no mask {} in the mask folder", image.display(), expected.display())]
     MissingMask { image: PathBuf, expected: PathBuf },
     #[error(transparent)]
@@ -151,11 +155,30 @@ fn stem(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-fn frame_image(dir: &Path) -> Option<PathBuf> {
-    ["rgb.jpg", "rgb.png", "rgb.jpeg"]
-        .iter()
-        .map(|n| dir.join(n))
-        .find(|p| p.is_file())
+const FRAME_IMAGES: [&str; 3] = ["rgb.jpg", "rgb.png", "rgb.jpeg"];
+
+/// The image of a frame folder: `Ok(None)` when the folder has none (not a frame folder,
+/// unless it has a mask); an error when it has more than one, or a mask and no image file, so
+/// that no frame vanishes from the figures unnoticed.
+fn frame_image(dir: &Path) -> Result<Option<PathBuf>, DatasetError> {
+    let present: Vec<&str> = FRAME_IMAGES
+        .into_iter()
+        .filter(|n| dir.join(n).exists())
+        .collect();
+    match present.as_slice() {
+        [] if dir.join("grass_mask.png").exists() => Err(DatasetError::FrameWithoutImage {
+            dir: dir.to_owned(),
+        }),
+        [] => Ok(None),
+        [one] if dir.join(one).is_file() => Ok(Some(dir.join(one))),
+        [_] => Err(DatasetError::FrameWithoutImage {
+            dir: dir.to_owned(),
+        }),
+        several => Err(DatasetError::FrameWithTwoImages {
+            dir: dir.to_owned(),
+            found: several.join(", "),
+        }),
+    }
 }
 
 /// Lists the samples of a `--data` folder in layout (a) or (c).
@@ -167,7 +190,7 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
     let subdirs: Vec<&PathBuf> = entries.iter().filter(|p| p.is_dir()).collect();
     let layout = match layout {
         Layout::Auto => {
-            if subdirs.iter().any(|d| frame_image(d).is_some()) {
+            if subdirs.iter().any(|d| !matches!(frame_image(d), Ok(None))) {
                 Layout::Frames
             } else {
                 Layout::Patches
@@ -180,7 +203,7 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
         Layout::Frames | Layout::Auto => {
             for d in subdirs {
                 let mask = d.join("grass_mask.png");
-                let Some(image) = frame_image(d) else {
+                let Some(image) = frame_image(d)? else {
                     continue; // not a frame folder
                 };
                 if !mask.is_file() {
