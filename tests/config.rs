@@ -346,7 +346,7 @@ fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_at_their_own
         (
             format!("workers = 2\n[publish]\nframes = false\nservice-prefix = \"{long}\""),
             "publish.service-prefix",
-            "invalid service name",
+            "must be 1..=100 bytes",
         ),
         (
             "workers = 2\n[publish]\nframes = false\nservice-prefix = \"a/b\"".to_string(),

@@ -763,6 +763,49 @@ fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale
     assert!(used.is_empty(), "late samples used: {used:?}");
 }
 
+/// Arguments no listener can run with are bad input (exit 2) that names the flag, before any
+/// iceoryx2 resource is made: a prefix longer than iceoryx2's names allow (the node
+/// `<prefix>-listen` would be refused deep inside), and a count of 0 samples to wait for.
+#[test]
+fn listen_refuses_a_prefix_too_long_for_iceoryx2_and_a_count_of_zero_naming_the_flag() {
+    let long = "p".repeat(grassd::publish::MAX_PREFIX_LEN + 1);
+    let cases: [(&[&str], &str); 2] = [
+        (
+            &["--prefix", &long, "--count", "1"],
+            "--prefix: invalid service prefix",
+        ),
+        (
+            &["--count", "0", "--prefix", "gt-count-zero"],
+            "--count must be at least 1",
+        ),
+    ];
+    for (args, says) in cases {
+        let o = Command::new(grassd())
+            .arg("listen")
+            .args(args)
+            .args(["--duration", "1"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    // The longest allowed prefix still makes a node and follows its services.
+    let longest = "q".repeat(grassd::publish::MAX_PREFIX_LEN);
+    let o = Command::new(grassd())
+        .args([
+            "listen",
+            "--prefix",
+            &longest,
+            "--duration",
+            "0.2",
+            "--no-masks",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 #[test]
 fn a_listener_started_before_the_publisher_finds_its_masks_without_waiting_a_report_interval() {
     let prefix = unique_prefix("discover");

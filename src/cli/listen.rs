@@ -457,6 +457,9 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
+    if args.count == Some(0) {
+        return Err(crate::cli::BadInput("--count must be at least 1".into()).into());
+    }
     if args.timeout_ms == 0 {
         return Err(crate::cli::BadInput("--timeout-ms must be at least 1".into()).into());
     }

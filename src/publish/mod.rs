@@ -178,7 +178,9 @@ pub enum PublishError {
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },
-    #[error("invalid service prefix {prefix:?}: must be non-empty and contain no '/'")]
+    #[error(
+        "invalid service prefix {prefix:?}: must be 1..={MAX_PREFIX_LEN} bytes and contain no '/'"
+    )]
     InvalidPrefix { prefix: String },
     #[error("{count} cameras configured, at most {max} can be published", max = msg::MAX_CAMERAS)]
     TooManyCameras { count: usize },
@@ -439,9 +441,14 @@ pub fn check_names(
     Ok(())
 }
 
-/// Checks a service prefix (non-empty, no `/`).
+/// Longest service prefix: every name built from it fits iceoryx2's limits with room to spare
+/// (services `<prefix>/<camera>/frame`, 255 characters; subscriber nodes such as
+/// `<prefix>-listen`, 128).
+pub const MAX_PREFIX_LEN: usize = 100;
+
+/// Checks a service prefix (1..=[`MAX_PREFIX_LEN`] bytes, no `/`).
 pub fn validate_prefix(prefix: &str) -> Result<(), PublishError> {
-    if prefix.is_empty() || prefix.contains('/') {
+    if prefix.is_empty() || prefix.len() > MAX_PREFIX_LEN || prefix.contains('/') {
         return Err(PublishError::InvalidPrefix {
             prefix: prefix.to_owned(),
         });

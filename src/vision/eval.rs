@@ -179,17 +179,14 @@ impl Report {
         let o = self.identifiers[0].obstacles();
         s += &format!("{:<20}", format!("Grass (n={g})"));
         for c in &self.identifiers {
-            s += &format!(
-                "{:>15}",
-                format!("{} {:.1}%", c.tp, 100.0 * c.grass_recall())
-            );
+            s += &format!("{:>15}", format!("{} {}", c.tp, percent(c.grass_recall())));
         }
         s += "\n";
         s += &format!("{:<20}", format!("Obstacles (n={o})"));
         for c in &self.identifiers {
             s += &format!(
                 "{:>15}",
-                format!("{} {:.1}%", c.tn, 100.0 * c.obstacle_recall())
+                format!("{} {}", c.tn, percent(c.obstacle_recall()))
             );
         }
         s += "\n\n";
@@ -208,17 +205,17 @@ impl Report {
         );
         let row = |name: &str, w: String, c: &Confusion| {
             format!(
-                "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12.4}{:>14.4}{:>10.4}{:>10.4}\n",
+                "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12}{:>14}{:>10}{:>10}\n",
                 name,
                 w,
                 c.tp,
                 c.fn_,
                 c.fp,
                 c.tn,
-                c.grass_recall(),
-                c.obstacle_recall(),
-                c.balanced_accuracy(),
-                c.grass_iou()
+                fixed4(c.grass_recall()),
+                fixed4(c.obstacle_recall()),
+                fixed4(c.balanced_accuracy()),
+                fixed4(c.grass_iou())
             )
         };
         for id in Identifier::ALL {
@@ -244,7 +241,7 @@ impl Report {
             "{:<20}{:>28}{:>28}\n",
             "Measurement", "Combined (50% voting)", "Combined (75% voting)"
         );
-        let cell = |n: u64, r: f64| format!("{n} ({:.1}%)", 100.0 * r);
+        let cell = |n: u64, r: f64| format!("{n} ({})", percent(r));
         s += &format!(
             "{:<20}{:>28}{:>28}\n",
             format!("Grass (n={})", self.at_50.grass()),
@@ -260,16 +257,34 @@ impl Report {
         s += &format!(
             "{:<20}{:>28}{:>28}\n",
             "Balanced accuracy",
-            format!("{:.4}", self.at_50.balanced_accuracy()),
-            format!("{:.4}", self.at_75.balanced_accuracy())
+            fixed4(self.at_50.balanced_accuracy()),
+            fixed4(self.at_75.balanced_accuracy())
         );
         s += &format!(
             "{:<20}{:>28}{:>28}\n",
             "Grass IoU",
-            format!("{:.4}", self.at_50.grass_iou()),
-            format!("{:.4}", self.at_75.grass_iou())
+            fixed4(self.at_50.grass_iou()),
+            fixed4(self.at_75.grass_iou())
         );
         s
+    }
+}
+
+/// A ratio to 4 places, or "n/a" when undefined (NaN: a class with no blocks).
+fn fixed4(r: f64) -> String {
+    if r.is_nan() {
+        "n/a".to_owned()
+    } else {
+        format!("{r:.4}")
+    }
+}
+
+/// A ratio as a percentage, or "n/a" when undefined.
+fn percent(r: f64) -> String {
+    if r.is_nan() {
+        "n/a".to_owned()
+    } else {
+        format!("{:.1}%", 100.0 * r)
     }
 }
 
@@ -288,6 +303,25 @@ mod tests {
         assert_eq!(c.grass_recall(), 0.8);
         assert_eq!(c.obstacle_recall(), 0.75);
         assert_eq!(c.balanced_accuracy(), 0.775);
+        // A class with no blocks has no recall, printed as such rather than as NaN%.
+        let no_grass = Confusion {
+            tp: 0,
+            fn_: 0,
+            fp: 1,
+            tn: 3,
+        };
+        assert!(no_grass.grass_recall().is_nan());
+        assert_eq!(
+            (
+                percent(no_grass.grass_recall()),
+                fixed4(no_grass.grass_recall())
+            ),
+            ("n/a".to_owned(), "n/a".to_owned())
+        );
+        assert_eq!(
+            (percent(0.75), fixed4(0.775)),
+            ("75.0%".to_owned(), "0.7750".to_owned())
+        );
         assert_eq!(c.grass_iou(), 8.0 / 11.0);
     }
 
