@@ -139,6 +139,7 @@ fn a_backend_that_is_not_built_names_the_backend_key() {
     // CI builds every backend; pretend this one is missing (the check is the same).
     let opts = LoadOptions {
         pretend_not_built: vec!["dc1394".into()],
+        ..Default::default()
     };
     let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
     assert_names(

@@ -730,6 +730,56 @@ fn grassd_freespace_exits_2_on_a_missing_image_or_an_unknown_camera() {
     }
 }
 
+/// `freespace --config` reads the config with the daemon's own code: what `check-config` and
+/// `run` refuse is refused here too, naming the line and key, and the config's `model` is the
+/// model used (before, a private reader took only the calibrations and bins: it accepted a
+/// queue depth of 0 and ignored the model key).
+#[test]
+fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let rig = std::fs::read_to_string(root.join("hw/rigs/six-dfk21af04.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let broken_model = dir.path().join("broken-model.json");
+    std::fs::write(&broken_model, "{\"format\": ").unwrap();
+    let run = |name: &str, text: String| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args(["freespace", "--synthetic", "--config"])
+            .arg(&path)
+            .arg("-o")
+            .arg(dir.path().join("out.png"))
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (code, err) = run("good.toml", rig.clone());
+    assert_eq!(code, Some(0), "{err}");
+    let (code, err) = run(
+        "queue.toml",
+        rig.replacen("queue-depth = 2", "queue-depth = 0", 1),
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("queue.toml:15: queue-depth"), "{err}");
+    let (code, err) = run(
+        "model.toml",
+        rig.replacen(
+            "workers = 0",
+            &format!(
+                "model = {:?}\nworkers = 0",
+                broken_model.display().to_string()
+            ),
+            1,
+        ),
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("model.toml:14: model: model file"), "{err}");
+    assert!(err.contains("broken-model.json"), "{err}");
+}
+
 #[test]
 fn the_built_in_reference_rig_matches_the_rig_file_in_hw() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -1,35 +1,38 @@
 //! `grassd freespace`: one frame per camera → grass masks → ground projection → fused polar
 //! freespace → a top-down PNG (thesis Fig. 4 style), without the daemon.
 //!
-//! The rig comes from a grassd config (`--config`: each `[[camera]]`'s `[camera.calibration]`
-//! and the `[freespace]` bins; the camera sources are not opened, so a config for cameras this
-//! machine does not have still works) or, without one, the reference rig of
+//! The rig comes from a grassd config (`--config`, read and checked by the same code as
+//! `check-config`: each `[[camera]]`'s calibration, the `[freespace]` bins and the model; the
+//! camera sources are not opened, so a config for cameras this machine does not have still
+//! works) or, without one, the reference rig of
 //! `hw/rigs/six-dfk21af04.toml`. Each camera's frame is, in order of preference: its
 //! `--image` (given once per camera in rig order; `-` skips a camera), or a synthetic render of
 //! the demo scene (`--synthetic`), else the camera counts as down (its sector UNKNOWN). A
 //! `--mask` PNG per camera (training's mask format: 255 grass, 0 not grass, 128 ignore)
 //! replaces the classifier for that camera; a cell is grass only when most of its pixels are
 //! 255 ("ignore" is not verified grass, so it never makes a cell free). Frames go
-//! through the real `vision::Segmenter` (`--model`, default the thesis model; `--stride` to
-//! overlap blocks).
+//! through the real `vision::Segmenter` (`--model`, default the config's model, else the thesis
+//! model; `--stride` to overlap blocks).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 
 use crate::cli::BadInput;
+use crate::config::Config;
 use crate::frame::{self, RgbImage};
 use crate::geometry::{
-    self, fuse, synth, BinSpec, CalibrationConfig, CameraCalibration, ContactRow, GroundProjector,
-    PolarScan, ProjectorOptions,
+    self, fuse, synth, BinSpec, CameraCalibration, ContactRow, GroundProjector, PolarScan,
+    ProjectorOptions,
 };
 use crate::msg::bin_kind;
 use crate::vision::{BlockGrid, Model, Segmentation, Segmenter};
 
 #[derive(Debug, clap::Args)]
 pub struct FreespaceArgs {
-    /// grassd config whose cameras' calibrations (and `[freespace]` bins) define the rig;
-    /// default: the reference rig of hw/rigs/six-dfk21af04.toml.
+    /// grassd config whose cameras' calibrations (and `[freespace]` bins, and model unless
+    /// --model) define the rig, checked as `check-config` checks it; default: the reference
+    /// rig of hw/rigs/six-dfk21af04.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Image for the next camera of the rig (repeat, in rig order; `-` = no frame: camera down).
@@ -46,7 +49,7 @@ pub struct FreespaceArgs {
     /// Camera id to treat as stale/down (repeat).
     #[arg(long = "down", value_name = "ID")]
     pub down: Vec<String>,
-    /// Grass model file (default: the thesis model, 31x31 blocks).
+    /// Grass model file (default: the --config's model, else the thesis model, 31x31 blocks).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Override the model's block stride (e.g. 8: overlapping 31x31 blocks every 8 px).
@@ -81,8 +84,28 @@ struct RigCamera {
 }
 
 pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
-    let (rig, bins) = match &args.config {
-        Some(path) => load_rig(path)?,
+    // A config is read by the same code as `check-config` and `run` (so what they refuse is
+    // refused here too, naming the line and key), its model included; only the camera
+    // sources are not opened.
+    let (rig, bins, config_model) = match &args.config {
+        Some(path) => {
+            let cfg = Config::load_with(
+                path,
+                &crate::config::LoadOptions {
+                    cameras_not_opened: true,
+                    ..Default::default()
+                },
+            )?;
+            let rig: Vec<RigCamera> = cfg
+                .cameras
+                .iter()
+                .map(|c| RigCamera {
+                    id: c.id.clone(),
+                    calibration: c.resolved,
+                })
+                .collect();
+            (rig, cfg.freespace.bins(), Some(cfg.model))
+        }
         None => (
             geometry::reference_rig()
                 .into_iter()
@@ -92,6 +115,7 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
                 })
                 .collect(),
             BinSpec::default(),
+            None,
         ),
     };
     if args.images.len() > rig.len() || args.masks.len() > rig.len() {
@@ -108,9 +132,10 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
             return Err(BadInput(format!("--down {id:?}: no such camera in the rig")).into());
         }
     }
-    let mut model = match &args.model {
-        Some(p) => Model::load(p)?,
-        None => Model::thesis_default(),
+    let mut model = match (&args.model, config_model) {
+        (Some(p), _) => Model::load(p)?,
+        (None, Some(m)) => m,
+        (None, None) => Model::thesis_default(),
     };
     if let Some(s) = args.stride {
         if model.classifier.is_some() && s != model.stride {
@@ -267,64 +292,4 @@ fn segmentation_from_mask(
         seg.grass[i] = 2 * grass > grid.block_area();
     }
     Ok(seg)
-}
-
-/// Cameras (id + resolved calibration) and bins of a grassd config file. Only the
-/// `[[camera]]` ids and calibrations and `[freespace]` are read; the rest of the file is the
-/// daemon's business (`grassd check-config` validates all of it).
-fn load_rig(path: &Path) -> anyhow::Result<(Vec<RigCamera>, BinSpec)> {
-    let text = crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE)
-        .map_err(|e| BadInput(format!("{}: cannot read config: {e}", path.display())))?;
-    let doc: toml::Table =
-        toml::from_str(&text).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
-    let base = path.parent().unwrap_or(Path::new("."));
-    let bad = |what: String| BadInput(format!("{}: {what}", path.display()));
-    let mut bins = BinSpec::default();
-    if let Some(fs) = doc.get("freespace").and_then(|v| v.as_table()) {
-        if let Some(n) = fs.get("bins") {
-            let (lo, hi) = (crate::config::MIN_BINS, crate::msg::MAX_BINS);
-            let n = n
-                .as_integer()
-                .filter(|&n| (lo as i64..=hi as i64).contains(&n))
-                .ok_or_else(|| {
-                    bad(format!(
-                        "freespace.bins = {n}: not an integer in {lo}..={hi}"
-                    ))
-                })?;
-            bins.count = n as usize;
-            bins.increment = (std::f64::consts::TAU / n as f64) as f32;
-        }
-        if let Some(a) = fs.get("angle-min-deg") {
-            let a = a
-                .as_float()
-                .or_else(|| a.as_integer().map(|i| i as f64))
-                .ok_or_else(|| bad(format!("freespace.angle-min-deg = {a}: not a number")))?;
-            bins.angle_min = a.to_radians() as f32;
-        }
-    }
-    bins.validate().map_err(|e| bad(e.to_string()))?;
-    let cams = doc
-        .get("camera")
-        .and_then(|v| v.as_array())
-        .ok_or_else(|| bad("no [[camera]] sections".into()))?;
-    let mut rig = Vec::with_capacity(cams.len());
-    for (i, cam) in cams.iter().enumerate() {
-        let id = cam
-            .get("id")
-            .and_then(|v| v.as_str())
-            .ok_or_else(|| bad(format!("camera[{i}]: no id")))?
-            .to_owned();
-        let cal = cam
-            .get("calibration")
-            .ok_or_else(|| bad(format!("camera {id:?}: no [camera.calibration]")))?;
-        let cal: CalibrationConfig = cal
-            .clone()
-            .try_into()
-            .map_err(|e| bad(format!("camera {id:?}: calibration: {e}")))?;
-        let calibration = cal
-            .resolve(base)
-            .map_err(|e| bad(format!("camera {id:?}: {e}")))?;
-        rig.push(RigCamera { id, calibration });
-    }
-    Ok((rig, bins))
 }

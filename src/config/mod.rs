@@ -133,6 +133,9 @@ struct Doc<'a> {
 pub struct LoadOptions {
     /// Treat these backends as not built, in addition to the ones really missing.
     pub pretend_not_built: Vec<String>,
+    /// Accept camera backends this binary was built without: for tools that read a rig
+    /// (calibrations, bins, model) and never open its cameras (`grassd freespace`).
+    pub cameras_not_opened: bool,
 }
 
 impl Doc<'_> {
@@ -318,6 +321,17 @@ pub struct FreespaceConfig {
     pub rate_hz: f64,
 }
 
+impl FreespaceConfig {
+    /// The polar bins these settings describe.
+    pub fn bins(&self) -> crate::geometry::BinSpec {
+        crate::geometry::BinSpec {
+            count: self.bins,
+            angle_min: self.angle_min_rad,
+            increment: self.increment_rad,
+        }
+    }
+}
+
 /// Timeouts of the fail-safe behaviour.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FailSafeConfig {
@@ -377,6 +391,14 @@ impl Config {
     /// # Errors
     /// [`ConfigError`] naming the file, and for problems inside it the line and key.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        Self::load_with(path, &LoadOptions::default())
+    }
+
+    /// [`Config::load`] with [`LoadOptions`].
+    ///
+    /// # Errors
+    /// As [`Config::load`].
+    pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Config, ConfigError> {
         let text =
             crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|e| {
                 ConfigError {
@@ -386,7 +408,7 @@ impl Config {
                     kind: ConfigErrorKind::Read(e),
                 }
             })?;
-        Self::from_toml_str(&text, path)
+        Self::from_toml_str_with(&text, path, opts)
     }
 
     /// Parses and validates config text; `origin` is the file it came from (used in messages
@@ -1002,12 +1024,7 @@ fn check_model_fits(
             crate::msg::MAX_CELLS
         )));
     }
-    let bins = crate::geometry::BinSpec {
-        count: freespace.bins,
-        angle_min: freespace.angle_min_rad,
-        increment: freespace.increment_rad,
-    };
-    crate::geometry::GroundProjector::with_grid(calibration, grid, &bins)
+    crate::geometry::GroundProjector::with_grid(calibration, grid, &freespace.bins())
         .map(|_| ())
         .map_err(|e| bad(format!("ground projection: {e}")))
 }
@@ -1032,9 +1049,8 @@ fn check_backend(
     span: Range<usize>,
 ) -> Result<(), ConfigError> {
     let backend = source.backend_name();
-    if !crate::capture::backend_built(source)
-        || doc.opts.pretend_not_built.iter().any(|b| b == backend)
-    {
+    let built = crate::capture::backend_built(source) || doc.opts.cameras_not_opened;
+    if !built || doc.opts.pretend_not_built.iter().any(|b| b == backend) {
         return Err(doc.at_key(
             span,
             "backend",

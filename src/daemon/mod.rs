@@ -131,11 +131,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         warn!(config = %cfg.origin.display(), "{why}");
     }
 
-    let bins = BinSpec {
-        count: cfg.freespace.bins,
-        angle_min: cfg.freespace.angle_min_rad,
-        increment: cfg.freespace.increment_rad,
-    };
+    let bins = cfg.freespace.bins();
     let n_cam = cfg.cameras.len();
     let workers = cfg.workers.max(1);
 
