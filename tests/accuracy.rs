@@ -79,7 +79,9 @@ fn write_dataset(root: &Path, frames: usize, gain: [f32; 3]) {
 /// Trains with no options but the block size (the synthetic frames are small).
 fn train(dir: &Path) -> (PathBuf, PathBuf) {
     let data = dir.join("frames");
-    write_dataset(&data, 20, [1.0, 1.0, 1.0]);
+    // 40 frames: the grass envelope's ranges, taken from fewer frames, veto more held-out
+    // grass (from 20 frames its out-of-fold grass recall was 0.874, under the target).
+    write_dataset(&data, 40, [1.0, 1.0, 1.0]);
     let model = dir.join("m.json");
     let o = grassd(&[
         "train",
@@ -131,11 +133,9 @@ fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validat
     for name in ["default", "mower-no-row", "network"] {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/models/{name}.json"));
-        let m = Model::load(&path).unwrap();
-        assert!(
-            m.classifier.unwrap().postfilter.is_disabled(),
-            "{name}.json flips cells"
-        );
+        let c = Model::load(&path).unwrap().classifier.unwrap();
+        assert!(c.postfilter.is_disabled(), "{name}.json flips cells");
+        assert!(c.envelope.is_some(), "{name}.json has no grass envelope");
     }
 }
 
@@ -150,7 +150,23 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
         .expect("learned classifier by default");
     assert_eq!(c.classifier.kind(), "trees");
     assert!(c.postfilter.is_disabled(), "{:?}", c.postfilter);
-    assert!(c.operating_point.metrics.grass_recall >= 0.95);
+    // The grass envelope spans the training grass: every grass block of the set lies inside.
+    let envelope = c.envelope.as_ref().expect("a grass envelope by default");
+    assert_eq!(
+        envelope
+            .bounds
+            .iter()
+            .map(|b| b.feature.as_str())
+            .collect::<Vec<_>>(),
+        grassd::vision::envelope::DEFAULT_FEATURES
+    );
+    assert!(envelope.grass_blocks > 0);
+    assert!(envelope.bounds.iter().all(|b| b.lo < b.hi), "{envelope:?}");
+    assert!(
+        c.operating_point.metrics.grass_recall >= 0.95,
+        "{:?}",
+        c.operating_point.metrics
+    );
     // Synthetic classes are easy: the learned classifier must reject most obstacles.
     assert!(
         c.operating_point.metrics.obstacle_recall > 0.9,
@@ -319,6 +335,27 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
         a.postfilter.is_disabled(),
         "calibrate turned the post-filter on"
     );
+    // The colour cast moves the new camera's grass outside the training grass's ranges; the
+    // labelled grass is verified, so the envelope is widened to it (and only widened).
+    let widened = stdout(&o)
+        .lines()
+        .find_map(|l| l.strip_prefix("grass envelope: "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse::<usize>().ok())
+        .unwrap_or_else(|| panic!("no envelope line: {}", stdout(&o)));
+    assert!(widened > 0, "{}", stdout(&o));
+    let (eb, ea) = (b.envelope.unwrap(), a.envelope.unwrap());
+    assert_eq!(ea.bounds.len(), eb.bounds.len());
+    assert!(ea.grass_blocks > eb.grass_blocks);
+    for (x, y) in eb.bounds.iter().zip(&ea.bounds) {
+        assert_eq!(x.feature, y.feature);
+        assert!(y.lo <= x.lo && y.hi >= x.hi, "{x:?} -> {y:?}");
+    }
+    assert!(eb
+        .bounds
+        .iter()
+        .zip(&ea.bounds)
+        .any(|(x, y)| y.lo < x.lo || y.hi > x.hi));
     // A model that rejects under half of the new camera's obstacles is said to be unfit.
     let warned = stderr(&o).contains("does not tell this camera's obstacles from its grass");
     assert_eq!(
@@ -326,6 +363,56 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
         a.operating_point.metrics.obstacle_recall < 0.5,
         "{}",
         stderr(&o)
+    );
+}
+
+/// A calibration that leaves a model unable to tell the new camera's obstacles from its grass
+/// would put a dangerous model on the mower: it is refused and nothing is written, unless
+/// asked for with `--accept-weak` (then written, with the warning). Labels swapped on the new
+/// camera's frames make the trained model rank obstacles above grass.
+#[test]
+fn grassd_calibrate_refuses_to_write_a_model_that_passes_most_obstacles_unless_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = train(dir.path());
+    let swapped = dir.path().join("swapped");
+    write_dataset(&swapped, 6, [1.0, 1.0, 1.0]);
+    for e in std::fs::read_dir(&swapped).unwrap() {
+        let p = e.unwrap().path().join("grass_mask.png");
+        let mut m = frame::load_gray(&p).unwrap();
+        m.data.iter_mut().for_each(|v| *v = 255 - *v);
+        frame::save_gray_png(&p, &m).unwrap();
+    }
+    let out = dir.path().join("weak.json");
+    let args = [
+        "calibrate",
+        "--data",
+        s(&swapped),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+    ];
+    let o = grassd(&args);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("does not tell this camera's obstacles from its grass")
+            && stderr(&o).contains("--accept-weak"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists(), "a refused calibration wrote its model");
+
+    let o = grassd(&[&args[..], &["--accept-weak"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("warning"), "{}", stderr(&o));
+    let m = Model::load(&out).unwrap();
+    assert!(
+        m.classifier
+            .unwrap()
+            .operating_point
+            .metrics
+            .obstacle_recall
+            < 0.5
     );
 }
 
@@ -372,6 +459,91 @@ fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_de
     for (i, &s) in learned.scores().iter().enumerate() {
         assert_eq!(out.votes[i] >= 0.5, s >= thr, "cell {i}");
         assert_eq!(out.grass[i], s >= thr, "cell {i}");
+    }
+}
+
+/// Uniform surfaces (a tarp, a box, a painted post) are unlike any block the training grass
+/// showed. The trees extrapolate beyond their last split, and painted into grass photos about
+/// half of such blocks passed as grass (a vision review). The grass envelope
+/// (`vision::envelope`) makes each of them an obstacle in both shipped forward/top-down
+/// models, and it is what does: without it, the classifier alone passes some of them.
+/// Not covered, and measured in the README: mid-grey with camera-like noise, whose colour and
+/// texture both lie inside the training grass's ranges.
+#[test]
+fn blocks_unlike_any_training_grass_are_obstacles_whatever_the_classifier_scores() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let img = frame::load_rgb(&root.join("fixtures/replay/weed01.jpg")).unwrap();
+    let surfaces: [(&str, [u8; 3]); 8] = [
+        ("black", [0, 0, 0]),
+        ("white", [255, 255, 255]),
+        ("red", [220, 30, 30]),
+        ("blue", [40, 60, 200]),
+        ("yellow", [230, 200, 40]),
+        ("dark green", [40, 90, 30]),
+        ("brown", [110, 80, 50]),
+        ("grey", [128, 128, 128]),
+    ];
+    for name in ["default.json", "mower-no-row.json"] {
+        let model = Model::load(&root.join("fixtures/models").join(name)).unwrap();
+        assert!(
+            model.classifier.as_ref().unwrap().envelope.is_some(),
+            "{name} has no grass envelope"
+        );
+        let mut bare = model.clone();
+        bare.classifier.as_mut().unwrap().envelope = None;
+        let mut seg = Segmenter::new(&model, img.width, img.height).unwrap();
+        let mut bare_seg = Segmenter::new(&bare, img.width, img.height).unwrap();
+        let g = seg.grid();
+        let mut out = Segmentation::new(g);
+        seg.segment(img.view(), &mut out).unwrap();
+        // Paint into cells the model calls grass, spread over the frame.
+        let grass_cells: Vec<usize> = (0..g.len()).filter(|&i| out.grass[i]).collect();
+        assert!(
+            grass_cells.len() >= 2 * surfaces.len(),
+            "{name}: {grass_cells:?}"
+        );
+        let step = grass_cells.len() / surfaces.len();
+        let mut passed_without_envelope = 0;
+        for noise in [0u64, 7] {
+            let mut x = 0x9e37_79b9_7f4a_7c15u64;
+            let mut painted = img.clone();
+            for (k, (_, colour)) in surfaces.iter().enumerate() {
+                let cell = grass_cells[k * step];
+                let (x0, y0) = ((cell % g.cols) * g.stride, (cell / g.cols) * g.stride);
+                for yy in y0..y0 + g.block {
+                    for xx in x0..x0 + g.block {
+                        for (ch, &c) in colour.iter().enumerate() {
+                            x ^= x << 13;
+                            x ^= x >> 7;
+                            x ^= x << 17;
+                            // Uniform in -noise..=noise: about 4 levels of spread at 7.
+                            let n = (x % (2 * noise + 1)) as i32 - noise as i32;
+                            painted.data[(yy * img.width + xx) * 3 + ch] =
+                                (c as i32 + n).clamp(0, 255) as u8;
+                        }
+                    }
+                }
+            }
+            seg.segment(painted.view(), &mut out).unwrap();
+            let mut bare_out = Segmentation::new(g);
+            bare_seg.segment(painted.view(), &mut bare_out).unwrap();
+            for (k, (surface, _)) in surfaces.iter().enumerate() {
+                let cell = grass_cells[k * step];
+                if noise > 0 && *surface == "grey" {
+                    continue;
+                }
+                assert!(
+                    !out.grass[cell] && out.votes[cell] == 0.0,
+                    "{name}: a {surface} block (noise {noise}) at cell {cell} passed as grass, vote {}",
+                    out.votes[cell]
+                );
+                passed_without_envelope += usize::from(bare_out.grass[cell]);
+            }
+        }
+        assert!(
+            passed_without_envelope > 0,
+            "{name}: the classifier alone already rejects every painted block"
+        );
     }
 }
 

@@ -207,6 +207,18 @@ fn train_stores_the_isolated_cell_post_filter_only_when_asked() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("frames");
     write_frames_dataset(&data, 16);
+    // The synthetic obstacles lie outside the grass envelope: scored -inf, they leave no
+    // levels for the filter. A strip of grass labelled obstacle in every fourth frame gives
+    // it obstacle scores inside the envelope to take its levels from.
+    for i in (0..16).step_by(4) {
+        let p = data.join(format!("frame{i:03}")).join("grass_mask.png");
+        let mut m = frame::load_gray(&p).unwrap();
+        let w = m.width;
+        for row in m.data.chunks_exact_mut(w).take(16) {
+            row[..w / 2].fill(0);
+        }
+        frame::save_gray_png(&p, &m).unwrap();
+    }
     for (extra, on) in [(None, false), (Some("--postfilter"), true)] {
         let model = dir.path().join("m.json");
         let mut args = vec![

@@ -150,6 +150,10 @@ pub struct CalibrateArgs {
     /// Which frames of the data to use (default: all of them; they are the new camera's).
     #[arg(long, default_value = "all", value_parser = ["test", "val", "train", "all"])]
     pub split: String,
+    /// Write the model even when, at the new threshold, it passes most of these frames'
+    /// obstacle blocks as grass (without this, such a model is refused and nothing written).
+    #[arg(long)]
+    pub accept_weak: bool,
 }
 
 fn bad(msg: impl Into<String>) -> anyhow::Error {
@@ -876,6 +880,12 @@ mod learned {
             (false, false) => note,
             (false, true) => note + " (without the coarse patch)",
         };
+        if m.grass_recall + 1e-9 < args.target_recall {
+            eprintln!(
+                "warning: no threshold reaches grass recall {} on the out-of-fold scores ({:.3} at the lowest): more held-out grass lies outside the grass envelope, or scores -inf, than the target allows; the classifier then decides nothing the envelope does not",
+                args.target_recall, m.grass_recall
+            );
+        }
         let note = match &bc.network {
             Some(n) => format!(
                 "{note}; averaged with the frame network (vision::net, {} epochs, seed {}, blend {}; one network per fold for the threshold)",
@@ -889,6 +899,18 @@ mod learned {
 
     pub(super) fn print_classifier(c: &BlockClassifier) {
         let m = &c.operating_point.metrics;
+        if let Some(e) = &c.envelope {
+            println!(
+                "grass envelope: {} ranges{} from {} grass blocks",
+                e.bounds.len(),
+                if e.colour_or_texture.is_some() {
+                    " and the colour-or-texture bound"
+                } else {
+                    ""
+                },
+                e.grass_blocks
+            );
+        }
         println!(
             "classifier {}: threshold {:.4} (target grass recall {}, chosen on the {}); validation grass recall {:.3}, obstacle recall {:.3}, balanced accuracy {:.3}, grass IoU {:.3}, AUC {:.3}",
             c.name(),
@@ -1147,9 +1169,10 @@ mod learned {
                 args.split
             )));
         }
+        check_output_file("--out", &args.out)?;
+        let widened = widen_envelope(&mut model, &model_name, &samples)?;
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
-        check_output_file("--out", &args.out)?;
         for s in &samples {
             let l = load_sample(s)?;
             side.add_frame(&l, &s.image)?;
@@ -1184,6 +1207,14 @@ mod learned {
         let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on)
             .map_err(|err| bad(format!("{chosen_on}: {err}")))?;
         let old = e.threshold();
+        let weak = point.metrics.obstacle_recall < WEAK_OBSTACLE_RECALL;
+        if weak && !args.accept_weak {
+            return Err(bad(format!(
+                "{chosen_on}: at the threshold for grass recall {:.3} the model passes {:.0} % of these frames' obstacle blocks as grass: it does not tell this camera's obstacles from its grass. Nothing written; train a model on this camera's frames (grassd train), or pass --accept-weak to write it anyway",
+                point.metrics.grass_recall,
+                (1.0 - point.metrics.obstacle_recall) * 100.0
+            )));
+        }
         match &mut model.classifier {
             Some(c) => {
                 // Re-levelled for the new camera only where the model uses it at all.
@@ -1205,25 +1236,133 @@ mod learned {
             "; re-calibrated: threshold {old:.4} -> {:.4} ({chosen_on}, target grass recall {}, effective {:.4})",
             point.threshold, args.target_recall, point.effective_target
         );
+        if let Some(w) = &widened {
+            model.provenance.notes += &format!(
+                "; grass envelope widened to {} labelled grass blocks ({} were outside it)",
+                w.grass, w.outside
+            );
+        }
         model.save(&args.out)?;
         println!("{model_name} -> {}", args.out.display());
+        if let Some(w) = &widened {
+            println!(
+                "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's; widened to take them in{}",
+                w.outside,
+                w.grass,
+                if w.moved.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", w.moved.join(", "))
+                }
+            );
+        }
         println!(
-            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
+            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}{}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
             before.grass_recall,
             before.obstacle_recall,
+            if widened.is_some() {
+                ", grass envelope already widened"
+            } else {
+                ""
+            },
             point.metrics.grass_recall,
             point.metrics.obstacle_recall,
             point.threshold,
             point.effective_target,
             side.labels.len()
         );
-        if point.metrics.obstacle_recall < WEAK_OBSTACLE_RECALL {
+        if weak {
             eprintln!(
                 "warning: at this threshold the model passes {:.0} % of these frames' obstacle blocks as grass: it does not tell this camera's obstacles from its grass; train a model on this camera's frames (grassd train) before relying on it",
                 (1.0 - point.metrics.obstacle_recall) * 100.0
             );
         }
         Ok(())
+    }
+
+    /// What [`widen_envelope`] did.
+    struct Widened {
+        grass: usize,
+        outside: usize,
+        /// Each range or bound that moved, as "name lo->lo'" / "name hi->hi'".
+        moved: Vec<String>,
+    }
+
+    /// Widens a learned model's grass envelope ([`crate::vision::envelope`]) to the labelled
+    /// grass blocks of `samples`: grass a person labelled on the new camera is verified, and
+    /// the threshold is then chosen on what the widened model decides. `None` for a model
+    /// without an envelope.
+    fn widen_envelope(
+        model: &mut Model,
+        model_name: &str,
+        samples: &[Sample],
+    ) -> anyhow::Result<Option<Widened>> {
+        let Some(envelope) = model.classifier.as_ref().and_then(|c| c.envelope.clone()) else {
+            return Ok(None);
+        };
+        let checker = envelope
+            .checker()
+            .map_err(|e| bad(format!("{model_name}: {e}")))?;
+        let mut segs: HashMap<(usize, usize), (Segmenter, Segmentation)> = HashMap::new();
+        let mut grass = crate::vision::classifier::BlockSet::default();
+        let mut progress = Progress::new("grass envelope", samples.len());
+        for s in samples {
+            let l = load_sample(s)?;
+            let key = (l.image.width, l.image.height);
+            let (seg, out) = match segs.entry(key) {
+                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::hash_map::Entry::Vacant(v) => {
+                    let seg = Segmenter::new(model, key.0, key.1)
+                        .map_err(|err| segmenter_error(err, &s.image, model_name))?;
+                    let out = Segmentation::new(seg.grid());
+                    v.insert((seg, out))
+                }
+            };
+            seg.segment(l.image.view(), out)
+                .with_context(|| format!("segmenting {}", s.image.display()))?;
+            let g = seg.grid();
+            let lp = seg
+                .learned()
+                .expect("a model with a classifier runs its learned path");
+            let labels = (0..g.len()).map(|i| {
+                dataset::block_counts(&l.truth, &g, i)
+                    .is_grass()
+                    .filter(|&t| t)
+            });
+            grass.add_frame(lp.features(), g.cols, g.rows, labels);
+            progress.step();
+        }
+        let outside = grass
+            .x
+            .chunks_exact(crate::vision::features::NUM_FEATURES)
+            .filter(|row| !checker.contains(row))
+            .count();
+        let mut widened = envelope.clone();
+        let n = widened
+            .widen(&grass)
+            .map_err(|e| bad(format!("{model_name}: {e}")))?;
+        let mut moved = Vec::new();
+        for (a, b) in envelope.bounds.iter().zip(&widened.bounds) {
+            if b.lo < a.lo {
+                moved.push(format!("{} lo {:.4}->{:.4}", a.feature, a.lo, b.lo));
+            }
+            if b.hi > a.hi {
+                moved.push(format!("{} hi {:.4}->{:.4}", a.feature, a.hi, b.hi));
+            }
+        }
+        if let (Some(a), Some(b)) = (&envelope.colour_or_texture, &widened.colour_or_texture) {
+            if b.lo < a.lo {
+                moved.push(format!("colour-or-texture lo {:.4}->{:.4}", a.lo, b.lo));
+            }
+        }
+        if let Some(c) = model.classifier.as_mut() {
+            c.envelope = Some(widened);
+        }
+        Ok(Some(Widened {
+            grass: n,
+            outside,
+            moved,
+        }))
     }
 
     /// Below this share of obstacles rejected, `calibrate` warns that the model does not work

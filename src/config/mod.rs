@@ -507,6 +507,23 @@ impl Config {
                 let _ = writeln!(s, "model = {:?}", p.display().to_string());
             }
         }
+        if let Some(c) = &self.model.classifier {
+            let envelope = match &c.envelope {
+                Some(e) => format!(
+                    "grass envelope over {} features from {} grass blocks",
+                    e.bounds.len(),
+                    e.grass_blocks
+                ),
+                None => "no grass envelope".to_owned(),
+            };
+            let _ = writeln!(
+                s,
+                "# classifier: {}, threshold {} for grass recall {}, {envelope}",
+                c.name(),
+                c.threshold(),
+                c.operating_point.target_grass_recall
+            );
+        }
         let _ = writeln!(s, "workers = {}", self.workers);
         let _ = writeln!(s, "bands-per-frame = {}", self.bands_per_frame);
         let _ = writeln!(s, "queue-depth = {}", self.queue_depth);

@@ -394,6 +394,15 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         );
     }
     let totals = Totals::of(&report.stats);
+    let cells = stages.cells.load(Ordering::Relaxed);
+    let outside_envelope = stages.outside_envelope.load(Ordering::Relaxed);
+    if outside_envelope * 2 > cells {
+        warn!(
+            cells,
+            outside_envelope,
+            "most cells lay outside the model's grass envelope and were obstacles: this camera's grass differs from the grass the model learned; run grassd calibrate on a few labelled frames of it"
+        );
+    }
     info!(
         captured = totals.captured,
         published = totals.published,
@@ -402,6 +411,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         wrong_size = totals.wrong_size,
         reconnects = totals.reconnects,
         unaccounted,
+        cells,
+        outside_envelope,
         shutdown_ms = shutdown_took.as_millis() as u64,
         clean = report.clean,
         "stopped"

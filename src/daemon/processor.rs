@@ -37,6 +37,10 @@ pub struct StageTimes {
     /// Publishing (mask + fusion + freespace) on the sink thread.
     pub publish_ns: AtomicU64,
     pub published: AtomicU64,
+    /// Cells segmented, and those of them the model's grass envelope made obstacles
+    /// (`vision::envelope`): a camera whose grass lies outside the model's shows up here.
+    pub cells: AtomicU64,
+    pub outside_envelope: AtomicU64,
 }
 
 impl StageTimes {
@@ -116,6 +120,14 @@ impl FrameProcessor for DaemonProcessor {
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
         seg.segment(frame.view(), &mut out.seg)?;
         let t1 = monotonic_ns();
+        self.stages
+            .cells
+            .fetch_add(out.seg.grass.len() as u64, Ordering::Relaxed);
+        if let Some(lp) = seg.learned() {
+            self.stages
+                .outside_envelope
+                .fetch_add(lp.vetoed() as u64, Ordering::Relaxed);
+        }
         self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
         let t2 = monotonic_ns();
         if self.copy_frames && out.rgb.len() == frame.data.len() {

@@ -25,12 +25,18 @@
 //! ([`super::net::NetworkTerm`]): its logit at each block's centre is averaged with the
 //! classifier's score before the neighbour spread, in the pipeline ([`LearnedPath`]) and in
 //! training ([`BlockSet::scores`], [`learn_kfold`]) alike.
+//!
+//! Last, a [`BlockClassifier`]'s grass envelope ([`super::envelope`]) makes a block whose own
+//! colour or texture lies outside every training grass block's an obstacle (score `-inf`),
+//! after the spread, in both places too; each fold's out-of-fold scores use the envelope of
+//! that fold's training frames, so the threshold is chosen on what the veto really costs.
 
 use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use super::envelope::{Checker, GrassEnvelope};
 use super::net::{self, Example, NetworkTerm};
 use super::net_infer::{Kernels, NetRunner};
 
@@ -1029,6 +1035,10 @@ pub struct BlockClassifier {
     /// The frame-level network averaged into the scores (absent: the classifier alone).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub network: Option<NetworkTerm>,
+    /// The ranges of the training grass's own features outside which a block is an obstacle
+    /// whatever its score ([`super::envelope`]); absent in model files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub envelope: Option<GrassEnvelope>,
 }
 
 impl BlockClassifier {
@@ -1045,6 +1055,9 @@ impl BlockClassifier {
         }
         if !self.operating_point.threshold.is_finite() {
             return Err("classifier.operating_point.threshold must be finite".to_owned());
+        }
+        if let Some(e) = &self.envelope {
+            e.checker()?;
         }
         // Finite: at -inf (a JSON -1e39 becomes one) every isolated cell would be flipped,
         // even one scored -inf, which means "certainly not grass".
@@ -1220,6 +1233,11 @@ pub struct LearnedPath {
     raw: Vec<bool>,
     /// The model's network and its logit at each cell, when it has one.
     network: Option<(NetRunner, Vec<f32>)>,
+    /// The model's grass envelope, when it has one, and whether it is applied.
+    envelope: Option<Checker>,
+    envelope_on: bool,
+    /// Cells the envelope vetoed in the last frame.
+    vetoed: usize,
 }
 
 fn vision_error(e: super::features::FeatureError) -> VisionError {
@@ -1281,8 +1299,18 @@ impl LearnedPath {
             .network
             .as_ref()
             .map(|n| (NetRunner::new(n, Kernels::detect()), vec![0.0; cells]));
+        let envelope = match &bc.envelope {
+            Some(e) => Some(
+                e.checker()
+                    .map_err(|reason| VisionError::InvalidModel { reason })?,
+            ),
+            None => None,
+        };
         Ok(Self {
             bc: bc.clone(),
+            envelope,
+            envelope_on: true,
+            vetoed: 0,
             features: vec![0.0; fx.output_len()],
             unspread: vec![0.0; cells],
             scores: vec![0.0; cells],
@@ -1334,6 +1362,10 @@ impl LearnedPath {
         self.bc
             .spread
             .apply(l.cols, l.rows, &self.unspread, &mut self.scores);
+        self.vetoed = match &self.envelope {
+            Some(e) if self.envelope_on => e.veto(&self.features, NUM_FEATURES, &mut self.scores),
+            _ => 0,
+        };
         for (r, &s) in self.raw.iter_mut().zip(&self.scores) {
             *r = s >= thr;
         }
@@ -1350,6 +1382,17 @@ impl LearnedPath {
     /// decides on.
     pub fn scores(&self) -> &[f32] {
         &self.scores
+    }
+
+    /// How many cells of the last frame the grass envelope vetoed.
+    pub fn vetoed(&self) -> usize {
+        self.vetoed
+    }
+
+    /// Turns the grass envelope off (`false`) or back on for the following frames: for a
+    /// check of what the classifier alone decides.
+    pub fn set_envelope_on(&mut self, on: bool) {
+        self.envelope_on = on;
     }
 
     /// Features of the last frame (cells x [`NUM_FEATURES`]).
@@ -1462,7 +1505,7 @@ impl BlockSet {
 
     /// Scores of the labelled cells (in `grass` order) as the pipeline computes them: every
     /// cell of each frame scored (averaged with `network`'s logits if given), then spread over
-    /// its neighbours.
+    /// its neighbours, then `-inf` where outside the `envelope`.
     ///
     /// # Panics
     /// With a `network`, when a frame lacks its network input ([`Self::set_network_input`]):
@@ -1472,6 +1515,7 @@ impl BlockSet {
         classifier: &Classifier,
         network: Option<&NetworkTerm>,
         spread: NeighbourSpread,
+        envelope: Option<&Checker>,
     ) -> Vec<f32> {
         let mut out = Vec::with_capacity(self.len());
         let mut runner = network.map(|n| NetRunner::new(n, Kernels::detect()));
@@ -1498,9 +1542,21 @@ impl BlockSet {
             }
             let mut spread_scores = vec![0f32; cells];
             spread.apply(g.cols, g.rows, &raw, &mut spread_scores);
+            if let Some(e) = envelope {
+                e.veto(&g.features, NUM_FEATURES, &mut spread_scores);
+            }
             out.extend(g.labelled.iter().map(|&i| spread_scores[i]));
         }
         out
+    }
+
+    /// The feature rows of the grass blocks.
+    pub fn grass_rows(&self) -> impl Iterator<Item = &[f32]> {
+        self.x
+            .chunks_exact(NUM_FEATURES)
+            .zip(&self.grass)
+            .filter(|(_, &g)| g)
+            .map(|(row, _)| row)
     }
 
     pub fn samples(&self) -> Result<Samples<'_>, ClassifierError> {
@@ -1645,7 +1701,8 @@ pub fn learn_kfold(
                 fold_classifiers.push(None);
                 continue;
             }
-            fold_classifiers.push(Some((kind.train(&tr.samples()?, &feats)?, va)));
+            let envelope = fitted_checker(&tr);
+            fold_classifiers.push(Some((kind.train(&tr.samples()?, &feats)?, va, envelope)));
         }
         let all = merge(&|_| true);
         let classifier = kind.train(&all.samples()?, &feats)?;
@@ -1659,16 +1716,22 @@ pub fn learn_kfold(
         }
         let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
         for (fold, fc) in fold_classifiers.into_iter().enumerate() {
-            if let Some((c, va)) = fc {
+            if let Some((c, va, envelope)) = fc {
                 let n = nets.get(fold).and_then(Option::as_ref);
-                oof_s.extend(va.scores(&c, n, spread));
+                oof_s.extend(va.scores(&c, n, spread, envelope.as_ref()));
                 oof_y.extend(va.grass);
             }
         }
         let final_net = nets.pop().flatten();
+        let envelope = GrassEnvelope::fit(&all);
         let mut chosen_on = chosen_on.to_owned();
         if !(oof_y.contains(&true) && oof_y.contains(&false)) {
-            oof_s = all.scores(&classifier, final_net.as_ref(), spread);
+            oof_s = all.scores(
+                &classifier,
+                final_net.as_ref(),
+                spread,
+                fitted_checker(&all).as_ref(),
+            );
             oof_y = all.grass.clone();
             chosen_on += " (folds lacked a class: training scores)";
         }
@@ -1681,8 +1744,14 @@ pub fn learn_kfold(
             operating_point,
             postfilter,
             network: final_net,
+            envelope,
         })
     })
+}
+
+/// The checker of the envelope fitted on `set`'s grass (none without grass).
+fn fitted_checker(set: &BlockSet) -> Option<Checker> {
+    GrassEnvelope::fit(set).map(|e| e.checker().expect("a fitted envelope resolves"))
 }
 
 /// Trains `kind` on `train`, chooses its threshold on `validation` for `target` grass recall,
@@ -1700,7 +1769,11 @@ pub fn learn(
 ) -> Result<BlockClassifier, LearnError> {
     let classifier = kind.train(&train.samples()?, &kind.default_features())?;
     let spread = kind.default_spread();
-    let scores = validation.scores(&classifier, None, spread);
+    let envelope = GrassEnvelope::fit(train);
+    let checker = envelope
+        .as_ref()
+        .map(|e| e.checker().expect("a fitted envelope resolves"));
+    let scores = validation.scores(&classifier, None, spread, checker.as_ref());
     let operating_point =
         super::operating_point::choose(&scores, &validation.grass, target, chosen_on)?;
     let postfilter = PostFilter::from_validation(&scores, &validation.grass);
@@ -1711,6 +1784,7 @@ pub fn learn(
         operating_point,
         postfilter,
         network: None,
+        envelope,
     })
 }
 
@@ -1750,7 +1824,17 @@ mod tests {
         let mut set = BlockSet::default();
         let rows = lp.fx.layout().rows;
         set.add_frame(lp.features(), cols, rows, labels.iter().copied());
-        let from_set = set.scores(&bc.classifier, bc.network.as_ref(), bc.spread);
+        let checker = bc.envelope.as_ref().map(|e| e.checker().unwrap());
+        assert!(
+            checker.is_some(),
+            "the shipped default has a grass envelope"
+        );
+        let from_set = set.scores(
+            &bc.classifier,
+            bc.network.as_ref(),
+            bc.spread,
+            checker.as_ref(),
+        );
         let from_path: Vec<f32> = (0..cells)
             .filter(|i| labels[*i].is_some())
             .map(|i| lp.scores()[i])
@@ -1770,6 +1854,9 @@ mod tests {
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
         let m = super::super::Model::load(&root.join("fixtures/models/default.json")).unwrap();
         let mut bc = m.classifier.clone().unwrap();
+        // Scores by hand below are the network's and the spread's only (the envelope's veto
+        // has its own tests).
+        bc.envelope = None;
         // A trained-looking network: initialised, then moved off batch norm's identity.
         let mut n = net::Net::init(5);
         for (i, v) in n.running_mean.iter_mut().enumerate() {
@@ -1834,7 +1921,7 @@ mod tests {
         });
         assert!(set.has_network_inputs());
         assert_eq!(
-            set.scores(&bc.classifier, bc.network.as_ref(), bc.spread),
+            set.scores(&bc.classifier, bc.network.as_ref(), bc.spread, None),
             lp.scores()
         );
 
@@ -1913,7 +2000,7 @@ mod tests {
             bias: 0.0,
             l2: 0.0,
         });
-        let s = set.scores(&clf, None, NeighbourSpread { weight: 1.0 });
+        let s = set.scores(&clf, None, NeighbourSpread { weight: 1.0 }, None);
         assert_eq!(s.len(), 6);
         set.add_frame(&features, 0, 3, (0..9).map(|_| Some(true)));
         assert_eq!(set.len(), 6);

@@ -17,8 +17,8 @@
 //! [`plot`] are the offline tools behind `grassd train/eval/segment`.
 //!
 //! A model file may instead carry a learned block classifier (issue 7, the shipped default:
-//! [`classifier`] over [`features`], with [`coarse`] context, [`postfilter`], optionally the
-//! frame network of [`net`] / [`net_infer`]). The [`Segmenter`] then runs that path
+//! [`classifier`] over [`features`], with [`coarse`] context, [`postfilter`], the grass
+//! [`envelope`], optionally the frame network of [`net`] / [`net_infer`]). The [`Segmenter`] then runs that path
 //! ([`classifier::LearnedPath`]) and not the thesis statistics and vote above; the three layers
 //! (reference, fast path, proptests that they agree) hold for it the same way.
 //!
@@ -83,6 +83,7 @@ pub mod bands;
 pub mod classifier;
 pub mod coarse;
 pub mod dataset;
+pub mod envelope;
 pub mod eval;
 pub mod fast;
 pub mod fast_trees;

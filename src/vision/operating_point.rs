@@ -102,7 +102,8 @@ pub fn metrics_at(scores: &[f32], grass: &[bool], threshold: f32) -> Metrics {
 
 /// The highest threshold whose grass recall on these blocks is at least `target`: with the
 /// grass scores sorted ascending, the one at index ⌊(1 − target)·n⌋ (so at most that many grass
-/// blocks fall below it). NaN scores sort lowest.
+/// blocks fall below it). NaN and `-inf` scores sort lowest and are never grass (the
+/// threshold is at least `f32::MIN`).
 ///
 /// # Errors
 /// No grass blocks, a target outside (0, 1], or mismatched lengths.
@@ -126,7 +127,10 @@ pub fn threshold_for_grass_recall(
     }
     g.sort_by(f32::total_cmp);
     let k = (((1.0 - target) * g.len() as f64) + 1e-9).floor() as usize;
-    Ok(g[k.min(g.len() - 1)])
+    // Never -inf: a block scored -inf (vetoed by the grass envelope, or NaN) is not grass at
+    // any threshold; when more grass than the target allows is vetoed, the lowest finite
+    // threshold passes everything else and the recall reported falls short of the target.
+    Ok(g[k.min(g.len() - 1)].max(f32::MIN))
 }
 
 /// ROC AUC of grass-vs-obstacle by the rank-sum (Mann–Whitney) formula, ties counted half.
@@ -367,6 +371,21 @@ mod tests {
             threshold_for_grass_recall(&[1.0], &[false], 0.9),
             Err(OperatingPointError::NoGrass)
         );
+    }
+
+    #[test]
+    fn blocks_scored_minus_infinity_are_never_grass_even_when_the_target_needs_them() {
+        // 4 grass blocks, 2 of them vetoed by the grass envelope (-inf): 95 % is out of reach.
+        let s = [f32::NEG_INFINITY, f32::NEG_INFINITY, 1.0, 2.0, 0.5];
+        let g = [true, true, true, true, false];
+        let t = threshold_for_grass_recall(&s, &g, 0.95).unwrap();
+        assert_eq!(t, f32::MIN);
+        let m = metrics_at(&s, &g, t);
+        // The vetoed grass stays out, everything else passes; the recall says so.
+        assert_eq!((m.tp, m.fn_, m.fp, m.tn), (2, 2, 1, 0));
+        assert_eq!(m.grass_recall, 0.5);
+        // Within reach, the veto changes nothing: 50 % keeps the two finite grass scores.
+        assert_eq!(threshold_for_grass_recall(&s, &g, 0.5).unwrap(), 1.0);
     }
 
     #[test]

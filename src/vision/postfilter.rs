@@ -144,7 +144,9 @@ impl PostFilter {
         let mut obst: Vec<f32> = scores
             .iter()
             .zip(grass)
-            .filter(|(s, &g)| !g && !s.is_nan())
+            // Finite only: NaN and -inf (vetoed by the grass envelope) say nothing of the
+            // levels of the classifier's own obstacle scores.
+            .filter(|(s, &g)| !g && s.is_finite())
             .map(|(&s, _)| s)
             .collect();
         if obst.is_empty() {
@@ -296,6 +298,30 @@ mod tests {
         confident_grass: 4.0,
         min_own_score: -1.0,
     };
+
+    #[test]
+    fn levels_come_from_finite_obstacle_scores_only() {
+        // Vetoed obstacles (-inf, the grass envelope) and NaN say nothing of the levels: with
+        // them counted, half the obstacles at -inf would put min_own_score at -inf.
+        let scores = [
+            f32::NEG_INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -3.0,
+            -1.0,
+            2.0,
+        ];
+        let grass = [false, false, false, false, false, true];
+        let p = PostFilter::from_validation(&scores, &grass);
+        assert!(
+            p.min_own_score.is_finite() && p.confident_grass.is_finite(),
+            "{p:?}"
+        );
+        assert_eq!(
+            p,
+            PostFilter::from_validation(&[-3.0, -1.0], &[false, false])
+        );
+    }
 
     #[test]
     fn an_isolated_obstacle_cell_among_confident_grass_is_flipped() {

@@ -198,7 +198,20 @@ impl Segmenter {
     /// Models that work stop at the first frame (every shipped one calls black not grass).
     /// Called where a model's decisions are used (the config check, `segment`, `freespace`),
     /// not where a model in training is only measured.
+    /// The model's grass envelope is off during the check: uniform frames lie outside it, and
+    /// the question is what the classifier itself decides.
     pub fn refuse_if_everything_is_grass(&mut self) -> Result<(), VisionError> {
+        if let Some(lp) = self.learned.as_mut() {
+            lp.set_envelope_on(false);
+        }
+        let verdict = self.classifier_tells_something_from_grass();
+        if let Some(lp) = self.learned.as_mut() {
+            lp.set_envelope_on(true);
+        }
+        verdict
+    }
+
+    fn classifier_tells_something_from_grass(&mut self) -> Result<(), VisionError> {
         let grid = self.plan.grid;
         let mut out = Segmentation::new(grid);
         let mut frame = vec![0u8; grid.width * grid.height * 3];
