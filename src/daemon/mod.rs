@@ -550,7 +550,9 @@ impl Totals {
     }
 }
 
-/// One readable line: cameras up, rates, drops, latency, freespace summary.
+/// One readable line: cameras capturing, rates, drops, latency, freespace summary (with the
+/// cameras whose results are fresh: a camera can capture while every frame it sends is
+/// dropped, e.g. at the wrong size, and its sector is then UNKNOWN).
 /// A status report due every `period`, its rates over the time since the previous one.
 struct PeriodicStatus {
     period: Duration,
@@ -603,7 +605,7 @@ struct StatusLine<'a> {
 impl std::fmt::Display for StatusLine<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let t = Totals::of(self.snap);
-        write!(f, "cameras {}/{} up", t.up, self.snap.len())?;
+        write!(f, "cameras {}/{} capturing", t.up, self.snap.len())?;
         if let Some(prev) = self.prev {
             let p = Totals::of(prev);
             let secs = self.secs.max(1e-3);
@@ -654,7 +656,7 @@ impl std::fmt::Display for StatusLine<'_> {
             .map(|s| s.id.as_str())
             .collect();
         if !down.is_empty() {
-            write!(f, "; not up: {}", down.join(", "))?;
+            write!(f, "; not capturing: {}", down.join(", "))?;
         }
         Ok(())
     }
@@ -761,4 +763,61 @@ fn write_panel(
     }
     crate::frame::save_rgb_png(path, &out)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera(id: &str, state: CameraState, captured: u64) -> StatsSnapshot {
+        let dropped = DropReason::ALL.map(|r| {
+            if r == DropReason::WrongSize {
+                captured
+            } else {
+                0
+            }
+        });
+        StatsSnapshot {
+            id: id.into(),
+            captured,
+            processed: 0,
+            published: 0,
+            dropped,
+            reconnects: 0,
+            open_failures: 0,
+            state,
+            last_frame_mono_ns: 0,
+            latency_p50_us: None,
+            latency_p99_us: None,
+            latency_samples: 0,
+        }
+    }
+
+    #[test]
+    fn the_status_line_tells_capturing_cameras_from_fresh_ones() {
+        // Both cameras capture, every frame of one is dropped at the wrong size: it is
+        // capturing but not fresh, and the line must not read as all well.
+        let snap = [
+            camera("front", CameraState::Up, 10),
+            camera("rear", CameraState::Down, 0),
+        ];
+        let summary = FreespaceSummary {
+            fresh_cameras: 0,
+            cameras: 2,
+            unknown_bins: 720,
+            ..FreespaceSummary::default()
+        };
+        let line = StatusLine {
+            stale_episodes: 0,
+            snap: &snap,
+            prev: None,
+            secs: 1.0,
+            summary: &summary,
+        }
+        .to_string();
+        assert!(line.starts_with("cameras 1/2 capturing"), "{line}");
+        assert!(line.contains("wrong_size=10"), "{line}");
+        assert!(line.contains("freespace 0/2 cameras fresh"), "{line}");
+        assert!(line.ends_with("; not capturing: rear"), "{line}");
+    }
 }
