@@ -615,7 +615,8 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
 }
 
 #[test]
-fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_when_one_cannot_be() {
+fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_and_its_source_line_when_one_cannot_be(
+) {
     let dir = tempfile::tempdir().unwrap();
     let empty = dir.path().join("no-images");
     std::fs::create_dir(&empty).unwrap();
@@ -635,9 +636,11 @@ fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_when_one_cann
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
+    // The line of the camera's `[camera.source]`, where the folder is named (line 8 is the
+    // camera's id).
     assert!(
         stderr.contains(&format!(
-            "{}:8: camera \"front\": replay source",
+            "{}:10: camera \"front\": replay source",
             path.display()
         )),
         "{stderr}"

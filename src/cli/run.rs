@@ -195,7 +195,7 @@ pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
                     format!(
                         "{}:{}: camera {:?}: replay source",
                         cfg.origin.display(),
-                        c.line,
+                        c.source_line,
                         c.id
                     )
                 },

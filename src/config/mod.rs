@@ -355,6 +355,8 @@ pub struct CameraConfig {
     pub resolved: crate::geometry::CameraCalibration,
     /// Line of the camera in its file (for later messages).
     pub line: usize,
+    /// Line of its `[camera.source]` in the file (for messages about the source).
+    pub source_line: usize,
 }
 
 /// The validated configuration the daemon runs with.
@@ -867,6 +869,7 @@ fn resolve(
         };
 
         let source_span = cam.source.span();
+        let source_line = locate::locate(doc.text, source_span.start).line;
         let mut source = cam.source.into_inner();
         check_backend(doc, &id, &source, source_span)?;
         // Relative replay paths are relative to the config file's folder (the backend would
@@ -933,6 +936,7 @@ fn resolve(
             calibration,
             resolved,
             line,
+            source_line,
         });
     }
 
