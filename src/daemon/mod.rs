@@ -736,17 +736,7 @@ fn write_panel(
         for x in 0..w {
             let p = img.pixel(x, y);
             out.put_pixel(x, y, p);
-            let cell = if x < g.cols * g.stride.max(1) && y < g.rows * g.stride.max(1) {
-                let (col, row) = (
-                    (x / g.stride).min(g.cols - 1),
-                    (y / g.stride).min(g.rows - 1),
-                );
-                let inside = x < col * g.stride + g.block && y < row * g.stride + g.block;
-                inside.then_some(row * g.cols + col)
-            } else {
-                None
-            };
-            let q = match cell {
+            let q = match g.last_cell_at(x, y) {
                 Some(i) => {
                     let tint = if seg.grass[i] {
                         [40u8, 220, 40]

@@ -204,6 +204,18 @@ impl BlockGrid {
         ((i % self.cols) * self.stride, (i / self.cols) * self.stride)
     }
 
+    /// The cell a picture shows at pixel `(x, y)`: of the cells covering it (several when the
+    /// stride is below the block), the last in index order; `None` outside every cell.
+    pub fn last_cell_at(&self, x: usize, y: usize) -> Option<usize> {
+        if self.cols == 0 || self.rows == 0 || self.stride == 0 {
+            return None;
+        }
+        let col = (x / self.stride).min(self.cols - 1);
+        let row = (y / self.stride).min(self.rows - 1);
+        let inside = x < col * self.stride + self.block && y < row * self.stride + self.block;
+        inside.then_some(row * self.cols + col)
+    }
+
     /// Pixels per block (`n` of eq. 9–10).
     pub fn block_area(&self) -> usize {
         self.block * self.block

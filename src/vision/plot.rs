@@ -157,28 +157,31 @@ pub fn write_all(dir: &Path, block: usize, points: &[Point]) -> Result<Vec<PathB
     Ok(out)
 }
 
-/// The panel of Figures 33–35, four `width`×`height` panes left to right: the input, the vote
-/// map (grey = vote·255 per block), the binary mask (white grass, black obstacle) and the input
-/// with obstacle blocks tinted red. Pixels outside the block grid are mid-grey (128) in the
-/// vote and mask panes and darkened in the overlay.
+/// Longest pane side of a [`panel`]: a larger frame is shown at every k-th pixel, so the
+/// panel of a 16384x16384 frame takes 50 MB, not 3.2 GB.
+pub const PANEL_MAX_SIDE: usize = 2048;
+
+/// The panel of Figures 33–35, four panes left to right: the input, the vote map (grey =
+/// vote·255 per block), the binary mask (white grass, black obstacle) and the input with
+/// obstacle blocks tinted red. Pixels outside the block grid are mid-grey (128) in the vote and
+/// mask panes and darkened in the overlay. A pane is the frame's `width`×`height`, or every
+/// k-th pixel of it when a side exceeds [`PANEL_MAX_SIDE`].
 pub fn panel(img: &RgbImage, seg: &super::Segmentation) -> RgbImage {
-    let (w, h) = (img.width, img.height);
+    panel_within(img, seg, PANEL_MAX_SIDE)
+}
+
+/// [`panel`] with panes of at most `max_side` pixels a side (k = ⌈side / max_side⌉).
+pub fn panel_within(img: &RgbImage, seg: &super::Segmentation, max_side: usize) -> RgbImage {
+    let step = img.width.max(img.height).div_ceil(max_side.max(1)).max(1);
+    let (w, h) = (img.width.div_ceil(step), img.height.div_ceil(step));
     let g = seg.grid;
     let mut out = RgbImage::new(4 * w, h);
-    let mut cell_of = vec![None; w * h];
-    for i in 0..g.len() {
-        let (x0, y0) = g.origin(i);
-        for y in y0..y0 + g.block {
-            for x in x0..x0 + g.block {
-                cell_of[y * w + x] = Some(i);
-            }
-        }
-    }
     for y in 0..h {
         for x in 0..w {
-            let p = img.pixel(x, y);
+            let (sx, sy) = (x * step, y * step);
+            let p = img.pixel(sx, sy);
             out.put_pixel(x, y, p);
-            let (vote, mask, over) = match cell_of[y * w + x] {
+            let (vote, mask, over) = match g.last_cell_at(sx, sy) {
                 Some(i) => {
                     let v = seg.vote_u8(i);
                     let m = if seg.grass[i] { 255 } else { 0 };
@@ -197,4 +200,59 @@ pub fn panel(img: &RgbImage, seg: &super::Segmentation) -> RgbImage {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{BlockGrid, Segmentation};
+    use super::*;
+
+    #[test]
+    fn the_cell_shown_at_a_pixel_is_the_last_cell_covering_it() {
+        for (block, stride) in [(31, 31), (31, 8), (16, 5)] {
+            let g = BlockGrid::new(100, 70, block, stride).unwrap();
+            for y in 0..g.height {
+                for x in 0..g.width {
+                    // By brute force over every cell, in index order.
+                    let want = (0..g.len()).rev().find(|&i| {
+                        let (x0, y0) = g.origin(i);
+                        (x0..x0 + block).contains(&x) && (y0..y0 + block).contains(&y)
+                    });
+                    assert_eq!(g.last_cell_at(x, y), want, "({x}, {y}) {block}/{stride}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_frame_larger_than_the_limit_is_shown_at_every_kth_pixel() {
+        let mut img = RgbImage::new(100, 60);
+        for y in 0..60 {
+            for x in 0..100 {
+                img.put_pixel(x, y, [x as u8, y as u8, 7]);
+            }
+        }
+        let g = BlockGrid::new(100, 60, 16, 16).unwrap();
+        let mut seg = Segmentation::new(g);
+        for i in 0..g.len() {
+            seg.grass[i] = i % 3 == 0;
+        }
+        // 100 / 32 -> every 4th pixel: panes of 25 x 15.
+        let p = panel_within(&img, &seg, 32);
+        assert_eq!((p.width, p.height), (4 * 25, 15));
+        for y in 0..15 {
+            for x in 0..25 {
+                assert_eq!(p.pixel(x, y), img.pixel(4 * x, 4 * y));
+                let mask = match g.last_cell_at(4 * x, 4 * y) {
+                    Some(i) if seg.grass[i] => 255,
+                    Some(_) => 0,
+                    None => 128,
+                };
+                assert_eq!(p.pixel(2 * 25 + x, y), [mask; 3], "({x}, {y})");
+            }
+        }
+        // Within the limit nothing is skipped.
+        let full = panel(&img, &seg);
+        assert_eq!((full.width, full.height), (400, 60));
+    }
 }
