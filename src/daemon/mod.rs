@@ -288,6 +288,12 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         .status_every
         .map(|every| PeriodicStatus::new(every, Some(first.clone())));
     let mut stats_line = PeriodicStatus::new(cfg.fail_safe.stats_interval, Some(first));
+    let has_envelope = cfg
+        .model
+        .classifier
+        .as_ref()
+        .is_some_and(|c| c.envelope.is_some());
+    let envelope_stages = has_envelope.then_some(&*stages);
     let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
         Some((start, cpu_time()))
     } else {
@@ -321,17 +327,17 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             break StopReason::OncePassDone;
         }
         if status_notifier.enabled() {
-            if let Some(line) = sd_status.due(|| pipeline.snapshot(), &control) {
+            if let Some(line) = sd_status.due(|| pipeline.snapshot(), &control, envelope_stages) {
                 status_notifier.status(format_args!("{line}"));
             }
         }
         if let Some(line) = status_line
             .as_mut()
-            .and_then(|s| s.due(|| pipeline.snapshot(), &control))
+            .and_then(|s| s.due(|| pipeline.snapshot(), &control, envelope_stages))
         {
             info!("{line}");
         }
-        if let Some(line) = stats_line.due(|| pipeline.snapshot(), &control) {
+        if let Some(line) = stats_line.due(|| pipeline.snapshot(), &control, envelope_stages) {
             info!(target: "grassd::stats", "stats: {line}");
         }
     };
@@ -558,6 +564,8 @@ struct PeriodicStatus {
     period: Duration,
     last: Instant,
     prev: Option<Vec<StatsSnapshot>>,
+    /// Cells segmented and cells outside the grass envelope at the previous report.
+    prev_cells: (u64, u64),
 }
 
 impl PeriodicStatus {
@@ -566,14 +574,17 @@ impl PeriodicStatus {
             period,
             last: Instant::now(),
             prev,
+            prev_cells: (0, 0),
         }
     }
 
     /// The line, when the period has passed (once a second at most: one small allocation).
+    /// `stages` is `None` for a model without a grass envelope (nothing to count).
     fn due(
         &mut self,
         snapshot: impl FnOnce() -> Vec<StatsSnapshot>,
         control: &SinkControl,
+        stages: Option<&StageTimes>,
     ) -> Option<String> {
         if self.last.elapsed() < self.period {
             return None;
@@ -581,12 +592,25 @@ impl PeriodicStatus {
         let secs = self.last.elapsed().as_secs_f64();
         self.last = Instant::now();
         let snap = snapshot();
+        let outside_envelope = stages.and_then(|st| {
+            let now = (
+                st.cells.load(Ordering::Relaxed),
+                st.outside_envelope.load(Ordering::Relaxed),
+            );
+            let (cells, outside) = (
+                now.0.saturating_sub(self.prev_cells.0),
+                now.1.saturating_sub(self.prev_cells.1),
+            );
+            self.prev_cells = now;
+            (cells > 0).then(|| outside as f64 / cells as f64)
+        });
         let line = StatusLine {
             stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
             snap: &snap,
             prev: self.prev.as_deref(),
             secs,
             summary: &summary_of(control),
+            outside_envelope,
         }
         .to_string();
         self.prev = Some(snap);
@@ -600,6 +624,9 @@ struct StatusLine<'a> {
     prev: Option<&'a [StatsSnapshot]>,
     secs: f64,
     summary: &'a FreespaceSummary,
+    /// Share of the period's cells the grass envelope made obstacles (None: no envelope, or
+    /// no cells in the period).
+    outside_envelope: Option<f64>,
 }
 
 impl std::fmt::Display for StatusLine<'_> {
@@ -648,6 +675,13 @@ impl std::fmt::Display for StatusLine<'_> {
         )?;
         if let Some((r, b)) = s.nearest_obstacle {
             write!(f, ", nearest obstacle {r:.2} m at {b:.0}°")?;
+        }
+        if let Some(share) = self.outside_envelope {
+            write!(
+                f,
+                "; outside the grass envelope {:.0} % of cells",
+                share * 100.0
+            )?;
         }
         let down: Vec<&str> = self
             .snap
@@ -803,11 +837,16 @@ mod tests {
             prev: None,
             secs: 1.0,
             summary: &summary,
+            outside_envelope: Some(0.34),
         }
         .to_string();
         assert!(line.starts_with("cameras 1/2 capturing"), "{line}");
         assert!(line.contains("wrong_size=10"), "{line}");
         assert!(line.contains("freespace 0/2 cameras fresh"), "{line}");
+        assert!(
+            line.contains("; outside the grass envelope 34 % of cells"),
+            "{line}"
+        );
         assert!(line.ends_with("; not capturing: rear"), "{line}");
     }
 }
