@@ -636,7 +636,7 @@ fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_and_its_sourc
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
-    // The line of the camera's `[camera.source]`, where the folder is named (line 8 is the
+    // Line 10, the camera's `[camera.source]` header (its `dir` is on line 12; line 8 is the
     // camera's id).
     assert!(
         stderr.contains(&format!(

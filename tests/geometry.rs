@@ -741,12 +741,13 @@ fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
     let dir = tempfile::tempdir().unwrap();
     let broken_model = dir.path().join("broken-model.json");
     std::fs::write(&broken_model, "{\"format\": ").unwrap();
-    let run = |name: &str, text: String| {
+    let run_with = |name: &str, text: String, extra: &[&str]| {
         let path = dir.path().join(name);
         std::fs::write(&path, text).unwrap();
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
             .args(["freespace", "--synthetic", "--config"])
             .arg(&path)
+            .args(extra)
             .arg("-o")
             .arg(dir.path().join("out.png"))
             .output()
@@ -756,6 +757,7 @@ fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
             String::from_utf8_lossy(&o.stderr).into_owned(),
         )
     };
+    let run = |name: &str, text: String| run_with(name, text, &[]);
     let (code, err) = run("good.toml", rig.clone());
     assert_eq!(code, Some(0), "{err}");
     let (code, err) = run(
@@ -778,6 +780,37 @@ fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("model.toml:14: model: model file"), "{err}");
     assert!(err.contains("broken-model.json"), "{err}");
+    // --model takes the config model's place: the broken one is not read, and the one given
+    // is checked against every camera.
+    let with_model = rig.replacen(
+        "workers = 0",
+        &format!(
+            "model = {:?}\nworkers = 0",
+            broken_model.display().to_string()
+        ),
+        1,
+    );
+    let default = root.join("fixtures/models/default.json");
+    let (code, err) = run_with(
+        "model2.toml",
+        with_model.clone(),
+        &["--model", default.to_str().unwrap()],
+    );
+    assert_eq!(code, Some(0), "{err}");
+    let too_big = dir.path().join("block-700.json");
+    let mut model = grassd::vision::Model::thesis_default();
+    model.block = 700; // larger than the rig's 640x480 frames
+    std::fs::write(&too_big, model.to_json_string()).unwrap();
+    let (code, err) = run_with(
+        "model3.toml",
+        with_model,
+        &["--model", too_big.to_str().unwrap()],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("model3.toml") && !err.contains("broken-model"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -67,6 +67,27 @@ pub struct FreespaceArgs {
     pub output: PathBuf,
 }
 
+/// The model with its block stride overridden by `--stride`, when given.
+fn with_stride(mut model: Model, stride: Option<usize>) -> anyhow::Result<Model> {
+    let Some(s) = stride else {
+        return Ok(model);
+    };
+    if model.classifier.is_some() && s != model.stride {
+        // Threshold, post-filter levels and neighbour spread were chosen at the model's
+        // stride; at another one they are uncalibrated (the spread then mostly recounts a
+        // cell's own evidence: more obstacle, never less).
+        tracing::warn!(
+            "--stride {s}: the model's learned classifier was calibrated at stride {}; its grass recall at stride {s} is unmeasured (re-run grassd calibrate)",
+            model.stride
+        );
+    }
+    model.stride = s;
+    model
+        .validate()
+        .map_err(|e| BadInput(format!("--stride {s}: {e}")))?;
+    Ok(model)
+}
+
 fn parse_contact(s: &str) -> Result<ContactRow, String> {
     match s {
         "bottom-edge" => Ok(ContactRow::BottomEdge),
@@ -84,15 +105,20 @@ struct RigCamera {
 }
 
 pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
+    let cli_model = match &args.model {
+        Some(p) => Some((p.clone(), with_stride(Model::load(p)?, args.stride)?)),
+        None => None,
+    };
     // A config is read by the same code as `check-config` and `run` (so what they refuse is
-    // refused here too, naming the line and key), its model included; only the camera
-    // sources are not opened.
+    // refused here too, naming the line and key), with its model, or --model in its place;
+    // only the camera sources are not opened.
     let (rig, bins, config_model) = match &args.config {
         Some(path) => {
             let cfg = Config::load_with(
                 path,
                 &crate::config::LoadOptions {
                     cameras_not_opened: true,
+                    model_instead: cli_model.clone(),
                     ..Default::default()
                 },
             )?;
@@ -132,26 +158,11 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
             return Err(BadInput(format!("--down {id:?}: no such camera in the rig")).into());
         }
     }
-    let mut model = match (&args.model, config_model) {
-        (Some(p), _) => Model::load(p)?,
-        (None, Some(m)) => m,
-        (None, None) => Model::thesis_default(),
+    let model = match (cli_model, config_model) {
+        (Some((_, m)), _) => m,
+        (None, Some(m)) => with_stride(m, args.stride)?,
+        (None, None) => with_stride(Model::thesis_default(), args.stride)?,
     };
-    if let Some(s) = args.stride {
-        if model.classifier.is_some() && s != model.stride {
-            // Threshold, post-filter levels and neighbour spread were chosen at the model's
-            // stride; at another one they are uncalibrated (the spread then mostly recounts a
-            // cell's own evidence: more obstacle, never less).
-            tracing::warn!(
-                "--stride {s}: the model's learned classifier was calibrated at stride {}; its grass recall at stride {s} is unmeasured (re-run grassd calibrate)",
-                model.stride
-            );
-        }
-        model.stride = s;
-        model
-            .validate()
-            .map_err(|e| BadInput(format!("--stride {s}: {e}")))?;
-    }
     if let Some(dir) = &args.save_frames {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

@@ -136,6 +136,9 @@ pub struct LoadOptions {
     /// Accept camera backends this binary was built without: for tools that read a rig
     /// (calibrations, bins, model) and never open its cameras (`grassd freespace`).
     pub cameras_not_opened: bool,
+    /// A model given outside the file (`grassd freespace --model`), checked against every
+    /// camera in place of the file's `model`, which is then not read.
+    pub model_instead: Option<(PathBuf, crate::vision::Model)>,
 }
 
 impl Doc<'_> {
@@ -606,16 +609,17 @@ fn resolve(
         }
     };
 
-    let (model_source, model) = match &raw.model {
-        None => (
+    let (model_source, model) = match (&doc.opts.model_instead, &raw.model) {
+        (Some((path, model)), _) => (ModelSource::File(path.clone()), model.clone()),
+        (None, None) => (
             ModelSource::ThesisDefault,
             crate::vision::Model::thesis_default(),
         ),
-        Some(m) if m.get_ref() == "builtin:thesis" => (
+        (None, Some(m)) if m.get_ref() == "builtin:thesis" => (
             ModelSource::ThesisDefault,
             crate::vision::Model::thesis_default(),
         ),
-        Some(m) => {
+        (None, Some(m)) => {
             let path = base_dir.join(m.get_ref());
             let model = load_model(&path).map_err(|reason| {
                 doc.at(

@@ -406,7 +406,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         warn!(
             cells,
             outside_envelope,
-            "most cells lay outside the model's grass envelope and were obstacles: this camera's grass differs from the grass the model learned; run grassd calibrate on a few labelled frames of it"
+            "most cells (over all cameras) lay outside the model's grass envelope and were obstacles: these cameras' grass differs from the grass the model learned; run grassd calibrate on a few labelled frames of theirs"
         );
     }
     info!(
@@ -556,9 +556,6 @@ impl Totals {
     }
 }
 
-/// One readable line: cameras capturing, rates, drops, latency, freespace summary (with the
-/// cameras whose results are fresh: a camera can capture while every frame it sends is
-/// dropped, e.g. at the wrong size, and its sector is then UNKNOWN).
 /// A status report due every `period`, its rates over the time since the previous one.
 struct PeriodicStatus {
     period: Duration,
@@ -618,6 +615,10 @@ impl PeriodicStatus {
     }
 }
 
+/// One readable line: cameras capturing, rates, drops, latency, freespace summary (with the
+/// cameras whose results are fresh: a camera can capture while every frame it sends is
+/// dropped, e.g. at the wrong size, and its sector is then UNKNOWN), and the share of cells,
+/// over all cameras, outside the model's grass envelope.
 struct StatusLine<'a> {
     stale_episodes: u64,
     snap: &'a [StatsSnapshot],
