@@ -63,6 +63,40 @@ fn the_good_config_resolves() {
     assert_eq!(cfg.freespace.bins, 720);
 }
 
+/// TOML's dotted keys are the same tables as `[camera.source]` sections: `source.backend =
+/// "replay"` under `[[camera]]` resolves to the same config, and a wrong value in one is named
+/// by its dotted key and line. (toml 0.8's span tracking refused them with "expected a
+/// borrowed string".)
+#[test]
+fn dotted_keys_are_the_same_config_as_sections() {
+    // Laid out so that every key sits on the line it has in `good()`.
+    let dotted = r#"workers = 2
+model = "builtin:thesis"
+
+freespace.bins = 720
+
+
+[[camera]]
+id = "front"
+timeout-ms = 100
+source.backend = "replay"
+source.dir = "/tmp"
+
+calibration.profile = "dfk21af04"
+calibration.pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }
+"#;
+    let a = parse(&good()).expect("good config");
+    let b = parse(dotted).expect("the same config with dotted keys");
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    let bad = dotted.replace(
+        "source.dir = \"/tmp\"",
+        "source.dir = \"/tmp\"\nsource.fps = \"ten\"",
+    );
+    let err = parse(&bad).expect_err("fps = \"ten\"");
+    assert_names(&err, line_of(&bad, "source.fps"), "camera[0].source.fps");
+    assert!(err.to_string().contains("expected f64"), "{err}");
+}
+
 #[test]
 fn an_unknown_top_level_key_names_file_line_and_key() {
     let text = good().replace("workers = 2", "workers = 2\nwrokers = 3");

@@ -95,6 +95,29 @@ pub fn line_of(text: &str, offset: usize) -> usize {
         + 1
 }
 
+/// `span` widened to the end of the table it lies in: up to the next table header line
+/// (`[…]` / `[[…]]`) after it, or the end of the text. `toml` spans a table's value by its
+/// header (`[camera.source]`) or its first dotted key (`source.backend`), not its body, so
+/// a key inside it is searched for here. A continuation line that starts with `[` (a nested
+/// array) ends the extent early; the search then falls back to the table's line.
+pub fn table_extent(text: &str, span: Range<usize>) -> Range<usize> {
+    let start = span.start.min(text.len());
+    let mut pos = span.end.clamp(start, text.len());
+    // From the line after the one the span ends on (a byte search: `pos` need not be a
+    // character boundary; the byte after a newline is one).
+    match text.as_bytes()[pos..].iter().position(|&b| b == b'\n') {
+        Some(nl) => pos += nl + 1,
+        None => return start..text.len(),
+    }
+    for line in text[pos..].split_inclusive('\n') {
+        if line.trim_start().starts_with('[') {
+            return start..pos;
+        }
+        pos += line.len();
+    }
+    start..text.len()
+}
+
 /// The location of the line defining `key` (the last path element, as written) inside `span`,
 /// e.g. to point an "unknown field `fps`" error at the `fps = …` line instead of its table.
 pub fn find_key_in(text: &str, span: Range<usize>, key: &str) -> Option<Location> {
@@ -337,12 +360,32 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_tables_extent_runs_from_its_header_to_the_next_one() {
+        // toml 0.9 spans `[camera.source]` by its header only.
+        let header = DOC.find("[camera.source]").unwrap();
+        let span = header..header + "[camera.source]".len();
+        let extent = table_extent(DOC, span.clone());
+        assert_eq!(
+            &DOC[extent.clone()],
+            "[camera.source]\nbackend = \"replay\"\n\n"
+        );
+        assert_eq!(find_key_in(DOC, span, "backend"), None);
+        assert_eq!(find_key_in(DOC, extent, "backend").unwrap().line, 9);
+        // The last table runs to the end of the text.
+        let last = DOC.find("[camera.calibration]").unwrap();
+        assert_eq!(table_extent(DOC, last..last + 3).end, DOC.len());
+    }
+
     proptest::proptest! {
         #[test]
-        fn locate_never_panics(text in "\\PC{0,200}", offset in 0usize..300) {
+        fn locate_never_panics(text in "\\PC{0,200}", offset in 0usize..300, len in 0usize..50) {
             let loc = locate(&text, offset);
             proptest::prop_assert!(loc.line >= 1);
             let _ = find_key_in(&text, offset.min(text.len())..text.len(), "a");
+            let extent = table_extent(&text, offset..offset + len);
+            proptest::prop_assert!(extent.start <= extent.end && extent.end <= text.len());
+            let _ = find_key_in(&text, extent, "a");
             let _ = line_of(&text, offset);
         }
     }

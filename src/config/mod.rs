@@ -152,8 +152,17 @@ impl Doc<'_> {
         }
     }
 
+    /// At the line defining `key` inside the table `span` starts (see
+    /// [`locate::table_extent`]), else at the span's start.
     fn at_key(&self, span: Range<usize>, key: &str, kind: ConfigErrorKind) -> ConfigError {
-        match locate::find_key_in(self.text, span.clone(), key) {
+        let found = locate::find_key_in(self.text, span.clone(), key).or_else(|| {
+            locate::find_key_in(
+                self.text,
+                locate::table_extent(self.text, span.clone()),
+                key,
+            )
+        });
+        match found {
             Some(loc) => ConfigError {
                 file: self.file.to_path_buf(),
                 line: Some(loc.line),
@@ -206,7 +215,8 @@ impl Doc<'_> {
         }
         if let Some(variant) = quoted_after(&message, "unknown variant `") {
             // Usually the value of `backend = "…"`; point at that line.
-            if let Some(pos) = self.text.get(span.clone()).and_then(|s| s.find(&variant)) {
+            let table = locate::table_extent(self.text, span.clone());
+            if let Some(pos) = self.text.get(table).and_then(|s| s.find(&variant)) {
                 return self.at(span.start + pos, kind);
             }
         }
