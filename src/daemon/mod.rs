@@ -196,7 +196,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         .with_context(|| format!("creating the iceoryx2 publisher (node {:?})", cfg.node_name))?;
 
     let control = Arc::new(SinkControl::default());
-    let stages = Arc::new(StageTimes::default());
+    let stages = Arc::new(StageTimes::new(cfg.cameras.len()));
     let sink_cams = cfg
         .cameras
         .iter()
@@ -400,15 +400,18 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         );
     }
     let totals = Totals::of(&report.stats);
-    let cells = stages.cells.load(Ordering::Relaxed);
-    let outside_envelope = stages.outside_envelope.load(Ordering::Relaxed);
-    if outside_envelope * 2 > cells {
-        warn!(
-            cells,
-            outside_envelope,
-            "most cells (over all cameras) lay outside the model's grass envelope and were obstacles: these cameras' grass differs from the grass the model learned; run grassd calibrate on a few labelled frames of theirs"
-        );
+    for (counts, s) in stages.envelope.iter().zip(&report.stats) {
+        let (cells, outside) = counts.load();
+        if outside * 2 > cells {
+            warn!(
+                camera = %s.id,
+                cells,
+                outside_envelope = outside,
+                "most of this camera's cells lay outside the model's grass envelope and were obstacles: its grass differs from the grass the model learned; run grassd calibrate on a few labelled frames of this camera"
+            );
+        }
     }
+    let (cells, outside_envelope) = stages.envelope_totals();
     info!(
         captured = totals.captured,
         published = totals.published,
@@ -561,8 +564,9 @@ struct PeriodicStatus {
     period: Duration,
     last: Instant,
     prev: Option<Vec<StatsSnapshot>>,
-    /// Cells segmented and cells outside the grass envelope at the previous report.
-    prev_cells: (u64, u64),
+    /// Per camera: cells segmented and cells outside the grass envelope at the previous
+    /// report.
+    prev_cells: Vec<(u64, u64)>,
 }
 
 impl PeriodicStatus {
@@ -571,7 +575,7 @@ impl PeriodicStatus {
             period,
             last: Instant::now(),
             prev,
-            prev_cells: (0, 0),
+            prev_cells: Vec::new(),
         }
     }
 
@@ -590,16 +594,15 @@ impl PeriodicStatus {
         self.last = Instant::now();
         let snap = snapshot();
         let outside_envelope = stages.and_then(|st| {
-            let now = (
-                st.cells.load(Ordering::Relaxed),
-                st.outside_envelope.load(Ordering::Relaxed),
-            );
-            let (cells, outside) = (
-                now.0.saturating_sub(self.prev_cells.0),
-                now.1.saturating_sub(self.prev_cells.1),
-            );
+            let now: Vec<(u64, u64)> = st.envelope.iter().map(|c| c.load()).collect();
+            self.prev_cells.resize(now.len(), (0, 0));
+            let period: Vec<(u64, u64)> = now
+                .iter()
+                .zip(&self.prev_cells)
+                .map(|(n, p)| (n.0.saturating_sub(p.0), n.1.saturating_sub(p.1)))
+                .collect();
             self.prev_cells = now;
-            (cells > 0).then(|| outside as f64 / cells as f64)
+            EnvelopeShare::of(&period, &snap)
         });
         let line = StatusLine {
             stale_episodes: control.stale_episodes.load(Ordering::Relaxed),
@@ -627,7 +630,41 @@ struct StatusLine<'a> {
     summary: &'a FreespaceSummary,
     /// Share of the period's cells the grass envelope made obstacles (None: no envelope, or
     /// no cells in the period).
-    outside_envelope: Option<f64>,
+    outside_envelope: Option<EnvelopeShare>,
+}
+
+/// The period's share of cells outside the grass envelope, over all cameras and for the
+/// camera with the highest share.
+#[derive(Clone, Debug, PartialEq)]
+struct EnvelopeShare {
+    all: f64,
+    /// With more than one camera: the id and share of the camera with the highest share.
+    highest: Option<(String, f64)>,
+}
+
+impl EnvelopeShare {
+    /// From per-camera (cells, outside) of the period, in the order of `snap`'s cameras;
+    /// `None` without cells.
+    fn of(period: &[(u64, u64)], snap: &[StatsSnapshot]) -> Option<Self> {
+        let (cells, outside) = period.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        if cells == 0 {
+            return None;
+        }
+        let highest = (period.len() > 1)
+            .then(|| {
+                period
+                    .iter()
+                    .zip(snap)
+                    .filter(|((c, _), _)| *c > 0)
+                    .map(|((c, o), s)| (s.id.clone(), *o as f64 / *c as f64))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+            })
+            .flatten();
+        Some(Self {
+            all: outside as f64 / cells as f64,
+            highest,
+        })
+    }
 }
 
 impl std::fmt::Display for StatusLine<'_> {
@@ -677,12 +714,15 @@ impl std::fmt::Display for StatusLine<'_> {
         if let Some((r, b)) = s.nearest_obstacle {
             write!(f, ", nearest obstacle {r:.2} m at {b:.0}°")?;
         }
-        if let Some(share) = self.outside_envelope {
+        if let Some(share) = &self.outside_envelope {
             write!(
                 f,
                 "; outside the grass envelope {:.0} % of cells",
-                share * 100.0
+                share.all * 100.0
             )?;
+            if let Some((id, highest)) = &share.highest {
+                write!(f, " (highest {id} {:.0} %)", highest * 100.0)?;
+            }
         }
         let down: Vec<&str> = self
             .snap
@@ -838,16 +878,37 @@ mod tests {
             prev: None,
             secs: 1.0,
             summary: &summary,
-            outside_envelope: Some(0.34),
+            outside_envelope: EnvelopeShare::of(&[(300, 102), (0, 0)], &snap),
         }
         .to_string();
         assert!(line.starts_with("cameras 1/2 capturing"), "{line}");
         assert!(line.contains("wrong_size=10"), "{line}");
         assert!(line.contains("freespace 0/2 cameras fresh"), "{line}");
         assert!(
-            line.contains("; outside the grass envelope 34 % of cells"),
+            line.contains("; outside the grass envelope 34 % of cells (highest front 34 %)"),
             "{line}"
         );
         assert!(line.ends_with("; not capturing: rear"), "{line}");
+    }
+
+    #[test]
+    fn the_envelope_share_names_the_camera_whose_grass_the_model_knows_least() {
+        let snap = [
+            camera("front", CameraState::Up, 0),
+            camera("left", CameraState::Up, 0),
+            camera("rear", CameraState::Up, 0),
+        ];
+        // 5 %, 90 % and 10 % of 200 cells each: 35 % over all, left the highest.
+        let share = EnvelopeShare::of(&[(200, 10), (200, 180), (200, 20)], &snap).unwrap();
+        assert!((share.all - 210.0 / 600.0).abs() < 1e-12, "{share:?}");
+        assert_eq!(share.highest, Some(("left".to_owned(), 0.9)));
+        // A camera without cells in the period is not the highest; one camera names none.
+        let share = EnvelopeShare::of(&[(0, 0), (100, 1), (0, 0)], &snap).unwrap();
+        assert_eq!(share.highest, Some(("left".to_owned(), 0.01)));
+        assert_eq!(
+            EnvelopeShare::of(&[(100, 50)], &snap[..1]).unwrap().highest,
+            None
+        );
+        assert_eq!(EnvelopeShare::of(&[(0, 0), (0, 0)], &snap[..2]), None);
     }
 }

@@ -37,13 +37,47 @@ pub struct StageTimes {
     /// Publishing (mask + fusion + freespace) on the sink thread.
     pub publish_ns: AtomicU64,
     pub published: AtomicU64,
-    /// Cells segmented, and those of them the model's grass envelope made obstacles
-    /// (`vision::envelope`): a camera whose grass lies outside the model's shows up here.
+    /// Per camera (config order): cells segmented, and those of them the model's grass
+    /// envelope made obstacles (`vision::envelope`). Per camera because the remedy,
+    /// `grassd calibrate`, is per camera: one camera whose grass lies outside the model's
+    /// must not hide behind five that see ycor-like grass.
+    pub envelope: Vec<EnvelopeCounts>,
+}
+
+/// One camera's cells and cells outside the grass envelope (see [`StageTimes::envelope`]).
+#[derive(Debug, Default)]
+pub struct EnvelopeCounts {
     pub cells: AtomicU64,
-    pub outside_envelope: AtomicU64,
+    pub outside: AtomicU64,
+}
+
+impl EnvelopeCounts {
+    /// (cells, outside) now.
+    pub fn load(&self) -> (u64, u64) {
+        (
+            self.cells.load(Ordering::Relaxed),
+            self.outside.load(Ordering::Relaxed),
+        )
+    }
 }
 
 impl StageTimes {
+    /// Stage times for `cameras` cameras.
+    pub fn new(cameras: usize) -> Self {
+        Self {
+            envelope: (0..cameras).map(|_| EnvelopeCounts::default()).collect(),
+            ..Self::default()
+        }
+    }
+
+    /// (cells, outside the envelope) summed over the cameras.
+    pub fn envelope_totals(&self) -> (u64, u64) {
+        self.envelope
+            .iter()
+            .map(EnvelopeCounts::load)
+            .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    }
+
     /// Mean per frame, µs: (segment, project, publish).
     pub fn means_us(&self) -> (f64, f64, f64) {
         let n = self.frames.load(Ordering::Relaxed).max(1) as f64;
@@ -120,13 +154,15 @@ impl FrameProcessor for DaemonProcessor {
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
         seg.segment(frame.view(), &mut out.seg)?;
         let t1 = monotonic_ns();
-        self.stages
-            .cells
-            .fetch_add(out.seg.grass.len() as u64, Ordering::Relaxed);
-        if let Some(lp) = seg.learned() {
-            self.stages
-                .outside_envelope
-                .fetch_add(lp.vetoed() as u64, Ordering::Relaxed);
+        if let Some(counts) = self.stages.envelope.get(camera) {
+            counts
+                .cells
+                .fetch_add(out.seg.grass.len() as u64, Ordering::Relaxed);
+            if let Some(lp) = seg.learned() {
+                counts
+                    .outside
+                    .fetch_add(lp.vetoed() as u64, Ordering::Relaxed);
+            }
         }
         self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
         let t2 = monotonic_ns();
