@@ -467,13 +467,14 @@ fn the_learned_segmenter_allocates_nothing_per_frame_and_its_votes_follow_its_de
 /// half of such blocks passed as grass (a vision review). The grass envelope
 /// (`vision::envelope`) makes each of them an obstacle in both shipped forward/top-down
 /// models, and it is what does: without it, the classifier alone passes some of them.
-/// Not covered, and measured in the README: mid-grey with camera-like noise, whose colour and
-/// texture both lie inside the training grass's ranges.
+/// Greys with independent noise in each channel (concrete, asphalt, gravel as a camera sees
+/// them) are the hard case: per pixel they look as colourful as dull grass; the envelope's
+/// colour term is the block's mean colour, where that noise averages out.
 #[test]
 fn blocks_unlike_any_training_grass_are_obstacles_whatever_the_classifier_scores() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let img = frame::load_rgb(&root.join("fixtures/replay/weed01.jpg")).unwrap();
-    let surfaces: [(&str, [u8; 3]); 8] = [
+    let surfaces: [(&str, [u8; 3]); 10] = [
         ("black", [0, 0, 0]),
         ("white", [255, 255, 255]),
         ("red", [220, 30, 30]),
@@ -482,6 +483,8 @@ fn blocks_unlike_any_training_grass_are_obstacles_whatever_the_classifier_scores
         ("dark green", [40, 90, 30]),
         ("brown", [110, 80, 50]),
         ("grey", [128, 128, 128]),
+        ("dark grey", [64, 64, 64]),
+        ("light grey", [192, 192, 192]),
     ];
     for name in ["default.json", "mower-no-row.json"] {
         let model = Model::load(&root.join("fixtures/models").join(name)).unwrap();
@@ -529,9 +532,6 @@ fn blocks_unlike_any_training_grass_are_obstacles_whatever_the_classifier_scores
             bare_seg.segment(painted.view(), &mut bare_out).unwrap();
             for (k, (surface, _)) in surfaces.iter().enumerate() {
                 let cell = grass_cells[k * step];
-                if noise > 0 && *surface == "grey" {
-                    continue;
-                }
                 assert!(
                     !out.grass[cell] && out.votes[cell] == 0.0,
                     "{name}: a {surface} block (noise {noise}) at cell {cell} passed as grass, vote {}",

@@ -11,7 +11,7 @@
 //!
 //! Shape: per feature, the closed range `[lo, hi]` of that feature over the training grass
 //! blocks (no quantile, no margin: the range the grass really spans, so no training grass
-//! block is vetoed and the cost on new grass is what falls outside it, measured on held-out
+//! block is vetoed by a range and the cost on new grass is what falls outside it, measured on held-out
 //! frames). Only a few of the block's *own* absolute features ([`DEFAULT_FEATURES`]): colour
 //! (chromaticity, saturation), brightness and texture strength. Not the frame-relative or
 //! neighbourhood ones (they describe context, not the block), not the image row, and not
@@ -19,13 +19,26 @@
 //! block, and "greener" is the last thing to veto).
 //!
 //! One joint bound beside them, [`ColourOrTexture`]: grass shows colour or texture, so a block
-//! needs `max(saturation / s, intensity_cv / c)` (each over its grass median) at least as high
-//! as the lowest any training grass block had. Each single range passes a mid-grey surface
-//! with a camera's few levels of noise: its saturation and its texture each lie inside the
-//! grass's ranges, only never both so low together. This bound rejects it.
+//! needs `max(mean_colour_saturation / s, intensity_cv / c)` (each over its grass median) at
+//! least as high as the training grass block at the 0.1 % quantile ([`JOINT_LOW_QUANTILE`];
+//! the one bound that is a quantile, not the extreme). A grey surface with a camera's noise
+//! lies inside each single range; only its colour and its texture are never both so low
+//! together in grass. Two choices make the bound hold such a surface (README, Accuracy):
+//! - the colour term is the saturation of the block's *mean* colour
+//!   ([`mean_colour_saturation`], from its chromaticity), not the mean of its pixels'
+//!   saturations (`saturation`): independent noise in each channel gives every grey pixel a
+//!   saturation of a few levels, as much as ycor-dev's dullest grass shows, but it averages
+//!   out of the mean colour over the block's pixels;
+//! - the quantile: ycor-dev's single dullest grass block sits at half the value of the one at
+//!   0.1 %, and as the bound it let dark grey with noise of σ 4 per channel through.
 //!
-//! The envelope is applied after the neighbour spread, as the last word: a vetoed cell scores `-inf` (vote 0), is never grass at any threshold,
-//! and does not spread its `-inf` to its neighbours.
+//! Together they veto 8 % of ycor-dev's held-out obstacle blocks instead of 0.05 %, for
+//! 0.09 % of its held-out grass blocks instead of 0.006 %. A grey with a tint as colourful
+//! as the median grass (a beige path) still passes the envelope: the classifier decides it.
+//!
+//! The envelope is applied after the neighbour spread, as the last word: a vetoed cell scores
+//! `-inf` (vote 0), is never grass at any threshold, and does not spread its `-inf` to its
+//! neighbours.
 //!
 //! `grassd calibrate` widens the envelope to the new camera's labelled grass: grass a person
 //! labelled is verified.
@@ -61,8 +74,60 @@ fn boundable_index(name: &str, key: &str) -> Result<usize, String> {
         })
 }
 
-/// The two features of the [`ColourOrTexture`] bound.
-pub const COLOUR_OR_TEXTURE: [&str; 2] = ["saturation", "intensity_cv"];
+/// The name of the derived quantity [`mean_colour_saturation`], which the [`ColourOrTexture`]
+/// bound may read beside the block's own features.
+pub const MEAN_COLOUR_SATURATION: &str = "mean_colour_saturation";
+
+/// The two quantities of the [`ColourOrTexture`] bound that [`GrassEnvelope::fit`] writes.
+/// Envelopes written before 2026-12-24 name `saturation` (per pixel) first; they load and
+/// work as written.
+pub const COLOUR_OR_TEXTURE: [&str; 2] = [MEAN_COLOUR_SATURATION, "intensity_cv"];
+
+/// HSI saturation of the block's mean colour, from its chromaticity `r` and `g`
+/// (`b = 1 - r - g`): `1 - 3 min(r, g, b)`; 0 for grey, 1 for a pure primary. NaN if either is.
+#[inline]
+pub fn mean_colour_saturation(r: f32, g: f32) -> f32 {
+    if r.is_nan() || g.is_nan() {
+        return f32::NAN;
+    }
+    1.0 - 3.0 * r.min(g).min(1.0 - r - g)
+}
+
+/// What one term of the joint bound reads from a block's feature row.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Quantity {
+    Feature(usize),
+    /// [`mean_colour_saturation`] of the `chroma_r` and `chroma_g` features.
+    MeanColourSaturation {
+        r: usize,
+        g: usize,
+    },
+}
+
+impl Quantity {
+    /// A boundable feature's name, or [`MEAN_COLOUR_SATURATION`]; the reason names `key`.
+    fn resolve(name: &str, key: &str) -> Result<Self, String> {
+        if name == MEAN_COLOUR_SATURATION {
+            let at = |n: &str| FEATURE_NAMES.iter().position(|f| *f == n);
+            return match (at("chroma_r"), at("chroma_g")) {
+                (Some(r), Some(g)) => Ok(Self::MeanColourSaturation { r, g }),
+                _ => Err(format!("{key}: the chromaticity features are missing")),
+            };
+        }
+        boundable_index(name, key)
+            .map(Self::Feature)
+            .map_err(|e| format!("{e}, nor {MEAN_COLOUR_SATURATION:?}"))
+    }
+
+    #[inline]
+    fn of(self, row: &[f32]) -> f32 {
+        let at = |i: usize| row.get(i).copied().unwrap_or(f32::NAN);
+        match self {
+            Self::Feature(i) => at(i),
+            Self::MeanColourSaturation { r, g } => mean_colour_saturation(at(r), at(g)),
+        }
+    }
+}
 
 /// The features the envelope bounds by default (names in [`FEATURE_NAMES`]).
 pub const DEFAULT_FEATURES: [&str; 7] = [
@@ -86,8 +151,8 @@ pub struct Bound {
 }
 
 /// "Grass shows colour or texture": `max(a / scale_a, b / scale_b) >= lo` for the two
-/// `features`, with each scale the feature's grass median and `lo` the lowest value any grass
-/// block had.
+/// `features` (block features or [`MEAN_COLOUR_SATURATION`]), with each scale the quantity's
+/// grass median and `lo` the [`JOINT_LOW_QUANTILE`] quantile of the grass blocks' values.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ColourOrTexture {
@@ -113,15 +178,15 @@ pub struct GrassEnvelope {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Checker {
     bounds: Vec<(usize, f32, f32)>,
-    /// Feature indices, reciprocal scales and the lowest value of the joint bound.
-    joint: Option<([usize; 2], [f32; 2], f32)>,
+    /// Quantities, reciprocal scales and the lowest value of the joint bound.
+    joint: Option<([Quantity; 2], [f32; 2], f32)>,
 }
 
 /// The joint bound's value for one row: `max(a / scale_a, b / scale_b)` (NaN if either is).
 #[inline]
-fn joint_value(row: &[f32], idx: [usize; 2], inv_scales: [f32; 2]) -> f32 {
-    let a = row.get(idx[0]).map_or(f32::NAN, |v| v * inv_scales[0]);
-    let b = row.get(idx[1]).map_or(f32::NAN, |v| v * inv_scales[1]);
+fn joint_value(row: &[f32], q: [Quantity; 2], inv_scales: [f32; 2]) -> f32 {
+    let a = q[0].of(row) * inv_scales[0];
+    let b = q[1].of(row) * inv_scales[1];
     if a.is_nan() || b.is_nan() {
         f32::NAN
     } else {
@@ -152,11 +217,13 @@ impl GrassEnvelope {
         if grass_blocks == 0 {
             return None;
         }
-        let joint_idx = COLOUR_OR_TEXTURE.map(index);
-        let median = |f: usize| {
+        let joint_idx = COLOUR_OR_TEXTURE.map(|n| {
+            Quantity::resolve(n, "COLOUR_OR_TEXTURE").expect("COLOUR_OR_TEXTURE resolves (test)")
+        });
+        let median = |q: Quantity| {
             let mut v: Vec<f32> = set
                 .grass_rows()
-                .map(|r| r[f])
+                .map(|r| q.of(r))
                 .filter(|v| v.is_finite())
                 .collect();
             v.sort_by(f32::total_cmp);
@@ -169,17 +236,15 @@ impl GrassEnvelope {
             .all(|&s| s > 0.0 && s.is_finite())
             .then(|| {
                 let inv = scales.map(|s| 1.0 / s);
-                let lo = set
-                    .grass_rows()
-                    .map(|r| joint_value(r, joint_idx, inv))
-                    .fold(f32::INFINITY, f32::min);
-                ColourOrTexture {
-                    features: COLOUR_OR_TEXTURE.map(str::to_owned),
-                    scales,
-                    lo,
-                }
+                low_quantile(set.grass_rows().map(|r| joint_value(r, joint_idx, inv))).map(|lo| {
+                    ColourOrTexture {
+                        features: COLOUR_OR_TEXTURE.map(str::to_owned),
+                        scales,
+                        lo,
+                    }
+                })
             })
-            .filter(|j| j.lo.is_finite());
+            .flatten();
         Some(Self {
             bounds,
             colour_or_texture,
@@ -196,9 +261,10 @@ impl GrassEnvelope {
         let idx: Vec<usize> = checker.bounds.iter().map(|b| b.0).collect();
         let n = widen_bounds(set, &idx, &mut self.bounds);
         if let (Some(j), Some((jidx, inv, _))) = (&mut self.colour_or_texture, checker.joint) {
-            for row in set.grass_rows() {
-                // `min` skips NaN: a NaN row widens nothing (and is outside anyway).
-                j.lo = j.lo.min(joint_value(row, jidx, inv));
+            // The same quantile as the fit, of the new grass: one odd block in a thousand
+            // (a mislabel) does not lower it. NaN rows widen nothing (and are outside anyway).
+            if let Some(lo) = low_quantile(set.grass_rows().map(|r| joint_value(r, jidx, inv))) {
+                j.lo = j.lo.min(lo);
             }
         }
         self.grass_blocks += n;
@@ -241,8 +307,8 @@ impl GrassEnvelope {
             None => None,
             Some(j) => {
                 let key = "classifier.envelope.colour_or_texture";
-                let a = boundable_index(&j.features[0], &format!("{key}.features[0]"))?;
-                let b = boundable_index(&j.features[1], &format!("{key}.features[1]"))?;
+                let a = Quantity::resolve(&j.features[0], &format!("{key}.features[0]"))?;
+                let b = Quantity::resolve(&j.features[1], &format!("{key}.features[1]"))?;
                 if a == b {
                     return Err(format!("{key}.features names {:?} twice", j.features[0]));
                 }
@@ -260,6 +326,27 @@ impl GrassEnvelope {
         };
         Ok(Checker { bounds, joint })
     }
+}
+
+/// The share of grass blocks allowed below the joint bound's `lo`: it is the value of the
+/// grass block at this quantile, not the lowest one. On ycor-dev the single dullest grass block
+/// sits at half the value of the one at 0.1 %, and with it as the bound dark grey with noise of
+/// σ 4 per channel passed (computed on the dumped block features); at 0.1 % the bound vetoes
+/// 0.09 % of held-out grass and 8 % of obstacle blocks, against 0.006 % and 3 % at the minimum
+/// (3 folds of ycor-dev's train + validation frames; README, Accuracy). With fewer than 1000
+/// blocks it is the minimum.
+pub const JOINT_LOW_QUANTILE: f64 = 0.001;
+
+/// The [`JOINT_LOW_QUANTILE`] quantile of the finite `values` (the value at index
+/// `floor(n * q)` in ascending order); `None` without a finite value.
+fn low_quantile(values: impl Iterator<Item = f32>) -> Option<f32> {
+    let mut v: Vec<f32> = values.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let k = ((v.len() as f64 * JOINT_LOW_QUANTILE) as usize).min(v.len() - 1);
+    let (_, kth, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    Some(*kth)
 }
 
 /// Widens `bounds` (feature `idx[i]` into `bounds[i]`) to cover every grass row of `set`;
@@ -332,9 +419,10 @@ mod tests {
             own[30..],
             ["edge_per_intensity", "edge_anisotropy", "intensity_cv"]
         );
-        for n in DEFAULT_FEATURES.iter().chain(&COLOUR_OR_TEXTURE) {
+        for n in DEFAULT_FEATURES.iter().chain(&COLOUR_OR_TEXTURE[1..]) {
             assert!(own.contains(n), "{n}");
         }
+        assert_eq!(COLOUR_OR_TEXTURE[0], MEAN_COLOUR_SATURATION);
     }
 
     #[test]
@@ -368,8 +456,30 @@ mod tests {
     }
 
     #[test]
+    fn the_mean_colours_saturation_is_hsi_saturation_of_the_chromaticity() {
+        assert!(mean_colour_saturation(1.0 / 3.0, 1.0 / 3.0).abs() < 1e-6);
+        // (r, g, b) = (0.2, 0.6, 0.2): 1 - 3 * 0.2.
+        assert!((mean_colour_saturation(0.2, 0.6) - 0.4).abs() < 1e-6);
+        // The minimum may be blue: (0.5, 0.4, 0.1).
+        assert!((mean_colour_saturation(0.5, 0.4) - 0.7).abs() < 1e-6);
+        assert!((mean_colour_saturation(0.0, 1.0) - 1.0).abs() < 1e-6);
+        assert!(mean_colour_saturation(f32::NAN, 0.3).is_nan());
+        assert!(mean_colour_saturation(0.3, f32::NAN).is_nan());
+    }
+
+    /// A block row whose mean colour has saturation `sat` (chromaticity ((1-s)/3, (1+s)/3,
+    /// 1/3)) and whose intensity_cv is `cv`.
+    fn colour_and_texture(sat: f32, cv: f32) -> Vec<f32> {
+        row(&[
+            ("chroma_r", (1.0 - sat) / 3.0),
+            ("chroma_g", (1.0 + sat) / 3.0),
+            ("intensity_cv", cv),
+        ])
+    }
+
+    #[test]
     fn a_block_with_neither_colour_nor_texture_is_outside_though_each_lies_in_its_range() {
-        let g = |sat: f32, cv: f32| row(&[("saturation", sat), ("intensity_cv", cv)]);
+        let g = colour_and_texture;
         let rows = [g(0.1, 0.4), g(0.2, 0.1), g(0.3, 0.2)];
         let mut set = BlockSet::default();
         set.add_frame(&rows.concat(), 3, 1, [Some(true); 3]);
@@ -378,8 +488,12 @@ mod tests {
         // Scales are the grass medians (0.2 and 0.2); the values max(s/0.2, cv/0.2) of the
         // three blocks are 2.0, 1.0 and 1.5: the lowest, 1.0, is the bound.
         assert_eq!(j.features, COLOUR_OR_TEXTURE.map(str::to_owned));
-        assert_eq!(j.scales, [0.2, 0.2]);
-        assert!((j.lo - 1.0).abs() < 1e-6, "{}", j.lo);
+        assert!(
+            (j.scales[0] - 0.2).abs() < 1e-6 && j.scales[1] == 0.2,
+            "{:?}",
+            j.scales
+        );
+        assert!((j.lo - 1.0).abs() < 1e-5, "{}", j.lo);
         let c = env.checker().unwrap();
         assert!(rows.iter().all(|r| c.contains(r)));
         // 0.15 / 0.15: inside saturation's [0.1, 0.3] and intensity_cv's [0.1, 0.4], but
@@ -392,7 +506,7 @@ mod tests {
         let mut more = BlockSet::default();
         more.add_frame(&grey, 1, 1, [Some(true)]);
         env.widen(&more).unwrap();
-        assert!((env.colour_or_texture.as_ref().unwrap().lo - 0.75).abs() < 1e-6);
+        assert!((env.colour_or_texture.as_ref().unwrap().lo - 0.75).abs() < 1e-5);
         assert!(env.checker().unwrap().contains(&grey));
         // Broken by hand: the reason names the key.
         let broken = |f: &dyn Fn(&mut ColourOrTexture)| {
@@ -402,9 +516,88 @@ mod tests {
         };
         assert!(broken(&|j| j.scales[1] = 0.0).contains("colour_or_texture.scales"));
         assert!(broken(&|j| j.lo = f32::NAN).contains("colour_or_texture.lo"));
-        assert!(broken(&|j| j.features[1] = "saturation".into()).contains("twice"));
+        assert!(broken(&|j| j.features[1] = MEAN_COLOUR_SATURATION.into()).contains("twice"));
         assert!(broken(&|j| j.features[0] = "rel_exg".into())
             .contains("colour_or_texture.features[0] = \"rel_exg\""));
+    }
+
+    /// Independent noise in each channel gives grey pixels a saturation; the mean colour
+    /// stays grey. An envelope written before the mean colour's term (per-pixel `saturation`)
+    /// still loads and reads that feature.
+    #[test]
+    fn channel_noise_is_not_colour_and_old_envelopes_keep_their_term() {
+        let at = |n: &str| FEATURE_NAMES.iter().position(|f| *f == n).unwrap();
+        let block = |r: f32, g: f32, sat: f32, cv: f32| {
+            row(&[
+                ("chroma_r", r),
+                ("chroma_g", g),
+                ("saturation", sat),
+                ("intensity_cv", cv),
+            ])
+        };
+        let grass = [
+            block(0.30, 0.40, 0.05, 0.2),
+            block(0.36, 0.36, 0.02, 0.1),
+            block(0.31, 0.39, 0.04, 0.3),
+        ];
+        // Mid-grey with a few levels of noise per channel (measured on painted frames:
+        // per-pixel saturation ~0.027, intensity_cv ~0.02, mean colour grey).
+        let noisy_grey = block(0.333, 0.334, 0.027, 0.02);
+        let mut set = BlockSet::default();
+        set.add_frame(&grass.concat(), 3, 1, [Some(true); 3]);
+        let mut env = GrassEnvelope::fit(&set).unwrap();
+        // Only the joint bound, so that no single range decides.
+        env.bounds = vec![Bound {
+            feature: "intensity".into(),
+            lo: 0.0,
+            hi: 1.0,
+        }];
+        let c = env.checker().unwrap();
+        assert!(grass.iter().all(|r| c.contains(r)));
+        assert!(!c.contains(&noisy_grey));
+        // The same bound over per-pixel saturation, as envelopes before it were written: the
+        // noise's saturation (0.027 over a median of 0.04) passes it.
+        let mut old = env.clone();
+        let j = old.colour_or_texture.as_mut().unwrap();
+        j.features[0] = "saturation".into();
+        j.scales[0] = 0.04;
+        let (sat, cv, cv_scale) = (at("saturation"), at("intensity_cv"), j.scales[1]);
+        j.lo = grass
+            .iter()
+            .map(|r| (r[sat] / 0.04).max(r[cv] / cv_scale))
+            .fold(f32::INFINITY, f32::min);
+        let c = old.checker().unwrap();
+        assert!(grass.iter().all(|r| c.contains(r)));
+        assert!(c.contains(&noisy_grey));
+    }
+
+    #[test]
+    fn one_odd_grass_block_in_a_thousand_does_not_set_the_joint_bound() {
+        // 2000 grass blocks with colour and texture at their medians (joint value 1), one of
+        // them dull (0.1): the bound is the value at index floor(2000 * 0.001) = 2, so 1.
+        let mut rows: Vec<Vec<f32>> = (0..2000).map(|_| colour_and_texture(0.2, 0.2)).collect();
+        rows[700] = colour_and_texture(0.02, 0.02);
+        let mut set = BlockSet::default();
+        set.add_frame(&rows.concat(), 2000, 1, vec![Some(true); 2000]);
+        let env = GrassEnvelope::fit(&set).unwrap();
+        let lo = env.colour_or_texture.as_ref().unwrap().lo;
+        assert!((lo - 1.0).abs() < 1e-5, "{lo}");
+        assert!(!env.checker().unwrap().contains(&rows[700]));
+        // Widening by a few new blocks (fewer than 1000: their minimum) takes a dull one in;
+        // one among 2000 new ones does not move the bound.
+        let mut few = env.clone();
+        let mut new = BlockSet::default();
+        new.add_frame(&rows[700], 1, 1, [Some(true)]);
+        few.widen(&new).unwrap();
+        assert!(few.checker().unwrap().contains(&rows[700]));
+        let mut many = env.clone();
+        many.widen(&set).unwrap();
+        assert_eq!(many.colour_or_texture, env.colour_or_texture);
+        assert_eq!(
+            low_quantile([f32::NAN, 3.0, f32::INFINITY].into_iter()),
+            Some(3.0)
+        );
+        assert_eq!(low_quantile([f32::NAN].into_iter()), None);
     }
 
     #[test]
