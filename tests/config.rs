@@ -34,9 +34,10 @@ fn parse(text: &str) -> Result<Config, ConfigError> {
     Config::from_toml_str(text, Path::new(FILE))
 }
 
+/// The first line, not a comment, that contains `needle`.
 fn line_of(text: &str, needle: &str) -> usize {
     text.lines()
-        .position(|l| l.contains(needle))
+        .position(|l| l.contains(needle) && !l.trim_start().starts_with('#'))
         .expect("needle in text")
         + 1
 }
@@ -95,6 +96,68 @@ calibration.pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll =
     let err = parse(&bad).expect_err("fps = \"ten\"");
     assert_names(&err, line_of(&bad, "source.fps"), "camera[0].source.fps");
     assert!(err.to_string().contains("expected f64"), "{err}");
+}
+
+/// Errors inside dotted tables and beside comments: the key named is the table's or the
+/// offending key's, never a dotted sibling (`source.dir.backend`), a commented-out line or a
+/// same-named key of another table (cases from a review's probe of 3000 mutated configs).
+#[test]
+fn errors_in_dotted_tables_and_beside_comments_name_their_own_line_and_key() {
+    let dotted = "[[camera]]\nid = \"front\"\nsource.dir = \"/tmp\"\nsource.fps = 3\ncalibration.profile = \"dfk21af04\"\ncalibration.pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }\n";
+    let with_backend = dotted.replace("source.dir", "source.backend = \"replay\"\nsource.dir");
+    let sectioned = good();
+    let cases: Vec<(String, &str, &str)> = vec![
+        // A missing key is named in its table, at the table's first line.
+        (dotted.to_owned(), "source.dir", "camera[0].source.backend"),
+        (
+            with_backend.replace(
+                "calibration.pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }\n",
+                "",
+            ),
+            "calibration.profile",
+            "camera[0].calibration.pose",
+        ),
+        // `source.profile`, not the earlier `calibration.profile`.
+        (
+            format!("{with_backend}source.profile = \"x\"\n"),
+            "source.profile",
+            "camera[0].source.profile",
+        ),
+        // A commented-out line with the same key is not the one.
+        (
+            sectioned.replace(
+                "dir = \"/tmp\"",
+                "dir = \"/tmp\"\n# fps = 30\nfps = \"ten\"",
+            ),
+            "fps = \"ten\"",
+            "camera[0].source.fps",
+        ),
+        (
+            sectioned.replace(
+                "backend = \"replay\"",
+                "# was backend = \"v4l\"\nbackend = \"v4l\"",
+            ),
+            "backend = \"v4l\"",
+            "camera[0].source.backend",
+        ),
+        (
+            sectioned.replace(
+                "[freespace]",
+                "[publish]\n# max-subscribers = 4\nmax-subscribers = 0\n\n[freespace]",
+            ),
+            "max-subscribers = 0",
+            "publish.max-subscribers",
+        ),
+        (
+            with_backend.replace("source.backend = \"replay\"", "source.backend = 3"),
+            "source.backend",
+            "camera[0].source.backend",
+        ),
+    ];
+    for (text, line, key) in cases {
+        let err = parse(&text).expect_err(&text);
+        assert_names(&err, line_of(&text, line), key);
+    }
 }
 
 #[test]

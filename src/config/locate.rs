@@ -120,26 +120,99 @@ pub fn table_extent(text: &str, span: Range<usize>) -> Range<usize> {
 
 /// The location of the line defining `key` (the last path element, as written) inside `span`,
 /// e.g. to point an "unknown field `fps`" error at the `fps = …` line instead of its table.
-pub fn find_key_in(text: &str, span: Range<usize>, key: &str) -> Option<Location> {
+/// A line whose own key ends in `key` wins, and of those one inside `table` (a key path, when
+/// given: the table the error is about, so that `source.profile` is found, not an earlier
+/// `calibration.profile`); only then a `key = …` inside a line's inline table. Comment lines
+/// never match.
+pub fn find_key_in(
+    text: &str,
+    span: Range<usize>,
+    key: &str,
+    table: Option<&str>,
+) -> Option<Location> {
     let start = span.start.min(text.len());
     let end = span.end.min(text.len());
     if !text.is_char_boundary(start) || !text.is_char_boundary(end) {
         return None;
     }
+    let in_table = |loc: &Location| {
+        table.is_none_or(|t| t.is_empty() || loc.key.starts_with(&format!("{t}.")))
+    };
+    let mut own: Option<Location> = None;
+    let mut inline: Option<Location> = None;
     let mut pos = start;
     for raw_line in text[start..end].split_inclusive('\n') {
         let line = raw_line.trim_start();
         let lead = raw_line.len() - line.len();
-        for (i, _) in line.match_indices(key) {
-            let before_ok = i == 0 || line[..i].ends_with([',', '{', ' ', '.', '"']);
-            let after = line[i + key.len()..].trim_start_matches('"').trim_start();
-            if before_ok && after.starts_with('=') {
-                return Some(locate(text, pos + lead + i));
+        if !line.starts_with('#') {
+            if let Some(eq) = line.find('=') {
+                let own_key = normalise_key(&line[..eq]);
+                if own_key.rsplit('.').next() == Some(key) && own.is_none() {
+                    let loc = locate(text, pos + lead);
+                    if in_table(&loc) {
+                        own = Some(loc);
+                        break;
+                    }
+                }
+            }
+            for (i, _) in line.match_indices(key) {
+                let before_ok = i == 0 || line[..i].ends_with([',', '{', ' ', '.', '"']);
+                let after = line[i + key.len()..].trim_start_matches('"').trim_start();
+                let in_comment = line[..i].contains('#');
+                if before_ok && after.starts_with('=') && !in_comment && inline.is_none() {
+                    inline = Some(locate(text, pos + lead + i));
+                }
             }
         }
         pos += raw_line.len();
     }
+    own.or(inline)
+}
+
+/// Byte offset of `"value"` (or `'value'`) inside `span`, on a line that is not a comment and
+/// before any comment on its line.
+pub fn find_quoted_value(text: &str, span: Range<usize>, value: &str) -> Option<usize> {
+    let start = span.start.min(text.len());
+    let end = span.end.min(text.len());
+    let body = text.get(start..end)?;
+    let mut pos = start;
+    for line in body.split_inclusive('\n') {
+        let code = line.split('#').next().unwrap_or("");
+        for q in ['"', '\''] {
+            if let Some(i) = code.find(&format!("{q}{value}{q}")) {
+                return Some(pos + i);
+            }
+        }
+        pos += line.len();
+    }
     None
+}
+
+/// The key path of the table `span` is the value of: a header's path (`[camera.source]`), an
+/// inline table's key (`source = { … }`), or, for a dotted table (toml spans it by its first
+/// segment, `source` of `source.backend = …`), the path up to that segment, not the whole
+/// dotted key. For any other span, the path [`locate`] gives at its start.
+pub fn table_path(text: &str, span: Range<usize>) -> Location {
+    let mut loc = locate(text, span.start);
+    let word = text
+        .get(span.start.min(text.len())..span.end.min(text.len()))
+        .unwrap_or("")
+        .trim()
+        .trim_matches('"');
+    let bare = !word.is_empty()
+        && word
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if bare {
+        let segments: Vec<&str> = loc.key.split('.').collect();
+        let at = segments
+            .iter()
+            .rposition(|s| *s == word || s.strip_prefix(word).is_some_and(|r| r.starts_with('[')));
+        if let Some(i) = at {
+            loc.key = segments[..=i].join(".");
+        }
+    }
+    loc
 }
 
 fn classify<'a>(line: &'a str, array_counts: &mut HashMap<String, usize>) -> Line<'a> {
@@ -350,7 +423,7 @@ mod tests {
     #[test]
     fn a_key_is_found_inside_a_span() {
         let start = DOC.find("[camera.source]").unwrap();
-        let loc = find_key_in(DOC, start..DOC.len(), "backend").unwrap();
+        let loc = find_key_in(DOC, start..DOC.len(), "backend", None).unwrap();
         assert_eq!(
             loc,
             Location {
@@ -370,8 +443,8 @@ mod tests {
             &DOC[extent.clone()],
             "[camera.source]\nbackend = \"replay\"\n\n"
         );
-        assert_eq!(find_key_in(DOC, span, "backend"), None);
-        assert_eq!(find_key_in(DOC, extent, "backend").unwrap().line, 9);
+        assert_eq!(find_key_in(DOC, span, "backend", None), None);
+        assert_eq!(find_key_in(DOC, extent, "backend", None).unwrap().line, 9);
         // The last table runs to the end of the text.
         let last = DOC.find("[camera.calibration]").unwrap();
         assert_eq!(table_extent(DOC, last..last + 3).end, DOC.len());
@@ -382,10 +455,11 @@ mod tests {
         fn locate_never_panics(text in "\\PC{0,200}", offset in 0usize..300, len in 0usize..50) {
             let loc = locate(&text, offset);
             proptest::prop_assert!(loc.line >= 1);
-            let _ = find_key_in(&text, offset.min(text.len())..text.len(), "a");
+            let _ = find_key_in(&text, offset.min(text.len())..text.len(), "a", None);
             let extent = table_extent(&text, offset..offset + len);
             proptest::prop_assert!(extent.start <= extent.end && extent.end <= text.len());
-            let _ = find_key_in(&text, extent, "a");
+            let _ = find_key_in(&text, extent, "a", Some("b"));
+            let _ = table_path(&text, offset..offset + len);
             let _ = line_of(&text, offset);
         }
     }

@@ -153,13 +153,15 @@ impl Doc<'_> {
     }
 
     /// At the line defining `key` inside the table `span` starts (see
-    /// [`locate::table_extent`]), else at the span's start.
+    /// [`locate::table_extent`]), else at the table's own line ([`Self::at_table`]).
     fn at_key(&self, span: Range<usize>, key: &str, kind: ConfigErrorKind) -> ConfigError {
-        let found = locate::find_key_in(self.text, span.clone(), key).or_else(|| {
+        let table = locate::table_path(self.text, span.clone()).key;
+        let found = locate::find_key_in(self.text, span.clone(), key, Some(&table)).or_else(|| {
             locate::find_key_in(
                 self.text,
                 locate::table_extent(self.text, span.clone()),
                 key,
+                Some(&table),
             )
         });
         match found {
@@ -169,7 +171,20 @@ impl Doc<'_> {
                 key: loc.key,
                 kind,
             },
-            None => self.at(span.start, kind),
+            None => self.at_table(span, kind),
+        }
+    }
+
+    /// At the line `span` starts on, named by the table it is the value of
+    /// ([`locate::table_path`]: `camera[0].source` for a dotted `source.dir = …`, not
+    /// `camera[0].source.dir`).
+    fn at_table(&self, span: Range<usize>, kind: ConfigErrorKind) -> ConfigError {
+        let loc = locate::table_path(self.text, span);
+        ConfigError {
+            file: self.file.to_path_buf(),
+            line: Some(loc.line),
+            key: loc.key,
+            kind,
         }
     }
 
@@ -204,8 +219,12 @@ impl Doc<'_> {
         if let Some(field) = quoted_after(&message, "in `") {
             return self.at_key(span, &field, kind);
         }
+        // `SourceConfig`'s own check of its `backend` key.
+        if message.starts_with("backend must be") {
+            return self.at_key(span, "backend", kind);
+        }
         if let Some(field) = quoted_after(&message, "missing field `") {
-            let mut e = self.at(span.start, kind);
+            let mut e = self.at_table(span, kind);
             e.key = if e.key.is_empty() {
                 field
             } else {
@@ -214,13 +233,14 @@ impl Doc<'_> {
             return e;
         }
         if let Some(variant) = quoted_after(&message, "unknown variant `") {
-            // Usually the value of `backend = "…"`; point at that line.
+            // Usually the value of `backend = "…"`: the line where it stands quoted, outside
+            // a comment.
             let table = locate::table_extent(self.text, span.clone());
-            if let Some(pos) = self.text.get(table).and_then(|s| s.find(&variant)) {
-                return self.at(span.start + pos, kind);
+            if let Some(at) = locate::find_quoted_value(self.text, table, &variant) {
+                return self.at(at, kind);
             }
         }
-        self.at(span.start, kind)
+        self.at_table(span, kind)
     }
 }
 
