@@ -646,20 +646,23 @@ impl EnvelopeShare {
     /// From per-camera (cells, outside) of the period, in the order of `snap`'s cameras;
     /// `None` without cells.
     fn of(period: &[(u64, u64)], snap: &[StatsSnapshot]) -> Option<Self> {
+        // A worker adds a frame's cells, then its vetoed cells: read in between, a period
+        // can hold the second without the first. Never more outside than cells.
+        let period: Vec<(u64, u64)> = period.iter().map(|&(c, o)| (c, o.min(c))).collect();
         let (cells, outside) = period.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         if cells == 0 {
             return None;
         }
-        let highest = (period.len() > 1)
-            .then(|| {
-                period
-                    .iter()
-                    .zip(snap)
-                    .filter(|((c, _), _)| *c > 0)
-                    .map(|((c, o), s)| (s.id.clone(), *o as f64 / *c as f64))
-                    .max_by(|a, b| a.1.total_cmp(&b.1))
-            })
-            .flatten();
+        // The first camera with the highest share, when some camera has any.
+        let mut highest: Option<(String, f64)> = None;
+        if period.len() > 1 {
+            for ((c, o), s) in period.iter().zip(snap) {
+                let share = *o as f64 / (*c).max(1) as f64;
+                if *o > 0 && highest.as_ref().is_none_or(|h| share > h.1) {
+                    highest = Some((s.id.clone(), share));
+                }
+            }
+        }
         Some(Self {
             all: outside as f64 / cells as f64,
             highest,
@@ -905,6 +908,18 @@ mod tests {
         // A camera without cells in the period is not the highest; one camera names none.
         let share = EnvelopeShare::of(&[(0, 0), (100, 1), (0, 0)], &snap).unwrap();
         assert_eq!(share.highest, Some(("left".to_owned(), 0.01)));
+        // A tie names the first; nothing vetoed names none; a torn read never exceeds 100 %.
+        let share = EnvelopeShare::of(&[(100, 0), (100, 20), (100, 20)], &snap).unwrap();
+        assert_eq!(share.highest, Some(("left".to_owned(), 0.2)));
+        assert_eq!(
+            EnvelopeShare::of(&[(100, 0), (50, 0)], &snap[..2])
+                .unwrap()
+                .highest,
+            None
+        );
+        let torn = EnvelopeShare::of(&[(10, 30), (100, 0)], &snap[..2]).unwrap();
+        assert_eq!(torn.highest, Some(("front".to_owned(), 1.0)));
+        assert!((torn.all - 10.0 / 110.0).abs() < 1e-12, "{torn:?}");
         assert_eq!(
             EnvelopeShare::of(&[(100, 50)], &snap[..1]).unwrap().highest,
             None

@@ -154,6 +154,10 @@ impl FrameProcessor for DaemonProcessor {
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
         seg.segment(frame.view(), &mut out.seg)?;
         let t1 = monotonic_ns();
+        debug_assert!(
+            camera < self.stages.envelope.len(),
+            "StageTimes::new(cameras) sizes the envelope counts"
+        );
         if let Some(counts) = self.stages.envelope.get(camera) {
             counts
                 .cells
