@@ -1238,17 +1238,25 @@ mod learned {
         );
         if let Some(w) = &widened {
             model.provenance.notes += &format!(
-                "; grass envelope widened to {} labelled grass blocks ({} were outside it)",
-                w.grass, w.outside
+                "; grass envelope widened to {} labelled grass blocks ({} were outside it, {} still are)",
+                w.grass, w.outside, w.still_outside
             );
         }
         model.save(&args.out)?;
         println!("{model_name} -> {}", args.out.display());
         if let Some(w) = &widened {
             println!(
-                "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's; widened to take them in{}",
+                "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's; widened to take them in{}{}",
                 w.outside,
                 w.grass,
+                if w.still_outside > 0 {
+                    format!(
+                        " bar the {} most extreme (0.1 % at each end of a range, left out in case they are labelling slips; they stay obstacles)",
+                        w.still_outside
+                    )
+                } else {
+                    String::new()
+                },
                 if w.moved.is_empty() {
                     String::new()
                 } else {
@@ -1284,6 +1292,9 @@ mod learned {
     struct Widened {
         grass: usize,
         outside: usize,
+        /// Outside the widened envelope too: the most extreme labelled blocks, left out
+        /// ([`crate::vision::envelope::TRIMMED_SHARE`]).
+        still_outside: usize,
         /// Each range or bound that moved, as "name lo->lo'" / "name hi->hi'".
         moved: Vec<String>,
     }
@@ -1332,15 +1343,19 @@ mod learned {
             grass.add_frame(lp.features(), g.cols, g.rows, labels);
             progress.step();
         }
-        let outside = grass
-            .x
-            .chunks_exact(crate::vision::features::NUM_FEATURES)
-            .filter(|row| !checker.contains(row))
-            .count();
+        let outside_of = |c: &crate::vision::envelope::Checker| {
+            grass.grass_rows().filter(|row| !c.contains(row)).count()
+        };
+        let outside = outside_of(&checker);
         let mut widened = envelope.clone();
         let n = widened
             .widen(&grass)
             .map_err(|e| bad(format!("{model_name}: {e}")))?;
+        let still_outside = outside_of(
+            &widened
+                .checker()
+                .map_err(|e| bad(format!("{model_name}: {e}")))?,
+        );
         let mut moved = Vec::new();
         for (a, b) in envelope.bounds.iter().zip(&widened.bounds) {
             if b.lo < a.lo {
@@ -1361,6 +1376,7 @@ mod learned {
         Ok(Some(Widened {
             grass: n,
             outside,
+            still_outside,
             moved,
         }))
     }

@@ -20,7 +20,7 @@
 //!
 //! One joint bound beside them, [`ColourOrTexture`]: grass shows colour or texture, so a block
 //! needs `max(mean_colour_saturation / s, intensity_cv / c)` (each over its grass median) at
-//! least as high as the training grass block at the 0.1 % quantile ([`JOINT_LOW_QUANTILE`];
+//! least as high as the training grass block at the 0.1 % quantile ([`TRIMMED_SHARE`];
 //! the one bound that is a quantile, not the extreme). A grey surface with a camera's noise
 //! lies inside each single range; only its colour and its texture are never both so low
 //! together in grass. Two choices make the bound hold such a surface (README, Accuracy):
@@ -32,8 +32,9 @@
 //! - the quantile: ycor-dev's single dullest grass block sits at half the value of the one at
 //!   0.1 %, and as the bound it let dark grey with noise of σ 4 per channel through.
 //!
-//! Together they veto 8 % of ycor-dev's held-out obstacle blocks instead of 0.05 %, for
-//! 0.09 % of its held-out grass blocks instead of 0.006 %. A grey with a tint as colourful
+//! Together they veto 8 % of ycor-dev's held-out obstacle blocks, for 0.09 % of its held-out
+//! grass blocks; the bound before them (per-pixel saturation, at the minimum) vetoed 0.05 %
+//! and 0.006 %. A grey with a tint as colourful
 //! as the median grass (a beige path) still passes the envelope: the classifier decides it.
 //!
 //! The envelope is applied after the neighbour spread, as the last word: a vetoed cell scores
@@ -41,7 +42,9 @@
 //! neighbours.
 //!
 //! `grassd calibrate` widens the envelope to the new camera's labelled grass: grass a person
-//! labelled is verified.
+//! labelled is verified, bar the most extreme [`TRIMMED_SHARE`] at each end of every range when
+//! there are 1000 labelled grass blocks or more (a slip of the labelling brush over a path
+//! must not widen a range for good); calibrate reports how many it left out.
 
 use serde::{Deserialize, Serialize};
 
@@ -152,7 +155,7 @@ pub struct Bound {
 
 /// "Grass shows colour or texture": `max(a / scale_a, b / scale_b) >= lo` for the two
 /// `features` (block features or [`MEAN_COLOUR_SATURATION`]), with each scale the quantity's
-/// grass median and `lo` the [`JOINT_LOW_QUANTILE`] quantile of the grass blocks' values.
+/// grass median and `lo` the [`TRIMMED_SHARE`] quantile of the grass blocks' values.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ColourOrTexture {
@@ -252,14 +255,23 @@ impl GrassEnvelope {
         })
     }
 
-    /// Widens every range to cover the grass blocks of `set` too; returns how many there were.
+    /// Widens every range and the joint bound to cover the grass blocks of `set` too, bar the
+    /// [`TRIMMED_SHARE`] most extreme at each end (none with fewer than 1000 blocks); returns
+    /// how many grass blocks there were.
     ///
     /// # Errors
     /// The envelope does not resolve ([`Self::checker`]).
     pub fn widen(&mut self, set: &BlockSet) -> Result<usize, String> {
         let checker = self.checker()?;
-        let idx: Vec<usize> = checker.bounds.iter().map(|b| b.0).collect();
-        let n = widen_bounds(set, &idx, &mut self.bounds);
+        let n = set.grass_rows().count();
+        for (&(f, _, _), b) in checker.bounds.iter().zip(self.bounds.iter_mut()) {
+            // A few frames labelled by hand: the most extreme 0.1 % at each end (a labelling
+            // slip over a path or a post) do not move the range; NaN widens nothing.
+            if let Some((lo, hi)) = trimmed_range(set.grass_rows().map(|r| r[f])) {
+                b.lo = b.lo.min(lo);
+                b.hi = b.hi.max(hi);
+            }
+        }
         if let (Some(j), Some((jidx, inv, _))) = (&mut self.colour_or_texture, checker.joint) {
             // The same quantile as the fit, of the new grass: one odd block in a thousand
             // (a mislabel) does not lower it. NaN rows widen nothing (and are outside anyway).
@@ -333,20 +345,32 @@ impl GrassEnvelope {
 /// sits at half the value of the one at 0.1 %, and with it as the bound dark grey with noise of
 /// σ 4 per channel passed (computed on the dumped block features); at 0.1 % the bound vetoes
 /// 0.09 % of held-out grass and 8 % of obstacle blocks, against 0.006 % and 3 % at the minimum
-/// (3 folds of ycor-dev's train + validation frames; README, Accuracy). With fewer than 1000
+/// (both with the mean colour's term; 3 folds of ycor-dev's train + validation frames; README,
+/// Accuracy). With fewer than 1000
 /// blocks it is the minimum.
-pub const JOINT_LOW_QUANTILE: f64 = 0.001;
+///
+/// [`GrassEnvelope::widen`] (`grassd calibrate`) trims the same share at each end of the new
+/// camera's labelled grass before it widens a range: a few hand-labelled frames, where one
+/// slip of the brush over a path would otherwise widen the range for good. The fit's ranges
+/// are not trimmed (they are the training grass's whole span).
+pub const TRIMMED_SHARE: f64 = 0.001;
 
-/// The [`JOINT_LOW_QUANTILE`] quantile of the finite `values` (the value at index
+/// The [`TRIMMED_SHARE`] quantile of the finite `values` (the value at index
 /// `floor(n * q)` in ascending order); `None` without a finite value.
 fn low_quantile(values: impl Iterator<Item = f32>) -> Option<f32> {
+    trimmed_range(values).map(|(lo, _)| lo)
+}
+
+/// The finite `values`' range without the `floor(n * TRIMMED_SHARE)` lowest and as many
+/// highest; `None` without a finite value.
+fn trimmed_range(values: impl Iterator<Item = f32>) -> Option<(f32, f32)> {
     let mut v: Vec<f32> = values.filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return None;
     }
-    let k = ((v.len() as f64 * JOINT_LOW_QUANTILE) as usize).min(v.len() - 1);
-    let (_, kth, _) = v.select_nth_unstable_by(k, f32::total_cmp);
-    Some(*kth)
+    v.sort_unstable_by(f32::total_cmp);
+    let k = ((v.len() as f64 * TRIMMED_SHARE) as usize).min((v.len() - 1) / 2);
+    Some((v[k], v[v.len() - 1 - k]))
 }
 
 /// Widens `bounds` (feature `idx[i]` into `bounds[i]`) to cover every grass row of `set`;
@@ -593,6 +617,28 @@ mod tests {
         let mut many = env.clone();
         many.widen(&set).unwrap();
         assert_eq!(many.colour_or_texture, env.colour_or_texture);
+        // The ranges too: one block of 2000 far brighter than the rest does not widen
+        // `intensity`, one alone does.
+        let mut bright = rows.clone();
+        bright[5] = row(&[("intensity", 0.99)]);
+        let mut trimmed = env.clone();
+        let mut new = BlockSet::default();
+        new.add_frame(&bright.concat(), 2000, 1, vec![Some(true); 2000]);
+        trimmed.widen(&new).unwrap();
+        let hi = |e: &GrassEnvelope| {
+            e.bounds
+                .iter()
+                .find(|b| b.feature == "intensity")
+                .unwrap()
+                .hi
+        };
+        assert_eq!(hi(&trimmed), hi(&env));
+        let mut alone = env.clone();
+        let mut one = BlockSet::default();
+        one.add_frame(&bright[5], 1, 1, [Some(true)]);
+        alone.widen(&one).unwrap();
+        assert_eq!(hi(&alone), 0.99);
+        assert_eq!(trimmed_range([1.0, 5.0, 3.0].into_iter()), Some((1.0, 5.0)));
         assert_eq!(
             low_quantile([f32::NAN, 3.0, f32::INFINITY].into_iter()),
             Some(3.0)
