@@ -153,6 +153,12 @@ fn errors_in_dotted_tables_and_beside_comments_name_their_own_line_and_key() {
             "source.backend",
             "camera[0].source.backend",
         ),
+        // Inside an inline table: the inner key.
+        (
+            sectioned.replace("[freespace]\nbins = 720", "freespace = { bins = 720, binz = 3 }"),
+            "binz",
+            "freespace.binz",
+        ),
     ];
     for (text, line, key) in cases {
         let err = parse(&text).expect_err(&text);

@@ -160,7 +160,9 @@ pub fn find_key_in(
                 let after = line[i + key.len()..].trim_start_matches('"').trim_start();
                 let in_comment = line[..i].contains('#');
                 if before_ok && after.starts_with('=') && !in_comment && inline.is_none() {
-                    inline = Some(locate(text, pos + lead + i));
+                    // Just past its `=`: there the inner key is the one being defined.
+                    let value = line.len() - after.len() + 1;
+                    inline = Some(locate(text, pos + lead + value));
                 }
             }
         }
