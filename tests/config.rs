@@ -153,6 +153,15 @@ fn errors_in_dotted_tables_and_beside_comments_name_their_own_line_and_key() {
             "source.backend",
             "camera[0].source.backend",
         ),
+        // A fault's bad kind in a `[[camera.source.faults]]` table, numbered in its camera.
+        (
+            sectioned.replace(
+                "[camera.calibration]",
+                "[[camera.source.faults]]\nat-frame = 1\nkind = \"stal\"\n[camera.calibration]",
+            ),
+            "kind = \"stal\"",
+            "camera[0].source.faults[0].kind",
+        ),
         // Inside an inline table: the inner key.
         (
             sectioned.replace("[freespace]\nbins = 720", "freespace = { bins = 720, binz = 3 }"),

@@ -109,13 +109,34 @@ pub fn table_extent(text: &str, span: Range<usize>) -> Range<usize> {
         Some(nl) => pos += nl + 1,
         None => return start..text.len(),
     }
+    // A header's sub-tables (`[[camera.source.faults]]` under `[camera.source]`) are part of it.
+    let own = header_name(text.get(start..).unwrap_or(""));
     for line in text[pos..].split_inclusive('\n') {
         if line.trim_start().starts_with('[') {
-            return start..pos;
+            let inside = match (&own, header_name(line)) {
+                (Some(own), Some(name)) => name.starts_with(&format!("{own}.")),
+                _ => false,
+            };
+            if !inside {
+                return start..pos;
+            }
         }
         pos += line.len();
     }
     start..text.len()
+}
+
+/// The normalised table name of a header at the start of `text` (`[a.b]`, `[[a.b]]`).
+fn header_name(text: &str) -> Option<String> {
+    let t = text.trim_start();
+    let (open, close) = if t.starts_with("[[") {
+        ("[[", "]]")
+    } else {
+        ("[", "]")
+    };
+    let body = t.strip_prefix(open)?;
+    let end = body.find(close)?;
+    Some(normalise_key(&body[..end]))
 }
 
 /// The location of the line defining `key` (the last path element, as written) inside `span`,
@@ -217,43 +238,51 @@ pub fn table_path(text: &str, span: Range<usize>) -> Location {
     loc
 }
 
+/// `name` (a header's table) with the longest array it lies in numbered by its current
+/// element: `camera.source` -> `camera[1].source`. `nested_only`: not the array itself.
+fn in_current_element(
+    name: &str,
+    array_counts: &HashMap<String, usize>,
+    nested_only: bool,
+) -> String {
+    let mut best: Option<(&str, usize)> = None;
+    for (array, count) in array_counts.iter() {
+        if let Some(rest) = name.strip_prefix(array.as_str()) {
+            if ((rest.is_empty() && !nested_only) || rest.starts_with('.'))
+                && best.is_none_or(|(b, _)| b.len() < array.len())
+            {
+                best = Some((array.as_str(), *count));
+            }
+        }
+    }
+    match best {
+        Some((array, count)) => format!(
+            "{array}[{}]{}",
+            count.saturating_sub(1),
+            &name[array.len()..]
+        ),
+        None => name.to_owned(),
+    }
+}
+
 fn classify<'a>(line: &'a str, array_counts: &mut HashMap<String, usize>) -> Line<'a> {
     let t = line.trim_start();
     if t.starts_with("[[") {
         if let Some(close) = t.find("]]") {
             let name = normalise_key(&t[2..close]);
-            let n = array_counts.entry(name.clone()).or_insert(0);
+            // `[[camera.source.faults]]` under `[[camera]]`: an array of the current element,
+            // numbered within it.
+            let path = in_current_element(&name, array_counts, true);
+            let n = array_counts.entry(path.clone()).or_insert(0);
             let index = *n;
             *n += 1;
-            // Nested array tables under the current element are not tracked further.
-            return Line::Header(format!("{name}[{index}]"));
+            return Line::Header(format!("{path}[{index}]"));
         }
     } else if t.starts_with('[') {
         if let Some(close) = t.find(']') {
             let name = normalise_key(&t[1..close]);
             // `[camera.source]` after `[[camera]]`: the source of the current element.
-            let mut best: Option<(&str, usize)> = None;
-            for (array, count) in array_counts.iter() {
-                let prefixed = name.strip_prefix(array.as_str());
-                if let Some(rest) = prefixed {
-                    if (rest.is_empty() || rest.starts_with('.'))
-                        && best.is_none_or(|(b, _)| b.len() < array.len())
-                    {
-                        best = Some((array.as_str(), *count));
-                    }
-                }
-            }
-            let path = match best {
-                Some((array, count)) => {
-                    format!(
-                        "{array}[{}]{}",
-                        count.saturating_sub(1),
-                        &name[array.len()..]
-                    )
-                }
-                None => name,
-            };
-            return Line::Header(path);
+            return Line::Header(in_current_element(&name, array_counts, false));
         }
     } else if !t.starts_with('#') {
         if let Some(eq) = find_eq(line) {
@@ -447,6 +476,14 @@ mod tests {
         );
         assert_eq!(find_key_in(DOC, span, "backend", None), None);
         assert_eq!(find_key_in(DOC, extent, "backend", None).unwrap().line, 9);
+        // A sub-table belongs to its parent's extent, a sibling does not.
+        let nested = "[a]\nx = 1\n[[a.b]]\ny = 2\n[c]\nz = 3\n";
+        assert_eq!(
+            &nested[table_extent(nested, 0..3)],
+            "[a]\nx = 1\n[[a.b]]\ny = 2\n"
+        );
+        assert_eq!(header_name(" [[ a . \"b\" ]]"), Some("a.b".into()));
+        assert_eq!(header_name("x = 1"), None);
         // The last table runs to the end of the text.
         let last = DOC.find("[camera.calibration]").unwrap();
         assert_eq!(table_extent(DOC, last..last + 3).end, DOC.len());

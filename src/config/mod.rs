@@ -215,6 +215,15 @@ impl Doc<'_> {
         if let Some(field) = quoted_after(&message, "unknown field `") {
             return self.at_key(span, &field, kind);
         }
+        if let Some(variant) = quoted_after(&message, "unknown variant `") {
+            // The value of `backend = "…"` or of a fault's `kind` (also in a
+            // `[[camera.source.faults]]` table): the line where it stands quoted, outside a
+            // comment.
+            let table = locate::table_extent(self.text, span.clone());
+            if let Some(at) = locate::find_quoted_value(self.text, table, &variant) {
+                return self.at(at, kind);
+            }
+        }
         // A camera source's own table (see `SourceConfig`'s Deserialize): "… in `fps`".
         if let Some(field) = quoted_after(&message, "in `") {
             return self.at_key(span, &field, kind);
@@ -231,14 +240,6 @@ impl Doc<'_> {
                 format!("{}.{field}", e.key)
             };
             return e;
-        }
-        if let Some(variant) = quoted_after(&message, "unknown variant `") {
-            // Usually the value of `backend = "…"`: the line where it stands quoted, outside
-            // a comment.
-            let table = locate::table_extent(self.text, span.clone());
-            if let Some(at) = locate::find_quoted_value(self.text, table, &variant) {
-                return self.at(at, kind);
-            }
         }
         self.at_table(span, kind)
     }
