@@ -83,6 +83,17 @@
 //! three runs (p10 0.53-0.54), the previous default (depth 4 x 120, subsample 2) 0.88 / 1.00 /
 //! 0.88 ms (p10 0.82-0.83) interleaved with them.
 //!
+//! The grass envelope (`vision::envelope`, in every shipped model since 2026-12-22; its joint
+//! bound as of 2026-12-24), fitted on each fold's training frames and on all train +
+//! validation frames for the test frames, as `grassd train` does (`--only envelope`,
+//! 2026-12-24, a faster host):
+//! ```text
+//! | trees own-block + coarse patch, train+val, 3-fold threshold, neighbour spread 1, grass envelope | 0.953 | 0.760 | 0.856 | 0.502 | 0.940 |  | 0.950 / 0.722 | 486 (126) | 420.4 |
+//! ```
+//! Its threshold lands at a higher grass recall on these 26 frames than the row without it
+//! (0.953 against 0.945), so its obstacle recall there is lower; AUC -0.002, out of fold
+//! 0.722 against 0.737.
+//!
 //! # Grouped cross-validation (the figures the choices were made on)
 //! `cargo run --release --all-features --example accuracy_study -- --data ../shared/datasets/ycor-dev --subsample 2 --cv 1 --only "own,own d6 r100 lr0.1 h40"`
 //! (`--only` takes a comma list of the config names below). Five folds over the 124
@@ -262,8 +273,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use grassd::frame::{load_mask, load_rgb, RgbImage};
 use grassd::vision::classifier::{
-    Classifier, GaussianRatio, Logistic, Mahalanobis, Samples, TreeParams, Trees,
+    BlockSet, Classifier, GaussianRatio, Logistic, Mahalanobis, Samples, TreeParams, Trees,
 };
+use grassd::vision::envelope::{Checker, GrassEnvelope};
 use grassd::vision::features::{
     FeatureConfig, FeatureExtractor, FEATURE_NAMES, FIRST_CONTEXT_FEATURE, FIRST_PATCH_FEATURE,
     NUM_FEATURES,
@@ -1078,21 +1090,27 @@ fn main() -> anyhow::Result<()> {
             train_s,
         });
     }
-    if args
-        .only
-        .as_ref()
-        .is_none_or(|o| "kfold".contains(o.as_str()))
-    {
+    let trees = grassd::vision::classifier::ClassifierKind::Trees;
+    let default = trees.default_features();
+    let only = |name: &str| args.only.as_ref().is_none_or(|o| name.contains(o.as_str()));
+    if only("kfold") {
         // Without and with the neighbour spread `grassd train` gives the trees.
-        let trees = grassd::vision::classifier::ClassifierKind::Trees;
         for spread in [NeighbourSpread::default(), trees.default_spread()] {
-            rows.push(kfold_row(&args, &frames, &own, cfg, &crops, spread)?);
+            rows.push(kfold_row(&args, &frames, &own, cfg, &crops, spread, false)?);
         }
         // What `grassd train` builds: own features + the coarse patch, with the spread.
-        let default = trees.default_features();
         for spread in [NeighbourSpread::default(), trees.default_spread()] {
-            rows.push(kfold_row(&args, &frames, &default, cfg, &crops, spread)?);
+            rows.push(kfold_row(
+                &args, &frames, &default, cfg, &crops, spread, false,
+            )?);
         }
+    }
+    if only("kfold envelope") {
+        // What `grassd train` ships: the same with the grass envelope, fitted per fold.
+        let spread = trees.default_spread();
+        rows.push(kfold_row(
+            &args, &frames, &default, cfg, &crops, spread, true,
+        )?);
     }
     if args
         .only
@@ -1108,8 +1126,24 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The grass envelope `grassd train` fits on the grass rows among `x` (DIM-wide).
+fn envelope_of(x: &[f32], y: &[bool]) -> anyhow::Result<Checker> {
+    let mut set = BlockSet::default();
+    let rows: Vec<f32> = x
+        .chunks_exact(DIM)
+        .flat_map(|r| r[..NUM_FEATURES].iter().copied())
+        .collect();
+    set.add_frame(&rows, y.len(), 1, y.iter().map(|&g| Some(g)));
+    GrassEnvelope::fit(&set)
+        .context("no grass to fit an envelope on")?
+        .checker()
+        .map_err(anyhow::Error::msg)
+}
+
 /// Trees on train + validation frames; the threshold from 3-fold out-of-fold scores over those
 /// frames (folds by frame group), applied to the model trained on all of them; test as usual.
+/// With `envelope`, each fold's scores (and the test frames') are vetoed by the grass envelope
+/// of the frames that fold's trees were trained on, as `grassd train` does.
 fn kfold_row(
     args: &Args,
     frames: &[FrameBlocks],
@@ -1117,6 +1151,7 @@ fn kfold_row(
     cfg: FeatureConfig,
     crops: &[RgbImage],
     spread: NeighbourSpread,
+    envelope: bool,
 ) -> anyhow::Result<Row> {
     let t0 = Instant::now();
     // The folds `grassd train` uses (frame numbers within 20 share a fold).
@@ -1131,8 +1166,9 @@ fn kfold_row(
             own,
             TreeParams::default(),
         )?);
+        let veto = envelope.then(|| envelope_of(&x, &y)).transpose()?;
         for f in pool.iter().filter(|f| fold_of(f) == k) {
-            let (sv, yv) = spread_scores(&clf, f, spread);
+            let (sv, yv) = spread_scores(&clf, f, spread, veto.as_ref());
             oof_s.extend(sv);
             oof_y.extend(yv);
         }
@@ -1144,9 +1180,10 @@ fn kfold_row(
         own,
         TreeParams::default(),
     )?);
+    let veto = envelope.then(|| envelope_of(&x, &y)).transpose()?;
     let (mut ste, mut yte) = (Vec::new(), Vec::new());
     for f in frames.iter().filter(|f| f.part == Part::Test) {
-        let (sv, yv) = spread_scores(&clf, f, spread);
+        let (sv, yv) = spread_scores(&clf, f, spread, veto.as_ref());
         ste.extend(sv);
         yte.extend(yv);
     }
@@ -1159,8 +1196,9 @@ fn kfold_row(
     Ok(Row {
         name: if spread.weight > 0.0 {
             format!(
-                "trees {set}, train+val, 3-fold threshold, neighbour spread {}",
-                spread.weight
+                "trees {set}, train+val, 3-fold threshold, neighbour spread {}{}",
+                spread.weight,
+                if envelope { ", grass envelope" } else { "" }
             )
         } else {
             format!("trees {set}, train+val, 3-fold threshold")
@@ -1351,17 +1389,21 @@ fn labelled_rows(
 }
 
 /// Scores of a frame's labelled cells as the pipeline computes them (every cell scored, then
-/// spread over neighbours), with their labels.
+/// spread over neighbours, then the grass envelope's veto if given), with their labels.
 fn spread_scores(
     clf: &Classifier,
     f: &FrameBlocks,
     spread: NeighbourSpread,
+    envelope: Option<&Checker>,
 ) -> (Vec<f32>, Vec<bool>) {
     let cells = f.cols * f.rows;
     let mut raw = vec![0f32; cells];
     clf.score_all(&f.features, DIM, &mut raw);
     let mut out = vec![0f32; cells];
     spread.apply(f.cols, f.rows, &raw, &mut out);
+    if let Some(c) = envelope {
+        c.veto(&f.features, DIM, &mut out);
+    }
     f.labels
         .iter()
         .zip(out)
