@@ -162,6 +162,35 @@ fn errors_in_dotted_tables_and_beside_comments_name_their_own_line_and_key() {
             "kind = \"stal\"",
             "camera[0].source.faults[0].kind",
         ),
+        // A bad value in the second of two fault tables: that one, numbered.
+        (
+            sectioned.replace(
+                "[camera.calibration]",
+                "[[camera.source.faults]]\nat-frame = 1\nkind = \"corrupt\"\n[[camera.source.faults]]\nat-frame = \"x\"\nkind = \"corrupt\"\n[camera.calibration]",
+            ),
+            "at-frame = \"x\"",
+            "camera[0].source.faults[1].at-frame",
+        ),
+        // A written initial backoff above the default maximum: at the key that is written.
+        (
+            sectioned.replace(
+                "[freespace]",
+                "[fail-safe]\nreopen-backoff-initial-ms = 9000\n\n[freespace]",
+            ),
+            "reopen-backoff-initial-ms",
+            "fail-safe.reopen-backoff-initial-ms",
+        ),
+        // Quoted keys in nested inline tables.
+        (
+            with_backend
+                .replace("calibration.profile = \"dfk21af04\"\n", "")
+                .replace(
+                    "calibration.pose = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = 45.0, roll = 0.0 }",
+                    "calibration = { \"profile\" = \"dfk21af04\", \"pose\" = { x = 0.0, y = 0.0, z = 0.75, yaw = 0.0, pitch = \"a\", roll = 0.0 } }",
+                ),
+            "\"pose\"",
+            "camera[0].calibration.pose.pitch",
+        ),
         // Inside an inline table: the inner key.
         (
             sectioned.replace("[freespace]\nbins = 720", "freespace = { bins = 720, binz = 3 }"),

@@ -192,21 +192,63 @@ pub fn find_key_in(
     own.or(inline)
 }
 
+/// The location of the first line inside `span`, not a comment, whose own key ends in `key`
+/// and whose value starts with `value` as written (`at-frame = "x"`): which of several
+/// same-named keys (one per `[[camera.source.faults]]` table) holds a bad value.
+pub fn find_key_with_value(
+    text: &str,
+    span: Range<usize>,
+    key: &str,
+    value: &str,
+) -> Option<Location> {
+    lines_in(text, span).find_map(|(pos, raw_line)| {
+        let line = raw_line.trim_start();
+        let eq = line.find('=').filter(|_| !line.starts_with('#'))?;
+        (normalise_key(&line[..eq]).rsplit('.').next() == Some(key)
+            && line[eq + 1..].trim_start().starts_with(value))
+        .then(|| locate(text, pos + raw_line.len() - line.len()))
+    })
+}
+
+/// The lines of `text` inside `span` (from its start, whole lines as `split_inclusive`
+/// gives them), each with its byte offset; none if `span` is not on character boundaries.
+fn lines_in(text: &str, span: Range<usize>) -> impl Iterator<Item = (usize, &str)> {
+    let start = span.start.min(text.len());
+    let end = span.end.min(text.len());
+    let body = text.get(start..end).unwrap_or("");
+    body.split_inclusive('\n').scan(start, |pos, line| {
+        let at = *pos;
+        *pos += line.len();
+        Some((at, line))
+    })
+}
+
+/// The location of the first table header inside `span` whose name ends in `.key`
+/// (`[[camera.source.faults]]` for `faults`), named without its element number: which of
+/// several such tables an error is about is not known here.
+pub fn find_header_in(text: &str, span: Range<usize>, key: &str) -> Option<Location> {
+    let suffix = format!(".{key}");
+    let (pos, _) = lines_in(text, span)
+        .find(|(_, line)| header_name(line).is_some_and(|n| n.ends_with(&suffix)))?;
+    let mut loc = locate(text, pos);
+    if loc.key.ends_with(']') {
+        if let Some(open) = loc.key.rfind('[') {
+            loc.key.truncate(open);
+        }
+    }
+    Some(loc)
+}
+
 /// Byte offset of `"value"` (or `'value'`) inside `span`, on a line that is not a comment and
 /// before any comment on its line.
 pub fn find_quoted_value(text: &str, span: Range<usize>, value: &str) -> Option<usize> {
-    let start = span.start.min(text.len());
-    let end = span.end.min(text.len());
-    let body = text.get(start..end)?;
-    let mut pos = start;
-    for line in body.split_inclusive('\n') {
+    for (pos, line) in lines_in(text, span) {
         let code = line.split('#').next().unwrap_or("");
         for q in ['"', '\''] {
             if let Some(i) = code.find(&format!("{q}{value}{q}")) {
                 return Some(pos + i);
             }
         }
-        pos += line.len();
     }
     None
 }
@@ -330,7 +372,9 @@ fn inline_key(line: &str, eq: usize, col: usize) -> Option<String> {
     for c in upto.chars() {
         match (quote, c) {
             (Some(q), c) if c == q => quote = None,
-            (Some(_), _) => {}
+            // A quoted key's text (`"pose" = { … }`); a quoted value's is cleared at the next
+            // `,` or `}`.
+            (Some(_), c) => current.push(c),
             (None, '"' | '\'') => quote = Some(c),
             (None, '{') => {
                 depth_keys.push(None);
@@ -499,6 +543,9 @@ mod tests {
             proptest::prop_assert!(extent.start <= extent.end && extent.end <= text.len());
             let _ = find_key_in(&text, extent, "a", Some("b"));
             let _ = table_path(&text, offset..offset + len);
+            let _ = find_quoted_value(&text, offset..offset + len, "a");
+            let _ = find_key_with_value(&text, offset..text.len(), "a", "\"");
+            let _ = find_header_in(&text, offset..offset + len, "a");
             let _ = line_of(&text, offset);
         }
     }

@@ -156,14 +156,13 @@ impl Doc<'_> {
     /// [`locate::table_extent`]), else at the table's own line ([`Self::at_table`]).
     fn at_key(&self, span: Range<usize>, key: &str, kind: ConfigErrorKind) -> ConfigError {
         let table = locate::table_path(self.text, span.clone()).key;
-        let found = locate::find_key_in(self.text, span.clone(), key, Some(&table)).or_else(|| {
-            locate::find_key_in(
-                self.text,
-                locate::table_extent(self.text, span.clone()),
-                key,
-                Some(&table),
-            )
-        });
+        let extent = locate::table_extent(self.text, span.clone());
+        // `faults.at-frame` (a source's own deserializer names the path): its last key, in
+        // the table or its sub-tables; `faults` alone may be a `[[camera.source.faults]]`.
+        let last = key.rsplit('.').next().unwrap_or(key);
+        let found = locate::find_key_in(self.text, span.clone(), last, Some(&table))
+            .or_else(|| locate::find_key_in(self.text, extent.clone(), last, Some(&table)))
+            .or_else(|| locate::find_header_in(self.text, extent, key));
         match found {
             Some(loc) => ConfigError {
                 file: self.file.to_path_buf(),
@@ -226,6 +225,19 @@ impl Doc<'_> {
         }
         // A camera source's own table (see `SourceConfig`'s Deserialize): "… in `fps`".
         if let Some(field) = quoted_after(&message, "in `") {
+            // `invalid type: string "x"`: the line with that value, if one holds it.
+            if let Some(v) = quoted_string_after(&message, "invalid type: string ") {
+                let extent = locate::table_extent(self.text, span.clone());
+                let last = field.rsplit('.').next().unwrap_or(&field);
+                if let Some(loc) = locate::find_key_with_value(self.text, extent, last, &v) {
+                    return ConfigError {
+                        file: self.file.to_path_buf(),
+                        line: Some(loc.line),
+                        key: loc.key,
+                        kind,
+                    };
+                }
+            }
             return self.at_key(span, &field, kind);
         }
         // `SourceConfig`'s own check of its `backend` key.
@@ -243,6 +255,13 @@ impl Doc<'_> {
         }
         self.at_table(span, kind)
     }
+}
+
+/// The `"…"` right after `prefix` in `message`, quotes included (serde's `string "x"`).
+fn quoted_string_after(message: &str, prefix: &str) -> Option<String> {
+    let rest = message.get(message.find(prefix)? + prefix.len()..)?;
+    let body = rest.strip_prefix('"')?;
+    Some(format!("\"{}\"", &body[..body.find('"')?]))
 }
 
 fn quoted_after(message: &str, prefix: &str) -> Option<String> {
@@ -810,9 +829,11 @@ fn resolve(
         return Err(doc.invalid(span, "must be > 0 (ms)"));
     }
     if fail_safe.reopen_backoff_max < fail_safe.reopen_backoff_initial {
+        // At the max if it is written, else at the initial that exceeds its default.
         let span = fsr
             .reopen_backoff_max_ms
             .as_ref()
+            .or(fsr.reopen_backoff_initial_ms.as_ref())
             .map(|s| s.span())
             .unwrap_or(0..0);
         return Err(doc.invalid(
