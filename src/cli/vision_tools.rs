@@ -1236,7 +1236,7 @@ mod learned {
             "; re-calibrated: threshold {old:.4} -> {:.4} ({chosen_on}, target grass recall {}, effective {:.4})",
             point.threshold, args.target_recall, point.effective_target
         );
-        if let Some(w) = &widened {
+        if let Some(w) = widened.as_ref().filter(|w| w.changed) {
             model.provenance.notes += &format!(
                 "; grass envelope widened to {} labelled grass blocks ({} were outside it, {} still are)",
                 w.grass, w.outside, w.still_outside
@@ -1245,30 +1245,38 @@ mod learned {
         model.save(&args.out)?;
         println!("{model_name} -> {}", args.out.display());
         if let Some(w) = &widened {
-            println!(
-                "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's; widened to take them in{}{}",
-                w.outside,
-                w.grass,
-                if w.still_outside > 0 {
-                    format!(
-                        " bar the {} most extreme (0.1 % at each end of a range, left out in case they are labelling slips; they stay obstacles)",
-                        w.still_outside
-                    )
-                } else {
-                    String::new()
-                },
-                if w.moved.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", w.moved.join(", "))
-                }
-            );
+            if w.changed {
+                println!(
+                    "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's; widened to take them in{}: {}",
+                    w.outside,
+                    w.grass,
+                    if w.still_outside > 0 {
+                        format!(
+                            " bar the {} most extreme (0.1 % at each end of a range, left out in case they are labelling slips; they stay obstacles)",
+                            w.still_outside
+                        )
+                    } else {
+                        String::new()
+                    },
+                    w.moved.join(", ")
+                );
+            } else if w.outside > 0 {
+                println!(
+                    "grass envelope: {} of these frames' {} labelled grass blocks were outside the model's, all among the most extreme 0.1 % at each end of a range (left out in case they are labelling slips; they stay obstacles); envelope unchanged",
+                    w.outside, w.grass
+                );
+            } else {
+                println!(
+                    "grass envelope: 0 of these frames' {} labelled grass blocks were outside the model's; envelope unchanged",
+                    w.grass
+                );
+            }
         }
         println!(
             "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}{}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
             before.grass_recall,
             before.obstacle_recall,
-            if widened.is_some() {
+            if widened.as_ref().is_some_and(|w| w.changed) {
                 ", grass envelope already widened"
             } else {
                 ""
@@ -1295,6 +1303,8 @@ mod learned {
         /// Outside the widened envelope too: the most extreme labelled blocks, left out
         /// ([`crate::vision::envelope::TRIMMED_SHARE`]).
         still_outside: usize,
+        /// Whether any range or the joint bound moved (else the model's envelope is kept).
+        changed: bool,
         /// Each range or bound that moved, as "name lo->lo'" / "name hi->hi'".
         moved: Vec<String>,
     }
@@ -1370,14 +1380,20 @@ mod learned {
                 moved.push(format!("colour-or-texture lo {:.4}->{:.4}", a.lo, b.lo));
             }
         }
-        if let Some(c) = model.classifier.as_mut() {
-            c.envelope = Some(widened);
+        // Nothing moved (nothing outside, or only the trimmed extremes): the model keeps its
+        // envelope as it was, its block count included.
+        let changed = !moved.is_empty();
+        if changed {
+            if let Some(c) = model.classifier.as_mut() {
+                c.envelope = Some(widened);
+            }
         }
         Ok(Some(Widened {
             grass: n,
             outside,
             still_outside,
             moved,
+            changed,
         }))
     }
 
