@@ -262,12 +262,21 @@ impl GrassEnvelope {
     /// # Errors
     /// The envelope does not resolve ([`Self::checker`]).
     pub fn widen(&mut self, set: &BlockSet) -> Result<usize, String> {
+        self.widen_to_rows(&set.grass_rows().collect::<Vec<_>>())
+    }
+
+    /// [`Self::widen`] to grass blocks given by their feature rows.
+    ///
+    /// # Errors
+    /// The envelope does not resolve ([`Self::checker`]).
+    pub fn widen_to_rows(&mut self, grass_rows: &[&[f32]]) -> Result<usize, String> {
         let checker = self.checker()?;
-        let n = set.grass_rows().count();
+        let n = grass_rows.len();
+        let column = |f: usize| grass_rows.iter().filter_map(move |r| r.get(f).copied());
         for (&(f, _, _), b) in checker.bounds.iter().zip(self.bounds.iter_mut()) {
             // A few frames labelled by hand: the most extreme 0.1 % at each end (a labelling
             // slip over a path or a post) do not move the range; NaN widens nothing.
-            if let Some((lo, hi)) = trimmed_range(set.grass_rows().map(|r| r[f])) {
+            if let Some((lo, hi)) = trimmed_range(column(f)) {
                 b.lo = b.lo.min(lo);
                 b.hi = b.hi.max(hi);
             }
@@ -275,7 +284,7 @@ impl GrassEnvelope {
         if let (Some(j), Some((jidx, inv, _))) = (&mut self.colour_or_texture, checker.joint) {
             // The same quantile as the fit, of the new grass: one odd block in a thousand
             // (a mislabel) does not lower it. NaN rows widen nothing (and are outside anyway).
-            if let Some(lo) = low_quantile(set.grass_rows().map(|r| joint_value(r, jidx, inv))) {
+            if let Some(lo) = low_quantile(grass_rows.iter().map(|r| joint_value(r, jidx, inv))) {
                 j.lo = j.lo.min(lo);
             }
         }

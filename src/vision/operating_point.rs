@@ -25,6 +25,8 @@ pub enum OperatingPointError {
     Target(f64),
     #[error("{scores} scores for {labels} labels")]
     Shape { scores: usize, labels: usize },
+    #[error("frame ends must ascend to the {blocks} blocks (the last is {last})")]
+    FrameEnds { blocks: usize, last: usize },
 }
 
 /// Block-level confusion counts and the figures of issue 2 / Tables 2 and 5.
@@ -224,7 +226,10 @@ pub fn choose(
 /// The target raised by `z` binomial standard errors for `n` grass blocks, capped below 1:
 /// with few labelled blocks the empirical quantile is noisy, and a threshold that just meets
 /// the target on them misses it on the next frames about half the time. z = 1 makes that about
-/// one time in six.
+/// one time in six, if blocks were independent. They are not: the misses of a threshold
+/// cluster in a few frames, so on real frames the next frames' recall moves further than this
+/// margin (by `examples/calibrate_study.py`, 5 labelled frames of ycor-dev missed the target
+/// on the other frames in 4 of 8 draws); [`frame_interval`] measures that spread.
 pub fn conservative_target(target: f64, n_grass: usize, z: f64) -> f64 {
     if n_grass == 0 {
         return target;
@@ -242,8 +247,17 @@ pub const RECALIBRATION_Z: f64 = 1.0;
 /// (their block scores and labels) for `target` grass recall, with the small-sample margin of
 /// [`conservative_target`]. The classifier itself is unchanged.
 ///
+/// The threshold keeps `target` of the grass blocks the grass envelope passes; blocks it
+/// vetoed (scored `-inf`) are left out of that choice, and counted in the figures, which are
+/// over every block. Chasing the target through vetoed grass would lower the threshold to
+/// the floor once the veto alone misses more than `1 - target` of the grass, passing every
+/// obstacle inside the envelope for nothing: on a camera whose grass strays past what the
+/// envelope was widened to, the few frames it was shown, that is the common case
+/// (`examples/calibrate_study.py`). The grass the veto costs is the caller's to report.
+///
 /// # Errors
-/// As [`threshold_for_grass_recall`].
+/// As [`threshold_for_grass_recall`]; [`OperatingPointError::NoGrass`] also when the
+/// envelope vetoed every grass block.
 pub fn recalibrate(
     scores: &[f32],
     grass: &[bool],
@@ -251,12 +265,109 @@ pub fn recalibrate(
     chosen_on: &str,
 ) -> Result<OperatingPoint, OperatingPointError> {
     check(scores, grass)?;
-    let n_grass = grass.iter().filter(|&&g| g).count();
+    let (inside, inside_grass): (Vec<f32>, Vec<bool>) = scores
+        .iter()
+        .zip(grass)
+        .filter(|(&s, _)| s != f32::NEG_INFINITY)
+        .map(|(&s, &g)| (s, g))
+        .unzip();
+    let n_grass = inside_grass.iter().filter(|&&g| g).count();
     let eff = conservative_target(target, n_grass, RECALIBRATION_Z);
-    let mut op = choose(scores, grass, eff, chosen_on)?;
-    op.target_grass_recall = target;
-    op.effective_target = eff;
-    Ok(op)
+    let threshold = threshold_for_grass_recall(&inside, &inside_grass, eff)?;
+    Ok(OperatingPoint {
+        threshold,
+        target_grass_recall: target,
+        effective_target: eff,
+        metrics: metrics_at(scores, grass, threshold),
+        auc: roc_auc(scores, grass),
+        chosen_on: chosen_on.to_owned(),
+    })
+}
+
+/// Resamples [`frame_interval`] draws; with a fixed seed the interval is the same every run.
+pub const FRAME_RESAMPLES: usize = 2000;
+
+/// Share of the resamples an interval of [`frame_interval`] holds.
+pub const FRAME_INTERVAL_LEVEL: f64 = 0.90;
+
+/// What a threshold is likely to do on a camera's next frames, from a frame bootstrap of the
+/// frames it was chosen on: [`FRAME_INTERVAL_LEVEL`] intervals of grass and obstacle recall.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameInterval {
+    pub frames: usize,
+    pub grass_recall: (f64, f64),
+    pub obstacle_recall: (f64, f64),
+}
+
+/// The spread of grass and obstacle recall at `threshold` over sets of frames like these:
+/// `resamples` times, as many frames as there are drawn with replacement and their blocks
+/// pooled (`frame_ends[f]` is the end of frame f's blocks in `scores` / `grass`). Frames are
+/// the unit because blocks are not independent: the grass a threshold misses sits in a few
+/// frames (leaf litter, shade), so a block-level margin such as [`conservative_target`]'s
+/// understates how far the recall moves from one set of frames to the next. A resample without
+/// grass (or obstacle) blocks does not count towards that interval; a recall with no resample
+/// is `(0, 0)`. With one frame, or frames all alike, the interval is the point itself: the
+/// bootstrap cannot see variation between frames it was not shown.
+///
+/// # Errors
+/// Mismatched lengths, or `frame_ends` not ascending to `scores.len()`.
+pub fn frame_interval(
+    scores: &[f32],
+    grass: &[bool],
+    frame_ends: &[usize],
+    threshold: f32,
+    resamples: usize,
+    seed: u64,
+) -> Result<FrameInterval, OperatingPointError> {
+    check(scores, grass)?;
+    let bad_ends = OperatingPointError::FrameEnds {
+        blocks: scores.len(),
+        last: frame_ends.last().copied().unwrap_or(0),
+    };
+    if frame_ends.last().copied().unwrap_or(0) != scores.len()
+        || frame_ends.windows(2).any(|w| w[0] > w[1])
+    {
+        return Err(bad_ends);
+    }
+    let mut start = 0;
+    let per_frame: Vec<Metrics> = frame_ends
+        .iter()
+        .map(|&end| {
+            let m = metrics_at(&scores[start..end], &grass[start..end], threshold);
+            start = end;
+            m
+        })
+        .collect();
+    let mut rng = crate::vision::net::Rng::new(seed);
+    let (mut grass_recalls, mut obstacle_recalls) = (Vec::new(), Vec::new());
+    for _ in 0..resamples {
+        let (mut tp, mut fn_, mut fp, mut tn) = (0, 0, 0, 0);
+        for _ in 0..per_frame.len() {
+            let m = &per_frame[rng.below(per_frame.len())];
+            (tp, fn_, fp, tn) = (tp + m.tp, fn_ + m.fn_, fp + m.fp, tn + m.tn);
+        }
+        let m = Metrics::from_counts(tp, fn_, fp, tn);
+        if tp + fn_ > 0 {
+            grass_recalls.push(m.grass_recall);
+        }
+        if fp + tn > 0 {
+            obstacle_recalls.push(m.obstacle_recall);
+        }
+    }
+    let interval = |mut v: Vec<f64>| -> (f64, f64) {
+        if v.is_empty() {
+            return (0.0, 0.0);
+        }
+        v.sort_by(f64::total_cmp);
+        let tail = (1.0 - FRAME_INTERVAL_LEVEL) / 2.0;
+        let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+        (at(tail), at(1.0 - tail))
+    };
+    Ok(FrameInterval {
+        frames: per_frame.len(),
+        grass_recall: interval(grass_recalls),
+        obstacle_recall: interval(obstacle_recalls),
+    })
 }
 
 /// Colours of the curves in [`render_tradeoff`], in order (cycled).
@@ -334,6 +445,102 @@ pub fn render_tradeoff(curves: &[Vec<CurvePoint>], size: usize) -> crate::frame:
 mod tests {
     use super::*;
 
+    /// Blocks of frames given as (grass passed, grass missed, obstacles passed, obstacles
+    /// rejected) at threshold 0.5: scores 1 for passed, 0 for not.
+    fn frames(counts: &[(usize, usize, usize, usize)]) -> (Vec<f32>, Vec<bool>, Vec<usize>) {
+        let (mut scores, mut grass, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+        for &(tp, fn_, fp, tn) in counts {
+            for (n, score, is_grass) in [
+                (tp, 1.0, true),
+                (fn_, 0.0, true),
+                (fp, 1.0, false),
+                (tn, 0.0, false),
+            ] {
+                scores.extend(std::iter::repeat_n(score, n));
+                grass.extend(std::iter::repeat_n(is_grass, n));
+            }
+            ends.push(scores.len());
+        }
+        (scores, grass, ends)
+    }
+
+    #[test]
+    fn the_frame_interval_of_two_opposite_frames_spans_what_resampling_them_can_give() {
+        // Frame A passes both its grass blocks, frame B misses both; both reject their one
+        // obstacle. Two frames drawn with replacement: AA (recall 1) a quarter of the time,
+        // AB or BA (0.5) half, BB (0) a quarter, so the 5 % and 95 % points are 0 and 1.
+        let (s, g, ends) = frames(&[(2, 0, 0, 1), (0, 2, 0, 1)]);
+        let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap();
+        assert_eq!(i.frames, 2);
+        assert_eq!(i.grass_recall, (0.0, 1.0));
+        assert_eq!(i.obstacle_recall, (1.0, 1.0));
+        // The same seed, the same interval.
+        assert_eq!(
+            frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap(),
+            i
+        );
+    }
+
+    #[test]
+    fn one_frame_or_frames_all_alike_give_the_point_itself() {
+        let (s, g, ends) = frames(&[(3, 1, 1, 4)]);
+        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
+        assert_eq!(
+            (i.grass_recall, i.obstacle_recall),
+            ((0.75, 0.75), (0.8, 0.8))
+        );
+        let (s, g, ends) = frames(&[(3, 1, 1, 4); 6]);
+        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
+        assert_eq!(
+            (i.grass_recall, i.obstacle_recall),
+            ((0.75, 0.75), (0.8, 0.8))
+        );
+        // A frame without obstacles, alone: no obstacle recall to resample.
+        let (s, g, ends) = frames(&[(2, 0, 0, 0)]);
+        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
+        assert_eq!(
+            (i.grass_recall, i.obstacle_recall),
+            ((1.0, 1.0), (0.0, 0.0))
+        );
+    }
+
+    #[test]
+    fn the_frame_interval_holds_the_pooled_recall_and_narrows_with_more_frames() {
+        // Frames whose grass recall is 1, 0.9, 0.8 or 0.5 in turn (pooled 0.8).
+        let mix = [(10, 0, 1, 9), (9, 1, 2, 8), (8, 2, 3, 7), (5, 5, 1, 9)];
+        let width = |n: usize| {
+            let counts: Vec<_> = mix.iter().copied().cycle().take(n).collect();
+            let (s, g, ends) = frames(&counts);
+            let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 3).unwrap();
+            assert!(
+                i.grass_recall.0 < 0.8 && 0.8 < i.grass_recall.1,
+                "{n}: {i:?}"
+            );
+            assert!(
+                i.obstacle_recall.0 < 0.825 && 0.825 < i.obstacle_recall.1,
+                "{n}: {i:?}"
+            );
+            i.grass_recall.1 - i.grass_recall.0
+        };
+        let (w8, w32) = (width(8), width(32));
+        // About 1/sqrt(frames): four times the frames, half the width.
+        assert!(w32 < 0.7 * w8 && w32 > 0.3 * w8, "{w8} {w32}");
+    }
+
+    #[test]
+    fn frame_ends_that_do_not_cover_the_blocks_are_refused() {
+        let (s, g, _) = frames(&[(2, 0, 0, 1), (0, 2, 0, 1)]);
+        for ends in [vec![3], vec![3, 5], vec![4, 3, 6], vec![]] {
+            assert!(
+                matches!(
+                    frame_interval(&s, &g, &ends, 0.5, 10, 1),
+                    Err(OperatingPointError::FrameEnds { blocks: 6, .. })
+                ),
+                "{ends:?}"
+            );
+        }
+    }
+
     #[test]
     fn auc_of_a_tiny_known_ranking_is_hand_computed() {
         // grass scores {0.9, 0.6, 0.4}, obstacle {0.7, 0.2}: pairs (g > o):
@@ -398,6 +605,35 @@ mod tests {
         assert_eq!(op.threshold, 2.0);
         assert!(op.metrics.grass_recall >= 0.97);
         assert_eq!(conservative_target(0.95, 0, 1.0), 0.95);
+    }
+
+    #[test]
+    fn recalibration_keeps_the_target_of_the_grass_the_envelope_passes_not_of_vetoed_grass() {
+        // 100 grass blocks scored 0..99 inside the envelope, 20 vetoed; 50 obstacles inside,
+        // scored -50..-1 (below all grass). Chasing 95 % of all 120 grass blocks would need
+        // 114 of them, more than the 100 the envelope passes: the threshold would fall to the
+        // floor and pass every obstacle. Kept for the 100 it passes, it is the same threshold
+        // as without the vetoed blocks, and no obstacle passes.
+        let mut s: Vec<f32> = (0..100).map(|v| v as f32).collect();
+        let mut g = vec![true; 100];
+        s.extend([f32::NEG_INFINITY; 20]);
+        g.extend([true; 20]);
+        s.extend((1..=50).map(|v| -(v as f32)));
+        g.extend([false; 50]);
+        let op = recalibrate(&s, &g, 0.95, "test").unwrap();
+        let alone = recalibrate(&s[..100], &g[..100], 0.95, "test").unwrap();
+        assert_eq!(
+            (op.threshold, op.effective_target),
+            (alone.threshold, alone.effective_target)
+        );
+        // The figures count every block, the vetoed grass as missed: 98 of 120.
+        assert_eq!((op.metrics.tp, op.metrics.fn_, op.metrics.fp), (98, 22, 0));
+        assert_eq!(op.metrics.obstacle_recall, 1.0);
+        // Every grass block vetoed: nothing to choose a threshold on.
+        assert_eq!(
+            recalibrate(&s[100..], &g[100..], 0.95, "test").unwrap_err(),
+            OperatingPointError::NoGrass
+        );
     }
 
     #[test]
