@@ -329,8 +329,69 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
         a.operating_point.chosen_on
     );
     assert!(a.operating_point.effective_target > 0.95);
-    assert!(a.operating_point.metrics.grass_recall >= a.operating_point.effective_target - 1e-9);
+    // The threshold keeps the effective target of the grass that passes the envelope as it
+    // stands for a frame it was not widened to (each frame's against the envelope widened to
+    // the other frames' grass); the figures count the rest as missed.
+    let held_out: Vec<usize> = stdout(&o)
+        .lines()
+        .find_map(|l| l.split_once("the other frames' grass: "))
+        .map(|(_, rest)| {
+            rest.split(' ')
+                .filter_map(|t| t.parse().ok())
+                .take(2)
+                .collect()
+        })
+        .unwrap_or_else(|| panic!("no held-out envelope line: {}", stdout(&o)));
+    let [vetoed, grass_blocks] = held_out[..] else {
+        panic!("{held_out:?}")
+    };
+    let m = a.operating_point.metrics;
+    assert_eq!(m.tp + m.fn_, grass_blocks);
+    assert!(
+        m.tp as f64 >= a.operating_point.effective_target * (grass_blocks - vetoed) as f64 - 1e-9,
+        "{m:?}, {vetoed} of {grass_blocks} vetoed"
+    );
     assert!(after.provenance.notes.contains("re-calibrated"));
+    // What the threshold will do on the camera's next frames, by a frame bootstrap: an
+    // interval around what it does on these, kept in the model's notes, and a warning when it
+    // is too wide to rely on.
+    let (line, interval) = stdout(&o)
+        .lines()
+        .find_map(|l| {
+            let (_, rest) = l.split_once("next frames, by a bootstrap of these 6 frames")?;
+            let nums: Vec<f64> = rest
+                .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+                .filter_map(|t| t.parse().ok())
+                .collect();
+            Some((l.to_owned(), nums))
+        })
+        .unwrap_or_else(|| panic!("no next-frames line: {}", stdout(&o)));
+    let [_level, g_lo, g_hi, o_lo, o_hi] = interval[..] else {
+        panic!("{line}")
+    };
+    let m = a.operating_point.metrics;
+    assert!(
+        g_lo <= m.grass_recall && m.grass_recall <= g_hi,
+        "{line} {m:?}"
+    );
+    assert!(
+        o_lo <= m.obstacle_recall && m.obstacle_recall <= o_hi,
+        "{line} {m:?}"
+    );
+    assert!(
+        after
+            .provenance
+            .notes
+            .contains(&line[line.find("(90 %").unwrap()..]),
+        "{}",
+        after.provenance.notes
+    );
+    assert_eq!(
+        stderr(&o).contains("the operating point is uncertain"),
+        g_hi - g_lo > 0.05,
+        "{line}\n{}",
+        stderr(&o)
+    );
     assert!(
         a.postfilter.is_disabled(),
         "calibrate turned the post-filter on"

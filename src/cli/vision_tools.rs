@@ -665,7 +665,10 @@ pub fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
 mod learned {
     use super::*;
     use crate::vision::classifier::{self, BlockClassifier, BlockSet, ClassifierKind, NetFrame};
-    use crate::vision::features::{FeatureConfig, FeatureExtractor, FIRST_PATCH_FEATURE};
+    use crate::vision::envelope::GrassEnvelope;
+    use crate::vision::features::{
+        FeatureConfig, FeatureExtractor, FIRST_PATCH_FEATURE, NUM_FEATURES,
+    };
     use crate::vision::net;
     use crate::vision::operating_point::{self as op, CurvePoint, Metrics};
     use crate::vision::{stats, BlockGrid};
@@ -966,6 +969,8 @@ mod learned {
     pub(super) struct SideBySide {
         entries: Vec<Entry>,
         labels: Vec<bool>,
+        /// End of each frame's blocks in `labels` (and every entry's scores).
+        frame_ends: Vec<usize>,
     }
 
     impl SideBySide {
@@ -1022,6 +1027,7 @@ mod learned {
             Ok(Self {
                 entries,
                 labels: Vec::new(),
+                frame_ends: Vec::new(),
             })
         }
 
@@ -1062,6 +1068,7 @@ mod learned {
                     }
                 }
             }
+            self.frame_ends.push(self.labels.len());
             Ok(())
         }
 
@@ -1170,7 +1177,10 @@ mod learned {
             )));
         }
         check_output_file("--out", &args.out)?;
-        let widened = widen_envelope(&mut model, &model_name, &samples)?;
+        let (widened, held_out) = match widen_envelope(&mut model, &model_name, &samples)? {
+            Some((w, h)) => (Some(w), Some(h)),
+            None => (None, None),
+        };
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
         for s in &samples {
@@ -1204,8 +1214,43 @@ mod learned {
                 "{chosen_on}: no obstacle blocks, so what the new threshold lets through cannot be measured; label frames that show obstacles too"
             )));
         }
-        let point = op::recalibrate(&e.scores, &side.labels, args.target_recall, &chosen_on)
-            .map_err(|err| bad(format!("{chosen_on}: {err}")))?;
+        // With an envelope, each frame's blocks as a frame the model was not calibrated on
+        // would be scored (leave one frame out); else as the model scores them.
+        let (scores, labels, frame_ends) = match &held_out {
+            Some(h) => (&h.scores, &h.grass, &h.frame_ends),
+            None => (&e.scores, &side.labels, &side.frame_ends),
+        };
+        if labels != &side.labels {
+            return Err(bad(format!(
+                "{chosen_on}: {} labelled blocks scored for the envelope, {} for the classifier (a frame changed while calibrate read it?)",
+                labels.len(),
+                side.labels.len()
+            )));
+        }
+        let point = op::recalibrate(scores, labels, args.target_recall, &chosen_on).map_err(
+            |err| match err {
+                op::OperatingPointError::NoGrass if labels.contains(&true) => bad(format!(
+                    "{chosen_on}: every labelled grass block of each frame falls outside the grass envelope widened to the other frames' grass, so no frame shows what the next frame's grass looks like; label more frames of this camera"
+                )),
+                err => bad(format!("{chosen_on}: {err}")),
+            },
+        )?;
+        let next = op::frame_interval(
+            scores,
+            labels,
+            frame_ends,
+            point.threshold,
+            op::FRAME_RESAMPLES,
+            FRAME_BOOTSTRAP_SEED,
+        )
+        .map_err(|err| bad(format!("{chosen_on}: {err}")))?;
+        let next_text = format!(
+            "grass recall {:.3}-{:.3}, obstacle recall {:.3}-{:.3}",
+            next.grass_recall.0,
+            next.grass_recall.1,
+            next.obstacle_recall.0,
+            next.obstacle_recall.1
+        );
         let old = e.threshold();
         let weak = point.metrics.obstacle_recall < WEAK_OBSTACLE_RECALL;
         if weak && !args.accept_weak {
@@ -1219,10 +1264,8 @@ mod learned {
             Some(c) => {
                 // Re-levelled for the new camera only where the model uses it at all.
                 if !c.postfilter.is_disabled() {
-                    c.postfilter = crate::vision::postfilter::PostFilter::from_validation(
-                        &e.scores,
-                        &side.labels,
-                    );
+                    c.postfilter =
+                        crate::vision::postfilter::PostFilter::from_validation(scores, labels);
                 }
                 c.operating_point = point.clone();
             }
@@ -1235,6 +1278,11 @@ mod learned {
         model.provenance.notes += &format!(
             "; re-calibrated: threshold {old:.4} -> {:.4} ({chosen_on}, target grass recall {}, effective {:.4})",
             point.threshold, args.target_recall, point.effective_target
+        );
+        model.provenance.notes += &format!(
+            "; on the camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+            next.frames,
+            op::FRAME_INTERVAL_LEVEL * 100.0
         );
         if let Some(w) = widened.as_ref().filter(|w| w.changed) {
             model.provenance.notes += &format!(
@@ -1273,7 +1321,7 @@ mod learned {
             }
         }
         println!(
-            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}{}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
+            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}{}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks{})",
             before.grass_recall,
             before.obstacle_recall,
             if widened.as_ref().is_some_and(|w| w.changed) {
@@ -1285,8 +1333,50 @@ mod learned {
             point.metrics.obstacle_recall,
             point.threshold,
             point.effective_target,
-            side.labels.len()
+            side.labels.len(),
+            if held_out.is_some() {
+                ", each frame's checked against the grass envelope widened to the other frames' grass"
+            } else {
+                ""
+            }
         );
+        println!(
+            "on this camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+            next.frames,
+            op::FRAME_INTERVAL_LEVEL * 100.0
+        );
+        if held_out.is_some() {
+            let grass = labels.iter().filter(|&&g| g).count();
+            let vetoed = scores
+                .iter()
+                .zip(labels)
+                .filter(|(&s, &g)| g && s == f32::NEG_INFINITY)
+                .count();
+            let share = vetoed as f64 / grass.max(1) as f64;
+            println!(
+                "grass envelope, each frame checked against it widened to the other frames' grass: {vetoed} of {grass} labelled grass blocks outside ({:.1} %)",
+                share * 100.0
+            );
+            if share > 1.0 - args.target_recall {
+                eprintln!(
+                    "warning: on a frame it was not widened to, the grass envelope vetoes {:.1} % of the labelled grass, more than the {:.1} % that grass recall {} allows: this camera's grass strays past what {} frames show, and the model will stop on it; label more frames of this camera, of grass as varied as it mows",
+                    share * 100.0,
+                    (1.0 - args.target_recall) * 100.0,
+                    args.target_recall,
+                    samples.len().saturating_sub(1).max(1)
+                );
+            }
+        }
+        if next.grass_recall.1 - next.grass_recall.0 > UNCERTAIN_INTERVAL {
+            eprintln!(
+                "warning: with {} frames the operating point is uncertain: on this camera's next frames grass recall may be anywhere in {:.3}-{:.3} and obstacle recall in {:.3}-{:.3}; label more frames of it (the interval narrows about as 1/sqrt(frames))",
+                next.frames,
+                next.grass_recall.0,
+                next.grass_recall.1,
+                next.obstacle_recall.0,
+                next.obstacle_recall.1
+            );
+        }
         if weak {
             eprintln!(
                 "warning: at this threshold the model passes {:.0} % of these frames' obstacle blocks as grass: it does not tell this camera's obstacles from its grass; train a model on this camera's frames (grassd train) before relying on it",
@@ -1309,23 +1399,105 @@ mod learned {
         moved: Vec<String>,
     }
 
+    /// The labelled blocks of one calibration frame as the model scores them before its grass
+    /// envelope: feature rows, scores after the neighbour spread, labels.
+    struct LabelledFrame {
+        rows: Vec<f32>,
+        scores: Vec<f32>,
+        grass: Vec<bool>,
+    }
+
+    impl LabelledFrame {
+        fn rows(&self) -> impl Iterator<Item = &[f32]> {
+            self.rows.chunks_exact(NUM_FEATURES)
+        }
+
+        fn grass_rows(&self) -> impl Iterator<Item = &[f32]> {
+            self.rows()
+                .zip(&self.grass)
+                .filter(|(_, &g)| g)
+                .map(|(r, _)| r)
+        }
+    }
+
+    /// Every labelled block of the calibration frames as [`leave_one_frame_out`] scores it.
+    struct HeldOut {
+        scores: Vec<f32>,
+        grass: Vec<bool>,
+        /// End of each frame's blocks.
+        frame_ends: Vec<usize>,
+    }
+
+    /// Scores, labels and frame ends of every labelled block of `frames` as the calibrated
+    /// model scores a frame it was not calibrated on: each frame's blocks checked against the
+    /// `envelope` widened to the *other* frames' labelled grass (leave one frame out), as
+    /// `grassd train` chooses its threshold on each fold's envelope. Widened to every frame,
+    /// the envelope would pass all of their labelled grass, and a threshold chosen on that
+    /// would miss the target on the camera's next frames, whose grass strays past what a few
+    /// frames showed (by `examples/calibrate_study.py`). With one frame, the envelope is the
+    /// model's own.
+    fn leave_one_frame_out(
+        envelope: &GrassEnvelope,
+        frames: &[LabelledFrame],
+        model_name: &str,
+    ) -> anyhow::Result<HeldOut> {
+        let (mut scores, mut grass, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+        for (f, frame) in frames.iter().enumerate() {
+            let others: Vec<&[f32]> = frames
+                .iter()
+                .enumerate()
+                .filter(|&(o, _)| o != f)
+                .flat_map(|(_, o)| o.grass_rows())
+                .collect();
+            let mut widened = envelope.clone();
+            if !others.is_empty() {
+                widened
+                    .widen_to_rows(&others)
+                    .map_err(|e| bad(format!("{model_name}: {e}")))?;
+            }
+            let checker = widened
+                .checker()
+                .map_err(|e| bad(format!("{model_name}: {e}")))?;
+            for (row, &score) in frame.rows().zip(&frame.scores) {
+                scores.push(if checker.contains(row) {
+                    score
+                } else {
+                    f32::NEG_INFINITY
+                });
+            }
+            grass.extend_from_slice(&frame.grass);
+            ends.push(grass.len());
+        }
+        Ok(HeldOut {
+            scores,
+            grass,
+            frame_ends: ends,
+        })
+    }
+
     /// Widens a learned model's grass envelope ([`crate::vision::envelope`]) to the labelled
-    /// grass blocks of `samples`: grass a person labelled on the new camera is verified, and
-    /// the threshold is then chosen on what the widened model decides. `None` for a model
-    /// without an envelope.
+    /// grass blocks of `samples`: grass a person labelled on the new camera is verified.
+    /// `None` for a model without an envelope; else what moved, and the frames' labelled
+    /// blocks scored as [`leave_one_frame_out`] does, on which the threshold is chosen.
     fn widen_envelope(
         model: &mut Model,
         model_name: &str,
         samples: &[Sample],
-    ) -> anyhow::Result<Option<Widened>> {
+    ) -> anyhow::Result<Option<(Widened, HeldOut)>> {
         let Some(envelope) = model.classifier.as_ref().and_then(|c| c.envelope.clone()) else {
             return Ok(None);
         };
         let checker = envelope
             .checker()
             .map_err(|e| bad(format!("{model_name}: {e}")))?;
+        // Scored without the envelope: each frame is checked below against the envelope of the
+        // other frames.
+        let mut bare = model.clone();
+        if let Some(c) = bare.classifier.as_mut() {
+            c.envelope = None;
+        }
         let mut segs: HashMap<(usize, usize), (Segmenter, Segmentation)> = HashMap::new();
-        let mut grass = crate::vision::classifier::BlockSet::default();
+        let mut frames = Vec::with_capacity(samples.len());
         let mut progress = Progress::new("grass envelope", samples.len());
         for s in samples {
             let l = load_sample(s)?;
@@ -1333,7 +1505,7 @@ mod learned {
             let (seg, out) = match segs.entry(key) {
                 std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
                 std::collections::hash_map::Entry::Vacant(v) => {
-                    let seg = Segmenter::new(model, key.0, key.1)
+                    let seg = Segmenter::new(&bare, key.0, key.1)
                         .map_err(|err| segmenter_error(err, &s.image, model_name))?;
                     let out = Segmentation::new(seg.grid());
                     v.insert((seg, out))
@@ -1345,21 +1517,30 @@ mod learned {
             let lp = seg
                 .learned()
                 .expect("a model with a classifier runs its learned path");
-            let labels = (0..g.len()).map(|i| {
-                dataset::block_counts(&l.truth, &g, i)
-                    .is_grass()
-                    .filter(|&t| t)
-            });
-            grass.add_frame(lp.features(), g.cols, g.rows, labels);
+            let mut frame = LabelledFrame {
+                rows: Vec::new(),
+                scores: Vec::new(),
+                grass: Vec::new(),
+            };
+            for i in 0..g.len() {
+                if let Some(t) = dataset::block_counts(&l.truth, &g, i).is_grass() {
+                    let row = &lp.features()[i * NUM_FEATURES..(i + 1) * NUM_FEATURES];
+                    frame.rows.extend_from_slice(row);
+                    frame.scores.push(lp.scores()[i]);
+                    frame.grass.push(t);
+                }
+            }
+            frames.push(frame);
             progress.step();
         }
+        let grass: Vec<&[f32]> = frames.iter().flat_map(LabelledFrame::grass_rows).collect();
         let outside_of = |c: &crate::vision::envelope::Checker| {
-            grass.grass_rows().filter(|row| !c.contains(row)).count()
+            grass.iter().filter(|row| !c.contains(row)).count()
         };
         let outside = outside_of(&checker);
         let mut widened = envelope.clone();
         let n = widened
-            .widen(&grass)
+            .widen_to_rows(&grass)
             .map_err(|e| bad(format!("{model_name}: {e}")))?;
         let still_outside = outside_of(
             &widened
@@ -1388,16 +1569,73 @@ mod learned {
                 c.envelope = Some(widened);
             }
         }
-        Ok(Some(Widened {
-            grass: n,
-            outside,
-            still_outside,
-            moved,
-            changed,
-        }))
+        let held_out = leave_one_frame_out(&envelope, &frames, model_name)?;
+        Ok(Some((
+            Widened {
+                grass: n,
+                outside,
+                still_outside,
+                moved,
+                changed,
+            },
+            held_out,
+        )))
     }
 
     /// Below this share of obstacles rejected, `calibrate` warns that the model does not work
     /// on the frames it was given.
     const WEAK_OBSTACLE_RECALL: f64 = 0.5;
+
+    /// A grass-recall interval for the next frames wider than this makes `calibrate` warn
+    /// that its frames are too few. By `examples/calibrate_study.py` on ycor-dev, whose
+    /// frames vary a lot, the interval is 0.08-0.20 wide with 5 frames, 0.07-0.12 with 10 and
+    /// 0.05-0.09 with 20, depending on the camera.
+    const UNCERTAIN_INTERVAL: f64 = 0.05;
+
+    /// The frame bootstrap's seed: the same frames give the same interval.
+    const FRAME_BOOTSTRAP_SEED: u64 = 0x6772_6173_7364;
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use crate::vision::classifier::BlockSet;
+        use crate::vision::features::FEATURE_NAMES;
+
+        /// A feature row: 0.5 everywhere but `chroma_g`.
+        fn row(chroma_g: f32) -> Vec<f32> {
+            let mut r = vec![0.5f32; NUM_FEATURES];
+            r[FEATURE_NAMES.iter().position(|n| *n == "chroma_g").unwrap()] = chroma_g;
+            r
+        }
+
+        fn frame(blocks: &[(f32, bool)]) -> LabelledFrame {
+            LabelledFrame {
+                rows: blocks.iter().flat_map(|&(g, _)| row(g)).collect(),
+                scores: vec![1.0; blocks.len()],
+                grass: blocks.iter().map(|&(_, t)| t).collect(),
+            }
+        }
+
+        #[test]
+        fn each_calibration_frame_is_checked_against_the_envelope_of_the_other_frames() {
+            // The model's grass: chroma_g 0.36..0.40.
+            let mut set = BlockSet::default();
+            set.add_frame(&[row(0.36), row(0.40)].concat(), 2, 1, [Some(true); 2]);
+            let envelope = GrassEnvelope::fit(&set).unwrap();
+            // The new camera's frames: A's grass at 0.45, B's at 0.50 and an obstacle at 0.9.
+            let frames = [frame(&[(0.45, true)]), frame(&[(0.50, true), (0.9, false)])];
+            let h = leave_one_frame_out(&envelope, &frames, "m").unwrap();
+            assert_eq!(
+                (h.grass, h.frame_ends),
+                (vec![true, true, false], vec![1, 3])
+            );
+            // A, against the envelope widened to B's grass (up to 0.50): inside. B's grass,
+            // against the envelope widened to A's (up to 0.45): outside, although the model
+            // calibrated on both frames takes it in. The obstacle is outside either way.
+            assert_eq!(h.scores, [1.0, f32::NEG_INFINITY, f32::NEG_INFINITY]);
+            // One frame alone is checked against the model's own envelope.
+            let h = leave_one_frame_out(&envelope, &frames[..1], "m").unwrap();
+            assert_eq!(h.scores, [f32::NEG_INFINITY]);
+        }
+    }
 }
