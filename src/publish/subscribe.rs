@@ -19,6 +19,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use super::{foreign_owner, Resource, FILES_OF_ANOTHER_USER};
+use crate::msg::FrameHeader;
 
 /// Why subscribing failed. Each variant names the node or service.
 #[derive(Debug, thiserror::Error)]
@@ -149,15 +150,9 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static> Subscription<S, T> {
     /// # Errors
     /// [`SubscribeError::InvalidName`].
     pub fn new(service: &str) -> Result<Self, SubscribeError> {
-        let service_name =
-            ServiceName::new(service).map_err(|source| SubscribeError::InvalidName {
-                what: "service",
-                name: service.to_owned(),
-                source: Box::new(source),
-            })?;
         Ok(Self {
             name: service.to_owned(),
-            service_name,
+            service_name: service_name_of(service)?,
             conn: None,
         })
     }
@@ -186,33 +181,9 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static> Subscription<S, T> {
             .open()
         {
             Ok(f) => f,
-            Err(
-                PublishSubscribeOpenError::DoesNotExist
-                | PublishSubscribeOpenError::IsMarkedForDestruction
-                | PublishSubscribeOpenError::HangsInCreation,
-            ) => return Ok(false),
-            Err(PublishSubscribeOpenError::InsufficientPermissions) => {
-                return Err(SubscribeError::PermissionDenied {
-                    resource: Resource::Service,
-                    name: self.name.clone(),
-                    detail: foreign_owner().unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
-                })
-            }
-            Err(source) => {
-                return Err(SubscribeError::Open {
-                    service: self.name.clone(),
-                    source,
-                })
-            }
+            Err(e) => return open_failure(&self.name, e),
         };
-        let sub =
-            factory
-                .subscriber_builder()
-                .create()
-                .map_err(|source| SubscribeError::Subscriber {
-                    service: self.name.clone(),
-                    source,
-                })?;
+        let sub = subscriber_of(&factory, &self.name)?;
         self.conn = Some(Conn { factory, sub });
         Ok(true)
     }
@@ -316,6 +287,110 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static> Subscription<S, T> {
                 }
             })
             .collect())
+    }
+}
+
+fn service_name_of(service: &str) -> Result<ServiceName, SubscribeError> {
+    ServiceName::new(service).map_err(|source| SubscribeError::InvalidName {
+        what: "service",
+        name: service.to_owned(),
+        source: Box::new(source),
+    })
+}
+
+/// A failed open: `Ok(false)` when the service is not there (yet), else the error.
+fn open_failure(service: &str, e: PublishSubscribeOpenError) -> Result<bool, SubscribeError> {
+    match e {
+        PublishSubscribeOpenError::DoesNotExist
+        | PublishSubscribeOpenError::IsMarkedForDestruction
+        | PublishSubscribeOpenError::HangsInCreation => Ok(false),
+        PublishSubscribeOpenError::InsufficientPermissions => {
+            Err(SubscribeError::PermissionDenied {
+                resource: Resource::Service,
+                name: service.to_owned(),
+                detail: foreign_owner().unwrap_or_else(|| FILES_OF_ANOTHER_USER.to_owned()),
+            })
+        }
+        source => Err(SubscribeError::Open {
+            service: service.to_owned(),
+            source,
+        }),
+    }
+}
+
+fn subscriber_of<S: Service, T: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    factory: &PubSubFactory<S, T, H>,
+    service: &str,
+) -> Result<Subscriber<S, T, H>, SubscribeError> {
+    factory
+        .subscriber_builder()
+        .create()
+        .map_err(|source| SubscribeError::Subscriber {
+            service: service.to_owned(),
+            source,
+        })
+}
+
+/// A subscription to a camera's raw frame service, `<prefix>/<camera>/frame` (published only
+/// with `[publish] frames = true`): RGB8 bytes with a [`FrameHeader`] user header. Apart from
+/// [`Subscription`] because iceoryx2 opens a slice payload with a user header through
+/// another builder.
+pub struct FrameSubscription<S: Service> {
+    name: String,
+    service_name: ServiceName,
+    sub: Option<Subscriber<S, [u8], FrameHeader>>,
+}
+
+impl<S: Service> FrameSubscription<S> {
+    /// A subscription to `service` (not opened yet).
+    ///
+    /// # Errors
+    /// [`SubscribeError::InvalidName`].
+    pub fn new(service: &str) -> Result<Self, SubscribeError> {
+        Ok(Self {
+            name: service.to_owned(),
+            service_name: service_name_of(service)?,
+            sub: None,
+        })
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// As [`Subscription::connect`].
+    ///
+    /// # Errors
+    /// As [`Subscription::connect`].
+    pub fn connect(&mut self, node: &Node<S>) -> Result<bool, SubscribeError> {
+        if self.sub.is_some() {
+            return Ok(true);
+        }
+        let factory = match node
+            .service_builder(&self.service_name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<FrameHeader>()
+            .open()
+        {
+            Ok(f) => f,
+            Err(e) => return open_failure(&self.name, e),
+        };
+        self.sub = Some(subscriber_of(&factory, &self.name)?);
+        Ok(true)
+    }
+
+    /// The next frame, if any (never blocks). `Ok(None)` also when not connected.
+    ///
+    /// # Errors
+    /// [`SubscribeError::Receive`].
+    pub fn receive(&mut self) -> Result<Option<Sample<S, [u8], FrameHeader>>, SubscribeError> {
+        let Some(sub) = &self.sub else {
+            return Ok(None);
+        };
+        sub.receive().map_err(|source| SubscribeError::Receive {
+            service: self.name.clone(),
+            source,
+        })
     }
 }
 
