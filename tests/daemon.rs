@@ -626,6 +626,90 @@ fn a_lost_cameras_sector_goes_unknown_when_it_is_lost_not_a_timeout_later() {
     assert_never_claims_stale_data(&fs, 0, LONG_MS * 1_000_000);
 }
 
+/// `grassd snapshot`, the first step of labelling a mower's own frames: from another process,
+/// it saves the daemon's frames exactly as captured, in the frame-folder layout `calibrate`
+/// reads; a daemon without `[publish] frames = true` gets an error that says to set it.
+#[test]
+fn snapshot_saves_the_daemons_frames_as_captured_and_says_so_when_frames_are_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let cams = [Cam {
+        id: "front",
+        yaw: 0.0,
+        faults: "",
+    }];
+    let prefix = unique("snap");
+    let cfg = write_config(dir.path(), &prefix, &cams, 20.0, TIMEOUT_MS);
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        text.replacen("[publish]\n", "[publish]\nframes = true\n", 1),
+    )
+    .unwrap();
+    let fixtures: Vec<RgbImage> = (0..6)
+        .map(|i| load_rgb(&dir.path().join(format!("small{i}.png"))).unwrap())
+        .collect();
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    let out = dir.path().join("to-label");
+    let snapshot = |prefix: &str, wait: &str| {
+        Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args([
+                "snapshot", "--prefix", prefix, "--count", "3", "--every", "0.3",
+            ])
+            .args(["--wait", wait, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = snapshot(&prefix, "60");
+    let said = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{said}{}\nlog:\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        daemon.log()
+    );
+    daemon.sigterm();
+    assert_eq!(daemon.wait(Duration::from_secs(20)).code(), Some(0));
+    let mut folders: Vec<PathBuf> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    folders.sort();
+    assert_eq!(folders.len(), 3, "{said}");
+    for f in &folders {
+        let name = f.file_name().unwrap().to_str().unwrap();
+        assert!(name.starts_with("front-"), "{name}");
+        let saved = load_rgb(&f.join("rgb.png")).unwrap();
+        assert!(
+            fixtures.iter().any(|fx| fx.data == saved.data),
+            "{name}: not one of the replayed frames, pixel for pixel"
+        );
+    }
+    assert!(said.contains("grassd calibrate --data"), "{said}");
+
+    // The same daemon without frames: the snapshot says which setting is missing.
+    let prefix = unique("nosnap");
+    let cfg = write_config(dir.path(), &prefix, &cams, 20.0, TIMEOUT_MS);
+    let collector = Collector::start(&prefix, &[("front", 0.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    collector.wait_until(
+        "the daemon publishing",
+        Duration::from_secs(60),
+        &daemon,
+        |fs, _| !fs.is_empty(),
+    );
+    let o = snapshot(&prefix, "1");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("{prefix}/front/frame")) && err.contains("`[publish] frames = true`"),
+        "{err}"
+    );
+    daemon.sigterm();
+    assert_eq!(daemon.wait(Duration::from_secs(20)).code(), Some(0));
+    drop(collector.finish());
+}
+
 #[test]
 fn a_second_daemon_on_the_same_services_refuses_to_start_and_the_first_carries_on() {
     let dir = tempfile::tempdir().unwrap();

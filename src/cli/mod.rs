@@ -15,6 +15,7 @@ pub mod freespace;
 pub mod listen;
 pub mod logging;
 pub mod run;
+pub mod snapshot;
 pub mod vision_tools;
 
 #[derive(Debug, Parser)]
@@ -46,6 +47,8 @@ pub enum Command {
     Calibrate(vision_tools::CalibrateArgs),
     /// Subscribe to a running daemon and print rates, latency, gaps, flags and free ranges.
     Listen(listen::ListenArgs),
+    /// Save frames of a running daemon's cameras for labelling (needs `[publish] frames = true`).
+    Snapshot(snapshot::SnapshotArgs),
     /// Render the polar freespace of a replay run (or an image) as a top-down PNG.
     Freespace(freespace::FreespaceArgs),
     /// Benchmarks: `bench vision` (one core, per stage) and `bench pipeline` (real daemon path).
@@ -108,6 +111,7 @@ pub fn main() -> ExitCode {
         Command::Segment(args) => vision_tools::segment(args),
         Command::Calibrate(args) => vision_tools::calibrate(args),
         Command::Listen(args) => listen::run(args),
+        Command::Snapshot(args) => snapshot::run(args),
         Command::Freespace(args) => freespace::run(args),
         Command::Bench(BenchCommand::Vision(args)) => bench_vision::run(args),
         Command::Bench(BenchCommand::Pipeline(args)) => bench_pipeline::run(args),

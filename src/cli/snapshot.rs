@@ -1,0 +1,324 @@
+//! `grassd snapshot`: saves frames of a running daemon's cameras for labelling, the first step
+//! of fitting a model to a mower's cameras (issue 7): snapshot → paint a `grass_mask.png`
+//! beside each frame → `grassd calibrate` (or `grassd train`).
+//!
+//! It subscribes to `<prefix>/<camera>/frame`, which the daemon publishes only with
+//! `[publish] frames = true`, and every `--every` seconds writes the newest frame of each
+//! camera as `<out>/<camera>-<capture ms>/rgb.png`: the frame-folder layout that `train`,
+//! `eval` and `calibrate` read. Frames spread in time cover more of the places and light the
+//! mower sees than consecutive ones, which are near-duplicates; the calibration study in the
+//! README says 10-20 varied frames per camera. It never overwrites a folder (labels may be
+//! in it already) and checks each frame's header against its payload before writing it.
+//!
+//! It polls every [`POLL`] (grassd publishes no wake-up events); SIGINT and SIGTERM stop it
+//! after the frame being written, with the summary printed (a second signal at once).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use iceoryx2::prelude::ipc;
+
+use crate::cli::BadInput;
+use crate::frame::{save_rgb_png, RgbImage};
+use crate::msg::{self, pixel_format, FrameHeader};
+use crate::publish::subscribe::{self, FrameSubscription};
+
+/// Poll period of the receive loop: a frame service delivers at most 60 frames a second.
+const POLL: Duration = Duration::from_millis(5);
+
+#[derive(Debug, clap::Args)]
+pub struct SnapshotArgs {
+    /// Folder to write the frame folders into (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Camera ids, comma-separated (default: every camera whose `<prefix>/<camera>/mask`
+    /// service exists).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// Frames to save per camera.
+    #[arg(long, default_value_t = 10)]
+    pub count: u64,
+    /// Seconds between two saved frames of one camera.
+    #[arg(long, default_value_t = 2.0)]
+    pub every: f64,
+    /// Seconds to wait for the cameras and their first frames before giving up.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait: f64,
+    /// Service prefix (the daemon's `publish.service-prefix`).
+    #[arg(long, default_value = msg::service::DEFAULT_PREFIX)]
+    pub prefix: String,
+}
+
+/// One camera's newest frame, copied out of shared memory.
+struct Frame {
+    header: FrameHeader,
+    bytes: Vec<u8>,
+}
+
+/// The image of a frame sample, its header checked against its payload; the error names the
+/// camera and the field.
+fn frame_image(camera: &str, h: &FrameHeader, payload: &[u8]) -> Result<RgbImage, String> {
+    let at = format!("camera {camera:?}, frame {}", h.header.sequence);
+    if h.header.version != msg::FORMAT_VERSION {
+        return Err(format!(
+            "{at}: message format version {} (this grassd reads {})",
+            h.header.version,
+            msg::FORMAT_VERSION
+        ));
+    }
+    if h.format != pixel_format::RGB8 {
+        return Err(format!(
+            "{at}: pixel format {} (only RGB8 = {} is known)",
+            h.format,
+            pixel_format::RGB8
+        ));
+    }
+    let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
+    if w == 0 || ht == 0 {
+        return Err(format!("{at}: size {w}x{ht}"));
+    }
+    if stride < w * 3 {
+        return Err(format!(
+            "{at}: stride {stride} bytes is less than width {w} x 3"
+        ));
+    }
+    let need = stride
+        .checked_mul(ht)
+        .ok_or_else(|| format!("{at}: size overflows"))?;
+    if payload.len() < need {
+        return Err(format!(
+            "{at}: {} bytes for height {ht} x stride {stride} = {need}",
+            payload.len()
+        ));
+    }
+    let data: Vec<u8> = payload[..need]
+        .chunks_exact(stride)
+        .flat_map(|row| &row[..w * 3])
+        .copied()
+        .collect();
+    RgbImage::from_raw(w, ht, data).map_err(|e| format!("{at}: {e}"))
+}
+
+/// Writes `image` as `<out>/<camera>-<capture ms>/rgb.png`; refuses a folder that exists.
+fn save(out: &Path, camera: &str, h: &FrameHeader, image: &RgbImage) -> anyhow::Result<PathBuf> {
+    let dir = out.join(format!(
+        "{camera}-{}",
+        h.header.capture_realtime_ns / 1_000_000
+    ));
+    std::fs::create_dir(&dir).with_context(|| {
+        format!(
+            "creating {} (an existing frame folder is never overwritten: it may hold labels)",
+            dir.display()
+        )
+    })?;
+    let path = dir.join("rgb.png");
+    save_rgb_png(&path, image).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
+    crate::publish::validate_prefix(&args.prefix)
+        .map_err(|e| BadInput(format!("--prefix: {e}")))?;
+    if let Some(id) = args.cameras.iter().find(|id| !msg::is_valid_camera_id(id)) {
+        return Err(BadInput(format!(
+            "--cameras: {id:?} is not a camera id (1..={} characters of [A-Za-z0-9_-])",
+            msg::CAMERA_ID_LEN
+        ))
+        .into());
+    }
+    if args.count == 0 {
+        return Err(BadInput("--count must be at least 1".into()).into());
+    }
+    let every = if args.every == 0.0 {
+        Duration::ZERO
+    } else {
+        crate::cli::seconds_flag("--every", args.every)?
+    };
+    let wait = crate::cli::seconds_flag("--wait", args.wait)?;
+    if args.out.exists() && !args.out.is_dir() {
+        return Err(BadInput(format!("--out {}: not a folder", args.out.display())).into());
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating --out {}", args.out.display()))?;
+
+    let stop = crate::daemon::signals::Shutdown::install()
+        .context("installing the SIGINT/SIGTERM handler")?;
+    let node = subscribe::node::<ipc::Service>(&format!("{}-snapshot", args.prefix))
+        .context("starting the snapshot's iceoryx2 node")?;
+
+    let start = Instant::now();
+    let mut cameras = args.cameras.clone();
+    while cameras.is_empty() {
+        cameras = subscribe::discover_mask_cameras::<ipc::Service>(&args.prefix);
+        if cameras.is_empty() {
+            if start.elapsed() >= wait || stop.requested() {
+                anyhow::bail!(
+                    "no camera found under prefix {:?} within {:.1} s (no `{}/<camera>/mask` service): is grassd running, with this --prefix?",
+                    args.prefix,
+                    wait.as_secs_f64(),
+                    args.prefix
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    struct Follow {
+        sub: FrameSubscription<ipc::Service>,
+        saved: u64,
+        last_saved: Option<(Instant, u64)>,
+    }
+    let mut follow: BTreeMap<String, Follow> = BTreeMap::new();
+    for cam in &cameras {
+        let sub = FrameSubscription::new(&msg::service::frame_in(&args.prefix, cam))?;
+        follow.insert(
+            cam.clone(),
+            Follow {
+                sub,
+                saved: 0,
+                last_saved: None,
+            },
+        );
+    }
+    println!(
+        "saving {} frames of {} every {:.1} s into {}",
+        args.count,
+        cameras.join(", "),
+        every.as_secs_f64(),
+        args.out.display()
+    );
+    while !stop.requested() && follow.values().any(|f| f.saved < args.count) {
+        let now = Instant::now();
+        for (cam, f) in follow.iter_mut().filter(|(_, f)| f.saved < args.count) {
+            if !f.sub.connect(&node)? {
+                if now.duration_since(start) >= wait {
+                    anyhow::bail!(
+                        "camera {cam:?}: no service {:?} within {:.1} s: the daemon publishes frames only with `[publish] frames = true` in its config",
+                        f.sub.name(),
+                        wait.as_secs_f64()
+                    );
+                }
+                continue;
+            }
+            let due = f
+                .last_saved
+                .is_none_or(|(t, _)| now.duration_since(t) >= every);
+            // Drain the queue either way (the newest frame is the one to keep).
+            let mut newest: Option<Frame> = None;
+            while let Some(sample) = f.sub.receive()? {
+                if due {
+                    newest = Some(Frame {
+                        header: *sample.user_header(),
+                        bytes: sample.payload().to_vec(),
+                    });
+                }
+            }
+            let Some(frame) = newest.filter(|fr| {
+                f.last_saved
+                    .is_none_or(|(_, seq)| fr.header.header.sequence > seq)
+            }) else {
+                if f.last_saved.is_none() && now.duration_since(start) >= wait {
+                    anyhow::bail!(
+                        "camera {cam:?}: service {:?} exists but sent no frame within {:.1} s: is that camera capturing (see the daemon's log)?",
+                        f.sub.name(),
+                        wait.as_secs_f64()
+                    );
+                }
+                continue;
+            };
+            let image =
+                frame_image(cam, &frame.header, &frame.bytes).map_err(anyhow::Error::msg)?;
+            let path = save(&args.out, cam, &frame.header, &image)?;
+            f.saved += 1;
+            f.last_saved = Some((now, frame.header.header.sequence));
+            println!(
+                "{cam}: frame {} ({}x{}) -> {}",
+                frame.header.header.sequence,
+                image.width,
+                image.height,
+                path.display()
+            );
+        }
+        std::thread::sleep(POLL);
+    }
+    let total: u64 = follow.values().map(|f| f.saved).sum();
+    println!(
+        "saved {total} frames into {}; next: paint a grass_mask.png beside each rgb.png (grey: 255 grass, 0 not grass, 128 ignore), then `grassd calibrate --data {} --model MODEL --out NEW_MODEL`",
+        args.out.display(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header(width: u32, height: u32, stride: u32) -> FrameHeader {
+        FrameHeader {
+            width,
+            height,
+            stride,
+            ..FrameHeader::default()
+        }
+    }
+
+    #[test]
+    fn a_padded_frame_is_cut_to_its_width_and_bad_headers_name_the_field() {
+        // 2x2 RGB8 with 2 bytes of row padding: stride 8.
+        let payload = [1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0];
+        let img = frame_image("front", &header(2, 2, 8), &payload).unwrap();
+        assert_eq!((img.width, img.height), (2, 2));
+        assert_eq!(img.data, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        for (h, payload_len, needle) in [
+            (
+                header(2, 2, 5),
+                16,
+                "stride 5 bytes is less than width 2 x 3",
+            ),
+            (header(2, 2, 8), 15, "15 bytes for height 2 x stride 8 = 16"),
+            (header(0, 2, 8), 16, "size 0x2"),
+            (
+                FrameHeader {
+                    format: 7,
+                    ..header(2, 2, 8)
+                },
+                16,
+                "pixel format 7",
+            ),
+            (
+                FrameHeader {
+                    header: msg::Header {
+                        version: msg::FORMAT_VERSION + 1,
+                        ..msg::Header::new()
+                    },
+                    ..header(2, 2, 8)
+                },
+                16,
+                "message format version",
+            ),
+        ] {
+            let e = frame_image("front", &h, &payload[..payload_len]).unwrap_err();
+            assert!(e.contains("camera \"front\"") && e.contains(needle), "{e}");
+        }
+    }
+
+    #[test]
+    fn an_existing_frame_folder_is_never_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut h = header(1, 1, 3);
+        h.header.capture_realtime_ns = 1_766_000_000_123_456_789;
+        let img = RgbImage::from_raw(1, 1, vec![9, 8, 7]).unwrap();
+        let p = save(dir.path(), "front", &h, &img).unwrap();
+        assert_eq!(p, dir.path().join("front-1766000000123/rgb.png"));
+        std::fs::write(p.with_file_name("grass_mask.png"), b"labels").unwrap();
+        let e = save(dir.path(), "front", &h, &img).unwrap_err();
+        assert!(format!("{e:#}").contains("never overwritten"), "{e:#}");
+        assert_eq!(
+            std::fs::read(p.with_file_name("grass_mask.png")).unwrap(),
+            b"labels"
+        );
+    }
+}
