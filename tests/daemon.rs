@@ -705,6 +705,32 @@ fn snapshot_saves_the_daemons_frames_as_captured_and_says_so_when_frames_are_off
         err.contains(&format!("{prefix}/front/frame")) && err.contains("`[publish] frames = true`"),
         "{err}"
     );
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("saved 0 frames"),
+        "no summary: {}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    // A camera id that is not the daemon's is not blamed on `frames`.
+    let o = Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args([
+            "snapshot",
+            "--prefix",
+            &prefix,
+            "--cameras",
+            "nope",
+            "--wait",
+            "1",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no such camera") && err.contains("(found: front)"),
+        "{err}"
+    );
     daemon.sigterm();
     assert_eq!(daemon.wait(Duration::from_secs(20)).code(), Some(0));
     drop(collector.finish());

@@ -8,7 +8,9 @@
 //! `eval` and `calibrate` read. Frames spread in time cover more of the places and light the
 //! mower sees than consecutive ones, which are near-duplicates; the calibration study in the
 //! README says 10-20 varied frames per camera. It never overwrites a folder (labels may be
-//! in it already) and checks each frame's header against its payload before writing it.
+//! in it already: a frame saved before is skipped) and checks each frame's header against its
+//! payload before writing it. A camera that sends nothing for `--wait` seconds ends the run
+//! with an error; what was saved is said either way.
 //!
 //! It polls every [`POLL`] (grassd publishes no wake-up events); SIGINT and SIGTERM stop it
 //! after the frame being written, with the summary printed (a second signal at once).
@@ -101,21 +103,26 @@ fn frame_image(camera: &str, h: &FrameHeader, payload: &[u8]) -> Result<RgbImage
     RgbImage::from_raw(w, ht, data).map_err(|e| format!("{at}: {e}"))
 }
 
-/// Writes `image` as `<out>/<camera>-<capture ms>/rgb.png`; refuses a folder that exists.
-fn save(out: &Path, camera: &str, h: &FrameHeader, image: &RgbImage) -> anyhow::Result<PathBuf> {
+/// Writes `image` as `<out>/<camera>-<capture ms>/rgb.png`. A folder that exists is this
+/// frame, saved before (it may hold labels by now): left alone, `None`.
+fn save(
+    out: &Path,
+    camera: &str,
+    h: &FrameHeader,
+    image: &RgbImage,
+) -> anyhow::Result<Option<PathBuf>> {
     let dir = out.join(format!(
         "{camera}-{}",
         h.header.capture_realtime_ns / 1_000_000
     ));
-    std::fs::create_dir(&dir).with_context(|| {
-        format!(
-            "creating {} (an existing frame folder is never overwritten: it may hold labels)",
-            dir.display()
-        )
-    })?;
+    match std::fs::create_dir(&dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Ok(None),
+        Err(e) => return Err(anyhow::Error::new(e).context(format!("creating {}", dir.display()))),
+    }
     let path = dir.join("rgb.png");
     save_rgb_png(&path, image).with_context(|| format!("writing {}", path.display()))?;
-    Ok(path)
+    Ok(Some(path))
 }
 
 pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
@@ -133,8 +140,10 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
     }
     let every = if args.every == 0.0 {
         Duration::ZERO
-    } else {
+    } else if args.every > 0.0 {
         crate::cli::seconds_flag("--every", args.every)?
+    } else {
+        return Err(BadInput(format!("--every {}: must be 0 or more seconds", args.every)).into());
     };
     let wait = crate::cli::seconds_flag("--wait", args.wait)?;
     if args.out.exists() && !args.out.is_dir() {
@@ -149,9 +158,17 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
         .context("starting the snapshot's iceoryx2 node")?;
 
     let start = Instant::now();
-    let mut cameras = args.cameras.clone();
+    let mut cameras: Vec<String> = Vec::new();
+    for c in &args.cameras {
+        if !cameras.contains(c) {
+            cameras.push(c.clone());
+        }
+    }
     while cameras.is_empty() {
-        cameras = subscribe::discover_mask_cameras::<ipc::Service>(&args.prefix);
+        cameras = subscribe::discover_mask_cameras::<ipc::Service>(&args.prefix)
+            .into_iter()
+            .filter(|c| msg::is_valid_camera_id(c))
+            .collect();
         if cameras.is_empty() {
             if start.elapsed() >= wait || stop.requested() {
                 anyhow::bail!(
@@ -164,12 +181,6 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
             std::thread::sleep(Duration::from_millis(100));
         }
     }
-
-    struct Follow {
-        sub: FrameSubscription<ipc::Service>,
-        saved: u64,
-        last_saved: Option<(Instant, u64)>,
-    }
     let mut follow: BTreeMap<String, Follow> = BTreeMap::new();
     for cam in &cameras {
         let sub = FrameSubscription::new(&msg::service::frame_in(&args.prefix, cam))?;
@@ -179,6 +190,7 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
                 sub,
                 saved: 0,
                 last_saved: None,
+                last_frame: None,
             },
         );
     }
@@ -189,72 +201,149 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
         every.as_secs_f64(),
         args.out.display()
     );
-    while !stop.requested() && follow.values().any(|f| f.saved < args.count) {
-        let now = Instant::now();
-        for (cam, f) in follow.iter_mut().filter(|(_, f)| f.saved < args.count) {
-            if !f.sub.connect(&node)? {
-                if now.duration_since(start) >= wait {
-                    anyhow::bail!(
-                        "camera {cam:?}: no service {:?} within {:.1} s: the daemon publishes frames only with `[publish] frames = true` in its config",
-                        f.sub.name(),
-                        wait.as_secs_f64()
-                    );
-                }
-                continue;
-            }
-            let due = f
-                .last_saved
-                .is_none_or(|(t, _)| now.duration_since(t) >= every);
-            // Drain the queue either way (the newest frame is the one to keep).
-            let mut newest: Option<Frame> = None;
-            while let Some(sample) = f.sub.receive()? {
-                if due {
-                    newest = Some(Frame {
-                        header: *sample.user_header(),
-                        bytes: sample.payload().to_vec(),
-                    });
-                }
-            }
-            let Some(frame) = newest.filter(|fr| {
-                f.last_saved
-                    .is_none_or(|(_, seq)| fr.header.header.sequence > seq)
-            }) else {
-                if f.last_saved.is_none() && now.duration_since(start) >= wait {
-                    anyhow::bail!(
-                        "camera {cam:?}: service {:?} exists but sent no frame within {:.1} s: is that camera capturing (see the daemon's log)?",
-                        f.sub.name(),
-                        wait.as_secs_f64()
-                    );
-                }
-                continue;
-            };
-            let image =
-                frame_image(cam, &frame.header, &frame.bytes).map_err(anyhow::Error::msg)?;
-            let path = save(&args.out, cam, &frame.header, &image)?;
-            f.saved += 1;
-            f.last_saved = Some((now, frame.header.header.sequence));
-            println!(
-                "{cam}: frame {} ({}x{}) -> {}",
-                frame.header.header.sequence,
-                image.width,
-                image.height,
-                path.display()
-            );
-        }
-        std::thread::sleep(POLL);
-    }
+    let run = Run {
+        args: &args,
+        every,
+        wait,
+        start,
+    };
+    let result = run.follow(&node, &mut follow, &stop);
+    // What was saved is said on every way out, errors included.
     let total: u64 = follow.values().map(|f| f.saved).sum();
+    let short: Vec<String> = follow
+        .iter()
+        .filter(|(_, f)| f.saved < args.count)
+        .map(|(cam, f)| format!("{cam} {} of {}", f.saved, args.count))
+        .collect();
     println!(
-        "saved {total} frames into {}; next: paint a grass_mask.png beside each rgb.png (grey: 255 grass, 0 not grass, 128 ignore), then `grassd calibrate --data {} --model MODEL --out NEW_MODEL`",
+        "saved {total} frames into {}{}; next: paint a grass_mask.png beside each rgb.png (grey: 255 grass, 0 not grass, 128 ignore), then `grassd calibrate --data {} --model MODEL --out NEW_MODEL`",
         args.out.display(),
+        if short.is_empty() {
+            String::new()
+        } else {
+            format!(" (short: {})", short.join(", "))
+        },
         args.out.display()
     );
-    Ok(())
+    result
+}
+
+/// One camera being saved.
+struct Follow {
+    sub: FrameSubscription<ipc::Service>,
+    saved: u64,
+    /// When the last frame was saved.
+    last_saved: Option<Instant>,
+    /// When the last frame arrived (saved or not).
+    last_frame: Option<Instant>,
+}
+
+struct Run<'a> {
+    args: &'a SnapshotArgs,
+    every: Duration,
+    wait: Duration,
+    start: Instant,
+}
+
+impl Run<'_> {
+    /// Saves frames until every camera has `--count`, a signal, or an error.
+    fn follow(
+        &self,
+        node: &iceoryx2::prelude::Node<ipc::Service>,
+        follow: &mut BTreeMap<String, Follow>,
+        stop: &crate::daemon::signals::Shutdown,
+    ) -> anyhow::Result<()> {
+        let count = self.args.count;
+        while !stop.requested() && follow.values().any(|f| f.saved < count) {
+            let now = Instant::now();
+            for (cam, f) in follow.iter_mut().filter(|(_, f)| f.saved < count) {
+                if !f.sub.connect(node)? {
+                    if now.duration_since(self.start) >= self.wait {
+                        return Err(self.no_service(cam, f.sub.name()));
+                    }
+                    continue;
+                }
+                let due = f
+                    .last_saved
+                    .is_none_or(|t| now.duration_since(t) >= self.every);
+                // Drain the queue either way: what arrived since the last poll is new, and the
+                // newest of it is the frame to keep.
+                let mut newest: Option<Frame> = None;
+                while let Some(sample) = f.sub.receive()? {
+                    f.last_frame = Some(now);
+                    if due {
+                        newest = Some(Frame {
+                            header: *sample.user_header(),
+                            bytes: sample.payload().to_vec(),
+                        });
+                    }
+                }
+                let silent_since = f.last_frame.unwrap_or(self.start);
+                if now.duration_since(silent_since) >= self.wait {
+                    anyhow::bail!(
+                        "camera {cam:?}: no frame on {:?} for {:.1} s{}",
+                        f.sub.name(),
+                        self.wait.as_secs_f64(),
+                        if f.last_frame.is_some() {
+                            ": did the daemon stop, or the camera (see the daemon's log)?"
+                        } else {
+                            " since it was found: is that camera capturing (see the daemon's log)?"
+                        }
+                    );
+                }
+                let Some(frame) = newest else { continue };
+                let image =
+                    frame_image(cam, &frame.header, &frame.bytes).map_err(anyhow::Error::msg)?;
+                // A new subscriber first gets the service's last frame, which an earlier run may
+                // have saved already: the same frame, not an error.
+                let Some(path) = save(&self.args.out, cam, &frame.header, &image)? else {
+                    f.last_saved = Some(now);
+                    continue;
+                };
+                f.saved += 1;
+                f.last_saved = Some(now);
+                println!(
+                    "{cam}: frame {} ({}x{}) -> {}",
+                    frame.header.header.sequence,
+                    image.width,
+                    image.height,
+                    path.display()
+                );
+            }
+            std::thread::sleep(POLL);
+        }
+        Ok(())
+    }
+
+    /// Why `cam`'s frame service is missing: no such camera under the prefix, or the daemon
+    /// does not publish frames.
+    fn no_service(&self, cam: &str, service: &str) -> anyhow::Error {
+        let found = subscribe::discover_mask_cameras::<ipc::Service>(&self.args.prefix);
+        if found.iter().any(|c| c == cam) {
+            anyhow::anyhow!(
+                "camera {cam:?}: no service {service:?} within {:.1} s: the daemon publishes frames only with `[publish] frames = true` in its config",
+                self.wait.as_secs_f64()
+            )
+        } else if found.is_empty() {
+            anyhow::anyhow!(
+                "camera {cam:?}: no camera at all under prefix {:?} within {:.1} s: is grassd running, with this --prefix?",
+                self.args.prefix,
+                self.wait.as_secs_f64()
+            )
+        } else {
+            anyhow::anyhow!(
+                "camera {cam:?}: no such camera under prefix {:?} (found: {})",
+                self.args.prefix,
+                found.join(", ")
+            )
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::load_rgb;
 
     fn header(width: u32, height: u32, stride: u32) -> FrameHeader {
         FrameHeader {
@@ -311,11 +400,15 @@ mod tests {
         let mut h = header(1, 1, 3);
         h.header.capture_realtime_ns = 1_766_000_000_123_456_789;
         let img = RgbImage::from_raw(1, 1, vec![9, 8, 7]).unwrap();
-        let p = save(dir.path(), "front", &h, &img).unwrap();
+        let p = save(dir.path(), "front", &h, &img).unwrap().unwrap();
         assert_eq!(p, dir.path().join("front-1766000000123/rgb.png"));
         std::fs::write(p.with_file_name("grass_mask.png"), b"labels").unwrap();
-        let e = save(dir.path(), "front", &h, &img).unwrap_err();
-        assert!(format!("{e:#}").contains("never overwritten"), "{e:#}");
+        // The same frame again (a second run gets the service's last frame first): skipped.
+        assert_eq!(
+            save(dir.path(), "front", &h, &RgbImage::new(1, 1)).unwrap(),
+            None
+        );
+        assert_eq!(load_rgb(&p).unwrap().data, [9, 8, 7]);
         assert_eq!(
             std::fs::read(p.with_file_name("grass_mask.png")).unwrap(),
             b"labels"
