@@ -30,8 +30,8 @@ The cameras are pixel transforms of the 8-bit RGB frame, clipped to 0..255:
 
 Measured 2026-12-24, `fixtures/models/default.json`, `--frames 5`, `10` and `20`, 8 draws
 each (about 5 minutes a run on 2 vCPUs): the table is in the README's Accuracy section, "A
-model on a new camera". The last column's "inside calibrate's interval" counts the draws
-whose scored frames' recall fell inside the 90 % interval `calibrate` printed.
+model on a new camera". Its "inside calibrate's interval" column counts the draws whose
+scored frames' recall fell inside the 90 % interval `calibrate` printed.
 """
 import argparse
 import json
@@ -134,7 +134,8 @@ def main():
             for n in test:
                 src = os.path.join(a.data, n)
                 os.makedirs(os.path.join(root, n))
-                rgb = np.asarray(Image.open(os.path.join(src, "rgb.jpg")).convert("RGB"))
+                name = "rgb.jpg" if os.path.isfile(os.path.join(src, "rgb.jpg")) else "rgb.png"
+                rgb = np.asarray(Image.open(os.path.join(src, name)).convert("RGB"))
                 Image.fromarray(camera(cam, rgb)).save(os.path.join(root, n, "rgb.png"))
                 os.symlink(os.path.abspath(os.path.join(src, "grass_mask.png")),
                            os.path.join(root, n, "grass_mask.png"))

@@ -334,6 +334,7 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     // the other frames' grass); the figures count the rest as missed.
     let held_out: Vec<usize> = stdout(&o)
         .lines()
+        .filter(|l| l.contains("labelled grass blocks outside"))
         .find_map(|l| l.split_once("the other frames' grass: "))
         .map(|(_, rest)| {
             rest.split(' ')
@@ -422,6 +423,80 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     assert_eq!(
         warned,
         a.operating_point.metrics.obstacle_recall < 0.5,
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// Too few frames to say how the next ones differ: one frame is calibrated on with the envelope
+/// widened to it (no other frame to check it against) and no interval; three near-identical
+/// frames (a mower standing still) give a narrow interval, which is not trusted either. Both
+/// warn, and frames whose every block is ignored count for nothing.
+#[test]
+fn grassd_calibrate_on_too_few_frames_warns_whatever_the_interval_says() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = train(dir.path());
+    let one = dir.path().join("one");
+    write_dataset(&one, 1, [0.7, 0.55, 0.8]);
+    // An all-ignored frame beside it adds no frame.
+    write_dataset(&dir.path().join("ignored"), 1, [1.0, 1.0, 1.0]);
+    let ignored = one.join("ignored");
+    std::fs::rename(dir.path().join("ignored/frame000"), &ignored).unwrap();
+    let mut m = frame::load_gray(&ignored.join("grass_mask.png")).unwrap();
+    m.data.fill(128);
+    frame::save_gray_png(&ignored.join("grass_mask.png"), &m).unwrap();
+    let out = dir.path().join("one.json");
+    let o = grassd(&[
+        "calibrate",
+        "--data",
+        s(&one),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("next frames: not estimated"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(
+        stderr(&o).contains("only 1 frame(s) with labelled blocks"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!Model::load(&out)
+        .unwrap()
+        .provenance
+        .notes
+        .contains("bootstrap"));
+
+    let same = dir.path().join("same");
+    for i in 0..3 {
+        let d = same.join(format!("copy{i}"));
+        std::fs::create_dir_all(&d).unwrap();
+        for f in ["rgb.png", "grass_mask.png"] {
+            std::fs::copy(one.join("frame000").join(f), d.join(f)).unwrap();
+        }
+    }
+    let o = grassd(&[
+        "calibrate",
+        "--data",
+        s(&same),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("bootstrap of these 3 frames"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(
+        stderr(&o).contains("only 3 frame(s) with labelled blocks"),
         "{}",
         stderr(&o)
     );

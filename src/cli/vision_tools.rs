@@ -1214,8 +1214,10 @@ mod learned {
                 "{chosen_on}: no obstacle blocks, so what the new threshold lets through cannot be measured; label frames that show obstacles too"
             )));
         }
-        // With an envelope, each frame's blocks as a frame the model was not calibrated on
-        // would be scored (leave one frame out); else as the model scores them.
+        // With an envelope and two frames or more, each frame's blocks as a frame the model
+        // was not calibrated on would be scored (leave one frame out); else as the model,
+        // widened to them, scores them (one frame has no other to be checked against).
+        let held_out = held_out.filter(|h| op::labelled_frames(&h.frame_ends) >= 2);
         let (scores, labels, frame_ends) = match &held_out {
             Some(h) => (&h.scores, &h.grass, &h.frame_ends),
             None => (&e.scores, &side.labels, &side.frame_ends),
@@ -1252,6 +1254,11 @@ mod learned {
             next.obstacle_recall.1
         );
         let old = e.threshold();
+        // Both halves of "before -> after" on the same scores: held out where they are.
+        let before = match &held_out {
+            Some(h) => op::metrics_at(&h.scores, &h.grass, old),
+            None => before,
+        };
         let weak = point.metrics.obstacle_recall < WEAK_OBSTACLE_RECALL;
         if weak && !args.accept_weak {
             return Err(bad(format!(
@@ -1279,11 +1286,13 @@ mod learned {
             "; re-calibrated: threshold {old:.4} -> {:.4} ({chosen_on}, target grass recall {}, effective {:.4})",
             point.threshold, args.target_recall, point.effective_target
         );
-        model.provenance.notes += &format!(
-            "; on the camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
-            next.frames,
-            op::FRAME_INTERVAL_LEVEL * 100.0
-        );
+        if next.frames >= 2 {
+            model.provenance.notes += &format!(
+                "; on the camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+                next.frames,
+                op::FRAME_INTERVAL_LEVEL * 100.0
+            );
+        }
         if let Some(w) = widened.as_ref().filter(|w| w.changed) {
             model.provenance.notes += &format!(
                 "; grass envelope widened to {} labelled grass blocks ({} were outside it, {} still are)",
@@ -1321,36 +1330,50 @@ mod learned {
             }
         }
         println!(
-            "on these frames: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}{}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks{})",
-            before.grass_recall,
-            before.obstacle_recall,
-            if widened.as_ref().is_some_and(|w| w.changed) {
-                ", grass envelope already widened"
+            "on these frames{}: before grass recall {:.3} obstacle recall {:.3} (threshold {old:.4}); after grass recall {:.3} obstacle recall {:.3} (threshold {:.4}, aimed at {:.4} for {} blocks)",
+            if held_out.is_some() {
+                ", each checked against the grass envelope widened to the other frames' grass"
+            } else if widened.as_ref().is_some_and(|w| w.changed) {
+                ", with the grass envelope widened to them"
             } else {
                 ""
             },
+            before.grass_recall,
+            before.obstacle_recall,
             point.metrics.grass_recall,
             point.metrics.obstacle_recall,
             point.threshold,
             point.effective_target,
             side.labels.len(),
-            if held_out.is_some() {
-                ", each frame's checked against the grass envelope widened to the other frames' grass"
-            } else {
-                ""
-            }
         );
-        println!(
-            "on this camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
-            next.frames,
-            op::FRAME_INTERVAL_LEVEL * 100.0
-        );
+        if next.frames >= 2 {
+            println!(
+                "on this camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+                next.frames,
+                op::FRAME_INTERVAL_LEVEL * 100.0
+            );
+        } else {
+            println!(
+                "on this camera's next frames: not estimated (one frame with labelled blocks shows nothing of how frames differ)"
+            );
+        }
+        if next.frames < MIN_CALIBRATION_FRAMES {
+            eprintln!(
+                "warning: only {} frame(s) with labelled blocks: too few to tell how this camera's next frames will differ{}; label at least {MIN_CALIBRATION_FRAMES}, better 10-20 spread over the places and light it mows",
+                next.frames,
+                if held_out.is_none() && widened.is_some() {
+                    ", or what the grass envelope widened to them will cost on them"
+                } else {
+                    ""
+                }
+            );
+        }
         if held_out.is_some() {
             let grass = labels.iter().filter(|&&g| g).count();
             let vetoed = scores
                 .iter()
                 .zip(labels)
-                .filter(|(&s, &g)| g && s == f32::NEG_INFINITY)
+                .filter(|(&s, &g)| g && op::is_vetoed(s))
                 .count();
             let share = vetoed as f64 / grass.max(1) as f64;
             println!(
@@ -1363,11 +1386,11 @@ mod learned {
                     share * 100.0,
                     (1.0 - args.target_recall) * 100.0,
                     args.target_recall,
-                    samples.len().saturating_sub(1).max(1)
+                    next.frames - 1
                 );
             }
         }
-        if next.grass_recall.1 - next.grass_recall.0 > UNCERTAIN_INTERVAL {
+        if next.frames >= 2 && next.grass_recall.1 - next.grass_recall.0 > UNCERTAIN_INTERVAL {
             eprintln!(
                 "warning: with {} frames the operating point is uncertain: on this camera's next frames grass recall may be anywhere in {:.3}-{:.3} and obstacle recall in {:.3}-{:.3}; label more frames of it (the interval narrows about as 1/sqrt(frames))",
                 next.frames,
@@ -1591,6 +1614,10 @@ mod learned {
     /// frames vary a lot, the interval is 0.08-0.20 wide with 5 frames, 0.07-0.12 with 10 and
     /// 0.05-0.09 with 20, depending on the camera.
     const UNCERTAIN_INTERVAL: f64 = 0.05;
+
+    /// Below this many frames with labelled blocks `calibrate` warns, whatever its interval
+    /// says: a few near-identical frames (a mower standing still) give a narrow one.
+    const MIN_CALIBRATION_FRAMES: usize = 5;
 
     /// The frame bootstrap's seed: the same frames give the same interval.
     const FRAME_BOOTSTRAP_SEED: u64 = 0x6772_6173_7364;

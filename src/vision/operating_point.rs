@@ -243,12 +243,31 @@ pub fn conservative_target(target: f64, n_grass: usize, z: f64) -> f64 {
 /// Margin (in binomial standard errors) used by [`recalibrate`].
 pub const RECALIBRATION_Z: f64 = 1.0;
 
+/// Whether a score can never be grass at any threshold: `-inf` (the grass envelope's veto) or
+/// NaN.
+pub fn is_vetoed(score: f32) -> bool {
+    score == f32::NEG_INFINITY || score.is_nan()
+}
+
+/// Frames with at least one block among `frame_ends` (as [`frame_interval`] takes them).
+pub fn labelled_frames(frame_ends: &[usize]) -> usize {
+    let mut start = 0;
+    frame_ends
+        .iter()
+        .filter(|&&end| {
+            let some = end > start;
+            start = end;
+            some
+        })
+        .count()
+}
+
 /// Per-camera re-calibration: a new threshold from a few labelled frames of the new camera
 /// (their block scores and labels) for `target` grass recall, with the small-sample margin of
 /// [`conservative_target`]. The classifier itself is unchanged.
 ///
 /// The threshold keeps `target` of the grass blocks the grass envelope passes; blocks it
-/// vetoed (scored `-inf`) are left out of that choice, and counted in the figures, which are
+/// vetoed (scored `-inf`, or NaN: never grass, see [`is_vetoed`]) are left out of that choice, and counted in the figures, which are
 /// over every block. Chasing the target through vetoed grass would lower the threshold to
 /// the floor once the veto alone misses more than `1 - target` of the grass, passing every
 /// obstacle inside the envelope for nothing: on a camera whose grass strays past what the
@@ -268,7 +287,7 @@ pub fn recalibrate(
     let (inside, inside_grass): (Vec<f32>, Vec<bool>) = scores
         .iter()
         .zip(grass)
-        .filter(|(&s, _)| s != f32::NEG_INFINITY)
+        .filter(|(&s, _)| !is_vetoed(s))
         .map(|(&s, &g)| (s, g))
         .unzip();
     let n_grass = inside_grass.iter().filter(|&&g| g).count();
@@ -306,7 +325,7 @@ pub struct FrameInterval {
 /// frames (leaf litter, shade), so a block-level margin such as [`conservative_target`]'s
 /// understates how far the recall moves from one set of frames to the next. A resample without
 /// grass (or obstacle) blocks does not count towards that interval; a recall with no resample
-/// is `(0, 0)`. With one frame, or frames all alike, the interval is the point itself: the
+/// is `(0, 0)`. Frames without a block (all ignored) are left out, of `frames` too. With one frame, or frames all alike, the interval is the point itself: the
 /// bootstrap cannot see variation between frames it was not shown.
 ///
 /// # Errors
@@ -329,11 +348,13 @@ pub fn frame_interval(
     {
         return Err(bad_ends);
     }
+    // Frames without a labelled block are not frames of the sample (every block ignored).
     let mut start = 0;
     let per_frame: Vec<Metrics> = frame_ends
         .iter()
-        .map(|&end| {
-            let m = metrics_at(&scores[start..end], &grass[start..end], threshold);
+        .filter_map(|&end| {
+            let m = (end > start)
+                .then(|| metrics_at(&scores[start..end], &grass[start..end], threshold));
             start = end;
             m
         })
@@ -502,6 +523,11 @@ mod tests {
             (i.grass_recall, i.obstacle_recall),
             ((1.0, 1.0), (0.0, 0.0))
         );
+        // Frames whose every block was ignored are no frames of the sample.
+        let (s, g, ends) = frames(&[(0, 0, 0, 0), (2, 0, 0, 1), (0, 0, 0, 0), (0, 2, 0, 1)]);
+        let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap();
+        assert_eq!((i.frames, labelled_frames(&ends)), (2, 2));
+        assert_eq!(i.grass_recall, (0.0, 1.0));
     }
 
     #[test]
@@ -629,6 +655,13 @@ mod tests {
         // The figures count every block, the vetoed grass as missed: 98 of 120.
         assert_eq!((op.metrics.tp, op.metrics.fn_, op.metrics.fp), (98, 22, 0));
         assert_eq!(op.metrics.obstacle_recall, 1.0);
+        // A NaN score is never grass either: left out like a veto.
+        let mut with_nan = s.clone();
+        with_nan[100] = f32::NAN;
+        assert_eq!(
+            recalibrate(&with_nan, &g, 0.95, "test").unwrap().threshold,
+            op.threshold
+        );
         // Every grass block vetoed: nothing to choose a threshold on.
         assert_eq!(
             recalibrate(&s[100..], &g[100..], 0.95, "test").unwrap_err(),
