@@ -446,25 +446,25 @@ fn grassd_calibrate_on_too_few_frames_warns_whatever_the_interval_says() {
     m.data.fill(128);
     frame::save_gray_png(&ignored.join("grass_mask.png"), &m).unwrap();
     let out = dir.path().join("one.json");
-    let o = grassd(&[
-        "calibrate",
-        "--data",
-        s(&one),
-        "--model",
-        s(&model),
-        "--out",
-        s(&out),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    // Calibrates on `data`; what it printed, (stdout, stderr).
+    let calibrate = |data: &Path| {
+        let o = grassd(&[
+            "calibrate",
+            "--data",
+            s(data),
+            "--model",
+            s(&model),
+            "--out",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        (stdout(&o), stderr(&o))
+    };
+    let (said, warned) = calibrate(&one);
+    assert!(said.contains("next frames: not estimated"), "{said}");
     assert!(
-        stdout(&o).contains("next frames: not estimated"),
-        "{}",
-        stdout(&o)
-    );
-    assert!(
-        stderr(&o).contains("only 1 frame(s) with labelled blocks"),
-        "{}",
-        stderr(&o)
+        warned.contains("only 1 frame(s) with labelled blocks"),
+        "{warned}"
     );
     assert!(!Model::load(&out)
         .unwrap()
@@ -480,25 +480,11 @@ fn grassd_calibrate_on_too_few_frames_warns_whatever_the_interval_says() {
             std::fs::copy(one.join("frame000").join(f), d.join(f)).unwrap();
         }
     }
-    let o = grassd(&[
-        "calibrate",
-        "--data",
-        s(&same),
-        "--model",
-        s(&model),
-        "--out",
-        s(&out),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let (said, warned) = calibrate(&same);
+    assert!(said.contains("bootstrap of these 3 frames"), "{said}");
     assert!(
-        stdout(&o).contains("bootstrap of these 3 frames"),
-        "{}",
-        stdout(&o)
-    );
-    assert!(
-        stderr(&o).contains("only 3 frame(s) with labelled blocks"),
-        "{}",
-        stderr(&o)
+        warned.contains("only 3 frame(s) with labelled blocks"),
+        "{warned}"
     );
 }
 
