@@ -321,6 +321,42 @@ fn an_unreadable_model_names_the_model_key_and_the_file() {
     );
 }
 
+/// A camera's own `model` (relative to the config, like the top-level one) is loaded for that
+/// camera alone and printed with it; the others keep the config's model.
+#[test]
+fn a_camera_may_name_a_model_of_its_own() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+    let second = good().split_once("[[camera]]").unwrap().1.replace(
+        "id = \"front\"",
+        "id = \"rear\"\nmodel = \"models/default.json\"",
+    );
+    let text = format!("{}[[camera]]{second}", good());
+    let cfg = Config::from_toml_str(&text, &fixtures.join("rig.toml")).unwrap();
+    assert!(
+        cfg.model_of(0).classifier.is_none(),
+        "front keeps builtin:thesis"
+    );
+    assert!(cfg.model_of(1).classifier.is_some(), "rear runs its own");
+    assert_eq!(
+        *cfg.model_source_of(1),
+        grassd::config::ModelSource::File(fixtures.join("models/default.json"))
+    );
+    let described = cfg.describe();
+    let rear = &described[described.find("id = \"rear\"").unwrap()..];
+    assert!(
+        rear.contains("models/default.json") && rear.contains("# classifier: trees"),
+        "{described}"
+    );
+
+    let text = text.replace("models/default.json", "no-such-model.json");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, line_of(&text, "no-such-model"), "camera[1].model");
+    assert!(
+        err.to_string().contains("/etc/grassd/no-such-model.json"),
+        "{err}"
+    );
+}
+
 #[test]
 fn a_toml_syntax_error_names_file_and_line() {
     let text = good().replace("bins = 720", "bins = = 720");

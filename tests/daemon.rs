@@ -216,6 +216,7 @@ struct MaskRec {
     camera: usize,
     flags: u32,
     capture_ns: u64,
+    vote_threshold: u32,
 }
 
 /// Receives freespace and masks in a background thread until stopped.
@@ -296,6 +297,7 @@ impl Collector {
                             camera: i,
                             flags: m.header.flags,
                             capture_ns: m.header.capture_monotonic_ns,
+                            vote_threshold: m.vote_threshold,
                         });
                     }
                 }
@@ -624,6 +626,69 @@ fn a_lost_cameras_sector_goes_unknown_when_it_is_lost_not_a_timeout_later() {
         daemon.log()
     );
     assert_never_claims_stale_data(&fs, 0, LONG_MS * 1_000_000);
+}
+
+/// A camera with a `model` of its own (one `grassd calibrate` re-chose for it) runs that model,
+/// and its masks carry its model's vote threshold; the other cameras keep the config's model.
+#[test]
+fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("own");
+    let cams = [
+        Cam {
+            id: "a",
+            yaw: 0.0,
+            faults: "",
+        },
+        Cam {
+            id: "b",
+            yaw: 180.0,
+            faults: "",
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    // Camera b's own model: the thesis vote at 0.75 instead of 0.5 (as calibrate would move it).
+    let own = dir.path().join("b.json");
+    let mut b_model = grassd::vision::Model::thesis_default();
+    b_model.vote_threshold = 0.75;
+    b_model.save(&own).unwrap();
+    let text = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "id = \"b\"\n",
+        &format!("id = \"b\"\nmodel = {:?}\n", own.display().to_string()),
+        1,
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let want_b = (grassd::vision::Model::load(&own)
+        .unwrap()
+        .published_vote_threshold()
+        .clamp(0.0, 1.0)
+        * 255.0)
+        .round() as u32;
+    let want_a =
+        (grassd::vision::Model::thesis_default().published_vote_threshold() * 255.0).round() as u32;
+    assert_ne!(want_a, want_b, "the test needs two different thresholds");
+    let collector = Collector::start(&prefix, &[("a", 0.0), ("b", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    collector.wait_until(
+        "masks of both cameras",
+        Duration::from_secs(60),
+        &daemon,
+        |_, m| (0..2).all(|c| m.iter().any(|r| r.camera == c && r.flags == flags::OK)),
+    );
+    daemon.sigterm();
+    assert_eq!(daemon.wait(Duration::from_secs(20)).code(), Some(0));
+    let (_, masks) = collector.finish();
+    for (camera, want) in [(0, want_a), (1, want_b)] {
+        let got: Vec<u32> = masks
+            .iter()
+            .filter(|r| r.camera == camera)
+            .map(|r| r.vote_threshold)
+            .collect();
+        assert!(
+            !got.is_empty() && got.iter().all(|&t| t == want),
+            "camera {camera}: {got:?}, want {want}"
+        );
+    }
 }
 
 /// `grassd snapshot`, the first step of labelling a mower's own frames: from another process,

@@ -102,6 +102,8 @@ fn parse_contact(s: &str) -> Result<ContactRow, String> {
 struct RigCamera {
     id: String,
     calibration: CameraCalibration,
+    /// The camera's own `model` in the config, if it has one.
+    own_model: Option<Model>,
 }
 
 pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
@@ -128,6 +130,7 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
                 .map(|c| RigCamera {
                     id: c.id.clone(),
                     calibration: c.resolved,
+                    own_model: c.own_model.as_ref().map(|(_, m)| m.clone()),
                 })
                 .collect();
             (rig, cfg.freespace.bins(), Some(cfg.model))
@@ -138,6 +141,7 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
                 .map(|(id, calibration)| RigCamera {
                     id: id.to_owned(),
                     calibration,
+                    own_model: None,
                 })
                 .collect(),
             BinSpec::default(),
@@ -201,7 +205,11 @@ pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
             }
         }
         // A model that cannot be used is bad input (exit 2), as in `check-config` and `run`.
-        let mut segmenter = Segmenter::new(&model, intr.width, intr.height)
+        let own = match &cam.own_model {
+            Some(m) => Some(with_stride(m.clone(), args.stride)?),
+            None => None,
+        };
+        let mut segmenter = Segmenter::new(own.as_ref().unwrap_or(&model), intr.width, intr.height)
             .and_then(|mut s| s.refuse_if_everything_is_grass().map(|()| s))
             .map_err(|e| {
                 BadInput(format!(

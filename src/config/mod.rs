@@ -343,6 +343,9 @@ pub struct RawCamera {
     pub height: Option<Spanned<usize>>,
     /// Staleness timeout of this camera (ms; default `fail-safe.camera-timeout-ms`).
     pub timeout_ms: Option<Spanned<u64>>,
+    /// This camera's grass model (relative to the config file, or `"builtin:thesis"`) in place
+    /// of the top-level `model`: one `grassd calibrate` re-chose for this camera.
+    pub model: Option<Spanned<String>>,
     /// `[camera.source]`: backend, device selector, format, rate, controls.
     pub source: Spanned<SourceConfig>,
     /// `[camera.calibration]`: profile or intrinsics, and pose.
@@ -410,6 +413,8 @@ pub struct CameraConfig {
     pub line: usize,
     /// Line of its `[camera.source]` in the file (for messages about the source).
     pub source_line: usize,
+    /// The camera's own `model`, loaded; `None`: the config's [`Config::model`].
+    pub own_model: Option<(ModelSource, crate::vision::Model)>,
 }
 
 /// The validated configuration the daemon runs with.
@@ -523,6 +528,28 @@ impl Config {
         Ok(cfg)
     }
 
+    /// The model camera `i` (config order) runs: its own `model`, else the config's.
+    ///
+    /// # Panics
+    /// `i` out of range.
+    pub fn model_of(&self, i: usize) -> &crate::vision::Model {
+        self.cameras[i]
+            .own_model
+            .as_ref()
+            .map_or(&self.model, |(_, m)| m)
+    }
+
+    /// Where camera `i`'s model came from.
+    ///
+    /// # Panics
+    /// `i` out of range.
+    pub fn model_source_of(&self, i: usize) -> &ModelSource {
+        self.cameras[i]
+            .own_model
+            .as_ref()
+            .map_or(&self.model_source, |(src, _)| src)
+    }
+
     /// Index of a camera by id.
     pub fn camera_index(&self, id: &str) -> Option<usize> {
         self.cameras.iter().position(|c| c.id == id)
@@ -532,11 +559,11 @@ impl Config {
     /// with `builtin:thesis`) the daemon runs the thesis method as written, which on real, varied ground passes most
     /// obstacles as grass. Replay-only configs (demos, tests) are not warned about.
     pub fn model_warning(&self) -> Option<String> {
-        let real_cameras = self
-            .cameras
-            .iter()
-            .any(|c| !matches!(c.source, SourceConfig::Replay(_)));
-        (self.model_source == ModelSource::ThesisDefault && real_cameras).then(|| {
+        let real_camera_on_thesis = (0..self.cameras.len()).any(|i| {
+            !matches!(self.cameras[i].source, SourceConfig::Replay(_))
+                && *self.model_source_of(i) == ModelSource::ThesisDefault
+        });
+        real_camera_on_thesis.then(|| {
             "the model is the thesis method as written (no `model` key, or builtin:thesis), \
              which on real, varied ground passes most obstacles as grass (README: Accuracy); \
              set model = \"model.json\" to a learned model (e.g. fixtures/models/default.json) \
@@ -551,34 +578,7 @@ impl Config {
         let mut s = String::new();
         let _ = writeln!(s, "# resolved from {}", self.origin.display());
         let _ = writeln!(s, "log-level = {:?}", self.log_level);
-        match &self.model_source {
-            ModelSource::ThesisDefault => {
-                let _ = writeln!(
-                    s,
-                    "model = \"builtin:thesis\"  # thesis Table 1/4, 31x31 blocks"
-                );
-            }
-            ModelSource::File(p) => {
-                let _ = writeln!(s, "model = {:?}", p.display().to_string());
-            }
-        }
-        if let Some(c) = &self.model.classifier {
-            let envelope = match &c.envelope {
-                Some(e) => format!(
-                    "grass envelope over {} features from {} grass blocks",
-                    e.bounds.len(),
-                    e.grass_blocks
-                ),
-                None => "no grass envelope".to_owned(),
-            };
-            let _ = writeln!(
-                s,
-                "# classifier: {}, threshold {} for grass recall {}, {envelope}",
-                c.name(),
-                c.threshold(),
-                c.operating_point.target_grass_recall
-            );
-        }
+        describe_model(&mut s, &self.model_source, &self.model);
         let _ = writeln!(s, "workers = {}", self.workers);
         let _ = writeln!(s, "bands-per-frame = {}", self.bands_per_frame);
         let _ = writeln!(s, "queue-depth = {}", self.queue_depth);
@@ -615,10 +615,46 @@ impl Config {
                 c.height,
                 c.timeout.as_millis()
             );
+            if let Some((source, model)) = &c.own_model {
+                describe_model(&mut s, source, model);
+            }
             let _ = writeln!(s, "# source: {:?}", c.source);
             let _ = writeln!(s, "# calibration: {:?}", c.calibration);
         }
         s
+    }
+}
+
+/// The `model = ...` line of [`Config::describe`] and, for a learned model, its classifier.
+fn describe_model(s: &mut String, source: &ModelSource, model: &crate::vision::Model) {
+    use std::fmt::Write as _;
+    match source {
+        ModelSource::ThesisDefault => {
+            let _ = writeln!(
+                s,
+                "model = \"builtin:thesis\"  # thesis Table 1/4, 31x31 blocks"
+            );
+        }
+        ModelSource::File(p) => {
+            let _ = writeln!(s, "model = {:?}", p.display().to_string());
+        }
+    }
+    if let Some(c) = &model.classifier {
+        let envelope = match &c.envelope {
+            Some(e) => format!(
+                "grass envelope over {} features from {} grass blocks",
+                e.bounds.len(),
+                e.grass_blocks
+            ),
+            None => "no grass envelope".to_owned(),
+        };
+        let _ = writeln!(
+            s,
+            "# classifier: {}, threshold {} for grass recall {}, {envelope}",
+            c.name(),
+            c.threshold(),
+            c.operating_point.target_grass_recall
+        );
     }
 }
 
@@ -665,23 +701,7 @@ fn resolve(
             ModelSource::ThesisDefault,
             crate::vision::Model::thesis_default(),
         ),
-        (None, Some(m)) if m.get_ref() == "builtin:thesis" => (
-            ModelSource::ThesisDefault,
-            crate::vision::Model::thesis_default(),
-        ),
-        (None, Some(m)) => {
-            let path = base_dir.join(m.get_ref());
-            let model = load_model(&path).map_err(|reason| {
-                doc.at(
-                    m.span().start,
-                    ConfigErrorKind::UnreadableModel {
-                        path: path.clone(),
-                        reason,
-                    },
-                )
-            })?;
-            (ModelSource::File(path), model)
-        }
+        (None, Some(m)) => resolve_model(doc, &base_dir, m)?,
     };
 
     let bands_per_frame = match &raw.bands_per_frame {
@@ -974,12 +994,20 @@ fn resolve(
                 },
             ));
         }
+        // A model given outside the file replaces every model the file names.
+        let own_model = match (&doc.opts.model_instead, &cam.model) {
+            (None, Some(m)) => Some(resolve_model(doc, &base_dir, m)?),
+            _ => None,
+        };
+        let (cam_source, cam_model) = own_model
+            .as_ref()
+            .map_or((&model_source, &model), |(src, m)| (src, m));
         check_model_fits(
             doc,
-            id_span.start,
+            cam.model.as_ref().map_or(id_span.start, |m| m.span().start),
             &id,
-            &model,
-            &model_source,
+            cam_model,
+            cam_source,
             &resolved,
             &freespace,
         )?;
@@ -993,6 +1021,7 @@ fn resolve(
             resolved,
             line,
             source_line,
+            own_model,
         });
     }
 
@@ -1057,6 +1086,32 @@ fn at_most(
         )),
         _ => Ok(()),
     }
+}
+
+/// A `model` key's value loaded: `"builtin:thesis"`, or a file relative to `base_dir`; the
+/// error is at the key's value.
+fn resolve_model(
+    doc: &Doc<'_>,
+    base_dir: &Path,
+    m: &Spanned<String>,
+) -> Result<(ModelSource, crate::vision::Model), ConfigError> {
+    if m.get_ref() == "builtin:thesis" {
+        return Ok((
+            ModelSource::ThesisDefault,
+            crate::vision::Model::thesis_default(),
+        ));
+    }
+    let path = base_dir.join(m.get_ref());
+    let model = load_model(&path).map_err(|reason| {
+        doc.at(
+            m.span().start,
+            ConfigErrorKind::UnreadableModel {
+                path: path.clone(),
+                reason,
+            },
+        )
+    })?;
+    Ok((ModelSource::File(path), model))
 }
 
 /// The model's block grid over this camera's frames fits the mask message, and every cell can

@@ -135,17 +135,19 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let n_cam = cfg.cameras.len();
     let workers = cfg.workers.max(1);
 
-    // Segmenters: one per distinct frame size, per worker (they own scratch memory).
-    let mut sizes: Vec<(usize, usize)> = Vec::new();
+    // Segmenters: one per distinct frame size and model, per worker (they own scratch
+    // memory). A camera with a model of its own gets segmenters of its own.
+    let mut sizes: Vec<(usize, usize, Option<usize>)> = Vec::new();
     let mut seg_of_camera = Vec::with_capacity(n_cam);
-    for c in &cfg.cameras {
-        let key = (c.width, c.height);
+    for (i, c) in cfg.cameras.iter().enumerate() {
+        let key = (c.width, c.height, c.own_model.is_some().then_some(i));
         let idx = sizes.iter().position(|s| *s == key).unwrap_or_else(|| {
             sizes.push(key);
             sizes.len() - 1
         });
         seg_of_camera.push(idx);
     }
+    let model_of_key = |own: Option<usize>| own.map_or(&cfg.model, |i| cfg.model_of(i));
     let mut per_worker: Vec<Vec<Segmenter>> = Vec::with_capacity(workers);
     for worker in 0..workers {
         // One band pool per worker, shared by its segmenters (a worker runs one frame at a
@@ -159,8 +161,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             })?,
         );
         let mut v = Vec::with_capacity(sizes.len());
-        for &(w, h) in &sizes {
-            let mut seg = Segmenter::new(&cfg.model, w, h)
+        for &(w, h, own) in &sizes {
+            let mut seg = Segmenter::new(model_of_key(own), w, h)
                 .with_context(|| format!("setting up the grass classifier for {w}x{h} frames"))?;
             if cfg.bands_per_frame > 1 {
                 seg.set_bands(Arc::clone(&bands));
@@ -201,17 +203,18 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         .cameras
         .iter()
         .zip(&grids)
-        .map(|(c, g)| SinkCamera {
+        .enumerate()
+        .map(|(i, (c, g))| SinkCamera {
             id: c.id.clone(),
             timeout_ns: u64::try_from(c.timeout.as_nanos()).unwrap_or(u64::MAX),
             grid: *g,
+            vote_threshold: cfg.model_of(i).published_vote_threshold(),
         })
         .collect();
     let sink = DaemonSink::new(
         publisher,
         sink_cams,
         bins,
-        cfg.model.published_vote_threshold(),
         cfg.freespace.rate_hz,
         u64::try_from(cfg.fail_safe.ready_timeout.as_nanos()).unwrap_or(u64::MAX),
         Notifier::from_env(),
@@ -239,7 +242,10 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     };
     let pool = Mutex::new(per_worker);
     let copy_frames = cfg.publish.frames;
-    let model = cfg.model.clone();
+    let models: Vec<crate::vision::Model> = sizes
+        .iter()
+        .map(|&(_, _, own)| model_of_key(own).clone())
+        .collect();
     let make = |w: usize| {
         let segs = pool
             .lock()
@@ -250,8 +256,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
                 // the segmenters built (and checked) above.
                 sizes
                     .iter()
-                    .map(|&(sw, sh)| {
-                        Segmenter::new(&model, sw, sh)
+                    .zip(&models)
+                    .map(|(&(sw, sh, _), model)| {
+                        Segmenter::new(model, sw, sh)
                             .expect("segmenter parameters were validated above")
                     })
                     .collect()
@@ -288,11 +295,12 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         .status_every
         .map(|every| PeriodicStatus::new(every, Some(first.clone())));
     let mut stats_line = PeriodicStatus::new(cfg.fail_safe.stats_interval, Some(first));
-    let has_envelope = cfg
-        .model
-        .classifier
-        .as_ref()
-        .is_some_and(|c| c.envelope.is_some());
+    let has_envelope = (0..n_cam).any(|i| {
+        cfg.model_of(i)
+            .classifier
+            .as_ref()
+            .is_some_and(|c| c.envelope.is_some())
+    });
     let envelope_stages = has_envelope.then_some(&*stages);
     let mut window_start: Option<(Instant, Duration)> = if opts.warmup.is_zero() {
         Some((start, cpu_time()))
@@ -772,7 +780,7 @@ fn write_pictures(
         if img.width != c.width || img.height != c.height {
             continue;
         }
-        let mut seg = Segmenter::new(&cfg.model, c.width, c.height)?;
+        let mut seg = Segmenter::new(cfg.model_of(i), c.width, c.height)?;
         let mut out = Segmentation::new(grids[i]);
         seg.segment(img.view(), &mut out)?;
         let stem = image

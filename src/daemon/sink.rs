@@ -114,6 +114,15 @@ pub struct SinkCamera {
     pub id: String,
     pub timeout_ns: u64,
     pub grid: BlockGrid,
+    /// The vote of this camera's model above which a cell is grass (published in its masks).
+    pub vote_threshold: f64,
+}
+
+impl SinkCamera {
+    /// [`Self::vote_threshold`] in the mask's 0-255 vote units.
+    fn vote_threshold_u8(&self) -> u32 {
+        (self.vote_threshold.clamp(0.0, 1.0) * 255.0).round() as u32
+    }
 }
 
 struct CamState {
@@ -141,7 +150,6 @@ pub struct DaemonSink {
     cams: Vec<CamState>,
     bins: BinSpec,
     fused: PolarScan,
-    vote_threshold_u8: u32,
     notifier: Notifier,
     watchdog: Watchdog,
     control: Arc<SinkControl>,
@@ -166,7 +174,6 @@ impl DaemonSink {
         publisher: Publisher,
         cameras: Vec<SinkCamera>,
         bins: BinSpec,
-        vote_threshold: f64,
         rate_hz: f64,
         ready_timeout_ns: u64,
         notifier: Notifier,
@@ -197,7 +204,6 @@ impl DaemonSink {
             cams,
             bins,
             fused: PolarScan::new(&bins),
-            vote_threshold_u8: (vote_threshold.clamp(0.0, 1.0) * 255.0).round() as u32,
             notifier,
             watchdog,
             control,
@@ -404,7 +410,7 @@ impl DaemonSink {
         let c = &self.cams[camera];
         let grid = c.cfg.grid;
         let (mono, real) = (c.capture_mono, c.capture_real);
-        let thr = self.vote_threshold_u8;
+        let thr = c.cfg.vote_threshold_u8();
         let r = self.publisher.publish_mask(camera, |m| {
             m.header.flags = fl;
             m.header.camera_mask = 0;
@@ -511,7 +517,7 @@ impl ResultSink for DaemonSink {
             c.capture_real = meta.capture_realtime_ns;
         }
         let grid = out.seg.grid;
-        let thr = self.vote_threshold_u8;
+        let thr = self.cams[camera].cfg.vote_threshold_u8();
         let seg = &out.seg;
         let (mono, real) = (meta.capture_monotonic_ns, meta.capture_realtime_ns);
         let r = self.publisher.publish_mask(camera, |m| {
@@ -655,9 +661,9 @@ mod tests {
                 id: "cam".into(),
                 timeout_ns: TIMEOUT_NS,
                 grid,
+                vote_threshold: 0.5,
             }],
             bins,
-            0.5,
             50.0,
             5_000_000_000,
             Notifier::disabled(),
