@@ -45,7 +45,8 @@ pub struct SnapshotArgs {
     /// Seconds between two saved frames of one camera.
     #[arg(long, default_value_t = 2.0)]
     pub every: f64,
-    /// Seconds to wait for the cameras and their first frames before giving up.
+    /// Seconds to wait for the cameras and their first frames, and the longest a camera may
+    /// then send nothing, before giving up.
     #[arg(long, default_value_t = 10.0)]
     pub wait: f64,
     /// Service prefix (the daemon's `publish.service-prefix`).
