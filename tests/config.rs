@@ -348,6 +348,13 @@ fn a_camera_may_name_a_model_of_its_own() {
         "{described}"
     );
 
+    // A pose that sees no ground is the camera's error, not its model's.
+    let (head, tail) = text.rsplit_once("pitch = 45.0").unwrap();
+    let looks_up = format!("{head}pitch = -10.0{tail}");
+    let err = Config::from_toml_str(&looks_up, &fixtures.join("rig.toml")).unwrap_err();
+    assert_eq!(err.key, "camera[1].id", "{err}");
+    assert!(err.to_string().contains("ground projection"), "{err}");
+
     let text = text.replace("models/default.json", "no-such-model.json");
     let err = parse(&text).unwrap_err();
     assert_names(&err, line_of(&text, "no-such-model"), "camera[1].model");
@@ -442,7 +449,8 @@ fn check_config_prints_every_shipped_config_and_warns_where_real_cameras_get_the
         assert!(out.status.success(), "{rel}: {stderr}");
         assert!(stdout.contains("[[camera]]"), "{rel}: {stdout}");
         assert_eq!(
-            stdout.contains("# WARNING: the model is the thesis method"),
+            stdout.contains("# WARNING: camera(s) ")
+                && stdout.contains("run the thesis method as written"),
             warned,
             "{rel}: {stdout}"
         );

@@ -647,16 +647,25 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
         },
     ];
     let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
-    // Camera b's own model: the thesis vote at 0.75 instead of 0.5 (as calibrate would move it).
-    let own = dir.path().join("b.json");
-    let mut b_model = grassd::vision::Model::thesis_default();
-    b_model.vote_threshold = 0.75;
-    b_model.save(&own).unwrap();
-    let text = std::fs::read_to_string(&cfg).unwrap().replacen(
-        "id = \"b\"\n",
-        &format!("id = \"b\"\nmodel = {:?}\n", own.display().to_string()),
-        1,
-    );
+    // Camera a: the config's model, the thesis vote moved to 0.75 (as calibrate would move
+    // it). Camera b: its own, the learned default with its grass envelope.
+    let top = dir.path().join("top.json");
+    let mut top_model = grassd::vision::Model::thesis_default();
+    top_model.vote_threshold = 0.75;
+    top_model.save(&top).unwrap();
+    let own = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/default.json");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replacen(
+            "id = \"b\"\n",
+            &format!("id = \"b\"\nmodel = {:?}\n", own.display().to_string()),
+            1,
+        )
+        .replacen(
+            "workers = 2\n",
+            &format!("workers = 2\nmodel = {:?}\n", top.display().to_string()),
+            1,
+        );
     std::fs::write(&cfg, text).unwrap();
     let want_b = (grassd::vision::Model::load(&own)
         .unwrap()
@@ -664,8 +673,7 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
         .clamp(0.0, 1.0)
         * 255.0)
         .round() as u32;
-    let want_a =
-        (grassd::vision::Model::thesis_default().published_vote_threshold() * 255.0).round() as u32;
+    let want_a = (top_model.published_vote_threshold() * 255.0).round() as u32;
     assert_ne!(want_a, want_b, "the test needs two different thresholds");
     let collector = Collector::start(&prefix, &[("a", 0.0), ("b", 180.0)]);
     let mut daemon = Daemon::spawn(&cfg, &[]);
@@ -689,6 +697,33 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
             "camera {camera}: {got:?}, want {want}"
         );
     }
+    // Only b's model has a grass envelope: the cells it checked are b's alone (15 per frame),
+    // not diluted by a's.
+    let log = daemon.log();
+    let stopped = log
+        .lines()
+        .find(|l| l.contains(" stopped ") && l.contains("cells="))
+        .unwrap_or_else(|| panic!("no stopped line:\n{log}"));
+    let field = |k: &str| -> u64 {
+        stopped
+            .split_whitespace()
+            .find_map(|t| {
+                strip_ansi(t)
+                    .strip_prefix(&format!("{k}="))
+                    .map(str::to_owned)
+            })
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{k} in {stopped}"))
+    };
+    let (a, b) = (daemon.final_counters("a"), daemon.final_counters("b"));
+    let cells = field("cells");
+    assert!(
+        cells % 15 == 0
+            && cells >= 15 * num(&b, "published")
+            && cells <= 15 * num(&b, "captured")
+            && num(&a, "published") > 0,
+        "{stopped}"
+    );
 }
 
 /// `grassd snapshot`, the first step of labelling a mower's own frames: from another process,

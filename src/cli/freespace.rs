@@ -49,7 +49,8 @@ pub struct FreespaceArgs {
     /// Camera id to treat as stale/down (repeat).
     #[arg(long = "down", value_name = "ID")]
     pub down: Vec<String>,
-    /// Grass model file (default: the --config's model, else the thesis model, 31x31 blocks).
+    /// Grass model file for every camera (default: the --config's models, each camera's own
+    /// or the top-level one, else the thesis model, 31x31 blocks).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Override the model's block stride (e.g. 8: overlapping 31x31 blocks every 8 px).

@@ -428,7 +428,8 @@ pub struct Config {
     pub log_level: String,
     /// Where the model came from.
     pub model_source: ModelSource,
-    /// The grass model, loaded.
+    /// The grass model, loaded: the one of every camera without a `model` of its own. What a
+    /// camera runs is [`Config::model_of`].
     pub model: crate::vision::Model,
     /// Worker threads (resolved: never 0).
     pub workers: usize,
@@ -559,16 +560,22 @@ impl Config {
     /// with `builtin:thesis`) the daemon runs the thesis method as written, which on real, varied ground passes most
     /// obstacles as grass. Replay-only configs (demos, tests) are not warned about.
     pub fn model_warning(&self) -> Option<String> {
-        let real_camera_on_thesis = (0..self.cameras.len()).any(|i| {
-            !matches!(self.cameras[i].source, SourceConfig::Replay(_))
-                && *self.model_source_of(i) == ModelSource::ThesisDefault
-        });
-        real_camera_on_thesis.then(|| {
-            "the model is the thesis method as written (no `model` key, or builtin:thesis), \
-             which on real, varied ground passes most obstacles as grass (README: Accuracy); \
-             set model = \"model.json\" to a learned model (e.g. fixtures/models/default.json) \
-             re-calibrated for these cameras with grassd calibrate"
-                .to_string()
+        let on_thesis: Vec<&str> = (0..self.cameras.len())
+            .filter(|&i| {
+                !matches!(self.cameras[i].source, SourceConfig::Replay(_))
+                    && *self.model_source_of(i) == ModelSource::ThesisDefault
+            })
+            .map(|i| self.cameras[i].id.as_str())
+            .collect();
+        (!on_thesis.is_empty()).then(|| {
+            format!(
+                "camera(s) {} run the thesis method as written (no `model` key, or builtin:thesis), \
+                 which on real, varied ground passes most obstacles as grass (README: Accuracy); \
+                 set model = \"model.json\" (top level, or in a camera's [[camera]]) to a learned \
+                 model (e.g. fixtures/models/default.json) re-calibrated for these cameras with \
+                 grassd calibrate",
+                on_thesis.join(", ")
+            )
         })
     }
 
@@ -1004,7 +1011,11 @@ fn resolve(
             .map_or((&model_source, &model), |(src, m)| (src, m));
         check_model_fits(
             doc,
-            cam.model.as_ref().map_or(id_span.start, |m| m.span().start),
+            match (&own_model, &cam.model) {
+                (Some(_), Some(m)) => m.span().start,
+                _ => id_span.start,
+            },
+            id_span.start,
             &id,
             cam_model,
             cam_source,
@@ -1116,9 +1127,13 @@ fn resolve_model(
 
 /// The model's block grid over this camera's frames fits the mask message, and every cell can
 /// be put on the ground: checked here so that `check-config` catches it, not the first frame.
+/// Errors about the model are at `model_at` (the camera's own `model` key, else its id); a
+/// cell that cannot be put on the ground is the calibration's, at `camera_at`.
+#[allow(clippy::too_many_arguments)]
 fn check_model_fits(
     doc: &Doc<'_>,
-    at: usize,
+    model_at: usize,
+    camera_at: usize,
     camera: &str,
     model: &crate::vision::Model,
     source: &ModelSource,
@@ -1130,7 +1145,7 @@ fn check_model_fits(
         ModelSource::ThesisDefault => "builtin:thesis".to_string(),
         ModelSource::File(p) => p.display().to_string(),
     };
-    let bad = |reason: String| {
+    let bad_at = |at: usize, reason: String| {
         doc.at(
             at,
             ConfigErrorKind::Invalid {
@@ -1138,6 +1153,7 @@ fn check_model_fits(
             },
         )
     };
+    let bad = |reason: String| bad_at(model_at, reason);
     let grid = crate::vision::BlockGrid::new(w, h, model.block, model.stride)
         .map_err(|e| bad(e.to_string()))?;
     // The segmenter refuses a model that calls everything grass: said here, at the model's
@@ -1158,7 +1174,7 @@ fn check_model_fits(
     }
     crate::geometry::GroundProjector::with_grid(calibration, grid, &freespace.bins())
         .map(|_| ())
-        .map_err(|e| bad(format!("ground projection: {e}")))
+        .map_err(|e| bad_at(camera_at, format!("ground projection: {e}")))
 }
 
 fn positive(

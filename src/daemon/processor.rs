@@ -158,15 +158,18 @@ impl FrameProcessor for DaemonProcessor {
             camera < self.stages.envelope.len(),
             "StageTimes::new(cameras) sizes the envelope counts"
         );
-        if let Some(counts) = self.stages.envelope.get(camera) {
+        // Only cells a grass envelope checked count: with per-camera models, a camera whose
+        // model has none would dilute the share of the others.
+        if let (Some(counts), Some(lp)) = (
+            self.stages.envelope.get(camera),
+            seg.learned().filter(|lp| lp.has_envelope()),
+        ) {
             counts
                 .cells
                 .fetch_add(out.seg.grass.len() as u64, Ordering::Relaxed);
-            if let Some(lp) = seg.learned() {
-                counts
-                    .outside
-                    .fetch_add(lp.vetoed() as u64, Ordering::Relaxed);
-            }
+            counts
+                .outside
+                .fetch_add(lp.vetoed() as u64, Ordering::Relaxed);
         }
         self.projectors[camera].scan_mask(&out.seg.grass, &mut out.scan);
         let t2 = monotonic_ns();

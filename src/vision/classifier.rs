@@ -1389,6 +1389,11 @@ impl LearnedPath {
         self.vetoed
     }
 
+    /// Whether the model's grass envelope checks the cells (it has one, and it is on).
+    pub fn has_envelope(&self) -> bool {
+        self.envelope.is_some() && self.envelope_on
+    }
+
     /// Turns the grass envelope off (`false`) or back on for the following frames: for a
     /// check of what the classifier alone decides.
     pub fn set_envelope_on(&mut self, on: bool) {
