@@ -118,7 +118,7 @@ fn save(
     ));
     match std::fs::create_dir(&dir) {
         Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir() => return Ok(None),
         Err(e) => return Err(anyhow::Error::new(e).context(format!("creating {}", dir.display()))),
     }
     let path = dir.join("rgb.png");
@@ -192,6 +192,7 @@ pub fn run(args: SnapshotArgs) -> anyhow::Result<()> {
                 saved: 0,
                 last_saved: None,
                 last_frame: None,
+                found: None,
             },
         );
     }
@@ -237,6 +238,8 @@ struct Follow {
     last_saved: Option<Instant>,
     /// When the last frame arrived (saved or not).
     last_frame: Option<Instant>,
+    /// When its frame service was found.
+    found: Option<Instant>,
 }
 
 struct Run<'a> {
@@ -264,6 +267,7 @@ impl Run<'_> {
                     }
                     continue;
                 }
+                let found = *f.found.get_or_insert(now);
                 let due = f
                     .last_saved
                     .is_none_or(|t| now.duration_since(t) >= self.every);
@@ -279,7 +283,7 @@ impl Run<'_> {
                         });
                     }
                 }
-                let silent_since = f.last_frame.unwrap_or(self.start);
+                let silent_since = f.last_frame.unwrap_or(found);
                 if now.duration_since(silent_since) >= self.wait {
                     anyhow::bail!(
                         "camera {cam:?}: no frame on {:?} for {:.1} s{}",
@@ -298,6 +302,10 @@ impl Run<'_> {
                 // A new subscriber first gets the service's last frame, which an earlier run may
                 // have saved already: the same frame, not an error.
                 let Some(path) = save(&self.args.out, cam, &frame.header, &image)? else {
+                    println!(
+                        "{cam}: frame {} saved before, left alone",
+                        frame.header.header.sequence
+                    );
                     f.last_saved = Some(now);
                     continue;
                 };

@@ -1199,7 +1199,7 @@ mod learned {
         let before = Metrics::from_decisions(&e.decided, &side.labels);
         let chosen_on = format!(
             "grassd calibrate on {} frames ({} blocks) of {}",
-            samples.len(),
+            op::labelled_frames(&side.frame_ends),
             side.labels.len(),
             args.data
                 .data
@@ -1361,7 +1361,7 @@ mod learned {
             eprintln!(
                 "warning: only {} frame(s) with labelled blocks: too few to tell how this camera's next frames will differ{}; label at least {MIN_CALIBRATION_FRAMES}, better 10-20 spread over the places and light it mows",
                 next.frames,
-                if held_out.is_none() && widened.is_some() {
+                if held_out.is_none() && widened.as_ref().is_some_and(|w| w.changed) {
                     ", or what the grass envelope widened to them will cost on them"
                 } else {
                     ""
