@@ -898,3 +898,26 @@ fn network_options_that_cannot_work_are_bad_input_up_front() {
     train(&["--net-blend", "0"], &["--net-blend 0", "above 0"]);
     train(&["--net-epochs", "0"], &["--net-epochs 0"]);
 }
+
+/// A tool whose reader goes away (`grassd freespace --synthetic | head -0`) ends by SIGPIPE as
+/// Unix tools do, without a panic message.
+#[test]
+fn a_closed_stdout_pipe_ends_a_tool_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args(["freespace", "--synthetic"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(
+        o.status.signal(),
+        Some(libc::SIGPIPE),
+        "{:?} {err}",
+        o.status
+    );
+}

@@ -94,6 +94,18 @@ pub const EXIT_BAD_INPUT: u8 = 2;
 /// tools report iceoryx2 failures themselves).
 const TOOL_FILTER: &str = "grassd=warn,iceoryx2=error";
 
+/// A tool whose output goes to a pipe that closes (`grassd listen | head`) ends quietly, as
+/// Unix tools do, instead of panicking in `println!` on EPIPE. Not for the daemon: it writes
+/// nothing to stdout, and a closed log pipe must not kill it.
+fn restore_sigpipe() {
+    #[allow(unsafe_code)]
+    // SAFETY: `signal` with SIG_DFL only sets the process's disposition of SIGPIPE; no
+    // handler runs, so there is nothing for it to race with.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     if !matches!(
@@ -101,6 +113,7 @@ pub fn main() -> ExitCode {
         Command::Run(_) | Command::Bench(BenchCommand::Pipeline(_))
     ) {
         logging::init(TOOL_FILTER);
+        restore_sigpipe();
     }
     let result = match cli.command {
         Command::Run(args) => run::run(args),
