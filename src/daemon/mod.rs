@@ -136,11 +136,23 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let workers = cfg.workers.max(1);
 
     // Segmenters: one per distinct frame size and model, per worker (they own scratch
-    // memory). A camera with a model of its own gets segmenters of its own.
+    // memory). A camera with a model of its own shares segmenters only with cameras of its size
+    // that name the same file; `Option<usize>` is the first such camera, `None` the config's
+    // model.
     let mut sizes: Vec<(usize, usize, Option<usize>)> = Vec::new();
     let mut seg_of_camera = Vec::with_capacity(n_cam);
     for (i, c) in cfg.cameras.iter().enumerate() {
-        let key = (c.width, c.height, c.own_model.is_some().then_some(i));
+        let own = c.own_model.as_ref().map(|(src, _)| {
+            (0..=i)
+                .find(|&j| {
+                    cfg.cameras[j]
+                        .own_model
+                        .as_ref()
+                        .is_some_and(|(s, _)| s == src)
+                })
+                .unwrap_or(i)
+        });
+        let key = (c.width, c.height, own);
         let idx = sizes.iter().position(|s| *s == key).unwrap_or_else(|| {
             sizes.push(key);
             sizes.len() - 1
