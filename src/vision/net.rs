@@ -557,6 +557,15 @@ pub fn net_input(rgb: &[u8], width: usize, height: usize) -> Option<Map> {
 /// [`net_input`] into `out`, reusing its buffer (no allocation once it has the frame's size);
 /// false (and `out` untouched) when the frame is too small or `rgb` too short.
 pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool {
+    net_input_built(rgb, width, height, out)
+}
+
+with_avx2! {
+    fn net_input_built(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool = net_input_plain;
+}
+
+#[inline(always)]
+fn net_input_plain(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool {
     let (w4, h4) = (width / IN_SCALE, height / IN_SCALE);
     if w4 == 0 || h4 == 0 || rgb.len() < width * height * 3 {
         return false;
@@ -570,20 +579,26 @@ pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) ->
     let mut sum = [0u64; 3];
     let mut sq = [0u64; 3];
     let area = (IN_SCALE * IN_SCALE) as f32;
+    let scaled = scaled_tile_means();
     for y in 0..h4 {
         let row_plane = if h4 > 1 {
             y as f32 / (h4 - 1) as f32
         } else {
             0.0
         };
-        // Column sums of the tile row's 4 pixel rows, a chunk of tiles at a time (a loop the
-        // compiler vectorises), then 4 columns per tile.
+        // Column sums of the tile row's 4 pixel rows, a chunk of tiles at a time, then the
+        // sums of 4 neighbouring pixels' same channel at every offset (`cols[j] + cols[j + 3]
+        // + cols[j + 6] + cols[j + 9]`, of which a tile's are at 12 t + c): both loops of
+        // plain lanes the compiler vectorises, where summing each tile's 4 pixels in turn
+        // did not vectorise.
         const CHUNK: usize = 64;
-        let mut cols = [0u16; CHUNK * IN_SCALE * 3];
+        const TILE: usize = IN_SCALE * 3;
+        let mut cols = [0u16; CHUNK * TILE + TILE];
+        let mut tiles4 = [0u16; CHUNK * TILE];
         let mut x0 = 0;
         while x0 < w4 {
             let tiles = CHUNK.min(w4 - x0);
-            let n = tiles * IN_SCALE * 3;
+            let n = tiles * TILE;
             let first = (IN_SCALE * y * width + IN_SCALE * x0) * 3;
             cols[..n].fill(0);
             for dy in 0..IN_SCALE {
@@ -592,18 +607,18 @@ pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) ->
                     *s += b as u16;
                 }
             }
-            for (t, tile) in cols[..n].chunks_exact(IN_SCALE * 3).enumerate() {
-                let mut acc = [0u32; 3];
-                for px in tile.chunks_exact(3) {
-                    for c in 0..3 {
-                        acc[c] += px[c] as u32;
-                    }
-                }
+            for (j, s) in tiles4[..n].iter_mut().enumerate() {
+                *s = cols[j] + cols[j + 3] + cols[j + 6] + cols[j + 9];
+            }
+            for (t, tile) in tiles4[..n].chunks_exact(TILE).enumerate() {
                 let o = &mut out.data[(y * w4 + x0 + t) * INPUT_PLANES..][..INPUT_PLANES];
                 for c in 0..3 {
-                    o[3 + c] = acc[c] as f32 / area;
-                    sum[c] += acc[c] as u64;
-                    sq[c] += acc[c] as u64 * acc[c] as u64;
+                    let acc = tile[c] as usize;
+                    // The tile's mean until the frame's moments normalise it below.
+                    o[c] = acc as f32 / area;
+                    o[3 + c] = scaled[acc];
+                    sum[c] += acc as u64;
+                    sq[c] += (acc * acc) as u64;
                 }
                 o[6] = row_plane;
             }
@@ -616,13 +631,9 @@ pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) ->
         let var = sq[c] as f64 / (area as f64 * area as f64) / n - mean[c] * mean[c];
         1.0 / (var.max(0.0).sqrt() + 1.0)
     });
-    let scaled = scaled_tile_means();
     for o in out.data.chunks_exact_mut(INPUT_PLANES) {
         for c in 0..3 {
-            let v = o[3 + c];
-            o[c] = ((v as f64 - mean[c]) * inv[c]) as f32;
-            // v * 16 is the tile's integer sum, exactly.
-            o[3 + c] = scaled[(v * area) as usize];
+            o[c] = ((o[c] as f64 - mean[c]) * inv[c]) as f32;
         }
     }
     true

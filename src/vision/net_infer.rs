@@ -6,8 +6,9 @@
 //! layer a convolution, a bias and a ReLU, in buffers kept between frames, so a frame costs
 //! no allocation. Two builds of the layers: plain loops with the channel counts as constants
 //! (the scalar path, and what a CPU without AVX2 runs) and explicit AVX2 + FMA kernels that
-//! keep each output pixel's accumulators in registers across all taps (the shape measured by
-//! `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes agree with the
+//! keep each output pixel's accumulators in registers across all taps, for 4 (stem) or 2
+//! (pointwise) neighbouring pixels at once so that they share each weight load (the shape
+//! measured by `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes agree with the
 //! reference to a relative 1e-4, not bit for bit (proptest below, every kernel set).
 
 use super::net::{self, Folded, Map, NetworkTerm, INPUT_PLANES, STAGES, STEM, WIDTH};
@@ -232,6 +233,9 @@ mod avx2 {
     use super::{tap, Map, INPUT_PLANES, STEM, WIDTH};
     use crate::vision::net::FoldedStage;
 
+    // The kernels hold the stem's 16 and a stage's 32 channels in 2 and 4 registers.
+    const _: () = assert!(STEM == 16 && WIDTH == 32);
+
     /// Dense 3x3, stride 2, padding 1, 7 planes -> STEM (16), bias, ReLU.
     ///
     /// # Safety
@@ -244,7 +248,13 @@ mod avx2 {
         assert!(k.len() >= 9 * cin * STEM && bias.len() >= STEM);
         assert!(out.c == STEM && out.data.len() >= out.w * out.h * STEM);
         for oy in 0..out.h {
-            for ox in 0..out.w {
+            let mut ox = 0;
+            while ox < out.w {
+                if let Some(first) = interior::<STEM_PIXELS>(ox, oy, (2, 1), x, out.w) {
+                    stem_interior(x, k, bias, out, first, oy * out.w + ox);
+                    ox += STEM_PIXELS;
+                    continue;
+                }
                 // SAFETY (every load and store below): the asserts above bound each offset:
                 // bias < STEM; tap pixel i < x.w * x.h so i * cin + ci < x.data.len();
                 // kernel (t * cin + ci) * STEM + 8 * v + 8 <= 9 * cin * STEM; output pixel
@@ -271,6 +281,77 @@ mod avx2 {
                 for (v, a) in acc.iter().enumerate() {
                     _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
                 }
+                ox += 1;
+            }
+        }
+    }
+
+    /// Stem outputs computed together where every tap is inside the input: each weight
+    /// vector loaded once serves them all, which halves the loads that bound the per-pixel
+    /// kernel (4 x 2 accumulators, within the 16 ymm registers with the weights and a
+    /// broadcast; 6 measured no faster). Each pixel's sum keeps the per-pixel kernel's order
+    /// (taps, then planes), so both give the same bits.
+    const STEM_PIXELS: usize = 4;
+    /// Pixels whose pointwise step shares each weight load the same way (2 x 4 accumulators).
+    const POINTWISE_PIXELS: usize = 2;
+
+    /// The input pixel of tap 0 of output `(ox, oy)` when all 9 taps of the `P` outputs from
+    /// `ox` on are inside `x` (and those outputs inside the row of `width`): then tap `t` of
+    /// output `ox + p` is that pixel + `p * stride + d * (t % 3) + d * (t / 3) * x.w`.
+    #[inline(always)]
+    fn interior<const P: usize>(
+        ox: usize,
+        oy: usize,
+        (stride, d): (usize, usize),
+        x: &Map,
+        width: usize,
+    ) -> Option<usize> {
+        let last = ox + P - 1;
+        let ix = (stride * ox).checked_sub(d)?;
+        let iy = (stride * oy).checked_sub(d)?;
+        (last < width && stride * last + d < x.w && stride * oy + d < x.h).then_some(iy * x.w + ix)
+    }
+
+    /// `STEM_PIXELS` outputs of `stem` from output pixel `o0` on, all taps inside (from
+    /// [`interior`], whose pixel `first` is tap 0 of the first output).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn stem_interior(
+        x: &Map,
+        k: &[f32],
+        bias: &[f32],
+        out: &mut Map,
+        first: usize,
+        o0: usize,
+    ) {
+        const V: usize = STEM / 8;
+        const P: usize = STEM_PIXELS;
+        let cin = INPUT_PLANES;
+        // SAFETY: as in `stem`, whose asserts hold here; `interior` checked that every tap
+        // pixel first + 2p + tx + ty * x.w is inside x, and that o0 + P - 1 is an output.
+        let mut acc = [[_mm256_setzero_ps(); V]; P];
+        for a in acc.iter_mut() {
+            for (v, a) in a.iter_mut().enumerate() {
+                *a = _mm256_loadu_ps(bias.as_ptr().add(8 * v));
+            }
+        }
+        for t in 0..9 {
+            let px = x.data.as_ptr().add((first + t % 3 + (t / 3) * x.w) * cin);
+            let kt = k.as_ptr().add(t * cin * STEM);
+            for ci in 0..cin {
+                let k0 = _mm256_loadu_ps(kt.add(ci * STEM));
+                let k1 = _mm256_loadu_ps(kt.add(ci * STEM + 8));
+                for (p, a) in acc.iter_mut().enumerate() {
+                    let b = _mm256_set1_ps(*px.add(2 * p * cin + ci));
+                    a[0] = _mm256_fmadd_ps(b, k0, a[0]);
+                    a[1] = _mm256_fmadd_ps(b, k1, a[1]);
+                }
+            }
+        }
+        for (p, a) in acc.iter().enumerate() {
+            let o = out.data.as_mut_ptr().add((o0 + p) * STEM);
+            for (v, a) in a.iter().enumerate() {
+                _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
             }
         }
     }
@@ -291,41 +372,59 @@ mod avx2 {
         assert!(c <= WIDTH && x.c == c && x.data.len() >= x.w * x.h * c);
         assert!(st.dw.len() >= 9 * c && st.pw.len() >= c * WIDTH && st.bias.len() >= WIDTH);
         assert!(out.c == WIDTH && out.data.len() >= out.w * out.h * WIDTH);
-        let mut mid = [0f32; WIDTH];
+        const P: usize = POINTWISE_PIXELS;
+        // The depthwise results of P pixels (one past the row's end keeps an earlier pixel's,
+        // and its output is not stored).
+        let mut mid = [[0f32; WIDTH]; P];
         for oy in 0..out.h {
-            for ox in 0..out.w {
+            for ox in (0..out.w).step_by(P) {
                 // SAFETY (every load and store below): bounded by the asserts above as in
                 // `stem`: tap pixel i < x.w * x.h; depthwise taps t * c + 8 * v + 8 <= 9 * c;
-                // `mid` holds c <= WIDTH values; pointwise rows ci * WIDTH + 32 <= c * WIDTH;
-                // output pixel (oy * out.w + ox) * WIDTH + WIDTH <= out.data.len().
-                let mut m = [_mm256_setzero_ps(); V];
-                for t in 0..9 {
-                    let Some(i) = tap(ox, oy, t, step, x) else {
-                        continue;
-                    };
-                    let px = x.data.as_ptr().add(i * c);
-                    for (v, a) in m.iter_mut().enumerate() {
-                        let k = _mm256_loadu_ps(st.dw.as_ptr().add(t * c + 8 * v));
-                        *a = _mm256_fmadd_ps(_mm256_loadu_ps(px.add(8 * v)), k, *a);
+                // `mid` rows hold c <= WIDTH values; pointwise rows ci * WIDTH + 32 <=
+                // c * WIDTH; output pixel (oy * out.w + ox + p) * WIDTH + WIDTH <=
+                // out.data.len() for ox + p < out.w.
+                for (p, mid) in mid.iter_mut().enumerate().take(out.w - ox) {
+                    let mut m = [_mm256_setzero_ps(); V];
+                    for t in 0..9 {
+                        let Some(i) = tap(ox + p, oy, t, step, x) else {
+                            continue;
+                        };
+                        let px = x.data.as_ptr().add(i * c);
+                        for (v, a) in m.iter_mut().enumerate() {
+                            let k = _mm256_loadu_ps(st.dw.as_ptr().add(t * c + 8 * v));
+                            *a = _mm256_fmadd_ps(_mm256_loadu_ps(px.add(8 * v)), k, *a);
+                        }
+                    }
+                    for (v, a) in m.iter().enumerate() {
+                        _mm256_storeu_ps(mid.as_mut_ptr().add(8 * v), *a);
                     }
                 }
-                for (v, a) in m.iter().enumerate() {
-                    _mm256_storeu_ps(mid.as_mut_ptr().add(8 * v), *a);
+                let mut acc = [[_mm256_setzero_ps(); WIDTH / 8]; P];
+                for a in acc.iter_mut() {
+                    for (v, a) in a.iter_mut().enumerate() {
+                        *a = _mm256_loadu_ps(st.bias.as_ptr().add(8 * v));
+                    }
                 }
-                let mut acc = [_mm256_setzero_ps(); WIDTH / 8];
-                for (v, a) in acc.iter_mut().enumerate() {
-                    *a = _mm256_loadu_ps(st.bias.as_ptr().add(8 * v));
-                }
-                for (ci, &mv) in mid[..c].iter().enumerate() {
-                    let b = _mm256_set1_ps(mv);
+                for ci in 0..c {
                     let row = st.pw.as_ptr().add(ci * WIDTH);
-                    for (v, a) in acc.iter_mut().enumerate() {
-                        *a = _mm256_fmadd_ps(b, _mm256_loadu_ps(row.add(8 * v)), *a);
+                    let w = [
+                        _mm256_loadu_ps(row),
+                        _mm256_loadu_ps(row.add(8)),
+                        _mm256_loadu_ps(row.add(16)),
+                        _mm256_loadu_ps(row.add(24)),
+                    ];
+                    for (a, mid) in acc.iter_mut().zip(&mid) {
+                        let b = _mm256_set1_ps(mid[ci]);
+                        for (a, w) in a.iter_mut().zip(w) {
+                            *a = _mm256_fmadd_ps(b, w, *a);
+                        }
                     }
                 }
-                let o = out.data.as_mut_ptr().add((oy * out.w + ox) * WIDTH);
-                for (v, a) in acc.iter().enumerate() {
-                    _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                for (p, a) in acc.iter().enumerate().take(out.w - ox) {
+                    let o = out.data.as_mut_ptr().add((oy * out.w + ox + p) * WIDTH);
+                    for (v, a) in a.iter().enumerate() {
+                        _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+                    }
                 }
             }
         }
