@@ -78,8 +78,8 @@
 //! at 0.06 0.729 (0.920), against 0.728 (`--only "own+patch h40 spread 1"`,
 //! `--only "own+patch r250 lr0.06 spread 1"`).
 //!
-//! Whole vision step with the shipped model (`grassd bench vision --frames 3000 --model
-//! fixtures/models/default.json`, one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
+//! Whole vision step with the shipped trees (`grassd bench vision --frames 3000 --model
+//! fixtures/models/trees.json`, then named default.json; one thread, quiet machine): median 0.60 / 0.95 / 0.60 ms in
 //! three runs (p10 0.53-0.54), the previous default (depth 4 x 120, subsample 2) 0.88 / 1.00 /
 //! 0.88 ms (p10 0.82-0.83) interleaved with them.
 //!

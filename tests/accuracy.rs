@@ -76,7 +76,8 @@ fn write_dataset(root: &Path, frames: usize, gain: [f32; 3]) {
     }
 }
 
-/// Trains with no options but the block size (the synthetic frames are small).
+/// Trains with no options but the block size (the synthetic frames are small) and the
+/// network's epochs (100, the default, would take minutes in a debug build).
 fn train(dir: &Path) -> (PathBuf, PathBuf) {
     let data = dir.join("frames");
     // 40 frames: the grass envelope's ranges, taken from fewer frames, veto more held-out
@@ -91,6 +92,8 @@ fn train(dir: &Path) -> (PathBuf, PathBuf) {
         s(&model),
         "--block",
         "16",
+        "--net-epochs",
+        "2",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     (data, model)
@@ -107,6 +110,13 @@ fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validat
         matches!(c.classifier, Classifier::Trees(_)),
         "{}",
         c.classifier.kind()
+    );
+    // ... averaged with the frame network, as `grassd train` with no options makes it.
+    assert!(c.network.is_some(), "the default has the frame network");
+    assert!(
+        !m.provenance.command.contains("--network"),
+        "{}",
+        m.provenance.command
     );
     let op = &c.operating_point;
     assert_eq!(op.target_grass_recall, 0.95);
@@ -130,7 +140,7 @@ fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validat
     );
     // No shipped model turns an obstacle cell into grass: the isolated-cell post-filter is
     // off in each (`grassd train --postfilter` would store it).
-    for name in ["default", "mower-no-row", "network"] {
+    for name in ["default", "trees", "mower-no-row"] {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/models/{name}.json"));
         let c = Model::load(&path).unwrap().classifier.unwrap();
@@ -149,6 +159,11 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
         .as_ref()
         .expect("learned classifier by default");
     assert_eq!(c.classifier.kind(), "trees");
+    // ... averaged with the frame network, at the default blend.
+    let term = c.network.as_ref().expect("the frame network by default");
+    assert_eq!(term.blend, 0.5);
+    assert!(term.net.running_mean.iter().any(|&v| v != 0.0), "trained");
+    assert!(m.provenance.notes.contains("2 epochs, seed 0, blend 0.5"));
     assert!(c.postfilter.is_disabled(), "{:?}", c.postfilter);
     // The grass envelope spans the training grass: every grass block of the set lies inside.
     let envelope = c.envelope.as_ref().expect("a grass envelope by default");
@@ -212,6 +227,10 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
     );
     assert!(c.classifier.features().contains(&1));
     assert!(m.provenance.notes.contains("without the image-row feature"));
+    assert!(
+        c.network.is_none(),
+        "the network sees the row: --no-row trains none"
+    );
     assert!(c.features.coarse_patch, "--no-row keeps the coarse patch");
 
     // The default trees read the coarse patch; --no-patch leaves it out (and off in the file).
@@ -229,6 +248,7 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
         "--block",
         "16",
         "--no-patch",
+        "--no-network",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m = Model::load(&no_patch).unwrap();
@@ -291,7 +311,7 @@ fn grassd_eval_compares_classifiers_side_by_side_with_auc_in_the_json_and_a_curv
         assert!(!c["curve"].as_array().unwrap().is_empty());
     }
     // The model's decision (the learned classifier) is the `combined` figure.
-    assert_eq!(j["combined"]["classifier"], "trees");
+    assert_eq!(j["combined"]["classifier"], "trees + network");
     assert!(j["auc"].as_f64().unwrap() > 0.9);
     assert!(j["thesis_vote"]["grass_recall"].is_number());
     let png = frame::load_rgb(&curve).unwrap();

@@ -344,9 +344,20 @@ fn a_camera_may_name_a_model_of_its_own() {
     let described = cfg.describe();
     let rear = &described[described.find("id = \"rear\"").unwrap()..];
     assert!(
-        rear.contains("models/default.json") && rear.contains("# classifier: trees"),
+        rear.contains("models/default.json") && rear.contains("# classifier: trees + network"),
         "{described}"
     );
+    // The default averages the frame network: without AVX2 + FMA that camera is warned about.
+    use grassd::vision::net_infer::Kernels;
+    let why = cfg.network_cost_warning(Kernels::Plain).expect("warned");
+    assert!(
+        why.starts_with("camera(s) rear:") && why.contains("no AVX2") && why.contains("trees.json"),
+        "{why}"
+    );
+    assert_eq!(cfg.network_cost_warning(Kernels::Avx2Fma), None);
+    let trees = text.replace("models/default.json", "models/trees.json");
+    let cfg_trees = Config::from_toml_str(&trees, &fixtures.join("rig.toml")).unwrap();
+    assert_eq!(cfg_trees.network_cost_warning(Kernels::Plain), None);
 
     // A pose that sees no ground is the camera's error, not its model's.
     let (head, tail) = text.rsplit_once("pitch = 45.0").unwrap();

@@ -229,6 +229,7 @@ fn train_stores_the_isolated_cell_post_filter_only_when_asked() {
             s(&model),
             "--block",
             "16",
+            "--no-network",
         ];
         args.extend(extra);
         let o = grassd(&args);
@@ -252,6 +253,7 @@ fn train_then_eval_on_frame_folders_prints_both_tables_and_the_json_shape() {
         s(&model),
         "--block",
         "16",
+        "--no-network",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m = Model::load(&model).unwrap();
@@ -886,17 +888,33 @@ fn network_options_that_cannot_work_are_bad_input_up_front() {
     write_frames_dataset(&data, 4);
     let out = dir.path().join("m.json");
     let train = |extra: &[&str], says: &[&str]| {
-        let mut args = vec!["train", "--data", s(&data), "--out", s(&out), "--network"];
+        let mut args = vec!["train", "--data", s(&data), "--out", s(&out)];
         args.extend_from_slice(extra);
         assert_bad_input(&args, says);
         assert!(!out.exists(), "nothing written for {extra:?}");
     };
     train(
-        &["--classifier", "thesis"],
+        &["--network", "--classifier", "thesis"],
         &["--network", "--classifier thesis"],
     );
+    train(
+        &["--net-seed", "3", "--classifier", "thesis"],
+        &["--net-seed", "--classifier thesis"],
+    );
     train(&["--net-blend", "0"], &["--net-blend 0", "above 0"]);
-    train(&["--net-epochs", "0"], &["--net-epochs 0"]);
+    train(&["--network", "--net-epochs", "0"], &["--net-epochs 0"]);
+    // The trees train the network by default; another classifier only on --network, so a
+    // network setting without it would be silently unused.
+    train(
+        &["--classifier", "logistic", "--net-epochs", "5"],
+        &["--net-epochs", "--network", "--classifier logistic"],
+    );
+    train(
+        &["--no-network", "--net-blend", "0.3"],
+        &["--net-blend", "--no-network"],
+    );
+    // The network reads the image row, which --no-row is to leave out.
+    train(&["--no-row", "--network"], &["--no-row", "image row"]);
 }
 
 /// A tool whose reader goes away (`grassd freespace --synthetic | head -0`) ends by SIGPIPE as

@@ -80,22 +80,53 @@ pub struct TrainArgs {
     /// one-cell obstacle, and on ycor-dev it changed none of 83 060 blocks.
     #[arg(long)]
     pub postfilter: bool,
-    /// Also train the small convolutional network that sees the whole frame
-    /// (`vision::net`) and average its logit with the classifier's score (learned
-    /// classifiers only). Four networks are trained (one per fold and one on every frame),
-    /// on threads beside the trees: 39-46 minutes in all for ycor-dev's 124 frames on a
-    /// 2-core machine, against ~10 without.
-    #[arg(long)]
+    /// Train the small convolutional network that sees the whole frame (`vision::net`)
+    /// with a learned classifier other than the default (trees), and average its logit with
+    /// the classifier's score. With the trees it is on unless --no-network or --no-row
+    /// (the network sees the image row). Four networks
+    /// are trained (one per fold and one on every frame), on threads beside the trees:
+    /// 39-46 minutes in all for ycor-dev's 124 frames on a 2-core machine, against ~10
+    /// without.
+    #[arg(long, conflicts_with = "no_network")]
     pub network: bool,
-    /// Training epochs of each network (with --network).
-    #[arg(long, default_value_t = 100, requires = "network")]
-    pub net_epochs: usize,
-    /// Weight of the network's logit in the score, above 0 and at most 1 (with --network).
-    #[arg(long, default_value_t = 0.5, requires = "network")]
-    pub net_blend: f32,
-    /// Seed of the networks' initialisation and augmentation (with --network).
-    #[arg(long, default_value_t = 0, requires = "network")]
-    pub net_seed: u64,
+    /// Leave the network out: the trees alone (about half the vision step's cost, and
+    /// what a CPU without AVX2 keeps within 1 ms; a little less accurate).
+    #[arg(long)]
+    pub no_network: bool,
+    /// Training epochs of each network [default: 100].
+    #[arg(long, conflicts_with = "no_network")]
+    pub net_epochs: Option<usize>,
+    /// Weight of the network's logit in the score, above 0 and at most 1 [default: 0.5].
+    #[arg(long, conflicts_with = "no_network")]
+    pub net_blend: Option<f32>,
+    /// Seed of the networks' initialisation and augmentation [default: 0].
+    #[arg(long, conflicts_with = "no_network")]
+    pub net_seed: Option<u64>,
+}
+
+/// The network logit's weight in the score unless --net-blend says otherwise.
+const DEFAULT_NET_BLEND: f32 = 0.5;
+
+impl TrainArgs {
+    /// Whether a network is trained: by default with the trees (unless --no-row: the
+    /// network sees the image row in its input), on request (--network) with another learned
+    /// classifier, never with --no-network.
+    pub fn wants_network(&self) -> bool {
+        !self.no_network && (self.network || (self.classifier == "trees" && !self.no_row))
+    }
+
+    /// The first option given that only a network uses (--network or a --net-* setting).
+    fn network_option(&self) -> Option<&'static str> {
+        [
+            self.network.then_some("--network"),
+            self.net_epochs.map(|_| "--net-epochs"),
+            self.net_blend.map(|_| "--net-blend"),
+            self.net_seed.map(|_| "--net-seed"),
+        ]
+        .into_iter()
+        .flatten()
+        .next()
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -342,10 +373,18 @@ fn utc_date() -> String {
 
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     check_output_file("--out", &args.out)?;
-    if args.network && args.classifier == "thesis" {
-        return Err(bad(
-            "--network averages the network with a learned classifier; --classifier thesis has none (use trees, logistic, ...)",
-        ));
+    if let Some(option) = args
+        .network_option()
+        .filter(|_| args.classifier == "thesis")
+    {
+        return Err(bad(format!(
+            "{option}: the network is averaged with a learned classifier; --classifier thesis has none (use trees, logistic, ...)"
+        )));
+    }
+    if let Some(option) = args.network_option().filter(|_| args.no_row) {
+        return Err(bad(format!(
+            "{option} with --no-row: the network reads the block's image row (its input's row plane) and cannot leave it out; train without the network for a camera whose view differs"
+        )));
     }
     learned::network_plan(&args)?;
     if !(args.target_recall > 0.0 && args.target_recall <= 1.0) {
@@ -732,30 +771,42 @@ mod learned {
     pub(super) fn network_plan(
         args: &TrainArgs,
     ) -> anyhow::Result<Option<classifier::NetworkPlan>> {
-        args.network
-            .then(|| {
-                if !(args.net_blend > 0.0 && args.net_blend <= 1.0) {
-                    return Err(bad(format!(
-                        "--net-blend {}: must be above 0 and at most 1",
-                        args.net_blend
-                    )));
-                }
-                if !(1..=10_000).contains(&args.net_epochs) {
-                    return Err(bad(format!(
-                        "--net-epochs {}: must be 1..=10000",
-                        args.net_epochs
-                    )));
-                }
-                Ok(classifier::NetworkPlan {
-                    train: net::TrainParams {
-                        epochs: args.net_epochs,
-                        seed: args.net_seed,
-                        ..net::TrainParams::default()
-                    },
-                    blend: args.net_blend,
-                })
-            })
-            .transpose()
+        if !args.wants_network() {
+            if let Some(option) = args.network_option() {
+                return Err(bad(format!(
+                    "{option} sets up the network, which is trained with the trees unless \
+                     --no-network, and with another learned classifier on --network \
+                     (this run: --classifier {}{})",
+                    args.classifier,
+                    if args.no_network {
+                        ", --no-network"
+                    } else {
+                        ""
+                    }
+                )));
+            }
+            return Ok(None);
+        }
+        let blend = args.net_blend.unwrap_or(DEFAULT_NET_BLEND);
+        if !(blend > 0.0 && blend <= 1.0) {
+            return Err(bad(format!(
+                "--net-blend {blend}: must be above 0 and at most 1"
+            )));
+        }
+        let epochs = args
+            .net_epochs
+            .unwrap_or(net::TrainParams::default().epochs);
+        if !(1..=10_000).contains(&epochs) {
+            return Err(bad(format!("--net-epochs {epochs}: must be 1..=10000")));
+        }
+        Ok(Some(classifier::NetworkPlan {
+            train: net::TrainParams {
+                epochs,
+                seed: args.net_seed.unwrap_or(0),
+                ..net::TrainParams::default()
+            },
+            blend,
+        }))
     }
 
     /// The network's input and dense target of one loaded frame; `None` when the frame is
@@ -821,7 +872,7 @@ mod learned {
                 model.stride,
                 cfg,
                 None,
-                args.network,
+                network.is_some(),
             )?;
             progress.step();
             blocks += set.len();
@@ -838,13 +889,13 @@ mod learned {
             args.classifier,
             classifier::KFOLD,
             match &network {
-                Some(_) => format!(
+                Some(plan) => format!(
                     " and {} frame networks alongside (~{} min of CPU for {} epochs)",
                     classifier::KFOLD + 1,
                     // Measured: ~50 ms per frame and epoch on one core.
-                    (pool.len() * args.net_epochs * (classifier::KFOLD + 1) * 50 / 1000 / 60)
+                    (pool.len() * plan.train.epochs * (classifier::KFOLD + 1) * 50 / 1000 / 60)
                         .max(1),
-                    args.net_epochs
+                    plan.train.epochs
                 ),
                 None => String::new(),
             }
@@ -889,12 +940,12 @@ mod learned {
                 args.target_recall, m.grass_recall
             );
         }
-        let note = match &bc.network {
-            Some(n) => format!(
+        let note = match (&bc.network, &network) {
+            (Some(n), Some(plan)) => format!(
                 "{note}; averaged with the frame network (vision::net, {} epochs, seed {}, blend {}; one network per fold for the threshold)",
-                args.net_epochs, args.net_seed, n.blend
+                plan.train.epochs, plan.train.seed, n.blend
             ),
-            None => note,
+            _ => note,
         };
         model.classifier = Some(bc);
         Ok(note)

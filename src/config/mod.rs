@@ -579,6 +579,38 @@ impl Config {
         })
     }
 
+    /// Why this config's cameras may overrun the vision budget on this CPU, if they may:
+    /// a model averaged with the frame network runs the network's plain loops where the CPU
+    /// lacks AVX2 + FMA (`kernels`, from [`Kernels::detect`]), ~0.7 ms more per 640x480 frame
+    /// (README: Which model).
+    ///
+    /// [`Kernels::detect`]: crate::vision::net_infer::Kernels::detect
+    pub fn network_cost_warning(
+        &self,
+        kernels: crate::vision::net_infer::Kernels,
+    ) -> Option<String> {
+        if kernels != crate::vision::net_infer::Kernels::Plain {
+            return None;
+        }
+        let with_network: Vec<&str> = (0..self.cameras.len())
+            .filter(|&i| {
+                self.model_of(i)
+                    .classifier
+                    .as_ref()
+                    .is_some_and(|c| c.network.is_some())
+            })
+            .map(|i| self.cameras[i].id.as_str())
+            .collect();
+        (!with_network.is_empty()).then(|| {
+            format!(
+                "camera(s) {}: the model averages the frame network, and this CPU has no AVX2 + FMA, \
+                 so the network runs its plain loops (~0.7 ms more per 640x480 frame, past a 1 ms \
+                 vision budget); fixtures/models/trees.json is the same trees without the network",
+                with_network.join(", ")
+            )
+        })
+    }
+
     /// The resolved configuration as readable text (for `grassd check-config`).
     pub fn describe(&self) -> String {
         use std::fmt::Write as _;

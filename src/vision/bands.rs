@@ -338,6 +338,7 @@ mod tests {
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
         for model in [
             "default.json",
+            "trees.json",
             "mower-no-row.json",
             "thesis-31x31.model.json",
         ] {

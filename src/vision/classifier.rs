@@ -1811,11 +1811,11 @@ mod tests {
         // `LearnedPath::scores`: they must be the same numbers.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
-        let m = super::super::Model::load(&root.join("fixtures/models/default.json")).unwrap();
+        let m = super::super::Model::load(&root.join("fixtures/models/trees.json")).unwrap();
         let bc = m.classifier.clone().unwrap();
         assert!(
             bc.spread.weight > 0.0,
-            "the shipped default spreads its scores"
+            "the shipped trees spread their scores"
         );
         let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
         let cells = lp.fx.layout().cells();
@@ -1959,13 +1959,13 @@ mod tests {
         // walk, where this CPU has it, must give every block exactly the scalar score.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
-        for name in ["default.json", "mower-no-row.json", "network.json"] {
+        for name in ["default.json", "trees.json", "mower-no-row.json"] {
             let m = super::super::Model::load(&root.join("fixtures/models").join(name)).unwrap();
             let bc = m.classifier.clone().unwrap();
             let Classifier::Trees(trees) = &bc.classifier else {
                 panic!("{name}: the shipped model is trees");
             };
-            assert_eq!(bc.network.is_some(), name == "network.json", "{name}");
+            assert_eq!(bc.network.is_some(), name == "default.json", "{name}");
             let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
             let cells = lp.fx.layout().cells();
             let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);

@@ -9,7 +9,7 @@
 //! and each lane selects its node with a `vpermd`/`vpermps` by its index within the run
 //! (levels 0–2 share one run). Only the row's feature value and the leaf are gathered.
 //! Every descent waits on its gather, so four independent trees descend at once to keep the
-//! core busy. Measured (`grassd bench vision --model fixtures/models/default.json`, 150
+//! core busy. Measured (`grassd bench vision --model fixtures/models/trees.json`, 150
 //! trees of depth 6 over 300 blocks): the whole vision step from a median of 0.56-0.59 ms to
 //! 0.46-0.48 ms; one tree at a time was no faster than the scalar lanes.
 //!
