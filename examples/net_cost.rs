@@ -13,8 +13,8 @@
 //! moved into the library (same kernels, fixed 640x480): 10.4 M multiply-adds; AVX2 + FMA
 //! median 0.55-0.58 ms in five runs, of which 0.14 ms is the scalar 1/4-scale input; the
 //! plain loops 0.80-0.83 ms. The library pass, later the same day on a host ~2.5x slower (the
-//! default model's vision step 1.42 ms there against its usual 0.45-0.47): AVX2 + FMA 1.36 ms,
-//! plain 2.71 ms, the input 0.49 ms. 2026-12-24, a fast day (the default model's vision step
+//! trees' vision step 1.42 ms there against its usual 0.45-0.47): AVX2 + FMA 1.36 ms,
+//! plain 2.71 ms, the input 0.49 ms. 2026-12-24, a fast day (`trees.json`'s vision step
 //! 0.34 ms): AVX2 + FMA 0.44 ms, the input 0.124 ms; after the kernels shared weight loads
 //! between neighbouring pixels and the input was built for AVX2 (the same bits): 0.30-0.31
 //! ms, the input 0.074-0.080 ms, plain 0.70-0.78 ms (three runs each).

@@ -389,6 +389,61 @@ fn eval_reads_paired_folders_and_class_patch_folders() {
 }
 
 #[test]
+fn train_on_patch_folders_leaves_the_frame_network_out_unless_asked() {
+    // The network learns a frame's context and rows from whole frames with masks; patches
+    // of one surface each teach it neither.
+    let dir = tempfile::tempdir().unwrap();
+    let patches = dir.path().join("patches");
+    for class in ["grass", "fence"] {
+        std::fs::create_dir_all(patches.join(class)).unwrap();
+    }
+    for i in 0..40 {
+        let (half, _) = synthetic_frame(64, 31, 300 + i);
+        let mut grass = RgbImage::new(31, 31);
+        let mut fence = RgbImage::new(31, 31);
+        for y in 0..31 {
+            for x in 0..31 {
+                grass.put_pixel(x, y, half.pixel(x, y));
+                fence.put_pixel(x, y, half.pixel(x + 33, y));
+            }
+        }
+        frame::save_rgb_png(&patches.join(format!("grass/g{i}.png")), &grass).unwrap();
+        frame::save_rgb_png(&patches.join(format!("fence/f{i}.png")), &fence).unwrap();
+    }
+    let model = dir.path().join("m.json");
+    let o = grassd(&["train", "--data", s(&patches), "--out", s(&model)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("patch folders: the trees alone"),
+        "{}",
+        stderr(&o)
+    );
+    let c = Model::load(&model).unwrap().classifier.unwrap();
+    assert_eq!(c.classifier.kind(), "trees");
+    assert!(c.network.is_none(), "no network from patches by default");
+    // Asked for, it is trained, with a warning that says what it cannot learn there.
+    let asked = dir.path().join("asked.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&patches),
+        "--out",
+        s(&asked),
+        "--network",
+        "--net-epochs",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("warning: --network on patch folders"),
+        "{}",
+        stderr(&o)
+    );
+    let c = Model::load(&asked).unwrap().classifier.unwrap();
+    assert!(c.network.is_some());
+}
+
+#[test]
 fn a_mask_of_the_wrong_size_is_bad_input_naming_the_mask() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("data").join("f1");

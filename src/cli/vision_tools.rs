@@ -67,7 +67,7 @@ pub struct TrainArgs {
     /// Leave the block's image row out of the learned classifier's features: for a camera
     /// whose view differs from the training camera's (e.g. tilted down at the lawn, where
     /// every row is ground); the row prior of a forward-looking camera would reject its upper
-    /// rows.
+    /// rows. Trains no network (the network sees the row).
     #[arg(long)]
     pub no_row: bool,
     /// Leave the coarse colour patch around each block out of the trees' features (the
@@ -82,11 +82,11 @@ pub struct TrainArgs {
     pub postfilter: bool,
     /// Train the small convolutional network that sees the whole frame (`vision::net`)
     /// with a learned classifier other than the default (trees), and average its logit with
-    /// the classifier's score. With the trees it is on unless --no-network or --no-row
-    /// (the network sees the image row). Four networks
-    /// are trained (one per fold and one on every frame), on threads beside the trees:
-    /// 39-46 minutes in all for ycor-dev's 124 frames on a 2-core machine, against ~10
-    /// without.
+    /// the classifier's score. With the trees it is on unless --no-network, --no-row (the
+    /// network sees the image row) or patch folders (it learns from whole frames). Four
+    /// networks are trained (one per fold and one on every frame), on threads beside the
+    /// trees: 11-46 minutes in all for ycor-dev's 113 train + validation frames on a 2-core
+    /// machine, against ~10 without on a slow day.
     #[arg(long, conflicts_with = "no_network")]
     pub network: bool,
     /// Leave the network out: the trees alone (about half the vision step's cost, and
@@ -774,15 +774,9 @@ mod learned {
         if !args.wants_network() {
             if let Some(option) = args.network_option() {
                 return Err(bad(format!(
-                    "{option} sets up the network, which is trained with the trees unless \
-                     --no-network, and with another learned classifier on --network \
-                     (this run: --classifier {}{})",
-                    args.classifier,
-                    if args.no_network {
-                        ", --no-network"
-                    } else {
-                        ""
-                    }
+                    "{option} sets up the network, which --classifier {} trains only with \
+                     --network (the trees train it by default)",
+                    args.classifier
                 )));
             }
             return Ok(None);
@@ -802,7 +796,7 @@ mod learned {
         Ok(Some(classifier::NetworkPlan {
             train: net::TrainParams {
                 epochs,
-                seed: args.net_seed.unwrap_or(0),
+                seed: args.net_seed.unwrap_or(net::TrainParams::default().seed),
                 ..net::TrainParams::default()
             },
             blend,
@@ -841,6 +835,27 @@ mod learned {
         let kind = ClassifierKind::parse(&args.classifier)
             .ok_or_else(|| bad(format!("unknown classifier {}", args.classifier)))?;
         let network = network_plan(args)?;
+        // The network learns a frame's context and its rows from whole frames with masks;
+        // patches of one surface each teach it neither, so the default leaves it out there.
+        let patches = train_set
+            .iter()
+            .chain(val_set)
+            .any(|s| matches!(s.label, dataset::Label::Class { .. }));
+        let network = match network {
+            Some(_) if patches && !args.network => {
+                eprintln!(
+                    "train: patch folders: the trees alone (the frame network learns from whole frames with masks; --network trains it anyway)"
+                );
+                None
+            }
+            Some(plan) if patches => {
+                eprintln!(
+                    "warning: --network on patch folders: the frame network learns from whole frames; on patches of one surface each it sees neither a frame's context nor its rows"
+                );
+                Some(plan)
+            }
+            plan => plan,
+        };
         let mut feature_set = if args.no_row {
             kind.features_without_row()
         } else {

@@ -1,7 +1,8 @@
 //! Splitting one frame's vision work across several cores: contiguous bands of block-grid rows.
 //!
-//! A 640x480 frame takes 0.2 ms (thesis method) to 0.8 ms (learned default) on one core, so
-//! six cameras at 60 fps fit one core and the worker pool parallelises across cameras. One
+//! A 640x480 frame takes 0.2 ms (thesis method) to 0.35-0.8 ms (learned trees) or 0.65-1.3 ms
+//! (the default, trees + frame network) on one core, so six cameras at 60 fps fit one core
+//! and the worker pool parallelises across cameras. One
 //! camera at a high rate, or a large sensor, can still want several cores on *one* frame
 //! (`bands-per-frame` in the config). The split is by rows of the block grid: band `i` owns
 //! cell rows [`band_range`]`(rows, bands, i)` and writes only their statistics, reading the

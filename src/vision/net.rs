@@ -23,8 +23,8 @@
 //! equal). Parameters live in one flat vector ([`Layout`]) so AdamW and the model file treat
 //! them alike.
 //!
-//! How it is used: `grassd train --network` trains one network per fold and one on every
-//! frame alongside the trees ([`super::classifier::learn_kfold`]), and stores the last as the
+//! How it is used: `grassd train` (with the default trees, or `--network` with another
+//! learned classifier) trains one network per fold and one on every frame alongside the trees ([`super::classifier::learn_kfold`]), and stores the last as the
 //! model file's `classifier.network` ([`NetworkTerm`]: the network and its blend weight; the
 //! loader calls [`Net::validate`]). The pipeline runs it through [`super::net_infer`] (batch
 //! norm folded, AVX2 + FMA kernels, checked against [`Net::forward`]). The accuracy study

@@ -8,8 +8,9 @@
 //! (the scalar path, and what a CPU without AVX2 runs) and explicit AVX2 + FMA kernels that
 //! keep each output pixel's accumulators in registers across all taps, for 4 (stem) or 2
 //! (pointwise) neighbouring pixels at once so that they share each weight load (the shape
-//! measured by `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes agree with the
-//! reference to a relative 1e-4, not bit for bit (proptest below, every kernel set).
+//! measured by `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes
+//! agree with the reference to a relative 1e-4, not bit for bit (proptest below, every kernel
+//! set).
 
 use super::net::{self, Folded, Map, NetworkTerm, INPUT_PLANES, STAGES, STEM, WIDTH};
 
@@ -374,7 +375,7 @@ mod avx2 {
         assert!(out.c == WIDTH && out.data.len() >= out.w * out.h * WIDTH);
         const P: usize = POINTWISE_PIXELS;
         // The depthwise results of P pixels (one past the row's end keeps an earlier pixel's,
-        // and its output is not stored).
+        // or zeros, and its output is not stored).
         let mut mid = [[0f32; WIDTH]; P];
         for oy in 0..out.h {
             for ox in (0..out.w).step_by(P) {
