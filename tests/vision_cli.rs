@@ -320,27 +320,14 @@ fn train_then_eval_on_frame_folders_prints_both_tables_and_the_json_shape() {
     }
 }
 
-#[test]
-fn eval_reads_paired_folders_and_class_patch_folders() {
-    let dir = tempfile::tempdir().unwrap();
-    let (images, masks, patches) = (
-        dir.path().join("img"),
-        dir.path().join("msk"),
-        dir.path().join("patches"),
-    );
-    for d in [
-        &images,
-        &masks,
-        &patches.join("grass"),
-        &patches.join("fence"),
-    ] {
-        std::fs::create_dir_all(d).unwrap();
+/// `n` 31x31 patches per class in `grass/` and `fence/` (the patches layout), cut from the
+/// two halves of synthetic frames seeded from `seed`.
+fn write_patch_folders(patches: &Path, n: u64, seed: u64) {
+    for class in ["grass", "fence"] {
+        std::fs::create_dir_all(patches.join(class)).unwrap();
     }
-    for i in 0..3 {
-        let (img, mask) = synthetic_frame(64, 64, 99 + i);
-        frame::save_rgb_png(&images.join(format!("shot{i}.png")), &img).unwrap();
-        frame::save_gray_png(&masks.join(format!("shot{i}.png")), &mask).unwrap();
-        let (half, _) = synthetic_frame(64, 31, 5 + i);
+    for i in 0..n {
+        let (half, _) = synthetic_frame(64, 31, seed + i);
         let mut grass = RgbImage::new(31, 31);
         let mut fence = RgbImage::new(31, 31);
         for y in 0..31 {
@@ -349,9 +336,28 @@ fn eval_reads_paired_folders_and_class_patch_folders() {
                 fence.put_pixel(x, y, half.pixel(x + 33, y));
             }
         }
-        frame::save_rgb_png(&patches.join("grass").join(format!("g{i}.png")), &grass).unwrap();
-        frame::save_rgb_png(&patches.join("fence").join(format!("f{i}.png")), &fence).unwrap();
+        frame::save_rgb_png(&patches.join(format!("grass/g{i}.png")), &grass).unwrap();
+        frame::save_rgb_png(&patches.join(format!("fence/f{i}.png")), &fence).unwrap();
     }
+}
+
+#[test]
+fn eval_reads_paired_folders_and_class_patch_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let (images, masks, patches) = (
+        dir.path().join("img"),
+        dir.path().join("msk"),
+        dir.path().join("patches"),
+    );
+    for d in [&images, &masks] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    for i in 0..3 {
+        let (img, mask) = synthetic_frame(64, 64, 99 + i);
+        frame::save_rgb_png(&images.join(format!("shot{i}.png")), &img).unwrap();
+        frame::save_gray_png(&masks.join(format!("shot{i}.png")), &mask).unwrap();
+    }
+    write_patch_folders(&patches, 3, 5);
     let json = dir.path().join("paired.json");
     let o = grassd(&[
         "eval",
@@ -394,22 +400,7 @@ fn train_on_patch_folders_leaves_the_frame_network_out_unless_asked() {
     // of one surface each teach it neither.
     let dir = tempfile::tempdir().unwrap();
     let patches = dir.path().join("patches");
-    for class in ["grass", "fence"] {
-        std::fs::create_dir_all(patches.join(class)).unwrap();
-    }
-    for i in 0..40 {
-        let (half, _) = synthetic_frame(64, 31, 300 + i);
-        let mut grass = RgbImage::new(31, 31);
-        let mut fence = RgbImage::new(31, 31);
-        for y in 0..31 {
-            for x in 0..31 {
-                grass.put_pixel(x, y, half.pixel(x, y));
-                fence.put_pixel(x, y, half.pixel(x + 33, y));
-            }
-        }
-        frame::save_rgb_png(&patches.join(format!("grass/g{i}.png")), &grass).unwrap();
-        frame::save_rgb_png(&patches.join(format!("fence/f{i}.png")), &fence).unwrap();
-    }
+    write_patch_folders(&patches, 40, 300);
     let model = dir.path().join("m.json");
     let o = grassd(&["train", "--data", s(&patches), "--out", s(&model)]);
     assert!(o.status.success(), "{}", stderr(&o));
