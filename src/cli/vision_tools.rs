@@ -89,8 +89,9 @@ pub struct TrainArgs {
     /// machine, against ~10 without on a slow day.
     #[arg(long, conflicts_with = "no_network")]
     pub network: bool,
-    /// Leave the network out: the trees alone (about half the vision step's cost, and
-    /// what a CPU without AVX2 keeps within 1 ms; a little less accurate).
+    /// Leave the network out: the trees alone (about half the vision step's cost; for a
+    /// CPU without AVX2 + FMA, where the network runs plain loops, or a tighter budget; a
+    /// little less accurate).
     #[arg(long)]
     pub no_network: bool,
     /// Training epochs of each network [default: 100].
