@@ -17,10 +17,13 @@
 //! plain 2.71 ms, the input 0.49 ms. 2026-12-24, a fast day (`trees.json`'s vision step
 //! 0.34 ms): AVX2 + FMA 0.44 ms, the input 0.124 ms; after the kernels shared weight loads
 //! between neighbouring pixels and the input was built for AVX2 (the same bits): 0.30-0.31
-//! ms, the input 0.074-0.080 ms, plain 0.70-0.78 ms (three runs each).
+//! ms, the input 0.074-0.080 ms, plain 0.70-0.78 ms (three runs each). Then the stem on the
+//! tile means with the frame folded in (no 7-plane input): 0.30-0.36 ms on a busy host, the
+//! tile means 0.076-0.096 ms (min 0.062-0.069); `grassd bench vision`, interleaved with the
+//! build before it, is the cleaner comparison (README, Measured numbers).
 use std::time::Instant;
 
-use grassd::vision::net::{self, Map, Net, NetworkTerm, Rng};
+use grassd::vision::net::{self, Net, NetworkTerm, Rng};
 use grassd::vision::net_infer::{Kernels, NetRunner};
 
 const W: usize = 640;
@@ -63,11 +66,12 @@ fn main() {
     let (cols, rows) = ((W - 31) / 31 + 1, (H - 31) / 31 + 1);
     let mut logits = vec![0f32; cols * rows];
 
-    let mut input = Map::default();
+    // The input as the pipeline takes it: the tile means, which the stem's weights fold in.
+    let mut tiles = net::TileMeans::default();
     let (med, min) = median_ms(frames, || {
-        net::net_input_into(&rgb, W, H, &mut input);
+        tiles.compute(&rgb, W, H);
     });
-    println!("the 1/4-scale input alone: median {med:.3} ms, min {min:.3} ms");
+    println!("the 1/4-scale tile means alone: median {med:.3} ms, min {min:.3} ms");
     for k in Kernels::available() {
         let mut runner = NetRunner::new(&term, k);
         let (med, min) = median_ms(frames, || {

@@ -814,11 +814,15 @@ mod learned {
                 net::Target::from_mask(&vec![if *grass { 255 } else { 0 }; w * h], w, h)
             }
         };
+        let mut tiles = net::TileMeans::default();
+        if !tiles.compute(&l.image.data, w, h) {
+            return None;
+        }
+        let mut input = net::Map::default();
+        tiles.expand_into(&mut input);
         Some(NetFrame {
-            example: net::Example {
-                input: net::net_input(&l.image.data, w, h)?,
-                target,
-            },
+            example: net::Example { input, target },
+            tiles,
             block,
             stride,
         })

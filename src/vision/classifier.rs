@@ -1437,10 +1437,13 @@ struct FrameGrid {
     net: Option<NetFrame>,
 }
 
-/// What the network needs of one frame: its input and dense target, and where its cells are.
+/// What the network needs of one frame: its input and dense target (to train it), its tile
+/// means (to score it as the pipeline does, [`NetRunner::forward_tiles`]), and where its
+/// cells are.
 #[derive(Clone, Debug)]
 pub struct NetFrame {
     pub example: Example,
+    pub tiles: net::TileMeans,
     pub block: usize,
     pub stride: usize,
 }
@@ -1534,11 +1537,10 @@ impl BlockSet {
                     .as_ref()
                     .expect("a block set scored with a network holds every frame's input");
                 let mut logits = vec![0f32; cells];
-                let input = &nf.example.input;
-                let map = r.forward(input);
+                let map = r.forward_tiles(&nf.tiles);
                 net::cell_logits(
                     map,
-                    input,
+                    &nf.tiles.map,
                     (g.cols, g.rows),
                     (nf.block, nf.stride),
                     &mut logits,
@@ -1920,6 +1922,11 @@ mod tests {
                     img.height,
                 ),
                 input,
+            },
+            tiles: {
+                let mut t = net::TileMeans::default();
+                assert!(t.compute(&img.data, img.width, img.height));
+                t
             },
             block: l.block,
             stride: l.stride,

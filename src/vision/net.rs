@@ -554,24 +554,86 @@ pub fn net_input(rgb: &[u8], width: usize, height: usize) -> Option<Map> {
     net_input_into(rgb, width, height, &mut out).then_some(out)
 }
 
-/// [`net_input`] into `out`, reusing its buffer (no allocation once it has the frame's size);
-/// false (and `out` untouched) when the frame is too small or `rgb` too short.
+/// [`net_input`] into `out`, reusing its buffer (the tile means are a temporary; the
+/// pipeline keeps a [`TileMeans`] and never builds this input, see
+/// [`super::net_infer::NetRunner::cell_logits`]); false (and `out` untouched) when the frame
+/// is too small or `rgb` too short.
 pub fn net_input_into(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool {
-    net_input_built(rgb, width, height, out)
+    let mut tiles = TileMeans::default();
+    if !tiles.compute(rgb, width, height) {
+        return false;
+    }
+    tiles.expand_into(out);
+    true
+}
+
+/// A frame at 1/4 as the network's input is made from it: each 4x4 tile's mean R, G and B
+/// (3 planes, exact multiples of 1/16) and the frame's moments of those means. The input's
+/// 7 planes are affine in these (normalised colour, raw colour / 255, the row), which lets
+/// the pipeline fold the input into the stem's weights per frame
+/// ([`super::net_infer`]) instead of building a 7-plane map.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TileMeans {
+    /// `h x w x 3` tile means.
+    pub map: Map,
+    /// Per channel: the mean of the tile means, and 1 / (their standard deviation + 1).
+    pub mean: [f64; 3],
+    pub inv: [f64; 3],
+}
+
+impl TileMeans {
+    /// The tile means and moments of one RGB frame (`rgb` row-major, 3 bytes per pixel; a
+    /// partial last row or column of tiles is dropped), reusing the buffer; false (and
+    /// `self` untouched) when the frame is smaller than one tile or `rgb` is too short.
+    pub fn compute(&mut self, rgb: &[u8], width: usize, height: usize) -> bool {
+        tile_means_built(self, rgb, width, height)
+    }
+
+    /// The network input ([`net_input`], 7 planes) these means make, into `out`.
+    pub fn expand_into(&self, out: &mut Map) {
+        let (w4, h4) = (self.map.w, self.map.h);
+        (out.h, out.w, out.c) = (h4, w4, INPUT_PLANES);
+        out.data.resize(h4 * w4 * INPUT_PLANES, 0.0);
+        let scaled = scaled_tile_means();
+        let area = (IN_SCALE * IN_SCALE) as f32;
+        for (i, (o, v)) in out
+            .data
+            .chunks_exact_mut(INPUT_PLANES)
+            .zip(self.map.data.chunks_exact(3))
+            .enumerate()
+        {
+            for c in 0..3 {
+                o[c] = ((v[c] as f64 - self.mean[c]) * self.inv[c]) as f32;
+                // v * 16 is the tile's integer sum, exactly.
+                o[3 + c] = scaled[(v[c] * area) as usize];
+            }
+            o[6] = row_plane(i / w4, h4);
+        }
+    }
+}
+
+/// The input's row plane at tile row `y` of `h4`: 0 at the top, 1 at the bottom.
+pub(super) fn row_plane(y: usize, h4: usize) -> f32 {
+    if h4 > 1 {
+        y as f32 / (h4 - 1) as f32
+    } else {
+        0.0
+    }
 }
 
 with_avx2! {
-    fn net_input_built(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool = net_input_plain;
+    fn tile_means_built(t: &mut TileMeans, rgb: &[u8], width: usize, height: usize) -> bool = tile_means_plain;
 }
 
 #[inline(always)]
-fn net_input_plain(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bool {
+fn tile_means_plain(t: &mut TileMeans, rgb: &[u8], width: usize, height: usize) -> bool {
     let (w4, h4) = (width / IN_SCALE, height / IN_SCALE);
     if w4 == 0 || h4 == 0 || rgb.len() < width * height * 3 {
         return false;
     }
-    (out.h, out.w, out.c) = (h4, w4, INPUT_PLANES);
-    out.data.resize(h4 * w4 * INPUT_PLANES, 0.0);
+    let out = &mut t.map;
+    (out.h, out.w, out.c) = (h4, w4, 3);
+    out.data.resize(h4 * w4 * 3, 0.0);
     // The frame's moments in integers: a tile's mean is its sum / 16, so the sums of means and
     // of squared means are these integers / 16 and / 256, exactly (as an f64 sum of the means
     // would be: every term is a multiple of 1/256 far below 2^53), without a chain of dependent
@@ -579,13 +641,7 @@ fn net_input_plain(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bo
     let mut sum = [0u64; 3];
     let mut sq = [0u64; 3];
     let area = (IN_SCALE * IN_SCALE) as f32;
-    let scaled = scaled_tile_means();
     for y in 0..h4 {
-        let row_plane = if h4 > 1 {
-            y as f32 / (h4 - 1) as f32
-        } else {
-            0.0
-        };
         // Column sums of the tile row's 4 pixel rows, a chunk of tiles at a time, then the
         // sums of 4 neighbouring pixels' same channel at every offset (`cols[j] + cols[j + 3]
         // + cols[j + 6] + cols[j + 9]`, of which a tile's are at 12 t + c): both loops of
@@ -610,32 +666,25 @@ fn net_input_plain(rgb: &[u8], width: usize, height: usize, out: &mut Map) -> bo
             for (j, s) in tiles4[..n].iter_mut().enumerate() {
                 *s = cols[j] + cols[j + 3] + cols[j + 6] + cols[j + 9];
             }
-            for (t, tile) in tiles4[..n].chunks_exact(TILE).enumerate() {
-                let o = &mut out.data[(y * w4 + x0 + t) * INPUT_PLANES..][..INPUT_PLANES];
+            let o = &mut out.data[(y * w4 + x0) * 3..][..tiles * 3];
+            for (o, tile) in o.chunks_exact_mut(3).zip(tiles4[..n].chunks_exact(TILE)) {
                 for c in 0..3 {
-                    let acc = tile[c] as usize;
-                    // The tile's mean until the frame's moments normalise it below.
+                    let acc = tile[c] as u64;
                     o[c] = acc as f32 / area;
-                    o[3 + c] = scaled[acc];
-                    sum[c] += acc as u64;
-                    sq[c] += (acc * acc) as u64;
+                    sum[c] += acc;
+                    sq[c] += acc * acc;
                 }
-                o[6] = row_plane;
             }
             x0 += tiles;
         }
     }
     let n = (w4 * h4) as f64;
-    let mean = sum.map(|s| s as f64 / area as f64 / n);
-    let inv = [0, 1, 2].map(|c| {
-        let var = sq[c] as f64 / (area as f64 * area as f64) / n - mean[c] * mean[c];
+    let area = area as f64;
+    t.mean = sum.map(|s| s as f64 / area / n);
+    t.inv = [0, 1, 2].map(|c| {
+        let var = sq[c] as f64 / (area * area) / n - t.mean[c] * t.mean[c];
         1.0 / (var.max(0.0).sqrt() + 1.0)
     });
-    for o in out.data.chunks_exact_mut(INPUT_PLANES) {
-        for c in 0..3 {
-            o[c] = ((o[c] as f64 - mean[c]) * inv[c]) as f32;
-        }
-    }
     true
 }
 

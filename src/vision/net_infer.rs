@@ -8,11 +8,16 @@
 //! (the scalar path, and what a CPU without AVX2 runs) and explicit AVX2 + FMA kernels that
 //! keep each output pixel's accumulators in registers across all taps, for 4 (stem) or 2
 //! (pointwise) neighbouring pixels at once so that they share each weight load (the shape
-//! measured by `examples/net_cost.rs`). Folding and FMA change rounding, so the fast passes
-//! agree with the reference to a relative 1e-4, not bit for bit (proptest below, every kernel
-//! set).
+//! measured by `examples/net_cost.rs`). The pipeline's pass ([`NetRunner::cell_logits`],
+//! [`NetRunner::forward_tiles`]) never builds the 7-plane input: its planes are affine in the
+//! frame's 4x4 tile means, so each frame's moments are folded into the stem's weights
+//! ([`FrameStem`]) and the stem reads the 3 means (3 of the 7 planes' multiply-adds, and no
+//! 538 KB input map at 640x480); training scores frames through the same pass, so the
+//! threshold is chosen on the pipeline's numbers to the bit. Folding and FMA change rounding,
+//! so the fast passes agree with the reference to a relative 1e-4, not bit for bit (proptests
+//! below, every kernel set).
 
-use super::net::{self, Folded, Map, NetworkTerm, INPUT_PLANES, STAGES, STEM, WIDTH};
+use super::net::{self, Folded, Map, NetworkTerm, TileMeans, INPUT_PLANES, STAGES, STEM, WIDTH};
 
 /// Which build of the layers runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,11 +52,81 @@ impl Kernels {
 pub struct NetRunner {
     weights: Folded,
     kernels: Kernels,
-    input: Map,
+    tiles: TileMeans,
+    frame_stem: FrameStem,
     stem: Map,
     a: Map,
     b: Map,
     logit: Map,
+}
+
+/// The stem with one frame's input folded in. The input's planes are affine in the tile
+/// means v: normalised colour (v - mean) * inv, raw colour v / 255, and the row. So the
+/// stem's 7-plane tap is, on the 3 means, `w` (`[tap][3][STEM]`: the colour weights times
+/// inv plus the raw weights / 255) plus a tap constant: `offset` (`[tap][STEM]`: -mean * inv
+/// through the colour weights) plus the row weight times the tap's row. 3 planes where the
+/// input had 7, and no input map to build: the means are the whole input.
+#[derive(Clone, Debug, Default)]
+struct FrameStem {
+    w: Vec<f32>,
+    offset: Vec<f32>,
+    /// `[tap][STEM]`: the row plane's weights.
+    row_w: Vec<f32>,
+}
+
+const TAPS: usize = 9;
+/// The planes of [`TileMeans`].
+const MEANS: usize = 3;
+
+impl FrameStem {
+    /// Folds the moments of `tiles` into `stem_w` (`[tap][INPUT_PLANES][STEM]`), reusing the
+    /// buffers; in f64, rounded once.
+    fn fold(&mut self, stem_w: &[f32], tiles: &TileMeans) {
+        self.w.resize(TAPS * MEANS * STEM, 0.0);
+        self.offset.resize(TAPS * STEM, 0.0);
+        self.row_w.resize(TAPS * STEM, 0.0);
+        for t in 0..TAPS {
+            let at = |plane: usize, o: usize| stem_w[(t * INPUT_PLANES + plane) * STEM + o] as f64;
+            for o in 0..STEM {
+                let mut offset = 0.0;
+                for c in 0..MEANS {
+                    self.w[(t * MEANS + c) * STEM + o] =
+                        (at(c, o) * tiles.inv[c] + at(3 + c, o) / 255.0) as f32;
+                    offset -= at(c, o) * tiles.inv[c] * tiles.mean[c];
+                }
+                self.offset[t * STEM + o] = offset as f32;
+                self.row_w[t * STEM + o] = at(6, o) as f32;
+            }
+        }
+    }
+
+    /// What each tap adds whatever the means, for stem output row `oy` of a `h4`-row input
+    /// (`[tap][STEM]`, 0 for a tap in the padding rows), and their sum over the 9 taps plus
+    /// `bias`: the start of an output all of whose taps are inside.
+    fn row_constants(
+        &self,
+        oy: usize,
+        h4: usize,
+        bias: &[f32],
+        consts: &mut [f32; TAPS * STEM],
+        all: &mut [f32; STEM],
+    ) {
+        all.copy_from_slice(&bias[..STEM]);
+        for t in 0..TAPS {
+            let iy = (2 * oy + t / 3).checked_sub(1).filter(|&iy| iy < h4);
+            let c = &mut consts[t * STEM..][..STEM];
+            match iy {
+                Some(iy) => {
+                    let row = net::row_plane(iy, h4);
+                    for o in 0..STEM {
+                        c[o] = self.offset[t * STEM + o] + self.row_w[t * STEM + o] * row;
+                        all[o] += c[o];
+                    }
+                }
+                None => c.fill(0.0),
+            }
+        }
+    }
 }
 
 /// Output side of a 3x3 convolution with padding = dilation (as the reference).
@@ -69,7 +144,8 @@ impl NetRunner {
         NetRunner {
             weights: term.net.folded(),
             kernels,
-            input: Map::default(),
+            tiles: TileMeans::default(),
+            frame_stem: FrameStem::default(),
             stem: Map::default(),
             a: Map::default(),
             b: Map::default(),
@@ -92,31 +168,76 @@ impl NetRunner {
         cells: (usize, usize),
         out: &mut [f32],
     ) -> bool {
-        let mut input = std::mem::take(&mut self.input);
-        if !net::net_input_into(rgb, width, height, &mut input) {
-            self.input = input;
-            return false;
+        let mut tiles = std::mem::take(&mut self.tiles);
+        let ok = tiles.compute(rgb, width, height);
+        if ok {
+            self.forward_tiles(&tiles);
+            // The means' map has the input's size, all `cell_logits` reads of it.
+            net::cell_logits(&self.logit, &tiles.map, grid, cells, out);
         }
-        self.forward(&input);
-        net::cell_logits(&self.logit, &input, grid, cells, out);
-        self.input = input;
-        true
+        self.tiles = tiles;
+        ok
+    }
+
+    /// The logit map of a frame from its tile means (the pipeline's pass, and how training
+    /// scores a frame, so both give the same bits): the input folded into the stem
+    /// ([`FrameStem`]); agrees with [`NetRunner::forward`] of the frame's [`net::net_input`]
+    /// to a relative 1e-4.
+    pub fn forward_tiles(&mut self, tiles: &TileMeans) -> &Map {
+        assert_eq!(tiles.map.c, MEANS, "tile means planes");
+        self.shape(tiles.map.w, tiles.map.h);
+        let mut fs = std::mem::take(&mut self.frame_stem);
+        fs.fold(&self.weights.stem_w, tiles);
+        let bias = &self.weights.stem_b;
+        match self.kernels {
+            Kernels::Plain => stem_folded_plain(&tiles.map, &fs, bias, &mut self.stem),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that this
+            // CPU has AVX2 and FMA, the kernel's one requirement.
+            #[allow(unsafe_code)]
+            Kernels::Avx2Fma => unsafe { avx2::stem_folded(&tiles.map, &fs, bias, &mut self.stem) },
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+        }
+        self.frame_stem = fs;
+        self.stages();
+        &self.logit
+    }
+
+    /// Sizes every layer's map for an input of `w4` x `h4` tiles.
+    fn shape(&mut self, w4: usize, h4: usize) {
+        let (h8, w8) = (out_len(h4, 2), out_len(w4, 2));
+        reshape(&mut self.stem, h8, w8, STEM);
+        let (h16, w16) = (out_len(h8, 2), out_len(w8, 2));
+        reshape(&mut self.a, h16, w16, WIDTH);
+        reshape(&mut self.b, h16, w16, WIDTH);
+        reshape(&mut self.logit, h16, w16, 1);
     }
 
     /// The logit map of one input (from [`net::net_input`]): what
     /// [`Net::forward`](super::net::Net::forward) computes, in this runner's buffers.
     pub fn forward(&mut self, input: &Map) -> &Map {
         assert_eq!(input.c, INPUT_PLANES, "network input planes");
-        let (h8, w8) = (out_len(input.h, 2), out_len(input.w, 2));
-        reshape(&mut self.stem, h8, w8, STEM);
-        let (h16, w16) = (out_len(h8, 2), out_len(w8, 2));
-        reshape(&mut self.a, h16, w16, WIDTH);
-        reshape(&mut self.b, h16, w16, WIDTH);
-        reshape(&mut self.logit, h16, w16, 1);
+        self.shape(input.w, input.h);
+        let w = &self.weights;
+        match self.kernels {
+            Kernels::Plain => stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `forward_tiles`.
+            #[allow(unsafe_code)]
+            Kernels::Avx2Fma => unsafe { avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem) },
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+        }
+        self.stages();
+        &self.logit
+    }
+
+    /// The stages and the head, from the stem's map to the logit map.
+    fn stages(&mut self) {
         let w = &self.weights;
         match self.kernels {
             Kernels::Plain => {
-                stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem);
                 separable_plain::<STEM>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
                 for (i, &step) in STAGES.iter().enumerate().skip(1) {
                     separable_plain::<WIDTH>(&self.a, step, &w.stages[i], &mut self.b);
@@ -129,7 +250,6 @@ impl NetRunner {
                 // this CPU has AVX2 and FMA, the kernels' one requirement.
                 #[allow(unsafe_code)]
                 unsafe {
-                    avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem);
                     avx2::separable::<2>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
                     for (i, &step) in STAGES.iter().enumerate().skip(1) {
                         avx2::separable::<4>(&self.a, step, &w.stages[i], &mut self.b);
@@ -141,7 +261,6 @@ impl NetRunner {
             Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
         }
         head(&self.a, &w.head, &mut self.logit);
-        &self.logit
     }
 }
 
@@ -190,6 +309,29 @@ fn stem_plain(x: &Map, k: &[f32], bias: &[f32], out: &mut Map) {
     }
 }
 
+/// The stem on the tile means (3 planes) with the frame folded in ([`FrameStem`]): 3x3,
+/// stride 2, padding 1 -> STEM, bias, ReLU.
+fn stem_folded_plain(m: &Map, fs: &FrameStem, bias: &[f32], out: &mut Map) {
+    let mut consts = [0f32; TAPS * STEM];
+    let mut all = [0f32; STEM];
+    for oy in 0..out.h {
+        fs.row_constants(oy, m.h, bias, &mut consts, &mut all);
+        for ox in 0..out.w {
+            let mut o: [f32; STEM] = bias[..STEM].try_into().expect("STEM biases");
+            for t in 0..TAPS {
+                if let Some(i) = tap(ox, oy, t, (2, 1), m) {
+                    for (a, c) in o.iter_mut().zip(&consts[t * STEM..][..STEM]) {
+                        *a += c;
+                    }
+                    let px = &m.data[i * MEANS..][..MEANS];
+                    mat_vec::<MEANS, STEM>(&mut o, px, &fs.w[t * MEANS * STEM..][..MEANS * STEM]);
+                }
+            }
+            store_relu(&mut out.data, oy * out.w + ox, &o);
+        }
+    }
+}
+
 /// Depthwise 3x3 on `C` channels (stride, dilation; padding = dilation), then pointwise to
 /// WIDTH, bias, ReLU.
 fn separable_plain<const C: usize>(
@@ -231,7 +373,7 @@ fn head(x: &Map, w: &[f32], out: &mut Map) {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::{tap, Map, INPUT_PLANES, STEM, WIDTH};
+    use super::{tap, FrameStem, Map, INPUT_PLANES, MEANS, STEM, TAPS, WIDTH};
     use crate::vision::net::FoldedStage;
 
     // The kernels hold the stem's 16 and a stage's 32 channels in 2 and 4 registers.
@@ -313,27 +455,30 @@ mod avx2 {
         (last < width && stride * last + d < x.w && stride * oy + d < x.h).then_some(iy * x.w + ix)
     }
 
-    /// `STEM_PIXELS` outputs of `stem` from output pixel `o0` on, all taps inside (from
-    /// [`interior`], whose pixel `first` is tap 0 of the first output).
+    /// `STEM_PIXELS` outputs of a stem from output pixel `o0` on, all taps inside (from
+    /// [`interior`], whose pixel `first` is tap 0 of the first output), on `x`'s `x.c` planes
+    /// with weights `k` (`[tap][x.c][STEM]`), each output starting from `start`: the bias
+    /// (`stem`), or the bias and the row's tap constants (`stem_folded`).
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     unsafe fn stem_interior(
         x: &Map,
         k: &[f32],
-        bias: &[f32],
+        start: &[f32],
         out: &mut Map,
         first: usize,
         o0: usize,
     ) {
         const V: usize = STEM / 8;
         const P: usize = STEM_PIXELS;
-        let cin = INPUT_PLANES;
-        // SAFETY: as in `stem`, whose asserts hold here; `interior` checked that every tap
-        // pixel first + 2p + tx + ty * x.w is inside x, and that o0 + P - 1 is an output.
+        let cin = x.c;
+        // SAFETY: as in the caller, whose asserts hold here (k holds 9 * cin * STEM weights,
+        // start STEM values); `interior` checked that every tap pixel first + 2p + tx +
+        // ty * x.w is inside x, and that o0 + P - 1 is an output.
         let mut acc = [[_mm256_setzero_ps(); V]; P];
         for a in acc.iter_mut() {
             for (v, a) in a.iter_mut().enumerate() {
-                *a = _mm256_loadu_ps(bias.as_ptr().add(8 * v));
+                *a = _mm256_loadu_ps(start.as_ptr().add(8 * v));
             }
         }
         for t in 0..9 {
@@ -353,6 +498,62 @@ mod avx2 {
             let o = out.data.as_mut_ptr().add((o0 + p) * STEM);
             for (v, a) in a.iter().enumerate() {
                 _mm256_storeu_ps(o.add(8 * v), _mm256_max_ps(*a, _mm256_setzero_ps()));
+            }
+        }
+    }
+
+    /// The stem on the tile means with the frame folded in (`FrameStem`), as
+    /// `stem_folded_plain`: where all 9 taps are inside, `STEM_PIXELS` outputs at once from
+    /// the row's summed tap constants; elsewhere one output from its own taps' constants.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn stem_folded(m: &Map, fs: &FrameStem, bias: &[f32], out: &mut Map) {
+        const P: usize = STEM_PIXELS;
+        assert!(m.c == MEANS && m.data.len() >= m.w * m.h * MEANS);
+        assert!(fs.w.len() >= TAPS * MEANS * STEM && bias.len() >= STEM);
+        assert!(out.c == STEM && out.data.len() >= out.w * out.h * STEM);
+        let mut consts = [0f32; TAPS * STEM];
+        let mut all = [0f32; STEM];
+        for oy in 0..out.h {
+            fs.row_constants(oy, m.h, bias, &mut consts, &mut all);
+            let mut ox = 0;
+            while ox < out.w {
+                // SAFETY (every load and store below): the asserts above bound each offset:
+                // `consts` and `all` hold TAPS * STEM and STEM values; a tap's pixel
+                // i < m.w * m.h (from `tap`, or from `interior`, which checked all 9 taps of
+                // the P outputs), so i * MEANS + ci < m.data.len(); weights
+                // (t * MEANS + ci) * STEM + 8 + 8 <= TAPS * MEANS * STEM; output pixel
+                // (oy * out.w + ox + p) * STEM + STEM <= out.data.len() for ox + p < out.w.
+                if let Some(first) = interior::<P>(ox, oy, (2, 1), m, out.w) {
+                    stem_interior(m, &fs.w, &all, out, first, oy * out.w + ox);
+                    ox += P;
+                    continue;
+                }
+                let mut a = [
+                    _mm256_loadu_ps(bias.as_ptr()),
+                    _mm256_loadu_ps(bias.as_ptr().add(8)),
+                ];
+                for t in 0..TAPS {
+                    let Some(i) = tap(ox, oy, t, (2, 1), m) else {
+                        continue;
+                    };
+                    let c = consts.as_ptr().add(t * STEM);
+                    a[0] = _mm256_add_ps(a[0], _mm256_loadu_ps(c));
+                    a[1] = _mm256_add_ps(a[1], _mm256_loadu_ps(c.add(8)));
+                    let px = m.data.as_ptr().add(i * MEANS);
+                    let wt = fs.w.as_ptr().add(t * MEANS * STEM);
+                    for ci in 0..MEANS {
+                        let b = _mm256_set1_ps(*px.add(ci));
+                        a[0] = _mm256_fmadd_ps(b, _mm256_loadu_ps(wt.add(ci * STEM)), a[0]);
+                        a[1] = _mm256_fmadd_ps(b, _mm256_loadu_ps(wt.add(ci * STEM + 8)), a[1]);
+                    }
+                }
+                let o = out.data.as_mut_ptr().add((oy * out.w + ox) * STEM);
+                _mm256_storeu_ps(o, _mm256_max_ps(a[0], _mm256_setzero_ps()));
+                _mm256_storeu_ps(o.add(8), _mm256_max_ps(a[1], _mm256_setzero_ps()));
+                ox += 1;
             }
         }
     }
@@ -471,8 +672,11 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(24))]
-        /// Every kernel set equals the reference `Net::forward` (batch norm as its own step)
-        /// to a relative 1e-4, for frame sizes that divide evenly and ones that do not.
+        /// Both passes of every kernel set equal the reference `Net::forward` (batch norm as
+        /// its own step) of the frame's 7-plane input to a relative 1e-4, for frame sizes that
+        /// divide evenly and ones that do not (the stem's edges, where taps fall in the
+        /// padding, included): `forward` on that input, and the pipeline's `forward_tiles`,
+        /// the frame folded into the stem and run on the tile means.
         #[test]
         fn every_kernel_set_computes_the_reference_network(
             seed in 0u64..1_000_000,
@@ -484,13 +688,22 @@ mod tests {
             let input = net::net_input(&img, w, h).expect("at least one tile");
             let want = net.forward(&input);
             let scale = want.data.iter().fold(1f32, |m, v| m.max(v.abs()));
+            let mut tiles = TileMeans::default();
+            prop_assert!(tiles.compute(&img, w, h));
             let term = NetworkTerm { blend: 0.5, net };
             for k in Kernels::available() {
                 let mut runner = NetRunner::new(&term, k);
-                let got = runner.forward(&input).clone();
-                prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
-                for (i, (g, r)) in got.data.iter().zip(&want.data).enumerate() {
-                    prop_assert!((g - r).abs() <= 1e-4 * scale, "{k:?} logit {i}: {g} vs {r} (scale {scale})");
+                for (pass, got) in [
+                    ("forward", runner.forward(&input).clone()),
+                    ("forward_tiles", runner.forward_tiles(&tiles).clone()),
+                ] {
+                    prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
+                    for (i, (g, r)) in got.data.iter().zip(&want.data).enumerate() {
+                        prop_assert!(
+                            (g - r).abs() <= 1e-4 * scale,
+                            "{k:?} {pass} logit {i}: {g} vs {r} (scale {scale})"
+                        );
+                    }
                 }
             }
         }
