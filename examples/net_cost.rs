@@ -3,7 +3,8 @@
 //! Times the pipeline's inference pass ([`grassd::vision::net_infer::NetRunner`]: batch norm
 //! folded, buffers kept between frames) on one 640x480 RGB frame, one thread, with a network
 //! whose weights and batch-norm statistics are random (cost does not depend on what was
-//! learned), for every kernel set this CPU runs, and the 1/4-scale input alone. The whole
+//! learned), for every kernel set this CPU runs, and the 1/4-scale tile means alone (the
+//! input as the pipeline takes it, folded into the stem). The whole
 //! vision step with a trained network is `grassd bench vision --model MODEL`.
 //!
 //! ```text

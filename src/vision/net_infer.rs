@@ -432,8 +432,10 @@ mod avx2 {
     /// Stem outputs computed together where every tap is inside the input: each weight
     /// vector loaded once serves them all, which halves the loads that bound the per-pixel
     /// kernel (4 x 2 accumulators, within the 16 ymm registers with the weights and a
-    /// broadcast; 6 measured no faster). Each pixel's sum keeps the per-pixel kernel's order
-    /// (taps, then planes), so both give the same bits.
+    /// broadcast; 6 measured no faster). In `stem` each pixel's sum keeps the per-pixel
+    /// kernel's order (taps, then planes), so both give the same bits; in `stem_folded` the
+    /// interior starts from the row's summed tap constants where an edge pixel adds its own,
+    /// so the two differ by rounding only (training and the pipeline run the same kernel).
     const STEM_PIXELS: usize = 4;
     /// Pixels whose pointwise step shares each weight load the same way (2 x 4 accumulators).
     const POINTWISE_PIXELS: usize = 2;
