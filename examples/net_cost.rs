@@ -8,7 +8,7 @@
 //! vision step with a trained network is `grassd bench vision --model MODEL`.
 //!
 //! ```text
-//! cargo run --release --example net_cost -- [--frames 2000]
+//! cargo run --release --example net_cost -- [--frames 2000] [--members N]
 //! ```
 //! Measured 2026-12-18 on this project's 2-vCPU machine, `--frames 3000`, before this pass
 //! moved into the library (same kernels, fixed 640x480): 10.4 M multiply-adds; AVX2 + FMA
@@ -43,26 +43,33 @@ fn median_ms(frames: usize, mut f: impl FnMut()) -> (f64, f64) {
 }
 
 fn main() {
-    let mut frames = 2000;
+    let (mut frames, mut members) = (2000, 1);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match (a.as_str(), args.next().and_then(|v| v.parse().ok())) {
             ("--frames", Some(v)) if v > 0 => frames = v,
+            ("--members", Some(v)) if v > 0 => members = v,
             _ => {
-                eprintln!("usage: net_cost [--frames N]");
+                eprintln!("usage: net_cost [--frames N] [--members N]");
                 std::process::exit(2);
             }
         }
     }
     let mut rng = Rng::new(7);
-    let mut n = Net::init(7);
-    n.running_mean
-        .iter_mut()
-        .for_each(|v| *v = rng.unit() as f32 - 0.5);
-    n.running_var
-        .iter_mut()
-        .for_each(|v| *v = 0.5 + rng.unit() as f32);
-    let term = NetworkTerm { blend: 0.5, net: n };
+    // `members` networks averaged (an ensemble), each from its own seed.
+    let nets = (0..members as u64)
+        .map(|m| {
+            let mut n = Net::init(7 + m);
+            n.running_mean
+                .iter_mut()
+                .for_each(|v| *v = rng.unit() as f32 - 0.5);
+            n.running_var
+                .iter_mut()
+                .for_each(|v| *v = 0.5 + rng.unit() as f32);
+            n
+        })
+        .collect();
+    let term = NetworkTerm { blend: 0.5, nets };
     let rgb: Vec<u8> = (0..W * H * 3).map(|_| rng.below(256) as u8).collect();
     let (cols, rows) = ((W - 31) / 31 + 1, (H - 31) / 31 + 1);
     let mut logits = vec![0f32; cols * rows];
@@ -79,7 +86,7 @@ fn main() {
             runner.cell_logits(&rgb, (W, H), (cols, rows), (31, 31), &mut logits);
         });
         println!(
-            "{k:?}: median {med:.3} ms, min {min:.3} ms per 640x480 frame over {frames} frames, input included (checksum {:.3})",
+            "{k:?}: median {med:.3} ms, min {min:.3} ms per 640x480 frame over {frames} frames, {members} network(s), input included (checksum {:.3})",
             logits.iter().sum::<f32>()
         );
     }

@@ -162,7 +162,11 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
     // ... averaged with the frame network, at the default blend.
     let term = c.network.as_ref().expect("the frame network by default");
     assert_eq!(term.blend, 0.5);
-    assert!(term.net.running_mean.iter().any(|&v| v != 0.0), "trained");
+    assert_eq!(term.nets.len(), 1, "one network by default");
+    assert!(
+        term.nets[0].running_mean.iter().any(|&v| v != 0.0),
+        "trained"
+    );
     assert!(m.provenance.notes.contains("2 epochs, seed 0, blend 0.5"));
     assert!(c.postfilter.is_disabled(), "{:?}", c.postfilter);
     // The grass envelope spans the training grass: every grass block of the set lies inside.

@@ -837,7 +837,8 @@ fn training_on_frames_that_are_all_grass_says_so_rather_than_blaming_the_identif
 }
 
 #[test]
-fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_nothing_per_frame() {
+fn train_with_an_ensemble_of_networks_writes_a_model_that_segments_with_it_and_allocates_nothing_per_frame(
+) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("frames");
     write_frames_dataset(&data, 16);
@@ -855,8 +856,15 @@ fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_not
         "3",
         "--net-blend",
         "0.4",
+        "--net-members",
+        "2",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("8 frame networks alongside"),
+        "{}",
+        stderr(&o)
+    );
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("trees + network"), "{out}");
     let m = Model::load(&model).unwrap();
@@ -866,17 +874,21 @@ fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_not
         .as_ref()
         .expect("the network is in the model file");
     assert_eq!(term.blend, 0.4);
-    assert_eq!(
-        term.net.params.len(),
-        grassd::vision::net::Layout::len(),
-        "a whole network"
-    );
-    // Trained: batch norm's running statistics moved off their initial 0 and 1.
-    assert!(term.net.running_mean.iter().any(|&v| v != 0.0));
+    assert_eq!(term.nets.len(), 2, "two members");
+    for n in &term.nets {
+        assert_eq!(
+            n.params.len(),
+            grassd::vision::net::Layout::len(),
+            "a whole network"
+        );
+        // Trained: batch norm's running statistics moved off their initial 0 and 1.
+        assert!(n.running_mean.iter().any(|&v| v != 0.0));
+    }
+    assert_ne!(term.nets[0], term.nets[1], "each member from its own seed");
     assert!(
-        m.provenance
-            .notes
-            .contains("averaged with the frame network"),
+        m.provenance.notes.contains(
+            "averaged with the mean of 2 frame networks (vision::net, 3 epochs, seeds 0..=1"
+        ),
         "{}",
         m.provenance.notes
     );
@@ -908,7 +920,7 @@ fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_not
     // A model file whose network is broken is bad input naming the key.
     let mut j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
-    j["classifier"]["network"]["net"]["running_var"][2] = serde_json::json!(-1.0);
+    j["classifier"]["network"]["nets"][1]["running_var"][2] = serde_json::json!(-1.0);
     let broken = dir.path().join("broken.json");
     std::fs::write(&broken, serde_json::to_string(&j).unwrap()).unwrap();
     assert_bad_input(
@@ -922,7 +934,7 @@ fn train_with_the_network_writes_a_model_that_segments_with_it_and_allocates_not
         ],
         &[
             "broken.json",
-            "classifier.network.net.running_var[2] is negative",
+            "classifier.network.nets[1].running_var[2] is negative",
         ],
     );
 }
@@ -949,6 +961,8 @@ fn network_options_that_cannot_work_are_bad_input_up_front() {
     );
     train(&["--net-blend", "0"], &["--net-blend 0", "above 0"]);
     train(&["--network", "--net-epochs", "0"], &["--net-epochs 0"]);
+    train(&["--net-members", "0"], &["--net-members 0", "1..=4"]);
+    train(&["--net-members", "5"], &["--net-members 5", "1..=4"]);
     // The trees train the network by default; another classifier only on --network, so a
     // network setting without it would be silently unused.
     train(

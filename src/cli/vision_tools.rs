@@ -103,7 +103,15 @@ pub struct TrainArgs {
     /// Seed of the networks' initialisation and augmentation [default: 0].
     #[arg(long, conflicts_with = "no_network")]
     pub net_seed: Option<u64>,
+    /// Networks averaged in the term, 1..=4: each trained alike from the next seed (an
+    /// ensemble; each costs its own training time and about 0.2 ms more per frame with
+    /// AVX2 + FMA) [default: 1].
+    #[arg(long, conflicts_with = "no_network")]
+    pub net_members: Option<usize>,
 }
+
+/// Networks in the term unless --net-members says otherwise.
+const DEFAULT_NET_MEMBERS: usize = 1;
 
 /// The network logit's weight in the score unless --net-blend says otherwise.
 const DEFAULT_NET_BLEND: f32 = 0.5;
@@ -123,6 +131,7 @@ impl TrainArgs {
             self.net_epochs.map(|_| "--net-epochs"),
             self.net_blend.map(|_| "--net-blend"),
             self.net_seed.map(|_| "--net-seed"),
+            self.net_members.map(|_| "--net-members"),
         ]
         .into_iter()
         .flatten()
@@ -794,6 +803,10 @@ mod learned {
         if !(1..=10_000).contains(&epochs) {
             return Err(bad(format!("--net-epochs {epochs}: must be 1..=10000")));
         }
+        let members = args.net_members.unwrap_or(DEFAULT_NET_MEMBERS);
+        if !(1..=4).contains(&members) {
+            return Err(bad(format!("--net-members {members}: must be 1..=4")));
+        }
         Ok(Some(classifier::NetworkPlan {
             train: net::TrainParams {
                 epochs,
@@ -801,6 +814,7 @@ mod learned {
                 ..net::TrainParams::default()
             },
             blend,
+            members,
         }))
     }
 
@@ -909,14 +923,15 @@ mod learned {
             args.classifier,
             classifier::KFOLD,
             match &network {
-                Some(plan) => format!(
-                    " and {} frame networks alongside (~{} min of CPU for {} epochs)",
-                    classifier::KFOLD + 1,
-                    // Measured: ~50 ms per frame and epoch on one core.
-                    (pool.len() * plan.train.epochs * (classifier::KFOLD + 1) * 50 / 1000 / 60)
-                        .max(1),
-                    plan.train.epochs
-                ),
+                Some(plan) => {
+                    let nets = (classifier::KFOLD + 1) * plan.members;
+                    format!(
+                        " and {nets} frame networks alongside (~{} min of CPU for {} epochs)",
+                        // Measured: ~50 ms per frame and epoch on one core.
+                        (pool.len() * plan.train.epochs * nets * 50 / 1000 / 60).max(1),
+                        plan.train.epochs
+                    )
+                }
                 None => String::new(),
             }
         );
@@ -961,9 +976,17 @@ mod learned {
             );
         }
         let note = match (&bc.network, &network) {
-            (Some(n), Some(plan)) => format!(
+            (Some(n), Some(plan)) if n.nets.len() == 1 => format!(
                 "{note}; averaged with the frame network (vision::net, {} epochs, seed {}, blend {}; one network per fold for the threshold)",
                 plan.train.epochs, plan.train.seed, n.blend
+            ),
+            (Some(n), Some(plan)) => format!(
+                "{note}; averaged with the mean of {} frame networks (vision::net, {} epochs, seeds {}..={}, blend {}; as many per fold for the threshold)",
+                n.nets.len(),
+                plan.train.epochs,
+                plan.train.seed,
+                plan.train.seed + n.nets.len() as u64 - 1,
+                n.blend
             ),
             _ => note,
         };

@@ -1630,6 +1630,8 @@ pub struct NetworkPlan {
     pub train: net::TrainParams,
     /// Weight of the network's logit in the score (see [`NetworkTerm`]).
     pub blend: f32,
+    /// Networks per term (an ensemble when above 1): member `i` from seed `train.seed + i`.
+    pub members: usize,
 }
 
 /// Trains `kind` on all `frames` (each with its fold), choosing the threshold for `target`
@@ -1641,9 +1643,10 @@ pub struct NetworkPlan {
 /// grass recall closer to the target). Falls back to the training scores when a fold lacks a
 /// class.
 ///
-/// With a `network` plan, a network is trained the same way (one per fold, from seed
-/// `seed * 100 + fold`, and one on every frame), each on its own thread while the classifier
-/// trains, and the out-of-fold scores average each fold's classifier with that fold's network.
+/// With a `network` plan, a network term is trained the same way (one per fold and one on
+/// every frame; each of its `members` networks, member `i` from seed `(seed + i) * 100 +
+/// job`, on its own thread while the classifier trains), and the out-of-fold scores average
+/// each fold's classifier with that fold's term.
 /// The frames then need their network inputs ([`BlockSet::set_network_input`]).
 ///
 /// # Errors
@@ -1675,7 +1678,7 @@ pub fn learn_kfold(
     let spread = kind.default_spread();
     let feats = feature_set.to_vec();
     // Network jobs 0..k leave fold j out; job k sees every frame.
-    let train_net = |job: usize, plan: NetworkPlan| -> Option<NetworkTerm> {
+    let train_net = |job: usize, member: usize, plan: NetworkPlan| -> Option<net::Net> {
         let examples: Vec<&Example> = frames
             .iter()
             .filter(|(f, _)| job == k || *f != job)
@@ -1684,18 +1687,20 @@ pub fn learn_kfold(
         if examples.is_empty() {
             return None;
         }
-        let seed = plan.train.seed * 100 + job as u64;
+        let seed = (plan.train.seed + member as u64) * 100 + job as u64;
         let mut t = net::Trainer::new(net::Net::init(seed));
         t.train(&examples, &net::TrainParams { seed, ..plan.train });
-        Some(NetworkTerm {
-            blend: plan.blend,
-            net: t.net,
-        })
+        Some(t.net)
     };
     std::thread::scope(|scope| {
-        let jobs: Vec<_> = match network {
+        // jobs[job][member]
+        let jobs: Vec<Vec<_>> = match network {
             Some(plan) => (0..=k)
-                .map(|job| scope.spawn(move || train_net(job, plan)))
+                .map(|job| {
+                    (0..plan.members.max(1))
+                        .map(|member| scope.spawn(move || train_net(job, member, plan)))
+                        .collect()
+                })
                 .collect(),
             None => Vec::new(),
         };
@@ -1714,9 +1719,16 @@ pub fn learn_kfold(
         let all = merge(&|_| true);
         let classifier = kind.train(&all.samples()?, &feats)?;
         let mut nets: Vec<Option<NetworkTerm>> = Vec::with_capacity(jobs.len());
-        for j in jobs {
+        for members in jobs {
             // A panic in a training thread is a bug; carry it to the caller's thread.
-            nets.push(j.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            let trained: Option<Vec<net::Net>> = members
+                .into_iter()
+                .map(|m| m.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect();
+            nets.push(trained.map(|nets| NetworkTerm {
+                blend: network.map_or(0.0, |p| p.blend),
+                nets,
+            }));
         }
         if network.is_some() && nets.iter().any(Option::is_none) {
             return Err(LearnError::NetworkInput);
@@ -1869,7 +1881,7 @@ mod tests {
         for (i, v) in n.running_mean.iter_mut().enumerate() {
             *v = (i % 7) as f32 * 0.1 - 0.3;
         }
-        let term = NetworkTerm { blend: 0.3, net: n };
+        let term = NetworkTerm::single(0.3, n);
         bc.network = Some(term.clone());
         bc.validate().unwrap();
         let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
@@ -1880,7 +1892,7 @@ mod tests {
 
         // By hand, from the reference network: (1 - b) * trees + b * logit, then the spread.
         let input = net::net_input(&img.data, img.width, img.height).unwrap();
-        let map = term.net.forward(&input);
+        let map = term.forward(&input);
         let mut want = vec![0f32; cells];
         bc.classifier
             .score_all(lp.features(), NUM_FEATURES, &mut want);
@@ -1948,14 +1960,14 @@ mod tests {
             .unwrap_err()
             .contains("classifier.network.blend"));
         let mut bad = bc.clone();
-        bad.network.as_mut().unwrap().net.params.pop();
+        bad.network.as_mut().unwrap().nets[0].params.pop();
         let e = bad.validate().unwrap_err();
         assert!(
             e.contains("classifier.network.net.params has 5920 values"),
             "{e}"
         );
         let mut bad = bc;
-        bad.network.as_mut().unwrap().net.running_var[3] = f32::NAN;
+        bad.network.as_mut().unwrap().nets[0].running_var[3] = f32::NAN;
         let e = bad.validate().unwrap_err();
         assert!(e.contains("classifier.network.net.running_var[3]"), "{e}");
     }

@@ -359,15 +359,73 @@ pub(super) struct FoldedStage {
 /// The network as one term of a learned block classifier's score (`classifier.network` in the
 /// model file): a block's score before the neighbour spread is
 /// `(1 − blend) × classifier score + blend × the network's logit at the block's centre`.
+/// With several networks (trained alike from different seeds: an ensemble), the logit is
+/// the mean of theirs; in the file, one network is `net` (as files before ensembles) and
+/// several are `nets`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "NetworkTermFile", into = "NetworkTermFile")]
 pub struct NetworkTerm {
     pub blend: f32,
-    pub net: Net,
+    /// At least one.
+    pub nets: Vec<Net>,
+}
+
+/// [`NetworkTerm`] as the model file spells it.
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NetworkTermFile {
+    blend: f32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    net: Option<Net>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    nets: Vec<Net>,
+}
+
+impl TryFrom<NetworkTermFile> for NetworkTerm {
+    type Error = String;
+
+    fn try_from(f: NetworkTermFile) -> Result<Self, String> {
+        let nets = match (f.net, f.nets.is_empty()) {
+            (Some(net), true) => vec![net],
+            (None, false) => f.nets,
+            (Some(_), false) => {
+                return Err("classifier.network has both `net` and `nets` (give one)".into())
+            }
+            (None, true) => {
+                return Err(
+                    "classifier.network has no network (`net`, or a non-empty `nets`)".into(),
+                )
+            }
+        };
+        Ok(NetworkTerm {
+            blend: f.blend,
+            nets,
+        })
+    }
+}
+
+impl From<NetworkTerm> for NetworkTermFile {
+    fn from(t: NetworkTerm) -> Self {
+        let mut nets = t.nets;
+        let net = (nets.len() == 1).then(|| nets.remove(0));
+        NetworkTermFile {
+            blend: t.blend,
+            net,
+            nets,
+        }
+    }
 }
 
 impl NetworkTerm {
-    /// Checks the blend weight and the network; the reason names the key.
+    /// One network and its blend weight.
+    pub fn single(blend: f32, net: Net) -> NetworkTerm {
+        NetworkTerm {
+            blend,
+            nets: vec![net],
+        }
+    }
+
+    /// Checks the blend weight and the networks; the reason names the key.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.blend > 0.0 && self.blend <= 1.0) {
             return Err(format!(
@@ -375,9 +433,28 @@ impl NetworkTerm {
                 self.blend
             ));
         }
-        self.net
-            .validate()
-            .map_err(|r| format!("classifier.network.net.{r}"))
+        match self.nets.as_slice() {
+            [] => Err("classifier.network has no network".into()),
+            [one] => one
+                .validate()
+                .map_err(|r| format!("classifier.network.net.{r}")),
+            many => many.iter().enumerate().try_for_each(|(i, n)| {
+                n.validate()
+                    .map_err(|r| format!("classifier.network.nets[{i}].{r}"))
+            }),
+        }
+    }
+
+    /// The reference logit map of one input: the mean of the networks' [`Net::forward`].
+    pub fn forward(&self, input: &Map) -> Map {
+        let mut maps = self.nets.iter().map(|n| n.forward(input));
+        let mut sum = maps.next().expect("a network term has a network");
+        for m in maps {
+            sum.data.iter_mut().zip(&m.data).for_each(|(s, v)| *s += v);
+        }
+        let inv = 1.0 / self.nets.len() as f32;
+        sum.data.iter_mut().for_each(|s| *s *= inv);
+        sum
     }
 
     /// `scores[i] = (1 − blend) · scores[i] + blend · logits[i]`; a logit that is not a finite
@@ -1717,11 +1794,86 @@ mod tests {
     }
 
     #[test]
-    fn a_logit_that_overflowed_blends_to_not_grass() {
+    fn a_term_of_one_network_is_written_as_net_and_an_ensemble_as_nets() {
+        let one = NetworkTerm::single(0.5, Net::init(0));
+        let json = serde_json::to_value(&one).unwrap();
+        assert!(
+            json.get("net").is_some() && json.get("nets").is_none(),
+            "{json}"
+        );
+        assert_eq!(serde_json::from_value::<NetworkTerm>(json).unwrap(), one);
+
+        let two = NetworkTerm {
+            blend: 0.5,
+            nets: vec![Net::init(0), Net::init(1)],
+        };
+        let json = serde_json::to_value(&two).unwrap();
+        assert!(json.get("net").is_none(), "{json}");
+        assert_eq!(json["nets"].as_array().map(Vec::len), Some(2));
+        assert_eq!(
+            serde_json::from_value::<NetworkTerm>(json.clone()).unwrap(),
+            two
+        );
+
+        // Both keys, or neither, or an empty list: refused, naming the keys.
+        let mut both = json.clone();
+        both["net"] = serde_json::to_value(Net::init(2)).unwrap();
+        let e = serde_json::from_value::<NetworkTerm>(both)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("both `net` and `nets`"), "{e}");
+        for nets in [None, Some(serde_json::json!([]))] {
+            let mut none = serde_json::json!({ "blend": 0.5 });
+            if let Some(n) = nets {
+                none["nets"] = n;
+            }
+            let e = serde_json::from_value::<NetworkTerm>(none)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("has no network"), "{e}");
+        }
+        // A bad member is named by its index.
+        let mut bad = two;
+        bad.nets[1].running_var[4] = -1.0;
+        let e = bad.validate().unwrap_err();
+        assert!(
+            e.contains("classifier.network.nets[1].running_var[4] is negative"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_reference_of_an_ensemble_is_the_mean_of_its_networks_maps() {
+        let input = Map {
+            h: 12,
+            w: 16,
+            c: INPUT_PLANES,
+            data: (0..12 * 16 * INPUT_PLANES)
+                .map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0)
+                .collect(),
+        };
+        let (a, b) = (Net::init(3), Net::init(4));
+        let (ma, mb) = (a.forward(&input), b.forward(&input));
         let term = NetworkTerm {
             blend: 0.5,
-            net: Net::init(0),
+            nets: vec![a.clone(), b],
         };
+        let mean = term.forward(&input);
+        assert_eq!((mean.h, mean.w, mean.c), (ma.h, ma.w, 1));
+        for ((m, x), y) in mean.data.iter().zip(&ma.data).zip(&mb.data) {
+            assert!(
+                (m - (x + y) / 2.0).abs() <= 1e-6 * x.abs().max(1.0),
+                "{m} vs {x}, {y}"
+            );
+        }
+        assert!(ma.data != mb.data, "two seeds, two networks");
+        // One network: its own map, to the bit.
+        assert_eq!(NetworkTerm::single(0.5, a).forward(&input).data, ma.data);
+    }
+
+    #[test]
+    fn a_logit_that_overflowed_blends_to_not_grass() {
+        let term = NetworkTerm::single(0.5, Net::init(0));
         let mut scores = [1.0, 1.0, 1.0, 1.0];
         term.blend_into(
             &[2.0, f32::INFINITY, f32::NAN, f32::NEG_INFINITY],

@@ -47,10 +47,12 @@ impl Kernels {
     }
 }
 
-/// A network ready to score frames: folded weights and the per-frame buffers.
+/// A network term ready to score frames: each network's folded weights and the per-frame
+/// buffers. With several networks, each runs in the same buffers from the same tile means and
+/// their logit maps are averaged.
 #[derive(Clone, Debug)]
 pub struct NetRunner {
-    weights: Folded,
+    members: Vec<Folded>,
     kernels: Kernels,
     tiles: TileMeans,
     frame_stem: FrameStem,
@@ -58,6 +60,8 @@ pub struct NetRunner {
     a: Map,
     b: Map,
     logit: Map,
+    /// The mean of the members' logit maps (unused with one member).
+    mean: Map,
 }
 
 /// The stem with one frame's input folded in. The input's planes are affine in the tile
@@ -142,7 +146,7 @@ fn reshape(m: &mut Map, h: usize, w: usize, c: usize) {
 impl NetRunner {
     pub fn new(term: &NetworkTerm, kernels: Kernels) -> NetRunner {
         NetRunner {
-            weights: term.net.folded(),
+            members: term.nets.iter().map(net::Net::folded).collect(),
             kernels,
             tiles: TileMeans::default(),
             frame_stem: FrameStem::default(),
@@ -150,6 +154,7 @@ impl NetRunner {
             a: Map::default(),
             b: Map::default(),
             logit: Map::default(),
+            mean: Map::default(),
         }
     }
 
@@ -171,9 +176,9 @@ impl NetRunner {
         let mut tiles = std::mem::take(&mut self.tiles);
         let ok = tiles.compute(rgb, width, height);
         if ok {
-            self.forward_tiles(&tiles);
+            let logit = self.forward_tiles(&tiles);
             // The means' map has the input's size, all `cell_logits` reads of it.
-            net::cell_logits(&self.logit, &tiles.map, grid, cells, out);
+            net::cell_logits(logit, &tiles.map, grid, cells, out);
         }
         self.tiles = tiles;
         ok
@@ -186,22 +191,55 @@ impl NetRunner {
     pub fn forward_tiles(&mut self, tiles: &TileMeans) -> &Map {
         assert_eq!(tiles.map.c, MEANS, "tile means planes");
         self.shape(tiles.map.w, tiles.map.h);
-        let mut fs = std::mem::take(&mut self.frame_stem);
-        fs.fold(&self.weights.stem_w, tiles);
-        let bias = &self.weights.stem_b;
-        match self.kernels {
-            Kernels::Plain => stem_folded_plain(&tiles.map, &fs, bias, &mut self.stem),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that this
-            // CPU has AVX2 and FMA, the kernel's one requirement.
-            #[allow(unsafe_code)]
-            Kernels::Avx2Fma => unsafe { avx2::stem_folded(&tiles.map, &fs, bias, &mut self.stem) },
-            #[cfg(not(target_arch = "x86_64"))]
-            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+        for m in 0..self.members.len() {
+            let mut fs = std::mem::take(&mut self.frame_stem);
+            let w = &self.members[m];
+            fs.fold(&w.stem_w, tiles);
+            match self.kernels {
+                Kernels::Plain => stem_folded_plain(&tiles.map, &fs, &w.stem_b, &mut self.stem),
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that
+                // this CPU has AVX2 and FMA, the kernel's one requirement.
+                #[allow(unsafe_code)]
+                Kernels::Avx2Fma => unsafe {
+                    avx2::stem_folded(&tiles.map, &fs, &w.stem_b, &mut self.stem)
+                },
+                #[cfg(not(target_arch = "x86_64"))]
+                Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+            }
+            self.frame_stem = fs;
+            self.stages(m);
         }
-        self.frame_stem = fs;
-        self.stages();
-        &self.logit
+        self.mean_logit()
+    }
+
+    /// Adds member `m`'s logit map into the mean (after the last member, scales it).
+    fn accumulate(&mut self, m: usize) {
+        let n = self.members.len();
+        if n == 1 {
+            return;
+        }
+        if m == 0 {
+            reshape(&mut self.mean, self.logit.h, self.logit.w, 1);
+            self.mean.data.copy_from_slice(&self.logit.data);
+        } else {
+            for (s, v) in self.mean.data.iter_mut().zip(&self.logit.data) {
+                *s += v;
+            }
+        }
+        if m + 1 == n {
+            let inv = 1.0 / n as f32;
+            self.mean.data.iter_mut().for_each(|s| *s *= inv);
+        }
+    }
+
+    /// The term's logit map after every member ran: the one member's, or their mean.
+    fn mean_logit(&self) -> &Map {
+        if self.members.len() == 1 {
+            &self.logit
+        } else {
+            &self.mean
+        }
     }
 
     /// Sizes every layer's map for an input of `w4` x `h4` tiles.
@@ -219,23 +257,27 @@ impl NetRunner {
     pub fn forward(&mut self, input: &Map) -> &Map {
         assert_eq!(input.c, INPUT_PLANES, "network input planes");
         self.shape(input.w, input.h);
-        let w = &self.weights;
-        match self.kernels {
-            Kernels::Plain => stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `forward_tiles`.
-            #[allow(unsafe_code)]
-            Kernels::Avx2Fma => unsafe { avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem) },
-            #[cfg(not(target_arch = "x86_64"))]
-            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+        for m in 0..self.members.len() {
+            let w = &self.members[m];
+            match self.kernels {
+                Kernels::Plain => stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem),
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as in `forward_tiles`.
+                #[allow(unsafe_code)]
+                Kernels::Avx2Fma => unsafe {
+                    avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem)
+                },
+                #[cfg(not(target_arch = "x86_64"))]
+                Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+            }
+            self.stages(m);
         }
-        self.stages();
-        &self.logit
+        self.mean_logit()
     }
 
-    /// The stages and the head, from the stem's map to the logit map.
-    fn stages(&mut self) {
-        let w = &self.weights;
+    /// Member `m`'s stages and head, from the stem's map to the logit map, then into the mean.
+    fn stages(&mut self, m: usize) {
+        let w = &self.members[m];
         match self.kernels {
             Kernels::Plain => {
                 separable_plain::<STEM>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
@@ -261,6 +303,7 @@ impl NetRunner {
             Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
         }
         head(&self.a, &w.head, &mut self.logit);
+        self.accumulate(m);
     }
 }
 
@@ -678,21 +721,25 @@ mod tests {
         /// its own step) of the frame's 7-plane input to a relative 1e-4, for frame sizes that
         /// divide evenly and ones that do not (the stem's edges, where taps fall in the
         /// padding, included): `forward` on that input, and the pipeline's `forward_tiles`,
-        /// the frame folded into the stem and run on the tile means.
+        /// the frame folded into the stem and run on the tile means. With 2 or 3 networks
+        /// (an ensemble) the reference is the mean of their maps.
         #[test]
         fn every_kernel_set_computes_the_reference_network(
             seed in 0u64..1_000_000,
             w in 4usize..200,
             h in 4usize..140,
+            members in 1usize..4,
         ) {
-            let net = random_net(seed);
+            let term = NetworkTerm {
+                blend: 0.5,
+                nets: (0..members as u64).map(|m| random_net(seed + 7919 * m)).collect(),
+            };
             let img = rgb(seed ^ 1, w, h);
             let input = net::net_input(&img, w, h).expect("at least one tile");
-            let want = net.forward(&input);
+            let want = term.forward(&input);
             let scale = want.data.iter().fold(1f32, |m, v| m.max(v.abs()));
             let mut tiles = TileMeans::default();
             prop_assert!(tiles.compute(&img, w, h));
-            let term = NetworkTerm { blend: 0.5, net };
             for k in Kernels::available() {
                 let mut runner = NetRunner::new(&term, k);
                 for (pass, got) in [
@@ -713,14 +760,15 @@ mod tests {
 
     #[test]
     fn cell_logits_sample_the_map_at_each_block_centre_and_reuse_buffers() {
+        // Two networks: the pipeline's pass through an ensemble's mean.
         let term = NetworkTerm {
             blend: 0.5,
-            net: random_net(3),
+            nets: vec![random_net(3), random_net(4)],
         };
         let (w, h) = (640, 480);
         let img = rgb(9, w, h);
         let input = net::net_input(&img, w, h).unwrap();
-        let map = term.net.forward(&input);
+        let map = term.forward(&input);
         let (cols, rows) = ((w - 31) / 31 + 1, (h - 31) / 31 + 1);
         let mut want = vec![0f32; cols * rows];
         for r in 0..rows {
