@@ -111,8 +111,13 @@ fn the_shipped_default_model_is_the_learned_kind_with_its_provenance_and_validat
         "{}",
         c.classifier.kind()
     );
-    // ... averaged with the frame network, as `grassd train` with no options makes it.
-    assert!(c.network.is_some(), "the default has the frame network");
+    // ... averaged with the mean of two frame networks, as `grassd train` with no options
+    // makes it.
+    let term = c
+        .network
+        .as_ref()
+        .expect("the default has the frame networks");
+    assert_eq!(term.nets.len(), 2, "an ensemble of two");
     assert!(
         !m.provenance.command.contains("--network"),
         "{}",
@@ -159,15 +164,24 @@ fn grassd_train_with_no_options_produces_the_default_learned_model_that_separate
         .as_ref()
         .expect("learned classifier by default");
     assert_eq!(c.classifier.kind(), "trees");
-    // ... averaged with the frame network, at the default blend.
-    let term = c.network.as_ref().expect("the frame network by default");
+    // ... averaged with the mean of two frame networks (seeds 0 and 1), at the default blend.
+    let term = c.network.as_ref().expect("the frame networks by default");
     assert_eq!(term.blend, 0.5);
-    assert_eq!(term.nets.len(), 1, "one network by default");
+    assert_eq!(term.nets.len(), 2, "an ensemble of two by default");
     assert!(
-        term.nets[0].running_mean.iter().any(|&v| v != 0.0),
+        term.nets
+            .iter()
+            .all(|n| n.running_mean.iter().any(|&v| v != 0.0)),
         "trained"
     );
-    assert!(m.provenance.notes.contains("2 epochs, seed 0, blend 0.5"));
+    assert_ne!(term.nets[0], term.nets[1]);
+    assert!(
+        m.provenance
+            .notes
+            .contains("mean of 2 frame networks (vision::net, 2 epochs, seeds 0..=1, blend 0.5"),
+        "{}",
+        m.provenance.notes
+    );
     assert!(c.postfilter.is_disabled(), "{:?}", c.postfilter);
     // The grass envelope spans the training grass: every grass block of the set lies inside.
     let envelope = c.envelope.as_ref().expect("a grass envelope by default");

@@ -83,10 +83,11 @@ pub struct TrainArgs {
     /// Train the small convolutional network that sees the whole frame (`vision::net`)
     /// with a learned classifier other than the default (trees), and average its logit with
     /// the classifier's score. With the trees it is on unless --no-network, --no-row (the
-    /// network sees the image row) or patch folders (it learns from whole frames). Four
-    /// networks are trained (one per fold and one on every frame), on threads beside the
-    /// trees: 11-46 minutes in all for ycor-dev's 113 train + validation frames on a 2-core
-    /// machine, against ~10 without on a slow day.
+    /// network sees the image row) or patch folders (it learns from whole frames). With the
+    /// default two members (--net-members), eight networks are trained (two per fold and two
+    /// on every frame), on threads beside the trees: 10.5 minutes in all for ycor-dev's 113
+    /// train + validation frames on a fast day on a 2-core machine (7 with one member; up to
+    /// 46 with one member on a slow day), against ~10 without on a slow day.
     #[arg(long, conflicts_with = "no_network")]
     pub network: bool,
     /// Leave the network out: the trees alone (about half the vision step's cost; for a
@@ -104,14 +105,15 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with = "no_network")]
     pub net_seed: Option<u64>,
     /// Networks averaged in the term, 1..=4: each trained alike from the next seed (an
-    /// ensemble; each costs its own training time and about 0.2 ms more per frame with
-    /// AVX2 + FMA) [default: 1].
+    /// ensemble; each costs its own training time and about 0.16 ms more per 640x480 frame
+    /// with AVX2 + FMA). Two by default: on held-out frames their mean rejected more
+    /// obstacles than either network alone [default: 2].
     #[arg(long, conflicts_with = "no_network")]
     pub net_members: Option<usize>,
 }
 
 /// Networks in the term unless --net-members says otherwise.
-const DEFAULT_NET_MEMBERS: usize = 1;
+const DEFAULT_NET_MEMBERS: usize = 2;
 
 /// The network logit's weight in the score unless --net-blend says otherwise.
 const DEFAULT_NET_BLEND: f32 = 0.5;

@@ -581,7 +581,7 @@ impl Config {
 
     /// Why this config's cameras may overrun the vision budget on this CPU, if they may:
     /// a model averaged with the frame network runs the network's plain loops where the CPU
-    /// lacks AVX2 + FMA (`kernels`, from [`Kernels::detect`]), ~0.7 ms more per 640x480 frame
+    /// lacks AVX2 + FMA (`kernels`, from [`Kernels::detect`]), ~0.7 ms more per 640x480 frame and network
     /// (README: Which model).
     ///
     /// [`Kernels::detect`]: crate::vision::net_infer::Kernels::detect
@@ -603,9 +603,9 @@ impl Config {
             .collect();
         (!with_network.is_empty()).then(|| {
             format!(
-                "camera(s) {}: the model averages the frame network, and this CPU has no AVX2 + FMA, \
-                 so the network runs its plain loops (~0.7 ms more per 640x480 frame, past a 1 ms \
-                 vision budget); fixtures/models/trees.json is the same trees without the network",
+                "camera(s) {}: the model averages frame networks, and this CPU has no AVX2 + FMA, \
+                 so each network runs its plain loops (~0.7 ms more per 640x480 frame each, past a 1 ms \
+                 vision budget); fixtures/models/trees.json is the same trees without the networks",
                 with_network.join(", ")
             )
         })

@@ -22,7 +22,8 @@
 //! Scoring allocates nothing (stack buffers of [`MAX_DIM`]).
 //!
 //! A [`BlockClassifier`] may also carry a network that sees the whole frame
-//! ([`super::net::NetworkTerm`]): its logit at each block's centre is averaged with the
+//! ([`super::net::NetworkTerm`], one network or the mean of several): its logit at each
+//! block's centre is averaged with the
 //! classifier's score before the neighbour spread, in the pipeline ([`LearnedPath`]) and in
 //! training ([`BlockSet::scores`], [`learn_kfold`]) alike.
 //!

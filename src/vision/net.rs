@@ -24,9 +24,13 @@
 //! them alike.
 //!
 //! How it is used: `grassd train` (with the default trees, or `--network` with another
-//! learned classifier) trains one network per fold and one on every frame alongside the trees ([`super::classifier::learn_kfold`]), and stores the last as the
-//! model file's `classifier.network` ([`NetworkTerm`]: the network and its blend weight; the
-//! loader calls [`Net::validate`]). The pipeline runs it through [`super::net_infer`] (batch
+//! learned classifier) trains a network term per fold and one on every frame alongside the
+//! trees ([`super::classifier::learn_kfold`]), and stores the last as the model file's
+//! `classifier.network` ([`NetworkTerm`]: the networks and their blend weight; the loader
+//! calls [`Net::validate`]). A term holds two networks by default, trained alike from
+//! consecutive seeds, whose logit maps are averaged: two seeds' networks differ enough on
+//! held-out frames (obstacle recall 0.770 and 0.791 at 0.95 grass recall) that their mean
+//! is the safer bet than either, at ~0.16 ms more per frame. The pipeline runs it through [`super::net_infer`] (batch
 //! norm folded, AVX2 + FMA kernels, checked against [`Net::forward`]). The accuracy study
 //! measures it with the default protocol (`examples/accuracy_study.rs --only network`).
 //! Training cost, measured: ~50 ms per frame and step on one core (about 7 min per network for
