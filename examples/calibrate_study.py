@@ -29,9 +29,9 @@ The cameras are pixel transforms of the 8-bit RGB frame, clipped to 0..255:
         --model fixtures/models/default.json [--frames 5] [--repeats 8] [--grassd PATH]
 
 Measured 2026-12-24, `fixtures/models/trees.json` (then named default.json), `--frames 5`,
-`10` and `20`, 8 draws each (about 5 minutes a run on 2 vCPUs), and the default (trees +
-network) at `--frames 10`: the table is in the README's Accuracy section, "A
-model on a new camera". Its "inside calibrate's interval" column counts the draws whose
+`10` and `20`, 8 draws each (about 5 minutes a run on 2 vCPUs), and the default at
+`--frames 10`, with one network and (tenth round, 9 minutes) with two: the tables are in the
+README's Accuracy section, "A model on a new camera". Its "inside calibrate's interval" column counts the draws whose
 scored frames' recall fell inside the 90 % interval `calibrate` printed.
 """
 import argparse

@@ -21,7 +21,9 @@
 //! ms, the input 0.074-0.080 ms, plain 0.70-0.78 ms (three runs each). Then the stem on the
 //! tile means with the frame folded in (no 7-plane input): 0.30-0.36 ms on a busy host, the
 //! tile means 0.076-0.096 ms (min 0.062-0.069); `grassd bench vision`, interleaved with the
-//! build before it, is the cleaner comparison (README, Measured numbers).
+//! build before it, is the cleaner comparison (README, Measured numbers). With `--members 2`
+//! (the default's two networks, tenth round; under load from a training run): 0.396 ms
+//! against 0.233 ms with one, the tile means shared.
 use std::time::Instant;
 
 use grassd::vision::net::{self, Net, NetworkTerm, Rng};
