@@ -885,6 +885,30 @@ fn train_with_an_ensemble_of_networks_writes_a_model_that_segments_with_it_and_a
         assert!(n.running_mean.iter().any(|&v| v != 0.0));
     }
     assert_ne!(term.nets[0], term.nets[1], "each member from its own seed");
+    // Member 0 is the network one member from the same seed gives: training is
+    // deterministic per seed, and an ensemble only adds members.
+    let single = dir.path().join("one.json");
+    let o = grassd(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&single),
+        "--block",
+        "16",
+        "--network",
+        "--net-epochs",
+        "3",
+        "--net-blend",
+        "0.4",
+        "--net-members",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let one = Model::load(&single).unwrap();
+    let one = one.classifier.as_ref().unwrap().network.as_ref().unwrap();
+    assert_eq!(one.nets.len(), 1);
+    assert_eq!(one.nets[0], term.nets[0]);
     assert!(
         m.provenance.notes.contains(
             "averaged with the mean of 2 frame networks (vision::net, 3 epochs, seeds 0..=1"

@@ -85,9 +85,10 @@ pub struct TrainArgs {
     /// the classifier's score. With the trees it is on unless --no-network, --no-row (the
     /// network sees the image row) or patch folders (it learns from whole frames). With the
     /// default two members (--net-members), eight networks are trained (two per fold and two
-    /// on every frame), on threads beside the trees: 10.5 minutes in all for ycor-dev's 113
-    /// train + validation frames on a fast day on a 2-core machine (7 with one member; up to
-    /// 46 with one member on a slow day), against ~10 without on a slow day.
+    /// on every frame), on threads beside the trees: 10.5 and 12 minutes in all in two runs
+    /// for ycor-dev's 113 train + validation frames on a fast day on a 2-core machine (7 with
+    /// one member; up to 46 with one member on a slow day), against ~10 without on a slow
+    /// day.
     #[arg(long, conflicts_with = "no_network")]
     pub network: bool,
     /// Leave the network out: the trees alone (about half the vision step's cost; for a
@@ -101,13 +102,15 @@ pub struct TrainArgs {
     /// Weight of the network's logit in the score, above 0 and at most 1 [default: 0.5].
     #[arg(long, conflicts_with = "no_network")]
     pub net_blend: Option<f32>,
-    /// Seed of the networks' initialisation and augmentation [default: 0].
+    /// Seed of the networks' initialisation and augmentation; member i of --net-members uses
+    /// this seed + i [default: 0].
     #[arg(long, conflicts_with = "no_network")]
     pub net_seed: Option<u64>,
     /// Networks averaged in the term, 1..=4: each trained alike from the next seed (an
     /// ensemble; each costs its own training time and about 0.16 ms more per 640x480 frame
-    /// with AVX2 + FMA). Two by default: on held-out frames their mean rejected more
-    /// obstacles than either network alone [default: 2].
+    /// with AVX2 + FMA). Two by default: the mean takes away the luck of which seed ships;
+    /// on held-out frames it was level with the better of two seeds and above the other
+    /// [default: 2].
     #[arg(long, conflicts_with = "no_network")]
     pub net_members: Option<usize>,
 }

@@ -603,8 +603,8 @@ impl Config {
             .collect();
         (!with_network.is_empty()).then(|| {
             format!(
-                "camera(s) {}: the model averages frame networks, and this CPU has no AVX2 + FMA, \
-                 so each network runs its plain loops (~0.7 ms more per 640x480 frame each, past a 1 ms \
+                "camera(s) {}: the model averages its frame network(s) in, and this CPU has no AVX2 + FMA, \
+                 so they run their plain loops (~0.7 ms more per 640x480 frame for each, past a 1 ms \
                  vision budget); fixtures/models/trees.json is the same trees without the networks",
                 with_network.join(", ")
             )

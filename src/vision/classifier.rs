@@ -1726,10 +1726,9 @@ pub fn learn_kfold(
                 .into_iter()
                 .map(|m| m.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
                 .collect();
-            nets.push(trained.map(|nets| NetworkTerm {
-                blend: network.map_or(0.0, |p| p.blend),
-                nets,
-            }));
+            // Jobs exist only with a plan.
+            let blend = network.map_or(0.0, |p| p.blend);
+            nets.push(trained.map(|nets| NetworkTerm { blend, nets }));
         }
         if network.is_some() && nets.iter().any(Option::is_none) {
             return Err(LearnError::NetworkInput);

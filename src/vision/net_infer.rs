@@ -145,6 +145,7 @@ fn reshape(m: &mut Map, h: usize, w: usize, c: usize) {
 
 impl NetRunner {
     pub fn new(term: &NetworkTerm, kernels: Kernels) -> NetRunner {
+        debug_assert!(!term.nets.is_empty(), "a network term has a network");
         NetRunner {
             members: term.nets.iter().map(net::Net::folded).collect(),
             kernels,
@@ -783,6 +784,22 @@ mod tests {
             for (g, r) in got.iter().zip(&want) {
                 assert!((g - r).abs() <= 1e-4 * r.abs().max(1.0), "{g} vs {r}");
             }
+        }
+        // The same runner on a frame of another size: every buffer, the mean's too, follows.
+        let (w2, h2) = (200, 150);
+        let img2 = rgb(10, w2, h2);
+        let input2 = net::net_input(&img2, w2, h2).unwrap();
+        let map2 = term.forward(&input2);
+        let (cols2, rows2) = ((w2 - 31) / 31 + 1, (h2 - 31) / 31 + 1);
+        let mut got2 = vec![0f32; cols2 * rows2];
+        assert!(runner.cell_logits(&img2, (w2, h2), (cols2, rows2), (31, 31), &mut got2));
+        for (i, g) in got2.iter().enumerate() {
+            let (r, c) = (i / cols2, i % cols2);
+            let want = net::sample_at(&map2, &input2, c * 31 + 15, r * 31 + 15);
+            assert!(
+                (g - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "{g} vs {want}"
+            );
         }
         // A frame too small for one input tile, or a short buffer, is refused.
         let before = got.clone();
