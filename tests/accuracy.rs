@@ -397,7 +397,8 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     let (line, interval) = stdout(&o)
         .lines()
         .find_map(|l| {
-            let (_, rest) = l.split_once("next frames, by a bootstrap of these 6 frames")?;
+            let (_, rest) =
+                l.split_once("next frames, by a bootstrap of calibrating on 6 frames like these")?;
             let nums: Vec<f64> = rest
                 .split(|c: char| !(c.is_ascii_digit() || c == '.'))
                 .filter_map(|t| t.parse().ok())
@@ -519,7 +520,10 @@ fn grassd_calibrate_on_too_few_frames_warns_whatever_the_interval_says() {
         }
     }
     let (said, warned) = calibrate(&same);
-    assert!(said.contains("bootstrap of these 3 frames"), "{said}");
+    assert!(
+        said.contains("bootstrap of calibrating on 3 frames like these"),
+        "{said}"
+    );
     assert!(
         warned.contains("only 3 frame(s) with labelled blocks"),
         "{warned}"

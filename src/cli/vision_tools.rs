@@ -1340,7 +1340,7 @@ mod learned {
             scores,
             labels,
             frame_ends,
-            point.threshold,
+            args.target_recall,
             op::FRAME_RESAMPLES,
             FRAME_BOOTSTRAP_SEED,
         )
@@ -1387,7 +1387,7 @@ mod learned {
         );
         if next.frames >= 2 {
             model.provenance.notes += &format!(
-                "; on the camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+                "; on the camera's next frames, by a bootstrap of calibrating on {} frames like these ({:.0} % interval): {next_text}",
                 next.frames,
                 op::FRAME_INTERVAL_LEVEL * 100.0
             );
@@ -1447,7 +1447,7 @@ mod learned {
         );
         if next.frames >= 2 {
             println!(
-                "on this camera's next frames, by a bootstrap of these {} frames ({:.0} % interval): {next_text}",
+                "on this camera's next frames, by a bootstrap of calibrating on {} frames like these ({:.0} % interval): {next_text}",
                 next.frames,
                 op::FRAME_INTERVAL_LEVEL * 100.0
             );
@@ -1710,8 +1710,8 @@ mod learned {
 
     /// A grass-recall interval for the next frames wider than this makes `calibrate` warn
     /// that its frames are too few. By `examples/calibrate_study.py` on ycor-dev, whose
-    /// frames vary a lot, the interval is 0.08-0.20 wide with 5 frames, 0.07-0.12 with 10 and
-    /// 0.05-0.09 with 20, depending on the camera.
+    /// frames vary a lot, the interval is on average 0.16-0.22 wide with 5 frames and
+    /// 0.11-0.15 with 10, depending on the camera (re-choosing the threshold per resample).
     const UNCERTAIN_INTERVAL: f64 = 0.05;
 
     /// Below this many frames with labelled blocks `calibrate` warns, whatever its interval

@@ -262,6 +262,27 @@ pub fn labelled_frames(frame_ends: &[usize]) -> usize {
         .count()
 }
 
+/// [`recalibrate`]'s threshold and the effective target it was chosen for.
+fn recalibrated_threshold(
+    scores: &[f32],
+    grass: &[bool],
+    target: f64,
+) -> Result<(f32, f64), OperatingPointError> {
+    check(scores, grass)?;
+    let (inside, inside_grass): (Vec<f32>, Vec<bool>) = scores
+        .iter()
+        .zip(grass)
+        .filter(|(&s, _)| !is_vetoed(s))
+        .map(|(&s, &g)| (s, g))
+        .unzip();
+    let n_grass = inside_grass.iter().filter(|&&g| g).count();
+    let eff = conservative_target(target, n_grass, RECALIBRATION_Z);
+    Ok((
+        threshold_for_grass_recall(&inside, &inside_grass, eff)?,
+        eff,
+    ))
+}
+
 /// Per-camera re-calibration: a new threshold from a few labelled frames of the new camera
 /// (their block scores and labels) for `target` grass recall, with the small-sample margin of
 /// [`conservative_target`]. The classifier itself is unchanged.
@@ -283,16 +304,7 @@ pub fn recalibrate(
     target: f64,
     chosen_on: &str,
 ) -> Result<OperatingPoint, OperatingPointError> {
-    check(scores, grass)?;
-    let (inside, inside_grass): (Vec<f32>, Vec<bool>) = scores
-        .iter()
-        .zip(grass)
-        .filter(|(&s, _)| !is_vetoed(s))
-        .map(|(&s, &g)| (s, g))
-        .unzip();
-    let n_grass = inside_grass.iter().filter(|&&g| g).count();
-    let eff = conservative_target(target, n_grass, RECALIBRATION_Z);
-    let threshold = threshold_for_grass_recall(&inside, &inside_grass, eff)?;
+    let (threshold, eff) = recalibrated_threshold(scores, grass, target)?;
     Ok(OperatingPoint {
         threshold,
         target_grass_recall: target,
@@ -309,8 +321,8 @@ pub const FRAME_RESAMPLES: usize = 2000;
 /// Share of the resamples an interval of [`frame_interval`] holds.
 pub const FRAME_INTERVAL_LEVEL: f64 = 0.90;
 
-/// What a threshold is likely to do on a camera's next frames, from a frame bootstrap of the
-/// frames it was chosen on: [`FRAME_INTERVAL_LEVEL`] intervals of grass and obstacle recall.
+/// What calibrating on a camera's frames is likely to do on its next frames, from a frame
+/// bootstrap of the procedure: [`FRAME_INTERVAL_LEVEL`] intervals of grass and obstacle recall.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameInterval {
     pub frames: usize,
@@ -318,27 +330,44 @@ pub struct FrameInterval {
     pub obstacle_recall: (f64, f64),
 }
 
-/// The spread of grass and obstacle recall at `threshold` over sets of frames like these:
-/// `resamples` times, as many frames as there are drawn with replacement and their blocks
-/// pooled (`frame_ends[f]` is the end of frame f's blocks in `scores` / `grass`). Frames are
-/// the unit because blocks are not independent: the grass a threshold misses sits in a few
-/// frames (leaf litter, shade), so a block-level margin such as [`conservative_target`]'s
-/// understates how far the recall moves from one set of frames to the next. A resample without
-/// grass (or obstacle) blocks does not count towards that interval; a recall with no resample
-/// is `(0, 0)`. Frames without a block (all ignored) are left out, of `frames` too. With one frame, or frames all alike, the interval is the point itself: the
+/// The spread of grass and obstacle recall on a camera's next frames after [`recalibrate`]
+/// for `target` on frames like these, by bootstrapping the whole procedure: `resamples`
+/// times, as many frames as there are drawn with replacement are calibrated on (their blocks
+/// pooled, the threshold re-chosen as [`recalibrate`] chooses it), and that threshold is
+/// scored on as many frames drawn again, independently (`frame_ends[f]` is the end of frame
+/// f's blocks in `scores` / `grass`).
+///
+/// Frames are the unit because blocks are not independent: the grass a threshold misses sits
+/// in a few frames (leaf litter, shade), so a block-level margin such as
+/// [`conservative_target`]'s understates how far the recall moves from one set of frames to
+/// the next. Re-choosing the threshold in each resample is what a bootstrap at one fixed
+/// threshold misses: that threshold was fitted to these very frames, so it meets the target
+/// on them by construction, and a set of frames that lacks this camera's hardest grass gives
+/// a threshold that misses it. Scoring on a second draw, not on the frames calibrated on,
+/// adds the next frames' own variation. (At one fixed threshold the 90 % interval held the
+/// next frames' grass recall in about 60 % of `examples/calibrate_study.py`'s draws.)
+///
+/// A resample whose calibration frames hold no grass inside the envelope, or whose scored
+/// frames lack grass (or obstacle) blocks, does not count towards that interval; a recall
+/// with no resample is `(0, 0)`. Frames without a block (all ignored) are left out, of
+/// `frames` too. With one frame, or frames all alike, the interval is the point itself: the
 /// bootstrap cannot see variation between frames it was not shown.
 ///
 /// # Errors
-/// Mismatched lengths, or `frame_ends` not ascending to `scores.len()`.
+/// Mismatched lengths, `frame_ends` not ascending to `scores.len()`, or a target outside
+/// (0, 1].
 pub fn frame_interval(
     scores: &[f32],
     grass: &[bool],
     frame_ends: &[usize],
-    threshold: f32,
+    target: f64,
     resamples: usize,
     seed: u64,
 ) -> Result<FrameInterval, OperatingPointError> {
     check(scores, grass)?;
+    if !(target > 0.0 && target <= 1.0) {
+        return Err(OperatingPointError::Target(target));
+    }
     let bad_ends = OperatingPointError::FrameEnds {
         blocks: scores.len(),
         last: frame_ends.last().copied().unwrap_or(0),
@@ -350,21 +379,35 @@ pub fn frame_interval(
     }
     // Frames without a labelled block are not frames of the sample (every block ignored).
     let mut start = 0;
-    let per_frame: Vec<Metrics> = frame_ends
+    let frames: Vec<std::ops::Range<usize>> = frame_ends
         .iter()
         .filter_map(|&end| {
-            let m = (end > start)
-                .then(|| metrics_at(&scores[start..end], &grass[start..end], threshold));
+            let r = start..end;
             start = end;
-            m
+            (!r.is_empty()).then_some(r)
         })
         .collect();
+    let n = frames.len();
     let mut rng = crate::vision::net::Rng::new(seed);
     let (mut grass_recalls, mut obstacle_recalls) = (Vec::new(), Vec::new());
+    let (mut pooled_scores, mut pooled_grass) = (Vec::new(), Vec::new());
     for _ in 0..resamples {
+        pooled_scores.clear();
+        pooled_grass.clear();
+        for _ in 0..n {
+            let r = frames[rng.below(n)].clone();
+            pooled_scores.extend_from_slice(&scores[r.clone()]);
+            pooled_grass.extend_from_slice(&grass[r]);
+        }
+        // Calibration frames without grass the envelope passes: calibrate would refuse them.
+        let Ok((threshold, _)) = recalibrated_threshold(&pooled_scores, &pooled_grass, target)
+        else {
+            continue;
+        };
         let (mut tp, mut fn_, mut fp, mut tn) = (0, 0, 0, 0);
-        for _ in 0..per_frame.len() {
-            let m = &per_frame[rng.below(per_frame.len())];
+        for _ in 0..n {
+            let r = frames[rng.below(n)].clone();
+            let m = metrics_at(&scores[r.clone()], &grass[r], threshold);
             (tp, fn_, fp, tn) = (tp + m.tp, fn_ + m.fn_, fp + m.fp, tn + m.tn);
         }
         let m = Metrics::from_counts(tp, fn_, fp, tn);
@@ -385,7 +428,7 @@ pub fn frame_interval(
         (at(tail), at(1.0 - tail))
     };
     Ok(FrameInterval {
-        frames: per_frame.len(),
+        frames: n,
         grass_recall: interval(grass_recalls),
         obstacle_recall: interval(obstacle_recalls),
     })
@@ -485,67 +528,122 @@ mod tests {
         (scores, grass, ends)
     }
 
-    #[test]
-    fn the_frame_interval_of_two_opposite_frames_spans_what_resampling_them_can_give() {
-        // Frame A passes both its grass blocks, frame B misses both; both reject their one
-        // obstacle. Two frames drawn with replacement: AA (recall 1) a quarter of the time,
-        // AB or BA (0.5) half, BB (0) a quarter, so the 5 % and 95 % points are 0 and 1.
-        let (s, g, ends) = frames(&[(2, 0, 0, 1), (0, 2, 0, 1)]);
-        let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap();
-        assert_eq!(i.frames, 2);
-        assert_eq!(i.grass_recall, (0.0, 1.0));
-        assert_eq!(i.obstacle_recall, (1.0, 1.0));
-        // The same seed, the same interval.
-        assert_eq!(
-            frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap(),
-            i
-        );
+    /// Frames given as their blocks' (score, is grass), concatenated, with their ends.
+    fn scored(frames: &[Vec<(f32, bool)>]) -> (Vec<f32>, Vec<bool>, Vec<usize>) {
+        let (mut scores, mut grass, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+        for f in frames {
+            for &(s, g) in f {
+                scores.push(s);
+                grass.push(g);
+            }
+            ends.push(scores.len());
+        }
+        (scores, grass, ends)
+    }
+
+    /// `grass` grass blocks scored `at`, then `obstacles` obstacle blocks scored -1.
+    fn frame(grass: usize, at: f32, obstacles: usize) -> Vec<(f32, bool)> {
+        let mut f = vec![(at, true); grass];
+        f.extend(std::iter::repeat_n((-1.0, false), obstacles));
+        f
     }
 
     #[test]
-    fn one_frame_or_frames_all_alike_give_the_point_itself() {
-        let (s, g, ends) = frames(&[(3, 1, 1, 4)]);
-        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
+    fn a_threshold_chosen_on_frames_without_the_hard_grass_misses_it_and_the_interval_says_so() {
+        // Frame A's 20 grass blocks score 2, frame B's score 0; each has one obstacle at -1.
+        // Calibrated on both, the threshold passes all grass (it must keep ~98 % of 40 grass
+        // blocks): on these frames recall is 1, and a bootstrap at that fixed threshold would
+        // say (1, 1). But calibrated on AA (a quarter of the draws: a camera's frames that
+        // happen to lack its hard grass), the threshold is 2, and on next frames AA, AB or BB
+        // grass recall is 1, 0.5 or 0. So 0 has a chance of 1/16, above the 5 % tail.
+        let (s, g, ends) = scored(&[frame(20, 2.0, 1), frame(20, 0.0, 1)]);
+        let all = recalibrate(&s, &g, 0.95, "test").unwrap();
         assert_eq!(
-            (i.grass_recall, i.obstacle_recall),
-            ((0.75, 0.75), (0.8, 0.8))
+            (all.threshold, all.metrics.grass_recall),
+            (0.0, 1.0),
+            "{all:?}"
         );
-        let (s, g, ends) = frames(&[(3, 1, 1, 4); 6]);
-        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
+        let i = frame_interval(&s, &g, &ends, 0.95, FRAME_RESAMPLES, 1).unwrap();
+        assert_eq!(i.frames, 2);
+        assert_eq!(i.grass_recall, (0.0, 1.0));
+        // Every threshold chosen is at least 0, above every obstacle's -1.
+        assert_eq!(i.obstacle_recall, (1.0, 1.0));
+        // The same seed, the same interval.
         assert_eq!(
-            (i.grass_recall, i.obstacle_recall),
-            ((0.75, 0.75), (0.8, 0.8))
-        );
-        // A frame without obstacles, alone: no obstacle recall to resample.
-        let (s, g, ends) = frames(&[(2, 0, 0, 0)]);
-        let i = frame_interval(&s, &g, &ends, 0.5, 100, 7).unwrap();
-        assert_eq!(
-            (i.grass_recall, i.obstacle_recall),
-            ((1.0, 1.0), (0.0, 0.0))
+            frame_interval(&s, &g, &ends, 0.95, FRAME_RESAMPLES, 1).unwrap(),
+            i
         );
         // Frames whose every block was ignored are no frames of the sample.
-        let (s, g, ends) = frames(&[(0, 0, 0, 0), (2, 0, 0, 1), (0, 0, 0, 0), (0, 2, 0, 1)]);
-        let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 1).unwrap();
+        let (s, g, ends) = scored(&[vec![], frame(20, 2.0, 1), vec![], frame(20, 0.0, 1)]);
+        let i = frame_interval(&s, &g, &ends, 0.95, FRAME_RESAMPLES, 1).unwrap();
         assert_eq!((i.frames, labelled_frames(&ends)), (2, 2));
         assert_eq!(i.grass_recall, (0.0, 1.0));
     }
 
     #[test]
-    fn the_frame_interval_holds_the_pooled_recall_and_narrows_with_more_frames() {
-        // Frames whose grass recall is 1, 0.9, 0.8 or 0.5 in turn (pooled 0.8).
-        let mix = [(10, 0, 1, 9), (9, 1, 2, 8), (8, 2, 3, 7), (5, 5, 1, 9)];
+    fn one_frame_or_frames_all_alike_give_the_point_itself() {
+        // Grass at 0.2, 0.4, 0.6, 0.8 and obstacles at 0.1 and 0.5: calibrated for 0.95 on one
+        // copy or six, the threshold keeps every grass block (4 or 24 of them: the
+        // effective target keeps the lowest), 0.2, which passes the obstacle at 0.5.
+        let f = vec![
+            (0.2, true),
+            (0.4, true),
+            (0.6, true),
+            (0.8, true),
+            (0.1, false),
+            (0.5, false),
+        ];
+        for copies in [1, 6] {
+            let (s, g, ends) = scored(&vec![f.clone(); copies]);
+            let i = frame_interval(&s, &g, &ends, 0.95, 100, 7).unwrap();
+            assert_eq!(
+                (i.frames, i.grass_recall, i.obstacle_recall),
+                (copies, (1.0, 1.0), (0.5, 0.5))
+            );
+        }
+        // A frame without obstacles, alone: no obstacle recall to resample.
+        let (s, g, ends) = scored(&[frame(4, 1.0, 0)]);
+        let i = frame_interval(&s, &g, &ends, 0.95, 100, 7).unwrap();
+        assert_eq!(
+            (i.grass_recall, i.obstacle_recall),
+            ((1.0, 1.0), (0.0, 0.0))
+        );
+        // Frames without grass cannot be calibrated on: no resample, no interval.
+        let (s, g, ends) = scored(&[frame(0, 1.0, 3)]);
+        let i = frame_interval(&s, &g, &ends, 0.95, 100, 7).unwrap();
+        assert_eq!(
+            (i.grass_recall, i.obstacle_recall),
+            ((0.0, 0.0), (0.0, 0.0))
+        );
+    }
+
+    #[test]
+    fn the_frame_interval_narrows_with_more_frames_and_sits_around_the_target() {
+        // Each frame's 20 grass blocks spread evenly over one unit above an offset that
+        // cycles through 0, 0.2, 0.4 and 0.6 (darker and brighter frames), 20 obstacles
+        // the same way one unit lower: what a threshold keeps differs between frames.
+        let make = |n: usize| {
+            let frames: Vec<Vec<(f32, bool)>> = (0..n)
+                .map(|k| {
+                    let offset = 0.2 * (k % 4) as f32;
+                    (0..20)
+                        .flat_map(|j| {
+                            let v = offset + j as f32 / 20.0;
+                            [(v, true), (v - 1.0, false)]
+                        })
+                        .collect()
+                })
+                .collect();
+            scored(&frames)
+        };
         let width = |n: usize| {
-            let counts: Vec<_> = mix.iter().copied().cycle().take(n).collect();
-            let (s, g, ends) = frames(&counts);
-            let i = frame_interval(&s, &g, &ends, 0.5, FRAME_RESAMPLES, 3).unwrap();
+            let (s, g, ends) = make(n);
+            let i = frame_interval(&s, &g, &ends, 0.95, FRAME_RESAMPLES, 3).unwrap();
             assert!(
-                i.grass_recall.0 < 0.8 && 0.8 < i.grass_recall.1,
+                i.grass_recall.0 < 0.95 && 0.95 < i.grass_recall.1,
                 "{n}: {i:?}"
             );
-            assert!(
-                i.obstacle_recall.0 < 0.825 && 0.825 < i.obstacle_recall.1,
-                "{n}: {i:?}"
-            );
+            assert!(i.obstacle_recall.0 < i.obstacle_recall.1, "{n}: {i:?}");
             i.grass_recall.1 - i.grass_recall.0
         };
         let (w8, w32) = (width(8), width(32));
@@ -559,12 +657,16 @@ mod tests {
         for ends in [vec![3], vec![3, 5], vec![4, 3, 6], vec![]] {
             assert!(
                 matches!(
-                    frame_interval(&s, &g, &ends, 0.5, 10, 1),
+                    frame_interval(&s, &g, &ends, 0.95, 10, 1),
                     Err(OperatingPointError::FrameEnds { blocks: 6, .. })
                 ),
                 "{ends:?}"
             );
         }
+        assert!(matches!(
+            frame_interval(&s, &g, &[3, 6], 1.5, 10, 1),
+            Err(OperatingPointError::Target(_))
+        ));
     }
 
     #[test]
