@@ -323,10 +323,34 @@ fn grassd_eval_compares_classifiers_side_by_side_with_auc_in_the_json_and_a_curv
         names[1].starts_with("trees") && names[3].starts_with("logistic"),
         "{names:?}"
     );
+    assert!(out.contains("obstR@.95"), "{out}");
     for c in list {
         let auc = c["auc"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&auc));
-        assert!(!c["curve"].as_array().unwrap().is_empty());
+        let curve = c["curve"].as_array().unwrap();
+        assert!(!curve.is_empty());
+        // Obstacle recall at equal grass recall: at the highest threshold keeping each target
+        // of the grass, so at least what any point of the curve meeting the target shows, and
+        // never more for a higher target.
+        let at = c["at_grass_recall"].as_array().unwrap();
+        assert_eq!(at.len(), 3, "{c}");
+        let mut previous = f64::INFINITY;
+        for a in at {
+            let (target, grass, obstacles) = (
+                a["target"].as_f64().unwrap(),
+                a["grass_recall"].as_f64().unwrap(),
+                a["obstacle_recall"].as_f64().unwrap(),
+            );
+            assert!(grass >= target, "{a}");
+            let best_on_curve = curve
+                .iter()
+                .filter(|p| p["grass_recall"].as_f64().unwrap() >= target)
+                .map(|p| p["obstacle_recall"].as_f64().unwrap())
+                .fold(0.0, f64::max);
+            assert!(obstacles >= best_on_curve - 1e-12, "{a} vs {best_on_curve}");
+            assert!(obstacles <= previous, "{at:?}");
+            previous = obstacles;
+        }
     }
     // The model's decision (the learned classifier) is the `combined` figure.
     assert_eq!(j["combined"]["classifier"], "trees + network");

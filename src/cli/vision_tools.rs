@@ -1182,25 +1182,43 @@ mod learned {
                 .collect()
         }
 
+        /// The entry's figures at the highest threshold that keeps `target` of these grass
+        /// blocks (scores alone, as the spread and the envelope left them): the comparison at
+        /// equal grass recall that thresholds chosen elsewhere do not give. `None` without grass.
+        fn at_grass_recall(&self, e: &Entry, target: f64) -> Option<(f32, Metrics)> {
+            let t = op::threshold_for_grass_recall(&e.scores, &self.labels, target).ok()?;
+            Some((t, op::metrics_at(&e.scores, &self.labels, t)))
+        }
+
         pub(super) fn print(&self) {
             println!("side by side ({} blocks; decisions as the pipeline makes them, post-filter included):", self.labels.len());
             println!(
-                "{:<44}{:>11}{:>8}{:>8}{:>8}{:>8}{:>8}",
-                "classifier", "threshold", "grassR", "obstR", "balAcc", "IoU", "AUC"
+                "{:<44}{:>11}{:>8}{:>8}{:>8}{:>8}{:>8}{:>10}",
+                "classifier", "threshold", "grassR", "obstR", "balAcc", "IoU", "AUC", "obstR@.95"
             );
             for (e, m, auc, _) in self.rows() {
+                let at = self
+                    .at_grass_recall(e, op::DEFAULT_GRASS_RECALL)
+                    .map_or("-".to_owned(), |(_, m)| format!("{:.3}", m.obstacle_recall));
                 println!(
-                    "{:<44}{:>11.4}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}",
+                    "{:<44}{:>11.4}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>10}",
                     e.name,
                     e.threshold(),
                     m.grass_recall,
                     m.obstacle_recall,
                     m.balanced_accuracy,
                     m.grass_iou,
-                    auc
+                    auc,
+                    at
                 );
             }
+            println!(
+                "(obstR@.95: obstacle recall at the threshold that keeps 95 % of these grass blocks; the JSON has 0.95, 0.96 and 0.97)"
+            );
         }
+
+        /// Grass recalls `eval` reads each classifier's obstacle recall at (JSON `at_grass_recall`).
+        const AT_GRASS_RECALL: [f64; 3] = [0.95, 0.96, 0.97];
 
         pub(super) fn write_curve(&self, path: &Path) -> anyhow::Result<()> {
             let rows = self.rows();
@@ -1226,12 +1244,22 @@ mod learned {
             let list: Vec<serde_json::Value> = rows
                 .iter()
                 .map(|(e, m, auc, curve)| {
+                    let at: Vec<serde_json::Value> = Self::AT_GRASS_RECALL
+                        .iter()
+                        .filter_map(|&target| {
+                            let (t, m) = self.at_grass_recall(e, target)?;
+                            Some(serde_json::json!({
+                                "target": target, "threshold": t,
+                                "grass_recall": m.grass_recall, "obstacle_recall": m.obstacle_recall,
+                            }))
+                        })
+                        .collect();
                     serde_json::json!({
                         "name": e.name, "model": e.model_name, "learned": e.learned,
                         "threshold": e.threshold(), "grass_recall": m.grass_recall,
                         "obstacle_recall": m.obstacle_recall, "balanced_accuracy": m.balanced_accuracy,
                         "grass_iou": m.grass_iou, "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn,
-                        "auc": auc, "curve": curve,
+                        "auc": auc, "at_grass_recall": at, "curve": curve,
                     })
                 })
                 .collect();
