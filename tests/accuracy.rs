@@ -452,7 +452,7 @@ fn grassd_calibrate_rechooses_the_threshold_for_a_new_camera_and_meets_the_targe
     );
     assert_eq!(
         stderr(&o).contains("the operating point is uncertain"),
-        g_hi - g_lo > 0.05,
+        g_hi - g_lo > 0.15,
         "{line}\n{}",
         stderr(&o)
     );

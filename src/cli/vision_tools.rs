@@ -1197,8 +1197,10 @@ mod learned {
                 "classifier", "threshold", "grassR", "obstR", "balAcc", "IoU", "AUC", "obstR@.95"
             );
             for (e, m, auc, _) in self.rows() {
+                // "-" where no threshold keeps 95 % of the grass (the envelope vetoed more).
                 let at = self
                     .at_grass_recall(e, op::DEFAULT_GRASS_RECALL)
+                    .filter(|(_, m)| m.grass_recall >= op::DEFAULT_GRASS_RECALL)
                     .map_or("-".to_owned(), |(_, m)| format!("{:.3}", m.obstacle_recall));
                 println!(
                     "{:<44}{:>11.4}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>8.3}{:>10}",
@@ -1213,7 +1215,7 @@ mod learned {
                 );
             }
             println!(
-                "(obstR@.95: obstacle recall at the threshold that keeps 95 % of these grass blocks; the JSON has 0.95, 0.96 and 0.97)"
+                "(obstR@.95: obstacle recall at the highest threshold that keeps 95 % of these grass blocks, from the scores, before any post-filter; \"-\" where none does; the JSON has 0.95, 0.96 and 0.97 with the grass recall reached)"
             );
         }
 
@@ -1738,9 +1740,10 @@ mod learned {
 
     /// A grass-recall interval for the next frames wider than this makes `calibrate` warn
     /// that its frames are too few. By `examples/calibrate_study.py` on ycor-dev, whose
-    /// frames vary a lot, the interval is on average 0.16-0.22 wide with 5 frames and
-    /// 0.11-0.15 with 10, depending on the camera (re-choosing the threshold per resample).
-    const UNCERTAIN_INTERVAL: f64 = 0.05;
+    /// frames vary a lot, the interval is on average 0.29-0.41 wide with 5 frames, 0.21-0.26
+    /// with 10 and 0.12-0.15 with 20, depending on the camera; so it warns below about 20
+    /// frames of ground that varies as much.
+    const UNCERTAIN_INTERVAL: f64 = 0.15;
 
     /// Below this many frames with labelled blocks `calibrate` warns, whatever its interval
     /// says: a few near-identical frames (a mower standing still) give a narrow one.

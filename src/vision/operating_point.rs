@@ -334,8 +334,8 @@ pub struct FrameInterval {
 /// for `target` on frames like these, by bootstrapping the whole procedure: `resamples`
 /// times, as many frames as there are drawn with replacement are calibrated on (their blocks
 /// pooled, the threshold re-chosen as [`recalibrate`] chooses it), and that threshold is
-/// scored on as many frames drawn again, independently (`frame_ends[f]` is the end of frame
-/// f's blocks in `scores` / `grass`).
+/// scored on the frames that draw left out, pooled: next frames it never saw
+/// (`frame_ends[f]` is the end of frame f's blocks in `scores` / `grass`).
 ///
 /// Frames are the unit because blocks are not independent: the grass a threshold misses sits
 /// in a few frames (leaf litter, shade), so a block-level margin such as
@@ -343,15 +343,19 @@ pub struct FrameInterval {
 /// the next. Re-choosing the threshold in each resample is what a bootstrap at one fixed
 /// threshold misses: that threshold was fitted to these very frames, so it meets the target
 /// on them by construction, and a set of frames that lacks this camera's hardest grass gives
-/// a threshold that misses it. Scoring on a second draw, not on the frames calibrated on,
-/// adds the next frames' own variation. (At one fixed threshold the 90 % interval held the
-/// next frames' grass recall in about 60 % of `examples/calibrate_study.py`'s draws.)
+/// a threshold that misses it. Scoring on the left-out frames (about a third of them), not on
+/// the frames calibrated on, removes the optimism of scoring a threshold where it was fitted
+/// and adds the next frames' own variation; for a long run of next frames it is on the wide
+/// side, as a few left-out frames vary more than many. (At one fixed threshold the 90 %
+/// interval held the next frames' grass recall in about 60 % of
+/// `examples/calibrate_study.py`'s draws.)
 ///
-/// A resample whose calibration frames hold no grass inside the envelope, or whose scored
-/// frames lack grass (or obstacle) blocks, does not count towards that interval; a recall
-/// with no resample is `(0, 0)`. Frames without a block (all ignored) are left out, of
-/// `frames` too. With one frame, or frames all alike, the interval is the point itself: the
-/// bootstrap cannot see variation between frames it was not shown.
+/// A resample that draws every frame (nothing left out), whose calibration frames hold no
+/// grass inside the envelope, or whose left-out frames lack grass (or obstacle) blocks, does
+/// not count towards that interval; a recall with no resample is `(0, 0)`. Frames without a
+/// block (all ignored) are left out, of `frames` too. With one frame, or frames all alike,
+/// the interval is the point itself: the bootstrap cannot see variation between frames it
+/// was not shown. Each resample sorts the drawn grass scores once.
 ///
 /// # Errors
 /// Mismatched lengths, `frame_ends` not ascending to `scores.len()`, or a target outside
@@ -388,16 +392,38 @@ pub fn frame_interval(
         })
         .collect();
     let n = frames.len();
-    let mut rng = crate::vision::net::Rng::new(seed);
     let (mut grass_recalls, mut obstacle_recalls) = (Vec::new(), Vec::new());
+    let mut push = |m: Metrics| {
+        if m.tp + m.fn_ > 0 {
+            grass_recalls.push(m.grass_recall);
+        }
+        if m.fp + m.tn > 0 {
+            obstacle_recalls.push(m.obstacle_recall);
+        }
+    };
+    if n < 2 {
+        // One frame shows nothing of how frames differ: the point itself.
+        if let Ok((threshold, _)) = recalibrated_threshold(scores, grass, target) {
+            push(metrics_at(scores, grass, threshold));
+        }
+    }
+    let mut rng = crate::vision::net::Rng::new(seed);
     let (mut pooled_scores, mut pooled_grass) = (Vec::new(), Vec::new());
-    for _ in 0..resamples {
+    let mut drawn = vec![false; n];
+    for _ in 0..resamples.max(1) * usize::from(n >= 2) {
         pooled_scores.clear();
         pooled_grass.clear();
+        drawn.fill(false);
         for _ in 0..n {
-            let r = frames[rng.below(n)].clone();
+            let f = rng.below(n);
+            drawn[f] = true;
+            let r = frames[f].clone();
             pooled_scores.extend_from_slice(&scores[r.clone()]);
             pooled_grass.extend_from_slice(&grass[r]);
+        }
+        // Every frame drawn: none is a next frame to score on.
+        if drawn.iter().all(|&d| d) {
+            continue;
         }
         // Calibration frames without grass the envelope passes: calibrate would refuse them.
         let Ok((threshold, _)) = recalibrated_threshold(&pooled_scores, &pooled_grass, target)
@@ -405,18 +431,11 @@ pub fn frame_interval(
             continue;
         };
         let (mut tp, mut fn_, mut fp, mut tn) = (0, 0, 0, 0);
-        for _ in 0..n {
-            let r = frames[rng.below(n)].clone();
-            let m = metrics_at(&scores[r.clone()], &grass[r], threshold);
+        for (r, _) in frames.iter().zip(&drawn).filter(|(_, &d)| !d) {
+            let m = metrics_at(&scores[r.clone()], &grass[r.clone()], threshold);
             (tp, fn_, fp, tn) = (tp + m.tp, fn_ + m.fn_, fp + m.fp, tn + m.tn);
         }
-        let m = Metrics::from_counts(tp, fn_, fp, tn);
-        if tp + fn_ > 0 {
-            grass_recalls.push(m.grass_recall);
-        }
-        if fp + tn > 0 {
-            obstacle_recalls.push(m.obstacle_recall);
-        }
+        push(Metrics::from_counts(tp, fn_, fp, tn));
     }
     let interval = |mut v: Vec<f64>| -> (f64, f64) {
         if v.is_empty() {
@@ -554,8 +573,9 @@ mod tests {
         // Calibrated on both, the threshold passes all grass (it must keep ~98 % of 40 grass
         // blocks): on these frames recall is 1, and a bootstrap at that fixed threshold would
         // say (1, 1). But calibrated on AA (a quarter of the draws: a camera's frames that
-        // happen to lack its hard grass), the threshold is 2, and on next frames AA, AB or BB
-        // grass recall is 1, 0.5 or 0. So 0 has a chance of 1/16, above the 5 % tail.
+        // happen to lack its hard grass), the threshold is 2, and on the frame left out, B,
+        // grass recall is 0; calibrated on BB, the threshold is 0 and A's grass passes (1);
+        // AB and BA leave no frame out and do not count. So half the counted draws give 0.
         let (s, g, ends) = scored(&[frame(20, 2.0, 1), frame(20, 0.0, 1)]);
         let all = recalibrate(&s, &g, 0.95, "test").unwrap();
         assert_eq!(
