@@ -307,18 +307,10 @@ where
         let mut free_rx = Vec::new();
         let mut out_tx = Vec::new();
         let mut out_rx = Vec::new();
-        for (i, c) in cfg.cameras.iter().enumerate() {
+        for _ in &cfg.cameras {
             let (ft, fr) = bounded::<FrameBuf>(cfg.queue_depth);
             let (pt, pr) = bounded::<FrameBuf>(buffers);
             let (ot, or) = bounded::<S::Output>(buffers);
-            warm_waker(&pr);
-            warm_waker(&or);
-            for _ in 0..buffers {
-                let _ = pt.try_send(FrameBuf::new(c.width, c.height));
-            }
-            for _ in 0..buffers {
-                let _ = ot.try_send(processors[0].new_output(i));
-            }
             frame_tx.push(ft);
             frame_rx.push(fr);
             free_tx.push(pt);
@@ -329,8 +321,30 @@ where
         let (token_tx, token_rx) = bounded::<usize>(cfg.queue_depth * n_cam);
         // As many slots as outputs exist, so a worker's send never finds it full.
         let (result_tx, result_rx) = bounded::<Done<S::Output>>(buffers * n_cam);
-        warm_waker(&token_rx);
-        warm_waker(&result_rx);
+        // The channels a thread blocks on, while still empty; then the pools are filled.
+        let mut blocking: Vec<&dyn WarmWaker> = Vec::new();
+        blocking.extend(free_rx.iter().map(|rx| rx as &dyn WarmWaker));
+        blocking.extend(out_rx.iter().map(|rx| rx as &dyn WarmWaker));
+        blocking.push(&token_rx);
+        blocking.push(&result_rx);
+        std::thread::scope(|s| {
+            for &rx in &blocking {
+                let spawned = std::thread::Builder::new()
+                    .name("warm".into())
+                    .spawn_scoped(s, move || rx.warm());
+                if spawned.is_err() {
+                    rx.warm();
+                }
+            }
+        });
+        for (i, c) in cfg.cameras.iter().enumerate() {
+            for _ in 0..buffers {
+                let _ = free_tx[i].try_send(FrameBuf::new(c.width, c.height));
+            }
+            for _ in 0..buffers {
+                let _ = out_tx[i].try_send(processors[0].new_output(i));
+            }
+        }
 
         let mut pipeline = Pipeline {
             stats: stats.clone(),
@@ -514,16 +528,28 @@ where
     }
 }
 
-/// Long enough that crossbeam's spin/yield phase (a few µs, more on a loaded machine) is over
-/// and the receive really parks, which is what allocates the waiter entry and context.
-const WARM_WAIT: Duration = Duration::from_millis(2);
+/// Long enough that crossbeam's spin/yield phase is over before the deadline, so the receive
+/// really parks, which is what allocates the waiter entry and context. The phase ends with
+/// four `yield_now`s, and on a loaded machine each can take milliseconds: at 2 ms the receive
+/// timed out before parking in 2 of 25 runs of `tests/capture_alloc.rs` beside 8 busy loops,
+/// and the first real block then allocated mid-stream (at 30 ms: 0 of 100). The channels are
+/// warmed in parallel, so a pipeline's start costs this about twice (channels, then threads).
+const WARM_WAIT: Duration = Duration::from_millis(30);
 
-/// Makes a receive on an empty channel block once, so the channel's waiter list has its
-/// allocation (capacity for 4 waiters) before frames flow. Without it the first time a thread
-/// blocks on that channel, possibly long after warm-up, allocates.
-fn warm_waker<T>(rx: &Receiver<T>) {
-    debug_assert!(rx.is_empty());
-    let _ = rx.recv_timeout(WARM_WAIT);
+/// A receiver whose waiter list can be allocated ahead of need (object-safe, so receivers of
+/// different message types warm side by side).
+trait WarmWaker: Sync {
+    /// Makes a receive on this empty channel block once, so its waiter list has its allocation
+    /// (capacity for 4 waiters) before frames flow. Without it the first time a thread blocks
+    /// on that channel, possibly long after warm-up, allocates.
+    fn warm(&self);
+}
+
+impl<T: Send> WarmWaker for Receiver<T> {
+    fn warm(&self) {
+        debug_assert!(self.is_empty());
+        let _ = self.recv_timeout(WARM_WAIT);
+    }
 }
 
 /// Creates this thread's crossbeam blocking context (a thread-local allocated on first block),
