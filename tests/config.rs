@@ -785,6 +785,9 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
             vec!["bench", "vision", "--frames", "100000000000000"],
             "--frames",
         ),
+        (vec!["bench", "vision", "--pace=-30"], "--pace"),
+        (vec!["bench", "vision", "--pace", "NaN"], "--pace"),
+        (vec!["bench", "vision", "--pace", "1e9"], "--pace"),
         (
             vec!["run", "--config", &config, "--status-every", "1e-9"],
             "--status-every",

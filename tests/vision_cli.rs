@@ -1023,3 +1023,21 @@ fn a_closed_stdout_pipe_ends_a_tool_quietly() {
         o.status
     );
 }
+
+#[test]
+fn bench_vision_paces_its_frames_at_the_rate_asked_and_says_so() {
+    let started = std::time::Instant::now();
+    let o = grassd(&["bench", "vision", "--frames", "5", "--pace", "50"]);
+    let out = cli::stdout(&o);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.contains("5 frames paced at 50 fps"), "{out}");
+    assert!(out.contains("ms_per_frame="), "{out}");
+    // Each of the 5 frames waits for its 20 ms slot: a floor set by the sleeps, not a speed.
+    assert!(started.elapsed() >= std::time::Duration::from_millis(100));
+    let o = grassd(&["bench", "vision", "--frames", "2"]);
+    assert!(
+        cli::stdout(&o).contains("2 frames back to back"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -6,7 +6,9 @@
 //! 21AF04 profile) and calls [`crate::daemon::run_with_report`], the function `grassd run`
 //! uses, so nothing is benchmarked that the daemon does not do. A warm-up (default 1 s) is
 //! excluded from the latency and CPU figures. CPU comes from `getrusage(RUSAGE_SELF)` over the
-//! measured window, peak RSS from `VmHWM` in `/proc/self/status`. Services get a unique prefix
+//! measured window, peak RSS from `VmHWM` in `/proc/self/status`; the segment step's mean is
+//! both wall time and the workers' thread CPU time (`CLOCK_THREAD_CPUTIME_ID`), so a step made
+//! long by waiting for a core is told from one that costs that much. Services get a unique prefix
 //! so a running daemon is not disturbed. The last line is machine-readable:
 //! `p99_ms=<x> cpu_cores=<x> rss_mb=<x>`.
 
@@ -168,8 +170,9 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
         r.freespace_published
     );
     println!(
-        "per frame (mean): segment {:.3} ms, ground projection {:.3} ms, publish (mask + fusion + freespace) {:.3} ms; {} frames processed",
+        "per frame (mean): segment {:.3} ms ({:.3} ms of it on the core: thread CPU time; the rest waited, preempted, for a core), ground projection {:.3} ms, publish (mask + fusion + freespace) {:.3} ms; {} frames processed",
         seg_us / 1e3,
+        r.stages.segment_cpu_us() / 1e3,
         proj_us / 1e3,
         pub_us / 1e3,
         r.stages.frames.load(Ordering::Relaxed)

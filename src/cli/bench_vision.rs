@@ -9,7 +9,9 @@
 //!
 //! `--model FILE` times that model's whole vision step instead (e.g. the learned default:
 //! features + classifier); `--bands N` splits each frame over N threads ([`BandPool`]) and
-//! then reports wall time per frame, with the per-stage table still single-threaded.
+//! then reports wall time per frame, with the per-stage table still single-threaded. `--pace FPS`
+//! sleeps between frames as a worker waits for a camera: the cost of a frame that finds caches
+//! and clocks gone cold, which on this VM is well above the back-to-back figure.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -46,6 +48,11 @@ pub struct BenchVisionArgs {
     /// Split each frame over this many threads (1 = one thread).
     #[arg(long, default_value_t = 1)]
     pub bands: usize,
+    /// Time the frames at this rate, sleeping between them as a worker waits for a camera's
+    /// next frame (0 = back to back). Paced frames find caches and clocks gone cold, as the
+    /// daemon's do; back to back is the step's best case.
+    #[arg(long, value_name = "FPS", default_value_t = 0.0)]
+    pub pace: f64,
     /// Write the frame's thesis block sums and votes as JSON (for
     /// `benches/opencv_baseline.py --check`); with --bands from the banded segmenter.
     #[arg(long, value_name = "FILE")]
@@ -125,6 +132,18 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
+    let pace = match args.pace {
+        0.0 => None,
+        f if f.is_finite() && (0.1..=10_000.0).contains(&f) => {
+            Some(Duration::from_secs_f64(1.0 / f))
+        }
+        f => {
+            return Err(BadInput(format!(
+                "--pace {f}: must be 0 (back to back) or 0.1..=10000 frames per second"
+            ))
+            .into())
+        }
+    };
     let k = match args.kernels.as_str() {
         "auto" => kernels::detect(),
         name => kernels::available()
@@ -158,18 +177,27 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         n => format!("{n} bands on {n} threads"),
     };
     println!(
-        "vision bench: {WIDTH}x{HEIGHT} ({source}), block {b}x{b} -> {}x{} cells, {classifier}, kernels {}, {threads}, {} frames",
+        "vision bench: {WIDTH}x{HEIGHT} ({source}), block {b}x{b} -> {}x{} cells, {classifier}, kernels {}, {threads}, {} frames{}",
         g.cols,
         g.rows,
         k.name,
         args.frames,
+        match pace {
+            Some(_) => format!(" paced at {} fps", args.pace),
+            None => " back to back".to_owned(),
+        },
         b = g.block
     );
     for _ in 0..args.frames.min(50) {
         seg.segment(img.view(), &mut out)?;
     }
     let mut times = Vec::with_capacity(args.frames);
+    let mut next = Instant::now();
     for _ in 0..args.frames {
+        if let Some(period) = pace {
+            next += period;
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        }
         let t = Instant::now();
         seg.segment(img.view(), &mut out)?;
         times.push(t.elapsed());

@@ -526,6 +526,22 @@ pub fn cpu_time() -> Duration {
     u + s
 }
 
+/// CPU time of the calling thread (CLOCK_THREAD_CPUTIME_ID), ns: what a stage costs on its
+/// core, without the time the thread waited, preempted, for the CPU.
+#[allow(unsafe_code)]
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid clock id and a valid pointer to a timespec this function owns.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// (user, system) CPU time of this process.
 #[allow(unsafe_code)]
 pub fn rusage() -> (Duration, Duration) {
@@ -859,6 +875,28 @@ fn write_panel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thread_cpu_time_counts_this_threads_work_and_not_its_sleep() {
+        let c0 = thread_cpu_ns();
+        std::thread::sleep(Duration::from_millis(30));
+        let slept = thread_cpu_ns() - c0;
+        let wall = Instant::now();
+        let c1 = thread_cpu_ns();
+        let mut x = 0u64;
+        while wall.elapsed() < Duration::from_millis(30) {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let worked = thread_cpu_ns() - c1;
+        let wall_ns = wall.elapsed().as_nanos() as u64;
+        // A sleep costs (almost) no CPU; a spin costs CPU, never more than the wall time it took.
+        assert!(slept < 10_000_000, "{slept} ns of CPU while asleep");
+        assert!(
+            worked > 0 && worked <= wall_ns + 1_000_000,
+            "{worked} ns of CPU over {wall_ns} ns"
+        );
+        assert!(worked > slept, "{worked} vs {slept}");
+    }
 
     fn camera(id: &str, state: CameraState, captured: u64) -> StatsSnapshot {
         let dropped = DropReason::ALL.map(|r| {

@@ -31,7 +31,10 @@ pub struct FrameResult {
 #[derive(Debug, Default)]
 pub struct StageTimes {
     pub frames: AtomicU64,
+    /// Wall time, so it includes any time a worker waited, preempted, for its core.
     pub segment_ns: AtomicU64,
+    /// The same step's thread CPU time: its cost on the core.
+    pub segment_cpu_ns: AtomicU64,
     pub project_ns: AtomicU64,
     pub copy_ns: AtomicU64,
     /// Publishing (mask + fusion + freespace) on the sink thread.
@@ -76,6 +79,12 @@ impl StageTimes {
             .iter()
             .map(EnvelopeCounts::load)
             .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    }
+
+    /// Mean thread CPU time of the segment step per frame, µs.
+    pub fn segment_cpu_us(&self) -> f64 {
+        let n = self.frames.load(Ordering::Relaxed).max(1) as f64;
+        self.segment_cpu_ns.load(Ordering::Relaxed) as f64 / n / 1e3
     }
 
     /// Mean per frame, µs: (segment, project, publish).
@@ -151,9 +160,11 @@ impl FrameProcessor for DaemonProcessor {
         out: &mut FrameResult,
     ) -> Result<(), VisionError> {
         let t0 = monotonic_ns();
+        let c0 = super::thread_cpu_ns();
         let seg = &mut self.segmenters[self.seg_of_camera[camera]];
         seg.segment(frame.view(), &mut out.seg)?;
         let t1 = monotonic_ns();
+        let c1 = super::thread_cpu_ns();
         debug_assert!(
             camera < self.stages.envelope.len(),
             "StageTimes::new(cameras) sizes the envelope counts"
@@ -181,6 +192,9 @@ impl FrameProcessor for DaemonProcessor {
         }
         self.stages.frames.fetch_add(1, Ordering::Relaxed);
         self.stages.segment_ns.fetch_add(t1 - t0, Ordering::Relaxed);
+        self.stages
+            .segment_cpu_ns
+            .fetch_add(c1.saturating_sub(c0), Ordering::Relaxed);
         self.stages.project_ns.fetch_add(t2 - t1, Ordering::Relaxed);
         Ok(())
     }
