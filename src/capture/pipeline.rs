@@ -38,7 +38,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
+use crossbeam_channel::{
+    bounded, Receiver, RecvTimeoutError, Select, Sender, TryRecvError, TrySendError,
+};
 use tracing::{debug, error, info, info_span, trace, warn};
 
 use super::stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
@@ -321,22 +323,17 @@ where
         let (token_tx, token_rx) = bounded::<usize>(cfg.queue_depth * n_cam);
         // As many slots as outputs exist, so a worker's send never finds it full.
         let (result_tx, result_rx) = bounded::<Done<S::Output>>(buffers * n_cam);
-        // The channels a thread blocks on, while still empty; then the pools are filled.
-        let mut blocking: Vec<&dyn WarmWaker> = Vec::new();
-        blocking.extend(free_rx.iter().map(|rx| rx as &dyn WarmWaker));
-        blocking.extend(out_rx.iter().map(|rx| rx as &dyn WarmWaker));
-        blocking.push(&token_rx);
-        blocking.push(&result_rx);
-        std::thread::scope(|s| {
-            for &rx in &blocking {
-                let spawned = std::thread::Builder::new()
-                    .name("warm".into())
-                    .spawn_scoped(s, move || rx.warm());
-                if spawned.is_err() {
-                    rx.warm();
-                }
-            }
-        });
+        // The channels a thread blocks on, while still empty, each for as many threads as may
+        // wait on it at once (every worker on the tokens and on a camera's outputs); then the
+        // pools are filled.
+        for rx in &free_rx {
+            warm_waiters(rx, 1);
+        }
+        for rx in &out_rx {
+            warm_waiters(rx, cfg.workers);
+        }
+        warm_waiters(&token_rx, cfg.workers);
+        warm_waiters(&result_rx, 1);
         for (i, c) in cfg.cameras.iter().enumerate() {
             for _ in 0..buffers {
                 let _ = free_tx[i].try_send(FrameBuf::new(c.width, c.height));
@@ -528,27 +525,26 @@ where
     }
 }
 
-/// Long enough that crossbeam's spin/yield phase is over before the deadline, so the receive
-/// really parks, which is what allocates the waiter entry and context. The phase ends with
-/// four `yield_now`s, and on a loaded machine each can take milliseconds: at 2 ms the receive
-/// timed out before parking in 2 of 25 runs of `tests/capture_alloc.rs` beside 8 busy loops,
-/// and the first real block then allocated mid-stream (at 30 ms: 0 of 100). The channels are
-/// warmed in parallel, so a pipeline's start costs this about twice (channels, then threads).
-const WARM_WAIT: Duration = Duration::from_millis(30);
-
-/// A receiver whose waiter list can be allocated ahead of need (object-safe, so receivers of
-/// different message types warm side by side).
-trait WarmWaker: Sync {
-    /// Makes a receive on this empty channel block once, so its waiter list has its allocation
-    /// (capacity for 4 waiters) before frames flow. Without it the first time a thread blocks
-    /// on that channel, possibly long after warm-up, allocates.
-    fn warm(&self);
-}
-
-impl<T: Send> WarmWaker for Receiver<T> {
-    fn warm(&self) {
-        debug_assert!(self.is_empty());
-        let _ = self.recv_timeout(WARM_WAIT);
+/// Gives an empty channel's waiter list room for `waiters` threads parked on it at once, and
+/// this thread its crossbeam blocking context, before frames flow: both are allocated the first
+/// time they are needed, which could otherwise be long after warm-up (the first time a worker
+/// finds a camera's outputs all in flight, or the fifth worker parks on the tokens).
+///
+/// Through a `Select` holding the receive `waiters` times, because a select registers every
+/// operation before it looks at its deadline, so a zero timeout is enough and nothing depends
+/// on timing. `recv_timeout` spins and yields before it registers and gives up at its
+/// deadline: with a 2 ms wait, on a loaded host it timed out unregistered in 2 of 25 runs of
+/// `tests/capture_alloc.rs` beside 8 busy loops, and the first real block then allocated
+/// mid-stream (this way: 0 of 60).
+fn warm_waiters<T>(rx: &Receiver<T>, waiters: usize) {
+    debug_assert!(rx.is_empty(), "warmed before anything is sent");
+    let mut select = Select::new();
+    for _ in 0..waiters.max(1) {
+        select.recv(rx);
+    }
+    if let Ok(op) = select.select_timeout(Duration::ZERO) {
+        // Only a disconnected channel is ready here (nothing has been sent on it yet).
+        let _ = op.recv(rx);
     }
 }
 
@@ -556,7 +552,7 @@ impl<T: Send> WarmWaker for Receiver<T> {
 /// so it is not allocated in the middle of steady-state capture.
 fn warm_thread() {
     let (_tx, rx) = bounded::<()>(1);
-    let _ = rx.recv_timeout(WARM_WAIT);
+    warm_waiters(&rx, 1);
 }
 
 fn wait_finished<T>(h: &JoinHandle<T>, end: Instant) -> bool {

@@ -170,9 +170,16 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
         r.freespace_published
     );
     println!(
-        "per frame (mean): segment {:.3} ms ({:.3} ms of it on the core: thread CPU time; the rest waited, preempted, for a core), ground projection {:.3} ms, publish (mask + fusion + freespace) {:.3} ms; {} frames processed",
+        "per frame (mean): segment {:.3} ms ({}), ground projection {:.3} ms, publish (mask + fusion + freespace) {:.3} ms; {} frames processed",
         seg_us / 1e3,
-        r.stages.segment_cpu_us() / 1e3,
+        if args.bands == 1 {
+            format!(
+                "{:.3} ms of it on the core: thread CPU time; the rest waited, preempted, for a core",
+                r.stages.segment_cpu_us() / 1e3
+            )
+        } else {
+            "wall time: with bands, the helper threads' CPU time is not the worker's".to_owned()
+        },
         proj_us / 1e3,
         pub_us / 1e3,
         r.stages.frames.load(Ordering::Relaxed)

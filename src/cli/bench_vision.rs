@@ -193,10 +193,20 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
     }
     let mut times = Vec::with_capacity(args.frames);
     let mut next = Instant::now();
+    let mut late = 0usize;
     for _ in 0..args.frames {
         if let Some(period) = pace {
+            // A frame whose slot passed during the last one waits for the next slot, as a
+            // camera's next frame would: late frames must not run back to back, warm.
             next += period;
-            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            let now = Instant::now();
+            if next <= now {
+                late += 1;
+                while next <= now {
+                    next += period;
+                }
+            }
+            std::thread::sleep(next.saturating_duration_since(now));
         }
         let t = Instant::now();
         seg.segment(img.view(), &mut out)?;
@@ -246,6 +256,12 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         (WIDTH * HEIGHT) as f64 / med.as_secs_f64() / 1e6,
         1.0 / med.as_secs_f64()
     );
+    if late > 0 {
+        println!(
+            "{late} of {} frames missed their slot (the step or the host was slower than --pace {}) and waited for the next",
+            args.frames, args.pace
+        );
+    }
     if let Some(path) = &args.dump_stats {
         // From the segmenter that was timed (banded with --bands).
         seg.segment(img.view(), &mut out)?;

@@ -527,19 +527,17 @@ pub fn cpu_time() -> Duration {
 }
 
 /// CPU time of the calling thread (CLOCK_THREAD_CPUTIME_ID), ns: what a stage costs on its
-/// core, without the time the thread waited, preempted, for the CPU.
+/// core, without the time the thread waited, preempted, for the CPU. `None` if the clock
+/// fails. A system call (the vDSO does not serve this clock): ~0.1-0.5 µs.
 #[allow(unsafe_code)]
-pub fn thread_cpu_ns() -> u64 {
+pub fn thread_cpu_ns() -> Option<u64> {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: a valid clock id and a valid pointer to a timespec this function owns.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
 }
 
 /// (user, system) CPU time of this process.
@@ -877,25 +875,38 @@ mod tests {
     use super::*;
 
     #[test]
-    fn thread_cpu_time_counts_this_threads_work_and_not_its_sleep() {
-        let c0 = thread_cpu_ns();
+    fn thread_cpu_time_counts_this_threads_work_and_not_its_sleep_nor_other_threads() {
+        let cpu = || thread_cpu_ns().expect("CLOCK_THREAD_CPUTIME_ID");
+        // Another thread spins while this one sleeps: a process clock would count its work.
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let spinner = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::hint::spin_loop();
+                }
+            })
+        };
+        let c0 = cpu();
         std::thread::sleep(Duration::from_millis(30));
-        let slept = thread_cpu_ns() - c0;
+        let slept = cpu() - c0;
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        spinner.join().unwrap();
         let wall = Instant::now();
-        let c1 = thread_cpu_ns();
+        let c1 = cpu();
         let mut x = 0u64;
         while wall.elapsed() < Duration::from_millis(30) {
             x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
         }
-        let worked = thread_cpu_ns() - c1;
+        let worked = cpu() - c1;
         let wall_ns = wall.elapsed().as_nanos() as u64;
-        // A sleep costs (almost) no CPU; a spin costs CPU, never more than the wall time it took.
+        // A sleep costs (almost) no CPU of this thread; a spin costs CPU, never more than the
+        // wall time it took.
         assert!(slept < 10_000_000, "{slept} ns of CPU while asleep");
         assert!(
-            worked > 0 && worked <= wall_ns + 1_000_000,
+            worked > 1_000 && worked <= wall_ns + 1_000_000,
             "{worked} ns of CPU over {wall_ns} ns"
         );
-        assert!(worked > slept, "{worked} vs {slept}");
     }
 
     fn camera(id: &str, state: CameraState, captured: u64) -> StatsSnapshot {

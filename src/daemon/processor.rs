@@ -192,9 +192,11 @@ impl FrameProcessor for DaemonProcessor {
         }
         self.stages.frames.fetch_add(1, Ordering::Relaxed);
         self.stages.segment_ns.fetch_add(t1 - t0, Ordering::Relaxed);
-        self.stages
-            .segment_cpu_ns
-            .fetch_add(c1.saturating_sub(c0), Ordering::Relaxed);
+        if let (Some(c0), Some(c1)) = (c0, c1) {
+            self.stages
+                .segment_cpu_ns
+                .fetch_add(c1.saturating_sub(c0), Ordering::Relaxed);
+        }
         self.stages.project_ns.fetch_add(t2 - t1, Ordering::Relaxed);
         Ok(())
     }
