@@ -724,6 +724,10 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
             && num(&a, "published") > 0,
         "{stopped}"
     );
+    // The vision step's mean per frame, wall and thread CPU: a thread's CPU time never
+    // exceeds its wall time.
+    let (wall, cpu) = (field("segment_us"), field("segment_cpu_us"));
+    assert!(wall > 0 && cpu > 0 && cpu <= wall + 1, "{stopped}");
 }
 
 /// `grassd snapshot`, the first step of labelling a mower's own frames: from another process,

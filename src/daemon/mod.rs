@@ -435,6 +435,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     }
     let (cells, outside_envelope) = stages.envelope_totals();
+    // The vision step per frame over the whole run (wall, and the workers' thread CPU time),
+    // in µs: what to compare with the 1 ms budget on this machine, at the cameras' pace.
+    let (segment_us, _, _) = stages.means_us();
     info!(
         captured = totals.captured,
         published = totals.published,
@@ -445,6 +448,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         unaccounted,
         cells,
         outside_envelope,
+        segment_us = segment_us.round() as u64,
+        segment_cpu_us = stages.segment_cpu_us().round() as u64,
         shutdown_ms = shutdown_took.as_millis() as u64,
         clean = report.clean,
         "stopped"
