@@ -33,7 +33,8 @@ pub struct StageTimes {
     pub frames: AtomicU64,
     /// Wall time, so it includes any time a worker waited, preempted, for its core.
     pub segment_ns: AtomicU64,
-    /// The same step's thread CPU time: its cost on the core.
+    /// The same step's thread CPU time: its cost on the core (the worker's own: with bands,
+    /// the helper threads' share is not in it).
     pub segment_cpu_ns: AtomicU64,
     pub project_ns: AtomicU64,
     pub copy_ns: AtomicU64,
