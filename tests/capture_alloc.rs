@@ -6,7 +6,8 @@
 //! hundreds more frames go capture thread → queue → worker → delivery → sink.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use grassd::capture::{
@@ -34,19 +35,34 @@ impl FrameProcessor for Sum {
 
 struct Keep {
     last: [u64; 4],
+    /// Once set, every 100th delivery stalls 150 ms (a descheduled or slow publisher): long
+    /// enough at 200 fps for every output of a camera to be in flight.
+    stall: Arc<AtomicBool>,
+    delivered: u64,
 }
 impl ResultSink for Keep {
     type Output = u64;
     fn deliver(&mut self, c: usize, _m: &FrameMeta, out: &u64) -> Delivery {
         self.last[c] = *out;
+        self.delivered += 1;
+        if self.stall.load(Ordering::Relaxed) && self.delivered % 100 == 0 {
+            std::thread::sleep(Duration::from_millis(150));
+        }
         Delivery::Published
     }
 }
 
-#[test]
-fn steady_state_replay_capture_allocates_nothing_per_frame() {
+fn keep(stall: &Arc<AtomicBool>) -> Keep {
+    Keep {
+        last: [0; 4],
+        stall: stall.clone(),
+        delivered: 0,
+    }
+}
+
+fn replay_cameras(n: usize) -> Vec<CameraSpec> {
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/replay");
-    let cams: Vec<CameraSpec> = (0..3)
+    (0..n)
         .map(|i| {
             CameraSpec::new(
                 &format!("cam{i}"),
@@ -62,14 +78,14 @@ fn steady_state_replay_capture_allocates_nothing_per_frame() {
                 }),
             )
         })
-        .collect();
-    let cfg = PipelineConfig {
-        cameras: cams,
-        workers: 2,
-        queue_depth: 2,
-        ..Default::default()
-    };
-    let p = Pipeline::start(cfg, |_| Sum, Keep { last: [0; 4] }).unwrap();
+        .collect()
+}
+
+/// Runs `cfg` to steady state (150 frames), then counts the process's heap allocations over
+/// 600 more, with the sink stalling from then on when `stall_after_warmup`.
+fn allocations_in_steady_state(cfg: PipelineConfig, stall_after_warmup: bool) -> (u64, u64) {
+    let stall = Arc::new(AtomicBool::new(false));
+    let p = Pipeline::start(cfg, |_| Sum, keep(&stall)).unwrap();
     let stats = p.stats();
     let total = || stats.iter().map(|s| s.published()).sum::<u64>();
     let watchdog = Instant::now() + Duration::from_secs(120);
@@ -86,6 +102,7 @@ fn steady_state_replay_capture_allocates_nothing_per_frame() {
     // Warm-up: every buffer has cycled and every thread has blocked on its channels.
     wait_for(150);
     assert!(stats.iter().all(|s| s.state() == CameraState::Up));
+    stall.store(stall_after_warmup, Ordering::Relaxed);
     let before = ALLOCS.load(Ordering::SeqCst);
     let published_before = total();
     wait_for(published_before + 600);
@@ -93,10 +110,34 @@ fn steady_state_replay_capture_allocates_nothing_per_frame() {
     let frames = total() - published_before;
     let report = p.stop(Duration::from_secs(10));
     assert!(report.stats.iter().all(|s| s.accounted()));
+    (after - before, frames)
+}
+
+#[test]
+fn steady_state_replay_capture_allocates_nothing_per_frame() {
+    let cfg = PipelineConfig {
+        cameras: replay_cameras(3),
+        workers: 2,
+        queue_depth: 2,
+        ..Default::default()
+    };
+    let (allocations, frames) = allocations_in_steady_state(cfg, false);
     assert_eq!(
-        after - before,
-        0,
-        "{} heap allocations during {frames} frames in steady state",
-        after - before
+        allocations, 0,
+        "{allocations} heap allocations during {frames} frames in steady state"
+    );
+    // Six workers on one camera behind a sink that stalls: every output in flight, so all
+    // six park on the camera's outputs at once, more than a channel's first waiter list
+    // holds (4); the pipeline must have made room for them before frames flowed.
+    let cfg = PipelineConfig {
+        cameras: replay_cameras(1),
+        workers: 6,
+        queue_depth: 2,
+        ..Default::default()
+    };
+    let (allocations, frames) = allocations_in_steady_state(cfg, true);
+    assert_eq!(
+        allocations, 0,
+        "{allocations} heap allocations during {frames} frames with six workers and a stalling sink"
     );
 }
