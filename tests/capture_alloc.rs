@@ -115,29 +115,24 @@ fn allocations_in_steady_state(cfg: PipelineConfig, stall_after_warmup: bool) ->
 
 #[test]
 fn steady_state_replay_capture_allocates_nothing_per_frame() {
-    let cfg = PipelineConfig {
-        cameras: replay_cameras(3),
-        workers: 2,
-        queue_depth: 2,
-        ..Default::default()
-    };
-    let (allocations, frames) = allocations_in_steady_state(cfg, false);
-    assert_eq!(
-        allocations, 0,
-        "{allocations} heap allocations during {frames} frames in steady state"
-    );
-    // Six workers on one camera behind a sink that stalls: every output in flight, so all
-    // six park on the camera's outputs at once, more than a channel's first waiter list
-    // holds (4); the pipeline must have made room for them before frames flowed.
-    let cfg = PipelineConfig {
-        cameras: replay_cameras(1),
-        workers: 6,
-        queue_depth: 2,
-        ..Default::default()
-    };
-    let (allocations, frames) = allocations_in_steady_state(cfg, true);
-    assert_eq!(
-        allocations, 0,
-        "{allocations} heap allocations during {frames} frames with six workers and a stalling sink"
-    );
+    // (cameras, workers, sink stalls, what it shows). The second: six workers on one camera
+    // behind a sink that stalls, so every output is in flight and all six park on the
+    // camera's outputs at once, more than a channel's first waiter list holds (4); the
+    // pipeline must have made room for them before frames flowed.
+    for (cameras, workers, stall, case) in [
+        (3, 2, false, "in steady state"),
+        (1, 6, true, "with six workers and a stalling sink"),
+    ] {
+        let cfg = PipelineConfig {
+            cameras: replay_cameras(cameras),
+            workers,
+            queue_depth: 2,
+            ..Default::default()
+        };
+        let (allocations, frames) = allocations_in_steady_state(cfg, stall);
+        assert_eq!(
+            allocations, 0,
+            "{allocations} heap allocations during {frames} frames {case}"
+        );
+    }
 }
