@@ -287,7 +287,8 @@ fn a_disconnected_camera_is_down_meanwhile_others_carry_on_and_it_comes_back_aft
             CameraSpec::new("steady", w, h, replay(raw.clone(), 200.0, 150, vec![])),
         ],
         workers: 1,
-        queue_depth: 4,
+        // Deep enough that a starved worker cannot lose frames 4 and 5, asserted below.
+        queue_depth: 64,
         buffers_per_camera: 0,
         reopen_backoff_initial: Duration::from_millis(10),
         reopen_backoff_max: Duration::from_millis(40),

@@ -271,6 +271,9 @@ fn a_listener_process_receives_masks_and_freespace_from_a_publisher_process_in_o
             "100",
             "--count",
             "500",
+            // Not before the listener is connected: 150 of 500 samples must reach it.
+            "--wait-subscribers",
+            "1",
             "--dump",
             pub_dump.to_str().unwrap(),
         ],

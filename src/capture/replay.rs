@@ -849,7 +849,8 @@ mod tests {
         cfg.faults = vec![Fault {
             at_frame: Some(1),
             at_ms: None,
-            kind: FaultKind::Disconnect { down_for_ms: 50 },
+            // Long enough that a loaded machine cannot use it all up before the refused start.
+            kind: FaultKind::Disconnect { down_for_ms: 500 },
         }];
         let mut s = ReplaySource::open("c", 2, 2, &cfg).unwrap();
         s.start().unwrap();
@@ -861,7 +862,7 @@ mod tests {
         s.stop().unwrap();
         let e = s.start().unwrap_err();
         assert!(matches!(e.kind, CaptureErrorKind::Unavailable { .. }));
-        std::thread::sleep(Duration::from_millis(60));
+        std::thread::sleep(Duration::from_millis(600));
         s.start().unwrap();
         let m = s.next_frame(t, &mut b).unwrap().unwrap();
         assert_eq!(m.sequence, 1);
@@ -874,7 +875,8 @@ mod tests {
         cfg.faults = vec![Fault {
             at_frame: Some(0),
             at_ms: None,
-            kind: FaultKind::Stall { duration_ms: 30 },
+            // 60 polls of 5 ms: one preemption of a loaded machine cannot swallow them all.
+            kind: FaultKind::Stall { duration_ms: 300 },
         }];
         let mut s = ReplaySource::open("c", 2, 2, &cfg).unwrap();
         s.start().unwrap();
