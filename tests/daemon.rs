@@ -132,12 +132,18 @@ impl Daemon {
 
     /// Waits for exit; panics (after killing it) when it takes longer than `watchdog`.
     fn wait(&mut self, watchdog: Duration) -> ExitStatus {
+        self.wait_exited_at(watchdog).0
+    }
+
+    /// [`Daemon::wait`], also giving when the exit was seen (before the wait for the log).
+    fn wait_exited_at(&mut self, watchdog: Duration) -> (ExitStatus, Instant) {
         let end = Instant::now() + watchdog;
         loop {
             if let Some(st) = self.child.try_wait().expect("try_wait") {
+                let exited = Instant::now();
                 // Let the stderr reader catch up.
                 std::thread::sleep(Duration::from_millis(100));
-                return st;
+                return (st, exited);
             }
             if Instant::now() > end {
                 let _ = self.child.kill();
@@ -910,8 +916,8 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
     );
     let t0 = Instant::now();
     daemon.sigterm();
-    let status = daemon.wait(Duration::from_secs(20));
-    let wall = t0.elapsed();
+    let (status, exited) = daemon.wait_exited_at(Duration::from_secs(20));
+    let wall = exited - t0;
     let (fs, masks) = collector.finish();
     assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
     let last = fs.last().expect("freespace received");
