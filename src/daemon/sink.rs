@@ -302,6 +302,11 @@ impl DaemonSink {
     /// out.
     fn publish_freespace(&mut self, now: u64, extra: u32) -> bool {
         let t0 = monotonic_ns();
+        // Freshness judged again at the instant the message is stamped with: a camera that
+        // passed its timeout since `now` (a preempted sink) is not fresh in it, and none in it
+        // is older than its timeout at the message's own publish time.
+        let stamp = crate::frame::now_ns();
+        self.refresh(stamp.0);
         let n = self.cams.len();
         let mut refs: [Option<&PolarScan>; msg::MAX_CAMERAS] = [None; msg::MAX_CAMERAS];
         let mut mask = 0u32;
@@ -335,7 +340,7 @@ impl DaemonSink {
         }
         let fused = &self.fused;
         let bins = self.bins;
-        let r = self.publisher.publish_freespace(|f| {
+        let r = self.publisher.publish_freespace_at(Some(stamp), |f| {
             f.header.flags = fl;
             f.header.camera_mask = mask;
             f.header.capture_monotonic_ns = cap_mono;
@@ -757,6 +762,34 @@ mod tests {
             (flags::OK, bin_kind::VIEW_LIMIT, 2.0)
         );
         assert_eq!(sink.latency.count(), 1);
+    }
+
+    #[test]
+    fn a_camera_that_passes_its_timeout_before_the_freespace_is_stamped_is_not_in_it() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("stamp");
+        // Fresh on arrival, 5 ms before its timeout ...
+        let meta = meta_captured_ago(TIMEOUT_NS - 5_000_000);
+        assert_eq!(sink.deliver(0, &meta, &result), Delivery::Published);
+        let judged_at = monotonic_ns();
+        // ... and past it by the time a (preempted) sink publishes what it judged earlier.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        assert!(sink.publish_freespace(judged_at, 0));
+        let mut newest = None;
+        while let Some(sample) = subs.freespace.receive().unwrap() {
+            let h = sample.header;
+            if h.camera_mask & 1 != 0 {
+                let age = h.publish_monotonic_ns - meta.capture_monotonic_ns;
+                assert!(age <= TIMEOUT_NS, "claims the camera at {age} ns old");
+            }
+            newest = Some((h.camera_mask, h.flags, sample.kinds[SEEN_BIN]));
+        }
+        let (mask, fl, kind) = newest.expect("a freespace message was published");
+        assert_eq!(
+            mask, 0,
+            "the camera is past its timeout at the message's publish time"
+        );
+        assert_eq!(fl & flags::STALE, flags::STALE);
+        assert_eq!(kind, bin_kind::UNKNOWN);
     }
 
     #[test]

@@ -33,7 +33,8 @@
 //! # What the publisher fills in
 //! [`Publisher::publish_mask`] / [`Publisher::publish_freespace`] loan the sample in shared
 //! memory, zero it in place (no 16 KB stack copy), let the caller's closure fill it, then set `version`, `sequence` (0, 1, 2, … per service and per daemon
-//! run), `publish_monotonic_ns`/`publish_realtime_ns` (just before sending) and, for
+//! run), `publish_monotonic_ns`/`publish_realtime_ns` (just before sending; for the daemon's
+//! freespace, the instant it judged the cameras' freshness, microseconds before) and, for
 //! per-camera messages, `camera_index` and `camera_id`. Everything else — capture times,
 //! flags, `camera_mask`, the payload — is the caller's. The sequence restarts at 0 when the
 //! daemon restarts; subscribers treat a sequence that goes backwards as a restart, not a gap.
@@ -288,9 +289,10 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, U: Debug + ZeroCopyS
     }
 }
 
-/// Stamps the publisher-owned header fields.
-fn stamp(h: &mut msg::Header, sequence: u64) {
-    let (mono, real) = crate::frame::now_ns();
+/// Stamps the publisher-owned header fields: the publish times are `at` (monotonic,
+/// realtime) or, without it, now.
+fn stamp(h: &mut msg::Header, sequence: u64, at: Option<(u64, u64)>) {
+    let (mono, real) = at.unwrap_or_else(crate::frame::now_ns);
     h.version = msg::FORMAT_VERSION;
     h.sequence = sequence;
     h.publish_monotonic_ns = mono;
@@ -302,6 +304,7 @@ fn send_typed<S: Service, T: Debug + ZeroCopySend + ZeroIsValid + 'static>(
     fill: impl FnOnce(&mut T),
     header: impl FnOnce(&mut T) -> &mut msg::Header,
     extra: impl FnOnce(&mut T),
+    at: Option<(u64, u64)>,
 ) -> Result<u64, PublishError> {
     let mut sample = ch.port.loan_uninit().map_err(|source| PublishError::Loan {
         service: ch.name.clone(),
@@ -319,7 +322,7 @@ fn send_typed<S: Service, T: Debug + ZeroCopySend + ZeroIsValid + 'static>(
     let payload = sample.payload_mut();
     fill(payload);
     extra(payload);
-    stamp(header(payload), sequence);
+    stamp(header(payload), sequence, at);
     sample.send().map_err(|source| PublishError::Send {
         service: ch.name.clone(),
         source,
@@ -549,6 +552,7 @@ impl<S: Service> Publisher<S> {
                 m.header.camera_index = camera as u32;
                 m.camera_id = id;
             },
+            None,
         )
     }
 
@@ -563,11 +567,26 @@ impl<S: Service> Publisher<S> {
         &mut self,
         fill: impl FnOnce(&mut Freespace),
     ) -> Result<u64, PublishError> {
+        self.publish_freespace_at(None, fill)
+    }
+
+    /// [`Publisher::publish_freespace`] with the publish times `at` (monotonic, realtime)
+    /// instead of now: the daemon stamps the instant it judged each camera's freshness, so
+    /// no camera in the message is older than its timeout at the message's own publish time.
+    ///
+    /// # Errors
+    /// As [`Publisher::publish_freespace`].
+    pub fn publish_freespace_at(
+        &mut self,
+        at: Option<(u64, u64)>,
+        fill: impl FnOnce(&mut Freespace),
+    ) -> Result<u64, PublishError> {
         send_typed(
             &mut self.freespace,
             fill,
             |f| &mut f.header,
             |f| f.header.camera_index = u32::MAX,
+            at,
         )
     }
 
@@ -613,7 +632,7 @@ impl<S: Service> Publisher<S> {
         let sequence = ch.take_sequence();
         header.header.camera_index = camera as u32;
         header.camera_id = self.camera_id_fields[camera];
-        stamp(&mut header.header, sequence);
+        stamp(&mut header.header, sequence, None);
         *sample.user_header_mut() = header;
         sample.send().map_err(|source| PublishError::Send {
             service: ch.name.clone(),
