@@ -501,13 +501,15 @@ fn the_python_subscriber_decodes_the_same_values_as_the_rust_listener_for_each_s
             pub_dump.to_str().unwrap(),
         ],
     );
+    // Twice Python's count, so Rust's window covers Python's whole run even when Python
+    // starts late or misses samples (a buffer of 2, latest wins).
     let rust = listen(
         &prefix,
         &[
             "--cameras",
             "front,rear",
             "--count",
-            "200",
+            "400",
             "--duration",
             "100",
             "--dump",
@@ -1120,13 +1122,14 @@ fn the_daemon_process_feeds_listen_and_python_the_same_masks_and_freespace_in_or
     let rust_dump = dir.path().join("rust.jsonl");
     let py_dump = dir.path().join("python.jsonl");
     let grassd_run = daemon(&config, &["--service-prefix", &prefix]);
+    // Twice Python's count: Rust's window covers Python's run even when Python starts late.
     let rust = listen(
         &prefix,
         &[
             "--cameras",
             "front,rear",
             "--count",
-            "40",
+            "80",
             "--duration",
             "110",
             "--dump",
