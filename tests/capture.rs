@@ -764,6 +764,7 @@ mod aravis_fake {
             first = cam.next_frame(wait, &mut buf).expect("first frame");
         }
         std::thread::sleep(Duration::from_millis(500));
+        let resumed = grassd::frame::monotonic_ns();
         let behind = cam
             .next_frame(wait, &mut buf)
             .expect("frame after the pause")
@@ -772,19 +773,24 @@ mod aravis_fake {
             behind.superseded >= 2,
             "the queue held several frames, only the newest is delivered: {behind:?}"
         );
-        // The next frame was captured after the pause, not one of the queued ones: younger
-        // than 250 ms. The 6 buffers filled within 200 ms of the pause's start, so
-        // the frames that waited are all at least 300 ms old.
+        // The next frame was captured after the pause, not one of the queued ones. The 6
+        // buffers filled within 200 ms of the pause's start, so the frames that waited were
+        // captured at least 300 ms before the reading resumed; a fresh one at most a frame
+        // period before. Judged against the resume, not against now, so a slow test thread
+        // after the skip cannot make a fresh frame look old; a buffer that loopback packet
+        // loss left incomplete (`Corrupt`) is skipped, as the pipeline does.
         let next = loop {
-            if let Some(m) = cam.next_frame(wait, &mut buf).expect("frame after") {
-                break m;
+            match cam.next_frame(wait, &mut buf) {
+                Ok(Some(m)) => break m,
+                Ok(None) => {}
+                Err(e) if matches!(e.kind, grassd::capture::CaptureErrorKind::Corrupt { .. }) => {}
+                Err(e) => panic!("frame after the skip: {e}"),
             }
         };
-        let age_ms =
-            grassd::frame::monotonic_ns().saturating_sub(next.capture_monotonic_ns) as f64 / 1e6;
+        let before_resume_ms = resumed.saturating_sub(next.capture_monotonic_ns) as f64 / 1e6;
         assert!(
-            age_ms < 250.0,
-            "the frame after the skip is {age_ms} ms old: {next:?}"
+            before_resume_ms < 150.0,
+            "the frame after the skip was captured {before_resume_ms} ms before reading resumed: {next:?}"
         );
         cam.stop().unwrap();
     }
