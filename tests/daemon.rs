@@ -504,7 +504,14 @@ fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_publishe
     let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
     let mut daemon = Daemon::spawn(&cfg, &[]);
     let w = Duration::from_secs(60);
-    // Front masks before and after a gap of at least the disconnect.
+    // The daemon logged front's reconnection, and front masks resumed after a gap of at least
+    // the disconnect. The log is what proves the reopen: a gap alone could be a stalled host.
+    let reconnected = || {
+        daemon
+            .log()
+            .lines()
+            .any(|l| l.contains("camera reconnected") && l.contains("front"))
+    };
     let reopened = |masks: &[MaskRec]| {
         let caps: Vec<u64> = masks
             .iter()
@@ -516,10 +523,10 @@ fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_publishe
             .is_some_and(|g| caps.len() >= g + 5)
     };
     collector.wait_until(
-        "front masks resuming after the disconnect",
+        "front reconnected and its masks resuming after the disconnect",
         w,
         &daemon,
-        |_, m| reopened(m),
+        |_, m| reopened(m) && reconnected(),
     );
     daemon.sigterm();
     let status = daemon.wait(Duration::from_secs(20));
