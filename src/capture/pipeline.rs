@@ -38,9 +38,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{
-    bounded, Receiver, RecvTimeoutError, Select, Sender, TryRecvError, TrySendError,
-};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Select, Sender, TrySendError};
 use tracing::{debug, error, info, info_span, trace, warn};
 
 use super::stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
@@ -893,6 +891,22 @@ impl Capture {
     }
 }
 
+/// Takes a frame from camera `announced`, or else from the first of the other `n - 1` cameras,
+/// in turn from `start`, that has one: every camera is tried once. A token can outlive its
+/// frame (a full queue dropped it) while another camera's frame has no token (a full token
+/// channel refused it); a search that skipped a camera would use up the token and leave that
+/// frame waiting for a later one.
+fn take_announced_or_any<T>(
+    announced: usize,
+    start: usize,
+    n: usize,
+    mut take: impl FnMut(usize) -> Option<T>,
+) -> Option<(usize, T)> {
+    std::iter::once(announced)
+        .chain((0..n).map(|k| (start + k) % n).filter(|&c| c != announced))
+        .find_map(|c| take(c).map(|f| (c, f)))
+}
+
 struct Worker<O> {
     stats: Vec<Arc<CameraStats>>,
     abort: Arc<AtomicBool>,
@@ -916,17 +930,7 @@ impl<O: Send + 'static> Worker<O> {
                 Err(RecvTimeoutError::Disconnected) => break,
             };
             // The announced camera's oldest frame, or any camera's if a drop took it.
-            let mut got = None;
-            for k in 0..n {
-                let c = if k == 0 { cam } else { (next + k) % n };
-                match self.frame_rx[c].try_recv() {
-                    Ok(f) => {
-                        got = Some((c, f));
-                        break;
-                    }
-                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => {}
-                }
-            }
+            let got = take_announced_or_any(cam, next, n, |c| self.frame_rx[c].try_recv().ok());
             next = (next + 1) % n;
             if let Some((c, f)) = got {
                 self.handle(processor, c, f);
@@ -1060,6 +1064,37 @@ fn deliver_loop<S: ResultSink>(
 mod tests {
     use super::*;
     use crate::capture::replay::ReplayConfig;
+
+    #[test]
+    fn a_worker_whose_token_finds_no_frame_tries_every_other_camera_once() {
+        for n in 1..=5 {
+            for announced in 0..n {
+                for start in 0..n {
+                    let mut tried = Vec::new();
+                    let got = take_announced_or_any(announced, start, n, |c| {
+                        tried.push(c);
+                        None::<()>
+                    });
+                    assert!(got.is_none());
+                    assert_eq!(tried[0], announced, "the announced camera comes first");
+                    let mut sorted = tried.clone();
+                    sorted.sort_unstable();
+                    assert_eq!(
+                        sorted,
+                        (0..n).collect::<Vec<_>>(),
+                        "{n} cameras, token for {announced}, from {start}: tried {tried:?}"
+                    );
+                    // The only camera with a frame is found wherever it is.
+                    for holder in 0..n {
+                        let got = take_announced_or_any(announced, start, n, |c| {
+                            (c == holder).then_some(c * 10)
+                        });
+                        assert_eq!(got, Some((holder, holder * 10)));
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn reopen_waits_double_from_initial_up_to_max_and_start_over_once_streaming() {
