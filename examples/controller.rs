@@ -128,7 +128,7 @@ fn free_range_ahead(f: &Freespace) -> Option<(f32, f32)> {
             continue;
         }
         let (range, near) = (f.ranges[i], f.near_limits[i]);
-        if f.kinds[i] == bin_kind::UNKNOWN || !range.is_finite() {
+        if !bin_kind::is_seen(f.kinds[i]) || !range.is_finite() {
             return None;
         }
         // A near limit that is not a number: count the whole bin as unseen.

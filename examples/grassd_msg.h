@@ -53,6 +53,9 @@
 #define GRASSD_BIN_UNKNOWN 0u    /* no fresh data: range is NaN; do not drive there */
 #define GRASSD_BIN_OBSTACLE 1u   /* an obstacle (anything not verified as grass) at range */
 #define GRASSD_BIN_VIEW_LIMIT 2u /* grass seen up to range, unknown beyond */
+/* Only OBSTACLE and VIEW_LIMIT bins were seen; any other value (UNKNOWN, or one this header
+ * does not define: a corrupt sample) is unseen, and not free. */
+#define GRASSD_BIN_IS_SEEN(kind) ((kind) == GRASSD_BIN_OBSTACLE || (kind) == GRASSD_BIN_VIEW_LIMIT)
 
 /* grassd_frame_header.format */
 #define GRASSD_PIXEL_RGB8 1u

@@ -5,9 +5,10 @@
     python3 examples/python_subscriber.py --prefix grassd --cameras front --count 100
 
 It follows `<prefix>/freespace` and `<prefix>/<camera>/mask`, prints one line per second and
-service (for the freespace, what a controller may take from the latest sample by the rules of
-examples/controller.rs: no free range from a sample older than --deadline-ms or with an
-UNKNOWN bin, and the near limit with the range), and with `--dump FILE` writes one JSON line per sample in the format of
+service (for the freespace, what a controller may take from the latest sample at the time of
+the line, by the rules of examples/controller.rs: no free range from a sample captured longer
+ago than --deadline-ms or with a bin that was not seen, and the near limit with the range), and
+with `--dump FILE` writes one JSON line per sample in the format of
 `grassd::publish::dump` (the same fields and FNV-1a checksums `grassd listen --dump` writes), so
 tests can compare what Python decoded with what Rust decoded for the same sequence numbers.
 
@@ -206,28 +207,46 @@ def freespace_record(service: str, f: Freespace, rx_ns: int) -> dict:
     return rec
 
 
-def free_summary(f: Freespace, rx_ns: int, deadline_ms: int) -> str:
-    """What a controller may take from one freespace, by the rules of examples/controller.rs:
-    nothing when it is not fresh (never captured, or captured longer ago than the deadline:
-    the daemon may be stuck, behind or its cameras down); "?" when any bin is UNKNOWN (a
-    bearing that was not seen is not free); else the nearest range, with the farthest near
-    limit (nearer than that the rig does not see: what is there was seen on the way in)."""
-    cap = f.header.capture_monotonic_ns
-    if cap == 0:
+class FreeView:
+    """What a controller keeps of one freespace: a copy, since the sample's memory goes back to
+    the publisher once it is released."""
+
+    def __init__(self, f: Freespace):
+        n = min(f.bin_count, MAX_BINS)
+        self.capture_ns = f.header.capture_monotonic_ns
+        self.flags = f.header.flags
+        self.ranges = f.ranges[:n]
+        self.near_limits = f.near_limits[:n]
+        self.kinds = f.kinds[:n]
+
+
+def is_seen(kind: int) -> bool:
+    """Only OBSTACLE and VIEW_LIMIT bins were seen; UNKNOWN, or a kind this mirror does not
+    define (a corrupt sample), is not free."""
+    return kind in (KIND_OBSTACLE, KIND_VIEW_LIMIT)
+
+
+def free_summary(v: FreeView, now_ns: int, deadline_ms: int) -> str:
+    """What a controller may take from its latest freespace at `now_ns`, by the rules of
+    examples/controller.rs: nothing when it is not fresh now (never captured, or captured
+    longer ago than the deadline: the daemon may be stuck, behind, gone or its cameras down);
+    "?" when any bin was not seen (a bearing that was not seen is not free); else the nearest
+    range, with the farthest near limit (nearer than that the rig does not see: what is there
+    was seen on the way in). Judged again at every use: a sample fresh when it arrived is not
+    fresh a second later."""
+    if v.capture_ns == 0:
         return "none: nothing captured yet"
-    age_ms = (rx_ns - cap) / 1e6
+    age_ms = (now_ns - v.capture_ns) / 1e6
     if age_ms > deadline_ms:
         return f"none: captured {age_ms:.0f} ms ago, past the {deadline_ms} ms deadline"
-    fresh = f"captured {age_ms:.0f} ms ago, flags {f.header.flags:#x}"
-    n = min(f.bin_count, MAX_BINS)
-    unknown = sum(1 for i in range(n)
-                  if f.kinds[i] == KIND_UNKNOWN or not math.isfinite(f.ranges[i]))
+    fresh = f"captured {age_ms:.0f} ms ago, flags {v.flags:#x}"
+    n = len(v.ranges)
+    unknown = sum(1 for k, r in zip(v.kinds, v.ranges) if not is_seen(k) or not math.isfinite(r))
     if n == 0 or unknown:
         return f"? ({unknown} of {n} bins unknown), {fresh}"
-    nearest = min(f.ranges[i] for i in range(n))
+    nearest = min(v.ranges)
     # A near limit that is not a number: the whole bin counts as unseen.
-    blind = max(f.near_limits[i] if math.isfinite(f.near_limits[i]) else f.ranges[i]
-                for i in range(n))
+    blind = max(near if math.isfinite(near) else r for near, r in zip(v.near_limits, v.ranges))
     return f"{nearest:.2f} m (unseen nearer than {blind:.2f} m), {fresh}"
 
 
@@ -242,6 +261,7 @@ class Follow:
         self.gaps = 0
         self.last_rx = None
         self.silent = False
+        self.last_free = None
 
     def connect(self, node) -> bool:
         if self.subscriber is not None:
@@ -324,9 +344,9 @@ def main() -> int:
                                else freespace_record(fo.name, msg, rx_ns))
                         dump.write(json.dumps(rec, sort_keys=True) + "\n")
                     if fo.payload is Freespace:
-                        # A controller judges freshness by capture time (the same
-                        # CLOCK_MONOTONIC as here), not by arrival.
-                        fo.last_min = free_summary(msg, rx_ns, args.deadline_ms)
+                        # Kept, and judged when used: a controller judges freshness by
+                        # capture time (the same CLOCK_MONOTONIC as here), not by arrival.
+                        fo.last_free = FreeView(msg)
                     sample.delete()
             now = time.monotonic()
             for fo in follows:
@@ -336,7 +356,10 @@ def main() -> int:
                     print(f"silent: {fo.name} no sample for {args.silent_ms} ms", flush=True)
             if now - last_report >= 1.0:
                 for fo in follows:
-                    extra = f"  free {fo.last_min}" if hasattr(fo, "last_min") else ""
+                    extra = ""
+                    if fo.last_free is not None:
+                        now_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+                        extra = f"  free {free_summary(fo.last_free, now_ns, args.deadline_ms)}"
                     print(f"{fo.name}  {fo.interval_count / (now - last_report):.1f} Hz  "
                           f"gaps {fo.gaps}{extra}", flush=True)
                     fo.interval_count = 0

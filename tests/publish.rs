@@ -718,6 +718,47 @@ fn the_python_subscriber_takes_no_free_range_from_a_late_freespace() {
     }
 }
 
+/// The Python subscriber judges its latest freespace again at every report: once the
+/// publisher is gone, the free range it reported while samples flowed turns to none.
+#[test]
+fn the_python_subscriber_takes_no_free_range_once_its_latest_freespace_ages_past_the_deadline() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    let prefix = unique_prefix("pyage");
+    let mut cmd = Command::new(python());
+    cmd.arg(python_subscriber()).args([
+        "--prefix",
+        &prefix,
+        "--timeout",
+        "6",
+        "--deadline-ms",
+        "200",
+    ]);
+    let python = Proc::spawn("python_subscriber.py", &mut cmd);
+    let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "150"]);
+    let (ok, _) = publisher.finish();
+    assert!(ok, "fake_publisher failed");
+    let (ok, lines) = python.finish();
+    assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
+    let reports: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.starts_with(&format!("{prefix}/freespace ")) && l.contains(" free "))
+        .collect();
+    assert!(
+        reports
+            .iter()
+            .any(|l| l.contains("unseen nearer than") || l.contains("bins unknown")),
+        "no free range while samples flowed:\n{}",
+        lines.join("\n")
+    );
+    let last = reports.last().expect("a freespace report");
+    assert!(
+        last.contains("free none: captured") && last.contains("past the 200 ms deadline"),
+        "the last report, seconds after the publisher ended: {last}"
+    );
+}
+
 #[test]
 fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale() {
     let prefix = unique_prefix("ctl");
@@ -1375,6 +1416,11 @@ fn the_c_header_mirrors_the_rust_message_layout() {
     ];
     for (name, value) in consts {
         expected.push(format!("{name} {value}"));
+    }
+    // The header's seen test agrees with the crate's, on every defined kind and on undefined ones.
+    for kind in [0u8, 1, 2, 3, 255] {
+        let seen = grassd::msg::bin_kind::is_seen(kind) as u64;
+        expected.push(format!("GRASSD_BIN_IS_SEEN({kind}) {seen}"));
     }
     // SAFETY: `type_name` only returns a static string; its `unsafe` is the promise that every
     // language's definition has the same layout, which this test checks.

@@ -341,7 +341,7 @@ fn sector_minimums(f: &Freespace, n: usize, out: &mut Vec<Option<(f32, bool)>>) 
         let bearing = f.angle_min + (i as f32 + 0.5) * f.angle_increment;
         let s = ((bearing + w / 2.0).rem_euclid(2.0 * PI) / w) as usize % n;
         let (kind, r) = (f.kinds[i], f.ranges[i]);
-        if kind == bin_kind::UNKNOWN || !r.is_finite() {
+        if !bin_kind::is_seen(kind) || !r.is_finite() {
             out[s] = None;
         } else if let Some(cur) = out[s] {
             if r < cur.0 {

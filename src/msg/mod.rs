@@ -131,6 +131,12 @@ pub mod bin_kind {
     pub const OBSTACLE: u8 = 1;
     /// Grass seen up to `range`, the far edge of the visible ground; unknown beyond.
     pub const VIEW_LIMIT: u8 = 2;
+
+    /// Whether a bin of this kind was seen: only [`OBSTACLE`] and [`VIEW_LIMIT`]. Every other
+    /// value, [`UNKNOWN`] or one this version does not define (a corrupt sample), is unseen.
+    pub const fn is_seen(kind: u8) -> bool {
+        matches!(kind, OBSTACLE | VIEW_LIMIT)
+    }
 }
 
 /// Common header at the start of every message.
@@ -307,6 +313,12 @@ mod tests {
     //! pins. `examples/python_subscriber.py` checks the same offsets on its ctypes mirror.
     use super::*;
     use core::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn only_obstacle_and_view_limit_bins_are_seen() {
+        let seen: Vec<u8> = (0..=u8::MAX).filter(|&k| bin_kind::is_seen(k)).collect();
+        assert_eq!(seen, [bin_kind::OBSTACLE, bin_kind::VIEW_LIMIT]);
+    }
 
     #[test]
     fn layout_is_pinned() {
