@@ -422,16 +422,13 @@ fn bayer_fast(
     }
 }
 
-/// MJPEG: decode with the strict JPEG decoder ([`crate::frame::jpeg_decoder`]) straight into
-/// `dst`. The decoder keeps
-/// internal buffers of its own, so this path allocates per frame (MJPEG cameras are the
-/// exception to the zero-allocation rule; raw formats are preferred on the mower).
+/// MJPEG: decode with the strict JPEG decoder ([`crate::frame::decode_jpeg_into`]) straight
+/// into `dst`. The decoder keeps internal buffers of its own, so this path allocates per frame
+/// (MJPEG cameras are the exception to the zero-allocation rule; raw formats are preferred on
+/// the mower).
 fn mjpeg(width: usize, height: usize, src: &[u8], dst: &mut [u8]) -> Result<(), ConvertError> {
     let jpeg_err = |reason: String| ConvertError::Jpeg { reason };
-    // A short frame (the driver cut it) would decode with a grey tail: refused, as for files.
-    crate::frame::check_jpeg_complete(std::path::Path::new("frame"), src)
-        .map_err(|e| jpeg_err(e.to_string()))?;
-    let (mut dec, w, h) = crate::frame::jpeg_decoder(src).map_err(jpeg_err)?;
+    let (w, h) = crate::frame::jpeg_size(src).map_err(jpeg_err)?;
     if (w, h) != (width, height) {
         return Err(ConvertError::JpegSize {
             width,
@@ -440,8 +437,9 @@ fn mjpeg(width: usize, height: usize, src: &[u8], dst: &mut [u8]) -> Result<(), 
             got_height: h,
         });
     }
-    dec.decode_into(&mut dst[..width * height * 3])
-        .map_err(|e| jpeg_err(e.to_string()))
+    // A short frame (the driver cut it, or lost packets) would decode with a made-up tail:
+    // refused, as for files.
+    crate::frame::decode_jpeg_into(src, &mut dst[..width * height * 3]).map_err(jpeg_err)
 }
 
 #[cfg(test)]

@@ -292,19 +292,20 @@ impl ReplaySource {
                             source,
                         })
                     })?;
-                let img = crate::frame::decode_rgb(p, &bytes)
+                // The size from the header first: a small file may claim a huge image.
+                let (w, h) = crate::frame::image_size(p, &bytes)
                     .map_err(|source| err(CaptureErrorKind::Image { source }))?;
-                if (img.width, img.height) != (width, height) {
+                if (w, h) != (width, height) {
                     return Err(cfg_err(
                         "dir/images",
                         format!(
-                            "{} is {}x{}, the camera's frames are {width}x{height}",
+                            "{} is {w}x{h}, the camera's frames are {width}x{height}",
                             p.display(),
-                            img.width,
-                            img.height
                         ),
                     ));
                 }
+                let img = crate::frame::decode_rgb(p, &bytes)
+                    .map_err(|source| err(CaptureErrorKind::Image { source }))?;
                 frames.push(Frame {
                     width: img.width,
                     height: img.height,
