@@ -435,6 +435,45 @@ fn train_on_patch_folders_leaves_the_frame_network_out_unless_asked() {
 }
 
 #[test]
+fn frames_too_small_for_the_network_are_bad_input_naming_the_frame_and_train_without_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    for i in 0..6 {
+        let d = data.join(format!("f{i}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let (img, mask) = synthetic_frame(12, 40, 3 + i);
+        frame::save_rgb_png(&d.join("rgb.png"), &img).unwrap();
+        frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    }
+    let out = dir.path().join("m.json");
+    let args = [
+        "train",
+        "--data",
+        s(&data),
+        "--block",
+        "4",
+        "--out",
+        s(&out),
+    ];
+    let net = [&args[..], &["--net-epochs", "1", "--net-members", "1"]].concat();
+    assert_bad_input(
+        &net,
+        &[
+            "rgb.png: 12x40 is too small to train the network on",
+            "at least 16x16",
+        ],
+    );
+    let o = grassd(&[&args[..], &["--no-network"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(Model::load(&out)
+        .unwrap()
+        .classifier
+        .unwrap()
+        .network
+        .is_none());
+}
+
+#[test]
 fn a_mask_of_the_wrong_size_is_bad_input_naming_the_mask() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("data").join("f1");

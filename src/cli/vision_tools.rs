@@ -771,10 +771,11 @@ mod learned {
             if network {
                 set.set_network_input(network_frame(&l, block, stride).ok_or_else(|| {
                     bad(format!(
-                        "{}: {w}x{h} is too small for the network (at least {}x{} pixels)",
+                        "{}: {w}x{h} is too small to train the network on (at least {}x{} \
+                         pixels: one cell of its output; or train with --no-network)",
                         s.image.display(),
-                        net::IN_SCALE,
-                        net::IN_SCALE
+                        net::OUT_SCALE,
+                        net::OUT_SCALE
                     ))
                 })?);
             }
@@ -824,9 +825,12 @@ mod learned {
     }
 
     /// The network's input and dense target of one loaded frame; `None` when the frame is
-    /// smaller than one input tile.
+    /// smaller than one cell of the network's output (its target would be empty).
     fn network_frame(l: &dataset::Loaded, block: usize, stride: usize) -> Option<NetFrame> {
         let (w, h) = (l.image.width, l.image.height);
+        if w < net::OUT_SCALE || h < net::OUT_SCALE {
+            return None;
+        }
         let target = match &l.truth {
             dataset::Truth::Mask(m) => net::Target::from_mask(&m.data, w, h),
             dataset::Truth::Whole { grass } => {

@@ -849,7 +849,7 @@ impl Target {
 
     fn mirrored(&self) -> Target {
         let flip = |v: &[f32]| -> Vec<f32> {
-            v.chunks_exact(self.w)
+            v.chunks_exact(self.w.max(1))
                 .flat_map(|row| row.iter().rev().copied())
                 .collect()
         };
