@@ -254,6 +254,45 @@ fn bad_calibration_files_are_refused_naming_the_file_and_the_field() {
     .is_err());
 }
 
+/// A calibration file built to make the parser slow (brackets nested thousands deep, or just
+/// big) is refused at once, naming the file; a real camera_info nests one deep.
+#[test]
+fn a_calibration_file_nested_deep_or_too_big_is_refused_before_parsing() {
+    let dir = tempfile::tempdir().unwrap();
+    let real =
+        std::fs::read_to_string(fixtures().join("calibration/dfk21af04_front.yaml")).unwrap();
+    let nested = dir.path().join("nested.yaml");
+    let n = 15_000;
+    std::fs::write(
+        &nested,
+        format!("image_width: {}{}\n{real}", "[".repeat(n), "]".repeat(n)),
+    )
+    .unwrap();
+    let msg = CameraCalibration::load_camera_info_yaml(&nested)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("nested.yaml") && msg.contains("nested 15000 deep"),
+        "{msg}"
+    );
+    // Brackets in quotes and comments do not count.
+    let quoted = dir.path().join("quoted.yaml");
+    let deep = "[".repeat(40);
+    let named = real.replace(
+        "camera_name: dfk21af04_front",
+        &format!("camera_name: \"{deep}\" # {deep}"),
+    );
+    assert_ne!(named, real);
+    std::fs::write(&quoted, format!("# {deep}\n{named}")).unwrap();
+    CameraCalibration::load_camera_info_yaml(&quoted).unwrap();
+    let big = dir.path().join("big.yaml");
+    std::fs::write(&big, format!("{real}\n#{}\n", "x".repeat(70_000))).unwrap();
+    let msg = CameraCalibration::load_camera_info_yaml(&big)
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("big.yaml"), "{msg}");
+}
+
 // ---------------------------------------------------------------------------------------
 // (3) six-camera fusion
 

@@ -257,6 +257,15 @@ impl CameraCalibration {
     /// file and the field.
     pub fn load_camera_info_yaml(path: &Path) -> Result<Intrinsics, GeometryError> {
         let text = read_text(path)?;
+        // The YAML parser's time grows with the square of the nesting: refused before it.
+        if let Some(depth) = flow_nesting_over(&text, MAX_FLOW_NESTING) {
+            return Err(GeometryError::Parse {
+                path: path.to_owned(),
+                reason: format!(
+                    "brackets nested {depth} deep, more than the {MAX_FLOW_NESTING} a calibration may have (camera_info needs 1)"
+                ),
+            });
+        }
         let y: CameraInfoYaml = serde_yaml::from_str(&text).map_err(|e| GeometryError::Parse {
             path: path.to_owned(),
             reason: e.to_string(),
@@ -347,12 +356,42 @@ impl CameraCalibration {
         Ok(intr)
     }
 }
+/// The largest calibration file read: a camera_info YAML or intrinsics TOML is under 2 KB.
+const MAX_CALIBRATION_FILE: u64 = 64 << 10;
+
+/// The deepest `[`/`{` nesting a calibration's YAML may have.
+const MAX_FLOW_NESTING: usize = 16;
+
+/// How deep `[`/`{` brackets outside quotes and comments nest in `text`, when deeper than
+/// `max` (else `None`).
+fn flow_nesting_over(text: &str, max: usize) -> Option<usize> {
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for line in text.lines() {
+        let mut quote = None;
+        let mut prev = ' ';
+        for c in line.chars() {
+            match (quote, c) {
+                (None, '#') if prev.is_whitespace() => break,
+                (None, '"' | '\'') => quote = Some(c),
+                (Some('"'), '"') if prev != '\\' => quote = None,
+                (Some('\''), '\'') => quote = None,
+                (None, '[' | '{') => {
+                    depth += 1;
+                    deepest = deepest.max(depth);
+                }
+                (None, ']' | '}') => depth = depth.saturating_sub(1),
+                _ => {}
+            }
+            prev = c;
+        }
+    }
+    (deepest > max).then_some(deepest)
+}
+
 /// A calibration file's text (bounded, a regular file), the error naming the file.
 fn read_text(path: &Path) -> Result<String, GeometryError> {
-    crate::frame::read_input_text(path, crate::frame::MAX_TEXT_FILE).map_err(|error| {
-        GeometryError::Read {
-            path: path.to_owned(),
-            error,
-        }
+    crate::frame::read_input_text(path, MAX_CALIBRATION_FILE).map_err(|error| GeometryError::Read {
+        path: path.to_owned(),
+        error,
     })
 }
