@@ -287,23 +287,22 @@ fn in_current_element(
     array_counts: &HashMap<String, usize>,
     nested_only: bool,
 ) -> String {
-    let mut best: Option<(&str, usize)> = None;
-    for (array, count) in array_counts.iter() {
-        if let Some(rest) = name.strip_prefix(array.as_str()) {
-            if ((rest.is_empty() && !nested_only) || rest.starts_with('.'))
-                && best.is_none_or(|(b, _)| b.len() < array.len())
-            {
-                best = Some((array.as_str(), *count));
+    // The longest array whose name is `name` or a dotted prefix of it: looked up prefix by
+    // prefix (a few per header), not by scanning every array seen so far.
+    let mut end = name.len();
+    let mut whole = true;
+    loop {
+        let prefix = &name[..end];
+        if !(whole && nested_only) {
+            if let Some(&count) = array_counts.get(prefix) {
+                return format!("{prefix}[{}]{}", count.saturating_sub(1), &name[end..]);
             }
         }
-    }
-    match best {
-        Some((array, count)) => format!(
-            "{array}[{}]{}",
-            count.saturating_sub(1),
-            &name[array.len()..]
-        ),
-        None => name.to_owned(),
+        whole = false;
+        match prefix.rfind('.') {
+            Some(dot) => end = dot,
+            None => return name.to_owned(),
+        }
     }
 }
 
