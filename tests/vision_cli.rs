@@ -160,6 +160,22 @@ fn a_block_larger_than_the_image_is_bad_input_naming_the_image() {
     );
 }
 
+#[test]
+fn a_frame_of_one_block_is_named_as_the_likely_cause_when_a_model_calls_it_all_grass() {
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = dir.path().join("tiny.png");
+    frame::save_rgb_png(&tiny, &synthetic_frame(31, 31, 5).0).unwrap();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/models/trees.json");
+    assert_bad_input(
+        &["segment", s(&tiny), "--model", model],
+        &[
+            "trees.json",
+            "calls every block grass",
+            "the 31x31 frame holds only 1 block(s) of 31 px",
+        ],
+    );
+}
+
 /// Grass-like texture on the left (noisy green), flat grey obstacle on the right, an ignored
 /// stripe at the bottom.
 fn synthetic_frame(w: usize, h: usize, seed: u64) -> (RgbImage, GrayImage) {
@@ -375,6 +391,20 @@ fn eval_reads_paired_folders_and_class_patch_folders() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     // 64x64 with 31 px blocks: 2x2 cells per frame; no block is mostly ignored.
     assert_eq!(j["blocks"], 3 * 4);
+    // A mask folder that is not there is named as the folder, not as the first image's mask.
+    let gone = dir.path().join("no-such-masks");
+    assert_bad_input(
+        &[
+            "eval",
+            "--images",
+            s(&images),
+            "--masks",
+            s(&gone),
+            "--split",
+            "all",
+        ],
+        &["no-such-masks: cannot list folder"],
+    );
 
     let o = grassd(&[
         "eval",
@@ -653,6 +683,22 @@ fn calibrate_without_obstacle_blocks_is_bad_input_and_writes_nothing() {
             s(&out),
         ],
         &["no obstacle blocks"],
+    );
+    assert!(!out.exists());
+    // Masks of ignore only: said so, not "no obstacle blocks".
+    let ignored = dir.path().join("all-ignore");
+    frames_with_masks(&ignored, |m| m.data.fill(128));
+    assert_bad_input(
+        &[
+            "calibrate",
+            "--data",
+            s(&ignored),
+            "--model",
+            s(&fixture("models/default.json")),
+            "--out",
+            s(&out),
+        ],
+        &["no labelled block: every block is mostly ignore (128)"],
     );
     assert!(!out.exists());
 }

@@ -1341,6 +1341,11 @@ mod learned {
                 .unwrap_or(Path::new("?"))
                 .display()
         );
+        if side.labels.is_empty() {
+            return Err(bad(format!(
+                "{chosen_on}: no labelled block: every block is mostly ignore (128) in the masks"
+            )));
+        }
         if !side.labels.iter().any(|g| !g) {
             // The threshold is chosen on grass alone; what it passes of obstacles must be seen.
             return Err(bad(format!(

@@ -211,8 +211,15 @@ impl Intrinsics {
                     .undistort_within((u - self.cx) / self.fx, (v - self.cy) / self.fy, fold)
                     .is_none()
                 {
+                    let radial = [self.k1, self.k2, self.k3].iter().any(|&k| k != 0.0);
+                    let tangential = self.p1 != 0.0 || self.p2 != 0.0;
+                    let field = match (radial, tangential) {
+                        (true, false) => "k1/k2/k3",
+                        (false, true) => "p1/p2",
+                        _ => "k1/k2/k3/p1/p2",
+                    };
                     return Err(bad(
-                        "k1",
+                        field,
                         format!(
                             "the distortion (k1 {}, k2 {}, k3 {}, p1 {}, p2 {}) folds back inside the {}x{} image: the pixel at ({u}, {v}) is the image of no ray (the polynomial turns back at {:.1}° off axis); check the coefficients, the focal lengths and the image size the calibration was made for",
                             self.k1,
@@ -579,10 +586,19 @@ mod tests {
         let e = folding.validate("cal.toml").unwrap_err().to_string();
         assert!(
             e.contains("cal.toml")
-                && e.contains("`k1`")
+                && e.contains("`k1/k2/k3`")
                 && e.contains("folds back inside the 640x480 image"),
             "{e}"
         );
+        // Tangential terms alone that fold the image back are named as such.
+        let tangential = Intrinsics {
+            k1: 0.0,
+            p1: 1000.0,
+            p2: -1000.0,
+            ..folding
+        };
+        let e = tangential.validate("cal.toml").unwrap_err().to_string();
+        assert!(e.contains("`p1/p2`") && e.contains("folds back"), "{e}");
         // A milder lens on the same sensor turns back beyond its corners and is accepted;
         // inside the fold, undistorting inverts distorting.
         let mild = Intrinsics {

@@ -258,6 +258,8 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
 /// # Errors
 /// [`DatasetError`] when a folder cannot be listed, is empty, or an image has no mask.
 pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, DatasetError> {
+    // A mask folder that cannot be listed is named as such, not as each image's missing mask.
+    list_dir(masks)?;
     let mut out = Vec::new();
     for f in list_dir(images)? {
         if !(f.is_file() && is_image(&f)) {

@@ -227,8 +227,22 @@ impl Segmenter {
                 return Ok(());
             }
         }
+        // With a handful of blocks the frame-relative features compare a block with itself:
+        // then the frame, not the model, is the likelier cause.
+        let few = if grid.cols * grid.rows < 4 {
+            format!(
+                "; the {}x{} frame holds only {} block(s) of {} px, too few for the frame-relative \
+                 features: is the frame far smaller than the camera's?",
+                grid.width,
+                grid.height,
+                grid.cols * grid.rows,
+                grid.block
+            )
+        } else {
+            String::new()
+        };
         Err(VisionError::InvalidModel {
-            reason: "it calls every block grass, even in uniform black, grey and white frames: it tells nothing from grass (is its threshold below every score its classifier gives?)".into(),
+            reason: format!("it calls every block grass, even in uniform black, grey and white frames: it tells nothing from grass (is its threshold below every score its classifier gives?){few}"),
         })
     }
 

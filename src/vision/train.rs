@@ -121,8 +121,8 @@ impl GrassStats {
     pub fn apply(&self, base: &Model) -> Result<Model, String> {
         if self.blocks < 2 || self.centroid_x.n < 2 || self.hue_mean.n < 2 {
             return Err(format!(
-                "only {} pure grass blocks in the training split (need at least 2 with edges and hue)",
-                self.blocks
+                "{} pure grass blocks in the training split, of which {} have edge pixels and {} at least 2 coloured (not grey) pixels; the grass statistics need 2 blocks of each",
+                self.blocks, self.centroid_x.n, self.hue_mean.n
             ));
         }
         let mut m = base.clone();
