@@ -7,8 +7,9 @@
 //! Lifecycle: [`V4l2Source::open`] opens the node, sets the format, **reads back what the
 //! driver negotiated and refuses a mismatch** ("negotiated YUYV 320x240, config requires YUYV
 //! 640x480"), sets the frame rate and the exposure/gain/white-balance controls the device has.
-//! `start` maps the buffers and starts streaming; `next_frame` dequeues one buffer (the
-//! `v4l` stream re-queues the previous one; while a newer buffer is already done, it skips to
+//! `start` maps the buffers and starts streaming; `next_frame` waits for a filled buffer
+//! itself, then dequeues it (the `v4l` stream re-queues the previous one, which must not
+//! happen twice after a timeout; see `next_frame`); while a newer buffer is already done, it skips to
 //! that, at most buffers − 1 times, and reports the skipped ones as superseded), skips and
 //! reports buffers flagged as errors or
 //! empty, converts into the pooled [`FrameBuf`] and uses the driver timestamp
@@ -41,6 +42,11 @@ pub struct V4l2Source {
     stride: usize,
     device: Option<Device>,
     stream: Option<Stream<'static>>,
+    /// The stream's state as `v4l` cannot tell it: whether `next` has run since `start`
+    /// (buffers queued, streaming on), and whether this source holds the last buffer it
+    /// dequeued (the one `next` queues back first; after a timeout it is already queued).
+    streaming: bool,
+    holding: bool,
     /// Buffers skipped for a newer one but not yet reported (a skip whose next dequeue
     /// failed): added to the next delivered frame's `superseded`.
     pending_superseded: u32,
@@ -69,6 +75,8 @@ impl V4l2Source {
             stride: 0,
             device: None,
             stream: None,
+            streaming: false,
+            holding: false,
             pending_superseded: 0,
         };
         s.connect().map_err(|k| CaptureError::new(camera_id, k))?;
@@ -151,18 +159,43 @@ impl V4l2Source {
         CaptureError::new(&self.camera_id, kind)
     }
 
+    /// mmap buffers: at least 2, since this source holds one between frames.
+    fn buffers(&self) -> u32 {
+        self.cfg.buffers.unwrap_or(4).max(2)
+    }
+
     /// Drops the stream without letting `v4l`'s `Drop` panic on a failing STREAMOFF.
     fn drop_stream(&mut self) {
+        (self.streaming, self.holding) = (false, false);
         if let Some(mut s) = self.stream.take() {
             use v4l::io::traits::Stream as _;
-            if s.stop().is_err() {
-                // STREAMOFF failed (device gone): `Stream::drop` would call it again and panic
-                // on anything but ENODEV, so leak the mapping instead; the fd is closed with the
-                // device and the kernel frees the buffers.
-                std::mem::forget(s);
+            match s.stop() {
+                Ok(()) => {}
+                // Unplugged: `Stream::drop` and the buffers' own drop ignore ENODEV, so the
+                // mappings are unmapped and the fd closed as usual.
+                Err(e) if e.raw_os_error() == Some(libc::ENODEV) => {}
+                // Any other failure would make `Stream::drop` panic: leak the mapping
+                // instead (rare; the kernel frees it when the process exits).
+                Err(_) => std::mem::forget(s),
             }
         }
     }
+}
+
+/// Waits up to `timeout` for the capture fd to be readable or in error: true when the next
+/// dequeue will not wait (a filled buffer, or an error that dequeue reports, e.g. unplug);
+/// false on a timeout or an interrupted wait.
+fn readable_within(fd: std::os::raw::c_int, timeout: Duration) -> bool {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd, count 1.
+    #[allow(unsafe_code)]
+    let n = unsafe { libc::poll(&mut pfd, 1, ms) };
+    n > 0
 }
 
 /// Whether a filled buffer is waiting on the capture fd right now (POLLIN, not an error or
@@ -185,9 +218,10 @@ impl FrameSource for V4l2Source {
             self.connect().map_err(|k| self.err(k))?;
         }
         let dev = self.device.as_ref().expect("connected");
-        let stream = Stream::with_buffers(dev, Type::VideoCapture, self.cfg.buffers.unwrap_or(4))
+        let stream = Stream::with_buffers(dev, Type::VideoCapture, self.buffers())
             .map_err(|e| self.err(self.open_err("VIDIOC_REQBUFS/mmap", e)))?;
         self.stream = Some(stream);
+        (self.streaming, self.holding) = (false, false);
         Ok(())
     }
 
@@ -206,10 +240,37 @@ impl FrameSource for V4l2Source {
         let fd = stream.handle().fd();
         // At most this many skips per call, so a driver whose poll always says "ready" costs
         // frames, never the thread.
-        let max_skips = self.cfg.buffers.unwrap_or(4).saturating_sub(1);
+        let max_skips = self.cfg.buffers.unwrap_or(4).max(2) - 1;
         let mut skipped = 0u32;
+        // `v4l`'s `next` queues back the buffer it last dequeued, then waits. After a wait
+        // that timed out, that buffer is already queued, and queueing it again fails
+        // (EINVAL), which would read as a lost device at every slow frame. So once streaming,
+        // the wait is done here, before `next`, while the buffer is still held; and without a
+        // held buffer (the last wait timed out) the ready one is dequeued first, to be
+        // queued back by `next` and skipped for the one after.
+        if self.streaming {
+            if !readable_within(fd, timeout) {
+                return Ok(None);
+            }
+            if !self.holding {
+                if let Err(e) = stream.dequeue() {
+                    let reason = format!("VIDIOC_DQBUF: {e}");
+                    self.drop_stream();
+                    self.device = None;
+                    let skipped = std::mem::take(&mut self.pending_superseded);
+                    return Err(self
+                        .err(CaptureErrorKind::DeviceLost { reason })
+                        .with_superseded(skipped));
+                }
+                self.holding = true;
+                self.pending_superseded += 1;
+            }
+        }
         let (data, meta) = loop {
             let r = stream.next();
+            self.streaming = true;
+            // `next` queued the held buffer back (or, at the first call, every buffer).
+            self.holding = r.is_ok();
             match r {
                 // Another buffer is already done (this thread fell behind): skip to it, the
                 // stream queues this one back. Reported as superseded with what comes next
