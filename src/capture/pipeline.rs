@@ -593,9 +593,14 @@ struct Capture {
     backoff: Backoff,
 }
 
+/// How long a source must stream before its loss counts as new (the reopen backoff starts
+/// over) rather than as the same fault again.
+const STABLE_STREAM: Duration = Duration::from_secs(10);
+
 /// The wait between attempts to reopen a camera: `initial`, doubling after each failed
-/// attempt up to `max`, and back to `initial` once the camera streams. Exponential so a camera
-/// that is gone for good costs almost nothing; capped so one that comes back is found soon.
+/// attempt (or each loss soon after an open) up to `max`, and back to `initial` once the
+/// camera has streamed for [`STABLE_STREAM`]. Exponential so a camera that is gone for good
+/// costs almost nothing; capped so one that comes back is found soon.
 #[derive(Clone, Copy, Debug)]
 struct Backoff {
     initial: Duration,
@@ -684,6 +689,9 @@ impl Capture {
     fn capture(&mut self, sequence: &mut u64) {
         self.backoff.reset();
         let mut streaming = false;
+        // Since when the source has streamed: only a stream that lasted resets the backoff,
+        // so a device that opens and fails at once (a flaky link) is retried ever less often.
+        let mut streaming_since = Instant::now();
         let mut was_up = false;
         let mut spare: Option<FrameBuf> = None;
         let (w, h) = (self.spec.width, self.spec.height);
@@ -700,7 +708,7 @@ impl Capture {
                         }
                         was_up = true;
                         self.stats.set_state(CameraState::Up);
-                        self.backoff.reset();
+                        streaming_since = Instant::now();
                     }
                     Err(e) => {
                         self.stats.add_open_failure();
@@ -806,7 +814,9 @@ impl Capture {
                         self.stats.set_state(CameraState::Down);
                         self.stop_source();
                         streaming = false;
-                        self.backoff.reset();
+                        if streaming_since.elapsed() >= STABLE_STREAM {
+                            self.backoff.reset();
+                        }
                         let wait = self.backoff.next_delay();
                         if !self.sleep(wait) {
                             break;
@@ -1094,6 +1104,51 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A source that opens and is lost again at its next frame, four times: each reopen waits
+    /// twice as long as the one before (100 + 200 + 400 + 800 ms), where a backoff reset at
+    /// every successful open would wait 100 ms each time.
+    #[test]
+    fn a_source_lost_right_after_each_reopen_is_retried_ever_less_often() {
+        use crate::capture::replay::{Fault, FaultKind};
+        let f = raw(8, 4, 8);
+        let faults = (2..6)
+            .map(|n| Fault {
+                at_frame: Some(n),
+                at_ms: None,
+                kind: FaultKind::Disconnect { down_for_ms: 0 },
+            })
+            .collect();
+        let src = SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            faults,
+            ..Default::default()
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("a", 8, 4, src)],
+            workers: 1,
+            queue_depth: 16,
+            reopen_backoff_initial: Duration::from_millis(100),
+            reopen_backoff_max: Duration::from_secs(5),
+            ..Default::default()
+        };
+        let t0 = Instant::now();
+        let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
+        while p.stats()[0].state() != CameraState::Ended {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let took = t0.elapsed();
+        let r = p.stop(Duration::from_secs(5));
+        let s = &r.stats[0];
+        assert_eq!(s.reconnects, 4, "{s}");
+        assert!(s.accounted(), "{s}");
+        // Sleeps are never shorter than asked, so this holds on any host.
+        assert!(
+            took >= Duration::from_millis(1500),
+            "four quick losses reopened within {took:?}: the backoff did not grow"
+        );
     }
 
     #[test]
