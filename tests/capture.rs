@@ -705,6 +705,42 @@ mod aravis_fake {
         (v, r.stats[0].clone())
     }
 
+    /// A camera that refuses its configured pixel format (the fake camera has no BGR8) is
+    /// down at start and retried, as at run time: it does not stop the pipeline starting.
+    #[test]
+    fn a_camera_that_refuses_its_format_at_start_is_down_and_retried_not_fatal() {
+        let _one = one_fake_camera_at_a_time();
+        let _fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-TEST"));
+        let src = SourceConfig::Aravis(AravisConfig {
+            device: "127.0.0.1".into(),
+            pixel_format: "BGR8".into(),
+            frame_rate: Some(30.0),
+            exposure_us: None,
+            gain_db: None,
+            stream_buffers: Some(4),
+            packet_size: None,
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("gige", 640, 480, src)],
+            workers: 1,
+            queue_depth: 2,
+            reopen_backoff_initial: Duration::from_millis(50),
+            ..Default::default()
+        };
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let p = Pipeline::start(cfg, |_| Inspect, Gather(seen.clone()))
+            .unwrap_or_else(|e| panic!("{}", grassd::error_with_causes(&e)));
+        let end = Instant::now() + WATCHDOG;
+        while p.stats()[0].open_failures() < 2 {
+            assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(p.stats()[0].state(), CameraState::Down);
+        let r = p.stop(Duration::from_secs(5));
+        assert!(r.stats[0].accounted(), "{}", r.stats[0]);
+        assert_eq!(r.stats[0].captured, 0);
+    }
+
     #[test]
     fn the_fake_gige_camera_delivers_mono8_rgb8_and_bayer_frames_through_the_worker_pool() {
         let _one = one_fake_camera_at_a_time();

@@ -279,12 +279,15 @@ where
         let n_cam = cfg.cameras.len();
         let buffers = cfg.buffers();
 
-        // Open every source up front so config errors surface here, not in a thread.
+        // Open every source up front so config errors surface here, not in a thread. Anything
+        // else is that camera's own failure, retried in its thread like a loss at run time:
+        // a camera that is unplugged, or refuses its format while another client holds its
+        // control, must not keep the other cameras from starting.
         let mut sources: Vec<Option<Box<dyn FrameSource>>> = Vec::with_capacity(n_cam);
         for c in &cfg.cameras {
             match open(&c.id, c.width, c.height, &c.source) {
                 Ok(s) => sources.push(Some(s)),
-                Err(e) if e.kind.is_device_lost() => {
+                Err(e) if !e.kind.is_config_error() => {
                     warn!(error = &e as &dyn std::error::Error, camera = %c.id, "camera not available at start, will retry");
                     sources.push(None);
                 }
