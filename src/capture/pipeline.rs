@@ -283,9 +283,33 @@ where
         // else is that camera's own failure, retried in its thread like a loss at run time:
         // a camera that is unplugged, or refuses its format while another client holds its
         // control, must not keep the other cameras from starting.
+        // All at once: an absent GigE camera takes seconds to give up on, and six one after
+        // another would outlast the unit's stop timeout if a stop came during start.
+        let opened: Vec<Result<Box<dyn FrameSource>, CaptureError>> = std::thread::scope(|scope| {
+            let opening: Vec<_> = cfg
+                .cameras
+                .iter()
+                .map(|c| scope.spawn(move || open(&c.id, c.width, c.height, &c.source)))
+                .collect();
+            opening
+                .into_iter()
+                .zip(&cfg.cameras)
+                .map(|(h, c)| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(CaptureError::new(
+                            &c.id,
+                            CaptureErrorKind::Backend {
+                                call: "open",
+                                reason: "the backend panicked".into(),
+                            },
+                        ))
+                    })
+                })
+                .collect()
+        });
         let mut sources: Vec<Option<Box<dyn FrameSource>>> = Vec::with_capacity(n_cam);
-        for c in &cfg.cameras {
-            match open(&c.id, c.width, c.height, &c.source) {
+        for (c, r) in cfg.cameras.iter().zip(opened) {
+            match r {
                 Ok(s) => sources.push(Some(s)),
                 Err(e) if !e.kind.is_config_error() => {
                     warn!(error = &e as &dyn std::error::Error, camera = %c.id, "camera not available at start, will retry");
