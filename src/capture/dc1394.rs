@@ -296,6 +296,11 @@ impl Dc1394Source {
             })?);
         }
         let ctx = self.ctx.as_ref().expect("just set");
+        // libdc1394 looks a GUID up in the camera list it cached when the context first
+        // enumerated, and refreshes it only on an explicit enumeration: without this, a
+        // camera that was not on the bus then (still enumerating at boot, unplugged), or was
+        // replugged as another /dev/fw node, would never be found by this context again.
+        let _ = ctx.enumerate();
         let cam = ctx
             .camera(self.guid)
             .ok_or_else(|| CaptureErrorKind::Open {
