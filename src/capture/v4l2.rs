@@ -102,12 +102,14 @@ impl V4l2Source {
             width: self.width as u32,
             height: self.height as u32,
             stride: 0,
+            field: super::v4l2_plan::FIELD_NONE,
         };
         let negotiated = Negotiated {
             fourcc: got.fourcc.repr,
             width: got.width,
             height: got.height,
             stride: got.stride,
+            field: got.field_order as u32,
         };
         check_negotiated(required, negotiated)?;
         self.stride = got.stride as usize;

@@ -116,7 +116,13 @@ pub struct Negotiated {
     pub height: u32,
     /// bytesperline (0 for compressed formats).
     pub stride: u32,
+    /// `v4l2_field`: 1 (NONE) is a progressive frame; 0 (ANY) is what a request says.
+    pub field: u32,
 }
+
+/// `V4L2_FIELD_ANY`, `V4L2_FIELD_NONE` (progressive).
+pub const FIELD_ANY: u32 = 0;
+pub const FIELD_NONE: u32 = 1;
 
 impl std::fmt::Display for Negotiated {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -141,6 +147,14 @@ pub fn check_negotiated(
         return Err(CaptureErrorKind::FormatMismatch {
             negotiated: got.to_string(),
             required: required.to_string(),
+        });
+    }
+    // Interlaced or field-sequential buffers would be converted as if the rows were in
+    // order: a scrambled frame. ANY is not a field order a driver may return; some do.
+    if !matches!(got.field, FIELD_NONE | FIELD_ANY) {
+        return Err(CaptureErrorKind::FormatMismatch {
+            negotiated: format!("{got} with field order {} (interlaced)", got.field),
+            required: "progressive frames (V4L2_FIELD_NONE)".into(),
         });
     }
     let fmt = format_of_fourcc(got.fourcc).ok_or_else(|| CaptureErrorKind::FormatMismatch {
@@ -282,6 +296,7 @@ mod tests {
             width: w,
             height: h,
             stride: 0,
+            field: FIELD_NONE,
         }
     }
 
@@ -324,6 +339,16 @@ mod tests {
         let mut short = req(b"YUYV", 640, 480);
         short.stride = 640;
         assert!(check_negotiated(req(b"YUYV", 640, 480), short).is_err());
+        // Interlaced (4) or sequential top-bottom (5) fields are refused; ANY is let through.
+        for field in [4, 5] {
+            let mut interlaced = req(b"YUYV", 640, 480);
+            interlaced.field = field;
+            let e = check_negotiated(req(b"YUYV", 640, 480), interlaced).unwrap_err();
+            assert!(e.to_string().contains("interlaced"), "{e}");
+        }
+        let mut any = req(b"YUYV", 640, 480);
+        any.field = FIELD_ANY;
+        assert!(check_negotiated(req(b"YUYV", 640, 480), any).is_ok());
     }
 
     #[test]
