@@ -904,7 +904,14 @@ mod learned {
             }
         }
         let names: Vec<&str> = pool.iter().map(|s| s.name.as_str()).collect();
-        let folds = classifier::assign_folds(&names, classifier::KFOLD);
+        let (folds, grouped) = classifier::assign_folds(&names, classifier::KFOLD);
+        if !grouped {
+            eprintln!(
+                "warning: train: the frames' names give no groups that fill {} folds, so each frame is its own group: \
+                 neighbouring near-duplicate frames may sit on both sides of a fold and flatter the out-of-fold figures",
+                classifier::KFOLD
+            );
+        }
         let mut frames = Vec::new();
         let mut blocks = 0;
         let mut progress = Progress::new("train: block features", pool.len());
@@ -922,9 +929,14 @@ mod learned {
             frames.push((fold, set));
         }
         let chosen_on = format!(
-            "{}-fold out-of-fold scores of the train + validation splits ({} frames, {blocks} blocks; folds group frame numbers within 20)",
+            "{}-fold out-of-fold scores of the train + validation splits ({} frames, {blocks} blocks; {})",
             classifier::KFOLD,
-            pool.len()
+            pool.len(),
+            if grouped {
+                "folds group frame numbers in blocks of 20, snapshot times by minute"
+            } else {
+                "folds by frame: the names gave no groups"
+            }
         );
         // The fit prints nothing until it ends: say what it is doing and roughly how long.
         eprintln!(

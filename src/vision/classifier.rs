@@ -1027,6 +1027,11 @@ pub const DEFAULT_SUBSAMPLE: usize = 4;
 #[serde(deny_unknown_fields)]
 pub struct BlockClassifier {
     pub features: FeatureConfig,
+    /// The feature layout the classifier's column indices refer to
+    /// ([`super::features::layout_signature`]); a model without it, or with another, is
+    /// refused.
+    #[serde(default)]
+    pub feature_layout: String,
     pub classifier: Classifier,
     /// Absent in model files written before it existed: off.
     #[serde(default)]
@@ -1048,6 +1053,17 @@ impl BlockClassifier {
     /// # Errors
     /// A message naming the offending key.
     pub fn validate(&self) -> Result<(), String> {
+        let layout = super::features::layout_signature();
+        if self.feature_layout != layout {
+            let had = if self.feature_layout.is_empty() {
+                "absent (a model file written before grassd recorded it)".to_owned()
+            } else {
+                format!("{:?}", self.feature_layout)
+            };
+            return Err(format!(
+                "classifier.feature_layout is {had}, this grassd computes \"{layout}\": the classifier's feature columns would not be the ones it was trained on; retrain the model with this grassd"
+            ));
+        }
         if !(1..=8).contains(&self.features.subsample) {
             return Err(format!(
                 "classifier.features.subsample = {} (must be 1..=8)",
@@ -1594,35 +1610,43 @@ pub enum LearnError {
 /// Folds of [`learn_kfold`].
 pub const KFOLD: usize = 3;
 
-/// The fold of a frame for [`learn_kfold`]: frames whose names end in numbers closer than 20
-/// (neighbours of one recording stretch, near-duplicates) share a fold, so out-of-fold scores
-/// are not flattered by a neighbour in the training folds; other names hash alone.
-pub fn fold_of(name: &str, k: usize) -> usize {
-    let digits: String = name
-        .chars()
-        .rev()
-        .take_while(|c| c.is_ascii_digit())
-        .collect::<Vec<_>>()
-        .into_iter()
-        .rev()
-        .collect();
-    let key = match digits.parse::<u64>() {
-        Ok(n) => format!("{}#{}", &name[..name.len() - digits.len()], n / 20),
-        Err(_) => name.to_owned(),
+/// The group a frame's fold is drawn by ([`fold_of`]): its name's prefix and its trailing
+/// number's block of 20 (`iid000041` to `iid000059` together: neighbours of one recording
+/// stretch, near-duplicates), or, for a number of 12 digits or more (the milliseconds of
+/// `grassd snapshot`'s `<camera>-<ms>` folders), its minute. Neighbours across a block's edge
+/// (`iid000099`, `iid000103`) fall in different groups. `None` for a name without a number.
+pub fn fold_group(name: &str) -> Option<String> {
+    let digits = name.bytes().rev().take_while(u8::is_ascii_digit).count();
+    let n: u64 = name[name.len() - digits..].parse().ok()?;
+    let bucket = if n >= 1_000_000_000_000 {
+        n / 60_000
+    } else {
+        n / 20
     };
+    Some(format!("{}#{bucket}", &name[..name.len() - digits]))
+}
+
+/// The fold of a frame for [`learn_kfold`]: frames of one [`fold_group`] share a fold, so
+/// out-of-fold scores are not flattered by a neighbour in the training folds; names without
+/// a number hash alone.
+pub fn fold_of(name: &str, k: usize) -> usize {
+    let key = fold_group(name).unwrap_or_else(|| name.to_owned());
     ((crate::fnv1a64(key.bytes()) >> 7) % k.max(1) as u64) as usize
 }
 
-/// Folds for frames named `names`: [`fold_of`] (neighbouring numbers together) when that fills
-/// every fold, else one hash per name (a small dataset numbered 0, 1, 2, … would otherwise
-/// land in a single fold).
-pub fn assign_folds(names: &[&str], k: usize) -> Vec<usize> {
+/// Folds for frames named `names`, and whether they are grouped: [`fold_of`] (neighbouring
+/// numbers together) when that fills every fold, else one hash per name (a small dataset
+/// numbered 0, 1, 2, … would otherwise land in a single fold).
+pub fn assign_folds(names: &[&str], k: usize) -> (Vec<usize>, bool) {
     let grouped: Vec<usize> = names.iter().map(|n| fold_of(n, k)).collect();
     let used = (0..k).filter(|f| grouped.contains(f)).count();
     if used == k.min(names.len()) {
-        return grouped;
+        return (grouped, true);
     }
-    names.iter().map(|n| fold_of(&format!("{n}#"), k)).collect()
+    (
+        names.iter().map(|n| fold_of(&format!("{n}#"), k)).collect(),
+        false,
+    )
 }
 
 /// How [`learn_kfold`] trains the network averaged into a classifier's scores.
@@ -1758,6 +1782,7 @@ pub fn learn_kfold(
         let postfilter = PostFilter::from_validation(&oof_s, &oof_y);
         Ok(BlockClassifier {
             features,
+            feature_layout: super::features::layout_signature(),
             classifier,
             spread,
             operating_point,
@@ -1798,6 +1823,7 @@ pub fn learn(
     let postfilter = PostFilter::from_validation(&scores, &validation.grass);
     Ok(BlockClassifier {
         features,
+        feature_layout: super::features::layout_signature(),
         classifier,
         spread,
         operating_point,
@@ -2221,8 +2247,48 @@ mod tests {
         // Twenty frames numbered 0..19 would share one fold; assign_folds spreads them.
         let names: Vec<String> = (0..20).map(|i| format!("frame{i:03}")).collect();
         let refs: Vec<&str> = names.iter().map(|n| n.as_str()).collect();
-        let f = assign_folds(&refs, 3);
+        let (f, grouped) = assign_folds(&refs, 3);
+        assert!(!grouped);
         assert!((0..3).all(|k| f.contains(&k)), "{f:?}");
+    }
+
+    /// A model's classifier indexes feature columns: a model from another feature layout
+    /// (features added, removed or moved since) is refused on load, as is one that does not
+    /// say its layout; the shipped models say this build's.
+    #[test]
+    fn a_model_of_another_feature_layout_is_refused_on_load() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("fixtures/models/trees.json")).unwrap();
+        let layout = super::super::features::layout_signature();
+        let line = format!("    \"feature_layout\": \"{layout}\",\n");
+        assert!(text.contains(&line), "the shipped model records {layout}");
+        assert!(crate::vision::Model::from_json_str(&text).is_ok());
+        let other = text.replace(&layout, "154 features, names fnv1a64 0123456789abcdef");
+        let e = crate::vision::Model::from_json_str(&other)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("classifier.feature_layout") && e.contains(&layout),
+            "{e}"
+        );
+        let absent = text.replace(&line, "");
+        let e = crate::vision::Model::from_json_str(&absent)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("absent"), "{e}");
+    }
+
+    #[test]
+    fn snapshot_folders_group_by_minute_and_frame_numbers_by_blocks_of_twenty() {
+        // `grassd snapshot` names a folder by its capture time in milliseconds.
+        let g = |n: &str| fold_group(n).unwrap();
+        assert_eq!(g("front-1766620800000"), g("front-1766620859999"));
+        assert_ne!(g("front-1766620800000"), g("front-1766620860000"));
+        assert_ne!(g("front-1766620800000"), g("rear-1766620800000"));
+        assert_eq!(g("iid000041"), g("iid000059"));
+        // Neighbours across a block's edge are in different groups (documented).
+        assert_ne!(g("iid000099"), g("iid000103"));
+        assert_eq!(fold_group("no-digits"), None);
     }
 
     proptest::proptest! {

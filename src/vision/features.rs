@@ -116,6 +116,18 @@ pub fn feature_name(i: usize) -> String {
     }
 }
 
+/// The feature layout a learned classifier's column indices refer to: how many features,
+/// and an FNV-1a 64 of their names in order. Stored in the model file
+/// (`classifier.feature_layout`) and checked on load, so a model trained before features were
+/// added, removed or moved is refused instead of scoring the wrong columns.
+pub fn layout_signature() -> String {
+    let names: Vec<String> = (0..NUM_FEATURES).map(feature_name).collect();
+    format!(
+        "{NUM_FEATURES} features, names fnv1a64 {:016x}",
+        crate::fnv1a64(names.join(",").bytes())
+    )
+}
+
 /// Index of the first block-grid context feature (`nb_*`, `rowrel_*`): features before it are
 /// functions of the block's own pixels and the frame means only.
 pub const FIRST_CONTEXT_FEATURE: usize = 39;
