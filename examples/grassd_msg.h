@@ -103,7 +103,7 @@ typedef struct grassd_freespace {
     uint32_t bin_count;
     uint32_t camera_count;
     float ranges[GRASSD_MAX_BINS];      /* m from the robot origin; NaN when UNKNOWN */
-    float near_limits[GRASSD_MAX_BINS]; /* nearest ground the rig sees in the bin; NaN if none */
+    float near_limits[GRASSD_MAX_BINS]; /* the whole bin is seen from here out; NaN if none */
     uint8_t kinds[GRASSD_MAX_BINS];     /* GRASSD_BIN_* */
 } grassd_freespace;
 

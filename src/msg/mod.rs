@@ -245,7 +245,9 @@ pub struct Freespace {
     pub camera_count: u32,
     /// Free range per bin, metres from the robot origin; NaN when `kind` is UNKNOWN.
     pub ranges: [f32; MAX_BINS],
-    /// Nearest ground visible per bin, metres; obstacles closer than this cannot be seen.
+    /// Per bin, metres: the whole width of the bin is seen from here out; nearer than this
+    /// the rig does not see all of it, so an obstacle there may be unseen (parts of the bin
+    /// can be seen a little nearer: an OBSTACLE's range may be a few mm below its near limit).
     /// NaN when no camera covers the bin.
     pub near_limits: [f32; MAX_BINS],
     /// [`bin_kind`] per bin.
