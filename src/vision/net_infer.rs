@@ -144,8 +144,15 @@ fn reshape(m: &mut Map, h: usize, w: usize, c: usize) {
 }
 
 impl NetRunner {
+    /// A runner with `kernels`, or the plain loops when `kernels` is [`Kernels::Avx2Fma`] and
+    /// this CPU lacks AVX2 or FMA: the vector kernels are only ever run where
+    /// [`Kernels::detect`] found them.
     pub fn new(term: &NetworkTerm, kernels: Kernels) -> NetRunner {
         debug_assert!(!term.nets.is_empty(), "a network term has a network");
+        let kernels = match kernels {
+            Kernels::Avx2Fma if Kernels::detect() != Kernels::Avx2Fma => Kernels::Plain,
+            k => k,
+        };
         NetRunner {
             members: term.nets.iter().map(net::Net::folded).collect(),
             kernels,
@@ -199,7 +206,7 @@ impl NetRunner {
             match self.kernels {
                 Kernels::Plain => stem_folded_plain(&tiles.map, &fs, &w.stem_b, &mut self.stem),
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that
+                // SAFETY: `NetRunner::new` keeps `Avx2Fma` only where `Kernels::detect` checked that
                 // this CPU has AVX2 and FMA, the kernel's one requirement.
                 #[allow(unsafe_code)]
                 Kernels::Avx2Fma => unsafe {
@@ -289,7 +296,7 @@ impl NetRunner {
             }
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx2Fma => {
-                // SAFETY: `Avx2Fma` is only chosen by `Kernels::detect`, which checked that
+                // SAFETY: `NetRunner::new` keeps `Avx2Fma` only where `Kernels::detect` checked that
                 // this CPU has AVX2 and FMA, the kernels' one requirement.
                 #[allow(unsafe_code)]
                 unsafe {
@@ -757,6 +764,23 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_runner_asked_for_vector_kernels_uses_them_only_where_the_cpu_has_them() {
+        let term = NetworkTerm {
+            blend: 0.5,
+            nets: vec![random_net(5)],
+        };
+        // Here `detect` decides: Avx2Fma on a CPU with AVX2 + FMA, else the plain loops.
+        assert_eq!(
+            NetRunner::new(&term, Kernels::Avx2Fma).kernels(),
+            Kernels::detect()
+        );
+        assert_eq!(
+            NetRunner::new(&term, Kernels::Plain).kernels(),
+            Kernels::Plain
+        );
     }
 
     #[test]
