@@ -239,6 +239,11 @@ impl<T: Send + Debug + Abandonable> PooledArc<T> {
 /// Access to the value of a [`PooledArc`] while its mutex is held.
 pub struct PooledGuard<'parent, T: Send + Debug> {
     guard: MutexGuard<'parent, T>,
+    /// As `std`'s guard: not `Send` (the recursive mutex must be unlocked by the thread that
+    /// locked it) and `Sync` only for a `Sync` value. iceoryx2's guard holds only a
+    /// reference to the mutex handle, which it marks `Sync` for every `T`, so without this
+    /// a guard of a `Cell` could be shared between threads in safe code.
+    _not_send: core::marker::PhantomData<std::sync::MutexGuard<'parent, T>>,
 }
 
 impl<T: Send + Debug> core::ops::Deref for PooledGuard<'_, T> {
@@ -291,7 +296,10 @@ impl<T: Send + Debug + Abandonable> ArcSyncPolicy<T> for PooledArc<T> {
 
     fn lock(&self) -> PooledGuard<'_, T> {
         match self.lock_raw() {
-            Ok(guard) => PooledGuard { guard },
+            Ok(guard) => PooledGuard {
+                guard,
+                _not_send: core::marker::PhantomData,
+            },
             // A recursive, process-local mutex that was created successfully cannot fail to
             // lock (no EDEADLK, no owner death); iceoryx2's own policy panics here too.
             Err(e) => panic!("PooledArc: locking a valid recursive mutex failed: {e:?}"),
@@ -304,6 +312,23 @@ mod tests {
     use super::*;
     use std::sync::atomic::AtomicU32;
     use std::sync::Arc;
+
+    /// A guard must not be `Send` (the recursive mutex is unlocked by the thread that locked
+    /// it): checked at compile time. `AmbiguousIfSend::some_item` resolves only for a type
+    /// that is not `Send`; for one that is, both impls apply and this does not compile.
+    #[test]
+    fn a_guard_is_not_send() {
+        trait AmbiguousIfSend<A> {
+            fn some_item() {}
+        }
+        impl<T: ?Sized> AmbiguousIfSend<()> for T {}
+        impl<T: ?Sized + Send> AmbiguousIfSend<u8> for T {}
+        <PooledGuard<'static, u64> as AmbiguousIfSend<_>>::some_item();
+        // The check itself: a `Send` type makes the same call ambiguous, so it is not written
+        // out here; the type that must be `Send`, the shared value, still is.
+        fn is_send<T: Send>() {}
+        is_send::<PooledArc<Tracked>>();
+    }
 
     /// Counts its drops, so the tests see the value's destructor run exactly once.
     #[derive(Debug)]
