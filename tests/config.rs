@@ -674,6 +674,25 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
             "log-level",
             "is not a level",
         ),
+        (
+            "workers = 2",
+            "workers = 2\nlog-level = \"\"",
+            "log-level",
+            "is empty",
+        ),
+        // Zero would declare every camera down before it could deliver.
+        (
+            "[freespace]",
+            "[fail-safe]\nready-timeout-ms = 0\n[freespace]",
+            "fail-safe.ready-timeout-ms",
+            "must be in 1..=600000",
+        ),
+        (
+            "[freespace]",
+            "[fail-safe]\nreopen-backoff-max-ms = 100000000000\n[freespace]",
+            "fail-safe.reopen-backoff-max-ms",
+            "must be in 1..=600000",
+        ),
     ];
     for (find, replace, key, says) in cases {
         let text = good().replace(find, replace);
@@ -685,6 +704,36 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
         assert_names(&err, line_of(&text, needle), key);
         assert!(err.to_string().contains(says), "{err}");
     }
+}
+
+/// A filter that names only other targets keeps grassd's warnings (a bare `warn` default);
+/// one with a default of its own, or a bare level, is as written.
+#[test]
+fn a_log_filter_that_does_not_name_grassd_still_shows_its_warnings() {
+    use grassd::config::log_filter;
+    assert_eq!(log_filter("iceoryx2=info"), "warn,iceoryx2=info");
+    assert_eq!(
+        log_filter("grassd::capture=debug"),
+        "warn,grassd::capture=debug"
+    );
+    assert_eq!(log_filter("info,iceoryx2=debug"), "info,iceoryx2=debug");
+    assert_eq!(log_filter("debug"), "grassd=debug,iceoryx2=warn");
+}
+
+/// A camera whose timeout is not above one and a half frame periods would go stale between
+/// frames on time: check-config says so, naming it; a longer timeout is quiet.
+#[test]
+fn a_camera_timeout_within_its_frame_period_is_warned_about() {
+    let slow = good().replace("dir = \"/tmp\"", "dir = \"/tmp\"\nfps = 5");
+    let why = parse(&slow).unwrap().timeout_warning().expect("a warning");
+    assert!(
+        why.contains("front (timeout-ms 100, a frame every 200 ms)"),
+        "{why}"
+    );
+    let fine = slow.replace("timeout-ms = 100", "timeout-ms = 500");
+    assert_eq!(parse(&fine).unwrap().timeout_warning(), None);
+    // No rate given: nothing to compare with.
+    assert_eq!(parse(&good()).unwrap().timeout_warning(), None);
 }
 
 #[test]

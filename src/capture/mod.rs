@@ -320,6 +320,19 @@ pub enum SourceConfig {
     Dc1394(Dc1394Config),
 }
 
+impl SourceConfig {
+    /// The frame rate the config asks of the source, where it says one.
+    pub fn nominal_fps(&self) -> Option<f64> {
+        let fps = match self {
+            SourceConfig::Replay(r) => r.fps,
+            SourceConfig::V4l2(v) => v.fps,
+            SourceConfig::Aravis(a) => a.frame_rate,
+            SourceConfig::Dc1394(d) => Some(d.frame_rate),
+        };
+        fps.filter(|f| f.is_finite() && *f > 0.0)
+    }
+}
+
 /// The backends' names, as `backend = "…"` spells them.
 const BACKENDS: &[&str] = &["replay", "v4l2", "aravis", "dc1394"];
 

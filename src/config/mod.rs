@@ -48,6 +48,8 @@ pub const DEFAULT_CAMERA_TIMEOUT: Duration = Duration::from_millis(100);
 /// The longest staleness timeout a config may set: a camera's result older than this must
 /// never count as the current view (a mower crosses metres in that time).
 pub const MAX_CAMERA_TIMEOUT_MS: u64 = 5000;
+/// The longest `ready-timeout-ms` and `reopen-backoff-max-ms`: ten minutes.
+const MAX_FAIL_SAFE_MS: u64 = 600_000;
 /// How long startup waits for a camera's first frame before declaring it down (READY=1 is sent
 /// when every camera delivered a frame or was declared down).
 pub const DEFAULT_READY_TIMEOUT: Duration = Duration::from_secs(5);
@@ -559,6 +561,33 @@ impl Config {
     /// Why this config's model is unsafe on real cameras, if it is: without a `model` key (or
     /// with `builtin:thesis`) the daemon runs the thesis method as written, which on real, varied ground passes most
     /// obstacles as grass. Replay-only configs (demos, tests) are not warned about.
+    /// Cameras whose timeout is not above one and a half frame periods at the rate their
+    /// source is asked for: their sector would go UNKNOWN between two frames on time.
+    pub fn timeout_warning(&self) -> Option<String> {
+        let short: Vec<String> = self
+            .cameras
+            .iter()
+            .filter_map(|c| {
+                let period_ms = 1000.0 / c.source.nominal_fps()?;
+                let timeout_ms = c.timeout.as_secs_f64() * 1000.0;
+                (timeout_ms < 1.5 * period_ms).then(|| {
+                    format!(
+                        "{} (timeout-ms {timeout_ms:.0}, a frame every {period_ms:.0} ms)",
+                        c.id
+                    )
+                })
+            })
+            .collect();
+        (!short.is_empty()).then(|| {
+            format!(
+                "camera(s) {} have a timeout below one and a half frame periods: each goes \
+                 stale, its sector UNKNOWN, between frames that arrive on time; set timeout-ms \
+                 (per camera, or [fail-safe] camera-timeout-ms) to at least twice the frame period",
+                short.join(", ")
+            )
+        })
+    }
+
     pub fn model_warning(&self) -> Option<String> {
         let on_thesis: Vec<&str> = (0..self.cameras.len())
             .filter(|&i| {
@@ -621,7 +650,15 @@ impl Config {
         let _ = writeln!(s, "workers = {}", self.workers);
         let _ = writeln!(s, "bands-per-frame = {}", self.bands_per_frame);
         let _ = writeln!(s, "queue-depth = {}", self.queue_depth);
-        let _ = writeln!(s, "buffers-per-camera = {}", self.buffers_per_camera);
+        if self.buffers_per_camera == 0 {
+            let _ = writeln!(
+                s,
+                "buffers-per-camera = {} # automatic: queue-depth + workers + 2",
+                self.queue_depth + self.workers.max(1) + 2
+            );
+        } else {
+            let _ = writeln!(s, "buffers-per-camera = {}", self.buffers_per_camera);
+        }
         let _ = writeln!(s, "node-name = {:?}", self.node_name);
         let f = &self.freespace;
         let _ = writeln!(s, "\n[freespace]");
@@ -701,10 +738,19 @@ fn describe_model(s: &mut String, source: &ModelSource, model: &crate::vision::M
 // Resolution and validation
 
 /// The tracing filter for a config's `log-level`: a bare level (`"debug"`) applies to grassd
-/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter.
+/// (iceoryx2 stays at warn); anything with `=` or `,` is used as a full filter, with `warn`
+/// for every target it does not name unless it gives a level of its own for them (a filter
+/// of `iceoryx2=info` alone would silence grassd's warnings).
 pub fn log_filter(level: &str) -> String {
     if level.contains('=') || level.contains(',') {
-        level.to_string()
+        let has_default = level
+            .split(',')
+            .any(|d| !d.trim().is_empty() && !d.contains('='));
+        if has_default {
+            level.to_string()
+        } else {
+            format!("warn,{level}")
+        }
     } else {
         format!("grassd={level},iceoryx2=warn")
     }
@@ -718,6 +764,12 @@ fn resolve(
 ) -> Result<Config, ConfigError> {
     let log_level = match raw.log_level {
         None => "info".to_string(),
+        Some(s) if s.get_ref().trim().is_empty() => {
+            return Err(doc.invalid(
+                s.span(),
+                "is empty: give a level (trace, debug, info, warn, error, off) or a tracing filter",
+            ))
+        }
         Some(s) => {
             // A filter that does not parse would drop every log line, warnings included.
             let directive = log_filter(s.get_ref());
@@ -879,6 +931,22 @@ fn resolve(
         reopen_backoff_max: ms(&fsr.reopen_backoff_max_ms, 5000),
         stats_interval,
     };
+    for (value, what) in [
+        (&fsr.ready_timeout_ms, "ready-timeout-ms"),
+        (&fsr.reopen_backoff_max_ms, "reopen-backoff-max-ms"),
+    ] {
+        if let Some(v) = value {
+            if !(1..=MAX_FAIL_SAFE_MS).contains(v.get_ref()) {
+                return Err(doc.invalid(
+                    v.span(),
+                    format!(
+                        "{what} = {} must be in 1..={MAX_FAIL_SAFE_MS} (ms; 0 would declare every camera down before it can deliver, or retry at once for ever; more than 10 min would leave a camera that came back unseen)",
+                        v.get_ref()
+                    ),
+                ));
+            }
+        }
+    }
     if fail_safe.reopen_backoff_initial.is_zero() {
         let span = fsr
             .reopen_backoff_initial_ms
