@@ -105,8 +105,16 @@ pub const SUBSCRIBER_BORROWED: usize = 2;
 /// Publishers per service: the daemon's, plus one slot for a restarted daemon while iceoryx2
 /// has not yet removed a dead predecessor's port.
 pub const MAX_PUBLISHERS: usize = 2;
-/// Nodes that may attach to one service (daemon + subscribers + headroom).
+/// Nodes that may attach to one service at least (daemon + subscribers + headroom); more when
+/// `max-subscribers` asks for more ([`max_nodes`]).
 pub const MAX_NODES: usize = 32;
+
+/// Nodes a service with `max_subscribers` subscribers must admit: one per subscriber process,
+/// one per publisher (the daemon, and a restarted one while its dead predecessor lingers),
+/// and one spare; never fewer than [`MAX_NODES`].
+pub fn max_nodes(max_subscribers: usize) -> usize {
+    MAX_NODES.max(max_subscribers + MAX_PUBLISHERS + 1)
+}
 /// Subscribers per frame service: frames are large, so fewer and with a one-sample queue.
 pub const FRAME_MAX_SUBSCRIBERS: usize = 4;
 /// Initial frame data segment: one 640x480 RGB8 frame per sample; larger frames grow it
@@ -731,7 +739,7 @@ fn open_typed<S: Service, T: Debug + ZeroCopySend + 'static>(
         .enable_safe_overflow(true)
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(max_subscribers)
-        .max_nodes(MAX_NODES)
+        .max_nodes(max_nodes(max_subscribers))
         .open_or_create()
         .map_err(|e| map_service_err(&name, e))?;
     refuse_if_published(&factory, &name)?;
@@ -885,6 +893,34 @@ mod tests {
             PublishConfig::default()
         );
         assert!(toml::from_str::<PublishConfig>("frame = true").is_err());
+    }
+
+    /// Every subscriber `max-subscribers` allows can attach, each from a node of its own (a
+    /// process in the field): the service admits as many nodes (it admitted 32 whatever the
+    /// setting, so 64 subscribers from 64 processes could not all attach).
+    #[test]
+    fn as_many_subscriber_nodes_as_max_subscribers_allows_can_attach() {
+        let prefix = unique_prefix();
+        let n = MAX_SUBSCRIBERS;
+        let config = PublishConfig {
+            max_subscribers: n,
+            ..cfg(&prefix)
+        };
+        let _p =
+            Publisher::<local::Service>::create("pub", &["front".to_string()], &config).unwrap();
+        let name = ServiceName::new(&msg::service::freespace_in(&prefix)).unwrap();
+        let mut held = Vec::new();
+        for i in 0..n {
+            let node = NodeBuilder::new().create::<local::Service>().unwrap();
+            let svc = node
+                .service_builder(&name)
+                .publish_subscribe::<Freespace>()
+                .open()
+                .unwrap_or_else(|e| panic!("node {i} of {n}: {e:?}"));
+            let sub = svc.subscriber_builder().create().unwrap();
+            held.push((node, svc, sub));
+        }
+        assert_eq!(held.len(), n);
     }
 
     #[test]

@@ -49,8 +49,10 @@ pub enum SubscribeError {
         source: NodeCreationFailure,
     },
     #[error(
-        "cannot open service {service:?} (IncompatibleTypes means the publisher's message \
-         type, size or alignment differs from this build's: a different grassd format version)"
+        "cannot open service {service:?} (IncompatibleTypes: the publisher's message type, \
+         size or alignment differs from this build's, a different grassd format version; \
+         ExceedsMaxNumberOfNodes: more processes than the daemon's [publish] max-subscribers \
+         allows are attached)"
     )]
     Open {
         service: String,
