@@ -877,10 +877,15 @@ fn resolve(
     };
     let rate_hz = match &raw.freespace.rate_hz {
         None => 50.0,
-        Some(r) if r.get_ref().is_finite() && *r.get_ref() > 0.0 && *r.get_ref() <= 1000.0 => {
+        Some(r) if r.get_ref().is_finite() && *r.get_ref() > 0.0 && *r.get_ref() <= 200.0 => {
             *r.get_ref()
         }
-        Some(r) => return Err(doc.invalid(r.span(), "rate-hz must be in (0, 1000]")),
+        Some(r) => {
+            return Err(doc.invalid(
+                r.span(),
+                "rate-hz must be in (0, 200]: the publisher checks every 5 ms (and publishes at every camera's result besides)",
+            ))
+        }
     };
     let freespace = FreespaceConfig {
         bins,

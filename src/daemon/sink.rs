@@ -615,7 +615,11 @@ impl ResultSink for DaemonSink {
                 self.publish_blank_mask(i, flags::STALE | flags::CAMERA_DOWN);
             }
         }
-        if changed || now.saturating_sub(self.last_freespace_ns) >= self.freespace_period_ns {
+        // Ticks come every `TICK`: with half a tick of slack, a period that is not a whole
+        // number of ticks is met early rather than a tick late ("at least this often").
+        let slack = crate::capture::pipeline::TICK.as_nanos() as u64 / 2;
+        if changed || now.saturating_sub(self.last_freespace_ns) + slack >= self.freespace_period_ns
+        {
             let _ = self.publish_freespace(now, 0);
         }
         self.check_ready(now);
@@ -651,6 +655,10 @@ mod tests {
     /// A real publisher and subscribers (iceoryx2, this process) around one camera's sink,
     /// and a result whose every cell is grass and whose scan sees bin [`SEEN_BIN`] free.
     fn sink_and_subscribers(tag: &str) -> (DaemonSink, Subscribers, FrameResult) {
+        sink_at_rate(tag, 50.0)
+    }
+
+    fn sink_at_rate(tag: &str, rate_hz: f64) -> (DaemonSink, Subscribers, FrameResult) {
         let prefix = prefix(tag);
         let cfg = PublishConfig {
             service_prefix: prefix.clone(),
@@ -669,7 +677,7 @@ mod tests {
                 vote_threshold: 0.5,
             }],
             bins,
-            50.0,
+            rate_hz,
             5_000_000_000,
             Notifier::disabled(),
             Arc::new(SinkControl::default()),
@@ -762,6 +770,31 @@ mod tests {
             (flags::OK, bin_kind::VIEW_LIMIT, 2.0)
         );
         assert_eq!(sink.latency.count(), 1);
+    }
+
+    /// `rate-hz` is a floor: at 150 Hz (a period of 6.7 ms, not a whole number of 5 ms
+    /// ticks) the freespace goes out at least 150 times a second of ticks, where waiting for
+    /// the whole period at each tick gave one every other tick (100 Hz).
+    #[test]
+    fn the_freespace_goes_out_at_least_at_its_rate_between_ticks() {
+        let (mut sink, mut subs, _) = sink_at_rate("rate", 150.0);
+        let tick = crate::capture::pipeline::TICK.as_nanos() as u64;
+        let t0 = monotonic_ns();
+        let mut sequences = std::collections::BTreeSet::new();
+        let ticks = 40;
+        for k in 1..=ticks {
+            sink.tick(t0 + k * tick);
+            while let Some(sample) = subs.freespace.receive().unwrap() {
+                sequences.insert(sample.header.sequence);
+            }
+        }
+        let span_s = (ticks * tick) as f64 / 1e9;
+        let want = (150.0 * span_s) as usize;
+        assert!(
+            sequences.len() >= want,
+            "{} freespace messages in {span_s} s of ticks, want at least {want}",
+            sequences.len()
+        );
     }
 
     #[test]
