@@ -720,6 +720,28 @@ fn a_log_filter_that_does_not_name_grassd_still_shows_its_warnings() {
     assert_eq!(log_filter("debug"), "grassd=debug,iceoryx2=warn");
 }
 
+/// A second camera copied from the first without editing its pose is warned about, naming
+/// both; cameras at different poses are not.
+#[test]
+fn a_camera_copied_with_the_same_pose_is_warned_about() {
+    let one = good();
+    assert_eq!(parse(&one).unwrap().pose_warning(), None);
+    let camera = &one[one.find("[[camera]]").unwrap()..];
+    let copied = format!(
+        "{one}\n{}",
+        camera.replace("id = \"front\"", "id = \"rear\"")
+    );
+    let why = parse(&copied).unwrap().pose_warning().expect("a warning");
+    assert!(why.contains("rear = front"), "{why}");
+    let turned = format!(
+        "{one}\n{}",
+        camera
+            .replace("id = \"front\"", "id = \"rear\"")
+            .replace("yaw = 0.0", "yaw = 180.0")
+    );
+    assert_eq!(parse(&turned).unwrap().pose_warning(), None);
+}
+
 /// A camera whose timeout is not above one and a half frame periods would go stale between
 /// frames on time: check-config says so, naming it; a longer timeout is quiet.
 #[test]

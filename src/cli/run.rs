@@ -209,6 +209,9 @@ pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
     if let Some(why) = cfg.timeout_warning() {
         println!("\n# WARNING: {why}");
     }
+    if let Some(why) = cfg.pose_warning() {
+        println!("\n# WARNING: {why}");
+    }
     if let Some(why) = cfg.network_cost_warning(crate::vision::net_infer::Kernels::detect()) {
         println!("\n# WARNING: {why}");
     }

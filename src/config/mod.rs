@@ -588,6 +588,26 @@ impl Config {
         })
     }
 
+    /// Cameras mounted at the same pose as an earlier one (a copied `[[camera]]` whose pose
+    /// was not edited): they see the same ground, and the sector the copy was meant for is
+    /// seen by none (it reads UNKNOWN, so the mower stops there).
+    pub fn pose_warning(&self) -> Option<String> {
+        let same: Vec<String> = (0..self.cameras.len())
+            .flat_map(|j| {
+                (0..j)
+                    .find(|&i| self.cameras[i].resolved.pose == self.cameras[j].resolved.pose)
+                    .map(|i| format!("{} = {}", self.cameras[j].id, self.cameras[i].id))
+            })
+            .collect();
+        (!same.is_empty()).then(|| {
+            format!(
+                "camera(s) mounted at the same pose as another ({}): they see the same ground, \
+                 and no camera sees the sector a copied pose was meant for",
+                same.join(", ")
+            )
+        })
+    }
+
     pub fn model_warning(&self) -> Option<String> {
         let on_thesis: Vec<&str> = (0..self.cameras.len())
             .filter(|&i| {
