@@ -759,6 +759,41 @@ fn the_python_subscriber_takes_no_free_range_once_its_latest_freespace_ages_past
     );
 }
 
+/// A report line can come seconds after the interval's last sample: `listen` then shows no
+/// free range from it, only how old it is.
+#[test]
+fn listen_shows_no_free_range_from_a_sample_older_than_its_timeout() {
+    let prefix = unique_prefix("lstale");
+    let listener = listen(
+        &prefix,
+        &[
+            "--no-masks",
+            "--timeout-ms",
+            "300",
+            "--interval",
+            "3",
+            "--duration",
+            "4",
+        ],
+    );
+    // One second of samples, then nothing until the report at 3 s.
+    let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "50"]);
+    let (ok, _) = publisher.finish();
+    assert!(ok, "fake_publisher failed");
+    let (ok, lines) = listener.finish();
+    assert!(ok, "listen failed:\n{}", lines.join("\n"));
+    let free: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.trim_start().starts_with("free:"))
+        .collect();
+    assert!(
+        free.iter()
+            .any(|l| l.contains("free: none, the newest sample was captured")),
+        "no stale report:\n{}",
+        lines.join("\n")
+    );
+}
+
 #[test]
 fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale() {
     let prefix = unique_prefix("ctl");

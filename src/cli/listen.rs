@@ -104,6 +104,9 @@ struct Stats {
     cap_lat: Histogram,
     sector_min: Vec<Option<(f32, bool)>>,
     grass_fraction: Option<f32>,
+    /// Capture time of the newest sample (0: none, or it had none): the sector minimums and
+    /// the grass share are shown only while it is younger than `--timeout-ms`.
+    last_capture_ns: u64,
 }
 
 impl Stats {
@@ -360,6 +363,7 @@ fn report<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     f: &mut Follow<T>,
     elapsed: f64,
     sectors: usize,
+    timeout_ns: u64,
 ) {
     let s = &mut f.stats;
     let name = f.sub.name();
@@ -395,10 +399,22 @@ fn report<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
         s.gaps,
         flag_names(s.flags_seen),
     );
-    if let Some(g) = s.grass_fraction {
+    // What the newest sample says is shown only while it is fresh now: the interval may have
+    // ended seconds after the publisher went quiet.
+    let age_ns = monotonic_ns().checked_sub(s.last_capture_ns);
+    let fresh = s.last_capture_ns != 0 && age_ns.is_some_and(|a| a <= timeout_ns);
+    if let Some(g) = s.grass_fraction.filter(|_| fresh) {
         line.push_str(&format!("  grass {:.0}%", g * 100.0));
     }
-    if !s.sector_min.is_empty() {
+    if !s.sector_min.is_empty() && !fresh {
+        match age_ns.filter(|_| s.last_capture_ns != 0) {
+            Some(a) => line.push_str(&format!(
+                "\n  free: none, the newest sample was captured {} ms ago",
+                a / 1_000_000
+            )),
+            None => line.push_str("\n  free: none, no sample with a capture yet"),
+        }
+    } else if !s.sector_min.is_empty() {
         line.push_str("\n  free:");
         for (i, m) in s.sector_min.iter().enumerate().take(sectors) {
             let label = sector_label(i, sectors);
@@ -560,6 +576,7 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
                 freespace.stats.record_latency(&f.header, rx_ns);
             }
             sector_minimums(f, args.sectors, &mut freespace.stats.sector_min);
+            freespace.stats.last_capture_ns = f.header.capture_monotonic_ns;
             if let Some(out) = dump_out.as_mut() {
                 writeln!(
                     out,
@@ -581,10 +598,9 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
                     m.stats.record_latency(&mask.header, rx_ns);
                 }
                 let n = dump::mask_cells(mask);
-                if n > 0 {
-                    let g = mask.grass[..n].iter().filter(|&&g| g != 0).count();
-                    m.stats.grass_fraction = Some(g as f32 / n as f32);
-                }
+                m.stats.grass_fraction = (n > 0)
+                    .then(|| mask.grass[..n].iter().filter(|&&g| g != 0).count() as f32 / n as f32);
+                m.stats.last_capture_ns = mask.header.capture_monotonic_ns;
                 if let Some(out) = dump_out.as_mut() {
                     writeln!(out, "{}", dump::mask_record(&name, mask, Some(rx_ns)))
                         .context("writing the dump file")?;
@@ -603,9 +619,14 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
         if now.duration_since(last_report) >= interval {
             let elapsed = now.duration_since(last_report).as_secs_f64();
             last_report = now;
-            report(&mut freespace, elapsed, args.sectors);
+            report(
+                &mut freespace,
+                elapsed,
+                args.sectors,
+                timeout.as_nanos() as u64,
+            );
             for m in masks.values_mut() {
-                report(m, elapsed, args.sectors);
+                report(m, elapsed, args.sectors, timeout.as_nanos() as u64);
             }
             if let Some(out) = dump_out.as_mut() {
                 out.flush().context("writing the dump file")?;
