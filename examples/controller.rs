@@ -49,6 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("controller: following {service_name}, deadline {deadline_ms} ms");
 
     let deadline = Duration::from_millis(deadline_ms);
+    let deadline_ns = deadline_ms.saturating_mul(1_000_000);
     let mut last_node = None;
     let mut last_fresh = std::time::Instant::now();
     let mut last_capture = 0u64;
@@ -63,8 +64,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             last_node = Some(sample.header().node_id());
             // Rule 2, before anything else is read: a sample that waited (in the buffer, in a
             // stuck daemon) or was captured long ago does not count, not even as a heartbeat.
-            let age_ns = msg::monotonic_ns().saturating_sub(f.header.capture_monotonic_ns);
-            if f.header.capture_monotonic_ns == 0 || age_ns > deadline_ms * 1_000_000 {
+            // A capture time in the future (grassd never stamps one) is a broken clock, not
+            // a fresh sample.
+            let Some(age_ns) = msg::monotonic_ns().checked_sub(f.header.capture_monotonic_ns)
+            else {
+                println!("seq {} captured in the future: ignored", f.header.sequence);
+                continue;
+            };
+            if f.header.capture_monotonic_ns == 0 || age_ns > deadline_ns {
                 println!(
                     "seq {} captured {} ms ago: older than the deadline, ignored",
                     f.header.sequence,
@@ -91,7 +98,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 )),
             );
         }
-        let too_old = msg::monotonic_ns().saturating_sub(last_capture) > deadline_ms * 1_000_000;
+        let too_old = msg::monotonic_ns().saturating_sub(last_capture) > deadline_ns;
         if !stopped && (last_fresh.elapsed() > deadline || too_old) {
             println!("stale: no freespace captured within {deadline_ms} ms: stop the blades");
             stopped = true;
