@@ -71,6 +71,12 @@ fn frame_image(camera: &str, h: &FrameHeader, payload: &[u8]) -> Result<RgbImage
             msg::FORMAT_VERSION
         ));
     }
+    // Saved under the camera whose service it came on: a frame that says it is another's
+    // would land in the wrong camera's folder.
+    let named = msg::decode_camera_id(&h.camera_id);
+    if named != camera {
+        return Err(format!("{at}: the frame's header names camera {named:?}"));
+    }
     if h.format != pixel_format::RGB8 {
         return Err(format!(
             "{at}: pixel format {} (only RGB8 = {} is known)",
@@ -359,6 +365,7 @@ mod tests {
             width,
             height,
             stride,
+            camera_id: msg::encode_camera_id("front"),
             ..FrameHeader::default()
         }
     }
@@ -396,6 +403,14 @@ mod tests {
                 },
                 16,
                 "message format version",
+            ),
+            (
+                FrameHeader {
+                    camera_id: msg::encode_camera_id("rear"),
+                    ..header(2, 2, 8)
+                },
+                16,
+                "the frame's header names camera \"rear\"",
             ),
         ] {
             let e = frame_image("front", &h, &payload[..payload_len]).unwrap_err();
