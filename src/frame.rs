@@ -457,34 +457,94 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, FrameError> {
     })
 }
 
-/// Writes an RGB8 image as PNG.
+/// Writes an RGB8 image as PNG (whole or not at all: [`write_atomically`]).
 pub fn save_rgb_png(path: &Path, img: &RgbImage) -> Result<(), FrameError> {
-    image::save_buffer(
+    save_png(
         path,
         &img.data,
-        img.width as u32,
-        img.height as u32,
+        img.width,
+        img.height,
         image::ExtendedColorType::Rgb8,
     )
-    .map_err(|e| FrameError::Write {
-        path: path.to_owned(),
-        reason: e.to_string(),
-    })
 }
 
-/// Writes an 8-bit grey image as PNG.
+/// Writes an 8-bit grey image as PNG (whole or not at all: [`write_atomically`]).
 pub fn save_gray_png(path: &Path, img: &GrayImage) -> Result<(), FrameError> {
-    image::save_buffer(
+    save_png(
         path,
         &img.data,
-        img.width as u32,
-        img.height as u32,
+        img.width,
+        img.height,
         image::ExtendedColorType::L8,
     )
-    .map_err(|e| FrameError::Write {
+}
+
+fn save_png(
+    path: &Path,
+    data: &[u8],
+    width: usize,
+    height: usize,
+    colour: image::ExtendedColorType,
+) -> Result<(), FrameError> {
+    use image::ImageEncoder;
+    let write_error = |reason: String| FrameError::Write {
         path: path.to_owned(),
-        reason: e.to_string(),
-    })
+        reason,
+    };
+    let (w, h) = (u32::try_from(width), u32::try_from(height));
+    let (Ok(w), Ok(h)) = (w, h) else {
+        return Err(write_error(format!(
+            "{width}x{height} is too large for PNG"
+        )));
+    };
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(data, w, h, colour)
+        .map_err(|e| write_error(e.to_string()))?;
+    write_atomically(path, &png).map_err(|e| write_error(e.to_string()))
+}
+
+/// Writes `bytes` to `path` so that a reader finds the old file or the whole new one, never a
+/// part: into a temporary file beside it, flushed to disk, then renamed over it. A model file
+/// the daemon loads at its next start, or a frame about to be labelled, must not be left half
+/// written by a kill, a power cut or a full disk. A symbolic link at `path` stays a link: its
+/// target is replaced. On failure the temporary file is removed and `path` is untouched.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let path = match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(path)?,
+        _ => path.to_owned(),
+    };
+    let Some(name) = path.file_name() else {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a file name",
+        ));
+    };
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".{}.tmp", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, &path)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+        return written;
+    }
+    // The rename itself is durable once the folder is synced; a folder that cannot be opened
+    // for that (permissions) still has the whole file.
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if let Ok(dir) = std::fs::File::open(folder) {
+        let _ = dir.sync_all();
+    }
+    Ok(())
 }
 
 pub use crate::msg::{monotonic_ns, now_ns};
@@ -492,6 +552,49 @@ pub use crate::msg::{monotonic_ns, now_ns};
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_atomic_write_replaces_the_whole_file_or_leaves_the_old_one_and_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("model.json");
+        std::fs::write(&file, b"old model").unwrap();
+        write_atomically(&file, b"new model, longer").unwrap();
+        assert_eq!(std::fs::read(&file).unwrap(), b"new model, longer");
+
+        // A link stays a link; its target gets the new bytes.
+        let target = dir.path().join("model-v2.json");
+        std::fs::write(&target, b"v2").unwrap();
+        let link = dir.path().join("current.json");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        write_atomically(&link, b"v3").unwrap();
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(std::fs::read(&target).unwrap(), b"v3");
+
+        // The rename fails (a folder is in the way): nothing written, no temporary left.
+        let blocked = dir.path().join("taken");
+        std::fs::create_dir(&blocked).unwrap();
+        std::fs::write(blocked.join("inside"), b"keep").unwrap();
+        assert!(write_atomically(&blocked, b"x").is_err());
+        assert_eq!(std::fs::read(blocked.join("inside")).unwrap(), b"keep");
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            ["current.json", "model-v2.json", "model.json", "taken"]
+        );
+
+        // A PNG goes the same way and reads back.
+        let png = dir.path().join("frame.png");
+        let img = RgbImage::from_raw(2, 1, vec![1, 2, 3, 4, 5, 6]).unwrap();
+        save_rgb_png(&png, &img).unwrap();
+        assert_eq!(load_rgb(&png).unwrap(), img);
+    }
 
     #[test]
     fn inputs_that_are_not_bounded_regular_files_are_refused_not_read_forever() {

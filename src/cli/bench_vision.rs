@@ -279,7 +279,7 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
             .collect();
         let doc =
             serde_json::json!({"cols": g.cols, "rows": g.rows, "block": g.block, "cells": cells});
-        std::fs::write(path, serde_json::to_vec_pretty(&doc)?)
+        crate::frame::write_atomically(path, &serde_json::to_vec_pretty(&doc)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("block sums and votes written to {}", path.display());
     }

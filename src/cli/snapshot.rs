@@ -110,8 +110,9 @@ fn frame_image(camera: &str, h: &FrameHeader, payload: &[u8]) -> Result<RgbImage
     RgbImage::from_raw(w, ht, data).map_err(|e| format!("{at}: {e}"))
 }
 
-/// Writes `image` as `<out>/<camera>-<capture ms>/rgb.png`. A folder that exists is this
-/// frame, saved before (it may hold labels by now): left alone, `None`.
+/// Writes `image` as `<out>/<camera>-<capture ms>/rgb.png`. A folder that holds that file is
+/// this frame, saved before (it may hold labels by now): left alone, `None`. A folder without
+/// it is a save a stop cut short (the file is written whole or not at all), so it is written.
 fn save(
     out: &Path,
     camera: &str,
@@ -124,7 +125,11 @@ fn save(
     ));
     match std::fs::create_dir(&dir) {
         Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir() => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir() => {
+            if dir.join("rgb.png").exists() {
+                return Ok(None);
+            }
+        }
         Err(e) => return Err(anyhow::Error::new(e).context(format!("creating {}", dir.display()))),
     }
     let path = dir.join("rgb.png");
@@ -437,5 +442,12 @@ mod tests {
             std::fs::read(p.with_file_name("grass_mask.png")).unwrap(),
             b"labels"
         );
+        // A folder a stop left without its frame gets the frame.
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(
+            save(dir.path(), "front", &h, &img).unwrap(),
+            Some(p.clone())
+        );
+        assert_eq!(load_rgb(&p).unwrap().data, [9, 8, 7]);
     }
 }

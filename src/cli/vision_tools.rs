@@ -671,7 +671,8 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         j["split"] = serde_json::json!(args.split);
         side.add_json(&mut j);
         let text = serde_json::to_string_pretty(&j)? + "\n";
-        std::fs::write(p, text).map_err(|e| bad(format!("--json {}: {e}", p.display())))?;
+        frame::write_atomically(p, text.as_bytes())
+            .map_err(|e| bad(format!("--json {}: {e}", p.display())))?;
     }
     if let Some(dir) = &args.plots {
         std::fs::create_dir_all(dir).map_err(|e| bad(format!("--plots {}: {e}", dir.display())))?;

@@ -350,7 +350,7 @@ impl Model {
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         self.validate()
             .map_err(|r| ModelError::new(path, ModelErrorKind::Invalid(r)))?;
-        std::fs::write(path, self.to_json_string())
+        crate::frame::write_atomically(path, self.to_json_string().as_bytes())
             .map_err(|e| ModelError::new(path, ModelErrorKind::Write(e)))
     }
 
