@@ -894,6 +894,9 @@ fn a_listener_started_before_the_publisher_finds_its_masks_without_waiting_a_rep
     // services do not exist yet, so they must be looked for again soon, not once per report.
     let mut listener = listen(&prefix, &["--interval", "600"]);
     listener.expect("waiting for freespace", |l| l.starts_with("waiting: "));
+    // Another waits for more samples than it will get: a signal ends it as a failure.
+    let mut counting = listen(&prefix, &["--count", "1000000000", "--no-masks"]);
+    counting.expect("waiting for freespace", |l| l.starts_with("waiting: "));
     let publisher = fake_publisher(&prefix, "front,rear", &["--rate-hz", "100"]);
     let masks = ["front", "rear"].map(|c| grassd::msg::service::mask_in(&prefix, c));
     listener.expect_all(
@@ -906,6 +909,18 @@ fn a_listener_started_before_the_publisher_finds_its_masks_without_waiting_a_rep
     listener.signal(libc::SIGTERM);
     let (ok, lines) = listener.finish();
     assert!(ok, "listen did not exit cleanly:\n{}", lines.join("\n"));
+    counting.expect("freespace received", |l| l.starts_with("publisher: "));
+    counting.signal(libc::SIGTERM);
+    let (counting_ok, counting_lines) = counting.finish();
+    assert!(
+        !counting_ok,
+        "listen --count succeeded when a signal stopped it short:\n{}",
+        counting_lines.join("\n")
+    );
+    assert!(
+        counting_lines.iter().any(|l| l.starts_with("summary: ")),
+        "{counting_lines:?}"
+    );
     drop(publisher);
     let sums = summaries(&lines);
     for m in &masks {

@@ -652,6 +652,11 @@ pub fn run(args: ListenArgs) -> anyhow::Result<()> {
             }
         }
         if stop.load(Ordering::Relaxed) {
+            if let Some(c) = args.count {
+                // A script waiting for --count samples must not read a signal as success.
+                finish(&freespace, &masks, dump_out.as_mut())?;
+                anyhow::bail!("stopped by a signal before {c} samples arrived on every service");
+            }
             break;
         }
         if !got_any {
