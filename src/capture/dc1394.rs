@@ -391,28 +391,22 @@ impl FrameSource for Dc1394Source {
         // SAFETY: live camera with capture set up; the fd stays valid until capture_stop.
         #[allow(unsafe_code)]
         let fd = unsafe { ffi::dc1394_capture_get_fileno(p) };
-        let mut pfd = libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd, count 1.
-        #[allow(unsafe_code)]
-        let n = unsafe {
-            libc::poll(
-                &mut pfd,
-                1,
-                timeout.as_millis().min(i32::MAX as u128) as i32,
-            )
-        };
-        if n == 0 {
-            return Ok(None);
-        }
-        if n < 0 || pfd.revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0 {
-            self.cam = None;
-            return Err(self.err(CaptureErrorKind::DeviceLost {
-                reason: format!("poll on the capture fd failed (revents {:#x})", pfd.revents),
-            }));
+        let lost = |reason: String| CaptureErrorKind::DeviceLost { reason };
+        match super::wait_readable(fd, timeout) {
+            Ok(None) => return Ok(None),
+            Ok(Some(revents))
+                if revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0 =>
+            {
+                self.cam = None;
+                return Err(self.err(lost(format!(
+                    "poll on the capture fd reported an error (revents {revents:#x})"
+                ))));
+            }
+            Ok(Some(_)) => {}
+            Err(e) => {
+                self.cam = None;
+                return Err(self.err(lost(format!("poll on the capture fd failed: {e}"))));
+            }
         }
         let mut frame: *mut ffi::dc1394video_frame_t = std::ptr::null_mut();
         // SAFETY: live camera; `frame` receives a DMA frame we enqueue back below.

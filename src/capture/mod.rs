@@ -92,6 +92,41 @@ pub fn capture_times(stamp: Option<HostStamp>, now: (u64, u64)) -> (u64, u64) {
     (mono.saturating_sub(age), real.saturating_sub(age))
 }
 
+/// Waits up to `timeout` for `fd` to be readable, for the backends that wait on a driver's fd
+/// (V4L2, FireWire): `Ok(Some(revents))` when something happened (a filled buffer, or an error
+/// or hang-up the caller judges from `revents`), `Ok(None)` when the time ran out. A signal
+/// that interrupts the wait (the daemon's handlers may run on any thread) resumes it for the
+/// time left: it must not read as a lost camera, nor end the wait early.
+pub fn wait_readable(fd: std::os::raw::c_int, timeout: Duration) -> std::io::Result<Option<i16>> {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        // Rounded up, so a wait of under a millisecond still waits rather than spinning.
+        let ms = left.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid, initialised pollfd and a count of 1; poll only writes `revents`.
+        #[allow(unsafe_code)]
+        let n = unsafe { libc::poll(&mut pfd, 1, ms) };
+        match n {
+            0 => return Ok(None),
+            n if n > 0 => return Ok(Some(pfd.revents)),
+            _ => {
+                let e = std::io::Error::last_os_error();
+                if e.kind() != std::io::ErrorKind::Interrupted {
+                    return Err(e);
+                }
+                if std::time::Instant::now() >= deadline {
+                    return Ok(None);
+                }
+            }
+        }
+    }
+}
+
 /// A pooled RGB8 frame buffer. Sources resize `data` within its capacity (allocated once by
 /// [`FrameBuf::new`]), so steady-state capture does not allocate.
 #[derive(Debug, Clone, Default)]
@@ -525,6 +560,69 @@ fn open_if_built(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_wait_on_a_driver_fd_resumes_after_a_signal_and_sees_data_or_its_timeout() {
+        extern "C" fn ignore(_: libc::c_int) {}
+        let mut fds = [0; 2];
+        // SAFETY: pipe(2) writes two fds into the array; a handler that does nothing is
+        // async-signal-safe, installed without SA_RESTART so poll fails with EINTR; the
+        // signal goes to this test's own waiting thread, which is alive until joined.
+        #[allow(unsafe_code)]
+        let (rc, waiter) = unsafe {
+            let mut act: libc::sigaction = std::mem::zeroed();
+            act.sa_sigaction = ignore as extern "C" fn(libc::c_int) as usize;
+            assert_eq!(
+                libc::sigaction(libc::SIGUSR1, &act, std::ptr::null_mut()),
+                0
+            );
+            (libc::pipe(fds.as_mut_ptr()), libc::pthread_self())
+        };
+        assert_eq!(rc, 0);
+        let [read_end, write_end] = fds;
+        // Nothing written: the whole timeout passes, interrupted twice on the way.
+        let interrupter = std::thread::spawn(move || {
+            for _ in 0..2 {
+                std::thread::sleep(Duration::from_millis(60));
+                // SAFETY: see above.
+                #[allow(unsafe_code)]
+                unsafe {
+                    libc::pthread_kill(waiter, libc::SIGUSR1)
+                };
+            }
+        });
+        let started = std::time::Instant::now();
+        assert_eq!(
+            wait_readable(read_end, Duration::from_millis(300)).unwrap(),
+            None
+        );
+        assert!(started.elapsed() >= Duration::from_millis(300));
+        interrupter.join().unwrap();
+        // Interrupted, then written to: the wait sees the data.
+        let writer = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(60));
+            // SAFETY: see above.
+            #[allow(unsafe_code)]
+            unsafe {
+                libc::pthread_kill(waiter, libc::SIGUSR1);
+            }
+            std::thread::sleep(Duration::from_millis(60));
+            // SAFETY: one byte from a live buffer into the pipe's write end.
+            #[allow(unsafe_code)]
+            unsafe {
+                libc::write(write_end, [1u8].as_ptr().cast(), 1)
+            }
+        });
+        let revents = wait_readable(read_end, Duration::from_secs(10)).unwrap();
+        assert_eq!(revents.map(|r| r & libc::POLLIN), Some(libc::POLLIN));
+        assert_eq!(writer.join().unwrap(), 1);
+        // SAFETY: both fds are ours and not used after this.
+        #[allow(unsafe_code)]
+        unsafe {
+            libc::close(read_end);
+            libc::close(write_end);
+        }
+    }
 
     #[test]
     fn a_frame_that_waited_in_the_driver_is_as_old_as_its_stamp_and_never_in_the_future() {

@@ -186,18 +186,10 @@ impl V4l2Source {
 
 /// Waits up to `timeout` for the capture fd to be readable or in error: true when the next
 /// dequeue will not wait (a filled buffer, or an error that dequeue reports, e.g. unplug);
-/// false on a timeout or an interrupted wait.
+/// false on a timeout. A signal does not end the wait ([`super::wait_readable`]); a failed
+/// poll reads as ready, so that the dequeue after it reports the device's error.
 fn readable_within(fd: std::os::raw::c_int, timeout: Duration) -> bool {
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
-    // SAFETY: one valid pollfd, count 1.
-    #[allow(unsafe_code)]
-    let n = unsafe { libc::poll(&mut pfd, 1, ms) };
-    n > 0
+    !matches!(super::wait_readable(fd, timeout), Ok(None))
 }
 
 /// Whether a filled buffer is waiting on the capture fd right now (POLLIN, not an error or
