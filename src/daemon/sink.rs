@@ -514,9 +514,7 @@ impl ResultSink for DaemonSink {
         }
         {
             let c = &mut self.cams[camera];
-            c.scan.ranges.copy_from_slice(&out.scan.ranges);
-            c.scan.near_limits.copy_from_slice(&out.scan.near_limits);
-            c.scan.kinds.copy_from_slice(&out.scan.kinds);
+            c.scan.copy_from(&out.scan);
             c.have = true;
             c.capture_mono = meta.capture_monotonic_ns;
             c.capture_real = meta.capture_realtime_ns;

@@ -16,6 +16,12 @@
 //!   and NaN near limit. A covering OBSTACLE whose range is not finite is an obstacle at 0
 //!   (a scan's near limit is where its whole bin is seen; part of it may be seen nearer).
 //!
+//! Obstacles a camera saw outside the stretch where it sees its whole bin (beyond its far
+//! limit, or in a bin at the edge of its view that it sees only in part) are candidates too,
+//! from every fresh scan, covering or not: that camera's own scan cannot report them (it does
+//! not see the whole bin there), but another camera's grass over the same ground must not
+//! cancel them. So two overlapping views never fuse to more free range than either allows.
+//!
 //! The near limit is the smallest near limit of the covering scans. Stale or dead cameras are
 //! passed as `None` by the caller (the daemon's fuser decides staleness with its clock), so the
 //! function is a pure, allocation-free map from scans to a scan.
@@ -97,12 +103,18 @@ impl BinSpec {
 }
 
 /// One polar freespace: per bin the free range (m from the robot origin, NaN when UNKNOWN),
-/// the near limit of view (NaN when no camera covers the bin) and the [`bin_kind`].
+/// the near limit of view (NaN when no camera covers the bin) and the [`bin_kind`]; for
+/// [`fuse`], the obstacles seen outside the bin's reported stretch.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolarScan {
     pub ranges: Vec<f32>,
     pub near_limits: Vec<f32>,
     pub kinds: Vec<u8>,
+    /// Per bin, the nearest range of an obstacle this camera saw where it does not see the
+    /// whole bin (beyond the far limit, or anywhere in a bin it sees only in part; +inf when
+    /// none). Not in the message: the scan's own kind cannot say it, fusion uses it (module
+    /// docs). Always +inf in a fused scan.
+    pub outside_obstacles: Vec<f32>,
 }
 
 impl PolarScan {
@@ -112,7 +124,17 @@ impl PolarScan {
             ranges: vec![f32::NAN; bins.count],
             near_limits: vec![f32::NAN; bins.count],
             kinds: vec![bin_kind::UNKNOWN; bins.count],
+            outside_obstacles: vec![f32::INFINITY; bins.count],
         }
+    }
+
+    /// Copies every array of `other` (the same bin count) without allocating.
+    pub fn copy_from(&mut self, other: &PolarScan) {
+        self.ranges.copy_from_slice(&other.ranges);
+        self.near_limits.copy_from_slice(&other.near_limits);
+        self.kinds.copy_from_slice(&other.kinds);
+        self.outside_obstacles
+            .copy_from_slice(&other.outside_obstacles);
     }
 
     pub fn len(&self) -> usize {
@@ -123,11 +145,12 @@ impl PolarScan {
         self.kinds.is_empty()
     }
 
-    /// Marks every bin UNKNOWN (NaN range and near limit).
+    /// Marks every bin UNKNOWN (NaN range and near limit, no obstacle outside the view).
     pub fn set_unknown(&mut self) {
         self.ranges.fill(f32::NAN);
         self.near_limits.fill(f32::NAN);
         self.kinds.fill(bin_kind::UNKNOWN);
+        self.outside_obstacles.fill(f32::INFINITY);
     }
 
     /// Copies into a message's fixed arrays (bins beyond `len()` are set UNKNOWN / NaN).
@@ -178,6 +201,14 @@ pub fn fuse(scans: &[Option<&PolarScan>], out: &mut PolarScan) {
         }
         if !any {
             continue;
+        }
+        // Obstacles seen where a camera does not see the whole bin, by any fresh scan. NaN
+        // never compares below, so only real ranges count.
+        for s in scans.iter().flatten().filter(|s| s.len() == n) {
+            let at = s.outside_obstacles[b];
+            if at < obstacle.unwrap_or(f32::INFINITY) {
+                obstacle = Some(at.max(0.0));
+            }
         }
         // Seen ground, chained outwards from the nearest near limit: a scan extends it only
         // where its own seen stretch [near limit, range] starts inside it, so ground no camera
@@ -304,6 +335,45 @@ mod tests {
         fuse(&[Some(&b), Some(&a)], &mut swapped);
         assert_eq!(swapped.kinds, out.kinds);
         assert_eq!(&swapped.ranges[..5], &out.ranges[..5]);
+    }
+
+    #[test]
+    fn an_obstacle_one_camera_saw_outside_its_whole_bin_view_is_not_cancelled_by_another_cameras_grass(
+    ) {
+        use bin_kind::*;
+        let bins = BinSpec {
+            count: 4,
+            angle_min: 0.0,
+            increment: 1.0,
+        };
+        // A sees bins 0 and 3 whole from 0.4 to 1.0 m and saw an obstacle beyond that in bin
+        // 0 (1.5 m) and bin 3 (1.5 m); bins 1 and 2 it sees only in part, an obstacle at 0.9 m.
+        let mut a = scan(
+            &bins,
+            &[(0, VIEW_LIMIT, 1.0, 0.4), (3, VIEW_LIMIT, 1.0, 0.4)],
+        );
+        a.outside_obstacles = vec![1.5, 0.9, 0.9, 1.5];
+        // B sees bins 0 and 1 whole and calls them grass out to 2.5 / 2.0 m.
+        let b = scan(
+            &bins,
+            &[(0, VIEW_LIMIT, 2.5, 0.3), (1, VIEW_LIMIT, 2.0, 0.3)],
+        );
+        let mut out = PolarScan::new(&bins);
+        fuse(&[Some(&a), Some(&b)], &mut out);
+        assert_eq!(out.kinds, vec![OBSTACLE, OBSTACLE, UNKNOWN, VIEW_LIMIT]);
+        assert_eq!(&out.ranges[..2], &[1.5, 0.9]);
+        assert!(out.ranges[2].is_nan());
+        // Alone, A's own bin ends where its view of the whole bin does.
+        assert_eq!(out.ranges[3], 1.0);
+        assert_eq!(out.outside_obstacles, vec![f32::INFINITY; 4]);
+        // The same both ways round; a stale A says nothing.
+        let mut swapped = PolarScan::new(&bins);
+        fuse(&[Some(&b), Some(&a)], &mut swapped);
+        assert_eq!(swapped.kinds, out.kinds);
+        assert_eq!([0, 1, 3].map(|i| swapped.ranges[i]), [1.5, 0.9, 1.0]);
+        fuse(&[None, Some(&b)], &mut out);
+        assert_eq!(out.kinds[..2], [VIEW_LIMIT, VIEW_LIMIT]);
+        assert_eq!(&out.ranges[..2], &[2.5, 2.0]);
     }
 
     #[test]

@@ -232,7 +232,7 @@ impl GroundProjector {
                 ),
             });
         }
-        let (offsets, entry_bins, entry_ranges) = cell_tables(&grid, bins, &lattice, &base_kinds);
+        let (offsets, entry_bins, entry_ranges) = cell_tables(&grid, bins, &lattice);
         Ok(Self {
             grid,
             bins: *bins,
@@ -251,8 +251,10 @@ impl GroundProjector {
 
     /// This camera's scan from a grass mask (`grass[row * cols + col]`, true = verified grass):
     /// bins outside the footprint UNKNOWN, bins inside VIEW_LIMIT at the far limit unless an
-    /// obstacle region is nearer (OBSTACLE). A mask of the wrong length, or an `out` with the
-    /// wrong bin count, gives an all-UNKNOWN scan (never a made-up one). No allocation.
+    /// obstacle region is nearer (OBSTACLE). An obstacle region in a bin outside the footprint,
+    /// or in a bin only from its far limit on, goes to the scan's outside obstacles for
+    /// fusion. A mask of the wrong length, or an `out` with the wrong bin count, gives an
+    /// all-UNKNOWN scan (never a made-up one). No allocation.
     pub fn scan_mask(&self, grass: &[bool], out: &mut PolarScan) {
         let n = self.bins.count;
         if out.len() != n || grass.len() != self.grid.len() {
@@ -263,6 +265,7 @@ impl GroundProjector {
         out.ranges.copy_from_slice(&self.far);
         out.near_limits.copy_from_slice(&self.near);
         out.kinds.copy_from_slice(&self.base_kinds);
+        out.outside_obstacles.fill(f32::INFINITY);
         let cols = self.grid.cols;
         for c in 0..cols {
             let lowest_obstacle = (0..self.grid.rows).rev().find(|&r| !grass[r * cols + c]);
@@ -271,9 +274,13 @@ impl GroundProjector {
             let (a, b) = (self.offsets[cell] as usize, self.offsets[cell + 1] as usize);
             for (&bin, &range) in self.entry_bins[a..b].iter().zip(&self.entry_ranges[a..b]) {
                 let bin = bin as usize;
-                if range < out.ranges[bin] {
-                    out.ranges[bin] = range;
-                    out.kinds[bin] = bin_kind::OBSTACLE;
+                if self.base_kinds[bin] != bin_kind::UNKNOWN && range < self.far[bin] {
+                    if range < out.ranges[bin] {
+                        out.ranges[bin] = range;
+                        out.kinds[bin] = bin_kind::OBSTACLE;
+                    }
+                } else if range < out.outside_obstacles[bin] {
+                    out.outside_obstacles[bin] = range;
                 }
             }
         }
@@ -284,7 +291,9 @@ impl GroundProjector {
     /// over the ground; each point is projected into the image, and it is blocked when it
     /// lies, in some grid column that contains it, at or above that column's contact line
     /// (the lowest non-grass cell's). The bin's range is the nearest sub-ray event (blocked
-    /// point → OBSTACLE, leaving the visible ground → VIEW_LIMIT). Tests only.
+    /// point → OBSTACLE, leaving the visible ground → VIEW_LIMIT). Its outside obstacles, in a
+    /// bin it reports as VIEW_LIMIT or does not cover, are the nearest blocked point of any
+    /// sub-ray, wherever the ray is seen. Tests only.
     pub fn scan_reference(&self, grass: &[bool], out: &mut PolarScan) {
         let g = self.grid;
         out.set_unknown();
@@ -322,6 +331,20 @@ impl GroundProjector {
         };
         let steps = (self.max_range / MARCH_STEP).ceil() as usize;
         for b in 0..self.bins.count {
+            // Outside obstacles: the first blocked point of every sub-ray, wherever it is seen.
+            let mut blocked_at = f64::INFINITY;
+            for bearing in subray_bearings(&self.bins, b) {
+                let hit = |r: f64| view.pixel(bearing, r).is_some_and(blocked);
+                let mut prev = 0.0;
+                for s in 1..=steps {
+                    let r = (s as f64 * MARCH_STEP).min(self.max_range);
+                    if hit(r) {
+                        blocked_at = blocked_at.min(bisect(bearing, prev, r, &hit));
+                        break;
+                    }
+                    prev = r;
+                }
+            }
             let (mut near, mut event, mut obstacle, mut all) = (0.0f64, f64::INFINITY, false, true);
             let mut exit = f64::INFINITY;
             for bearing in subray_bearings(&self.bins, b) {
@@ -375,6 +398,9 @@ impl GroundProjector {
                 } else {
                     bin_kind::VIEW_LIMIT
                 };
+            }
+            if out.kinds[b] != bin_kind::OBSTACLE {
+                out.outside_obstacles[b] = blocked_at as f32;
             }
         }
     }
@@ -642,12 +668,11 @@ fn march_through_view(view: &View, bearing: f64, max_range: f64) -> Option<(f64,
 
 /// For each cell (k, c): the bins touched by column c's region from cell k's bottom edge to the
 /// top of the grid, with the nearest range in each (see the module docs). Bins outside the
-/// footprint are left out.
+/// footprint (seen only in part) are kept: their obstacles are the scan's outside obstacles.
 fn cell_tables(
     grid: &BlockGrid,
     bins: &BinSpec,
     lattice: &Lattice,
-    base_kinds: &[u8],
 ) -> (Vec<u32>, Vec<u16>, Vec<f32>) {
     let cells = grid.len();
     let mut per_cell: Vec<Vec<(u16, f32)>> = vec![Vec::new(); cells];
@@ -669,9 +694,6 @@ fn cell_tables(
             for &(b, r) in row[x0..=x1].iter().flatten() {
                 let b = b as usize;
                 row_nearest = row_nearest.min(r);
-                if base_kinds[b] == bin_kind::UNKNOWN {
-                    continue;
-                }
                 if best[b].is_infinite() {
                     touched.push(b);
                 }
@@ -717,6 +739,7 @@ fn cell_tables(
 mod tests {
     use super::*;
     use crate::geometry::camera::{Intrinsics, Pose};
+    use crate::geometry::fuse;
     use proptest::prelude::*;
 
     fn distorted() -> Intrinsics {
@@ -794,6 +817,15 @@ mod tests {
             }
             prop_assert!(covered > 50);
             prop_assert!(agree * 3 >= covered * 2, "only {} of {} bins agree", agree, covered);
+            // Every obstacle the oracle sees outside a bin's whole view, the tables see too, and
+            // never farther (where the tables found an obstacle inside, it stands for it).
+            for b in 0..bins.count {
+                if fast.kinds[b] != bin_kind::OBSTACLE && slow.outside_obstacles[b].is_finite() {
+                    prop_assert!(fast.outside_obstacles[b] <= slow.outside_obstacles[b] + 0.005,
+                        "bin {} ({}): outside obstacle {} in the tables, {} in the oracle",
+                        b, fast.kinds[b], fast.outside_obstacles[b], slow.outside_obstacles[b]);
+                }
+            }
         }
     }
 
@@ -819,6 +851,44 @@ mod tests {
         p.scan_mask(&vec![true; grid.len()], &mut short);
         assert!(short.kinds.iter().all(|&k| k == bin_kind::UNKNOWN));
         assert!(short.ranges.iter().all(|r| r.is_nan()));
+    }
+
+    /// Two overlapping views: where the left camera sees a bin only in part (its view's edge)
+    /// or beyond its far limit, the obstacles it saw there still win over the right camera's
+    /// grass in the fused scan.
+    #[test]
+    fn obstacles_at_the_edge_of_one_view_survive_fusion_with_another_cameras_grass() {
+        let grid = BlockGrid::new(640, 480, 31, 16).unwrap();
+        let bins = BinSpec::default();
+        let pose = |yaw| Pose::from_degrees(0.0, 0.0, 0.75, yaw, 45.0, 0.0);
+        let left =
+            GroundProjector::with_grid(&CameraCalibration::dfk21af04(pose(0.0)), grid, &bins)
+                .unwrap();
+        let right =
+            GroundProjector::with_grid(&CameraCalibration::dfk21af04(pose(-25.0)), grid, &bins)
+                .unwrap();
+        let (mut a, mut b, mut fused) = (
+            PolarScan::new(&bins),
+            PolarScan::new(&bins),
+            PolarScan::new(&bins),
+        );
+        left.scan_mask(&vec![false; grid.len()], &mut a); // nothing verified as grass
+        right.scan_mask(&vec![true; grid.len()], &mut b); // all grass
+        fuse(&[Some(&a), Some(&b)], &mut fused);
+        let edge: Vec<usize> = (0..bins.count)
+            .filter(|&i| !left.covers(i) && a.outside_obstacles[i].is_finite() && right.covers(i))
+            .collect();
+        assert!(!edge.is_empty(), "no bin at the edge of the left view");
+        for &i in &edge {
+            assert_eq!(fused.kinds[i], bin_kind::OBSTACLE, "bin {i}");
+            assert!(fused.ranges[i] <= a.outside_obstacles[i], "bin {i}");
+        }
+        // Bins the left camera does not see at all keep the right camera's grass.
+        let unseen = (0..bins.count)
+            .find(|&i| a.outside_obstacles[i].is_infinite() && right.covers(i))
+            .expect("a bin only the right camera sees");
+        assert_eq!(fused.kinds[unseen], bin_kind::VIEW_LIMIT);
+        assert_eq!(fused.ranges[unseen], b.ranges[unseen]);
     }
 
     #[test]
