@@ -458,7 +458,7 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
     let p = Pipeline::start(
         cfg,
         |_| Checker {
-            delay: Duration::from_millis(30),
+            delay: Duration::from_millis(10),
         },
         sink,
     )
@@ -469,6 +469,9 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let report = p.stop(Duration::ZERO);
+    // Every thread finished after the abort (a worker's frame takes 10 ms, the grace is
+    // 100 ms), so each frame in flight was counted where it was, not made up by difference.
+    assert_eq!(report.unjoined_in_flight, 0, "{:?}", report.stats);
     for s in &report.stats {
         assert!(s.accounted(), "{s}");
         assert_eq!(s.state, CameraState::Stopped);
@@ -479,6 +482,49 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
         .map(|s| s.dropped(DropReason::Shutdown))
         .sum();
     assert!(shutdown > 0, "{:?}", report.stats);
+}
+
+#[test]
+fn a_worker_stuck_past_the_stop_deadline_leaves_its_frame_counted_as_shutdown_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = raw_capture(&dir, "cap.rgb", 8, 8, 2);
+    let cfg = PipelineConfig {
+        cameras: vec![CameraSpec::new(
+            "c",
+            8,
+            8,
+            replay(raw, 1000.0, 1_000_000, vec![]),
+        )],
+        workers: 1,
+        queue_depth: 2,
+        ..Default::default()
+    };
+    let (sink, _log) = sink();
+    // The first frame keeps its worker far longer than the stop's grace.
+    let p = Pipeline::start(
+        cfg,
+        |_| Checker {
+            delay: Duration::from_secs(20),
+        },
+        sink,
+    )
+    .unwrap();
+    let end = Instant::now() + WATCHDOG;
+    while p.stats()[0].snapshot().dropped(DropReason::QueueFull) == 0 {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let report = p.stop(Duration::ZERO);
+    assert!(!report.clean);
+    let s = &report.stats[0];
+    assert!(s.accounted(), "{s}");
+    assert_eq!(s.published, 0, "{s}");
+    // The worker's frame could only be counted by difference, and the report says how many.
+    assert!(report.unjoined_in_flight >= 1, "{s}");
+    assert!(
+        s.dropped(DropReason::Shutdown) >= report.unjoined_in_flight,
+        "{s}"
+    );
 }
 
 #[test]

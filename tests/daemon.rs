@@ -544,6 +544,20 @@ fn a_disconnected_camera_is_reopened_and_corrupt_frames_are_counted_not_publishe
     );
     assert_eq!(num(&front, "wrong_size"), 1, "{front:?}");
     assert_eq!(front["accounted"], "true", "{front:?}");
+    // ...by counting each frame where it was: no thread was left to count by difference.
+    let stopped = strip_ansi(
+        daemon
+            .log()
+            .lines()
+            .find(|l| l.contains("unjoined_in_flight="))
+            .expect("the daemon's stopped line"),
+    );
+    assert!(
+        stopped
+            .split_whitespace()
+            .any(|t| t == "unjoined_in_flight=0"),
+        "{stopped}"
+    );
     let (cap, publ, drop) = (
         num(&front, "captured"),
         num(&front, "published"),

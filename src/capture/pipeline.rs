@@ -202,6 +202,10 @@ pub struct StopReport<S> {
     pub sink: Option<S>,
     /// True when every thread finished within the deadline.
     pub clean: bool,
+    /// Frames counted `shutdown` only by difference (captured − published − dropped), because
+    /// a thread never finished, even after the abort, and what it held could not be counted
+    /// one by one: 0 whenever every thread was joined.
+    pub unjoined_in_flight: u64,
 }
 
 struct Done<O> {
@@ -523,6 +527,7 @@ where
             self.stats[d.camera].add_dropped(DropReason::Shutdown);
         }
         let all_joined = self.captures.is_empty() && self.workers.is_empty() && sink.is_some();
+        let mut unjoined_in_flight = 0;
         if !all_joined {
             // A thread is stuck (e.g. a processor that never returns): whatever it holds is, by
             // definition, in flight at shutdown.
@@ -530,10 +535,15 @@ where
                 let snap = s.snapshot();
                 let accounted = snap.published + snap.dropped_total();
                 if snap.captured > accounted {
-                    s.add_dropped_n(DropReason::Shutdown, snap.captured - accounted);
+                    let n = snap.captured - accounted;
+                    s.add_dropped_n(DropReason::Shutdown, n);
+                    unjoined_in_flight += n;
                 }
             }
-            warn!("capture pipeline threads did not finish within the stop deadline");
+            warn!(
+                unjoined_in_flight,
+                "capture pipeline threads did not finish within the stop deadline; the frames they held are counted shutdown"
+            );
         }
         for s in &self.stats {
             s.set_state(CameraState::Stopped);
@@ -546,6 +556,7 @@ where
             stats,
             sink,
             clean: clean && all_joined,
+            unjoined_in_flight,
         }
     }
 }

@@ -458,6 +458,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         segment_cpu_us = stages.segment_cpu_us().round() as u64,
         shutdown_ms = shutdown_took.as_millis() as u64,
         clean = report.clean,
+        unjoined_in_flight = report.unjoined_in_flight,
         "stopped"
     );
 
