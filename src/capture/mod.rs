@@ -562,6 +562,41 @@ mod tests {
     use super::*;
 
     #[test]
+    fn frame_level_errors_are_counted_under_their_own_reason_and_device_errors_under_none() {
+        use crate::capture::stats::DropReason;
+        let conversion = CaptureErrorKind::Conversion {
+            source: ConvertError::Truncated {
+                format: PixelFormat::Yuyv,
+                width: 4,
+                height: 2,
+                want: 16,
+                got: 3,
+            },
+        };
+        let cases = [
+            (
+                CaptureErrorKind::Corrupt { reason: "x".into() },
+                Some(DropReason::Corrupt),
+            ),
+            (
+                CaptureErrorKind::WrongSize {
+                    width: 1,
+                    height: 1,
+                    want_width: 2,
+                    want_height: 2,
+                },
+                Some(DropReason::WrongSize),
+            ),
+            (conversion, Some(DropReason::Conversion)),
+            (CaptureErrorKind::DeviceLost { reason: "x".into() }, None),
+            (CaptureErrorKind::EndOfStream, None),
+        ];
+        for (kind, reason) in cases {
+            assert_eq!(kind.drop_reason(), reason, "{kind:?}");
+        }
+    }
+
+    #[test]
     fn a_wait_on_a_driver_fd_resumes_after_a_signal_and_sees_data_or_its_timeout() {
         extern "C" fn ignore(_: libc::c_int) {}
         let mut fds = [0; 2];

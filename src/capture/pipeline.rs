@@ -1445,10 +1445,10 @@ mod delivery_tests {
         type Output = ();
         fn deliver(&mut self, _c: usize, m: &FrameMeta, _o: &()) -> Delivery {
             self.0.push(m.sequence);
-            if m.sequence == 5 {
-                Delivery::NotPublished
-            } else {
-                Delivery::Published
+            match m.sequence {
+                5 => Delivery::NotPublished,
+                3 => Delivery::Stale,
+                _ => Delivery::Published,
             }
         }
     }
@@ -1477,7 +1477,8 @@ mod delivery_tests {
         let s = stats[0].snapshot();
         assert_eq!(s.dropped(DropReason::Late), 3);
         assert_eq!(s.dropped(DropReason::NotPublished), 1);
-        assert_eq!(s.published, 2);
+        assert_eq!(s.dropped(DropReason::Stale), 1);
+        assert_eq!(s.published, 1);
         // Every output went back to the pool.
         assert_eq!(orx.len(), 6);
     }
