@@ -730,18 +730,45 @@ fn open_typed<S: Service, T: Debug + ZeroCopySend + 'static>(
     name: String,
     max_subscribers: usize,
 ) -> Result<Channel<S, T, ()>, PublishError> {
-    let factory = node
-        .service_builder(&service_name(&name)?)
-        .publish_subscribe::<T>()
-        .history_size(HISTORY_SIZE)
-        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-        .subscriber_max_borrowed_samples(SUBSCRIBER_BORROWED)
-        .enable_safe_overflow(true)
-        .max_publishers(MAX_PUBLISHERS)
-        .max_subscribers(max_subscribers)
-        .max_nodes(max_nodes(max_subscribers))
-        .open_or_create()
-        .map_err(|e| map_service_err(&name, e))?;
+    let service = service_name(&name)?;
+    let builder = |subscribers: usize| {
+        node.service_builder(&service)
+            .publish_subscribe::<T>()
+            .history_size(HISTORY_SIZE)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .subscriber_max_borrowed_samples(SUBSCRIBER_BORROWED)
+            .enable_safe_overflow(true)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(subscribers)
+            .max_nodes(max_nodes(subscribers))
+    };
+    let factory = match builder(max_subscribers).open_or_create() {
+        Ok(f) => f,
+        // The service outlived an earlier grassd with a smaller `max-subscribers` (its
+        // subscribers keep it): it cannot grow, and refusing to start would leave the mower
+        // blind until every controller restarts. So publish on it as it is, and say so.
+        Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfSubscribers
+            | PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfNodes,
+        )) => {
+            let f = builder(1).open().map_err(|e| {
+                map_service_err(
+                    &name,
+                    PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e),
+                )
+            })?;
+            tracing::warn!(
+                service = name,
+                max_subscribers = f.static_config().max_subscribers(),
+                configured = max_subscribers,
+                "the service was created by an earlier grassd with room for fewer subscribers, \
+                 and subscribers attached to it keep it: publishing on it as it is; \
+                 max-subscribers takes effect once every subscriber has detached"
+            );
+            f
+        }
+        Err(e) => return Err(map_service_err(&name, e)),
+    };
     refuse_if_published(&factory, &name)?;
     let port = factory
         .publisher_builder()
@@ -921,6 +948,43 @@ mod tests {
             held.push((node, svc, sub));
         }
         assert_eq!(held.len(), n);
+    }
+
+    /// A restart with a larger `max-subscribers` while a controller still holds the services
+    /// from before publishes on them as they are (a warning says so), rather than failing to
+    /// start and leaving the mower blind until every subscriber restarts.
+    #[test]
+    fn a_restart_with_more_subscribers_publishes_on_the_services_its_subscribers_kept() {
+        let prefix = unique_prefix();
+        let cams = ["front".to_string()];
+        let small = PublishConfig {
+            max_subscribers: 2,
+            ..cfg(&prefix)
+        };
+        let first = Publisher::<local::Service>::create("pub", &cams, &small).unwrap();
+        let node = NodeBuilder::new().create::<local::Service>().unwrap();
+        let name = ServiceName::new(&msg::service::freespace_in(&prefix)).unwrap();
+        let svc = node
+            .service_builder(&name)
+            .publish_subscribe::<Freespace>()
+            .open()
+            .unwrap();
+        let sub = svc.subscriber_builder().create().unwrap();
+        drop(first);
+        let large = PublishConfig {
+            max_subscribers: 6,
+            ..cfg(&prefix)
+        };
+        let mut second = Publisher::<local::Service>::create("pub", &cams, &large)
+            .unwrap_or_else(|e| panic!("{}", crate::error_with_causes(&e)));
+        assert_eq!(svc.static_config().max_subscribers(), 2);
+        second
+            .publish_freespace(|f| f.bin_count = 1)
+            .expect("published");
+        assert!(
+            sub.receive().unwrap().is_some(),
+            "the kept subscriber receives"
+        );
     }
 
     #[test]
