@@ -10,7 +10,9 @@
 //!    and nearer than a bin's `near_limits` the rig cannot see at all: what is there must have
 //!    been seen on the way in.
 //!
-//! It also notices a dead daemon through iceoryx2's node liveness.
+//! It also notices a dead daemon through iceoryx2's node liveness and a restarted one by a new
+//! publisher node or numbering that starts over, stops at once on the daemon's last message
+//! (flagged `STOPPING`), and gives up on a service of another format or user.
 //!
 //! ```text
 //! cargo run --example controller -- [prefix] [deadline_ms]
@@ -20,6 +22,7 @@ use std::time::Duration;
 
 use grassd::msg::{self, bin_kind, flags, Freespace};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -39,6 +42,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .open()
         {
             Ok(s) => break s,
+            // Another message format (rule 1) or another user's services: waiting cannot help.
+            Err(
+                e @ (PublishSubscribeOpenError::IncompatibleTypes
+                | PublishSubscribeOpenError::InsufficientPermissions),
+            ) => {
+                return Err(format!(
+                    "{service_name}: {e:?} (another grassd format, or run as grassd's user)"
+                )
+                .into())
+            }
             Err(e) => {
                 eprintln!("waiting for {service_name}: {e:?}");
                 node.wait(Duration::from_millis(500))?;
@@ -51,6 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let deadline = Duration::from_millis(deadline_ms);
     let deadline_ns = deadline_ms.saturating_mul(1_000_000);
     let mut last_node = None;
+    let mut last_sequence: Option<u64> = None;
     let mut last_fresh = std::time::Instant::now();
     let mut last_capture = 0u64;
     let mut stopped = true;
@@ -61,7 +75,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if f.header.version != msg::FORMAT_VERSION {
                 return Err(format!("unknown grassd format version {}", f.header.version).into());
             }
-            last_node = Some(sample.header().node_id());
+            // A new publisher node, or numbering that started over: the daemon restarted.
+            let node_id = sample.header().node_id();
+            if last_node.is_some_and(|n| n != node_id)
+                || last_sequence.is_some_and(|s| f.header.sequence <= s)
+            {
+                println!(
+                    "grassd restarted (sequence {} -> {})",
+                    last_sequence.unwrap_or(0),
+                    f.header.sequence
+                );
+            }
+            last_node = Some(node_id);
+            last_sequence = Some(f.header.sequence);
             // Rule 2, before anything else is read: a sample that waited (in the buffer, in a
             // stuck daemon) or was captured long ago does not count, not even as a heartbeat.
             // A capture time in the future (grassd never stamps one) is a broken clock, not
@@ -79,20 +105,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 );
                 continue;
             }
+            // The daemon's last message: nothing will update it, so stop now, not a deadline
+            // later.
+            if f.header.flags & flags::STOPPING != 0 {
+                println!(
+                    "seq {} flags {:#x} (daemon stopping) free ahead unknown: stop",
+                    f.header.sequence, f.header.flags
+                );
+                stopped = true;
+                last_capture = 0;
+                continue;
+            }
             last_fresh = std::time::Instant::now();
             last_capture = f.header.capture_monotonic_ns;
             stopped = false;
             // Rule 3.
             let ahead = free_range_ahead(f);
             println!(
-                "seq {} flags {:#x}{} free ahead {}",
+                "seq {} flags {:#x} free ahead {}",
                 f.header.sequence,
                 f.header.flags,
-                if f.header.flags & flags::STOPPING != 0 {
-                    " (daemon stopping)"
-                } else {
-                    ""
-                },
                 ahead.map_or("unknown: stop".into(), |(r, blind)| format!(
                     "{r:.2} m (unseen nearer than {blind:.2} m)"
                 )),

@@ -48,6 +48,9 @@ struct Args {
     /// How long before publishing the freespace was captured, in ms (a daemon that is behind).
     #[arg(long, default_value_t = 3)]
     freespace_age_ms: u64,
+    /// Flag the last freespace (of --count) STOPPING, as the daemon's last message is.
+    #[arg(long)]
+    stop_flagged: bool,
 }
 
 /// Freespace bins the fake publishes (0.5° each).
@@ -174,6 +177,9 @@ fn main() -> anyhow::Result<()> {
         let ncams = args.cameras.len();
         let seq = publisher.publish_freespace(|f| {
             fill_freespace(f, ncams, frame, args.freespace_age_ms);
+            if args.stop_flagged && args.count == Some(n + 1) {
+                f.header.flags |= msg::flags::STOPPING;
+            }
             if dump_file.is_some() {
                 f.header.camera_index = u32::MAX;
                 rec = Some(dump::freespace_record(&name, f, None));

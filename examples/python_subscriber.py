@@ -228,14 +228,21 @@ def is_seen(kind: int) -> bool:
 
 def free_summary(v: FreeView, now_ns: int, deadline_ms: int) -> str:
     """What a controller may take from its latest freespace at `now_ns`, by the rules of
-    examples/controller.rs: nothing when it is not fresh now (never captured, or captured
-    longer ago than the deadline: the daemon may be stuck, behind, gone or its cameras down);
+    examples/controller.rs: nothing when it is not fresh now (never captured, captured in the
+    future, or longer ago than the deadline: the daemon may be stuck, behind, gone or its
+    cameras down) or when it is the stopping daemon's last message;
     "?" when any bin was not seen (a bearing that was not seen is not free); else the nearest
     range, with the farthest near limit (nearer than that the rig does not see: what is there
     was seen on the way in). Judged again at every use: a sample fresh when it arrived is not
     fresh a second later."""
     if v.capture_ns == 0:
         return "none: nothing captured yet"
+    if now_ns < v.capture_ns:
+        # grassd never stamps a capture time ahead of the clock: a broken clock or sample.
+        return "none: captured in the future"
+    if v.flags & FLAG_STOPPING:
+        # The daemon's last message: nothing will update it, so nothing is free from now on.
+        return "none: grassd is stopping"
     age_ms = (now_ns - v.capture_ns) / 1e6
     if age_ms > deadline_ms:
         return f"none: captured {age_ms:.0f} ms ago, past the {deadline_ms} ms deadline"
@@ -270,7 +277,10 @@ class Follow:
             self.service = (node.service_builder(iox2.ServiceName.new(self.name))
                             .publish_subscribe(self.payload).open())
         except iox2.PublishSubscribeOpenError as e:
-            if "DoesNotExist" in str(e) or "MarkedForDestruction" in str(e):
+            # Not there yet, or being created or removed right now (a daemon starting or
+            # stopping beside this one): look again.
+            if any(not_yet in str(e) for not_yet in
+                   ("DoesNotExist", "MarkedForDestruction", "HangsInCreation", "Interrupt")):
                 return False
             print(f"error: cannot open {self.name}: {e} (IncompatibleTypes: another grassd "
                   "message format; InsufficientPermissions: run as the same user as grassd)",
@@ -332,7 +342,13 @@ def main() -> int:
                         return 4
                     if fo.last_seq is not None and h.sequence > fo.last_seq + 1:
                         fo.gaps += h.sequence - fo.last_seq - 1
+                    elif fo.last_seq is not None and h.sequence <= fo.last_seq:
+                        # The numbering started over: a new publisher, not a gap.
+                        print(f"restart: {fo.name} sequence {fo.last_seq} -> {h.sequence}",
+                              flush=True)
                     fo.last_seq = h.sequence
+                    if h.flags & FLAG_STOPPING:
+                        print(f"stopping: {fo.name} (grassd's last message)", flush=True)
                     if fo.silent:
                         print(f"back: {fo.name}", flush=True)
                         fo.silent = False
@@ -360,6 +376,8 @@ def main() -> int:
                     if fo.last_free is not None:
                         now_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
                         extra = f"  free {free_summary(fo.last_free, now_ns, args.deadline_ms)}"
+                    elif fo.payload is Freespace:
+                        extra = "  free none: no freespace yet"
                     print(f"{fo.name}  {fo.interval_count / (now - last_report):.1f} Hz  "
                           f"gaps {fo.gaps}{extra}", flush=True)
                     fo.interval_count = 0

@@ -590,6 +590,49 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
     );
 }
 
+/// The Python subscriber's rules for a kept freespace, checked on samples made by hand: one
+/// captured in the future or flagged STOPPING gives no free range; a fresh one does.
+#[test]
+fn the_python_subscriber_takes_no_free_range_from_a_future_or_stopping_freespace() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    let script = format!(
+        "import sys; sys.path.insert(0, {:?}); import python_subscriber as p\n\
+         f = p.Freespace(); f.bin_count = 2; now = 10_000_000_000\n\
+         for i in range(2):\n    f.kinds[i] = p.KIND_VIEW_LIMIT; f.ranges[i] = 1.5; f.near_limits[i] = 0.4\n\
+         f.header.capture_monotonic_ns = now - 50_000_000\n\
+         print('fresh', p.free_summary(p.FreeView(f), now, 200))\n\
+         f.header.capture_monotonic_ns = now + 5_000_000_000\n\
+         print('future', p.free_summary(p.FreeView(f), now, 200))\n\
+         f.header.capture_monotonic_ns = now - 50_000_000; f.header.flags = p.FLAG_STOPPING\n\
+         print('stopping', p.free_summary(p.FreeView(f), now, 200))\n",
+        python_subscriber().parent().unwrap().to_str().unwrap()
+    );
+    let out = Command::new(python())
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = |tag: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{tag} ")))
+            .unwrap_or_else(|| panic!("no {tag} line in {text}"))
+            .to_owned()
+    };
+    assert!(
+        line("fresh").starts_with("1.50 m (unseen nearer than 0.40 m)"),
+        "{text}"
+    );
+    assert_eq!(line("future"), "none: captured in the future");
+    assert_eq!(line("stopping"), "none: grassd is stopping");
+}
+
 #[test]
 fn listen_reports_a_sigkilled_publisher_dead_and_picks_up_its_restart_without_restarting() {
     let prefix = unique_prefix("kill");
@@ -731,7 +774,7 @@ fn the_python_subscriber_takes_no_free_range_once_its_latest_freespace_ages_past
         "--prefix",
         &prefix,
         "--timeout",
-        "6",
+        "9",
         "--deadline-ms",
         "200",
     ]);
@@ -739,7 +782,18 @@ fn the_python_subscriber_takes_no_free_range_once_its_latest_freespace_ages_past
     let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "150"]);
     let (ok, _) = publisher.finish();
     assert!(ok, "fake_publisher failed");
+    // A second publisher numbers from 0 again: a restart, said as one.
+    let publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50", "--count", "25"]);
+    let (ok, _) = publisher.finish();
+    assert!(ok, "the second fake_publisher failed");
     let (ok, lines) = python.finish();
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with(&format!("restart: {prefix}/freespace sequence "))),
+        "no restart reported:\n{}",
+        lines.join("\n")
+    );
     assert!(ok, "python subscriber failed:\n{}", lines.join("\n"));
     let reports: Vec<&String> = lines
         .iter()
@@ -831,6 +885,8 @@ fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale
             "1000",
         ],
     );
+    // A new publisher numbering from 0 again: said as a restart.
+    controller.expect("the restart noticed", |l| l.starts_with("grassd restarted"));
     let line = controller.expect("a late sample", |l| l.starts_with("seq "));
     assert!(line.contains("older than the deadline, ignored"), "{line}");
     let (ok, _) = behind.finish();
@@ -842,6 +898,37 @@ fn the_reference_controller_acts_on_fresh_freespace_and_stops_when_it_goes_stale
         .filter(|l| l.contains(" free ahead "))
         .collect();
     assert!(used.is_empty(), "late samples used: {used:?}");
+}
+
+/// The daemon's last message, flagged STOPPING, stops the reference controller at once: it
+/// is fresh, but nothing will follow it.
+#[test]
+fn the_reference_controller_stops_at_the_daemons_last_message_not_a_deadline_later() {
+    let prefix = unique_prefix("ctlstop");
+    let mut cmd = Command::new(example("controller"));
+    cmd.args([prefix.as_str(), "200"]);
+    let mut controller = Proc::spawn("controller", &mut cmd);
+    let publisher = fake_publisher(
+        &prefix,
+        "front",
+        &["--rate-hz", "50", "--count", "30", "--stop-flagged"],
+    );
+    controller.expect("connected", |l| l.starts_with("controller: following"));
+    let line = controller.expect("the last message", |l| l.contains("(daemon stopping)"));
+    assert!(line.ends_with("free ahead unknown: stop"), "{line}");
+    let (ok, _) = publisher.finish();
+    assert!(ok, "fake_publisher failed");
+    controller.signal(libc::SIGKILL);
+    let (_, lines) = controller.finish();
+    let used = lines
+        .iter()
+        .filter(|l| l.contains(" flags 0x0 free ahead "))
+        .count();
+    assert!(
+        used >= 1,
+        "no fresh sample was used before the stop:\n{}",
+        lines.join("\n")
+    );
 }
 
 /// Arguments no listener can run with are bad input (exit 2) that names the flag, before any
