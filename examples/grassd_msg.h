@@ -46,7 +46,7 @@
 #define GRASSD_FLAG_OK 0u
 #define GRASSD_FLAG_DEGRADED (1u << 0)    /* some input missing or late; known parts valid */
 #define GRASSD_FLAG_STALE (1u << 1)       /* older than its timeout: nothing in it is current */
-#define GRASSD_FLAG_CAMERA_DOWN (1u << 2) /* a source camera is down */
+#define GRASSD_FLAG_CAMERA_DOWN (1u << 2) /* a source camera is down or late */
 #define GRASSD_FLAG_STOPPING (1u << 3)    /* the daemon's last message on this service */
 
 /* grassd_freespace.kinds[i] */
@@ -88,7 +88,7 @@ typedef struct grassd_mask {
     uint32_t stride;
     uint32_t cols;
     uint32_t rows;
-    uint32_t vote_threshold; /* grass is votes > vote_threshold, unless a post-filter changed it */
+    uint32_t vote_threshold; /* about: grass is votes > vote_threshold (both rounded; read grass) */
     uint32_t reserved;
     uint8_t votes[GRASSD_MAX_CELLS]; /* grass probability, 0 = certainly not grass, 255 = grass */
     uint8_t grass[GRASSD_MAX_CELLS]; /* 1 = grass (drivable), 0 = obstacle or unknown */

@@ -21,6 +21,10 @@ else
   exit 1
 fi
 for f in /dev/fw*; do
+  # The host controller's own node is root-only by design and not what libdc1394 opens.
+  if [ "$(cat "/sys/bus/firewire/devices/$(basename "$f")/is_local" 2>/dev/null)" = 1 ]; then
+    continue
+  fi
   if [ ! -r "$f" ] || [ ! -w "$f" ]; then
     echo "warning: $f is not read/writable by $(id -un); add a udev rule (hw/udev) or run as root" >&2
   fi

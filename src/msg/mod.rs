@@ -116,8 +116,8 @@ pub mod flags {
     pub const DEGRADED: u32 = 1 << 0;
     /// The data is older than its timeout (a re-publication of old data, or no new frame).
     pub const STALE: u32 = 1 << 1;
-    /// At least one source camera is down (see [`super::Header::camera_mask`] for the ones
-    /// that contributed).
+    /// At least one source camera is down or late: its frame is older than its timeout, or it
+    /// has not delivered (see [`super::Header::camera_mask`] for the ones that contributed).
     pub const CAMERA_DOWN: u32 = 1 << 2;
     /// The daemon is shutting down; this is its last message on this service.
     pub const STOPPING: u32 = 1 << 3;
@@ -215,8 +215,10 @@ pub struct Mask {
     pub stride: u32,
     pub cols: u32,
     pub rows: u32,
-    /// Vote threshold in the same 0–255 scale as `votes`; `grass` is `votes > threshold`
-    /// unless a post-filter changed it.
+    /// Vote threshold in the same 0–255 scale as `votes`, both rounded from the classifier's
+    /// 0–1 scale on their own, so `grass` (decided before rounding) is about `votes >
+    /// threshold`: a cell exactly at the threshold may be either. A post-filter may also have
+    /// changed `grass`; read it, not a comparison.
     pub vote_threshold: u32,
     /// Reserved, zero.
     pub reserved: u32,
