@@ -86,6 +86,8 @@ fn write_config(dir: &Path, prefix: &str, cams: &[Cam], fps: f64, timeout_ms: u6
 struct Daemon {
     child: Child,
     log: Arc<Mutex<String>>,
+    /// The stderr reader: it ends at EOF, once the daemon has exited.
+    reader: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Daemon {
@@ -104,7 +106,7 @@ impl Daemon {
         let mut stderr = child.stderr.take().expect("stderr");
         let log = Arc::new(Mutex::new(String::new()));
         let sink = Arc::clone(&log);
-        std::thread::spawn(move || {
+        let reader = std::thread::spawn(move || {
             let mut buf = [0u8; 4096];
             while let Ok(n) = stderr.read(&mut buf) {
                 if n == 0 {
@@ -115,7 +117,11 @@ impl Daemon {
                     .push_str(&String::from_utf8_lossy(&buf[..n]));
             }
         });
-        Daemon { child, log }
+        Daemon {
+            child,
+            log,
+            reader: Some(reader),
+        }
     }
 
     fn pid(&self) -> i32 {
@@ -141,8 +147,15 @@ impl Daemon {
         loop {
             if let Some(st) = self.child.try_wait().expect("try_wait") {
                 let exited = Instant::now();
-                // Let the stderr reader catch up.
-                std::thread::sleep(Duration::from_millis(100));
+                // The whole log: the reader ends at the pipe's EOF (watchdog: 10 s).
+                if let Some(r) = self.reader.take() {
+                    let end = Instant::now() + Duration::from_secs(10);
+                    while !r.is_finished() {
+                        assert!(Instant::now() < end, "stderr reader still running");
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    r.join().expect("stderr reader");
+                }
                 return (st, exited);
             }
             if Instant::now() > end {
@@ -939,8 +952,22 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
     daemon.sigterm();
     let (status, exited) = daemon.wait_exited_at(Duration::from_secs(20));
     let wall = exited - t0;
-    let (fs, masks) = collector.finish();
     assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    // Everything the daemon sent is read once its last messages are (they are the last).
+    collector.wait_until(
+        "the STOPPING freespace and masks read",
+        Duration::from_secs(20),
+        &daemon,
+        |fs, masks| {
+            fs.iter().any(|f| f.flags & flags::STOPPING != 0)
+                && (0..2).all(|cam| {
+                    masks
+                        .iter()
+                        .any(|m| m.camera == cam && m.flags & flags::STOPPING != 0)
+                })
+        },
+    );
+    let (fs, masks) = collector.finish();
     let last = fs.last().expect("freespace received");
     assert_ne!(
         last.flags & flags::STOPPING,

@@ -399,9 +399,16 @@ fn a_subscriber_that_never_reads_does_not_block_the_publisher_and_then_gets_the_
     let hoarder = factory.subscriber_builder().create().unwrap();
     go_tx.send(()).unwrap();
     let mut held = Vec::new();
+    let end = Instant::now() + WATCHDOG;
     while held.len() < 2 {
-        if let Some(s) = hoarder.receive().unwrap() {
-            held.push(s);
+        assert!(
+            Instant::now() < end,
+            "watchdog: the hoarder got {} samples",
+            held.len()
+        );
+        match hoarder.receive().unwrap() {
+            Some(s) => held.push(s),
+            None => std::thread::sleep(Duration::from_micros(200)),
         }
     }
 

@@ -598,7 +598,11 @@ mod tests {
 
     #[test]
     fn a_wait_on_a_driver_fd_resumes_after_a_signal_and_sees_data_or_its_timeout() {
-        extern "C" fn ignore(_: libc::c_int) {}
+        static RECEIVED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        extern "C" fn ignore(_: libc::c_int) {
+            // An atomic add is async-signal-safe.
+            RECEIVED.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
         let mut fds = [0; 2];
         // SAFETY: pipe(2) writes two fds into the array; a handler that does nothing is
         // async-signal-safe, installed without SA_RESTART so poll fails with EINTR; the
@@ -633,6 +637,8 @@ mod tests {
         );
         assert!(started.elapsed() >= Duration::from_millis(300));
         interrupter.join().unwrap();
+        // Both signals came during the wait (it outlasts them): they really interrupted it.
+        assert_eq!(RECEIVED.load(std::sync::atomic::Ordering::SeqCst), 2);
         // Interrupted, then written to: the wait sees the data.
         let writer = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(60));
@@ -651,6 +657,7 @@ mod tests {
         let revents = wait_readable(read_end, Duration::from_secs(10)).unwrap();
         assert_eq!(revents.map(|r| r & libc::POLLIN), Some(libc::POLLIN));
         assert_eq!(writer.join().unwrap(), 1);
+        assert_eq!(RECEIVED.load(std::sync::atomic::Ordering::SeqCst), 3);
         // SAFETY: both fds are ours and not used after this.
         #[allow(unsafe_code)]
         unsafe {

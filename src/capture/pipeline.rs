@@ -1111,6 +1111,15 @@ fn deliver_loop<S: ResultSink>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Waits until `done` holds, with a watchdog, so a regression fails rather than hangs.
+    fn wait_for(done: impl Fn() -> bool) {
+        let end = Instant::now() + Duration::from_secs(60);
+        while !done() {
+            assert!(Instant::now() < end, "watchdog: still waiting after 60 s");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
     use crate::capture::replay::ReplayConfig;
 
     #[test]
@@ -1174,9 +1183,7 @@ mod tests {
         };
         let t0 = Instant::now();
         let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
-        while p.stats()[0].state() != CameraState::Ended {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_for(|| p.stats()[0].state() == CameraState::Ended);
         let took = t0.elapsed();
         let r = p.stop(Duration::from_secs(5));
         let s = &r.stats[0];
@@ -1256,9 +1263,7 @@ mod tests {
         };
         let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
         let stats = p.stats();
-        while stats.iter().any(|s| s.state() != CameraState::Ended) {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_for(|| stats.iter().all(|s| s.state() == CameraState::Ended));
         let r = p.stop(Duration::from_secs(5));
         assert!(r.clean);
         let sink = r.sink.unwrap();
@@ -1319,9 +1324,7 @@ mod tests {
             ..Default::default()
         };
         let p = Pipeline::start(cfg, |_| Sum, Collect::default()).unwrap();
-        while p.stats()[0].state() != CameraState::Ended {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_for(|| p.stats()[0].state() == CameraState::Ended);
         let r = p.stop(Duration::from_secs(5));
         let s = &r.stats[0];
         assert!(s.accounted(), "{fps:?}: {s}");
@@ -1374,9 +1377,7 @@ mod tests {
         };
         let p = Pipeline::start(cfg, |_| PanicsOnThree, Collect::default()).unwrap();
         let stats = p.stats();
-        while stats[0].state() != CameraState::Ended {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_for(|| stats[0].state() == CameraState::Ended);
         let r = p.stop(Duration::from_secs(5));
         assert!(r.clean);
         let s = &r.stats[0];
