@@ -807,8 +807,10 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("good.toml");
     std::fs::write(&path, good()).unwrap();
+    // Never the production prefix, should a refusal regress and a daemon start.
     let config = path.display().to_string();
-    for (args, flag) in [
+    let prefix = format!("gt-refuse-{}", std::process::id());
+    for (mut args, flag) in [
         (
             vec!["run", "--config", &config, "--duration", "1e30"],
             "--duration",
@@ -874,6 +876,9 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
             "--timeout-ms",
         ),
     ] {
+        if args[0] == "run" {
+            args.extend(["--service-prefix", &prefix]);
+        }
         let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
             .args(&args)
             .output()

@@ -737,8 +737,13 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
             "camera {camera}: {got:?}, want {want}"
         );
     }
-    // Only b's model has a grass envelope: the cells it checked are b's alone (15 per frame),
-    // not diluted by a's.
+    // Only b's model has a grass envelope: the cells it checked are b's alone (its grid's
+    // cells per frame), not diluted by a's.
+    let per_frame =
+        grassd::vision::Segmenter::new(&grassd::vision::Model::load(&own).unwrap(), 160, 120)
+            .unwrap()
+            .grid()
+            .len() as u64;
     let log = daemon.log();
     let stopped = log
         .lines()
@@ -758,9 +763,9 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
     let (a, b) = (daemon.final_counters("a"), daemon.final_counters("b"));
     let cells = field("cells");
     assert!(
-        cells % 15 == 0
-            && cells >= 15 * num(&b, "published")
-            && cells <= 15 * num(&b, "captured")
+        cells % per_frame == 0
+            && cells >= per_frame * num(&b, "published")
+            && cells <= per_frame * num(&b, "captured")
             && num(&a, "published") > 0,
         "{stopped}"
     );

@@ -217,7 +217,7 @@ fn assert_same_as_published(received: &Value, published: &Value) {
 
 /// Header invariants every received record must satisfy.
 fn assert_header_sane(r: &Value, cameras: &[&str]) {
-    assert_eq!(r["version"], 1, "{r}");
+    assert_eq!(r["version"], grassd::msg::FORMAT_VERSION, "{r}");
     let cap = r["capture_monotonic_ns"].as_u64().unwrap();
     let publ = r["publish_monotonic_ns"].as_u64().unwrap();
     let recv = r["receive_monotonic_ns"].as_u64().unwrap();
@@ -966,7 +966,11 @@ fn listen_refuses_a_prefix_too_long_for_iceoryx2_and_a_count_of_zero_naming_the_
         assert!(err.contains(says), "{args:?}: {err}");
     }
     // The longest allowed prefix still makes a node and follows its services.
-    let longest = "q".repeat(grassd::publish::MAX_PREFIX_LEN);
+    let mut longest = unique_prefix("long");
+    longest.extend(std::iter::repeat_n(
+        'q',
+        grassd::publish::MAX_PREFIX_LEN - longest.len(),
+    ));
     let o = Command::new(grassd())
         .args([
             "listen",

@@ -1784,7 +1784,8 @@ mod tests {
         let mut n = Net::init(0);
         assert!(n.validate().is_ok());
         n.params.pop();
-        assert!(n.validate().unwrap_err().contains("params has 5920 values"));
+        let short = format!("params has {} values", n.params.len());
+        assert!(n.validate().unwrap_err().contains(&short));
         let mut n = Net::init(0);
         n.running_var[3] = f32::NAN;
         assert!(n.validate().unwrap_err().contains("running_var[3]"));
