@@ -272,6 +272,29 @@ fn a_camera_without_calibration_names_its_calibration_key() {
 }
 
 #[test]
+fn a_calibration_for_another_image_size_than_the_camera_delivers_names_the_camera_and_both_sizes() {
+    let text = good().replace(
+        "id = \"front\"\n",
+        "id = \"front\"\nwidth = 320\nheight = 240\n",
+    );
+    let err = parse(&text).unwrap_err();
+    let msg = err.to_string();
+    assert_eq!(
+        err.line,
+        Some(line_of(&text, "[camera.calibration]")),
+        "{msg}"
+    );
+    assert!(
+        matches!(&err.kind, ConfigErrorKind::BadCalibration { camera, .. } if camera == "front"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("for 640x480 images, the camera delivers 320x240"),
+        "{msg}"
+    );
+}
+
+#[test]
 fn a_backend_that_is_not_built_names_the_backend_key() {
     let text = good().replace(
         "backend = \"replay\"\ndir = \"/tmp\"",

@@ -1022,6 +1022,79 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
     );
 }
 
+/// A camera that never delivers a frame does not hold the daemon back: after
+/// `ready-timeout-ms` it is declared down (a warning names it), READY=1 goes out, and its
+/// sector stays UNKNOWN with the freespace flagged CAMERA_DOWN while the other camera's is known.
+#[test]
+fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("nodeliver");
+    let sock_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let cams = [
+        Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "",
+        },
+        Cam {
+            id: "rear",
+            yaw: 180.0,
+            faults: "{ at-frame = 0, kind = \"stall\", duration-ms = 600000 }",
+        },
+    ];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(text.contains("ready-timeout-ms = 10000"));
+    std::fs::write(
+        &cfg,
+        text.replace("ready-timeout-ms = 10000", "ready-timeout-ms = 1000"),
+    )
+    .unwrap();
+    let collector = Collector::start(&prefix, &[("front", 0.0), ("rear", 180.0)]);
+    let mut daemon = Daemon::spawn(&cfg, &[("NOTIFY_SOCKET", sock_path.to_str().unwrap())]);
+    let end = Instant::now() + Duration::from_secs(60);
+    let mut buf = [0u8; 4096];
+    let mut ready = false;
+    while !ready {
+        assert!(Instant::now() < end, "no READY=1; log:\n{}", daemon.log());
+        if let Ok(n) = sock.recv(&mut buf) {
+            ready = String::from_utf8_lossy(&buf[..n])
+                .lines()
+                .any(|l| l == "READY=1");
+        }
+    }
+    collector.wait_until(
+        "a freespace with front known",
+        Duration::from_secs(60),
+        &daemon,
+        |fs, _| fs.iter().any(|f| f.sector_known[0] > 0),
+    );
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    let (fs, _) = collector.finish();
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+    let log = daemon.log();
+    assert!(
+        log.lines()
+            .any(|l| l.contains("camera declared down at startup") && l.contains("rear")),
+        "no warning naming rear:\n{log}"
+    );
+    assert!(
+        !log.lines()
+            .any(|l| l.contains("camera declared down at startup") && l.contains("front")),
+        "{log}"
+    );
+    // Never a known bin in rear's sector; every freespace says a camera is down.
+    assert!(fs.iter().all(|f| f.sector_known[1] == 0), "{fs:?}");
+    assert!(
+        fs.iter().all(|f| f.flags & flags::CAMERA_DOWN != 0),
+        "{fs:?}"
+    );
+}
+
 #[test]
 fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow() {
     let dir = tempfile::tempdir().unwrap();
