@@ -751,6 +751,56 @@ mod aravis_fake {
         (v, r.stats[0].clone())
     }
 
+    /// A GigE camera that vanishes mid-stream (the fake camera is destroyed) is found lost
+    /// through its control channel, goes Down and is retried with backoff; when it is back, the
+    /// pipeline reconnects by itself and frames flow again; every frame is accounted for.
+    #[test]
+    fn a_gige_camera_that_vanishes_mid_stream_goes_down_and_is_reconnected_when_it_is_back() {
+        let _one = one_fake_camera_at_a_time();
+        let fake = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-VANISH"));
+        let src = SourceConfig::Aravis(AravisConfig {
+            device: "127.0.0.1".into(),
+            pixel_format: "Mono8".into(),
+            frame_rate: Some(30.0),
+            exposure_us: None,
+            gain_db: None,
+            stream_buffers: Some(4),
+            packet_size: None,
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("gige", 640, 480, src)],
+            workers: 1,
+            queue_depth: 2,
+            reopen_backoff_initial: Duration::from_millis(50),
+            ..Default::default()
+        };
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let p = Pipeline::start(cfg, |_| Inspect, Gather(seen.clone()))
+            .unwrap_or_else(|e| panic!("{}", grassd::error_with_causes(&e)));
+        let stats = p.stats();
+        let wait_for = |what: &str, done: &dyn Fn() -> bool| {
+            let end = Instant::now() + WATCHDOG;
+            while !done() {
+                assert!(Instant::now() < end, "watchdog, {what}: {:?}", p.snapshot());
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        };
+        wait_for("first frames", &|| stats[0].published() >= 5);
+        drop(fake);
+        wait_for("camera down", &|| stats[0].state() == CameraState::Down);
+        // Retried while it is gone, and failing.
+        wait_for("a failed reopen", &|| stats[0].open_failures() >= 1);
+        let before = stats[0].published();
+        let _back = aravis::GvFakeCamera::new(Some("127.0.0.1"), Some("GRASSD-VANISH"));
+        wait_for("reconnected and streaming", &|| {
+            stats[0].snapshot().reconnects >= 1 && stats[0].published() >= before + 5
+        });
+        let r = p.stop(Duration::from_secs(5));
+        let s = &r.stats[0];
+        assert!(s.accounted(), "{s}");
+        assert_eq!(s.state, CameraState::Stopped);
+    }
+
     /// A camera that refuses its configured pixel format (the fake camera has no BGR8) is
     /// down at start and retried, as at run time: it does not stop the pipeline starting.
     #[test]
