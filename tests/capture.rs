@@ -5,6 +5,9 @@
 //! No timing assertions: waits are bounded by a watchdog that fails the test with the current
 //! counters instead of hanging, and every assertion is about counts, order and content.
 
+#[path = "common/skip.rs"]
+mod skip;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -616,13 +619,13 @@ fn grassd_cameras_says_what_each_built_backend_found() {
             Ok(o) => {
                 let err = String::from_utf8_lossy(&o.stderr);
                 if err.contains("unshare") {
-                    eprintln!("skipping: no network namespace available here: {err}");
+                    skip::skip_unless_ci(&format!("no network namespace available here: {err}"));
                     return;
                 }
                 panic!("grassd cameras failed: {err}");
             }
             Err(e) => {
-                eprintln!("skipping: unshare not available: {e}");
+                skip::skip_unless_ci(&format!("unshare not available: {e}"));
                 return;
             }
         }

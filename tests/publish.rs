@@ -1107,20 +1107,22 @@ fn a_listener_running_as_another_user_gets_a_clear_permission_error_not_silence(
             .output()
     };
     if euid != 0 {
-        println!("SKIPPED: needs root to run a subscriber as another user (euid {euid})");
+        skip::skip_unless_ci(&format!(
+            "needs root to run a subscriber as another user (euid {euid})"
+        ));
         return;
     }
     match as_nobody(&["test", "-x", grassd()]) {
         Ok(o) if o.status.success() => {}
         Ok(_) => {
-            println!(
-                "SKIPPED: user nobody cannot execute {} (directory permissions)",
+            skip::skip_unless_ci(&format!(
+                "user nobody cannot execute {} (directory permissions)",
                 grassd()
-            );
+            ));
             return;
         }
         Err(e) => {
-            println!("SKIPPED: setpriv not available: {e}");
+            skip::skip_unless_ci(&format!("setpriv not available: {e}"));
             return;
         }
     }
