@@ -1354,6 +1354,13 @@ fn allocation_measurement_runs_in_its_own_child_process() {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_secs(3));
+    // The counter counts: one known allocation while it is on (a broken hook would read as 0
+    // below), then a fresh start.
+    COUNTING.store(true, Ordering::SeqCst);
+    drop(std::hint::black_box(Box::new([0u64; 4])));
+    COUNTING.store(false, Ordering::SeqCst);
+    let selfcheck = OURS.swap(0, Ordering::SeqCst);
+    FIRST_OURS.lock().unwrap().clear();
     let loans_before = grassd::publish::pooled::loans();
     COUNTING.store(true, Ordering::SeqCst);
     std::thread::sleep(Duration::from_secs(4));
@@ -1367,7 +1374,7 @@ fn allocation_measurement_runs_in_its_own_child_process() {
         println!("ALLOC_BACKTRACE\n{bt}");
     }
     println!(
-        "ALLOC_RESULT ours={ours} iceoryx2={iox} loans={loans} published={published} freespace={}",
+        "ALLOC_RESULT ours={ours} iceoryx2={iox} loans={loans} published={published} selfcheck={selfcheck} freespace={}",
         report.freespace_published
     );
 }
@@ -1410,6 +1417,10 @@ fn the_whole_frame_path_allocates_nothing_per_frame_in_steady_state() {
         field("published"),
     );
     eprintln!("steady-state window: {ours} allocations on grassd's path, {iox} inside iceoryx2's sample loan, {loans} samples loaned; {published} frames published in the run");
+    assert!(
+        field("selfcheck") >= 1,
+        "the counting allocator missed a known allocation: {line}"
+    );
     assert!(published > 20, "frames flowed ({published})");
     // 2 cameras at 10 fps for 4 s, each frame a mask and (at the fusion rate) freespace.
     assert!(loans > 40, "the window saw publishing ({loans} loans)");
