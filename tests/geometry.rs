@@ -804,7 +804,14 @@ fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
         rig.replacen("queue-depth = 2", "queue-depth = 0", 1),
     );
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("queue.toml:15: queue-depth"), "{err}");
+    let line = 1 + rig
+        .lines()
+        .position(|l| l.starts_with("queue-depth = 2"))
+        .expect("the rig's queue-depth line");
+    assert!(
+        err.contains(&format!("queue.toml:{line}: queue-depth")),
+        "{err}"
+    );
     let (code, err) = run(
         "model.toml",
         rig.replacen(
@@ -817,7 +824,15 @@ fn grassd_freespace_reads_its_config_as_check_config_does_model_included() {
         ),
     );
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("model.toml:14: model: model file"), "{err}");
+    // The model line takes the place of `workers = 0`, which moves down one.
+    let line = 1 + rig
+        .lines()
+        .position(|l| l.starts_with("workers = 0"))
+        .expect("the rig's workers line");
+    assert!(
+        err.contains(&format!("model.toml:{line}: model: model file")),
+        "{err}"
+    );
     assert!(err.contains("broken-model.json"), "{err}");
     // --model takes the config model's place: the broken one is not read, and the one given
     // is checked against every camera.
