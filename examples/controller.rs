@@ -159,6 +159,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 fn free_range_ahead(f: &Freespace) -> Option<(f32, f32)> {
     let half = 15f32.to_radians();
     let mut best: Option<(f32, f32)> = None;
+    let mut covered = 0.0f32;
     for i in 0..(f.bin_count as usize).min(msg::MAX_BINS) {
         let bearing = f.angle_min + (i as f32 + 0.5) * f.angle_increment;
         let bearing = (bearing + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
@@ -166,6 +167,7 @@ fn free_range_ahead(f: &Freespace) -> Option<(f32, f32)> {
         if bearing.abs() > half {
             continue;
         }
+        covered += f.angle_increment;
         let (range, near) = (f.ranges[i], f.near_limits[i]);
         if !bin_kind::is_seen(f.kinds[i]) || !range.is_finite() {
             return None;
@@ -173,6 +175,11 @@ fn free_range_ahead(f: &Freespace) -> Option<(f32, f32)> {
         // A near limit that is not a number: count the whole bin as unseen.
         let near = if near.is_finite() { near } else { range };
         best = Some(best.map_or((range, near), |(r, n)| (r.min(range), n.max(near))));
+    }
+    // Bins that cover only part of the window (a layout of less than 360°): the rest of it is
+    // not known, so not free (one bin of slack for where the window's edges cut bins).
+    if covered < 2.0 * half - f.angle_increment.abs() {
+        return None;
     }
     best
 }

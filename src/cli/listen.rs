@@ -335,14 +335,19 @@ fn sector_label(i: usize, n: usize) -> String {
 
 /// Minimum free range per sector, sectors centred on 0, 360/n, … degrees (REP 103:
 /// counter-clockwise from forward): `Some((range, limited by an obstacle))`, or `None` when any
-/// bin of the sector is UNKNOWN (or it has none): part of it was not seen, so it is not free.
+/// bin of the sector is UNKNOWN, or its bins do not cover it (a layout of less than 360°):
+/// part of it was not seen, so it is not free.
 fn sector_minimums(f: &Freespace, n: usize, out: &mut Vec<Option<(f32, bool)>>) {
     out.clear();
     out.resize(n, Some((f32::INFINITY, false)));
     let w = 2.0 * PI / n as f32;
+    // Angle of each sector the bins cover (bins are assigned by their centres, so a sector
+    // fully covered holds its width to within one bin).
+    let mut covered = [0.0f32; msg::MAX_BINS];
     for i in 0..dump::freespace_bins(f) {
         let bearing = f.angle_min + (i as f32 + 0.5) * f.angle_increment;
         let s = ((bearing + w / 2.0).rem_euclid(2.0 * PI) / w) as usize % n;
+        covered[s] += f.angle_increment.abs();
         let (kind, r) = (f.kinds[i], f.ranges[i]);
         if !bin_kind::is_seen(kind) || !r.is_finite() {
             out[s] = None;
@@ -352,9 +357,10 @@ fn sector_minimums(f: &Freespace, n: usize, out: &mut Vec<Option<(f32, bool)>>) 
             }
         }
     }
-    for o in out.iter_mut() {
-        if o.is_some_and(|(r, _)| r.is_infinite()) {
-            *o = None; // no bin at all
+    let slack = f.angle_increment.abs();
+    for (o, c) in out.iter_mut().zip(covered) {
+        if o.is_some_and(|(r, _)| r.is_infinite()) || c < w - slack {
+            *o = None; // no bin at all, or bins over only part of the sector
         }
     }
 }
@@ -738,6 +744,20 @@ mod tests {
         f.ranges[0] = f32::NAN;
         sector_minimums(&f, 4, &mut out);
         assert_eq!(out[2], None);
+        // A layout of less than 360°: four 22.5° bins from -45° cover the front sector; two
+        // of them cover only half of it, which is then not free.
+        f.angle_min = -PI / 4.0;
+        f.angle_increment = PI / 8.0;
+        f.bin_count = 4;
+        for i in 0..4 {
+            f.kinds[i] = bin_kind::VIEW_LIMIT;
+            f.ranges[i] = 2.0;
+        }
+        sector_minimums(&f, 4, &mut out);
+        assert_eq!(out, vec![Some((2.0, false)), None, None, None]);
+        f.bin_count = 2;
+        sector_minimums(&f, 4, &mut out);
+        assert_eq!(out, vec![None; 4]);
     }
 
     #[test]
