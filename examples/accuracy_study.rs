@@ -1631,7 +1631,9 @@ fn thesis_vote_row(args: &Args, frames: &[FrameBlocks], crops: &[RgbImage]) -> a
         alpha.add_frame(&unweighted, &grid, &f.thesis, &Truth::Mask(f.mask.clone()));
     }
     let mut model = trained.clone();
-    if let Some((w, _)) = thesis_train::normalised_weights(&alpha.alphas(), 0.75) {
+    if let Some((w, _)) =
+        thesis_train::normalised_weights(&alpha.alphas(), &alpha.better_than_chance(), 0.75)
+    {
         model.weights = grassd::vision::model::Weights::from_array(w);
     }
     let weights = model.weight_array();

@@ -148,7 +148,7 @@ impl TrainArgs {
 pub struct EvalArgs {
     #[command(flatten)]
     pub data: DataArgs,
-    /// Model file (default: the thesis's built-in 31x31 model).
+    /// Model file, or `builtin:thesis` (the default: the thesis's built-in 31x31 model).
     #[arg(long, value_name = "MODEL")]
     pub model: Option<PathBuf>,
     /// Which frames to score: test (held out from training), val, train or all.
@@ -172,7 +172,7 @@ pub struct EvalArgs {
 pub struct SegmentArgs {
     /// Image to segment (PNG or JPEG).
     pub image: PathBuf,
-    /// Model file (default: the thesis's built-in 31x31 model).
+    /// Model file, or `builtin:thesis` (the default: the thesis's built-in 31x31 model).
     #[arg(long, value_name = "MODEL")]
     pub model: Option<PathBuf>,
     /// Panel PNG to write (input, vote map, mask, overlay).
@@ -244,8 +244,10 @@ fn check_png_output(flag: &str, path: &Path) -> anyhow::Result<()> {
 
 fn load_model(path: Option<&Path>) -> anyhow::Result<(Model, String)> {
     match path {
-        Some(p) => Ok((Model::load(p)?, p.display().to_string())),
-        None => Ok((Model::thesis_default(), "built-in thesis model".to_owned())),
+        Some(p) if p != Path::new(crate::vision::model::BUILTIN_THESIS) => {
+            Ok((Model::load(p)?, p.display().to_string()))
+        }
+        _ => Ok((Model::thesis_default(), "built-in thesis model".to_owned())),
     }
 }
 
@@ -425,7 +427,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         .map_err(|r| bad(format!("training options: {r}")))?;
     if !(0.5..1.0).contains(&args.min_alpha) {
         return Err(bad(format!(
-            "--min-alpha {}: must be in 0.5..1 (alpha is an identifier's balanced accuracy; at 0.5 or below it is no better than chance)",
+            "--min-alpha {}: must be in 0.5..1 (alpha is eq. 14, an identifier's (2 x grass recall + obstacle recall) / 3)",
             args.min_alpha
         )));
     }
@@ -520,15 +522,20 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         )));
     }
     let alphas = alpha.alphas();
-    let (weights, cut) = train::normalised_weights(&alphas, args.min_alpha).ok_or_else(|| {
-        bad("no identifier is better than chance on the validation split (alpha <= 0.5 for all)")
-    })?;
-    if cut != args.min_alpha {
+    let (weights, strict) =
+        train::normalised_weights(&alphas, &alpha.better_than_chance(), args.min_alpha)
+            .ok_or_else(|| {
+                bad("no identifier is better than chance on the validation split (grass recall + obstacle recall <= 1 for all)")
+            })?;
+    if !strict {
         eprintln!(
-            "grassd: warning: no identifier has alpha > {}; kept those with alpha > {cut}",
+            "grassd: warning: no identifier has alpha > {} (the thesis's rule); kept those better than chance, intensity identifiers included, which the thesis drops",
             args.min_alpha
         );
-        notes += &format!("; no alpha > {}, kept alpha > {cut}", args.min_alpha);
+        notes += &format!(
+            "; no alpha > {}, kept identifiers better than chance",
+            args.min_alpha
+        );
     }
     if skipped_small > 0 {
         notes += &format!("; {skipped_small} training images smaller than the block skipped");

@@ -1231,7 +1231,7 @@ fn resolve_model(
     base_dir: &Path,
     m: &Spanned<String>,
 ) -> Result<(ModelSource, crate::vision::Model), ConfigError> {
-    if m.get_ref() == "builtin:thesis" {
+    if m.get_ref() == crate::vision::model::BUILTIN_THESIS {
         return Ok((
             ModelSource::ThesisDefault,
             crate::vision::Model::thesis_default(),

@@ -1,6 +1,9 @@
 //! Block-level scoring of a model against labelled frames, the way the thesis counts
 //! (Tables 2 and 5) plus the figures that matter for a mower: grass recall, obstacle recall,
-//! balanced accuracy and grass IoU, per identifier and for the combined vote.
+//! balanced accuracy, eq. 14's α (Table 3) and grass IoU, per identifier and for the combined
+//! vote. The thesis's rows are illuminated grass, shaded grass, artificial obstacles and
+//! flowers, 40 pure single-surface neighbourhoods each; the datasets label grass and not
+//! grass only, and every block is scored, so the rows here are two: grass and obstacles.
 //!
 //! Ground truth per block follows DESIGN.md: grass when at least 50 % of its non-ignored pixels
 //! are grass; blocks more than half ignored are skipped ([`super::dataset::BlockCounts`]).
@@ -52,9 +55,16 @@ impl Confusion {
     pub fn obstacle_recall(&self) -> f64 {
         ratio(self.tn, self.obstacles())
     }
-    /// Mean of the two recalls (eq. 14's α on equal-sized classes).
+    /// Mean of the two recalls.
     pub fn balanced_accuracy(&self) -> f64 {
         (self.grass_recall() + self.obstacle_recall()) / 2.0
+    }
+    /// Eq. 14's α: the share of samples identified correctly when there are two grass samples
+    /// (the thesis's 40 illuminated and 40 shaded) to each obstacle sample (its 40 artificial
+    /// obstacles), i.e. `(2·grass recall + obstacle recall) / 3`. The recalls, not the counts,
+    /// so the block counts of a training set do not change the weighting.
+    pub fn eq14_alpha(&self) -> f64 {
+        (2.0 * self.grass_recall() + self.obstacle_recall()) / 3.0
     }
     pub fn grass_iou(&self) -> f64 {
         ratio(self.tp, self.tp + self.fn_ + self.fp)
@@ -65,6 +75,7 @@ impl Confusion {
             "grass_recall": f(self.grass_recall()),
             "obstacle_recall": f(self.obstacle_recall()),
             "balanced_accuracy": f(self.balanced_accuracy()),
+            "alpha_eq14": f(self.eq14_alpha()),
             "grass_iou": f(self.grass_iou()),
             "tp": self.tp, "fn": self.fn_, "fp": self.fp, "tn": self.tn,
         })
@@ -191,7 +202,7 @@ impl Report {
         }
         s += "\n\n";
         s += &format!(
-            "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12}{:>14}{:>10}{:>10}\n",
+            "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12}{:>14}{:>10}{:>10}{:>10}\n",
             "identifier",
             "weight",
             "TP",
@@ -201,11 +212,12 @@ impl Report {
             "grass_rec",
             "obstacle_rec",
             "bal_acc",
+            "alpha",
             "IoU"
         );
         let row = |name: &str, w: String, c: &Confusion| {
             format!(
-                "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12}{:>14}{:>10}{:>10}\n",
+                "{:<12}{:>8}{:>9}{:>9}{:>9}{:>9}{:>12}{:>14}{:>10}{:>10}{:>10}\n",
                 name,
                 w,
                 c.tp,
@@ -215,6 +227,7 @@ impl Report {
                 fixed4(c.grass_recall()),
                 fixed4(c.obstacle_recall()),
                 fixed4(c.balanced_accuracy()),
+                fixed4(c.eq14_alpha()),
                 fixed4(c.grass_iou())
             )
         };
@@ -303,6 +316,7 @@ mod tests {
         assert_eq!(c.grass_recall(), 0.8);
         assert_eq!(c.obstacle_recall(), 0.75);
         assert_eq!(c.balanced_accuracy(), 0.775);
+        assert!((c.eq14_alpha() - (2.0 * 0.8 + 0.75) / 3.0).abs() < 1e-15);
         // A class with no blocks has no recall, printed as such rather than as NaN%.
         let no_grass = Confusion {
             tp: 0,

@@ -75,9 +75,15 @@
 //!   order of [`Identifier::ALL`], stored as `f32`; a block is grass when the `f64` vote is
 //!   strictly greater than the threshold ("voting agreement greater than 0.5").
 //! - **Weights**: the defaults are Table 4 (six identifiers, mean-texture weights 0, as the
-//!   thesis drops them); training derives α by eq. 14 read as balanced accuracy (it equals
-//!   eq. 14 on the thesis's equal-sized classes), drops identifiers with α <= 0.75 like the
-//!   thesis, and normalises the rest to sum 1.
+//!   thesis drops them); training derives α by eq. 14, `(2·grass recall + obstacle recall)/3`
+//!   (its 80 grass and 40 obstacle samples), drops identifiers with α <= 0.75 like the thesis,
+//!   and normalises the rest to sum 1; what training cannot take from the thesis (grass
+//!   statistics from all pure-grass blocks, not illuminated grass only) is in [`train`].
+//! - **Built-in hue (eq. 16)**: μ = 180.04°, σ = 30.08° as printed. Eq. 3 on RGB grass gives
+//!   ≈ 95–110° (ycor-dev trains 106.75°), so the built-in window accepts only about a quarter
+//!   to a third of real grass pixels; the thesis's camera or conversion (perhaps BGR channel
+//!   order, which moves grass to ≈ 140–155°) is not recoverable from the text. Train a model
+//!   on your frames instead.
 
 pub mod bands;
 pub mod classifier;

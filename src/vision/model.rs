@@ -202,6 +202,10 @@ fn locate_shape_error(value: &serde_json::Value) -> Option<String> {
     None
 }
 
+/// The name that stands for [`Model::thesis_default`] wherever a model file is asked for (a
+/// config's `model` key, `--model`).
+pub const BUILTIN_THESIS: &str = "builtin:thesis";
+
 impl Model {
     /// The thesis's 31x31 illuminated-grass model: hue 180.04 / 30.08 (eq. 16–17), Table 1
     /// texture statistics, Table 4 weights (mean-texture identifiers weighted 0), threshold 0.5.

@@ -6,10 +6,21 @@
 //!    pixel hues; the model's hue mean is the average of block means and its σ the average of
 //!    block σs (the thesis averages neighbourhood statistics; pixels are then tested against
 //!    this within-block spread).
-//! 2. On the validation split, each identifier's α is eq. 14 read as balanced accuracy (mean of
-//!    grass and obstacle recall; equal to eq. 14 on the thesis's equal class sizes), using the
-//!    ≥ 50 % block truth of scoring. Identifiers with α <= `min_alpha` (0.75, the thesis's
-//!    "over 30/40" rule) get weight 0; the rest are normalised to sum 1 (Table 4).
+//! 2. On the validation split, each identifier's α is eq. 14: the share identified correctly
+//!    with two grass samples to each obstacle sample, as in the thesis's 40 illuminated + 40
+//!    shaded grass and 40 obstacle neighbourhoods, so `(2·grass recall + obstacle recall) / 3`
+//!    (Table 3 from Table 2's counts: test below), using the ≥ 50 % block truth of scoring.
+//!    Identifiers with α <= `min_alpha` (0.75, the thesis's "over 30/40" rule) get weight 0;
+//!    the rest are normalised to sum 1 (Table 4). When none passes, the ones better than
+//!    chance (α > 0.5) are kept instead, and `grassd train` says so: on varied real ground
+//!    that fallback is what runs, intensity identifiers included, which the thesis drops.
+//!
+//! Where the protocol departs from the thesis, because the datasets cannot say what it used:
+//! the grass statistics come from every pure-grass block, sunlit and shaded alike (the thesis
+//! takes them from illuminated grass only, §4.4; no dataset here labels illumination), which
+//! widens the σs several times over Table 1's; hue statistics come from the blocks themselves
+//! (the thesis's §3.2.1 uses 50×50 neighbourhoods), averaged linearly (no wrap: grass hue is
+//! far from 0°/360°).
 //!
 //! Accumulators are streaming (sums and sums of squares in f64), so a dataset is read frame by
 //! frame.
@@ -158,25 +169,50 @@ impl AlphaStats {
         self.report.add_frame(model, grid, sums, truth);
     }
 
-    /// α per identifier (balanced accuracy), in [`Identifier::ALL`] order.
+    /// α per identifier (eq. 14), in [`Identifier::ALL`] order.
     pub fn alphas(&self) -> [f64; 8] {
         let mut a = [0.0; 8];
         for id in Identifier::ALL {
-            let v = self.report.identifiers[id.index()].balanced_accuracy();
+            let v = self.report.identifiers[id.index()].eq14_alpha();
             a[id.index()] = if v.is_finite() { v } else { 0.0 };
         }
         a
     }
+
+    /// Whether each identifier tells grass from obstacles better than chance (grass recall +
+    /// obstacle recall > 1). Not `α > 0.5`: eq. 14 weights grass twice, so an identifier that
+    /// calls every block grass has α = 2/3.
+    pub fn better_than_chance(&self) -> [bool; 8] {
+        let mut b = [false; 8];
+        for id in Identifier::ALL {
+            b[id.index()] = self.report.identifiers[id.index()].balanced_accuracy() > 0.5;
+        }
+        b
+    }
 }
 
 /// Normalised weights from α: identifiers with α <= `min_alpha` dropped (weight 0), the rest
-/// scaled to sum 1. Falls back to the identifiers better than chance (α > 0.5) when none passes
-/// `min_alpha`; `None` when none is better than chance.
-pub fn normalised_weights(alpha: &[f64; 8], min_alpha: f64) -> Option<([f64; 8], f64)> {
-    for cut in [min_alpha, 0.5] {
-        let kept: Vec<f64> = alpha
-            .iter()
-            .map(|&a| if a > cut { a } else { 0.0 })
+/// scaled to sum 1. When none passes `min_alpha`, falls back to the identifiers better than
+/// chance (`Some((weights, false))`); `None` when none is.
+pub fn normalised_weights(
+    alpha: &[f64; 8],
+    better_than_chance: &[bool; 8],
+    min_alpha: f64,
+) -> Option<([f64; 8], bool)> {
+    for strict in [true, false] {
+        let kept: Vec<f64> = (0..8)
+            .map(|i| {
+                let keep = if strict {
+                    alpha[i] > min_alpha
+                } else {
+                    better_than_chance[i]
+                };
+                if keep {
+                    alpha[i]
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let sum: f64 = kept.iter().sum();
         if sum > 0.0 {
@@ -184,7 +220,7 @@ pub fn normalised_weights(alpha: &[f64; 8], min_alpha: f64) -> Option<([f64; 8],
             for i in 0..8 {
                 w[i] = kept[i] / sum;
             }
-            return Some((w, cut));
+            return Some((w, strict));
         }
     }
     None
@@ -202,13 +238,48 @@ pub fn unweighted(m: &Model) -> Model {
 mod tests {
     use super::*;
 
+    /// Table 2's counts (40 illuminated grass, 40 shaded grass, 40 artificial obstacles per
+    /// identifier; flowers left out, as the thesis does) give Table 3's α through eq. 14.
+    #[test]
+    fn eq14_turns_table_2s_counts_into_table_3s_alphas() {
+        use super::super::eval::Confusion;
+        // (illuminated, shaded, obstacles) correct of 40 each, in Identifier::ALL order.
+        let table2 = [
+            (40, 21, 32),
+            (40, 36, 37),
+            (40, 36, 31),
+            (38, 36, 35),
+            (38, 36, 35),
+            (40, 39, 28),
+            (38, 40, 10),
+            (14, 8, 33),
+        ];
+        let table3 = [
+            0.7750, 0.9416, 0.8916, 0.9083, 0.9083, 0.8916, 0.7333, 0.45833,
+        ];
+        for (i, (&(lit, shaded, obstacles), want)) in table2.iter().zip(table3).enumerate() {
+            let c = Confusion {
+                tp: lit + shaded,
+                fn_: 80 - lit - shaded,
+                tn: obstacles,
+                fp: 40 - obstacles,
+            };
+            // Table 3 truncates to four decimals.
+            assert!(
+                (c.eq14_alpha() - want).abs() < 1e-4,
+                "identifier {i}: {}",
+                c.eq14_alpha()
+            );
+        }
+    }
+
     #[test]
     fn weights_drop_weak_identifiers_and_sum_to_one() {
         let a = [
             0.775, 0.9416, 0.8916, 0.9083, 0.9083, 0.8916, 0.7333, 0.45833,
         ];
-        let (w, cut) = normalised_weights(&a, 0.75).unwrap();
-        assert_eq!(cut, 0.75);
+        let (w, strict) = normalised_weights(&a, &[true; 8], 0.75).unwrap();
+        assert!(strict);
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         assert_eq!((w[6], w[7]), (0.0, 0.0));
         // Reproduces Table 4 from Table 3.
@@ -216,7 +287,12 @@ mod tests {
         for i in 0..6 {
             assert!((w[i] - t4[i]).abs() < 1e-4);
         }
-        assert!(normalised_weights(&[0.5; 8], 0.75).is_none());
+        // None passes 0.75: the ones better than chance are kept, whatever their α.
+        let informative = [false, true, false, false, false, false, false, true];
+        let (w, strict) = normalised_weights(&[0.7; 8], &informative, 0.75).unwrap();
+        assert!(!strict);
+        assert_eq!(w, [0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]);
+        assert!(normalised_weights(&[0.7; 8], &[false; 8], 0.75).is_none());
     }
 
     #[test]
