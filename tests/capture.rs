@@ -487,6 +487,65 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
     assert!(shutdown > 0, "{:?}", report.stats);
 }
 
+/// Workers that cannot keep up serve the cameras in turn: four equal cameras on one slow
+/// worker each get a fair share of it, none is starved (before, the camera whose queue was
+/// always full filled the token channel, and the others got a quarter of its share or less).
+#[test]
+fn cameras_share_an_overloaded_worker_fairly() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = raw_capture(&dir, "cap.rgb", 8, 8, 2);
+    let cfg = PipelineConfig {
+        // One camera four times as fast as the others: its queue is always full.
+        cameras: [120.0, 30.0, 30.0, 30.0]
+            .iter()
+            .enumerate()
+            .map(|(i, &fps)| {
+                CameraSpec::new(
+                    &format!("c{i}"),
+                    8,
+                    8,
+                    replay(raw.clone(), fps, 1_000_000, vec![]),
+                )
+            })
+            .collect(),
+        workers: 1,
+        queue_depth: 2,
+        ..Default::default()
+    };
+    let (sink, _log) = sink();
+    // 210 fps against a worker that takes 12 ms a frame (83 fps at most): always behind, and
+    // the three slower cameras alone (90 fps) keep it busy too.
+    let p = Pipeline::start(
+        cfg,
+        |_| Checker {
+            delay: Duration::from_millis(12),
+        },
+        sink,
+    )
+    .unwrap();
+    let end = Instant::now() + WATCHDOG;
+    while p.stats().iter().map(|s| s.published()).sum::<u64>() < 200 {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let report = p.stop(Duration::from_secs(5));
+    let published: Vec<u64> = report.stats.iter().map(|s| s.published).collect();
+    assert!(
+        report
+            .stats
+            .iter()
+            .all(|s| s.dropped(DropReason::QueueFull) > 0),
+        "the worker was not behind: {:?}",
+        report.stats
+    );
+    let (min, max) = (
+        published.iter().min().unwrap(),
+        published.iter().max().unwrap(),
+    );
+    // In turn: 53 / 53 / 53 / 52 here; served by the token's camera: 172 / 20 / 13 / 4.
+    assert!(4 * min >= 3 * max, "unfair shares {published:?}");
+}
+
 #[test]
 fn a_worker_stuck_past_the_stop_deadline_leaves_its_frame_counted_as_shutdown_and_says_so() {
     let dir = tempfile::tempdir().unwrap();

@@ -939,19 +939,21 @@ impl Capture {
     }
 }
 
-/// Takes a frame from camera `announced`, or else from the first of the other `n - 1` cameras,
-/// in turn from `start`, that has one: every camera is tried once. A token can outlive its
-/// frame (a full queue dropped it) while another camera's frame has no token (a full token
-/// channel refused it); a search that skipped a camera would use up the token and leave that
-/// frame waiting for a later one.
-fn take_announced_or_any<T>(
-    announced: usize,
+/// Takes a frame from the first camera, in turn from `start`, that has one: every camera is
+/// tried once. A token only says that some frame is waiting, not whose: a token can outlive
+/// its frame (a full queue dropped it, and the frame that took its place brought a token of its
+/// own) while another camera's frame has none (a full token channel refused it). Served by the
+/// token's camera, a camera whose queue is always full would fill the token channel with
+/// tokens and starve the others whenever the workers fall behind (seen: 128 / 99 / 27 / 9
+/// frames for four equal cameras on one worker); served in turn, each camera with a frame
+/// waiting gets its share.
+fn take_in_turn<T>(
     start: usize,
     n: usize,
     mut take: impl FnMut(usize) -> Option<T>,
 ) -> Option<(usize, T)> {
-    std::iter::once(announced)
-        .chain((0..n).map(|k| (start + k) % n).filter(|&c| c != announced))
+    (0..n)
+        .map(|k| (start + k) % n)
         .find_map(|c| take(c).map(|f| (c, f)))
 }
 
@@ -972,15 +974,14 @@ impl<O: Send + 'static> Worker<O> {
         let n = self.frame_rx.len();
         let mut next = 0;
         loop {
-            let cam = match self.token_rx.recv_timeout(POLL) {
-                Ok(c) => c,
+            match self.token_rx.recv_timeout(POLL) {
+                Ok(_) => {}
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => break,
             };
-            // The announced camera's oldest frame, or any camera's if a drop took it.
-            let got = take_announced_or_any(cam, next, n, |c| self.frame_rx[c].try_recv().ok());
-            next = (next + 1) % n;
-            if let Some((c, f)) = got {
+            // The oldest frame of the next camera in turn that has one.
+            if let Some((c, f)) = take_in_turn(next, n, |c| self.frame_rx[c].try_recv().ok()) {
+                next = (c + 1) % n;
                 self.handle(processor, c, f);
             }
         }
@@ -1123,31 +1124,21 @@ mod tests {
     use crate::capture::replay::ReplayConfig;
 
     #[test]
-    fn a_worker_whose_token_finds_no_frame_tries_every_other_camera_once() {
+    fn a_worker_tries_every_camera_once_in_turn_from_its_start() {
         for n in 1..=5 {
-            for announced in 0..n {
-                for start in 0..n {
-                    let mut tried = Vec::new();
-                    let got = take_announced_or_any(announced, start, n, |c| {
-                        tried.push(c);
-                        None::<()>
-                    });
-                    assert!(got.is_none());
-                    assert_eq!(tried[0], announced, "the announced camera comes first");
-                    let mut sorted = tried.clone();
-                    sorted.sort_unstable();
-                    assert_eq!(
-                        sorted,
-                        (0..n).collect::<Vec<_>>(),
-                        "{n} cameras, token for {announced}, from {start}: tried {tried:?}"
-                    );
-                    // The only camera with a frame is found wherever it is.
-                    for holder in 0..n {
-                        let got = take_announced_or_any(announced, start, n, |c| {
-                            (c == holder).then_some(c * 10)
-                        });
-                        assert_eq!(got, Some((holder, holder * 10)));
-                    }
+            for start in 0..n {
+                let mut tried = Vec::new();
+                let got = take_in_turn(start, n, |c| {
+                    tried.push(c);
+                    None::<()>
+                });
+                assert!(got.is_none());
+                let want: Vec<usize> = (0..n).map(|k| (start + k) % n).collect();
+                assert_eq!(tried, want, "{n} cameras from {start}");
+                // The only camera with a frame is found wherever it is.
+                for holder in 0..n {
+                    let got = take_in_turn(start, n, |c| (c == holder).then_some(c * 10));
+                    assert_eq!(got, Some((holder, holder * 10)));
                 }
             }
         }
