@@ -128,6 +128,14 @@ impl Daemon {
         self.child.id() as i32
     }
 
+    fn signal(&self, sig: i32) {
+        #[allow(unsafe_code)]
+        // SAFETY: sending a signal to a pid we spawned and have not reaped yet.
+        unsafe {
+            libc::kill(self.pid(), sig);
+        }
+    }
+
     fn sigterm(&self) {
         #[allow(unsafe_code)]
         // SAFETY: sending a signal to a pid we spawned and have not reaped yet.
@@ -1093,6 +1101,61 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
         fs.iter().all(|f| f.flags & flags::CAMERA_DOWN != 0),
         "{fs:?}"
     );
+}
+
+/// A stop signal while the daemon is still starting (loading its config, models and ground
+/// tables) ends it cleanly, exit 0, without finishing startup first; before, the signal came
+/// before the handlers and killed it (exit 143), or waited for startup to end.
+#[test]
+fn a_stop_signal_during_startup_ends_it_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique("early");
+    let cams = [Cam {
+        id: "front",
+        yaw: 0.0,
+        faults: "",
+    }];
+    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let mut daemon = Daemon::spawn(&cfg, &[]);
+    // Long enough for the process to start, well before a debug build is through its startup.
+    std::thread::sleep(Duration::from_millis(100));
+    daemon.sigterm();
+    let status = daemon.wait(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
+}
+
+/// SIGHUP (a closed terminal or ssh session) and SIGQUIT stop the daemon as SIGTERM does: its
+/// last messages flagged STOPPING, exit 0; left at their defaults they ended it at once.
+#[test]
+fn sighup_and_sigquit_stop_the_daemon_cleanly_with_its_stopping_message() {
+    for (name, sig) in [("hup", libc::SIGHUP), ("quit", libc::SIGQUIT)] {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = unique(name);
+        let cams = [Cam {
+            id: "front",
+            yaw: 0.0,
+            faults: "",
+        }];
+        let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+        let collector = Collector::start(&prefix, &[("front", 0.0)]);
+        let mut daemon = Daemon::spawn(&cfg, &[]);
+        collector.wait_until(
+            "a freespace with the camera",
+            Duration::from_secs(60),
+            &daemon,
+            |fs, _| fs.iter().any(|f| f.camera_mask == 1),
+        );
+        daemon.signal(sig);
+        let status = daemon.wait(Duration::from_secs(20));
+        assert_eq!(status.code(), Some(0), "{name}: log:\n{}", daemon.log());
+        collector.wait_until(
+            "the STOPPING freespace",
+            Duration::from_secs(20),
+            &daemon,
+            |fs, _| fs.iter().any(|f| f.flags & flags::STOPPING != 0),
+        );
+        drop(collector.finish());
+    }
 }
 
 #[test]

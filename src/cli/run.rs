@@ -97,6 +97,10 @@ fn panic_report_due(n: u64) -> bool {
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    // First of all: a stop that comes while the config and its models load (seconds) must not
+    // kill the process with the default action, nor wait for startup to end.
+    let shutdown = crate::daemon::signals::Shutdown::install()
+        .context("installing the stop signal handlers")?;
     let loaded = load_for_run(args.config.as_deref(), args.demo);
     let filter = match &loaded {
         Ok((cfg, _)) => crate::config::log_filter(&cfg.log_level),
@@ -158,9 +162,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         once: args.once,
         out_dir: args.out,
         status_every,
+        shutdown: Some(shutdown),
         ..Default::default()
     };
-    let report = crate::daemon::run_with_report(cfg, opts)?;
+    let report = match crate::daemon::run_with_report(cfg, opts) {
+        Ok(r) => r,
+        // Nothing was published: a clean stop, not a failure for systemd to restart.
+        Err(e) if e.is::<crate::daemon::StoppedDuringStartup>() => return Ok(()),
+        Err(e) => return Err(e),
+    };
     if !report.pictures.is_empty() {
         if let Some(dir) = report.pictures[0].parent() {
             println!(

@@ -105,6 +105,23 @@ pub struct RunReport {
     pub freespace_published: u64,
 }
 
+/// A stop signal came while the daemon was still setting up, before the pipeline started:
+/// nothing was published, so it ends there (exit 0) rather than finish starting first.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped by a signal during startup, before anything was published")]
+pub struct StoppedDuringStartup;
+
+/// Between the phases of startup (each can take seconds: classifiers, ground tables, camera
+/// opens), so that a stop is not held until startup ends (systemd's stop timeout is 5 s).
+fn stop_if_requested(shutdown: &Shutdown) -> Result<(), StoppedDuringStartup> {
+    if shutdown.requested() {
+        info!("stop requested during startup; ending before the pipeline starts");
+        Err(StoppedDuringStartup)
+    } else {
+        Ok(())
+    }
+}
+
 /// Runs the daemon until a signal (or the options) stop it, and says what happened.
 ///
 /// # Errors
@@ -112,7 +129,7 @@ pub struct RunReport {
 pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let shutdown = match &opts.shutdown {
         Some(s) => s.clone(),
-        None => Shutdown::install().context("installing SIGTERM/SIGINT handlers")?,
+        None => Shutdown::install().context("installing the stop signal handlers")?,
     };
     if opts.once {
         let mut non_replay = Vec::new();
@@ -191,6 +208,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             v.push(seg);
         }
         per_worker.push(v);
+        stop_if_requested(&shutdown)?;
     }
     let grids: Vec<BlockGrid> = cfg
         .cameras
@@ -213,6 +231,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         );
     }
     let projectors = Arc::new(projectors);
+    stop_if_requested(&shutdown)?;
 
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     let publisher = Publisher::new(&cfg.node_name, &ids, &cfg.publish)
@@ -294,6 +313,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             Arc::clone(&stages),
         )
     };
+    stop_if_requested(&shutdown)?;
     let pipeline = Pipeline::start(pcfg, make, sink).context("starting the capture pipeline")?;
     let stats = pipeline.stats();
     info!(

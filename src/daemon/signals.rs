@@ -1,34 +1,36 @@
-//! SIGTERM/SIGINT handling for the daemon.
+//! SIGTERM/SIGINT/SIGHUP/SIGQUIT handling for the daemon.
 //!
 //! The daemon owns signals (iceoryx2's own handling is disabled in the publisher): the handler
 //! only sets an [`AtomicBool`] (async-signal-safe, via `signal-hook`), and the daemon's main
 //! thread, which polls it every 20 ms, runs the shutdown ladder in ordinary code: have the sink
 //! publish a last message flagged STOPPING, stop the pipeline with a deadline, exit 0. A second signal
 //! while that runs terminates at once with exit code 130 (the operator pressed Ctrl-C twice, or
-//! systemd escalates), so a wedged shutdown can never hold the process.
+//! systemd escalates), so a wedged shutdown can never hold the process. SIGHUP (a closed
+//! terminal or ssh session, `kill -HUP`) and SIGQUIT stop it the same way: left at their
+//! defaults they would end the process at once, with no STOPPING message for the controller.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGQUIT, SIGTERM};
 
 /// Exit code when a second signal arrives during shutdown (128 + SIGINT, shell convention).
 pub const EXIT_ON_SECOND_SIGNAL: i32 = 130;
 
-/// The "shutdown requested" flag, set by SIGTERM or SIGINT.
+/// The "shutdown requested" flag, set by SIGTERM, SIGINT, SIGHUP or SIGQUIT.
 #[derive(Clone, Debug)]
 pub struct Shutdown {
     flag: Arc<AtomicBool>,
 }
 
 impl Shutdown {
-    /// Installs the handlers for SIGTERM and SIGINT.
+    /// Installs the handlers for SIGTERM, SIGINT, SIGHUP and SIGQUIT.
     ///
     /// # Errors
     /// When the handlers cannot be installed.
     pub fn install() -> std::io::Result<Shutdown> {
         let flag = Arc::new(AtomicBool::new(false));
-        for sig in [SIGTERM, SIGINT] {
+        for sig in [SIGTERM, SIGINT, SIGHUP, SIGQUIT] {
             // Order matters: the conditional exit is checked before the flag is set, so the
             // first signal only sets the flag, the second one exits.
             signal_hook::flag::register_conditional_shutdown(
