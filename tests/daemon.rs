@@ -61,6 +61,17 @@ struct Cam {
 
 /// A replay config: every camera replays the small fixtures at `fps`, DFK 21AF04-like
 /// intrinsics scaled to 160x120, 0.75 m high, 45° down, facing `yaw`.
+/// One camera "front", facing forward, at 10 fps: its config in `dir`, and its prefix.
+fn front_camera_config(dir: &Path, tag: &str) -> (PathBuf, String) {
+    let prefix = unique(tag);
+    let cams = [Cam {
+        id: "front",
+        yaw: 0.0,
+        faults: "",
+    }];
+    (write_config(dir, &prefix, &cams, 10.0, TIMEOUT_MS), prefix)
+}
+
 fn write_config(dir: &Path, prefix: &str, cams: &[Cam], fps: f64, timeout_ms: u64) -> PathBuf {
     let images = small_fixtures(dir);
     let list = images
@@ -896,13 +907,7 @@ fn snapshot_saves_the_daemons_frames_as_captured_and_says_so_when_frames_are_off
 #[test]
 fn a_second_daemon_on_the_same_services_refuses_to_start_and_the_first_carries_on() {
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique("twice");
-    let cams = [Cam {
-        id: "front",
-        yaw: 0.0,
-        faults: "",
-    }];
-    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let (cfg, prefix) = front_camera_config(dir.path(), "twice");
     let collector = Collector::start(&prefix, &[("front", 0.0)]);
     let mut first = Daemon::spawn(&cfg, &[]);
     let w = Duration::from_secs(60);
@@ -1109,13 +1114,7 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
 #[test]
 fn a_stop_signal_during_startup_ends_it_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique("early");
-    let cams = [Cam {
-        id: "front",
-        yaw: 0.0,
-        faults: "",
-    }];
-    let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+    let (cfg, prefix) = front_camera_config(dir.path(), "early");
     let mut daemon = Daemon::spawn(&cfg, &[]);
     // Long enough for the process to start, well before a debug build is through its startup.
     std::thread::sleep(Duration::from_millis(100));
@@ -1130,13 +1129,7 @@ fn a_stop_signal_during_startup_ends_it_cleanly() {
 fn sighup_and_sigquit_stop_the_daemon_cleanly_with_its_stopping_message() {
     for (name, sig) in [("hup", libc::SIGHUP), ("quit", libc::SIGQUIT)] {
         let dir = tempfile::tempdir().unwrap();
-        let prefix = unique(name);
-        let cams = [Cam {
-            id: "front",
-            yaw: 0.0,
-            faults: "",
-        }];
-        let cfg = write_config(dir.path(), &prefix, &cams, 10.0, TIMEOUT_MS);
+        let (cfg, prefix) = front_camera_config(dir.path(), name);
         let collector = Collector::start(&prefix, &[("front", 0.0)]);
         let mut daemon = Daemon::spawn(&cfg, &[]);
         collector.wait_until(
