@@ -578,6 +578,8 @@ fn a_worker_stuck_past_the_stop_deadline_leaves_its_frame_counted_as_shutdown_an
     }
     let report = p.stop(Duration::ZERO);
     assert!(!report.clean);
+    // The delivery thread did not wait for the stuck worker: the sink came back.
+    assert!(report.sink.is_some(), "the sink was lost with the stuck worker");
     let s = &report.stats[0];
     assert!(s.accounted(), "{s}");
     assert_eq!(s.published, 0, "{s}");

@@ -976,6 +976,9 @@ impl<O: Send + 'static> Worker<O> {
         loop {
             match self.token_rx.recv_timeout(POLL) {
                 Ok(_) => {}
+                // Aborted (a stop past its deadline): do not wait for the token channel to
+                // close, a capture thread stuck in a camera's open may hold it for good.
+                Err(RecvTimeoutError::Timeout) if self.abort.load(Ordering::Relaxed) => break,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => break,
             };
@@ -985,7 +988,8 @@ impl<O: Send + 'static> Worker<O> {
                 self.handle(processor, c, f);
             }
         }
-        // Token channel closed: capture has stopped. Drain anything still queued.
+        // Token channel closed (capture has stopped) or aborted: drain anything still queued
+        // (counted `shutdown` when aborted).
         for c in 0..n {
             while let Ok(f) = self.frame_rx[c].try_recv() {
                 self.handle(processor, c, f);
@@ -1101,6 +1105,9 @@ fn deliver_loop<S: ResultSink>(
                 }
                 let _ = out_tx[camera].try_send(out);
             }
+            // Aborted, and nothing arrived for a tick: what was in flight is counted; a worker
+            // stuck in its processor must not keep this thread (and the sink) from the stop.
+            Err(RecvTimeoutError::Timeout) if abort.load(Ordering::Relaxed) => break,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
