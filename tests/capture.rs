@@ -487,6 +487,58 @@ fn frames_still_in_flight_when_stop_runs_out_of_time_are_counted_as_shutdown() {
     assert!(shutdown > 0, "{:?}", report.stats);
 }
 
+/// A snapshot taken while frames flow never shows more frames published or dropped than
+/// captured (the status line and systemd's STATUS= print them mid-run): outcomes are read
+/// before captures. (With the old order, captures read between two outcomes, the window is
+/// nanoseconds wide against a frame's microseconds from capture to publish: this guards the
+/// invariant, it did not catch the old order in three runs.)
+#[test]
+fn a_snapshot_mid_run_never_counts_more_outcomes_than_captures() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = raw_capture(&dir, "cap.rgb", 8, 8, 2);
+    let cfg = PipelineConfig {
+        cameras: (0..2)
+            .map(|i| {
+                CameraSpec::new(
+                    &format!("c{i}"),
+                    8,
+                    8,
+                    replay(raw.clone(), 2000.0, 1_000_000, vec![]),
+                )
+            })
+            .collect(),
+        workers: 2,
+        queue_depth: 2,
+        ..Default::default()
+    };
+    let (sink, _log) = sink();
+    let p = Pipeline::start(
+        cfg,
+        |_| Checker {
+            delay: Duration::ZERO,
+        },
+        sink,
+    )
+    .unwrap();
+    let stats = p.stats();
+    let end = Instant::now() + WATCHDOG;
+    let mut seen = 0u64;
+    while stats.iter().map(|s| s.published()).sum::<u64>() < 3000 {
+        assert!(Instant::now() < end, "watchdog: {:?}", p.snapshot());
+        for s in &stats {
+            let snap = s.snapshot();
+            assert!(
+                snap.published + snap.dropped_total() <= snap.captured,
+                "mid-run snapshot: {snap}"
+            );
+            seen += 1;
+        }
+    }
+    assert!(seen > 100, "only {seen} snapshots taken");
+    let r = p.stop(Duration::from_secs(5));
+    assert!(r.stats.iter().all(|s| s.accounted()));
+}
+
 /// Workers that cannot keep up serve the cameras in turn: four equal cameras on one slow
 /// worker each get a fair share of it, none is starved (before, the camera whose queue was
 /// always full filled the token channel, and the others got a quarter of its share or less).
@@ -579,7 +631,10 @@ fn a_worker_stuck_past_the_stop_deadline_leaves_its_frame_counted_as_shutdown_an
     let report = p.stop(Duration::ZERO);
     assert!(!report.clean);
     // The delivery thread did not wait for the stuck worker: the sink came back.
-    assert!(report.sink.is_some(), "the sink was lost with the stuck worker");
+    assert!(
+        report.sink.is_some(),
+        "the sink was lost with the stuck worker"
+    );
     let s = &report.stats[0];
     assert!(s.accounted(), "{s}");
     assert_eq!(s.published, 0, "{s}");

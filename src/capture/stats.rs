@@ -7,7 +7,10 @@
 //! pipeline guarantees it exactly once it has stopped (while running, frames in flight make the
 //! right-hand side smaller).
 
-use std::sync::atomic::{AtomicU64, AtomicU8, Ordering::Relaxed};
+use std::sync::atomic::{
+    AtomicU64, AtomicU8,
+    Ordering::{Acquire, Relaxed, Release},
+};
 
 use crate::latency::AtomicHistogram;
 
@@ -137,20 +140,22 @@ impl CameraStats {
     }
     /// `n` frames captured, the newest at `mono_ns`.
     pub fn add_captured_n(&self, n: u64, mono_ns: u64) {
-        self.captured.fetch_add(n, Relaxed);
+        // Release / Acquire on the counters of the identity: a reader that sees a frame's
+        // outcome also sees it captured (see `snapshot`).
+        self.captured.fetch_add(n, Release);
         self.last_frame_mono_ns.store(mono_ns, Relaxed);
     }
     pub fn add_processed(&self) {
-        self.processed.fetch_add(1, Relaxed);
+        self.processed.fetch_add(1, Release);
     }
     pub fn add_published(&self) {
-        self.published.fetch_add(1, Relaxed);
+        self.published.fetch_add(1, Release);
     }
     pub fn add_dropped(&self, reason: DropReason) {
         self.add_dropped_n(reason, 1);
     }
     pub fn add_dropped_n(&self, reason: DropReason, n: u64) {
-        self.dropped[reason.index()].fetch_add(n, Relaxed);
+        self.dropped[reason.index()].fetch_add(n, Release);
     }
     pub fn add_reconnect(&self) {
         self.reconnects.fetch_add(1, Relaxed);
@@ -163,15 +168,15 @@ impl CameraStats {
     }
     /// Frames captured so far (no allocation, unlike [`CameraStats::snapshot`]).
     pub fn captured(&self) -> u64 {
-        self.captured.load(Relaxed)
+        self.captured.load(Acquire)
     }
     /// Results published so far.
     pub fn published(&self) -> u64 {
-        self.published.load(Relaxed)
+        self.published.load(Acquire)
     }
     /// Frames dropped so far for `reason`.
     pub fn dropped(&self, reason: DropReason) -> u64 {
-        self.dropped[reason.index()].load(Relaxed)
+        self.dropped[reason.index()].load(Acquire)
     }
     /// Reconnects so far.
     pub fn reconnects(&self) -> u64 {
@@ -195,14 +200,20 @@ impl CameraStats {
     }
 
     /// A consistent-enough copy of all counters (each read atomically, not all at one instant).
+    /// The outcomes are read before `captured`, each with Acquire: every frame counted
+    /// published or dropped was counted captured before, so a copy taken mid-run never shows
+    /// more outcomes than captures (it may show frames still in flight).
     pub fn snapshot(&self) -> StatsSnapshot {
         let latency = self.latency.load();
-        let dropped = std::array::from_fn(|i| self.dropped[i].load(Relaxed));
+        let published = self.published.load(Acquire);
+        let processed = self.processed.load(Acquire);
+        let dropped = std::array::from_fn(|i| self.dropped[i].load(Acquire));
+        let captured = self.captured.load(Acquire);
         StatsSnapshot {
             id: self.id.clone(),
-            captured: self.captured.load(Relaxed),
-            processed: self.processed.load(Relaxed),
-            published: self.published.load(Relaxed),
+            captured,
+            processed,
+            published,
             dropped,
             reconnects: self.reconnects.load(Relaxed),
             open_failures: self.open_failures(),
