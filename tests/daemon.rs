@@ -1114,7 +1114,7 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
 #[test]
 fn a_stop_signal_during_startup_ends_it_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, prefix) = front_camera_config(dir.path(), "early");
+    let (cfg, _prefix) = front_camera_config(dir.path(), "early");
     let mut daemon = Daemon::spawn(&cfg, &[]);
     // Long enough for the process to start, well before a debug build is through its startup.
     std::thread::sleep(Duration::from_millis(100));
