@@ -129,6 +129,9 @@ struct CamState {
     cfg: SinkCamera,
     scan: PolarScan,
     have: bool,
+    /// `scan` came from a frame delivered since the camera last stopped streaming: a scan
+    /// from before a loss never counts again, however soon the camera is back.
+    current: bool,
     fresh: bool,
     capture_mono: u64,
     capture_real: u64,
@@ -187,6 +190,7 @@ impl DaemonSink {
                 cfg,
                 scan: PolarScan::new(&bins),
                 have: false,
+                current: false,
                 fresh: false,
                 capture_mono: 0,
                 capture_real: 0,
@@ -255,8 +259,10 @@ impl DaemonSink {
             // last result: its sector goes UNKNOWN now, not a timeout later.
             let state = self.stats.get(i).map(|s| s.state());
             let streaming = state.is_none_or(|s| s == CameraState::Up);
-            let fresh =
-                c.have && streaming && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
+            let fresh = c.have
+                && c.current
+                && streaming
+                && now.saturating_sub(c.capture_mono) <= c.cfg.timeout_ns;
             if fresh == c.fresh {
                 continue;
             }
@@ -293,6 +299,9 @@ impl DaemonSink {
                     c.last_stale_log_ns = now;
                     c.stale_logged = true;
                 }
+            }
+            if !streaming {
+                c.current = false;
             }
         }
         changed
@@ -516,6 +525,7 @@ impl ResultSink for DaemonSink {
             let c = &mut self.cams[camera];
             c.scan.copy_from(&out.scan);
             c.have = true;
+            c.current = true;
             c.capture_mono = meta.capture_monotonic_ns;
             c.capture_real = meta.capture_realtime_ns;
         }
@@ -821,6 +831,33 @@ mod tests {
         );
         assert_eq!(fl & flags::STALE, flags::STALE);
         assert_eq!(kind, bin_kind::UNKNOWN);
+    }
+
+    /// A camera lost and back within its timeout: the scan from before the loss does not count
+    /// again once it streams; its next result does.
+    #[test]
+    fn a_result_from_before_a_camera_was_lost_does_not_count_once_it_streams_again() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("back");
+        let stats = vec![Arc::new(CameraStats::new("cam"))];
+        stats[0].set_state(CameraState::Up);
+        sink.started(&stats);
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
+        stats[0].set_state(CameraState::Down);
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+        // Reconnected, well within the timeout of that result, no new frame yet.
+        stats[0].set_state(CameraState::Up);
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
     }
 
     #[test]
