@@ -1255,9 +1255,16 @@ fn sd_notify_sends_ready_after_first_frames_and_watchdog_only_while_frames_flow(
         events.iter().any(|(_, m)| m.starts_with("STATUS=")),
         "STATUS= sent"
     );
+    let stopping = events
+        .iter()
+        .position(|(_, m)| m == "STOPPING=1")
+        .expect("STOPPING=1 sent on SIGTERM");
     assert!(
-        events.iter().any(|(_, m)| m == "STOPPING=1"),
-        "STOPPING=1 sent on SIGTERM"
+        events[stopping..]
+            .iter()
+            .all(|(_, m)| m != "WATCHDOG=1" && m != "READY=1"),
+        "READY=1 or WATCHDOG=1 after STOPPING=1: {:?}",
+        &events[stopping..]
     );
     // The silence is the stall: while it lasts, no fresh result is published. Every freespace
     // from the last ping + one ping period (a result may follow a ping unpinged) + the

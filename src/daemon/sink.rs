@@ -439,7 +439,9 @@ impl DaemonSink {
     }
 
     fn check_ready(&mut self, now: u64) {
-        if self.control.ready.load(Ordering::Relaxed) {
+        if self.control.ready.load(Ordering::Relaxed)
+            || self.control.stop_requested.load(Ordering::SeqCst)
+        {
             return;
         }
         let timed_out = now.saturating_sub(self.start_ns) >= self.ready_timeout_ns;
@@ -585,7 +587,11 @@ impl ResultSink for DaemonSink {
         // Fresh results really flow, mask and freespace: this (and only this) feeds the
         // systemd watchdog, from READY=1 on (systemd's watchdog applies to a started service).
         // A daemon whose freespace cannot be published is not healthy, whatever its masks do.
-        if freespace_sent && self.control.ready.load(Ordering::Relaxed) {
+        // Nothing after STOPPING=1: main sets `stop_requested` before it says so.
+        if freespace_sent
+            && self.control.ready.load(Ordering::Relaxed)
+            && !self.control.stop_requested.load(Ordering::SeqCst)
+        {
             self.watchdog.on_published(now, &self.notifier);
         }
         Delivery::Published
