@@ -269,6 +269,31 @@ class Follow:
         self.last_rx = None
         self.silent = False
         self.last_free = None
+        self.dead_seen = set()
+
+    def check_dead(self):
+        """Says when a node attached to the service died (SIGKILL, a crash: iceoryx2 sees the
+        process's lock released), and removes its stale resources so a restarted grassd can
+        publish again; the freespace from it then ages into `free none`."""
+        if self.service is None:
+            return
+        for state in self.service.nodes:
+            if not isinstance(state, iox2.NodeState.Dead):
+                continue
+            view = state._0
+            key = str(view.id)
+            if key in self.dead_seen:
+                continue
+            self.dead_seen.add(key)
+            details = view.details
+            who = (f" ({details.name.as_str()}, pid {details.process_id})"
+                   if details is not None else "")
+            print(f"dead: {self.name} a node attached to it died{who}", flush=True)
+            try:
+                view.try_remove_stale_resources()
+            except Exception as e:  # noqa: BLE001 - cleanup is best effort; say why
+                print(f"dead: {self.name} could not remove its stale resources: {e}",
+                      file=sys.stderr)
 
     def connect(self, node) -> bool:
         if self.subscriber is not None:
@@ -371,6 +396,8 @@ def main() -> int:
                     fo.silent = True
                     print(f"silent: {fo.name} no sample for {args.silent_ms} ms", flush=True)
             if now - last_report >= 1.0:
+                for fo in follows:
+                    fo.check_dead()
                 for fo in follows:
                     extra = ""
                     if fo.last_free is not None:

@@ -597,6 +597,33 @@ fn the_python_subscriber_refuses_to_run_when_its_ctypes_mirror_drifts_from_the_r
     );
 }
 
+/// The Python subscriber says when the publisher's process dies (SIGKILL: no goodbye), from
+/// iceoryx2's node liveness, not only that the samples stopped.
+#[test]
+fn the_python_subscriber_says_when_the_publisher_dies() {
+    if python_with_iceoryx2().is_none() {
+        return;
+    }
+    let prefix = unique_prefix("pydead");
+    let mut cmd = Command::new(python());
+    cmd.arg(python_subscriber())
+        .args(["--prefix", &prefix, "--timeout", "60"]);
+    let mut py = Proc::spawn("python_subscriber.py", &mut cmd);
+    let mut publisher = fake_publisher(&prefix, "front", &["--rate-hz", "50"]);
+    let fs = format!("{prefix}/freespace");
+    py.expect("connected", |l| l == format!("connected: {fs}"));
+    py.expect("a report with samples", |l| {
+        l.starts_with(&format!("{fs}  "))
+    });
+    publisher.child.kill().unwrap(); // SIGKILL
+    publisher.child.wait().unwrap();
+    let line = py.expect("the death", |l| l.starts_with(&format!("dead: {fs} ")));
+    assert!(line.contains("died"), "{line}");
+    py.signal(libc::SIGINT);
+    let (ok, lines) = py.finish();
+    assert!(ok, "{}", lines.join("\n"));
+}
+
 /// The Python subscriber's rules for a kept freespace, checked on samples made by hand: one
 /// captured in the future or flagged STOPPING gives no free range; a fresh one does.
 #[test]
