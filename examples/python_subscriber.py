@@ -270,19 +270,24 @@ class Follow:
         self.silent = False
         self.last_free = None
         self.dead_seen = set()
+        self.alive_seen = {}
 
     def check_dead(self):
         """Says when a node attached to the service died (SIGKILL, a crash: iceoryx2 sees the
         process's lock released), and removes its stale resources so a restarted grassd can
-        publish again; the freespace from it then ages into `free none`."""
+        publish again; the freespace from it then ages into `free none`. Another process may
+        remove them first (iceoryx2 cleans up dead nodes when nodes are created): a node seen
+        alive that is no longer listed at all is said `gone:`."""
         if self.service is None:
             return
+        alive = {}
         for state in self.service.nodes:
-            if not isinstance(state, iox2.NodeState.Dead):
-                continue
             view = state._0
             key = str(view.id)
-            if key in self.dead_seen:
+            if isinstance(state, iox2.NodeState.Alive):
+                alive[key] = view
+                continue
+            if not isinstance(state, iox2.NodeState.Dead) or key in self.dead_seen:
                 continue
             self.dead_seen.add(key)
             details = view.details
@@ -294,6 +299,10 @@ class Follow:
             except Exception as e:  # noqa: BLE001 - cleanup is best effort; say why
                 print(f"dead: {self.name} could not remove its stale resources: {e}",
                       file=sys.stderr)
+        for key in self.alive_seen.keys() - alive.keys() - self.dead_seen:
+            print(f"gone: {self.name} a node attached to it is gone (it died or left)",
+                  flush=True)
+        self.alive_seen = alive
 
     def connect(self, node) -> bool:
         if self.subscriber is not None:
@@ -347,6 +356,7 @@ def main() -> int:
     dump = open(args.dump, "w", encoding="utf-8") if args.dump else None
     start = time.monotonic()
     last_report = start
+    last_liveness = start
     try:
         while True:
             got = False
@@ -395,9 +405,11 @@ def main() -> int:
                         and now - fo.last_rx > args.silent_ms / 1000):
                     fo.silent = True
                     print(f"silent: {fo.name} no sample for {args.silent_ms} ms", flush=True)
-            if now - last_report >= 1.0:
+            if now - last_liveness >= 0.2:
+                last_liveness = now
                 for fo in follows:
                     fo.check_dead()
+            if now - last_report >= 1.0:
                 for fo in follows:
                     extra = ""
                     if fo.last_free is not None:

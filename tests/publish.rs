@@ -617,7 +617,10 @@ fn the_python_subscriber_says_when_the_publisher_dies() {
     });
     publisher.child.kill().unwrap(); // SIGKILL
     publisher.child.wait().unwrap();
-    let line = py.expect("the death", |l| l.starts_with(&format!("dead: {fs} ")));
+    // `gone:` when another process (any iceoryx2 node being created) cleaned it up first.
+    let line = py.expect("the death", |l| {
+        l.starts_with(&format!("dead: {fs} ")) || l.starts_with(&format!("gone: {fs} "))
+    });
     assert!(line.contains("died"), "{line}");
     py.signal(libc::SIGINT);
     let (ok, lines) = py.finish();
