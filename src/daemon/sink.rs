@@ -129,9 +129,12 @@ struct CamState {
     cfg: SinkCamera,
     scan: PolarScan,
     have: bool,
-    /// `scan` came from a frame delivered since the camera last stopped streaming: a scan
-    /// from before a loss never counts again, however soon the camera is back.
+    /// `scan` was delivered while the camera streamed, and it has not stopped streaming or
+    /// reconnected since (`reconnects_at` is its reconnect count then): a scan from before a
+    /// loss never counts again, however soon the camera is back, even when the loss fell
+    /// between two refreshes.
     current: bool,
+    reconnects_at: u64,
     fresh: bool,
     capture_mono: u64,
     capture_real: u64,
@@ -191,6 +194,7 @@ impl DaemonSink {
                 scan: PolarScan::new(&bins),
                 have: false,
                 current: false,
+                reconnects_at: 0,
                 fresh: false,
                 capture_mono: 0,
                 capture_real: 0,
@@ -259,6 +263,13 @@ impl DaemonSink {
             // last result: its sector goes UNKNOWN now, not a timeout later.
             let state = self.stats.get(i).map(|s| s.state());
             let streaming = state.is_none_or(|s| s == CameraState::Up);
+            let reconnected = self
+                .stats
+                .get(i)
+                .is_some_and(|s| s.reconnects() != c.reconnects_at);
+            if !streaming || reconnected {
+                c.current = false;
+            }
             let fresh = c.have
                 && c.current
                 && streaming
@@ -299,9 +310,6 @@ impl DaemonSink {
                     c.last_stale_log_ns = now;
                     c.stale_logged = true;
                 }
-            }
-            if !streaming {
-                c.current = false;
             }
         }
         changed
@@ -527,7 +535,11 @@ impl ResultSink for DaemonSink {
             let c = &mut self.cams[camera];
             c.scan.copy_from(&out.scan);
             c.have = true;
-            c.current = true;
+            // A frame still in flight when its camera was lost is delivered while it is down:
+            // it counts for no later freshness.
+            let cam_stats = self.stats.get(camera);
+            c.current = cam_stats.is_none_or(|s| s.state() == CameraState::Up);
+            c.reconnects_at = cam_stats.map_or(0, |s| s.reconnects());
             c.capture_mono = meta.capture_monotonic_ns;
             c.capture_real = meta.capture_realtime_ns;
         }
@@ -864,6 +876,24 @@ mod tests {
             Delivery::Published
         );
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
+        // A frame still in flight when the camera was lost, delivered while it is down, does
+        // not count once it is back either.
+        stats[0].set_state(CameraState::Down);
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        sink.deliver(0, &meta_captured_ago(0), &result);
+        stats[0].set_state(CameraState::Up);
+        stats[0].add_reconnect();
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+        // Lost and back between two looks (the reconnect counted, the state Up again).
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
+        stats[0].add_reconnect();
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
     }
 
     #[test]
