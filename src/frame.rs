@@ -507,12 +507,25 @@ fn save_png(
 /// Writes `bytes` to `path` so that a reader finds the old file or the whole new one, never a
 /// part: into a temporary file beside it, flushed to disk, then renamed over it. A model file
 /// the daemon loads at its next start, or a frame about to be labelled, must not be left half
-/// written by a kill, a power cut or a full disk. A symbolic link at `path` stays a link: its
-/// target is replaced. On failure the temporary file is removed and `path` is untouched.
+/// written by a kill, a power cut or a full disk. The file that is replaced keeps its mode,
+/// and its owner where this process may set it (root writing a model for the `grassd` user);
+/// a symbolic link at `path` stays a link and its target is replaced (a dangling one gets
+/// its target made); another hard link to the old file keeps the old contents. Needs write
+/// access to the folder. On failure the temporary file is removed and `path` is untouched.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
+    use std::os::unix::fs::MetadataExt;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static WRITES: AtomicU64 = AtomicU64::new(0);
     let path = match std::fs::symlink_metadata(path) {
-        Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(path)?,
+        Ok(m) if m.file_type().is_symlink() => match std::fs::canonicalize(path) {
+            Ok(target) => target,
+            // Dangling: the link's own target, relative to the link's folder.
+            Err(_) => {
+                let target = std::fs::read_link(path)?;
+                path.parent().unwrap_or(Path::new(".")).join(target)
+            }
+        },
         _ => path.to_owned(),
     };
     let Some(name) = path.file_name() else {
@@ -521,12 +534,29 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
             "not a file name",
         ));
     };
+    let old = std::fs::metadata(&path).ok();
+    // Unique per process and call: two writers never share a temporary file.
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(name);
-    tmp_name.push(format!(".{}.tmp", std::process::id()));
+    tmp_name.push(format!(
+        ".{}.{}.{nanos}.tmp",
+        std::process::id(),
+        WRITES.fetch_add(1, Ordering::Relaxed)
+    ));
     let tmp = path.with_file_name(tmp_name);
     let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
+        if let Some(m) = &old {
+            f.set_permissions(m.permissions())?;
+            // Only root may give the file to another owner; anyone else keeps it.
+            let _ = std::os::unix::fs::fchown(&f, Some(m.uid()), Some(m.gid()));
+        }
         f.write_all(bytes)?;
         f.sync_all()?;
         std::fs::rename(&tmp, &path)
@@ -588,6 +618,19 @@ mod tests {
             names,
             ["current.json", "model-v2.json", "model.json", "taken"]
         );
+
+        // The file replaced keeps its mode; a dangling link gets its target made.
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o640)).unwrap();
+        write_atomically(&file, b"newer").unwrap();
+        let mode = std::fs::metadata(&file).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o640);
+        let dangling = dir.path().join("dangling.json");
+        std::os::unix::fs::symlink("made.json", &dangling).unwrap();
+        write_atomically(&dangling, b"m").unwrap();
+        assert_eq!(std::fs::read(dir.path().join("made.json")).unwrap(), b"m");
+        std::fs::remove_file(&dangling).unwrap();
+        std::fs::remove_file(dir.path().join("made.json")).unwrap();
 
         // A PNG goes the same way and reads back.
         let png = dir.path().join("frame.png");

@@ -1123,11 +1123,11 @@ fn a_stop_signal_during_startup_ends_it_cleanly() {
     assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
 }
 
-/// SIGHUP (a closed terminal or ssh session) and SIGQUIT stop the daemon as SIGTERM does: its
-/// last messages flagged STOPPING, exit 0; left at their defaults they ended it at once.
+/// SIGHUP (a closed terminal or ssh session) and SIGINT stop the daemon as SIGTERM does: its
+/// last messages flagged STOPPING, exit 0; SIGHUP at its default ended it at once.
 #[test]
-fn sighup_and_sigquit_stop_the_daemon_cleanly_with_its_stopping_message() {
-    for (name, sig) in [("hup", libc::SIGHUP), ("quit", libc::SIGQUIT)] {
+fn sighup_and_sigint_stop_the_daemon_cleanly_with_its_stopping_message() {
+    for (name, sig) in [("hup", libc::SIGHUP), ("int", libc::SIGINT)] {
         let dir = tempfile::tempdir().unwrap();
         let (cfg, prefix) = front_camera_config(dir.path(), name);
         let collector = Collector::start(&prefix, &[("front", 0.0)]);

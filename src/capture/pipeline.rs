@@ -540,10 +540,17 @@ where
                     unjoined_in_flight += n;
                 }
             }
-            warn!(
-                unjoined_in_flight,
-                "capture pipeline threads did not finish within the stop deadline; the frames they held are counted shutdown"
-            );
+            if self.captures.is_empty() && self.workers.is_empty() {
+                warn!(
+                    unjoined_in_flight,
+                    "the result sink was lost (its thread panicked or did not finish); the frames it held are counted shutdown"
+                );
+            } else {
+                warn!(
+                    unjoined_in_flight,
+                    "capture pipeline threads did not finish within the stop deadline; the frames they held are counted shutdown"
+                );
+            }
         }
         for s in &self.stats {
             s.set_state(CameraState::Stopped);

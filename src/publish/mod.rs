@@ -750,23 +750,29 @@ fn open_typed<S: Service, T: Debug + ZeroCopySend + 'static>(
         Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
             PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfSubscribers
             | PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfNodes,
-        )) => {
-            let f = builder(1).open().map_err(|e| {
-                map_service_err(
+        )) => match builder(1).open() {
+            Ok(f) => {
+                tracing::warn!(
+                    service = name,
+                    max_subscribers = f.static_config().max_subscribers(),
+                    configured = max_subscribers,
+                    "the service was created by an earlier grassd with room for fewer \
+                     subscribers, and subscribers attached to it keep it: publishing on it as \
+                     it is; max-subscribers takes effect once every subscriber has detached"
+                );
+                f
+            }
+            // Its last subscriber left in between: it is gone, so it is made as configured.
+            Err(PublishSubscribeOpenError::DoesNotExist) => builder(max_subscribers)
+                .open_or_create()
+                .map_err(|e| map_service_err(&name, e))?,
+            Err(e) => {
+                return Err(map_service_err(
                     &name,
                     PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e),
-                )
-            })?;
-            tracing::warn!(
-                service = name,
-                max_subscribers = f.static_config().max_subscribers(),
-                configured = max_subscribers,
-                "the service was created by an earlier grassd with room for fewer subscribers, \
-                 and subscribers attached to it keep it: publishing on it as it is; \
-                 max-subscribers takes effect once every subscriber has detached"
-            );
-            f
-        }
+                ))
+            }
+        },
         Err(e) => return Err(map_service_err(&name, e)),
     };
     refuse_if_published(&factory, &name)?;

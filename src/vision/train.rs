@@ -191,9 +191,11 @@ impl AlphaStats {
     }
 }
 
-/// Normalised weights from α: identifiers with α <= `min_alpha` dropped (weight 0), the rest
-/// scaled to sum 1. When none passes `min_alpha`, falls back to the identifiers better than
-/// chance (`Some((weights, false))`); `None` when none is.
+/// Normalised weights from α: identifiers no better than chance or with α <= `min_alpha`
+/// dropped (weight 0), the rest scaled to sum 1 (better than chance too, because eq. 14 gives
+/// an identifier that calls everything grass α = 2/3, and a grass recall of 0.95 with an
+/// obstacle recall of 0.40 α = 0.77). When none passes `min_alpha`, falls back to the
+/// identifiers better than chance (`Some((weights, false))`); `None` when none is.
 pub fn normalised_weights(
     alpha: &[f64; 8],
     better_than_chance: &[bool; 8],
@@ -202,11 +204,7 @@ pub fn normalised_weights(
     for strict in [true, false] {
         let kept: Vec<f64> = (0..8)
             .map(|i| {
-                let keep = if strict {
-                    alpha[i] > min_alpha
-                } else {
-                    better_than_chance[i]
-                };
+                let keep = better_than_chance[i] && (!strict || alpha[i] > min_alpha);
                 if keep {
                     alpha[i]
                 } else {
@@ -287,6 +285,12 @@ mod tests {
         for i in 0..6 {
             assert!((w[i] - t4[i]).abs() < 1e-4);
         }
+        // α above the cut is not enough: one no better than chance is dropped.
+        let mut chance = [true; 8];
+        chance[2] = false;
+        let (w, strict) = normalised_weights(&a, &chance, 0.75).unwrap();
+        assert!(strict);
+        assert_eq!(w[2], 0.0);
         // None passes 0.75: the ones better than chance are kept, whatever their α.
         let informative = [false, true, false, false, false, false, false, true];
         let (w, strict) = normalised_weights(&[0.7; 8], &informative, 0.75).unwrap();
