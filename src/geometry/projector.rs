@@ -140,8 +140,12 @@ pub struct GroundProjector {
     near: Vec<f32>,
     far: Vec<f32>,
     base_kinds: Vec<u8>,
-    /// `offsets[cell]..offsets[cell+1]` index `entry_bins` / `entry_ranges`.
+    /// `offsets[cell]..offsets[cell+1]` index `entry_bins` / `entry_ranges`; of those, the
+    /// entries before `outside_from[cell]` are inside the footprint (range below the bin's far
+    /// limit), the rest are outside obstacles. Split once here, so the per-frame walk has no
+    /// test per entry.
     offsets: Vec<u32>,
+    outside_from: Vec<u32>,
     entry_bins: Vec<u16>,
     entry_ranges: Vec<f32>,
 }
@@ -232,7 +236,14 @@ impl GroundProjector {
                 ),
             });
         }
-        let (offsets, entry_bins, entry_ranges) = cell_tables(&grid, bins, &lattice);
+        let (offsets, mut entry_bins, mut entry_ranges) = cell_tables(&grid, bins, &lattice);
+        let outside_from = split_inside_first(
+            &offsets,
+            &mut entry_bins,
+            &mut entry_ranges,
+            &base_kinds,
+            &far,
+        );
         Ok(Self {
             grid,
             bins: *bins,
@@ -244,6 +255,7 @@ impl GroundProjector {
             far,
             base_kinds,
             offsets,
+            outside_from,
             entry_bins,
             entry_ranges,
         })
@@ -271,17 +283,21 @@ impl GroundProjector {
             let lowest_obstacle = (0..self.grid.rows).rev().find(|&r| !grass[r * cols + c]);
             let Some(r) = lowest_obstacle else { continue };
             let cell = r * cols + c;
-            let (a, b) = (self.offsets[cell] as usize, self.offsets[cell + 1] as usize);
-            for (&bin, &range) in self.entry_bins[a..b].iter().zip(&self.entry_ranges[a..b]) {
+            let (a, m, b) = (
+                self.offsets[cell] as usize,
+                self.outside_from[cell] as usize,
+                self.offsets[cell + 1] as usize,
+            );
+            for (&bin, &range) in self.entry_bins[a..m].iter().zip(&self.entry_ranges[a..m]) {
                 let bin = bin as usize;
-                if self.base_kinds[bin] != bin_kind::UNKNOWN && range < self.far[bin] {
-                    if range < out.ranges[bin] {
-                        out.ranges[bin] = range;
-                        out.kinds[bin] = bin_kind::OBSTACLE;
-                    }
-                } else if range < out.outside_obstacles[bin] {
-                    out.outside_obstacles[bin] = range;
+                if range < out.ranges[bin] {
+                    out.ranges[bin] = range;
+                    out.kinds[bin] = bin_kind::OBSTACLE;
                 }
+            }
+            for (&bin, &range) in self.entry_bins[m..b].iter().zip(&self.entry_ranges[m..b]) {
+                let o = &mut out.outside_obstacles[bin as usize];
+                *o = o.min(range);
             }
         }
     }
@@ -733,6 +749,37 @@ fn cell_tables(
         offsets.push(entry_bins.len() as u32);
     }
     (offsets, entry_bins, entry_ranges)
+}
+
+/// Orders each cell's entries inside the footprint first (known bin, range below its far
+/// limit), the outside obstacles after them; returns where each cell's outside part starts.
+fn split_inside_first(
+    offsets: &[u32],
+    bins: &mut [u16],
+    ranges: &mut [f32],
+    base_kinds: &[u8],
+    far: &[f32],
+) -> Vec<u32> {
+    let inside =
+        |b: u16, r: f32| base_kinds[b as usize] != bin_kind::UNKNOWN && r < far[b as usize];
+    let mut outside_from = Vec::with_capacity(offsets.len().saturating_sub(1));
+    for w in offsets.windows(2) {
+        let (a, b) = (w[0] as usize, w[1] as usize);
+        let mut cell: Vec<(u16, f32)> = bins[a..b]
+            .iter()
+            .copied()
+            .zip(ranges[a..b].iter().copied())
+            .collect();
+        // Stable: inside entries keep their bin order, and so do the outside ones.
+        cell.sort_by_key(|&(b, r)| !inside(b, r));
+        let n_inside = cell.iter().filter(|&&(b, r)| inside(b, r)).count();
+        for (k, (b, r)) in cell.into_iter().enumerate() {
+            bins[a + k] = b;
+            ranges[a + k] = r;
+        }
+        outside_from.push((a + n_inside) as u32);
+    }
+    outside_from
 }
 
 #[cfg(test)]
