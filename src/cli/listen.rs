@@ -56,7 +56,8 @@ pub struct ListenArgs {
     /// Do not follow masks, only freespace.
     #[arg(long)]
     pub no_masks: bool,
-    /// Stop once every followed service delivered N samples.
+    /// Stop once every followed service delivered N samples (exit 1 when --duration or a
+    /// signal ends it first).
     #[arg(long)]
     pub count: Option<u64>,
     /// Stop after S seconds (with --count: fail if the count was not reached by then).

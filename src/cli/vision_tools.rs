@@ -53,7 +53,9 @@ pub struct TrainArgs {
     /// Vote threshold stored in the model.
     #[arg(long, default_value_t = 0.5)]
     pub vote_threshold: f64,
-    /// Identifiers with α at or below this get weight 0 (thesis: 0.75).
+    /// Identifiers with α at or below this, or no better than chance, get weight 0 (thesis:
+    /// 0.75); when none is above it, those better than chance by balanced accuracy are kept
+    /// (a warning says so). α is eq. 14: (2·grass recall + obstacle recall) / 3.
     #[arg(long, default_value_t = 0.75)]
     pub min_alpha: f64,
     /// Block classifier the model uses: `thesis` (the weighted vote only) or a learned one over

@@ -75,11 +75,19 @@ pub fn render_polar_png(
         path: path.to_owned(),
         reason,
     })?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| GeometryError::Plot {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })
+    let rgb = crate::frame::RgbImage::from_raw(
+        img.width() as usize,
+        img.height() as usize,
+        img.into_raw(),
+    )
+    .map_err(|reason| GeometryError::Plot {
+        path: path.to_owned(),
+        reason: reason.to_string(),
+    })?;
+    crate::frame::save_rgb_png(path, &rgb).map_err(|e| GeometryError::Plot {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
 }
 
 /// The plot as an image (what [`render_polar_png`] writes).

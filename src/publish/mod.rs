@@ -758,7 +758,8 @@ fn open_typed<S: Service, T: Debug + ZeroCopySend + 'static>(
                     configured = max_subscribers,
                     "the service was created by an earlier grassd with room for fewer \
                      subscribers, and subscribers attached to it keep it: publishing on it as \
-                     it is; max-subscribers takes effect once every subscriber has detached"
+                     it is; the new max-subscribers takes effect at the next start after every \
+                     subscriber has detached"
                 );
                 f
             }
