@@ -378,6 +378,9 @@ fn a_backend_that_panics_leaves_its_camera_down_and_reopened_not_dead_and_up() {
     let s = &report.stats[0];
     assert!(s.accounted(), "{s}");
     assert!(s.published >= 15, "{s}");
+    // Each panic counted in the camera's stats (and said in its final line).
+    assert!(s.panics >= 3, "{s}");
+    assert!(s.to_string().contains("backend panics"), "{s}");
     // Seen down after each panic, and up again.
     let states = &log.states[&0];
     let downs = states

@@ -708,6 +708,7 @@ impl Capture {
             panic::catch_unwind(AssertUnwindSafe(|| self.capture(&mut sequence)))
         {
             panics += 1;
+            self.stats.add_panic();
             self.stats.set_state(CameraState::Down);
             let what = payload
                 .downcast_ref::<&str>()

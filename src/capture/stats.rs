@@ -114,6 +114,7 @@ pub struct CameraStats {
     dropped: [AtomicU64; DropReason::ALL.len()],
     reconnects: AtomicU64,
     open_failures: AtomicU64,
+    panics: AtomicU64,
     state: AtomicU8,
     last_frame_mono_ns: AtomicU64,
     latency: AtomicHistogram,
@@ -129,6 +130,7 @@ impl CameraStats {
             dropped: std::array::from_fn(|_| AtomicU64::new(0)),
             reconnects: AtomicU64::new(0),
             open_failures: AtomicU64::new(0),
+            panics: AtomicU64::new(0),
             state: AtomicU8::new(CameraState::Starting as u8),
             last_frame_mono_ns: AtomicU64::new(0),
             latency: AtomicHistogram::new(),
@@ -190,6 +192,14 @@ impl CameraStats {
     pub fn open_failures(&self) -> u64 {
         self.open_failures.load(Relaxed)
     }
+    /// The camera's backend panicked (a bug in a driver binding): the camera was reopened.
+    pub fn add_panic(&self) {
+        self.panics.fetch_add(1, Relaxed);
+    }
+    /// Backend panics so far.
+    pub fn panics(&self) -> u64 {
+        self.panics.load(Relaxed)
+    }
     /// Host monotonic time of the last captured frame (0: none yet).
     pub fn last_frame_mono_ns(&self) -> u64 {
         self.last_frame_mono_ns.load(Relaxed)
@@ -217,6 +227,7 @@ impl CameraStats {
             dropped,
             reconnects: self.reconnects.load(Relaxed),
             open_failures: self.open_failures(),
+            panics: self.panics(),
             state: self.state(),
             last_frame_mono_ns: self.last_frame_mono_ns(),
             latency_p50_us: latency.quantile_ns(0.50).map(ns_to_us_above),
@@ -243,6 +254,8 @@ pub struct StatsSnapshot {
     pub reconnects: u64,
     /// Failed attempts to open the camera (each followed by a backoff wait).
     pub open_failures: u64,
+    /// Times the camera's backend panicked (each one reopened it).
+    pub panics: u64,
     pub state: CameraState,
     pub last_frame_mono_ns: u64,
     /// Capture → result latency percentiles (bucket upper bounds, µs); `None` before any result.
@@ -273,6 +286,9 @@ impl std::fmt::Display for StatsSnapshot {
         )?;
         if self.open_failures > 0 {
             write!(f, " failed opens {}", self.open_failures)?;
+        }
+        if self.panics > 0 {
+            write!(f, " backend panics {}", self.panics)?;
         }
         for r in DropReason::ALL {
             let n = self.dropped(r);

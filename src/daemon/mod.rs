@@ -445,6 +445,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             superseded = s.dropped(DropReason::Superseded),
             reconnects = s.reconnects,
             open_failures = s.open_failures,
+            backend_panics = s.panics,
             accounted = s.accounted(),
             "final counters"
         );
@@ -958,6 +959,7 @@ mod tests {
             dropped,
             reconnects: 0,
             open_failures: 0,
+            panics: 0,
             state,
             last_frame_mono_ns: 0,
             latency_p50_us: None,
