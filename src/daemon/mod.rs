@@ -395,7 +395,10 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         // Every source has ended: let the frames still in flight reach the subscribers
         // before the STOPPING messages close the services.
         let end = Instant::now() + ONCE_DRAIN;
-        while Instant::now() < end && !pipeline.snapshot().iter().all(|s| s.accounted()) {
+        while Instant::now() < end
+            && !shutdown.requested()
+            && !pipeline.snapshot().iter().all(|s| s.accounted())
+        {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
