@@ -409,9 +409,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     let window = stop_at.saturating_duration_since(window_t0);
     let cpu = cpu_time().saturating_sub(cpu_t0);
     info!(reason = %reason, "stopping");
-    // The flag first: the sink then sends no READY=1 or WATCHDOG=1 after STOPPING=1.
-    control.stop_requested.store(true, Ordering::SeqCst);
-    status_notifier.stopping();
+    // Under the sink's notification lock: no READY=1 or WATCHDOG=1 after STOPPING=1.
+    control.announce_stopping(|| status_notifier.stopping());
     let wait_end = Instant::now() + STOPPING_MESSAGE_WAIT;
     while !control.stopping_published.load(Ordering::SeqCst) && Instant::now() < wait_end {
         std::thread::sleep(Duration::from_millis(1));

@@ -63,6 +63,35 @@ pub struct SinkControl {
     pub stale_episodes: AtomicU64,
     /// Latest freespace summary (updated at most every 100 ms).
     pub summary: Mutex<FreespaceSummary>,
+    /// True once main said STOPPING=1 to systemd. The sink sends READY=1 and WATCHDOG=1 only
+    /// while holding this lock and seeing `false`, and main sets it and sends STOPPING=1 under
+    /// the same lock: the flag alone left a window of microseconds in which a ping decided
+    /// before the flag was sent after STOPPING=1.
+    stopping_announced: Mutex<bool>,
+}
+
+impl SinkControl {
+    /// Runs `notify` (a READY=1 or WATCHDOG=1) unless STOPPING=1 was announced, and keeps
+    /// [`SinkControl::announce_stopping`] waiting until it returns. Returns whether it ran.
+    pub fn notify_unless_stopping<T>(&self, notify: impl FnOnce() -> T) -> Option<T> {
+        let announced = self
+            .stopping_announced
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        (!*announced).then(notify)
+    }
+
+    /// Sets [`SinkControl::stop_requested`] and runs `announce` (STOPPING=1) under the lock
+    /// that [`SinkControl::notify_unless_stopping`] holds: nothing the sink notifies can follow it.
+    pub fn announce_stopping(&self, announce: impl FnOnce()) {
+        let mut announced = self
+            .stopping_announced
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        self.stop_requested.store(true, Ordering::SeqCst);
+        *announced = true;
+        announce();
+    }
 }
 
 /// A few numbers about the latest fused freespace, for log lines.
@@ -485,8 +514,14 @@ impl DaemonSink {
                 cameras = self.cams.len(),
                 "ready: every camera delivered a frame or was declared down (READY=1)"
             );
-            self.notifier.ready();
-            self.control.ready.store(true, Ordering::Relaxed);
+            let notifier = &self.notifier;
+            if self
+                .control
+                .notify_unless_stopping(|| notifier.ready())
+                .is_some()
+            {
+                self.control.ready.store(true, Ordering::Relaxed);
+            }
         }
     }
 
@@ -599,12 +634,11 @@ impl ResultSink for DaemonSink {
         // Fresh results really flow, mask and freespace: this (and only this) feeds the
         // systemd watchdog, from READY=1 on (systemd's watchdog applies to a started service).
         // A daemon whose freespace cannot be published is not healthy, whatever its masks do.
-        // Nothing after STOPPING=1: main sets `stop_requested` before it says so.
-        if freespace_sent
-            && self.control.ready.load(Ordering::Relaxed)
-            && !self.control.stop_requested.load(Ordering::SeqCst)
-        {
-            self.watchdog.on_published(now, &self.notifier);
+        // Nothing after STOPPING=1 (`SinkControl::notify_unless_stopping`).
+        if freespace_sent && self.control.ready.load(Ordering::Relaxed) {
+            let (watchdog, notifier) = (&mut self.watchdog, &self.notifier);
+            self.control
+                .notify_unless_stopping(|| watchdog.on_published(now, notifier));
         }
         Delivery::Published
     }
@@ -654,6 +688,8 @@ impl ResultSink for DaemonSink {
 
 #[cfg(test)]
 mod tests {
+    use std::time::Duration;
+
     use iceoryx2::prelude::ipc;
 
     use super::*;
@@ -664,6 +700,33 @@ mod tests {
 
     /// Long enough that a loaded test machine never makes a fresh result stale.
     const TIMEOUT_NS: u64 = 1_000_000_000;
+
+    #[test]
+    fn a_notification_decided_before_stopping_is_sent_before_it_and_none_after() {
+        let control = Arc::new(SinkControl::default());
+        let sent = Arc::new(Mutex::new(Vec::<&str>::new()));
+        let (inside_tx, inside_rx) = std::sync::mpsc::channel();
+        let pinger = {
+            let (control, sent) = (control.clone(), sent.clone());
+            std::thread::spawn(move || {
+                control.notify_unless_stopping(|| {
+                    inside_tx.send(()).unwrap();
+                    // Main announces STOPPING while this ping is on its way.
+                    std::thread::sleep(Duration::from_millis(50));
+                    sent.lock().unwrap().push("WATCHDOG=1");
+                })
+            })
+        };
+        inside_rx.recv().unwrap();
+        control.announce_stopping(|| sent.lock().unwrap().push("STOPPING=1"));
+        assert!(pinger.join().unwrap().is_some());
+        assert!(control.stop_requested.load(Ordering::SeqCst));
+        assert_eq!(
+            control.notify_unless_stopping(|| sent.lock().unwrap().push("READY=1")),
+            None
+        );
+        assert_eq!(*sent.lock().unwrap(), ["WATCHDOG=1", "STOPPING=1"]);
+    }
     /// The bin the camera's scan sees as free.
     const SEEN_BIN: usize = 360;
 
