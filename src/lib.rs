@@ -66,6 +66,23 @@ pub fn report_due(count: u64, first: u64) -> bool {
     count <= first || count % 1000 == 0
 }
 
+/// The message of a caught panic (empty when its payload is not a string), with the payload
+/// disposed of safely: a payload whose `Drop` panics would otherwise unwind the thread that
+/// caught it, past the `catch_unwind` meant to contain the panic. Such a payload, and the
+/// second panic's, is leaked: a bug's rare cost, one allocation each.
+pub fn dispose_of_panic(payload: Box<dyn std::any::Any + Send>) -> String {
+    let what = payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    let dropped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || drop(payload)));
+    if let Err(second) = dropped {
+        std::mem::forget(second);
+    }
+    what
+}
+
 #[cfg(test)]
 mod tests {
     //! The helpers every module shares.

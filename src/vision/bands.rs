@@ -204,7 +204,15 @@ fn helper(shared: &Shared, band: usize) {
             // SAFETY: the job stays alive until this helper decrements `remaining` below
             // (see `BandPool::run`).
             #[allow(unsafe_code)]
-            Some(JobRef(f)) => catch_unwind(AssertUnwindSafe(|| unsafe { (*f)(band) })).is_ok(),
+            Some(JobRef(f)) => match catch_unwind(AssertUnwindSafe(|| unsafe { (*f)(band) })) {
+                Ok(()) => true,
+                // Not dropped here: a payload whose drop panics would end this helper, and
+                // `run` would wait for it for ever.
+                Err(payload) => {
+                    crate::dispose_of_panic(payload);
+                    false
+                }
+            },
             None => true,
         };
         let mut st = shared.lock();
@@ -386,13 +394,31 @@ mod tests {
         }
     }
 
+    /// A panic payload that panics when dropped.
+    struct PanicsWhenDropped;
+    impl Drop for PanicsWhenDropped {
+        fn drop(&mut self) {
+            panic!("a panic payload's drop panicked");
+        }
+    }
+
     #[test]
     fn a_helper_panic_is_reported_and_the_pool_keeps_working() {
+        helper_panic_is_reported(|| panic!("band 1 fails on purpose"));
+    }
+
+    #[test]
+    fn a_helper_panic_whose_payload_panics_when_dropped_is_reported_too() {
+        // Before, the helper died dropping the payload and `run` waited for it for ever.
+        helper_panic_is_reported(|| std::panic::panic_any(PanicsWhenDropped));
+    }
+
+    fn helper_panic_is_reported(fail: impl Fn() + Sync) {
         let pool = BandPool::new(2, "t").unwrap();
         let e = pool
             .run(&|b| {
                 if b == 1 {
-                    panic!("band 1 fails on purpose");
+                    fail();
                 }
             })
             .unwrap_err();
