@@ -42,7 +42,7 @@ pub mod v4l2_plan;
 pub use convert::{ConvertError, PixelFormat};
 pub use pipeline::{
     CameraSpec, Delivery, FrameProcessor, Pipeline, PipelineConfig, PipelineError, ResultSink,
-    StopReport,
+    StopReport, WorkerHealth,
 };
 pub use replay::{Fault, FaultKind, ReplayConfig, ReplaySource};
 pub use stats::{CameraState, CameraStats, DropReason, StatsSnapshot};

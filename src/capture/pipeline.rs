@@ -33,7 +33,7 @@
 //!   `shutdown`. Hence `captured = published + Σ dropped` holds exactly after `stop`.
 
 use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -77,14 +77,15 @@ pub trait FrameProcessor: Send + 'static {
 /// Why a worker dropped a frame as `processing`.
 enum ProcessFailure<E> {
     Failed(E),
-    Panicked,
+    /// With the panic's message.
+    Panicked(String),
 }
 
 impl<E: std::error::Error + 'static> std::fmt::Display for ProcessFailure<E> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ProcessFailure::Failed(e) => f.write_str(&crate::error_with_causes(e)),
-            ProcessFailure::Panicked => f.write_str("the frame processor panicked"),
+            ProcessFailure::Panicked(what) => write!(f, "the frame processor panicked: {what}"),
         }
     }
 }
@@ -214,6 +215,66 @@ struct Done<O> {
     out: O,
 }
 
+/// What a worker thread is doing, from [`Pipeline::worker_health`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WorkerHealth {
+    /// Waiting for a frame, or for an output slot of the frame's camera.
+    Idle,
+    /// In its processor with one frame (`sequence` of camera index `camera`) for `busy`.
+    Processing {
+        camera: usize,
+        sequence: u64,
+        busy: Duration,
+    },
+    /// Its thread ended while capture still runs (a panic outside the processor, a bug):
+    /// the pipeline goes on with the other workers, and this one's share is not done.
+    Exited,
+}
+
+/// The frame a worker is in its processor with, written by the worker and read by
+/// [`Pipeline::worker_health`]. Relaxed stores and loads: it is a report, nothing synchronises
+/// through it, and a read that straddles two frames is retried.
+#[derive(Debug, Default)]
+struct WorkerActivity {
+    /// `monotonic_ns() + 1` when the worker entered its processor; 0 outside it.
+    since_ns: AtomicU64,
+    camera: AtomicUsize,
+    sequence: AtomicU64,
+}
+
+impl WorkerActivity {
+    fn enter(&self, camera: usize, sequence: u64) {
+        self.camera.store(camera, Ordering::Relaxed);
+        self.sequence.store(sequence, Ordering::Relaxed);
+        self.since_ns
+            .store(crate::frame::monotonic_ns() + 1, Ordering::Release);
+    }
+
+    fn leave(&self) {
+        self.since_ns.store(0, Ordering::Release);
+    }
+
+    fn health(&self, now_ns: u64) -> WorkerHealth {
+        for _ in 0..3 {
+            let since = self.since_ns.load(Ordering::Acquire);
+            if since == 0 {
+                return WorkerHealth::Idle;
+            }
+            let camera = self.camera.load(Ordering::Relaxed);
+            let sequence = self.sequence.load(Ordering::Relaxed);
+            if self.since_ns.load(Ordering::Acquire) == since {
+                return WorkerHealth::Processing {
+                    camera,
+                    sequence,
+                    busy: Duration::from_nanos(now_ns.saturating_sub(since - 1)),
+                };
+            }
+        }
+        // Three frames in the time of three reads: busy, not stuck.
+        WorkerHealth::Idle
+    }
+}
+
 /// A running pipeline (see the module docs). Stop it with [`Pipeline::stop`].
 pub struct Pipeline<S: ResultSink> {
     stats: Vec<Arc<CameraStats>>,
@@ -221,6 +282,8 @@ pub struct Pipeline<S: ResultSink> {
     abort: Arc<AtomicBool>,
     captures: Vec<JoinHandle<()>>,
     workers: Vec<JoinHandle<()>>,
+    /// One per worker, in spawn order.
+    activity: Arc<[WorkerActivity]>,
     delivery: Option<JoinHandle<S>>,
     frame_rx: Vec<Receiver<FrameBuf>>,
     result_rx: Receiver<Done<S::Output>>,
@@ -299,12 +362,13 @@ where
                 .into_iter()
                 .zip(&cfg.cameras)
                 .map(|(h, c)| {
-                    h.join().unwrap_or_else(|_| {
+                    h.join().unwrap_or_else(|payload| {
+                        let what = crate::dispose_of_panic(payload);
                         Err(CaptureError::new(
                             &c.id,
                             CaptureErrorKind::Backend {
                                 call: "open",
-                                reason: "the backend panicked".into(),
+                                reason: format!("the backend panicked: {what}"),
                             },
                         ))
                     })
@@ -372,12 +436,16 @@ where
             }
         }
 
+        let activity: Arc<[WorkerActivity]> = (0..cfg.workers)
+            .map(|_| WorkerActivity::default())
+            .collect();
         let mut pipeline = Pipeline {
             stats: stats.clone(),
             stop_capture: stop_capture.clone(),
             abort: abort.clone(),
             captures: Vec::new(),
             workers: Vec::new(),
+            activity: activity.clone(),
             delivery: None,
             frame_rx: frame_rx.clone(),
             result_rx: result_rx.clone(),
@@ -402,6 +470,8 @@ where
         for (n, mut processor) in processors.into_iter().enumerate() {
             let w = Worker {
                 stats: stats.clone(),
+                activity: activity.clone(),
+                index: n,
                 abort: abort.clone(),
                 token_rx: token_rx.clone(),
                 frame_rx: frame_rx.clone(),
@@ -474,6 +544,26 @@ where
         self.delivery.as_ref().is_some_and(|h| !h.is_finished())
     }
 
+    /// What each worker is doing, in spawn order (`worker-<n>`). The owner's runtime check
+    /// that no worker is stuck in its processor or gone: the pipeline itself carries on with
+    /// the workers it has, and a stall of them all is what the systemd watchdog sees.
+    pub fn worker_health(&self) -> Vec<WorkerHealth> {
+        let capturing = self.captures.iter().any(|h| !h.is_finished());
+        let now = crate::frame::monotonic_ns();
+        self.workers
+            .iter()
+            .zip(self.activity.iter())
+            .map(|(h, a)| {
+                // Workers end normally once every capture thread has (all sources ended).
+                if h.is_finished() && capturing {
+                    WorkerHealth::Exited
+                } else {
+                    a.health(now)
+                }
+            })
+            .collect()
+    }
+
     /// Snapshots of all cameras' counters.
     pub fn snapshot(&self) -> Vec<StatsSnapshot> {
         self.stats.iter().map(|s| s.snapshot()).collect()
@@ -500,11 +590,11 @@ where
                 Instant::now() + POLL * 2
             };
             if wait_finished(&h, d_end) {
-                sink = h.join().ok();
+                sink = joined(h);
             } else {
                 self.abort.store(true, Ordering::SeqCst);
                 if wait_finished(&h, Instant::now() + POLL * 2) {
-                    sink = h.join().ok();
+                    sink = joined(h);
                 } else {
                     clean = false;
                 }
@@ -609,11 +699,16 @@ fn wait_finished<T>(h: &JoinHandle<T>, end: Instant) -> bool {
 }
 
 /// Joins the handles that finish before `end`; true when all did (unfinished ones stay).
+/// The thread's result, `None` when it panicked (its payload disposed of safely).
+fn joined<T>(h: JoinHandle<T>) -> Option<T> {
+    h.join().map_err(crate::dispose_of_panic).ok()
+}
+
 fn join_all(handles: &mut Vec<JoinHandle<()>>, end: Instant) -> bool {
     let mut pending = Vec::new();
     for h in handles.drain(..) {
         if wait_finished(&h, end) {
-            if h.join().is_err() {
+            if joined(h).is_none() {
                 warn!("a capture pipeline thread panicked");
             }
         } else {
@@ -710,11 +805,7 @@ impl Capture {
             panics += 1;
             self.stats.add_panic();
             self.stats.set_state(CameraState::Down);
-            let what = payload
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| payload.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
+            let what = crate::dispose_of_panic(payload);
             error!(panics, panic = %what, "capture panicked (a backend bug): camera down, reopening");
             // Reopened from scratch: the driver object may be in any state after the panic.
             let _ = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source()));
@@ -967,6 +1058,9 @@ fn take_in_turn<T>(
 
 struct Worker<O> {
     stats: Vec<Arc<CameraStats>>,
+    activity: Arc<[WorkerActivity]>,
+    /// This worker's entry of `activity`.
+    index: usize,
     abort: Arc<AtomicBool>,
     token_rx: Receiver<usize>,
     frame_rx: Vec<Receiver<FrameBuf>>,
@@ -1031,12 +1125,16 @@ impl<O: Send + 'static> Worker<O> {
         // A panic in the processor (a bug, not bad input: that is an `Err`) costs this frame,
         // counted `processing`, not the worker: the output is discarded and every per-frame
         // state of a processor is rebuilt by its next call, so unwinding past it is sound.
-        let r = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let activity = &self.activity[self.index];
+        activity.enter(cam, frame.meta.sequence);
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             processor.process(cam, &frame, &mut out)
-        })) {
+        }));
+        activity.leave();
+        let r = match caught {
             Ok(Ok(())) => Ok(()),
             Ok(Err(e)) => Err(ProcessFailure::Failed(e)),
-            Err(_) => Err(ProcessFailure::Panicked),
+            Err(payload) => Err(ProcessFailure::Panicked(crate::dispose_of_panic(payload))),
         };
         let meta = frame.meta;
         let _ = self.free_tx[cam].try_send(frame);
@@ -1353,8 +1451,16 @@ mod tests {
         }
     }
 
-    /// Panics on the frame whose bytes are all 3 (sequence 2 of [`raw`]).
-    struct PanicsOnThree;
+    /// Panics on the frame whose bytes are all 3 (sequence 2 of [`raw`]); with `true`, with a
+    /// payload whose drop panics too.
+    struct PanicsOnThree(bool);
+    /// A panic payload that panics when dropped.
+    struct PanicsWhenDropped;
+    impl Drop for PanicsWhenDropped {
+        fn drop(&mut self) {
+            panic!("a panic payload's drop panicked");
+        }
+    }
     impl FrameProcessor for PanicsOnThree {
         type Output = u64;
         type Error = std::convert::Infallible;
@@ -1362,13 +1468,27 @@ mod tests {
             0
         }
         fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
-            assert_ne!(f.data[0], 3, "a bug in a frame processor");
+            if f.data[0] == 3 {
+                if self.0 {
+                    std::panic::panic_any(PanicsWhenDropped);
+                }
+                panic!("a bug in a frame processor");
+            }
             Sum.process(c, f, out)
         }
     }
 
     #[test]
     fn a_panicking_processor_costs_its_frame_counted_processing_not_the_worker() {
+        panicking_processor_costs_its_frame(false);
+    }
+
+    #[test]
+    fn a_panic_whose_payload_panics_when_dropped_does_not_end_the_worker() {
+        panicking_processor_costs_its_frame(true);
+    }
+
+    fn panicking_processor_costs_its_frame(payload_panics_on_drop: bool) {
         let f = raw(8, 4, 5);
         let src = SourceConfig::Replay(ReplayConfig {
             raw: Some(f.path().to_owned()),
@@ -1381,7 +1501,12 @@ mod tests {
             queue_depth: 8,
             ..Default::default()
         };
-        let p = Pipeline::start(cfg, |_| PanicsOnThree, Collect::default()).unwrap();
+        let p = Pipeline::start(
+            cfg,
+            |_| PanicsOnThree(payload_panics_on_drop),
+            Collect::default(),
+        )
+        .unwrap();
         let stats = p.stats();
         wait_for(|| stats[0].state() == CameraState::Ended);
         let r = p.stop(Duration::from_secs(5));
@@ -1394,6 +1519,96 @@ mod tests {
         // The one worker lived on: the frames after the panic were delivered.
         let seqs: Vec<u64> = r.sink.unwrap().got.iter().map(|g| g.1).collect();
         assert_eq!(seqs, vec![0, 1, 3, 4]);
+    }
+
+    /// Holds the frame of `sequence` in its processor until `release` says.
+    struct HoldsFrame {
+        sequence: u64,
+        release: Receiver<()>,
+    }
+    impl FrameProcessor for HoldsFrame {
+        type Output = u64;
+        type Error = std::convert::Infallible;
+        fn new_output(&self, _camera: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
+            if f.meta.sequence == self.sequence {
+                let _ = self.release.recv();
+            }
+            Sum.process(c, f, out)
+        }
+    }
+
+    #[test]
+    fn worker_health_names_the_frame_a_worker_is_held_on_and_how_long() {
+        let (a, b) = (raw(8, 4, 6), raw(8, 4, 6));
+        let replay = |f: &tempfile::NamedTempFile| {
+            SourceConfig::Replay(ReplayConfig {
+                raw: Some(f.path().to_owned()),
+                looping: false,
+                ..Default::default()
+            })
+        };
+        let cfg = PipelineConfig {
+            cameras: vec![
+                CameraSpec::new("a", 8, 4, replay(&a)),
+                CameraSpec::new("b", 8, 4, replay(&b)),
+            ],
+            workers: 2,
+            queue_depth: 8,
+            ..Default::default()
+        };
+        let (release_tx, release_rx) = bounded::<()>(2);
+        let p = Pipeline::start(
+            cfg,
+            |_| HoldsFrame {
+                sequence: 3,
+                release: release_rx.clone(),
+            },
+            Collect::default(),
+        )
+        .unwrap();
+        let held = |p: &Pipeline<Collect>| {
+            p.worker_health()
+                .into_iter()
+                .filter_map(|h| match h {
+                    WorkerHealth::Processing {
+                        camera,
+                        sequence: 3,
+                        busy,
+                    } => Some((camera, busy)),
+                    _ => None,
+                })
+                .collect::<Vec<_>>()
+        };
+        // Both workers end up holding a frame 3, one of each camera.
+        wait_for(|| held(&p).len() == 2);
+        std::thread::sleep(Duration::from_millis(30));
+        let mut now = held(&p);
+        now.sort();
+        assert_eq!(now.len(), 2, "{:?}", p.worker_health());
+        assert_eq!((now[0].0, now[1].0), (0, 1));
+        assert!(now
+            .iter()
+            .all(|(_, busy)| *busy >= Duration::from_millis(30)));
+        release_tx.send(()).unwrap();
+        release_tx.send(()).unwrap();
+        let stats = p.stats();
+        wait_for(|| stats.iter().all(|s| s.state() == CameraState::Ended));
+        wait_for(|| stats.iter().all(|s| s.snapshot().accounted()));
+        // Out of the processor; and once capture has ended, the workers' normal end is not
+        // an exit to report.
+        wait_for(|| p.worker_health() == [WorkerHealth::Idle, WorkerHealth::Idle]);
+        let r = p.stop(Duration::from_secs(5));
+        assert!(r.clean);
+        // Every frame went through a processor (a held one may then be late behind the
+        // next, which the other worker delivered first).
+        assert!(
+            r.stats.iter().all(|s| s.processed == 6 && s.accounted()),
+            "{:?}",
+            r.stats
+        );
     }
 
     #[test]

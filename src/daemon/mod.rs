@@ -6,7 +6,9 @@
 //! threads each with a [`DaemonProcessor`] (vision [`Segmenter`] + geometry
 //! [`GroundProjector`]), and one `deliver` thread that owns the [`DaemonSink`] (iceoryx2
 //! [`Publisher`], fusion, staleness, READY/WATCHDOG). The main thread only watches: it logs the
-//! stats line, updates `STATUS=`, and waits for a signal, `--duration` or the end of a `--once`
+//! stats line, updates `STATUS=`, checks that the delivery thread runs and no worker is gone or
+//! stuck in its processor ([`Pipeline::worker_health`]; a stall of them all is also what the
+//! systemd watchdog sees), and waits for a signal, `--duration` or the end of a `--once`
 //! replay.
 //!
 //! Shutdown ladder (SIGTERM/SIGINT, or the run's own end), sized so the whole thing fits in
@@ -30,10 +32,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info, warn};
 
 use crate::capture::{
     CameraSpec, CameraState, DropReason, Pipeline, PipelineConfig, SourceConfig, StatsSnapshot,
+    WorkerHealth,
 };
 use crate::config::Config;
 use crate::geometry::{BinSpec, GroundProjector, PolarScan};
@@ -348,6 +351,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     } else {
         None
     };
+    let camera_ids: Vec<&str> = stats.iter().map(|s| s.id.as_str()).collect();
+    let mut worker_watch = WorkerWatch::default();
     let reason = loop {
         std::thread::sleep(POLL);
         if window_start.is_none() && start.elapsed() >= opts.warmup {
@@ -365,6 +370,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         if !pipeline.delivery_running() {
             break StopReason::DeliveryEnded;
         }
+        if let Some(reason) = worker_watch.check(&pipeline.worker_health(), &camera_ids) {
+            break reason;
+        }
         if opts.duration.is_some_and(|d| start.elapsed() >= d) {
             break StopReason::DurationElapsed;
         }
@@ -377,17 +385,18 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
         if status_notifier.enabled() {
             if let Some(line) = sd_status.due(|| pipeline.snapshot(), &control, envelope_stages) {
-                status_notifier.status(format_args!("{line}"));
+                let note = worker_watch.note();
+                status_notifier.status(format_args!("{line}{note}"));
             }
         }
         if let Some(line) = status_line
             .as_mut()
             .and_then(|s| s.due(|| pipeline.snapshot(), &control, envelope_stages))
         {
-            info!("{line}");
+            info!("{line}{}", worker_watch.note());
         }
         if let Some(line) = stats_line.due(|| pipeline.snapshot(), &control, envelope_stages) {
-            info!(target: "grassd::stats", "stats: {line}");
+            info!(target: "grassd::stats", "stats: {line}{}", worker_watch.note());
         }
     };
 
@@ -507,8 +516,8 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     };
     drop(report.sink);
-    if reason == StopReason::DeliveryEnded {
-        // Exit non-zero so systemd restarts the daemon: it was publishing nothing.
+    if reason.is_failure() {
+        // Exit non-zero so systemd restarts the daemon.
         anyhow::bail!("{reason}; stopped");
     }
     Ok(RunReport {
@@ -537,6 +546,112 @@ enum StopReason {
     /// The result sink's thread died (a panic): nothing is published any more, so the daemon
     /// exits non-zero and systemd restarts it.
     DeliveryEnded,
+    /// A worker thread ended while capture ran (a bug outside its processor): the daemon
+    /// exits non-zero, and a restart brings back every worker.
+    WorkerExited { worker: usize },
+    /// A worker stayed in its processor with one frame for [`WORKER_STUCK_FATAL`]: a hang,
+    /// which only a restart ends (a thread cannot be cancelled).
+    WorkerStuck { worker: usize },
+}
+
+impl StopReason {
+    /// The reasons that end the daemon non-zero, for systemd to restart it.
+    fn is_failure(self) -> bool {
+        matches!(
+            self,
+            StopReason::DeliveryEnded
+                | StopReason::WorkerExited { .. }
+                | StopReason::WorkerStuck { .. }
+        )
+    }
+}
+
+/// A worker in its processor with one frame this long is reported (a frame takes
+/// milliseconds): an ERROR line, and the status lines name it until it comes back.
+const WORKER_STUCK_REPORT: Duration = Duration::from_secs(1);
+/// ... and this long ends the daemon non-zero ([`StopReason::WorkerStuck`]). Until then the
+/// other workers serve every camera; with one worker, or all stuck, nothing fresh is
+/// published, so freespace reads UNKNOWN and the systemd watchdog is not fed meanwhile.
+const WORKER_STUCK_FATAL: Duration = Duration::from_secs(10);
+
+/// The main loop's check of [`Pipeline::worker_health`]: logs a worker stuck in its processor
+/// (once when it passes [`WORKER_STUCK_REPORT`], once when it comes back) and says when the
+/// daemon must stop.
+#[derive(Debug, Default)]
+struct WorkerWatch {
+    /// Per worker: reported stuck and not back yet.
+    reported: Vec<bool>,
+}
+
+impl WorkerWatch {
+    fn check(&mut self, health: &[WorkerHealth], camera_ids: &[&str]) -> Option<StopReason> {
+        self.reported.resize(health.len(), false);
+        let mut stop = None;
+        for (worker, (h, reported)) in health.iter().zip(&mut self.reported).enumerate() {
+            match *h {
+                WorkerHealth::Exited => {
+                    error!(
+                        worker = %format_args!("worker-{worker}"),
+                        "a worker thread ended while capture runs (a bug); stopping so that systemd restarts the daemon"
+                    );
+                    stop = stop.or(Some(StopReason::WorkerExited { worker }));
+                }
+                WorkerHealth::Processing {
+                    camera,
+                    sequence,
+                    busy,
+                } if busy >= WORKER_STUCK_REPORT => {
+                    let camera = camera_ids.get(camera).copied().unwrap_or("?");
+                    if !*reported {
+                        *reported = true;
+                        error!(
+                            worker = %format_args!("worker-{worker}"),
+                            camera,
+                            sequence,
+                            busy_s = busy.as_secs_f64(),
+                            "a worker is stuck in its processor with one frame; the other workers serve every camera, and the daemon stops if it is still stuck after {} s",
+                            WORKER_STUCK_FATAL.as_secs()
+                        );
+                    }
+                    if busy >= WORKER_STUCK_FATAL {
+                        error!(
+                            worker = %format_args!("worker-{worker}"),
+                            camera,
+                            sequence,
+                            busy_s = busy.as_secs_f64(),
+                            "a worker is still stuck in its processor; stopping so that systemd restarts the daemon"
+                        );
+                        stop = stop.or(Some(StopReason::WorkerStuck { worker }));
+                    }
+                }
+                WorkerHealth::Idle | WorkerHealth::Processing { .. } => {
+                    if std::mem::take(reported) {
+                        warn!(
+                            worker = %format_args!("worker-{worker}"),
+                            "the stuck worker is back"
+                        );
+                    }
+                }
+            }
+        }
+        stop
+    }
+
+    /// For the status lines: the workers reported stuck now, or nothing.
+    fn note(&self) -> String {
+        let stuck: Vec<String> = self
+            .reported
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| **r)
+            .map(|(w, _)| format!("worker-{w}"))
+            .collect();
+        if stuck.is_empty() {
+            String::new()
+        } else {
+            format!("; stuck in the processor: {}", stuck.join(", "))
+        }
+    }
 }
 
 impl std::fmt::Display for StopReason {
@@ -547,6 +662,16 @@ impl std::fmt::Display for StopReason {
             StopReason::OncePassDone => "--once: every replay camera finished its pass",
             StopReason::DeliveryEnded => {
                 "the delivery thread ended (a panic in the result sink): nothing is published any more"
+            }
+            StopReason::WorkerExited { worker } => {
+                return write!(f, "worker-{worker} ended while capture ran (a bug)");
+            }
+            StopReason::WorkerStuck { worker } => {
+                return write!(
+                    f,
+                    "worker-{worker} was stuck in its processor with one frame for {} s",
+                    WORKER_STUCK_FATAL.as_secs()
+                );
             }
         })
     }
@@ -967,6 +1092,51 @@ mod tests {
             latency_p50_us: None,
             latency_p99_us: None,
             latency_samples: 0,
+        }
+    }
+
+    #[test]
+    fn a_stuck_worker_is_reported_then_ends_the_daemon_and_an_exited_one_ends_it_at_once() {
+        let ids = ["front", "rear"];
+        let busy = |camera, ms| WorkerHealth::Processing {
+            camera,
+            sequence: 7,
+            busy: Duration::from_millis(ms),
+        };
+        let mut watch = WorkerWatch::default();
+        // A frame that takes a while is not a stuck worker.
+        assert_eq!(watch.check(&[busy(0, 900), WorkerHealth::Idle], &ids), None);
+        assert_eq!(watch.note(), "");
+        // Past the report threshold: named in the status lines, the daemon goes on.
+        assert_eq!(
+            watch.check(&[WorkerHealth::Idle, busy(1, 1_500)], &ids),
+            None
+        );
+        assert_eq!(watch.note(), "; stuck in the processor: worker-1");
+        // Back: no longer named.
+        assert_eq!(watch.check(&[WorkerHealth::Idle, busy(0, 2)], &ids), None);
+        assert_eq!(watch.note(), "");
+        // Stuck for WORKER_STUCK_FATAL: stop, non-zero.
+        let fatal = WORKER_STUCK_FATAL.as_millis() as u64;
+        let stop = watch.check(&[busy(1, fatal), busy(0, 1_200)], &ids);
+        assert_eq!(stop, Some(StopReason::WorkerStuck { worker: 0 }));
+        assert_eq!(watch.note(), "; stuck in the processor: worker-0, worker-1");
+        assert!(stop.unwrap().is_failure());
+        // A worker gone while capture runs: stop at once, non-zero.
+        let mut watch = WorkerWatch::default();
+        let stop = watch.check(&[WorkerHealth::Idle, WorkerHealth::Exited], &ids);
+        assert_eq!(stop, Some(StopReason::WorkerExited { worker: 1 }));
+        assert!(stop.unwrap().is_failure());
+        assert_eq!(
+            stop.unwrap().to_string(),
+            "worker-1 ended while capture ran (a bug)"
+        );
+        for ok in [
+            StopReason::Signal,
+            StopReason::DurationElapsed,
+            StopReason::OncePassDone,
+        ] {
+            assert!(!ok.is_failure());
         }
     }
 
