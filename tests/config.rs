@@ -315,6 +315,68 @@ fn a_backend_that_is_not_built_names_the_backend_key() {
 }
 
 #[test]
+fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_line_and_key() {
+    // What `run` would only find at the camera's open (exit 2 there too), found by loading,
+    // so `check-config` refuses it as well.
+    let opts = LoadOptions {
+        cameras_not_opened: true,
+        ..Default::default()
+    };
+    let source = "backend = \"replay\"\ndir = \"/tmp\"";
+    let cases = [
+        (
+            "backend = \"aravis\"\ndevice = \"192.168.1.20\"\npixel-format = \"bayer_rg8\"",
+            "pixel-format =",
+            "camera[0].source.pixel-format",
+            "\"bayer_rg8\" is not one of Mono8,",
+        ),
+        (
+            "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"H264\"",
+            "pixel-format =",
+            "camera[0].source.pixel-format",
+            "\"H264\" is not one of YUYV,",
+        ),
+        (
+            "backend = \"dc1394\"\nguid = \"zz\"",
+            "guid =",
+            "camera[0].source.guid",
+            "not a 64-bit GUID",
+        ),
+        (
+            "backend = \"dc1394\"\nguid = \"0x1\"\nframe-rate = 60",
+            "frame-rate =",
+            "camera[0].source.frame-rate",
+            "runs at 15 or 30",
+        ),
+    ];
+    for (backend, line, key, reason) in cases {
+        let text = good().replace(source, backend);
+        let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
+        assert_names(&err, line_of(&text, line), key);
+        assert!(err.to_string().contains(reason), "{err}");
+    }
+    // The IIDC backend's one size: named at the camera's width.
+    let text = good()
+        .replace(source, "backend = \"dc1394\"\nguid = \"0x1\"")
+        .replace(
+            "id = \"front\"",
+            "id = \"front\"\nwidth = 320\nheight = 240",
+        );
+    let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
+    assert_names(&err, line_of(&text, "width ="), "camera[0].width");
+    assert!(err.to_string().contains("640x480 YUV422 only"), "{err}");
+    // and the settings that pass.
+    for ok in [
+        "backend = \"aravis\"\ndevice = \"192.168.1.20\"\npixel-format = \"BayerRG8\"",
+        "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"yuyv\"",
+        "backend = \"dc1394\"\nguid = \"0x000a47011234abcd\"\nframe-rate = 15",
+    ] {
+        let text = good().replace(source, ok);
+        Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap();
+    }
+}
+
+#[test]
 fn an_unknown_backend_names_the_backend_key() {
     let text = good().replace("backend = \"replay\"", "backend = \"gopro\"");
     let err = parse(&text).unwrap_err();

@@ -61,21 +61,31 @@ pub fn list_devices() -> Option<Vec<DeviceInfo>> {
     )
 }
 
-/// GenICam pixel-format names we accept → (Aravis format, our converter format).
-pub fn map_pixel_format(name: &str) -> Option<(aravis::PixelFormat, PixelFormat)> {
+/// A GenICam pixel-format name ([`super::GENICAM_PIXEL_FORMATS`]) → (Aravis format, our
+/// converter format).
+pub fn map_pixel_format(
+    name: &str,
+) -> Result<(aravis::PixelFormat, PixelFormat), CaptureErrorKind> {
     use aravis::PixelFormat as A;
-    Some(match name {
-        "Mono8" => (A::MONO_8, PixelFormat::Mono8),
-        "RGB8" | "RGB8Packed" => (A::RGB_8_PACKED, PixelFormat::Rgb8),
-        "BGR8" | "BGR8Packed" => (A::BGR_8_PACKED, PixelFormat::Bgr8),
-        "BayerRG8" => (A::BAYER_RG_8, PixelFormat::BayerRggb8),
-        "BayerBG8" => (A::BAYER_BG_8, PixelFormat::BayerBggr8),
-        "BayerGR8" => (A::BAYER_GR_8, PixelFormat::BayerGrbg8),
-        "BayerGB8" => (A::BAYER_GB_8, PixelFormat::BayerGbrg8),
-        "YUV422Packed" | "YUV422_8_UYVY" => (A::YUV_422_PACKED, PixelFormat::Uyvy),
-        "YUV422_YUYV_Packed" | "YUV422_8" => (A::YUV_422_YUYV_PACKED, PixelFormat::Yuyv),
-        _ => return None,
-    })
+    let format = super::genicam_pixel_format(name)?;
+    let arv = match format {
+        PixelFormat::Mono8 => A::MONO_8,
+        PixelFormat::Rgb8 => A::RGB_8_PACKED,
+        PixelFormat::Bgr8 => A::BGR_8_PACKED,
+        PixelFormat::BayerRggb8 => A::BAYER_RG_8,
+        PixelFormat::BayerBggr8 => A::BAYER_BG_8,
+        PixelFormat::BayerGrbg8 => A::BAYER_GR_8,
+        PixelFormat::BayerGbrg8 => A::BAYER_GB_8,
+        PixelFormat::Uyvy => A::YUV_422_PACKED,
+        PixelFormat::Yuyv => A::YUV_422_YUYV_PACKED,
+        PixelFormat::Mjpeg => {
+            return Err(CaptureErrorKind::Config {
+                field: "pixel-format",
+                reason: format!("{name:?}: the Aravis backend takes no compressed format"),
+            })
+        }
+    };
+    Ok((arv, format))
 }
 
 /// Default buffers pushed to the stream.
@@ -115,15 +125,7 @@ impl AravisSource {
         cfg: &AravisConfig,
     ) -> Result<Self, CaptureError> {
         let err = |kind| CaptureError::new(camera_id, kind);
-        let (arv_format, format) = map_pixel_format(&cfg.pixel_format).ok_or_else(|| {
-            err(CaptureErrorKind::Config {
-                field: "pixel-format",
-                reason: format!(
-                    "{:?} is not one of Mono8, RGB8, BGR8, BayerRG8, BayerBG8, BayerGR8, BayerGB8, YUV422Packed, YUV422_YUYV_Packed",
-                    cfg.pixel_format
-                ),
-            })
-        })?;
+        let (arv_format, format) = map_pixel_format(&cfg.pixel_format).map_err(err)?;
         let mut s = Self {
             camera_id: camera_id.to_owned(),
             cfg: cfg.clone(),
@@ -357,13 +359,13 @@ mod tests {
             "YUV422Packed",
             "YUV422_YUYV_Packed",
         ] {
-            assert!(map_pixel_format(n).is_some(), "{n}");
+            assert!(map_pixel_format(n).is_ok(), "{n}");
         }
         assert_eq!(
             map_pixel_format("YUV422Packed").unwrap().1,
             PixelFormat::Uyvy
         );
-        assert!(map_pixel_format("Mono12").is_none());
+        assert!(map_pixel_format("Mono12").is_err());
     }
 
     #[test]

@@ -27,30 +27,11 @@ use super::{CaptureError, CaptureErrorKind, Dc1394Config, FrameBuf, FrameMeta, F
 pub const WIDTH: usize = 640;
 pub const HEIGHT: usize = 480;
 
-/// Parses a GUID written as hex ("0x000a47011234abcd" or without 0x when it has hex letters)
-/// or decimal.
-pub fn parse_guid(s: &str) -> Option<u64> {
-    let t = s.trim();
-    if let Some(h) = t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
-        return u64::from_str_radix(h, 16).ok();
-    }
-    t.parse::<u64>()
-        .ok()
-        .or_else(|| u64::from_str_radix(t, 16).ok())
-}
-
-/// The IIDC frame-rate code for 15 or 30 fps: the rates of 640x480 YUV422 on an S400 bus (at
-/// 60 fps a cycle's packet would be 5120 bytes, beyond S400's 4096).
-pub fn framerate_code(fps: f64) -> Option<ffi::dc1394framerate_t::Type> {
-    use ffi::dc1394framerate_t as f;
-    [
-        (15.0, f::DC1394_FRAMERATE_15),
-        (30.0, f::DC1394_FRAMERATE_30),
-    ]
-    .into_iter()
-    .find(|(r, _)| (fps - r).abs() < 0.01)
-    .map(|(_, c)| c)
-}
+/// The IIDC frame-rate codes of [`super::IIDC_FRAME_RATES`], in its order.
+const FRAMERATE_CODES: [ffi::dc1394framerate_t::Type; 2] = [
+    ffi::dc1394framerate_t::DC1394_FRAMERATE_15,
+    ffi::dc1394framerate_t::DC1394_FRAMERATE_30,
+];
 
 fn error_string(e: ffi::dc1394error_t::Type) -> String {
     // SAFETY: dc1394_error_get_string returns a pointer to a static string for any value
@@ -255,27 +236,8 @@ impl Dc1394Source {
         cfg: &Dc1394Config,
     ) -> Result<Self, CaptureError> {
         let err = |kind| CaptureError::new(camera_id, kind);
-        let guid = parse_guid(&cfg.guid).ok_or_else(|| {
-            err(CaptureErrorKind::Config {
-                field: "guid",
-                reason: format!("{:?} is not a 64-bit GUID (hex 0x… or decimal)", cfg.guid),
-            })
-        })?;
-        let rate = framerate_code(cfg.frame_rate).ok_or_else(|| {
-            err(CaptureErrorKind::Config {
-                field: "frame-rate",
-                reason: format!(
-                    "{} fps: 640x480 YUV422 over FireWire 400 runs at 15 or 30 (60 needs more than an S400 packet holds)",
-                    cfg.frame_rate
-                ),
-            })
-        })?;
-        if (width, height) != (WIDTH, HEIGHT) {
-            return Err(err(CaptureErrorKind::Config {
-                field: "width/height",
-                reason: format!("{width}x{height}: the IIDC backend drives 640x480 YUV422 only"),
-            }));
-        }
+        let (guid, rate) = super::iidc_settings(cfg, width, height).map_err(err)?;
+        let rate = FRAMERATE_CODES[rate];
         let mut s = Self {
             camera_id: camera_id.to_owned(),
             guid,
@@ -514,28 +476,6 @@ impl FrameSource for Dc1394Source {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn guids_parse_as_hex_or_decimal() {
-        assert_eq!(
-            parse_guid("0x000a47011234abcd"),
-            Some(0x000a_4701_1234_abcd)
-        );
-        assert_eq!(parse_guid("000a47011234abcd"), Some(0x000a_4701_1234_abcd));
-        assert_eq!(parse_guid("42"), Some(42));
-        assert_eq!(parse_guid("0xnothex"), None);
-    }
-
-    #[test]
-    fn only_the_dfk_21af04_rates_are_accepted() {
-        assert!(framerate_code(15.0).is_some());
-        assert!(framerate_code(30.0).is_some());
-        assert!(
-            framerate_code(60.0).is_none(),
-            "5120-byte packets do not fit S400"
-        );
-        assert!(framerate_code(25.0).is_none());
-    }
 
     #[test]
     fn a_bad_size_or_rate_is_refused_before_touching_the_bus() {

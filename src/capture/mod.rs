@@ -483,6 +483,98 @@ fn default_dc1394_rate() -> f64 {
     30.0
 }
 
+/// GenICam pixel-format names the Aravis backend accepts, and the converter each one takes.
+pub const GENICAM_PIXEL_FORMATS: &[(&str, PixelFormat)] = &[
+    ("Mono8", PixelFormat::Mono8),
+    ("RGB8", PixelFormat::Rgb8),
+    ("RGB8Packed", PixelFormat::Rgb8),
+    ("BGR8", PixelFormat::Bgr8),
+    ("BGR8Packed", PixelFormat::Bgr8),
+    ("BayerRG8", PixelFormat::BayerRggb8),
+    ("BayerBG8", PixelFormat::BayerBggr8),
+    ("BayerGR8", PixelFormat::BayerGrbg8),
+    ("BayerGB8", PixelFormat::BayerGbrg8),
+    ("YUV422Packed", PixelFormat::Uyvy),
+    ("YUV422_8_UYVY", PixelFormat::Uyvy),
+    ("YUV422_YUYV_Packed", PixelFormat::Yuyv),
+    ("YUV422_8", PixelFormat::Yuyv),
+];
+
+/// The Aravis backend's `pixel-format`, by its GenICam name (exact case, as GenICam spells it).
+pub fn genicam_pixel_format(name: &str) -> Result<PixelFormat, CaptureErrorKind> {
+    GENICAM_PIXEL_FORMATS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|&(_, f)| f)
+        .ok_or_else(|| {
+            let names: Vec<&str> = GENICAM_PIXEL_FORMATS.iter().map(|(n, _)| *n).collect();
+            CaptureErrorKind::Config {
+                field: "pixel-format",
+                reason: format!("{name:?} is not one of {}", names.join(", ")),
+            }
+        })
+}
+
+/// The IIDC backend's frame rates: 640x480 YUV422 on an S400 bus (at 60 fps a cycle's packet
+/// would be 5120 bytes, beyond S400's 4096).
+pub const IIDC_FRAME_RATES: [f64; 2] = [15.0, 30.0];
+
+/// The GUID and the index in [`IIDC_FRAME_RATES`] of an IIDC camera's config, checked against
+/// the one mode the backend drives (640x480).
+pub fn iidc_settings(
+    cfg: &Dc1394Config,
+    width: usize,
+    height: usize,
+) -> Result<(u64, usize), CaptureErrorKind> {
+    let guid = parse_iidc_guid(&cfg.guid).ok_or_else(|| CaptureErrorKind::Config {
+        field: "guid",
+        reason: format!("{:?} is not a 64-bit GUID (hex 0x… or decimal)", cfg.guid),
+    })?;
+    let rate = IIDC_FRAME_RATES
+        .iter()
+        .position(|r| (cfg.frame_rate - r).abs() < 0.01)
+        .ok_or_else(|| CaptureErrorKind::Config {
+            field: "frame-rate",
+            reason: format!(
+                "{} fps: 640x480 YUV422 over FireWire 400 runs at 15 or 30 (60 needs more than an S400 packet holds)",
+                cfg.frame_rate
+            ),
+        })?;
+    if (width, height) != (640, 480) {
+        return Err(CaptureErrorKind::Config {
+            field: "width/height",
+            reason: format!("{width}x{height}: the IIDC backend drives 640x480 YUV422 only"),
+        });
+    }
+    Ok((guid, rate))
+}
+
+/// An IEEE 1394 GUID: hex with `0x`, decimal, or bare hex.
+pub fn parse_iidc_guid(s: &str) -> Option<u64> {
+    let t = s.trim();
+    if let Some(h) = t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+        return u64::from_str_radix(h, 16).ok();
+    }
+    t.parse::<u64>()
+        .ok()
+        .or_else(|| u64::from_str_radix(t, 16).ok())
+}
+
+impl SourceConfig {
+    /// The settings its backend would refuse at open whatever the device (pixel formats, the
+    /// IIDC GUID, rate and size), checked without one: config loading calls it, so
+    /// `check-config` refuses what `run` would, and names the line. Replay files are read by
+    /// [`open`].
+    pub fn check_settings(&self, width: usize, height: usize) -> Result<(), CaptureErrorKind> {
+        match self {
+            SourceConfig::Replay(_) => Ok(()),
+            SourceConfig::V4l2(c) => v4l2_plan::parse_pixel_format(&c.pixel_format).map(drop),
+            SourceConfig::Aravis(c) => genicam_pixel_format(&c.pixel_format).map(drop),
+            SourceConfig::Dc1394(c) => iidc_settings(c, width, height).map(drop),
+        }
+    }
+}
+
 /// True when this binary was built with the backend `cfg` names.
 pub fn backend_built(cfg: &SourceConfig) -> bool {
     match cfg {
@@ -560,6 +652,32 @@ fn open_if_built(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn iidc_guids_parse_as_hex_or_decimal_and_only_the_dfk_21af04_rates_pass() {
+        assert_eq!(
+            parse_iidc_guid("0x000a47011234abcd"),
+            Some(0x000a_4701_1234_abcd)
+        );
+        assert_eq!(
+            parse_iidc_guid("000a47011234abcd"),
+            Some(0x000a_4701_1234_abcd)
+        );
+        assert_eq!(parse_iidc_guid("42"), Some(42));
+        assert_eq!(parse_iidc_guid("0xnothex"), None);
+        let rate = |frame_rate| {
+            let cfg = Dc1394Config {
+                guid: "0x1".into(),
+                frame_rate,
+                dma_buffers: None,
+            };
+            iidc_settings(&cfg, 640, 480).map(|(_, r)| IIDC_FRAME_RATES[r])
+        };
+        assert_eq!(rate(15.0).unwrap(), 15.0);
+        assert_eq!(rate(30.0).unwrap(), 30.0);
+        assert!(rate(60.0).is_err(), "5120-byte packets do not fit S400");
+        assert!(rate(25.0).is_err());
+    }
 
     #[test]
     fn frame_level_errors_are_counted_under_their_own_reason_and_device_errors_under_none() {

@@ -1079,7 +1079,26 @@ fn resolve(
         let source_span = cam.source.span();
         let source_line = locate::locate(doc.text, source_span.start).line;
         let mut source = cam.source.into_inner();
-        check_backend(doc, &id, &source, source_span)?;
+        check_backend(doc, &id, &source, source_span.clone())?;
+        if let Err(e) = source.check_settings(width, height) {
+            let key = match &e {
+                crate::capture::CaptureErrorKind::Config { field, .. } => *field,
+                _ => "backend",
+            };
+            // `width/height` is the camera's, not the source's.
+            let (span, key) = match (key, &cam.width) {
+                ("width/height", Some(w)) => (w.span(), "width"),
+                ("width/height", None) => (id_span.clone(), "id"),
+                _ => (source_span, key),
+            };
+            return Err(doc.at_key(
+                span,
+                key,
+                ConfigErrorKind::Invalid {
+                    reason: format!("camera {id:?}: {e}"),
+                },
+            ));
+        }
         // Relative replay paths are relative to the config file's folder (the backend would
         // take them against the working directory, which for a service is `/`).
         source.resolve_paths(&base_dir);
