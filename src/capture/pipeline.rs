@@ -547,13 +547,14 @@ where
     /// What each worker is doing, in spawn order (`worker-<n>`). The owner's runtime check
     /// that no worker is stuck in its processor or gone: the pipeline itself carries on with
     /// the workers it has, and a stall of them all is what the systemd watchdog sees.
-    pub fn worker_health(&self) -> Vec<WorkerHealth> {
+    /// An iterator, so that the owner's periodic check allocates nothing.
+    pub fn worker_health(&self) -> impl Iterator<Item = WorkerHealth> + '_ {
         let capturing = self.captures.iter().any(|h| !h.is_finished());
         let now = crate::frame::monotonic_ns();
         self.workers
             .iter()
             .zip(self.activity.iter())
-            .map(|(h, a)| {
+            .map(move |(h, a)| {
                 // Workers end normally once every capture thread has (all sources ended).
                 if h.is_finished() && capturing {
                     WorkerHealth::Exited
@@ -561,7 +562,6 @@ where
                     a.health(now)
                 }
             })
-            .collect()
     }
 
     /// Snapshots of all cameras' counters.
@@ -1571,7 +1571,6 @@ mod tests {
         .unwrap();
         let held = |p: &Pipeline<Collect>| {
             p.worker_health()
-                .into_iter()
                 .filter_map(|h| match h {
                     WorkerHealth::Processing {
                         camera,
@@ -1587,7 +1586,8 @@ mod tests {
         std::thread::sleep(Duration::from_millis(30));
         let mut now = held(&p);
         now.sort();
-        assert_eq!(now.len(), 2, "{:?}", p.worker_health());
+        let health: Vec<WorkerHealth> = p.worker_health().collect();
+        assert_eq!(now.len(), 2, "{health:?}");
         assert_eq!((now[0].0, now[1].0), (0, 1));
         assert!(now
             .iter()
@@ -1599,7 +1599,10 @@ mod tests {
         wait_for(|| stats.iter().all(|s| s.snapshot().accounted()));
         // Out of the processor; and once capture has ended, the workers' normal end is not
         // an exit to report.
-        wait_for(|| p.worker_health() == [WorkerHealth::Idle, WorkerHealth::Idle]);
+        wait_for(|| {
+            p.worker_health()
+                .eq([WorkerHealth::Idle, WorkerHealth::Idle])
+        });
         let r = p.stop(Duration::from_secs(5));
         assert!(r.clean);
         // Every frame went through a processor (a held one may then be late behind the

@@ -370,7 +370,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         if !pipeline.delivery_running() {
             break StopReason::DeliveryEnded;
         }
-        if let Some(reason) = worker_watch.check(&pipeline.worker_health(), &camera_ids) {
+        if let Some(reason) = worker_watch.check(pipeline.worker_health(), &camera_ids) {
             break reason;
         }
         if opts.duration.is_some_and(|d| start.elapsed() >= d) {
@@ -584,11 +584,19 @@ struct WorkerWatch {
 }
 
 impl WorkerWatch {
-    fn check(&mut self, health: &[WorkerHealth], camera_ids: &[&str]) -> Option<StopReason> {
-        self.reported.resize(health.len(), false);
+    /// Allocates nothing once it has seen every worker (the main loop runs it every 50 ms).
+    fn check(
+        &mut self,
+        health: impl IntoIterator<Item = WorkerHealth>,
+        camera_ids: &[&str],
+    ) -> Option<StopReason> {
         let mut stop = None;
-        for (worker, (h, reported)) in health.iter().zip(&mut self.reported).enumerate() {
-            match *h {
+        for (worker, h) in health.into_iter().enumerate() {
+            if worker >= self.reported.len() {
+                self.reported.resize(worker + 1, false);
+            }
+            let reported = &mut self.reported[worker];
+            match h {
                 WorkerHealth::Exited => {
                     error!(
                         worker = %format_args!("worker-{worker}"),
@@ -1105,26 +1113,26 @@ mod tests {
         };
         let mut watch = WorkerWatch::default();
         // A frame that takes a while is not a stuck worker.
-        assert_eq!(watch.check(&[busy(0, 900), WorkerHealth::Idle], &ids), None);
+        assert_eq!(watch.check([busy(0, 900), WorkerHealth::Idle], &ids), None);
         assert_eq!(watch.note(), "");
         // Past the report threshold: named in the status lines, the daemon goes on.
         assert_eq!(
-            watch.check(&[WorkerHealth::Idle, busy(1, 1_500)], &ids),
+            watch.check([WorkerHealth::Idle, busy(1, 1_500)], &ids),
             None
         );
         assert_eq!(watch.note(), "; stuck in the processor: worker-1");
         // Back: no longer named.
-        assert_eq!(watch.check(&[WorkerHealth::Idle, busy(0, 2)], &ids), None);
+        assert_eq!(watch.check([WorkerHealth::Idle, busy(0, 2)], &ids), None);
         assert_eq!(watch.note(), "");
         // Stuck for WORKER_STUCK_FATAL: stop, non-zero.
         let fatal = WORKER_STUCK_FATAL.as_millis() as u64;
-        let stop = watch.check(&[busy(1, fatal), busy(0, 1_200)], &ids);
+        let stop = watch.check([busy(1, fatal), busy(0, 1_200)], &ids);
         assert_eq!(stop, Some(StopReason::WorkerStuck { worker: 0 }));
         assert_eq!(watch.note(), "; stuck in the processor: worker-0, worker-1");
         assert!(stop.unwrap().is_failure());
         // A worker gone while capture runs: stop at once, non-zero.
         let mut watch = WorkerWatch::default();
-        let stop = watch.check(&[WorkerHealth::Idle, WorkerHealth::Exited], &ids);
+        let stop = watch.check([WorkerHealth::Idle, WorkerHealth::Exited], &ids);
         assert_eq!(stop, Some(StopReason::WorkerExited { worker: 1 }));
         assert!(stop.unwrap().is_failure());
         assert_eq!(
