@@ -348,6 +348,31 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
             "camera[0].source.frame-rate",
             "runs at 15 or 30",
         ),
+        // Numbers a backend clamped, or handed to the driver as NaN, without a word.
+        (
+            "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"YUYV\"\nfps = nan",
+            "fps =",
+            "camera[0].source.fps",
+            "NaN is not in 0.1..=1000",
+        ),
+        (
+            "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"YUYV\"\nbuffers = 0",
+            "buffers =",
+            "camera[0].source.buffers",
+            "0 is not in 2..=32",
+        ),
+        (
+            "backend = \"aravis\"\ndevice = \"x\"\npixel-format = \"Mono8\"\npacket-size = 10",
+            "packet-size =",
+            "camera[0].source.packet-size",
+            "10 is not in 576..=65535",
+        ),
+        (
+            "backend = \"dc1394\"\nguid = \"0x1\"\ndma-buffers = 1000",
+            "dma-buffers =",
+            "camera[0].source.dma-buffers",
+            "1000 is not in 2..=64",
+        ),
     ];
     for (backend, line, key, reason) in cases {
         let text = good().replace(source, backend);

@@ -568,10 +568,49 @@ impl SourceConfig {
     pub fn check_settings(&self, width: usize, height: usize) -> Result<(), CaptureErrorKind> {
         match self {
             SourceConfig::Replay(_) => Ok(()),
-            SourceConfig::V4l2(c) => v4l2_plan::parse_pixel_format(&c.pixel_format).map(drop),
-            SourceConfig::Aravis(c) => genicam_pixel_format(&c.pixel_format).map(drop),
-            SourceConfig::Dc1394(c) => iidc_settings(c, width, height).map(drop),
+            SourceConfig::V4l2(c) => {
+                v4l2_plan::parse_pixel_format(&c.pixel_format)?;
+                within("fps", c.fps, 0.1, MAX_FPS)?;
+                within("buffers", c.buffers.map(f64::from), 2.0, 32.0)
+            }
+            SourceConfig::Aravis(c) => {
+                genicam_pixel_format(&c.pixel_format)?;
+                within("frame-rate", c.frame_rate, 0.1, MAX_FPS)?;
+                within("exposure-us", c.exposure_us, 1.0, 1e8)?;
+                within("gain-db", c.gain_db, -100.0, 100.0)?;
+                within(
+                    "stream-buffers",
+                    c.stream_buffers.map(|b| b as f64),
+                    2.0,
+                    256.0,
+                )?;
+                within("packet-size", c.packet_size.map(f64::from), 576.0, 65_535.0)
+            }
+            SourceConfig::Dc1394(c) => {
+                iidc_settings(c, width, height)?;
+                within("dma-buffers", c.dma_buffers.map(f64::from), 2.0, 64.0)
+            }
         }
+    }
+}
+
+/// The highest frame rate a source config may ask for.
+const MAX_FPS: f64 = 1000.0;
+
+/// `value`, when set, is a number in `lo..=hi` (a backend would otherwise clamp it, or hand
+/// NaN to the driver, without a word).
+fn within(
+    field: &'static str,
+    value: Option<f64>,
+    lo: f64,
+    hi: f64,
+) -> Result<(), CaptureErrorKind> {
+    match value {
+        Some(v) if !(lo..=hi).contains(&v) => Err(CaptureErrorKind::Config {
+            field,
+            reason: format!("{v} is not in {lo}..={hi}"),
+        }),
+        _ => Ok(()),
     }
 }
 
@@ -619,6 +658,8 @@ fn open_if_built(
             },
         ));
     }
+    cfg.check_settings(width, height)
+        .map_err(|kind| CaptureError::new(camera_id, kind))?;
     if !(built && backend_built(cfg)) {
         return Err(CaptureError::new(
             camera_id,
