@@ -190,6 +190,62 @@ pub struct Model {
 
 /// Which top-level key of a model file holds the value serde refused (its message names the
 /// value, not where it is): each key is tried alone in the built-in thesis model.
+/// Fails at the first object key that appears twice in one object, naming it and its line
+/// and column (the text is valid JSON: [`Model::from_json_str`] parsed it first).
+fn no_duplicate_keys(text: &str) -> Result<(), String> {
+    use serde::de::{DeserializeSeed, Error, MapAccess, SeqAccess, Visitor};
+
+    struct Walk;
+    impl<'de> DeserializeSeed<'de> for Walk {
+        type Value = ();
+        fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+            d.deserialize_any(Walk)
+        }
+    }
+    impl<'de> Visitor<'de> for Walk {
+        type Value = ();
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("any JSON value")
+        }
+        fn visit_bool<E>(self, _: bool) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_str<E>(self, _: &str) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_unit<E>(self) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+            while seq.next_element_seed(Walk)?.is_some() {}
+            Ok(())
+        }
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+            let mut seen = std::collections::HashSet::new();
+            while let Some(key) = map.next_key::<String>()? {
+                if !seen.insert(key.clone()) {
+                    return Err(A::Error::custom(format!(
+                        "key {key:?} appears twice in one object"
+                    )));
+                }
+                map.next_value_seed(Walk)?;
+            }
+            Ok(())
+        }
+    }
+    let mut d = serde_json::Deserializer::from_str(text);
+    Walk.deserialize(&mut d).map_err(|e| e.to_string())
+}
+
 fn locate_shape_error(value: &serde_json::Value) -> Option<String> {
     let template = serde_json::to_value(Model::thesis_default()).ok()?;
     for (key, v) in value.as_object()? {
@@ -300,6 +356,9 @@ impl Model {
     pub fn from_json_str(text: &str) -> Result<Model, ModelErrorKind> {
         let value: serde_json::Value =
             serde_json::from_str(text).map_err(|e| ModelErrorKind::Parse(e.to_string()))?;
+        // serde_json keeps the last of two equal keys without a word (`"block": 31, "block":
+        // 62` ran with 62); a hand-edited model must not be read other than it reads.
+        no_duplicate_keys(text).map_err(ModelErrorKind::Shape)?;
         let obj = value
             .as_object()
             .ok_or_else(|| ModelErrorKind::Parse("top level is not a JSON object".to_owned()))?;

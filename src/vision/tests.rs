@@ -497,6 +497,25 @@ fn model_errors_name_the_file_and_the_reason() {
     std::fs::write(&p, v.to_string()).unwrap();
     let msg = Model::load(&p).unwrap_err().to_string();
     assert!(msg.contains("block = 2"), "{msg}");
+
+    // A key twice in one object (serde_json alone keeps the last), at any depth.
+    let good = Model::thesis_default().to_json_string();
+    for (find, twice) in [
+        ("\"block\": 31,", "\"block\": 31, \"block\": 62,"),
+        ("\"mean\":", "\"mean\": 1.0, \"mean\":"),
+    ] {
+        assert!(good.contains(find), "{find}");
+        std::fs::write(&p, good.replacen(find, twice, 1)).unwrap();
+        let msg = Model::load(&p).unwrap_err().to_string();
+        let key = find.split('"').nth(1).unwrap();
+        assert!(
+            msg.contains("bad.json")
+                && msg.contains(&format!("key {key:?} appears twice in one object at line")),
+            "{msg}"
+        );
+    }
+    std::fs::write(&p, &good).unwrap();
+    Model::load(&p).unwrap();
 }
 
 #[test]
