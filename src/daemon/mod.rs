@@ -35,8 +35,8 @@ use anyhow::Context as _;
 use tracing::{debug, error, info, warn};
 
 use crate::capture::{
-    CameraSpec, CameraState, DropReason, Pipeline, PipelineConfig, SourceConfig, StatsSnapshot,
-    WorkerHealth,
+    CameraSpec, CameraState, DropReason, Pipeline, PipelineConfig, PipelineError, SourceConfig,
+    StatsSnapshot, WorkerHealth,
 };
 use crate::config::Config;
 use crate::geometry::{BinSpec, GroundProjector, PolarScan};
@@ -317,7 +317,24 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         )
     };
     stop_if_requested(&shutdown)?;
-    let pipeline = Pipeline::start(pcfg, make, sink).context("starting the capture pipeline")?;
+    let pipeline = Pipeline::start(pcfg, make, sink).map_err(|e| {
+        // A camera's source refused at its open: the file and line of its [camera.source].
+        let at = match &e {
+            PipelineError::Source { source } => cfg
+                .cameras
+                .iter()
+                .position(|c| c.id == source.camera)
+                .map(|i| {
+                    let line = cfg.cameras[i].source_line;
+                    format!("{}:{line}: camera[{i}].source: ", cfg.origin.display())
+                }),
+            _ => None,
+        };
+        anyhow::Error::new(e).context(format!(
+            "{}starting the capture pipeline",
+            at.unwrap_or_default()
+        ))
+    })?;
     let stats = pipeline.stats();
     info!(
         cameras = n_cam,
