@@ -469,12 +469,23 @@ fn a_camera_may_name_a_model_of_its_own() {
     let cfg_trees = Config::from_toml_str(&trees, &fixtures.join("rig.toml")).unwrap();
     assert_eq!(cfg_trees.network_cost_warning(Kernels::Plain), None);
 
-    // A pose that sees no ground is the camera's error, not its model's.
+    // A pose that sees no ground is the pose's error, not its model's.
     let (head, tail) = text.rsplit_once("pitch = 45.0").unwrap();
     let looks_up = format!("{head}pitch = -10.0{tail}");
     let err = Config::from_toml_str(&looks_up, &fixtures.join("rig.toml")).unwrap_err();
-    assert_eq!(err.key, "camera[1].id", "{err}");
-    assert!(err.to_string().contains("ground projection"), "{err}");
+    assert_eq!(err.key, "camera[1].calibration.pose", "{err}");
+    assert_eq!(err.line, Some(head.lines().count()), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("ground projection: no ground in view") && !msg.contains("with model"),
+        "{msg}"
+    );
+    // A pose value past any robot's: named at its own key.
+    let (head, tail) = text.rsplit_once("yaw = 0.0").unwrap();
+    let spun = format!("{head}yaw = 1e20{tail}");
+    let err = Config::from_toml_str(&spun, &fixtures.join("rig.toml")).unwrap_err();
+    assert_eq!(err.key, "camera[1].calibration.pose.yaw", "{err}");
+    assert!(err.to_string().contains("is not in -360..=360"), "{err}");
 
     let text = text.replace("models/default.json", "no-such-model.json");
     let err = parse(&text).unwrap_err();

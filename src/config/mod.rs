@@ -1159,7 +1159,7 @@ fn resolve(
                 (Some(_), Some(m)) => m.span().start,
                 _ => id_span.start,
             },
-            id_span.start,
+            cal_span.clone(),
             &id,
             cam_model,
             cam_source,
@@ -1272,12 +1272,13 @@ fn resolve_model(
 /// The model's block grid over this camera's frames fits the mask message, and every cell can
 /// be put on the ground: checked here so that `check-config` catches it, not the first frame.
 /// Errors about the model are at `model_at` (the camera's own `model` key, else its id); a
-/// cell that cannot be put on the ground is the calibration's, at `camera_at`.
+/// cell that cannot be put on the ground is the pose's, in `calibration_at` (the span of the
+/// camera's `[camera.calibration]`).
 #[allow(clippy::too_many_arguments)]
 fn check_model_fits(
     doc: &Doc<'_>,
     model_at: usize,
-    camera_at: usize,
+    calibration_at: Range<usize>,
     camera: &str,
     model: &crate::vision::Model,
     source: &ModelSource,
@@ -1318,7 +1319,18 @@ fn check_model_fits(
     }
     crate::geometry::GroundProjector::with_grid(calibration, grid, &freespace.bins())
         .map(|_| ())
-        .map_err(|e| bad_at(camera_at, format!("ground projection: {e}")))
+        .map_err(|e| match e {
+            // The pose's: at its key, without the model.
+            crate::geometry::GeometryError::NoGround { .. } => doc.at_key(
+                calibration_at,
+                "pose",
+                ConfigErrorKind::Invalid {
+                    reason: format!("camera {camera:?}: ground projection: {e}"),
+                },
+            ),
+            // The model's grid (a stride past its block leaves unseen stripes).
+            _ => bad(format!("ground projection: {e}")),
+        })
 }
 
 fn positive(

@@ -53,6 +53,9 @@ pub struct CalibrationConfig {
     pub pose: PoseConfig,
 }
 
+/// The farthest a camera may be mounted from the robot's origin, in metres on each axis.
+pub const MAX_MOUNT_M: f64 = 100.0;
+
 /// Mounting pose in the config: metres, and degrees for the angles (`pitch > 0` = down).
 #[derive(Deserialize, Clone, Copy, Debug, PartialEq)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
@@ -167,24 +170,41 @@ impl CalibrationConfig {
         } else {
             unreachable!("exactly one source checked above")
         };
-        let pose = self.pose.to_pose();
-        for (field, v) in [
-            ("x", pose.x),
-            ("y", pose.y),
-            ("z", pose.z),
-            ("yaw", pose.yaw),
-            ("pitch", pose.pitch),
-            ("roll", pose.roll),
+        let p = &self.pose;
+        // Metres on a robot and degrees of a turn: a value past these is a typo (a yaw of 1e20
+        // degrees, a camera 1 km from the robot), and below the ground nothing can be seen.
+        for (field, v, lo, hi) in [
+            ("x", p.x, -MAX_MOUNT_M, MAX_MOUNT_M),
+            ("y", p.y, -MAX_MOUNT_M, MAX_MOUNT_M),
+            ("z", p.z, 0.0, MAX_MOUNT_M),
+            ("yaw", p.yaw, -360.0, 360.0),
+            ("pitch", p.pitch, -360.0, 360.0),
+            ("roll", p.roll, -360.0, 360.0),
         ] {
-            if !v.is_finite() {
-                return Err(GeometryError::Field {
-                    origin: "calibration.pose".into(),
-                    field,
-                    reason: format!("{v} is not a finite number"),
-                });
-            }
+            let reason = if !v.is_finite() {
+                format!("{v} is not a finite number")
+            } else if field == "z" && v <= 0.0 {
+                format!("{v} m: the camera must be above the ground (z > 0)")
+            } else if !(lo..=hi).contains(&v) {
+                let unit = if matches!(field, "x" | "y" | "z") {
+                    " m"
+                } else {
+                    "°"
+                };
+                format!("{v}{unit} is not in {lo}..={hi}")
+            } else {
+                continue;
+            };
+            return Err(GeometryError::Field {
+                origin: "calibration.pose".into(),
+                field,
+                reason,
+            });
         }
-        Ok(CameraCalibration { intrinsics, pose })
+        Ok(CameraCalibration {
+            intrinsics,
+            pose: p.to_pose(),
+        })
     }
 }
 
