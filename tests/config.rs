@@ -661,6 +661,17 @@ fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_at_their_own
             "node-name",
             "invalid node name",
         ),
+        // iceoryx2's node limit, not its service names' 255.
+        (
+            format!("workers = 2\nnode-name = \"{}\"", "n".repeat(129)),
+            "node-name",
+            "(iceoryx2 node names are 1 to 128 bytes)",
+        ),
+        (
+            "workers = 2\nnode-name = \"\"".to_string(),
+            "node-name",
+            "it is empty",
+        ),
         (
             format!("workers = 2\n[publish]\nframes = false\nservice-prefix = \"{long}\""),
             "publish.service-prefix",

@@ -180,10 +180,12 @@ pub enum PublishError {
         /// Which path belongs to whom, when known.
         detail: String,
     },
-    #[error("invalid {what} name {name:?} (iceoryx2 names are at most 255 bytes, not empty)")]
+    #[error("invalid {what} name {name:?} (iceoryx2 {what} names are 1 to {max_len} bytes)")]
     InvalidName {
         what: &'static str,
         name: String,
+        /// iceoryx2's limit for this kind of name.
+        max_len: usize,
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },
@@ -417,6 +419,7 @@ fn service_name(name: &str) -> Result<ServiceName, PublishError> {
     ServiceName::new(name).map_err(|source| PublishError::InvalidName {
         what: "service",
         name: name.to_owned(),
+        max_len: ServiceName::max_len(),
         source: Box::new(source),
     })
 }
@@ -438,11 +441,7 @@ pub fn check_names(
     cfg: &PublishConfig,
 ) -> Result<(), PublishError> {
     validate_prefix(&cfg.service_prefix)?;
-    NodeName::new(node_name).map_err(|source| PublishError::InvalidName {
-        what: "node",
-        name: node_name.to_owned(),
-        source: Box::new(source),
-    })?;
+    node_name_of(node_name)?;
     let prefix = &cfg.service_prefix;
     service_name(&msg::service::freespace_in(prefix))?;
     for id in camera_ids {
@@ -450,6 +449,21 @@ pub fn check_names(
         service_name(&msg::service::frame_in(prefix, id))?;
     }
     Ok(())
+}
+
+/// A node's name: not empty (iceoryx2 takes an empty one, but a daemon's node is looked for
+/// by name), at most iceoryx2's length.
+fn node_name_of(name: &str) -> Result<NodeName, PublishError> {
+    let invalid = |source: Box<dyn std::error::Error + Send + Sync>| PublishError::InvalidName {
+        what: "node",
+        name: name.to_owned(),
+        max_len: NodeName::max_len(),
+        source,
+    };
+    if name.is_empty() {
+        return Err(invalid("it is empty".into()));
+    }
+    NodeName::new(name).map_err(|e| invalid(Box::new(e)))
 }
 
 /// Longest service prefix: every name built from it fits iceoryx2's limits with room to spare
@@ -483,11 +497,7 @@ impl<S: Service> Publisher<S> {
                 count: camera_ids.len(),
             });
         }
-        let name = NodeName::new(node_name).map_err(|source| PublishError::InvalidName {
-            what: "node",
-            name: node_name.to_owned(),
-            source: Box::new(source),
-        })?;
+        let name = node_name_of(node_name)?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
