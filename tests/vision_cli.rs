@@ -161,7 +161,7 @@ fn a_block_larger_than_the_image_is_bad_input_naming_the_image() {
 }
 
 #[test]
-fn a_frame_of_one_block_is_named_as_the_likely_cause_when_a_model_calls_it_all_grass() {
+fn a_frame_of_one_block_is_named_as_the_cause_when_a_model_calls_it_all_grass() {
     let dir = tempfile::tempdir().unwrap();
     let tiny = dir.path().join("tiny.png");
     frame::save_rgb_png(&tiny, &synthetic_frame(31, 31, 5).0).unwrap();
@@ -169,11 +169,14 @@ fn a_frame_of_one_block_is_named_as_the_likely_cause_when_a_model_calls_it_all_g
     assert_bad_input(
         &["segment", s(&tiny), "--model", model],
         &[
-            "trees.json",
+            // The frame first, not "invalid model": the model is fine.
+            "tiny.png: the 31x31 frame holds only 1 block(s) of 31 px",
             "calls every block grass",
-            "the 31x31 frame holds only 1 block(s) of 31 px",
+            "trees.json",
         ],
     );
+    let err = stderr(&grassd(&["segment", s(&tiny), "--model", model]));
+    assert!(!err.contains("invalid model"), "{err}");
 }
 
 /// Grass-like texture on the left (noisy green), flat grey obstacle on the right, an ignored

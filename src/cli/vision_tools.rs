@@ -306,7 +306,7 @@ impl<'m> Segmenters<'m> {
 
 fn segmenter_error(e: VisionError, image: &Path, model: &str) -> anyhow::Error {
     match e {
-        VisionError::BlockTooLarge { .. } => bad(format!(
+        VisionError::BlockTooLarge { .. } | VisionError::FrameTooSmall { .. } => bad(format!(
             "{}: {e} (block size from {model})",
             image.display()
         )),

@@ -122,6 +122,20 @@ pub enum VisionError {
     },
     #[error("invalid block grid: {reason}")]
     InvalidGrid { reason: String },
+    /// The model's check that it tells anything from grass failed on a frame of a handful of
+    /// blocks, where its frame-relative features compare a block with itself: the frame, not
+    /// the model, is the likelier cause.
+    #[error(
+        "the {width}x{height} frame holds only {blocks} block(s) of {block} px, too few for the \
+         model's frame-relative features (on uniform frames it calls every block grass): is the \
+         frame far smaller than the camera's?"
+    )]
+    FrameTooSmall {
+        width: usize,
+        height: usize,
+        blocks: usize,
+        block: usize,
+    },
     #[error(
         "image is {got_width}x{got_height}, the segmenter was built for {want_width}x{want_height}"
     )]

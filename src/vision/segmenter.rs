@@ -229,20 +229,16 @@ impl Segmenter {
         }
         // With a handful of blocks the frame-relative features compare a block with itself:
         // then the frame, not the model, is the likelier cause.
-        let few = if grid.cols * grid.rows < 4 {
-            format!(
-                "; the {}x{} frame holds only {} block(s) of {} px, too few for the frame-relative \
-                 features: is the frame far smaller than the camera's?",
-                grid.width,
-                grid.height,
-                grid.cols * grid.rows,
-                grid.block
-            )
-        } else {
-            String::new()
-        };
+        if grid.cols * grid.rows < 4 {
+            return Err(VisionError::FrameTooSmall {
+                width: grid.width,
+                height: grid.height,
+                blocks: grid.cols * grid.rows,
+                block: grid.block,
+            });
+        }
         Err(VisionError::InvalidModel {
-            reason: format!("it calls every block grass, even in uniform black, grey and white frames: it tells nothing from grass (is its threshold below every score its classifier gives?){few}"),
+            reason: "it calls every block grass, even in uniform black, grey and white frames: it tells nothing from grass (is its threshold below every score its classifier gives?)".into(),
         })
     }
 
