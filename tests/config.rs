@@ -429,6 +429,16 @@ fn an_unreadable_model_names_the_model_key_and_the_file() {
         matches!(err.kind, ConfigErrorKind::UnreadableModel { .. }),
         "{msg}"
     );
+    // A built-in name that does not exist is not looked for as a file.
+    let text = good().replace("builtin:thesis", "builtin:nope");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, 2, "model");
+    assert!(
+        err.to_string().ends_with(
+            "no built-in model is called \"builtin:nope\" (built in: \"builtin:thesis\")"
+        ),
+        "{err}"
+    );
 }
 
 /// A camera's own `model` (relative to the config, like the top-level one) is loaded for that

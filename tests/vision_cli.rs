@@ -147,6 +147,45 @@ fn a_model_of_another_version_is_bad_input_naming_the_file_and_version() {
 }
 
 #[test]
+fn every_model_flag_takes_the_built_in_name_and_refuses_an_unknown_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (images, masks) = (dir.path().join("img"), dir.path().join("msk"));
+    for d in [&images, &masks] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    for i in 0..3 {
+        let (img, mask) = synthetic_frame(124, 124, 7 + i);
+        frame::save_rgb_png(&images.join(format!("shot{i}.png")), &img).unwrap();
+        frame::save_gray_png(&masks.join(format!("shot{i}.png")), &mask).unwrap();
+    }
+    let out = dir.path().join("t.json");
+    let data = [
+        "--images",
+        s(&images),
+        "--masks",
+        s(&masks),
+        "--out",
+        s(&out),
+    ];
+    // calibrate re-chooses the built-in model's vote threshold (it read the name as a
+    // missing file before).
+    let mut args = vec!["calibrate", "--model", "builtin:thesis", "--accept-weak"];
+    args.extend(data);
+    let o = grassd(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(Model::load(&out).unwrap().classifier.is_none());
+    let img = images.join("shot0.png");
+    for cmd in [&["segment", s(&img)][..], &["calibrate"][..]] {
+        let mut args = cmd.to_vec();
+        if cmd == ["calibrate"] {
+            args.extend(data);
+        }
+        args.extend(["--model", "builtin:nope"]);
+        assert_bad_input(&args, &["no built-in model is called \"builtin:nope\""]);
+    }
+}
+
+#[test]
 fn a_block_larger_than_the_image_is_bad_input_naming_the_image() {
     let dir = tempfile::tempdir().unwrap();
     let small = dir.path().join("small.png");

@@ -247,7 +247,7 @@ fn check_png_output(flag: &str, path: &Path) -> anyhow::Result<()> {
 fn load_model(path: Option<&Path>) -> anyhow::Result<(Model, String)> {
     match path {
         Some(p) if p != Path::new(crate::vision::model::BUILTIN_THESIS) => {
-            Ok((Model::load(p)?, p.display().to_string()))
+            Ok((Model::load_named(p)?, p.display().to_string()))
         }
         _ => Ok((Model::thesis_default(), "built-in thesis model".to_owned())),
     }
@@ -1111,7 +1111,7 @@ mod learned {
         ) -> anyhow::Result<Self> {
             let mut models = vec![(model.clone(), model_name.to_owned())];
             for p in compare {
-                let m = Model::load(p)?;
+                let m = Model::load_named(p)?;
                 if (m.block, m.stride) != (model.block, model.stride) {
                     return Err(bad(format!(
                         "{}: block {} stride {} differs from {model_name}'s block {} stride {} (side by side needs the same blocks)",
@@ -1313,7 +1313,7 @@ mod learned {
 
     /// `grassd calibrate`: a new operating threshold for a new camera from its labelled frames.
     pub(super) fn calibrate(args: CalibrateArgs) -> anyhow::Result<()> {
-        let mut model = Model::load(&args.model)?;
+        let mut model = Model::load_named(&args.model)?;
         if !(args.target_recall > 0.0 && args.target_recall <= 1.0) {
             return Err(bad(format!(
                 "--target-recall {} must be in (0, 1]",

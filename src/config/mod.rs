@@ -1256,6 +1256,18 @@ fn resolve_model(
             crate::vision::Model::thesis_default(),
         ));
     }
+    if m.get_ref().starts_with("builtin:") {
+        return Err(doc.at(
+            m.span().start,
+            ConfigErrorKind::Invalid {
+                reason: format!(
+                    "no built-in model is called {:?} (built in: {:?})",
+                    m.get_ref(),
+                    crate::vision::model::BUILTIN_THESIS
+                ),
+            },
+        ));
+    }
     let path = base_dir.join(m.get_ref());
     let model = load_model(&path).map_err(|reason| {
         doc.at(

@@ -341,6 +341,25 @@ impl Model {
         (3.0 * self.edge_threshold).floor() as i32
     }
 
+    /// [`Model::load`], or the built-in model a `builtin:` name stands for
+    /// ([`BUILTIN_THESIS`]): what every `model` key and `--model` takes.
+    ///
+    /// # Errors
+    /// As [`Model::load`]; an unknown `builtin:` name is [`ModelErrorKind::Invalid`] naming
+    /// the built-in ones.
+    pub fn load_named(name: &Path) -> Result<Model, ModelError> {
+        match name.to_str() {
+            Some(BUILTIN_THESIS) => Ok(Model::thesis_default()),
+            Some(n) if n.starts_with("builtin:") => Err(ModelError::new(
+                name,
+                ModelErrorKind::Invalid(format!(
+                    "no built-in model is called {n:?} (built in: {BUILTIN_THESIS:?})"
+                )),
+            )),
+            _ => Model::load(name),
+        }
+    }
+
     /// Reads and validates a model file.
     ///
     /// # Errors
