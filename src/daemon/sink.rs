@@ -487,10 +487,13 @@ impl DaemonSink {
             if c.have || c.declared_down {
                 continue;
             }
-            let down = self
-                .stats
-                .get(i)
-                .is_some_and(|s| matches!(s.state(), CameraState::Down | CameraState::Ended));
+            // An ended source whose frames are still in the workers is not down yet: its
+            // result may be on its way (a one-image replay under `--once`).
+            let down = self.stats.get(i).is_some_and(|s| match s.state() {
+                CameraState::Down => true,
+                CameraState::Ended => s.snapshot().accounted(),
+                _ => false,
+            });
             if down || timed_out {
                 c.declared_down = true;
                 let (captured, dropped) = self
@@ -957,6 +960,25 @@ mod tests {
         stats[0].add_reconnect();
         assert!(sink.publish_freespace(monotonic_ns(), 0));
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+    }
+
+    #[test]
+    fn an_ended_source_is_declared_down_only_once_its_frames_are_accounted_for() {
+        let (mut sink, _subs, _result) = sink_and_subscribers("ended");
+        let stats = vec![Arc::new(CameraStats::new("cam"))];
+        sink.started(&stats);
+        // A one-image replay: its frame captured, the source ended, the result still in the
+        // workers. Declared down then, it read "no result yet" and was then published.
+        stats[0].add_captured(monotonic_ns());
+        stats[0].set_state(CameraState::Ended);
+        sink.check_ready(monotonic_ns());
+        assert!(!sink.cams[0].declared_down);
+        assert!(!sink.control.ready.load(Ordering::Relaxed));
+        // Its frame dropped: nothing more can come, so it is down and the daemon ready.
+        stats[0].add_dropped(crate::capture::DropReason::Processing);
+        sink.check_ready(monotonic_ns());
+        assert!(sink.cams[0].declared_down);
+        assert!(sink.control.ready.load(Ordering::Relaxed));
     }
 
     #[test]
