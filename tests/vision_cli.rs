@@ -186,6 +186,28 @@ fn every_model_flag_takes_the_built_in_name_and_refuses_an_unknown_one() {
 }
 
 #[test]
+fn calibrate_refuses_patch_folders_for_a_model_with_a_frame_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let patches = dir.path().join("patches");
+    write_patch_folders(&patches, 4, 3);
+    let out = dir.path().join("c.json");
+    let model = fixture("models/default.json");
+    assert_bad_input(
+        &[
+            "calibrate",
+            "--data",
+            s(&patches),
+            "--model",
+            s(&model),
+            "--out",
+            s(&out),
+        ],
+        &["averages a frame network, which sees whole frames: patch folders cannot calibrate it"],
+    );
+    assert!(!out.exists());
+}
+
+#[test]
 fn a_block_larger_than_the_image_is_bad_input_naming_the_image() {
     let dir = tempfile::tempdir().unwrap();
     let small = dir.path().join("small.png");

@@ -1332,6 +1332,24 @@ mod learned {
             )));
         }
         check_output_file("--out", &args.out)?;
+        // A patch is one surface without its frame: the network's score of it is not the one
+        // it gives on the camera, and a threshold chosen on it is wrong there (seen: -5.12 to
+        // -0.72 for the default model).
+        let on_patches = samples
+            .iter()
+            .any(|s| matches!(s.label, dataset::Label::Class { .. }));
+        if let (true, Some(c)) = (on_patches, &model.classifier) {
+            if c.network.is_some() {
+                return Err(bad(format!(
+                    "{model_name} averages a frame network, which sees whole frames: patch folders cannot calibrate it (give frame folders, or --images with --masks)"
+                )));
+            }
+            if c.features.coarse_patch {
+                eprintln!(
+                    "warning: {model_name}'s coarse colour patch sees the frame around each block, on patch folders only the patch: unless it was trained on patches too, the threshold chosen here will not hold on the camera (frame folders, or --images with --masks, calibrate it as it runs)"
+                );
+            }
+        }
         let (widened, held_out) = match widen_envelope(&mut model, &model_name, &samples)? {
             Some((w, h)) => (Some(w), Some(h)),
             None => (None, None),
