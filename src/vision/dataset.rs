@@ -45,6 +45,13 @@ pub enum DatasetError {
     FrameWithTwoImages { dir: PathBuf, found: String },
     #[error("{}: image has no mask {} in the mask folder", image.display(), expected.display())]
     MissingMask { image: PathBuf, expected: PathBuf },
+    /// Two files where one is expected: one would be used, or both count, unnoticed.
+    #[error("{} and {}: {what}: keep one", first.display(), second.display())]
+    Ambiguous {
+        first: PathBuf,
+        second: PathBuf,
+        what: &'static str,
+    },
     #[error(transparent)]
     Frame(#[from] FrameError),
 }
@@ -260,7 +267,7 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
 pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, DatasetError> {
     // A mask folder that cannot be listed is named as such, not as each image's missing mask.
     list_dir(masks)?;
-    let mut out = Vec::new();
+    let mut pairs: Vec<(String, PathBuf, PathBuf)> = Vec::new();
     for f in list_dir(images)? {
         if !(f.is_file() && is_image(&f)) {
             continue;
@@ -270,16 +277,44 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
             masks.join(format!("{s}.png")),
             masks.join(format!("{s}_mask.png")),
         ];
-        let Some(mask) = candidates.iter().find(|p| p.is_file()) else {
-            return Err(DatasetError::MissingMask {
-                image: f.clone(),
-                expected: candidates[0].clone(),
-            });
+        // One folder for both: a mask is not an image of its own.
+        let is_file = |p: &PathBuf| p.is_file() && !same_file(p, &f);
+        let mask = match candidates.each_ref().map(is_file) {
+            [true, true] => {
+                return Err(DatasetError::Ambiguous {
+                    first: candidates[0].clone(),
+                    second: candidates[1].clone(),
+                    what: "two masks for one image",
+                })
+            }
+            [true, false] => candidates[0].clone(),
+            [false, true] => candidates[1].clone(),
+            [false, false] if candidates.iter().any(|c| same_file(c, &f)) => continue,
+            [false, false] => {
+                return Err(DatasetError::MissingMask {
+                    image: f.clone(),
+                    expected: candidates[0].clone(),
+                })
+            }
         };
+        pairs.push((s, f, mask));
+    }
+    // ... nor is another image's mask in the image folder an image.
+    let masks_used: Vec<PathBuf> = pairs.iter().map(|p| p.2.clone()).collect();
+    pairs.retain(|(_, f, _)| !masks_used.iter().any(|m| same_file(m, f)));
+    let mut out: Vec<Sample> = Vec::with_capacity(pairs.len());
+    for (name, image, mask) in pairs {
+        if let Some(other) = out.iter().find(|o| o.name == name) {
+            return Err(DatasetError::Ambiguous {
+                first: other.image.clone(),
+                second: image,
+                what: "two images of one stem would pair with one mask and count twice",
+            });
+        }
         out.push(Sample {
-            name: s,
-            image: f.clone(),
-            label: Label::Mask(mask.clone()),
+            name,
+            image,
+            label: Label::Mask(mask),
         });
     }
     if out.is_empty() {
@@ -289,6 +324,14 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
         });
     }
     Ok(out)
+}
+
+/// Whether two paths name one file (through links or `..` alike).
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
 }
 
 /// Reads a sample's image and truth, checking that a mask matches its image.
@@ -393,6 +436,49 @@ pub fn block_counts(truth: &Truth, grid: &BlockGrid, i: usize) -> BlockCounts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn paired_folders_refuse_two_images_or_two_masks_of_one_stem_and_may_be_one_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let (img, msk, both) = (
+            dir.path().join("img"),
+            dir.path().join("msk"),
+            dir.path().join("both"),
+        );
+        for d in [&img, &msk, &both] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        let touch = |p: PathBuf| std::fs::write(p, b"").unwrap();
+        touch(img.join("w0.jpg"));
+        touch(msk.join("w0.png"));
+        assert_eq!(discover_paired(&img, &msk).unwrap().len(), 1);
+        // Two masks for one image: which one was used went unsaid.
+        touch(msk.join("w0_mask.png"));
+        let e = discover_paired(&img, &msk).unwrap_err().to_string();
+        assert!(
+            e.contains("w0.png")
+                && e.contains("w0_mask.png")
+                && e.contains("two masks for one image"),
+            "{e}"
+        );
+        std::fs::remove_file(msk.join("w0_mask.png")).unwrap();
+        // Two images of one stem: both paired with w0.png, counted twice.
+        touch(img.join("w0.png"));
+        let e = discover_paired(&img, &msk).unwrap_err().to_string();
+        assert!(e.contains("count twice"), "{e}");
+        // One folder for images and `_mask` masks: the masks are not images of their own.
+        touch(both.join("a.jpg"));
+        touch(both.join("a_mask.png"));
+        touch(both.join("b.png"));
+        touch(both.join("b_mask.png"));
+        let found = discover_paired(&both, &both).unwrap();
+        let mut names: Vec<&str> = found.iter().map(|s| s.name.as_str()).collect();
+        names.sort();
+        assert_eq!(names, ["a", "b"]);
+        assert!(found.iter().all(
+            |s| matches!(&s.label, Label::Mask(m) if m.ends_with(format!("{}_mask.png", s.name)))
+        ));
+    }
 
     #[test]
     fn the_split_is_deterministic_and_roughly_sixty_twenty_twenty() {
