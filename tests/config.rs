@@ -762,6 +762,12 @@ fn values_that_size_memory_or_time_are_bounded_and_name_their_key() {
         ),
         (
             "bins = 720",
+            "bins = 720\nrate-hz = 1e-300",
+            "freespace.rate-hz",
+            "rate-hz must be in 1..=200",
+        ),
+        (
+            "bins = 720",
             "bins = 2",
             "freespace.bins",
             "out of range 36..=1440",

@@ -820,8 +820,11 @@ mod learned {
             return Err(bad(format!("--net-epochs {epochs}: must be 1..=10000")));
         }
         let members = args.net_members.unwrap_or(DEFAULT_NET_MEMBERS);
-        if !(1..=4).contains(&members) {
-            return Err(bad(format!("--net-members {members}: must be 1..=4")));
+        if !(1..=net::MAX_MEMBERS).contains(&members) {
+            return Err(bad(format!(
+                "--net-members {members}: must be 1..={}",
+                net::MAX_MEMBERS
+            )));
         }
         Ok(Some(classifier::NetworkPlan {
             train: net::TrainParams {

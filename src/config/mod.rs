@@ -897,13 +897,11 @@ fn resolve(
     };
     let rate_hz = match &raw.freespace.rate_hz {
         None => 50.0,
-        Some(r) if r.get_ref().is_finite() && *r.get_ref() > 0.0 && *r.get_ref() <= 200.0 => {
-            *r.get_ref()
-        }
+        Some(r) if (1.0..=200.0).contains(r.get_ref()) => *r.get_ref(),
         Some(r) => {
             return Err(doc.invalid(
                 r.span(),
-                "rate-hz must be in (0, 200]: the publisher checks every 5 ms (and publishes at every camera's result besides)",
+                "rate-hz must be in 1..=200: the publisher checks every 5 ms (and publishes at every camera's result besides), and a controller must hear from it at least once a second",
             ))
         }
     };

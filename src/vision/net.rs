@@ -374,6 +374,9 @@ pub struct NetworkTerm {
     pub nets: Vec<Net>,
 }
 
+/// The most networks a [`NetworkTerm`] averages (`grassd train --net-members`).
+pub const MAX_MEMBERS: usize = 4;
+
 /// [`NetworkTerm`] as the model file spells it.
 #[derive(Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -401,6 +404,12 @@ impl TryFrom<NetworkTermFile> for NetworkTerm {
                 )
             }
         };
+        if nets.len() > MAX_MEMBERS {
+            return Err(format!(
+                "classifier.network.nets holds {} networks, more than {MAX_MEMBERS} (each costs its own pass over every frame)",
+                nets.len()
+            ));
+        }
         Ok(NetworkTerm {
             blend: f.blend,
             nets,
@@ -1837,6 +1846,14 @@ mod tests {
                 .to_string();
             assert!(e.contains("has no network"), "{e}");
         }
+        // More members than train makes: each costs a pass over every frame.
+        let mut many = json.clone();
+        let five = vec![serde_json::to_value(Net::init(0)).unwrap(); MAX_MEMBERS + 1];
+        many["nets"] = serde_json::Value::Array(five);
+        let e = serde_json::from_value::<NetworkTerm>(many)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds 5 networks, more than 4"), "{e}");
         // A bad member is named by its index.
         let mut bad = two;
         bad.nets[1].running_var[4] = -1.0;
