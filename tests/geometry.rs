@@ -749,24 +749,45 @@ fn grassd_freespace_counts_an_ignore_mask_as_not_grass_and_refuses_other_values(
 }
 
 #[test]
-fn grassd_freespace_exits_2_on_a_missing_image_or_an_unknown_camera() {
-    for args in [
-        vec!["freespace", "--image", "/nonexistent/frame.png"],
-        vec!["freespace", "--down", "no-such-camera"],
+fn grassd_freespace_exits_2_on_a_missing_image_an_unknown_camera_or_an_output_it_cannot_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("never-written.png");
+    let jpg = dir.path().join("freespace.jpg");
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"").unwrap();
+    let (png, jpg, file) = (
+        png.to_str().unwrap(),
+        jpg.to_str().unwrap(),
+        file.to_str().unwrap(),
+    );
+    for (args, says) in [
+        (
+            vec!["freespace", "--image", "/nonexistent/frame.png", "-o", png],
+            "frame.png",
+        ),
+        (
+            vec!["freespace", "--down", "no-such-camera", "-o", png],
+            "no-such-camera",
+        ),
+        // Refused before the work: the picture is a PNG, and frames go into a folder.
+        (
+            vec!["freespace", "--synthetic", "-o", jpg],
+            "must end in .png",
+        ),
+        (
+            vec!["freespace", "--synthetic", "-o", png, "--save-frames", file],
+            "is a file, not a folder",
+        ),
     ] {
         let run = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
             .args(&args)
-            .arg("-o")
-            .arg(std::env::temp_dir().join("grassd-never-written.png"))
             .output()
             .unwrap();
-        assert_eq!(
-            run.status.code(),
-            Some(2),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(run.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
     }
+    assert!(!Path::new(jpg).exists() && !Path::new(png).exists());
 }
 
 /// `freespace --config` reads the config with the daemon's own code: what `check-config` and

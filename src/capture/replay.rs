@@ -431,7 +431,13 @@ fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, Capt
         }
     })?;
     let size = width * height * 3;
-    if bytes.is_empty() || bytes.len() % size != 0 {
+    if bytes.is_empty() {
+        return Err(CaptureErrorKind::Config {
+            field: "raw",
+            reason: format!("{} is empty", path.display()),
+        });
+    }
+    if bytes.len() % size != 0 {
         return Err(CaptureErrorKind::Config {
             field: "raw",
             reason: format!(
@@ -710,6 +716,12 @@ mod tests {
         assert_eq!(e.camera, "cam7");
         let msg = e.kind.to_string();
         assert!(msg.contains("72 bytes") && msg.contains("5x2"), "{msg}");
+        // An empty one is said to be empty, not "0 bytes, not a whole number of frames".
+        let empty = tempfile::NamedTempFile::new().unwrap();
+        let e = ReplaySource::open("cam7", 4, 2, &cfg_raw(empty.path()))
+            .err()
+            .unwrap();
+        assert!(e.kind.to_string().ends_with(" is empty"), "{}", e.kind);
     }
 
     #[test]

@@ -108,8 +108,20 @@ struct RigCamera {
 }
 
 pub fn run(args: FreespaceArgs) -> anyhow::Result<()> {
+    // Where the results go, before the work.
+    super::check_png_output("--output", &args.output)?;
+    if let Some(dir) = args
+        .save_frames
+        .as_ref()
+        .filter(|d| d.exists() && !d.is_dir())
+    {
+        return Err(super::bad_input(format!(
+            "--save-frames {}: is a file, not a folder",
+            dir.display()
+        )));
+    }
     let cli_model = match &args.model {
-        Some(p) => Some((p.clone(), with_stride(Model::load(p)?, args.stride)?)),
+        Some(p) => Some((p.clone(), with_stride(Model::load_named(p)?, args.stride)?)),
         None => None,
     };
     // A config is read by the same code as `check-config` and `run` (so what they refuse is

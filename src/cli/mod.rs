@@ -4,6 +4,7 @@
 //! [`main`], which prints them once with `{:#}` (the whole context chain) and picks the exit
 //! code: 0 success, 1 runtime failure, 2 bad input (usage, config, model or image file).
 
+use std::path::Path;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -68,6 +69,47 @@ pub enum BenchCommand {
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct BadInput(pub String);
+
+/// A [`BadInput`] error (exit 2).
+pub(crate) fn bad_input(msg: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(BadInput(msg.into()))
+}
+
+/// Refuses an output file that cannot be written (its folder is missing, or it is a folder)
+/// before any work is done, so a long training run does not end in a path error.
+pub(crate) fn check_output_file(flag: &str, path: &Path) -> anyhow::Result<()> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        return Err(bad_input(format!(
+            "{flag} {}: folder {} does not exist",
+            path.display(),
+            parent.display()
+        )));
+    }
+    if path.is_dir() {
+        return Err(bad_input(format!("{flag} {}: is a folder", path.display())));
+    }
+    Ok(())
+}
+
+/// [`check_output_file`] for a picture: it must also be named `.png`, the format it is
+/// written in (else the write fails after all the work).
+pub(crate) fn check_png_output(flag: &str, path: &Path) -> anyhow::Result<()> {
+    check_output_file(flag, path)?;
+    let png = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !png {
+        return Err(bad_input(format!(
+            "{flag} {}: must end in .png (the picture is written as PNG)",
+            path.display()
+        )));
+    }
+    Ok(())
+}
 
 /// A command-line number of seconds: finite, above zero, and not beyond what a
 /// [`std::time::Duration`] holds.

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use crate::cli::BadInput;
+use crate::cli::{check_output_file, check_png_output};
 use crate::frame::{self, RgbImage};
 use crate::vision::dataset::{self, Layout, Sample, Split};
 use crate::vision::eval::Report;
@@ -205,43 +205,7 @@ pub struct CalibrateArgs {
 }
 
 fn bad(msg: impl Into<String>) -> anyhow::Error {
-    anyhow::Error::new(BadInput(msg.into()))
-}
-
-/// Refuses an output file that cannot be written (its folder is missing, or it is a folder)
-/// before any work is done, so a long training run does not end in a path error.
-fn check_output_file(flag: &str, path: &Path) -> anyhow::Result<()> {
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !parent.is_dir() {
-        return Err(bad(format!(
-            "{flag} {}: folder {} does not exist",
-            path.display(),
-            parent.display()
-        )));
-    }
-    if path.is_dir() {
-        return Err(bad(format!("{flag} {}: is a folder", path.display())));
-    }
-    Ok(())
-}
-
-/// [`check_output_file`] for a picture: it must also be named `.png`, the format it is
-/// written in (else the write fails after all the work).
-fn check_png_output(flag: &str, path: &Path) -> anyhow::Result<()> {
-    check_output_file(flag, path)?;
-    let png = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-    if !png {
-        return Err(bad(format!(
-            "{flag} {}: must end in .png (the picture is written as PNG)",
-            path.display()
-        )));
-    }
-    Ok(())
+    super::bad_input(msg)
 }
 
 fn load_model(path: Option<&Path>) -> anyhow::Result<(Model, String)> {
