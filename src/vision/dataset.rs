@@ -45,6 +45,8 @@ pub enum DatasetError {
     FrameWithTwoImages { dir: PathBuf, found: String },
     #[error("{}: image has no mask {} in the mask folder", image.display(), expected.display())]
     MissingMask { image: PathBuf, expected: PathBuf },
+    #[error("{}: a frame folder (an rgb image and grass_mask.png), read as a class folder of patches: use --layout frames (or auto)", dir.display())]
+    FrameAsPatches { dir: PathBuf },
     /// Two files where one is expected: one would be used, or both count, unnoticed.
     #[error("{} and {}: {what}: keep one", first.display(), second.display())]
     Ambiguous {
@@ -235,6 +237,11 @@ pub fn discover(dir: &Path, layout: Layout) -> Result<Vec<Sample>, DatasetError>
                     .map(|s| s.to_string_lossy().into_owned())
                     .unwrap_or_default();
                 let grass = class.to_ascii_lowercase().starts_with("grass");
+                // A frame's image and mask read as two patches of the class would score the
+                // mask as a photo.
+                if matches!(frame_image(d), Ok(Some(_))) && d.join("grass_mask.png").is_file() {
+                    return Err(DatasetError::FrameAsPatches { dir: d.clone() });
+                }
                 for f in list_dir(d)? {
                     if f.is_file() && is_image(&f) {
                         out.push(Sample {
@@ -436,6 +443,24 @@ pub fn block_counts(truth: &Truth, grid: &BlockGrid, i: usize) -> BlockCounts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frame_folders_are_not_read_as_patch_folders() {
+        let dir = tempfile::tempdir().unwrap();
+        let frame = dir.path().join("iid000001");
+        std::fs::create_dir_all(&frame).unwrap();
+        for f in ["rgb.jpg", "grass_mask.png"] {
+            std::fs::write(frame.join(f), b"").unwrap();
+        }
+        assert_eq!(discover(dir.path(), Layout::Auto).unwrap().len(), 1);
+        let e = discover(dir.path(), Layout::Patches)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("iid000001") && e.contains("--layout frames"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn paired_folders_refuse_two_images_or_two_masks_of_one_stem_and_may_be_one_folder() {
