@@ -226,7 +226,7 @@ pub enum WorkerHealth {
         sequence: u64,
         busy: Duration,
     },
-    /// Its thread ended while capture still runs (a panic outside the processor, a bug):
+    /// Its thread ended before [`Pipeline::stop`] (a panic outside the processor, a bug):
     /// the pipeline goes on with the other workers, and this one's share is not done.
     Exited,
 }
@@ -235,6 +235,7 @@ pub enum WorkerHealth {
 /// [`Pipeline::worker_health`]. Relaxed stores and loads: it is a report, nothing synchronises
 /// through it, and a read that straddles two frames is retried.
 #[derive(Debug, Default)]
+#[repr(align(64))] // one cache line each: every worker writes its own twice a frame
 struct WorkerActivity {
     /// `monotonic_ns() + 1` when the worker entered its processor; 0 outside it.
     since_ns: AtomicU64,
@@ -243,7 +244,12 @@ struct WorkerActivity {
 }
 
 impl WorkerActivity {
+    /// A seqlock's write, `since_ns` its sequence (0, set by [`WorkerActivity::leave`], is
+    /// "being written"): the fence keeps the stores below after that 0 for a reader that
+    /// sees them.
     fn enter(&self, camera: usize, sequence: u64) {
+        self.since_ns.store(0, Ordering::Relaxed);
+        std::sync::atomic::fence(Ordering::Release);
         self.camera.store(camera, Ordering::Relaxed);
         self.sequence.store(sequence, Ordering::Relaxed);
         self.since_ns
@@ -262,7 +268,10 @@ impl WorkerActivity {
             }
             let camera = self.camera.load(Ordering::Relaxed);
             let sequence = self.sequence.load(Ordering::Relaxed);
-            if self.since_ns.load(Ordering::Acquire) == since {
+            // Keeps the two loads above before the check below (an Acquire load alone
+            // orders only what follows it).
+            std::sync::atomic::fence(Ordering::Acquire);
+            if self.since_ns.load(Ordering::Relaxed) == since {
                 return WorkerHealth::Processing {
                     camera,
                     sequence,
@@ -549,14 +558,14 @@ where
     /// the workers it has, and a stall of them all is what the systemd watchdog sees.
     /// An iterator, so that the owner's periodic check allocates nothing.
     pub fn worker_health(&self) -> impl Iterator<Item = WorkerHealth> + '_ {
-        let capturing = self.captures.iter().any(|h| !h.is_finished());
         let now = crate::frame::monotonic_ns();
+        // Before `stop` no worker ends: a capture thread whose source ended waits for the
+        // stop, so the token channel stays open.
         self.workers
             .iter()
             .zip(self.activity.iter())
             .map(move |(h, a)| {
-                // Workers end normally once every capture thread has (all sources ended).
-                if h.is_finished() && capturing {
+                if h.is_finished() {
                     WorkerHealth::Exited
                 } else {
                     a.health(now)
@@ -698,12 +707,12 @@ fn wait_finished<T>(h: &JoinHandle<T>, end: Instant) -> bool {
     true
 }
 
-/// Joins the handles that finish before `end`; true when all did (unfinished ones stay).
 /// The thread's result, `None` when it panicked (its payload disposed of safely).
 fn joined<T>(h: JoinHandle<T>) -> Option<T> {
     h.join().map_err(crate::dispose_of_panic).ok()
 }
 
+/// Joins the handles that finish before `end`; true when all did (unfinished ones stay).
 fn join_all(handles: &mut Vec<JoinHandle<()>>, end: Instant) -> bool {
     let mut pending = Vec::new();
     for h in handles.drain(..) {
@@ -808,7 +817,7 @@ impl Capture {
             let what = crate::dispose_of_panic(payload);
             error!(panics, panic = %what, "capture panicked (a backend bug): camera down, reopening");
             // Reopened from scratch: the driver object may be in any state after the panic.
-            let _ = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source()));
+            self.stop_source_caught();
             self.source = None;
             let _ = self
                 .free_tx
@@ -817,8 +826,16 @@ impl Capture {
                 break;
             }
         }
-        let _ = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source()));
+        self.stop_source_caught();
         debug!("capture thread exits");
+    }
+
+    /// [`Capture::stop_source`], a panic in it contained (its payload disposed of safely).
+    fn stop_source_caught(&mut self) {
+        if let Err(payload) = panic::catch_unwind(AssertUnwindSafe(|| self.stop_source())) {
+            let what = crate::dispose_of_panic(payload);
+            error!(panic = %what, "stopping the source panicked (a backend bug)");
+        }
     }
 
     /// The capture loop: opens the source (again after a loss, with backoff), captures into
@@ -1597,8 +1614,8 @@ mod tests {
         let stats = p.stats();
         wait_for(|| stats.iter().all(|s| s.state() == CameraState::Ended));
         wait_for(|| stats.iter().all(|s| s.snapshot().accounted()));
-        // Out of the processor; and once capture has ended, the workers' normal end is not
-        // an exit to report.
+        // Out of the processor, and still running once every source has ended (they end at
+        // the stop).
         wait_for(|| {
             p.worker_health()
                 .eq([WorkerHealth::Idle, WorkerHealth::Idle])

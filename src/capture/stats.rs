@@ -209,6 +209,14 @@ impl CameraStats {
         self.latency.record(ns);
     }
 
+    /// Whether every frame captured so far is published or dropped (none in flight), read
+    /// in [`CameraStats::snapshot`]'s order and without its copy of the id.
+    pub fn accounted(&self) -> bool {
+        let published = self.published.load(Acquire);
+        let dropped: u64 = self.dropped.iter().map(|d| d.load(Acquire)).sum();
+        self.captured.load(Acquire) == published + dropped
+    }
+
     /// A consistent-enough copy of all counters (each read atomically, not all at one instant).
     /// The outcomes are read before `captured`, each with Acquire: every frame counted
     /// published or dropped was counted captured before, so a copy taken mid-run never shows

@@ -387,7 +387,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         if !pipeline.delivery_running() {
             break StopReason::DeliveryEnded;
         }
-        if let Some(reason) = worker_watch.check(pipeline.worker_health(), &camera_ids) {
+        if let Some(reason) =
+            worker_watch.check(pipeline.worker_health(), &camera_ids, Instant::now())
+        {
             break reason;
         }
         if opts.duration.is_some_and(|d| start.elapsed() >= d) {
@@ -594,25 +596,64 @@ const WORKER_STUCK_FATAL: Duration = Duration::from_secs(10);
 /// The main loop's check of [`Pipeline::worker_health`]: logs a worker stuck in its processor
 /// (once when it passes [`WORKER_STUCK_REPORT`], once when it comes back) and says when the
 /// daemon must stop.
+///
+/// A frame's time in the processor counts only while this watch runs: a process paused
+/// whole (SIGSTOP, a frozen unit, a suspended VM) would otherwise find every busy worker
+/// stuck for the length of the pause when it resumes. Each check adds the time since the
+/// previous one, at most [`WATCH_STEP_MAX`], to the frame it saw then.
 #[derive(Debug, Default)]
 struct WorkerWatch {
-    /// Per worker: reported stuck and not back yet.
-    reported: Vec<bool>,
+    /// Per worker: stuck as reported and not back yet, and the frame in its processor at
+    /// the last check with the watch's time on it.
+    workers: Vec<(bool, Option<WatchedFrame>)>,
+    last_check: Option<Instant>,
 }
 
+/// A frame (camera, sequence) in a worker's processor and the watch's time on it.
+type WatchedFrame = ((usize, u64), Duration);
+
+/// The most one check adds to a frame's watched time (checks come every [`POLL`]).
+const WATCH_STEP_MAX: Duration = Duration::from_millis(200);
+
 impl WorkerWatch {
-    /// Allocates nothing once it has seen every worker (the main loop runs it every 50 ms).
+    /// Allocates nothing once it has seen every worker (the main loop runs it every 20 ms).
     fn check(
         &mut self,
         health: impl IntoIterator<Item = WorkerHealth>,
         camera_ids: &[&str],
+        now: Instant,
     ) -> Option<StopReason> {
+        let step = self
+            .last_check
+            .map_or(Duration::ZERO, |t| now.saturating_duration_since(t))
+            .min(WATCH_STEP_MAX);
+        self.last_check = Some(now);
         let mut stop = None;
         for (worker, h) in health.into_iter().enumerate() {
-            if worker >= self.reported.len() {
-                self.reported.resize(worker + 1, false);
+            if worker >= self.workers.len() {
+                self.workers.resize(worker + 1, (false, None));
             }
-            let reported = &mut self.reported[worker];
+            let (reported, seen) = &mut self.workers[worker];
+            // The frame's time in the processor, as far as this watch has seen it run.
+            let stuck_for = match h {
+                WorkerHealth::Processing {
+                    camera,
+                    sequence,
+                    busy,
+                } => {
+                    let key = (camera, sequence);
+                    let watched = match *seen {
+                        Some((k, t)) if k == key => t + step,
+                        _ => Duration::ZERO,
+                    };
+                    *seen = Some((key, watched));
+                    busy.min(watched)
+                }
+                _ => {
+                    *seen = None;
+                    Duration::ZERO
+                }
+            };
             match h {
                 WorkerHealth::Exited => {
                     error!(
@@ -622,10 +663,8 @@ impl WorkerWatch {
                     stop = stop.or(Some(StopReason::WorkerExited { worker }));
                 }
                 WorkerHealth::Processing {
-                    camera,
-                    sequence,
-                    busy,
-                } if busy >= WORKER_STUCK_REPORT => {
+                    camera, sequence, ..
+                } if stuck_for >= WORKER_STUCK_REPORT => {
                     let camera = camera_ids.get(camera).copied().unwrap_or("?");
                     if !*reported {
                         *reported = true;
@@ -633,17 +672,17 @@ impl WorkerWatch {
                             worker = %format_args!("worker-{worker}"),
                             camera,
                             sequence,
-                            busy_s = busy.as_secs_f64(),
+                            busy_s = stuck_for.as_secs_f64(),
                             "a worker is stuck in its processor with one frame; the other workers serve every camera, and the daemon stops if it is still stuck after {} s",
                             WORKER_STUCK_FATAL.as_secs()
                         );
                     }
-                    if busy >= WORKER_STUCK_FATAL {
+                    if stuck_for >= WORKER_STUCK_FATAL {
                         error!(
                             worker = %format_args!("worker-{worker}"),
                             camera,
                             sequence,
-                            busy_s = busy.as_secs_f64(),
+                            busy_s = stuck_for.as_secs_f64(),
                             "a worker is still stuck in its processor; stopping so that systemd restarts the daemon"
                         );
                         stop = stop.or(Some(StopReason::WorkerStuck { worker }));
@@ -665,10 +704,10 @@ impl WorkerWatch {
     /// For the status lines: the workers reported stuck now, or nothing.
     fn note(&self) -> String {
         let stuck: Vec<String> = self
-            .reported
+            .workers
             .iter()
             .enumerate()
-            .filter(|(_, r)| **r)
+            .filter(|(_, (r, _))| *r)
             .map(|(w, _)| format!("worker-{w}"))
             .collect();
         if stuck.is_empty() {
@@ -1123,33 +1162,51 @@ mod tests {
     #[test]
     fn a_stuck_worker_is_reported_then_ends_the_daemon_and_an_exited_one_ends_it_at_once() {
         let ids = ["front", "rear"];
-        let busy = |camera, ms| WorkerHealth::Processing {
+        let busy = |camera, sequence, ms| WorkerHealth::Processing {
             camera,
-            sequence: 7,
+            sequence,
             busy: Duration::from_millis(ms),
         };
+        let t0 = Instant::now();
+        let at = |ms| t0 + Duration::from_millis(ms);
         let mut watch = WorkerWatch::default();
-        // A frame that takes a while is not a stuck worker.
-        assert_eq!(watch.check([busy(0, 900), WorkerHealth::Idle], &ids), None);
-        assert_eq!(watch.note(), "");
-        // Past the report threshold: named in the status lines, the daemon goes on.
+        // Checked every 100 ms: worker 1 holds frame 7 of rear from 0 on, worker 0 moves on.
+        let mut stop = None;
+        for k in 0..=10 {
+            let t = k * 100;
+            stop = watch.check([busy(0, k, 5), busy(1, 7, t)], &ids, at(t));
+            assert_eq!(stop, None, "at {t} ms");
+            if t < 1000 {
+                assert_eq!(watch.note(), "", "at {t} ms");
+            }
+        }
+        // 1 s in: named in the status lines, the daemon goes on.
+        assert_eq!(watch.note(), "; stuck in the processor: worker-1");
+        // Back (a new frame): no longer named.
         assert_eq!(
-            watch.check([WorkerHealth::Idle, busy(1, 1_500)], &ids),
+            watch.check([busy(0, 11, 5), busy(1, 8, 2)], &ids, at(1100)),
             None
         );
-        assert_eq!(watch.note(), "; stuck in the processor: worker-1");
-        // Back: no longer named.
-        assert_eq!(watch.check([WorkerHealth::Idle, busy(0, 2)], &ids), None);
         assert_eq!(watch.note(), "");
-        // Stuck for WORKER_STUCK_FATAL: stop, non-zero.
+        // Stuck for WORKER_STUCK_FATAL on one frame: stop, non-zero.
         let fatal = WORKER_STUCK_FATAL.as_millis() as u64;
-        let stop = watch.check([busy(1, fatal), busy(0, 1_200)], &ids);
+        for t in (1200..=1200 + fatal).step_by(100) {
+            stop = watch.check([busy(0, 9, t - 1200), WorkerHealth::Idle], &ids, at(t));
+            if stop.is_some() {
+                assert_eq!(t, 1200 + fatal);
+            }
+        }
         assert_eq!(stop, Some(StopReason::WorkerStuck { worker: 0 }));
-        assert_eq!(watch.note(), "; stuck in the processor: worker-0, worker-1");
         assert!(stop.unwrap().is_failure());
-        // A worker gone while capture runs: stop at once, non-zero.
+        // A process paused whole for 30 s mid-frame is not a stuck worker when it resumes:
+        // only the watch's own running time counts.
         let mut watch = WorkerWatch::default();
-        let stop = watch.check([WorkerHealth::Idle, WorkerHealth::Exited], &ids);
+        assert_eq!(watch.check([busy(0, 3, 10)], &ids, at(0)), None);
+        assert_eq!(watch.check([busy(0, 3, 30_010)], &ids, at(30_000)), None);
+        assert_eq!(watch.note(), "");
+        // A worker gone: stop at once, non-zero.
+        let mut watch = WorkerWatch::default();
+        let stop = watch.check([WorkerHealth::Idle, WorkerHealth::Exited], &ids, at(0));
         assert_eq!(stop, Some(StopReason::WorkerExited { worker: 1 }));
         assert!(stop.unwrap().is_failure());
         assert_eq!(

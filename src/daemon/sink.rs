@@ -25,7 +25,9 @@
 //! - `WATCHDOG=1` only after a fresh result was actually published (see [`Watchdog`]): when
 //!   every camera stalls, pings stop and systemd restarts the service.
 //! - `READY=1` once every camera delivered a result or was declared down (capture reports it
-//!   Down, or `ready_timeout` passed without a frame).
+//!   Down, or its source ended with none of its frames left in the workers, or `ready_timeout`
+//!   passed without a frame); neither READY=1 nor WATCHDOG=1 after STOPPING=1
+//!   ([`SinkControl::notify_unless_stopping`]).
 //! - Shutdown: once [`SinkControl::stop_requested`] is set, the next tick publishes a last
 //!   freespace and a last mask per camera flagged `STOPPING` (masks all "not grass"), sets
 //!   [`SinkControl::stopping_published`], and publishes nothing afterwards (results delivered
@@ -491,7 +493,7 @@ impl DaemonSink {
             // result may be on its way (a one-image replay under `--once`).
             let down = self.stats.get(i).is_some_and(|s| match s.state() {
                 CameraState::Down => true,
-                CameraState::Ended => s.snapshot().accounted(),
+                CameraState::Ended => s.accounted(),
                 _ => false,
             });
             if down || timed_out {
