@@ -66,8 +66,15 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
         .into());
     }
     let measured = crate::cli::seconds_flag("--seconds", args.seconds)?;
+    // 0 (no warm-up) is allowed here, unlike the other durations.
     let warmup = if args.warmup == 0.0 {
         Duration::ZERO
+    } else if args.warmup.is_nan() || args.warmup < 0.0 {
+        return Err(crate::cli::BadInput(format!(
+            "--warmup {}: must be 0 or a positive number of seconds",
+            args.warmup
+        ))
+        .into());
     } else {
         crate::cli::seconds_flag("--warmup", args.warmup)?
     };

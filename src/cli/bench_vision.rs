@@ -108,7 +108,7 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
     };
     let img = to_640x480(img);
     let model = match &args.model {
-        Some(p) => Model::load(p).map_err(|e| BadInput(format!("--model: {e}")))?,
+        Some(p) => Model::load_named(p).map_err(|e| BadInput(format!("--model: {e}")))?,
         None => {
             let mut m = Model::thesis_default();
             m.block = args.block;

@@ -307,13 +307,15 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
         pairs.push((s, f, mask));
     }
     // ... nor is another image's mask in the image folder an image.
-    let masks_used: Vec<PathBuf> = pairs.iter().map(|p| p.2.clone()).collect();
-    pairs.retain(|(_, f, _)| !masks_used.iter().any(|m| same_file(m, f)));
+    let masks_used: std::collections::HashSet<PathBuf> =
+        pairs.iter().map(|p| canonical(&p.2)).collect();
+    pairs.retain(|(_, f, _)| !masks_used.contains(&canonical(f)));
     let mut out: Vec<Sample> = Vec::with_capacity(pairs.len());
+    let mut by_stem: std::collections::HashMap<String, PathBuf> = Default::default();
     for (name, image, mask) in pairs {
-        if let Some(other) = out.iter().find(|o| o.name == name) {
+        if let Some(other) = by_stem.insert(name.clone(), image.clone()) {
             return Err(DatasetError::Ambiguous {
-                first: other.image.clone(),
+                first: other,
                 second: image,
                 what: "two images of one stem would pair with one mask and count twice",
             });
@@ -333,12 +335,14 @@ pub fn discover_paired(images: &Path, masks: &Path) -> Result<Vec<Sample>, Datas
     Ok(out)
 }
 
+/// The path with links and `..` resolved, or as given when it cannot be.
+fn canonical(p: &Path) -> PathBuf {
+    p.canonicalize().unwrap_or_else(|_| p.to_owned())
+}
+
 /// Whether two paths name one file (through links or `..` alike).
 fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => a == b,
-    }
+    canonical(a) == canonical(b)
 }
 
 /// Reads a sample's image and truth, checking that a mask matches its image.

@@ -188,8 +188,6 @@ pub struct Model {
     pub classifier: Option<super::classifier::BlockClassifier>,
 }
 
-/// Which top-level key of a model file holds the value serde refused (its message names the
-/// value, not where it is): each key is tried alone in the built-in thesis model.
 /// Fails at the first object key that appears twice in one object, naming it and its line
 /// and column (the text is valid JSON: [`Model::from_json_str`] parsed it first).
 fn no_duplicate_keys(text: &str) -> Result<(), String> {
@@ -246,6 +244,8 @@ fn no_duplicate_keys(text: &str) -> Result<(), String> {
     Walk.deserialize(&mut d).map_err(|e| e.to_string())
 }
 
+/// Which top-level key of a model file holds the value serde refused (its message names the
+/// value, not where it is): each key is tried alone in the built-in thesis model.
 fn locate_shape_error(value: &serde_json::Value) -> Option<String> {
     let template = serde_json::to_value(Model::thesis_default()).ok()?;
     for (key, v) in value.as_object()? {
