@@ -353,7 +353,7 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
             "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"YUYV\"\nfps = nan",
             "fps =",
             "camera[0].source.fps",
-            "NaN is not in 0.1..=1000",
+            "NaN is not in 1..=1000",
         ),
         (
             "backend = \"v4l2\"\ndevice = \"/dev/video0\"\npixel-format = \"YUYV\"\nbuffers = 0",
@@ -390,6 +390,10 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
     let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
     assert_names(&err, line_of(&text, "width ="), "camera[0].width");
     assert!(err.to_string().contains("640x480 YUV422 only"), "{err}");
+    // ... at the one of the two that is wrong.
+    let text = text.replace("width = 320", "width = 640");
+    let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
+    assert_names(&err, line_of(&text, "height ="), "camera[0].height");
     // and the settings that pass.
     for ok in [
         "backend = \"aravis\"\ndevice = \"192.168.1.20\"\npixel-format = \"BayerRG8\"",
@@ -399,6 +403,26 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
         let text = good().replace(source, ok);
         Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap();
     }
+}
+
+#[test]
+fn a_frame_too_small_for_the_model_is_the_cameras_error_not_the_models() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+    let text = good()
+        .replace("builtin:thesis", "models/default.json")
+        .replace("id = \"front\"", "id = \"front\"\nwidth = 40\nheight = 40")
+        .replace(
+            "profile = \"dfk21af04\"",
+            "intrinsics = { width = 40, height = 40, fx = 40.0, fy = 40.0, cx = 20.0, cy = 20.0 }",
+        );
+    let err = Config::from_toml_str(&text, &fixtures.join("rig.toml")).unwrap_err();
+    assert_eq!(err.key, "camera[0].id", "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("the 40x40 frame holds only 1 block(s) of 31 px")
+            && !msg.contains("with model"),
+        "{msg}"
+    );
 }
 
 #[test]

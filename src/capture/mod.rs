@@ -570,7 +570,8 @@ impl SourceConfig {
             SourceConfig::Replay(_) => Ok(()),
             SourceConfig::V4l2(c) => {
                 v4l2_plan::parse_pixel_format(&c.pixel_format)?;
-                within("fps", c.fps, 0.1, MAX_FPS)?;
+                // Whole frames per second: V4L2 takes an integer interval.
+                within("fps", c.fps, 1.0, MAX_FPS)?;
                 within("buffers", c.buffers.map(f64::from), 2.0, 32.0)
             }
             SourceConfig::Aravis(c) => {

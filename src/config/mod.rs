@@ -1084,9 +1084,12 @@ fn resolve(
                 _ => "backend",
             };
             // `width/height` is the camera's, not the source's.
-            let (span, key) = match (key, &cam.width) {
-                ("width/height", Some(w)) => (w.span(), "width"),
-                ("width/height", None) => (id_span.clone(), "id"),
+            let (span, key) = match key {
+                "width/height" => match (&cam.width, &cam.height) {
+                    (Some(w), _) if width != 640 => (w.span(), "width"),
+                    (_, Some(h)) if height != 480 => (h.span(), "height"),
+                    _ => (id_span.clone(), "id"),
+                },
                 _ => (source_span, key),
             };
             return Err(doc.at_key(
@@ -1157,6 +1160,7 @@ fn resolve(
                 (Some(_), Some(m)) => m.span().start,
                 _ => id_span.start,
             },
+            id_span.start,
             cal_span.clone(),
             &id,
             cam_model,
@@ -1282,12 +1286,14 @@ fn resolve_model(
 /// The model's block grid over this camera's frames fits the mask message, and every cell can
 /// be put on the ground: checked here so that `check-config` catches it, not the first frame.
 /// Errors about the model are at `model_at` (the camera's own `model` key, else its id); a
-/// cell that cannot be put on the ground is the pose's, in `calibration_at` (the span of the
-/// camera's `[camera.calibration]`).
+/// frame too small for the model is the camera's, at `camera_at` (its id); a cell that cannot
+/// be put on the ground is the pose's, in `calibration_at` (the span of the camera's
+/// `[camera.calibration]`).
 #[allow(clippy::too_many_arguments)]
 fn check_model_fits(
     doc: &Doc<'_>,
     model_at: usize,
+    camera_at: usize,
     calibration_at: Range<usize>,
     camera: &str,
     model: &crate::vision::Model,
@@ -1315,7 +1321,16 @@ fn check_model_fits(
     // camera, rather than when the pipeline starts.
     crate::vision::Segmenter::new(model, w, h)
         .and_then(|mut s| s.refuse_if_everything_is_grass())
-        .map_err(|e| bad(crate::error_with_causes(&e)))?;
+        .map_err(|e| match e {
+            // The camera's frame size, not the model.
+            crate::vision::VisionError::FrameTooSmall { .. } => doc.at(
+                camera_at,
+                ConfigErrorKind::Invalid {
+                    reason: format!("camera {camera:?}: {e}"),
+                },
+            ),
+            _ => bad(crate::error_with_causes(&e)),
+        })?;
     if grid.len() > crate::msg::MAX_CELLS {
         return Err(bad(format!(
             "{}x{} blocks of {} pixels at stride {} over {w}x{h} frames are {} cells, more than a mask message holds ({}); use a larger block or stride",
