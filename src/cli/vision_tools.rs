@@ -29,7 +29,8 @@ pub struct DataArgs {
     /// Folder of images, paired by file stem with --masks.
     #[arg(long, value_name = "DIR", requires = "masks")]
     pub images: Option<PathBuf>,
-    /// Folder of masks (`<stem>.png` or `<stem>_mask.png`; 255 grass, 0 not, 128 ignore).
+    /// Folder of masks (`<stem>.png` or `<stem>_mask.png`, not both; 255 grass, 0 not, 128
+    /// ignore); it may be the --images folder, with `_mask.png` masks.
     #[arg(long, value_name = "DIR", requires = "images")]
     pub masks: Option<PathBuf>,
     /// Layout of --data: auto, frames or patches (folder name starting with "grass" = grass).
