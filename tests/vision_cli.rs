@@ -283,6 +283,60 @@ fn write_frames_dataset(root: &Path, frames: usize) {
 }
 
 #[test]
+fn train_with_no_test_split_learns_from_the_frames_the_hash_would_hold_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("frames");
+    write_frames_dataset(&data, 12);
+    let split = |extra: &[&str]| {
+        let out = dir.path().join("m.json");
+        let mut args = vec![
+            "train",
+            "--data",
+            s(&data),
+            "--out",
+            s(&out),
+            "--classifier",
+            "thesis",
+        ];
+        args.extend(extra);
+        let o = grassd(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let notes = Model::load(&out).unwrap().provenance.notes;
+        let counts = notes
+            .split(" frames")
+            .next()
+            .unwrap()
+            .rsplit(": ")
+            .next()
+            .unwrap()
+            .to_owned();
+        (counts, notes)
+    };
+    let (held, _) = split(&[]);
+    let (all, notes) = split(&["--no-test-split"]);
+    // Names hash the same either way: the held-out test frames move to the training split.
+    let n = |c: &str, part: &str| -> usize {
+        c.split(" / ")
+            .find(|p| p.ends_with(part))
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(n(&held, "test") > 0, "{held}");
+    assert_eq!(n(&all, "test"), 0, "{all}");
+    assert_eq!(
+        n(&all, "train"),
+        n(&held, "train") + n(&held, "test"),
+        "{held} / {all}"
+    );
+    assert_eq!(n(&all, "validation"), n(&held, "validation"));
+    assert!(notes.contains("--no-test-split"), "{notes}");
+}
+
+#[test]
 fn train_stores_the_isolated_cell_post_filter_only_when_asked() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("frames");

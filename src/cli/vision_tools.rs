@@ -116,6 +116,12 @@ pub struct TrainArgs {
     /// [default: 2].
     #[arg(long, conflicts_with = "no_network")]
     pub net_members: Option<usize>,
+    /// Train on every frame given: the frames the name hash would hold out as the test split
+    /// join the training split. For data whose test frames are kept in another folder (then
+    /// `grassd eval --split all` on that folder); without it a fifth of the frames is never
+    /// seen by training.
+    #[arg(long)]
+    pub no_test_split: bool,
 }
 
 /// Networks in the term unless --net-members says otherwise.
@@ -398,15 +404,18 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             args.min_alpha
         )));
     }
-    let train_set: Vec<&Sample> = samples
-        .iter()
-        .filter(|s| dataset::split_of(&s.name) == Split::Train)
-        .collect();
+    let in_train = |s: &Sample| match dataset::split_of(&s.name) {
+        Split::Train => true,
+        Split::Test => args.no_test_split,
+        Split::Validation => false,
+    };
+    let train_set: Vec<&Sample> = samples.iter().filter(|s| in_train(s)).collect();
     let mut val_set: Vec<&Sample> = samples
         .iter()
         .filter(|s| dataset::split_of(&s.name) == Split::Validation)
         .collect();
     let test_n = samples.len() - train_set.len() - val_set.len();
+    debug_assert!(!args.no_test_split || test_n == 0);
     if train_set.is_empty() {
         return Err(bad(format!(
             "{} samples, none in the training split (60 % by frame-name hash); add more frames",
@@ -414,10 +423,15 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         )));
     }
     let mut notes = format!(
-        "split by frame-name hash: {} train / {} validation / {} test frames",
+        "split by frame-name hash: {} train / {} validation / {} test frames{}",
         train_set.len(),
         val_set.len(),
-        test_n
+        test_n,
+        if args.no_test_split {
+            " (--no-test-split: the test frames are kept elsewhere)"
+        } else {
+            ""
+        }
     );
     if val_set.is_empty() {
         eprintln!(
