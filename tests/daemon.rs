@@ -1124,10 +1124,17 @@ fn a_stop_signal_during_startup_ends_it_cleanly() {
 }
 
 /// SIGHUP (a closed terminal or ssh session) and SIGINT stop the daemon as SIGTERM does: its
-/// last messages flagged STOPPING, exit 0; SIGHUP at its default ended it at once.
+/// last messages flagged STOPPING, exit 0; SIGHUP at its default ended it at once. Signals
+/// close together (a closed terminal sends SIGHUP twice; TERM, INT and HUP at once) are one
+/// stop: they used to end it with 130 and no STOPPING message.
 #[test]
 fn sighup_and_sigint_stop_the_daemon_cleanly_with_its_stopping_message() {
-    for (name, sig) in [("hup", libc::SIGHUP), ("int", libc::SIGINT)] {
+    for (name, sigs) in [
+        ("hup", &[libc::SIGHUP][..]),
+        ("int", &[libc::SIGINT]),
+        ("hup2", &[libc::SIGHUP, libc::SIGHUP]),
+        ("all3", &[libc::SIGTERM, libc::SIGINT, libc::SIGHUP]),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let (cfg, prefix) = front_camera_config(dir.path(), name);
         let collector = Collector::start(&prefix, &[("front", 0.0)]);
@@ -1138,7 +1145,9 @@ fn sighup_and_sigint_stop_the_daemon_cleanly_with_its_stopping_message() {
             &daemon,
             |fs, _| fs.iter().any(|f| f.camera_mask == 1),
         );
-        daemon.signal(sig);
+        for &sig in sigs {
+            daemon.signal(sig);
+        }
         let status = daemon.wait(Duration::from_secs(20));
         assert_eq!(status.code(), Some(0), "{name}: log:\n{}", daemon.log());
         collector.wait_until(

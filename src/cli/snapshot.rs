@@ -13,7 +13,8 @@
 //! with an error; what was saved is said either way.
 //!
 //! It polls every [`POLL`] (grassd publishes no wake-up events); SIGINT and SIGTERM stop it
-//! after the frame being written, with the summary printed (a second signal at once).
+//! after the frame being written, with the summary printed (a further signal a second or more
+//! later ends it at once).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
