@@ -109,7 +109,10 @@ mod tests {
         std::thread::sleep(Duration::from_millis(20));
         // The first time is kept: a signal now is 20 ms into the same stop, not a new one.
         let later = s.begin_stop();
-        assert!(later >= 20_000_000 && later < ESCALATE_AFTER.as_nanos() as u64, "{later}");
+        assert!(
+            later >= 20_000_000 && later < ESCALATE_AFTER.as_nanos() as u64,
+            "{later}"
+        );
         let clone = s.clone();
         assert!(clone.begin_stop() >= later);
     }

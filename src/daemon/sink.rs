@@ -364,11 +364,14 @@ impl DaemonSink {
         // camera (all UNKNOWN, STALE) it is the newest capture of any camera, for the record.
         let (mut cap_mono, mut cap_real) = (u64::MAX, 0u64);
         let (mut any_mono, mut any_real) = (0u64, 0u64);
+        // The last message holds no camera: nothing will update it, so no bin in it may read
+        // as seen (it carried the latest fused bins, which `listen` showed as free range).
+        let stopping = extra & flags::STOPPING != 0;
         for (i, c) in self.cams.iter().enumerate() {
             if c.capture_mono > any_mono {
                 (any_mono, any_real) = (c.capture_mono, c.capture_real);
             }
-            if c.fresh {
+            if c.fresh && !stopping {
                 refs[i] = Some(&c.scan);
                 mask |= 1 << i;
                 fresh += 1;
@@ -962,6 +965,25 @@ mod tests {
         stats[0].add_reconnect();
         assert!(sink.publish_freespace(monotonic_ns(), 0));
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+    }
+
+    #[test]
+    fn the_last_freespace_holds_no_camera_and_no_seen_bin() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("last");
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
+        // Stopped with the camera still fresh: the last message must not carry its bins.
+        sink.control.announce_stopping(|| {});
+        sink.tick(monotonic_ns());
+        let (fl, kind, _) = latest_freespace(&mut subs);
+        assert_eq!(
+            fl & (flags::STOPPING | flags::STALE),
+            flags::STOPPING | flags::STALE
+        );
+        assert_eq!(kind, bin_kind::UNKNOWN);
     }
 
     #[test]

@@ -119,7 +119,8 @@ pub mod flags {
     /// At least one source camera is down or late: its frame is older than its timeout, or it
     /// has not delivered (see [`super::Header::camera_mask`] for the ones that contributed).
     pub const CAMERA_DOWN: u32 = 1 << 2;
-    /// The daemon is shutting down; this is its last message on this service.
+    /// The daemon is shutting down; this is its last message on this service. A last mask
+    /// has every cell "not grass", a last freespace no camera and every bin UNKNOWN.
     pub const STOPPING: u32 = 1 << 3;
 }
 
