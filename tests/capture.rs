@@ -350,7 +350,12 @@ fn a_backend_that_panics_leaves_its_camera_down_and_reopened_not_dead_and_up() {
             "buggy",
             w,
             h,
-            replay(raw, 200.0, 1000, vec![at(5, FaultKind::Panic {})]),
+            replay(
+                raw,
+                200.0,
+                1000,
+                vec![at(5, FaultKind::Panic { reopen: true })],
+            ),
         )],
         workers: 1,
         queue_depth: 4,

@@ -188,6 +188,12 @@ pub trait FrameSource: Send {
     ) -> Result<Option<FrameMeta>, CaptureError>;
     /// Stops streaming and releases the device. Must be safe to call more than once.
     fn stop(&mut self) -> Result<(), CaptureError>;
+    /// Whether the source stays usable after a panic in one of its calls (then it is stopped
+    /// and started again, keeping its state); otherwise the capture thread opens it anew,
+    /// since a driver binding may be in any state after a panic. Default: no.
+    fn survives_panic(&self) -> bool {
+        false
+    }
 }
 
 /// A capture failure, always naming the camera.

@@ -816,9 +816,12 @@ impl Capture {
             self.stats.set_state(CameraState::Down);
             let what = crate::dispose_of_panic(payload);
             error!(panics, panic = %what, "capture panicked (a backend bug): camera down, reopening");
-            // Reopened from scratch: the driver object may be in any state after the panic.
+            // Reopened from scratch: the driver object may be in any state after the panic
+            // (a replay source keeps its place and its faults, each of which fires once).
             self.stop_source_caught();
-            self.source = None;
+            if !self.source.as_ref().is_some_and(|s| s.survives_panic()) {
+                self.source = None;
+            }
             let _ = self
                 .free_tx
                 .try_send(FrameBuf::new(self.spec.width, self.spec.height));

@@ -39,7 +39,9 @@
 //! - `backlog { frames }`: `frames` frames waited in the "driver queue" behind the next one:
 //!   the source skips them and delivers the newest, reporting them as superseded, as the
 //!   hardware backends do when their capture thread falls behind;
-//! - `panic`: `next_frame` panics, as a backend bug would (the pipeline must contain it).
+//! - `panic { reopen }`: `next_frame` panics, as a backend bug would (the pipeline must contain
+//!   it); the source goes on from the same frame, or with `reopen = true` is opened anew and
+//!   starts over, panicking there again.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -144,7 +146,14 @@ pub enum FaultKind {
     Backlog {
         frames: u32,
     },
-    Panic {},
+    /// `next_frame` panics. The source keeps its place and faults (each fires once), unless
+    /// `reopen`: then the capture thread opens it anew from its config, as it does a hardware
+    /// backend after a panic, and it starts over from its first frame with its faults armed
+    /// again (the panic comes back at the same frame: a backend that panics for good).
+    Panic {
+        #[serde(default)]
+        reopen: bool,
+    },
 }
 
 /// A replay camera (see the module docs).
@@ -170,6 +179,8 @@ pub struct ReplaySource {
     /// Frames a `backlog` fault skipped, reported with the next frame or error emitted (the
     /// pacing wait in between may time out first).
     pending_superseded: u32,
+    /// The last injected panic asked to be reopened from the config.
+    reopen_after_panic: bool,
 }
 
 struct Frame {
@@ -332,6 +343,7 @@ impl ReplaySource {
             stall_until: None,
             down_until: None,
             burst_left: 0,
+            reopen_after_panic: false,
             pending_superseded: 0,
         })
     }
@@ -531,7 +543,8 @@ impl FrameSource for ReplaySource {
                 self.base_index += skip;
                 self.pending_superseded += skip as u32;
             }
-            Some(FaultKind::Panic {}) => {
+            Some(FaultKind::Panic { reopen }) => {
+                self.reopen_after_panic = reopen;
                 panic!(
                     "injected panic in camera {} at frame {}",
                     self.camera, self.index
@@ -542,6 +555,12 @@ impl FrameSource for ReplaySource {
         }
         if self.burst_left > 0 {
             self.burst_left -= 1;
+            if self.burst_left == 0 {
+                // The pace resumes from the burst's last frame: the schedule counted the
+                // burst's frames as due, which left a stall of as many periods after it.
+                self.base = Instant::now();
+                self.base_index = self.index;
+            }
         } else if let Some(p) = self.period {
             let due = self.base
                 + Duration::from_nanos(
@@ -572,6 +591,13 @@ impl FrameSource for ReplaySource {
     fn stop(&mut self) -> Result<(), CaptureError> {
         self.streaming = false;
         Ok(())
+    }
+
+    /// Its only panic is the injected one, raised before any state but the fault's own mark
+    /// changes: reopened from its config it would start over and panic again at the same
+    /// frame, for ever (`--once` never ended).
+    fn survives_panic(&self) -> bool {
+        !self.reopen_after_panic
     }
 }
 
@@ -698,6 +724,70 @@ mod tests {
         s.start().unwrap();
         let mut b = FrameBuf::new(4, 2);
         for i in 0..3u8 {
+            s.next_frame(Duration::from_secs(1), &mut b)
+                .unwrap()
+                .unwrap();
+            assert!(b.data.iter().all(|&v| v == i));
+        }
+        let e = s.next_frame(Duration::from_millis(1), &mut b).unwrap_err();
+        assert!(matches!(e.kind, CaptureErrorKind::EndOfStream));
+    }
+
+    #[test]
+    fn a_burst_is_followed_by_the_next_frame_one_period_later_not_by_a_stall() {
+        let f = raw_file(4, 2, 3);
+        let mut cfg = cfg_raw(f.path());
+        cfg.fps = Some(20.0);
+        cfg.faults = vec![Fault {
+            at_frame: Some(2),
+            at_ms: None,
+            kind: FaultKind::Burst { count: 20 },
+        }];
+        let mut s = ReplaySource::open("c", 4, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(4, 2);
+        let mut next = || {
+            s.next_frame(Duration::from_secs(5), &mut b)
+                .unwrap()
+                .unwrap();
+            Instant::now()
+        };
+        // Frames 0 and 1 paced, 2..=21 the burst.
+        for _ in 0..21 {
+            next();
+        }
+        // The burst's 20 frames were counted due at 50 ms each: the frame after them came
+        // 20 periods (1 s) later before. One period now (with room for a loaded host).
+        let last_of_burst = next();
+        let gap = next() - last_of_burst;
+        assert!(gap < Duration::from_millis(500), "{gap:?}");
+    }
+
+    #[test]
+    fn an_injected_panic_fires_once_and_the_source_goes_on_from_that_frame() {
+        let f = raw_file(4, 2, 3);
+        let mut cfg = cfg_raw(f.path());
+        cfg.looping = false;
+        cfg.faults = vec![Fault {
+            at_frame: Some(1),
+            at_ms: None,
+            kind: FaultKind::Panic { reopen: false },
+        }];
+        let mut s = ReplaySource::open("c", 4, 2, &cfg).unwrap();
+        s.start().unwrap();
+        let mut b = FrameBuf::new(4, 2);
+        s.next_frame(Duration::from_secs(1), &mut b)
+            .unwrap()
+            .unwrap();
+        let panicked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let _ = s.next_frame(Duration::from_secs(1), &mut b);
+        }));
+        assert!(panicked.is_err());
+        // What the capture thread then does: stop and start the same source.
+        assert!(s.survives_panic());
+        s.stop().unwrap();
+        s.start().unwrap();
+        for i in 1..3u8 {
             s.next_frame(Duration::from_secs(1), &mut b)
                 .unwrap()
                 .unwrap();
