@@ -11,7 +11,8 @@
 //! - **The freshest frame wins.** A camera's queue holds at most `queue_depth` frames. When it is
 //!   full, the capture thread itself takes the *oldest* waiting frame back out (it holds a
 //!   receiver of its own queue), counts it `queue_full` and reuses its buffer. Latency stays
-//!   bounded by the queue depth, however slow the workers are.
+//!   bounded by the queue depth, however slow the workers are. The exception is an unpaced
+//!   replay (a file read as fast as the pipeline takes it, not a camera): it waits for room.
 //! - **Workers serve every camera without a `Select`.** Each queued frame is announced by a
 //!   camera-index token on one shared bounded channel whose capacity is the sum of the queue
 //!   depths. A worker takes a token, then that camera's oldest frame, or, when a drop already
@@ -38,7 +39,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Select, Sender, TrySendError};
+use crossbeam_channel::{
+    bounded, Receiver, RecvTimeoutError, Select, SendTimeoutError, Sender, TrySendError,
+};
 use tracing::{debug, error, info, info_span, trace, warn};
 
 use super::stats::{CameraState, CameraStats, DropReason, StatsSnapshot};
@@ -515,6 +518,8 @@ where
                 free_rx: free_rx[i].clone(),
                 token_tx: token_tx.clone(),
                 backoff: Backoff::new(cfg.reopen_backoff_initial, cfg.reopen_backoff_max),
+                waits_for_room: matches!(&spec.source, SourceConfig::Replay(r)
+                    if r.fps.is_none_or(|f| f == 0.0)),
             };
             let h = spawn(format!("cap-{}", spec.id), move || c.run());
             match h {
@@ -740,6 +745,10 @@ struct Capture {
     free_rx: Receiver<FrameBuf>,
     token_tx: Sender<usize>,
     backoff: Backoff,
+    /// An unpaced replay (a file read as fast as the pipeline takes it, not a camera): it waits
+    /// for a free buffer and queue room instead of dropping its oldest frame, so `--once`
+    /// sees every frame.
+    waits_for_room: bool,
 }
 
 /// How long a source must stream before its loss counts as new (the reopen backoff starts
@@ -1027,6 +1036,9 @@ impl Capture {
         if let Ok(b) = self.free_rx.try_recv() {
             return Some(b);
         }
+        if self.waits_for_room {
+            return self.free_rx.recv_timeout(POLL).ok();
+        }
         if let Ok(old) = self.frame_rx.try_recv() {
             self.stats.add_dropped(DropReason::QueueFull);
             return Some(old);
@@ -1034,8 +1046,28 @@ impl Capture {
         self.free_rx.recv_timeout(self.spec.timeout.min(POLL)).ok()
     }
 
-    /// Queues a frame; when the queue is full, the oldest waiting frame is dropped.
+    /// Queues a frame; when the queue is full, the oldest waiting frame is dropped (an unpaced
+    /// replay waits for room instead; stopped meanwhile, its frame is dropped `shutdown`).
     fn send(&self, mut buf: FrameBuf) {
+        if self.waits_for_room {
+            loop {
+                match self.frame_tx.send_timeout(buf, POLL) {
+                    Ok(()) => {
+                        let _ = self.token_tx.try_send(self.index);
+                        return;
+                    }
+                    Err(SendTimeoutError::Timeout(b)) if self.stopping() => {
+                        self.stats.add_dropped(DropReason::Shutdown);
+                        let _ = self.free_tx.try_send(b);
+                        return;
+                    }
+                    Err(SendTimeoutError::Timeout(b)) => buf = b,
+                    Err(SendTimeoutError::Disconnected(_)) => {
+                        unreachable!("the capture thread holds a receiver of its own queue")
+                    }
+                }
+            }
+        }
         loop {
             match self.frame_tx.try_send(buf) {
                 Ok(()) => {
@@ -1412,6 +1444,45 @@ mod tests {
     /// skip happens in one call and the frame comes in a later one, so the count must carry.
     /// And with the newest frame damaged (paced, so the skip and the damaged frame come in
     /// different calls): the skipped ones are counted with the error.
+    /// [`Sum`], 2 ms a frame.
+    struct SlowSum;
+    impl FrameProcessor for SlowSum {
+        type Output = u64;
+        type Error = std::convert::Infallible;
+        fn new_output(&self, _camera: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), Self::Error> {
+            std::thread::sleep(Duration::from_millis(2));
+            Sum.process(c, f, out)
+        }
+    }
+
+    #[test]
+    fn an_unpaced_replay_waits_for_the_workers_instead_of_dropping_frames() {
+        let f = raw(8, 4, 30);
+        let src = SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            ..Default::default()
+        });
+        let cfg = PipelineConfig {
+            cameras: vec![CameraSpec::new("file", 8, 4, src)],
+            workers: 1,
+            queue_depth: 1,
+            ..Default::default()
+        };
+        let p = Pipeline::start(cfg, |_| SlowSum, Collect::default()).unwrap();
+        let stats = p.stats();
+        wait_for(|| stats[0].state() == CameraState::Ended && stats[0].accounted());
+        let r = p.stop(Duration::from_secs(5));
+        let s = &r.stats[0];
+        // A file read as fast as the pipeline takes it: every frame, none dropped queue_full.
+        assert_eq!((s.captured, s.published), (30, 30), "{s}");
+        let seqs: Vec<u64> = r.sink.unwrap().got.iter().map(|g| g.1).collect();
+        assert_eq!(seqs, (0..30).collect::<Vec<u64>>());
+    }
+
     #[test]
     fn frames_skipped_in_the_driver_queue_are_numbered_and_counted_superseded() {
         for (fps, corrupt_newest) in [(None, false), (Some(4.0), false), (Some(4.0), true)] {
