@@ -102,6 +102,9 @@ pub enum Delivery {
     /// Older than the camera's timeout on arrival, so published only as a STALE mask with no
     /// grass: counted `stale`.
     Stale,
+    /// Refused because the sink has said its last word (STOPPING): counted `shutdown`, as
+    /// the frames the stop leaves in flight are.
+    AfterStop,
 }
 
 /// Receives results on the delivery thread, in capture order per camera.
@@ -1259,6 +1262,7 @@ fn deliver_loop<S: ResultSink>(
                         Delivery::Published => s.add_published(),
                         Delivery::NotPublished => s.add_dropped(DropReason::NotPublished),
                         Delivery::Stale => s.add_dropped(DropReason::Stale),
+                        Delivery::AfterStop => s.add_dropped(DropReason::Shutdown),
                     }
                 }
                 let _ = out_tx[camera].try_send(out);

@@ -35,7 +35,8 @@ pub enum DropReason {
     /// Its result arrived older than the camera's timeout (an overloaded machine): the sink
     /// published it as a STALE mask with no grass, never as free space.
     Stale,
-    /// Still in flight when the pipeline stopped.
+    /// Still in flight when the pipeline stopped, or delivered after the sink's last (STOPPING)
+    /// message.
     Shutdown,
     /// Waited in the driver's queue behind a newer frame of the same camera (the capture
     /// thread fell behind): the source skipped to the newest and reported the older ones.

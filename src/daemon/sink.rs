@@ -566,7 +566,10 @@ impl ResultSink for DaemonSink {
     }
 
     fn deliver(&mut self, camera: usize, meta: &FrameMeta, out: &FrameResult) -> Delivery {
-        if self.stopped || camera >= self.cams.len() {
+        if self.stopped {
+            return Delivery::AfterStop;
+        }
+        if camera >= self.cams.len() {
             return Delivery::NotPublished;
         }
         let t0 = monotonic_ns();
@@ -984,6 +987,12 @@ mod tests {
             flags::STOPPING | flags::STALE
         );
         assert_eq!(kind, bin_kind::UNKNOWN);
+        // A result that reaches the sink after it is counted with the stop's, not as a
+        // publish failure.
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::AfterStop
+        );
     }
 
     #[test]
