@@ -258,8 +258,11 @@ fn several_replay_cameras_with_stalls_disconnects_and_corrupt_frames_account_for
     assert_eq!(left.dropped(DropReason::Corrupt), 1);
     assert_eq!(left.dropped(DropReason::WrongSize), 1);
     assert_eq!(right.captured, 300);
-    // The unpaced camera outruns two workers: its oldest frames make room for the freshest.
-    assert!(right.dropped(DropReason::QueueFull) > 0, "{right}");
+    // The unpaced camera (a file, not a camera) waits for the two workers: none of its frames
+    // is dropped for want of room, each is processed (a result finishing behind the next one
+    // is still dropped `late`).
+    assert_eq!(right.dropped(DropReason::QueueFull), 0, "{right}");
+    assert_eq!(right.processed, 300, "{right}");
     // Camera 0 was seen Down by the sink, and came back Up.
     let st = &log.states[&0];
     let down = st

@@ -909,6 +909,14 @@ impl Capture {
                     None => continue,
                 },
             };
+            // An unpaced replay takes its next frame only once the queue has room for it, so
+            // the frame does not age (and go stale) waiting to be queued. Only this thread
+            // queues this camera's frames, so the room stays.
+            if self.waits_for_room && self.frame_tx.is_full() {
+                std::thread::sleep(Duration::from_millis(1));
+                spare = Some(buf);
+                continue;
+            }
             let r = match self.source.as_mut() {
                 Some(source) => source.next_frame(self.spec.timeout, &mut buf),
                 None => {
@@ -1441,13 +1449,6 @@ mod tests {
         assert!(sink.ticks > 0);
     }
 
-    /// Frames a source skipped in its driver queue (replay's `backlog` fault, as the FireWire
-    /// and GigE backends do when the capture thread falls behind) are captured, numbered and
-    /// dropped `superseded`: the delivered frame keeps the sequence of its own position.
-    /// Unpaced, and paced at 4 fps, slower than the 100 ms a `next_frame` call waits: the
-    /// skip happens in one call and the frame comes in a later one, so the count must carry.
-    /// And with the newest frame damaged (paced, so the skip and the damaged frame come in
-    /// different calls): the skipped ones are counted with the error.
     /// [`Sum`], 2 ms a frame.
     struct SlowSum;
     impl FrameProcessor for SlowSum {
@@ -1487,6 +1488,13 @@ mod tests {
         assert_eq!(seqs, (0..30).collect::<Vec<u64>>());
     }
 
+    /// Frames a source skipped in its driver queue (replay's `backlog` fault, as the FireWire
+    /// and GigE backends do when the capture thread falls behind) are captured, numbered and
+    /// dropped `superseded`: the delivered frame keeps the sequence of its own position.
+    /// Unpaced, and paced at 4 fps, slower than the 100 ms a `next_frame` call waits: the
+    /// skip happens in one call and the frame comes in a later one, so the count must carry.
+    /// And with the newest frame damaged (paced, so the skip and the damaged frame come in
+    /// different calls): the skipped ones are counted with the error.
     #[test]
     fn frames_skipped_in_the_driver_queue_are_numbered_and_counted_superseded() {
         for (fps, corrupt_newest) in [(None, false), (Some(4.0), false), (Some(4.0), true)] {
