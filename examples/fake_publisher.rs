@@ -48,7 +48,9 @@ struct Args {
     /// How long before publishing the freespace was captured, in ms (a daemon that is behind).
     #[arg(long, default_value_t = 3)]
     freespace_age_ms: u64,
-    /// Flag the last freespace (of --count) STOPPING, as the daemon's last message is.
+    /// Flag the last freespace (of --count) STOPPING, as the daemon's last message is. It keeps
+    /// its camera and free bins, where the daemon's has none (every bin UNKNOWN): worse on
+    /// purpose, so a subscriber is tested to key on the flag, not on the bins.
     #[arg(long)]
     stop_flagged: bool,
 }

@@ -334,6 +334,10 @@ fn train_with_no_test_split_learns_from_the_frames_the_hash_would_hold_out() {
     );
     assert_eq!(n(&all, "validation"), n(&held, "validation"));
     assert!(notes.contains("--no-test-split"), "{notes}");
+    // eval warns that such a model's test split is not held out.
+    let model = dir.path().join("m.json");
+    let err = stderr(&grassd(&["eval", "--data", s(&data), "--model", s(&model)]));
+    assert!(err.contains("was trained with --no-test-split"), "{err}");
 }
 
 #[test]

@@ -612,6 +612,12 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         )));
     }
     let (model, model_name) = load_model(args.model.as_deref())?;
+    if args.split != "all" && model.provenance.notes.contains("--no-test-split") {
+        eprintln!(
+            "warning: {model_name} was trained with --no-test-split, on every frame of its training folder: its {} split there is not held out (score it with --split all on a folder of frames it was not trained on)",
+            args.split
+        );
+    }
     let samples: Vec<Sample> = discover(&args.data)?
         .into_iter()
         .filter(|s| in_split(&s.name, &args.split))

@@ -432,6 +432,9 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     }
 
     // ---- shutdown ladder ----
+    // The stop begins now whatever ended the loop: a signal a second or more later ends a
+    // ladder that hangs (exit 130).
+    shutdown.request();
     let stop_at = Instant::now();
     let (window_t0, cpu_t0) = window_start.unwrap_or((stop_at, cpu_time()));
     let window = stop_at.saturating_duration_since(window_t0);

@@ -31,7 +31,8 @@
 //! - Shutdown: once [`SinkControl::stop_requested`] is set, the next tick publishes a last
 //!   freespace and a last mask per camera flagged `STOPPING` (masks all "not grass"), sets
 //!   [`SinkControl::stopping_published`], and publishes nothing afterwards (results delivered
-//!   later are refused and counted by the pipeline as not published).
+//!   later are refused and counted by the pipeline as `shutdown`, with the frames the stop
+//!   leaves in flight).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
