@@ -982,6 +982,7 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
     // Never the production prefix, should a refusal regress and a daemon start.
     let config = path.display().to_string();
     let prefix = format!("gt-refuse-{}", std::process::id());
+    let under_a_file = format!("{config}/pictures");
     for (mut args, flag) in [
         (
             vec!["run", "--config", &config, "--duration", "1e30"],
@@ -1043,6 +1044,12 @@ fn run_listen_and_bench_refuse_durations_and_sizes_they_cannot_hold_with_exit_2(
         ),
         (vec!["listen", "--prefix", ""], "--prefix"),
         (vec!["run", "--config", &config, "--out", &config], "--out"),
+        // A folder that cannot be made: refused before the run, not after it.
+        (
+            vec!["run", "--config", &config, "--out", &under_a_file],
+            "--out",
+        ),
+        (vec!["bench", "pipeline", "--warmup", "nan"], "--warmup"),
         (
             vec!["listen", "--prefix", "grassd-never", "--timeout-ms", "0"],
             "--timeout-ms",

@@ -144,6 +144,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
+    // ... and one that cannot be made (a parent that is a file, no permission) too.
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out).map_err(|e| {
+            crate::cli::BadInput(format!(
+                "--out {}: cannot create the folder: {e}",
+                out.display()
+            ))
+        })?;
+    }
     let status_every = match args.status_every {
         Some(0.0) => None,
         // Below a tenth of a second the status lines would flood the journal.
