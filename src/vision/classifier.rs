@@ -1113,6 +1113,18 @@ impl BlockClassifier {
                     "classifier.standardizer.features: index {f} >= {NUM_FEATURES}"
                 ));
             }
+            // Training lists each feature once; a repeat is a hand-edited or corrupt file
+            // whose columns no longer mean what the weights were fitted to.
+            if let Some((at, f)) = st
+                .features
+                .iter()
+                .enumerate()
+                .find(|&(i, f)| st.features[..i].contains(f))
+            {
+                return Err(format!(
+                    "classifier.standardizer.features[{at}]: feature {f} is listed twice"
+                ));
+            }
             if st.mean.iter().chain(&st.inv_std).any(|v| !v.is_finite()) {
                 return Err("classifier.standardizer has a non-finite value".to_owned());
             }
@@ -2108,6 +2120,27 @@ mod tests {
         assert!(err.contains("classifier.features.coarse_patch"), "{err}");
         bc.features.coarse_patch = true;
         bc.validate().unwrap();
+    }
+
+    #[test]
+    fn a_feature_listed_twice_in_the_standardizer_is_refused_at_its_index() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("fixtures/models/default.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let mut bc: BlockClassifier = serde_json::from_value(v["classifier"].clone()).unwrap();
+        bc.validate().unwrap();
+        let Classifier::Trees(t) = &mut bc.classifier else {
+            panic!("the default is trees")
+        };
+        let first = t.standardizer.features[0];
+        t.standardizer.features[3] = first;
+        let err = bc.validate().unwrap_err();
+        assert!(
+            err.contains(&format!(
+                "classifier.standardizer.features[3]: feature {first} is listed twice"
+            )),
+            "{err}"
+        );
     }
 
     #[test]
