@@ -325,6 +325,20 @@ fn grassd_eval_compares_classifiers_side_by_side_with_auc_in_the_json_and_a_curv
     );
     assert!(out.contains("obstR@.95"), "{out}");
     for c in list {
+        // A learned classifier carries the grass recall its threshold was chosen for, and eval
+        // says so exactly when these frames put it more than 1.5 points off.
+        let name = c["name"].as_str().unwrap();
+        let said = out.contains(&format!("note: {name} keeps"));
+        if c["learned"].as_bool().unwrap() {
+            assert_eq!(c["target_grass_recall"].as_f64(), Some(0.95), "{c}");
+            let aimed = c["effective_target"].as_f64().unwrap();
+            assert!(aimed >= 0.95, "{c}");
+            let off = (c["grass_recall"].as_f64().unwrap() - aimed).abs() > 0.015;
+            assert_eq!(said, off, "{name}: {out}");
+        } else {
+            assert!(c["target_grass_recall"].is_null() && c["effective_target"].is_null());
+            assert!(!said, "{out}");
+        }
         let auc = c["auc"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&auc));
         let curve = c["curve"].as_array().unwrap();

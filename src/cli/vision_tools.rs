@@ -1054,6 +1054,15 @@ mod learned {
     }
 
     impl Entry {
+        /// The learned classifier's stored operating point (none for the thesis vote, whose
+        /// threshold is a vote share).
+        fn operating_point(&self) -> Option<&op::OperatingPoint> {
+            match (&self.model.classifier, self.learned) {
+                (Some(c), true) => Some(&c.operating_point),
+                _ => None,
+            }
+        }
+
         fn threshold(&self) -> f32 {
             match (&self.model.classifier, self.learned) {
                 (Some(c), true) => c.threshold(),
@@ -1062,6 +1071,30 @@ mod learned {
                 _ => next_up(self.model.vote_threshold as f32),
             }
         }
+    }
+
+    /// How far a stored threshold's grass recall on the scored frames may sit from the target
+    /// it was chosen for before `eval` says so: 1.5 points, a little more than twice the
+    /// standard error of ycor-dev's 26 grouped test frames (0.6-0.8 points, by frames and by
+    /// groups of neighbours). Beyond it the operating point did not carry over to these frames.
+    const OFF_TARGET: f64 = 0.015;
+
+    /// A note when `grass_recall`, reached at the stored threshold, is off the grass recall
+    /// `target` it was aimed at by more than [`OFF_TARGET`]; which side matters: above it,
+    /// more obstacle blocks pass as grass than the target means.
+    pub(super) fn off_target(name: &str, grass_recall: f64, target: f64) -> Option<String> {
+        let side = if grass_recall > target + OFF_TARGET {
+            "so more obstacle blocks pass as grass than the target means"
+        } else if grass_recall < target - OFF_TARGET {
+            "so more grass is called obstacle than the target means"
+        } else {
+            return None;
+        };
+        Some(format!(
+            "note: {name} keeps {:.1} % of these frames' grass at its stored threshold, which was chosen to keep {:.1} %, {side}; `grassd calibrate --model M --data DIR --out M2` re-chooses it on labelled frames of this camera (score the result on other frames)",
+            100.0 * grass_recall,
+            100.0 * target
+        ))
     }
 
     fn next_up(x: f32) -> f32 {
@@ -1231,6 +1264,14 @@ mod learned {
             println!(
                 "(obstR@.95: obstacle recall at the highest threshold that keeps 95 % of these grass blocks, from the scores, before any post-filter; \"-\" where none does; the JSON has 0.95, 0.96 and 0.97 with the grass recall reached)"
             );
+            for (e, m, ..) in self.rows() {
+                // The grass recall the threshold was aimed at: the target, plus calibrate's
+                // small-sample margin where it added one.
+                let aimed = e.operating_point().map(|p| p.effective_target);
+                if let Some(note) = aimed.and_then(|t| off_target(&e.name, m.grass_recall, t)) {
+                    println!("{note}");
+                }
+            }
         }
 
         /// Grass recalls `eval` reads each classifier's obstacle recall at (JSON `at_grass_recall`).
@@ -1276,6 +1317,8 @@ mod learned {
                         "obstacle_recall": m.obstacle_recall, "balanced_accuracy": m.balanced_accuracy,
                         "grass_iou": m.grass_iou, "tp": m.tp, "fn": m.fn_, "fp": m.fp, "tn": m.tn,
                         "auc": auc, "at_grass_recall": at, "curve": curve,
+                        "target_grass_recall": e.operating_point().map(|p| p.target_grass_recall),
+                        "effective_target": e.operating_point().map(|p| p.effective_target),
                     })
                 })
                 .collect();
@@ -1793,6 +1836,28 @@ mod learned {
     mod tests {
         use super::*;
         use crate::vision::classifier::BlockSet;
+
+        #[test]
+        fn eval_says_when_a_stored_threshold_lands_off_its_target_and_on_which_side() {
+            // Within 1.5 points either way: nothing to say.
+            assert_eq!(off_target("trees", 0.950, 0.95), None);
+            assert_eq!(off_target("trees", 0.964, 0.95), None);
+            assert_eq!(off_target("trees", 0.936, 0.95), None);
+            // The default on the 26 grouped test frames: 97.8 % for 95 %.
+            let above = off_target("trees + network (m.json)", 0.978, 0.95).unwrap();
+            assert!(
+                above.contains("trees + network (m.json) keeps 97.8 %")
+                    && above.contains("chosen to keep 95.0 %")
+                    && above.contains("more obstacle blocks pass as grass")
+                    && above.contains("grassd calibrate"),
+                "{above}"
+            );
+            let below = off_target("trees", 0.90, 0.95).unwrap();
+            assert!(
+                below.contains("keeps 90.0 %") && below.contains("more grass is called obstacle"),
+                "{below}"
+            );
+        }
         use crate::vision::features::FEATURE_NAMES;
 
         /// A feature row: 0.5 everywhere but `chroma_g`.
