@@ -468,6 +468,36 @@ fn an_unreadable_model_names_the_model_key_and_the_file() {
 /// A camera's own `model` (relative to the config, like the top-level one) is loaded for that
 /// camera alone and printed with it; the others keep the config's model.
 #[test]
+fn check_config_prints_the_fail_safe_camera_timeout_beside_each_cameras_own() {
+    // front keeps its own 100 ms; rear takes [fail-safe] camera-timeout-ms.
+    let rear = good()
+        .split_once("[[camera]]")
+        .unwrap()
+        .1
+        .replace("id = \"front\"\ntimeout-ms = 100", "id = \"rear\"");
+    let text = format!(
+        "{}\n[fail-safe]\ncamera-timeout-ms = 250\n\n[[camera]]{rear}",
+        good()
+    );
+    let cfg = parse(&text).unwrap();
+    let described = cfg.describe();
+    let fail_safe = &described[described.find("[fail-safe]").unwrap()..];
+    assert!(
+        fail_safe.starts_with("[fail-safe]\ncamera-timeout-ms = 250"),
+        "{described}"
+    );
+    let timeouts: Vec<&str> = described
+        .lines()
+        .filter(|l| l.starts_with("timeout-ms = "))
+        .collect();
+    assert_eq!(
+        timeouts,
+        ["timeout-ms = 100", "timeout-ms = 250"],
+        "{described}"
+    );
+}
+
+#[test]
 fn a_camera_may_name_a_model_of_its_own() {
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
     let second = good().split_once("[[camera]]").unwrap().1.replace(

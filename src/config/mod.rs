@@ -393,6 +393,8 @@ impl FreespaceConfig {
 /// Timeouts of the fail-safe behaviour.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FailSafeConfig {
+    /// `camera-timeout-ms`: each camera's timeout unless it sets its own.
+    pub camera_timeout: Duration,
     pub ready_timeout: Duration,
     pub reopen_backoff_initial: Duration,
     pub reopen_backoff_max: Duration,
@@ -694,7 +696,8 @@ impl Config {
         let _ = writeln!(s, "\n[fail-safe]");
         let _ = writeln!(
             s,
-            "ready-timeout-ms = {}\nreopen-backoff-initial-ms = {}\nreopen-backoff-max-ms = {}\nstats-interval-s = {}",
+            "camera-timeout-ms = {}  # each camera's timeout-ms unless it sets its own\nready-timeout-ms = {}\nreopen-backoff-initial-ms = {}\nreopen-backoff-max-ms = {}\nstats-interval-s = {}",
+            fs.camera_timeout.as_millis(),
             fs.ready_timeout.as_millis(),
             fs.reopen_backoff_initial.as_millis(),
             fs.reopen_backoff_max.as_millis(),
@@ -946,6 +949,7 @@ fn resolve(
         }
     };
     let fail_safe = FailSafeConfig {
+        camera_timeout: default_timeout,
         ready_timeout: ms(
             &fsr.ready_timeout_ms,
             DEFAULT_READY_TIMEOUT.as_millis() as u64,
