@@ -31,7 +31,8 @@ use crate::vision::{BlockGrid, Model, Segmentation, Segmenter};
 #[derive(Debug, clap::Args)]
 pub struct FreespaceArgs {
     /// grassd config whose cameras' calibrations (and `[freespace]` bins, and model unless
-    /// --model) define the rig, checked as `check-config` checks it; default: the reference
+    /// --model) define the rig, checked as `check-config` checks it but for the camera
+    /// sources, which are not opened (so any backend's rig renders); default: the reference
     /// rig of hw/rigs/six-dfk21af04.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,

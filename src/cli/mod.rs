@@ -50,7 +50,7 @@ pub enum Command {
     Listen(listen::ListenArgs),
     /// Save frames of a running daemon's cameras for labelling (needs `[publish] frames = true`).
     Snapshot(snapshot::SnapshotArgs),
-    /// Render the polar freespace of a replay run (or an image) as a top-down PNG.
+    /// Render the polar freespace of a rig's camera images (or a synthetic scene) as a top-down PNG.
     Freespace(freespace::FreespaceArgs),
     /// Benchmarks: `bench vision` (one core, per stage) and `bench pipeline` (real daemon path).
     #[command(subcommand)]
