@@ -566,30 +566,49 @@ impl BandScratch {
         if self.s_row_idx[slot] != y {
             let w = img.width;
             let row = &img.data[y * w * 3..(y + 1) * w * 3];
-            let dst = &mut self.s_rows[slot][1..w + 1];
-            // Four pixels per step from exact-size chunks: no bounds checks in the loop (the
-            // stride-3 layout defeats auto-vectorisation; this halves the scalar cost).
-            let mut d4 = dst.chunks_exact_mut(4);
-            let mut p4 = row.chunks_exact(12);
-            for (d, p) in (&mut d4).zip(&mut p4) {
-                d[0] = p[0] as i32 + p[1] as i32 + p[2] as i32;
-                d[1] = p[3] as i32 + p[4] as i32 + p[5] as i32;
-                d[2] = p[6] as i32 + p[7] as i32 + p[8] as i32;
-                d[3] = p[9] as i32 + p[10] as i32 + p[11] as i32;
-            }
-            for (d, p) in d4
-                .into_remainder()
-                .iter_mut()
-                .zip(p4.remainder().chunks_exact(3))
-            {
-                *d = p[0] as i32 + p[1] as i32 + p[2] as i32;
-            }
+            rgb_sums(row, &mut self.s_rows[slot][1..w + 1]);
             let dst = &mut self.s_rows[slot];
             dst[0] = dst[1];
             dst[w + 1] = dst[w];
             self.s_row_idx[slot] = y;
         }
         slot
+    }
+}
+
+with_avx2! {
+    /// `dst[i] = R + G + B` of pixel `i` of the RGB row `row` (as many pixels as both hold).
+    fn rgb_sums(row: &[u8], dst: &mut [i32]) = rgb_sums_simple else rgb_sums_plain;
+}
+
+/// The loop the compiler vectorises with AVX2 (as an interleaved load of stride 3).
+#[inline(always)]
+fn rgb_sums_simple(row: &[u8], dst: &mut [i32]) {
+    for (d, p) in dst.iter_mut().zip(row.chunks_exact(3)) {
+        *d = p[0] as i32 + p[1] as i32 + p[2] as i32;
+    }
+}
+
+/// Without AVX2: four pixels per step from exact-size chunks, no bounds checks in the loop
+/// (the stride-3 layout defeats SSE2 auto-vectorisation; this halves the scalar cost).
+fn rgb_sums_plain(row: &[u8], dst: &mut [i32]) {
+    // Both cut to the pixels they share, so that the two remainders below line up.
+    let n = dst.len().min(row.len() / 3);
+    let (row, dst) = (&row[..3 * n], &mut dst[..n]);
+    let mut d4 = dst.chunks_exact_mut(4);
+    let mut p4 = row.chunks_exact(12);
+    for (d, p) in (&mut d4).zip(&mut p4) {
+        d[0] = p[0] as i32 + p[1] as i32 + p[2] as i32;
+        d[1] = p[3] as i32 + p[4] as i32 + p[5] as i32;
+        d[2] = p[6] as i32 + p[7] as i32 + p[8] as i32;
+        d[3] = p[9] as i32 + p[10] as i32 + p[11] as i32;
+    }
+    for (d, p) in d4
+        .into_remainder()
+        .iter_mut()
+        .zip(p4.remainder().chunks_exact(3))
+    {
+        *d = p[0] as i32 + p[1] as i32 + p[2] as i32;
     }
 }
 
@@ -1213,6 +1232,31 @@ mod tests {
             .all(|f| f[FIRST_PATCH_FEATURE..].iter().all(|&v| v == 0.0)));
         assert_eq!(feature_name(FIRST_PATCH_FEATURE), "patch_0_0_r");
         assert_eq!(feature_name(2), "chroma_g");
+    }
+
+    proptest! {
+        #[test]
+        fn the_rgb_sum_row_kernels_agree_with_the_sum_of_each_pixel(
+            row in proptest::collection::vec(any::<u8>(), 0..200), spare in 0usize..9,
+        ) {
+            let pixels = row.len() / 3;
+            // As many sums as pixels, or more slots than pixels (left untouched).
+            let want: Vec<i32> = row
+                .chunks_exact(3)
+                .map(|p| p.iter().map(|&v| v as i32).sum())
+                .chain(std::iter::repeat_n(-1, spare))
+                .collect();
+            for kernel in [rgb_sums as fn(&[u8], &mut [i32]), rgb_sums_plain, rgb_sums_simple] {
+                let mut got = vec![-1; pixels + spare];
+                kernel(&row, &mut got);
+                prop_assert_eq!(&got, &want);
+            }
+            // A destination shorter than the row: only its slots are written.
+            let short = pixels / 2;
+            let mut got = vec![-1; short];
+            rgb_sums(&row, &mut got);
+            prop_assert_eq!(&got[..], &want[..short]);
+        }
     }
 
     proptest! {

@@ -85,6 +85,35 @@
 //!   order, which moves grass to ≈ 140–155°) is not recoverable from the text. Train a model
 //!   on your frames instead.
 
+/// Defines `$name` to run `$plain` compiled for AVX2 when the CPU has it (checked at runtime),
+/// else as built. For loops whose AVX2 build gives the same bits (no sum reordered: independent
+/// channels or lanes), so the plain function is the reference. Defined here, before the
+/// modules, so that every module of `vision` can use it.
+/// `= plain else other;` runs `other` where AVX2 is missing (a loop shaped for scalar code).
+macro_rules! with_avx2 {
+    (@without $plain:ident) => { $plain };
+    (@without $plain:ident $other:ident) => { $other };
+    ($($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? = $plain:ident $(else $other:ident)?;)*) => {$(
+        $(#[$meta])*
+        #[allow(unsafe_code)]
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    $plain($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2 (checked on the line above), the one
+                    // requirement of calling a function built with that target feature.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            with_avx2!(@without $plain $($other)?)($($arg),*)
+        }
+    )*};
+}
+
 pub mod bands;
 pub mod classifier;
 pub mod coarse;

@@ -496,30 +496,6 @@ pub fn cell_logits(
     }
 }
 
-/// Defines `$name` to run `$plain` compiled for AVX2 when the CPU has it (checked at runtime),
-/// else as built. The loops run over independent channels (no sum is reordered), so both give
-/// the same bits; the AVX2 build only does 8 channels per instruction.
-macro_rules! with_avx2 {
-    ($(fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? = $plain:ident;)*) => {$(
-        #[allow(unsafe_code)]
-        fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $plain($($arg),*)
-                }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2 (checked on the line above), the one
-                    // requirement of calling a function built with that target feature.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $plain($($arg),*)
-        }
-    )*};
-}
-
 with_avx2! {
     fn conv_stem(x: &Map, w: &[f32]) -> Map = conv_stem_plain;
     fn depthwise(x: &Map, w: &[f32], stride: usize, dilation: usize) -> Map = depthwise_plain;
