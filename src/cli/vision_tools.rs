@@ -1074,9 +1074,9 @@ mod learned {
     }
 
     /// How far a stored threshold's grass recall on the scored frames may sit from the target
-    /// it was chosen for before `eval` says so: 1.5 points, a little more than twice the
-    /// standard error of ycor-dev's 26 grouped test frames (0.6-0.8 points, by frames and by
-    /// groups of neighbours). Beyond it the operating point did not carry over to these frames.
+    /// it was chosen for before `eval` says so: 1.5 points, about twice the standard error of
+    /// ycor-dev's 26 grouped test frames (0.6-0.8 points, bootstrapped by frames and by groups
+    /// of neighbours). Beyond it the operating point did not carry over to these frames.
     const OFF_TARGET: f64 = 0.015;
 
     /// A note when `grass_recall`, reached at the stored threshold, is off the grass recall
