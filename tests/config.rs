@@ -615,18 +615,50 @@ fn check_config_prints_every_shipped_config_and_warns_where_real_cameras_get_the
         etc.path().join("model.json"),
     )
     .unwrap();
-    for (rel, path, warned) in [
-        ("systemd/grassd.toml", etc.path().join("grassd.toml"), false),
+    // The same with the model's threshold re-chosen by grassd calibrate (as its file says).
+    let calibrated = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root.join("systemd/grassd.toml"),
+        calibrated.path().join("grassd.toml"),
+    )
+    .unwrap();
+    let mut model: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root.join("fixtures/models/default.json")).unwrap(),
+    )
+    .unwrap();
+    model["classifier"]["operating_point"]["chosen_on"] =
+        "grassd calibrate on 10 frames (5000 blocks) of /var/lib/grassd/labelled".into();
+    std::fs::write(
+        calibrated.path().join("model.json"),
+        serde_json::to_string(&model).unwrap(),
+    )
+    .unwrap();
+    // (config, path, warned of the thesis method, warned of a training threshold)
+    for (rel, path, warned, uncalibrated) in [
+        (
+            "systemd/grassd.toml",
+            etc.path().join("grassd.toml"),
+            false,
+            true,
+        ),
+        (
+            "systemd/grassd.toml, calibrated model",
+            calibrated.path().join("grassd.toml"),
+            false,
+            false,
+        ),
         // the rig file names the thesis model for `grassd freespace`: as a daemon config, it
         // is warned about
         (
             "hw/rigs/six-dfk21af04.toml",
             root.join("hw/rigs/six-dfk21af04.toml"),
             true,
+            false,
         ),
         (
             "fixtures/configs/replay-two.toml",
             root.join("fixtures/configs/replay-two.toml"),
+            false,
             false,
         ),
     ] {
@@ -648,6 +680,12 @@ fn check_config_prints_every_shipped_config_and_warns_where_real_cameras_get_the
             stdout.contains("# WARNING: camera(s) ")
                 && stdout.contains("run the thesis method as written"),
             warned,
+            "{rel}: {stdout}"
+        );
+        assert_eq!(
+            stdout.contains("# WARNING: camera(s) ")
+                && stdout.contains("with the threshold chosen on its training frames"),
+            uncalibrated,
             "{rel}: {stdout}"
         );
     }

@@ -222,16 +222,7 @@ pub fn check_config(args: CheckConfigArgs) -> anyhow::Result<()> {
         }
     }
     print!("{}", cfg.describe());
-    if let Some(why) = cfg.model_warning() {
-        println!("\n# WARNING: {why}");
-    }
-    if let Some(why) = cfg.timeout_warning() {
-        println!("\n# WARNING: {why}");
-    }
-    if let Some(why) = cfg.pose_warning() {
-        println!("\n# WARNING: {why}");
-    }
-    if let Some(why) = cfg.network_cost_warning(crate::vision::net_infer::Kernels::detect()) {
+    for why in cfg.warnings(crate::vision::net_infer::Kernels::detect()) {
         println!("\n# WARNING: {why}");
     }
     println!(

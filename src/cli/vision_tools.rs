@@ -1402,7 +1402,8 @@ mod learned {
         };
         let before = Metrics::from_decisions(&e.decided, &side.labels);
         let chosen_on = format!(
-            "grassd calibrate on {} frames ({} blocks) of {}",
+            "{}{} frames ({} blocks) of {}",
+            op::CALIBRATED_ON,
             op::labelled_frames(&side.frame_ends),
             side.labels.len(),
             args.data

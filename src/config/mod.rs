@@ -610,6 +610,54 @@ impl Config {
         })
     }
 
+    /// Every warning this config earns on this CPU (`kernels`, from [`Kernels::detect`]), in
+    /// the order `check-config` prints them and the daemon logs them at startup.
+    ///
+    /// [`Kernels::detect`]: crate::vision::net_infer::Kernels::detect
+    pub fn warnings(&self, kernels: crate::vision::net_infer::Kernels) -> Vec<String> {
+        [
+            self.model_warning(),
+            self.threshold_warning(),
+            self.timeout_warning(),
+            self.pose_warning(),
+            self.network_cost_warning(kernels),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    }
+
+    /// Real cameras whose learned model keeps the threshold `grassd train` chose on its own
+    /// training frames: on frames it had not seen that threshold kept more grass than its
+    /// target, so more obstacles passed as grass than the target means (README: "On frames
+    /// split by groups"). A threshold `grassd calibrate` chose for the cameras is not warned
+    /// about.
+    pub fn threshold_warning(&self) -> Option<String> {
+        let uncalibrated: Vec<&str> = (0..self.cameras.len())
+            .filter(|&i| {
+                !matches!(self.cameras[i].source, SourceConfig::Replay(_))
+                    && self.model_of(i).classifier.as_ref().is_some_and(|c| {
+                        !c.operating_point
+                            .chosen_on
+                            .starts_with(crate::vision::operating_point::CALIBRATED_ON)
+                    })
+            })
+            .map(|i| self.cameras[i].id.as_str())
+            .collect();
+        (!uncalibrated.is_empty()).then(|| {
+            format!(
+                concat!(
+                    "camera(s) {} run a learned model with the threshold chosen on its training ",
+                    "frames, not for these cameras: on frames it had not seen, the default's kept ",
+                    "97.8 % of the grass for a 95 % target, so more obstacles pass as grass than ",
+                    "the target means (README: Accuracy); re-choose it with grassd calibrate on a ",
+                    "few labelled frames of these cameras"
+                ),
+                uncalibrated.join(", ")
+            )
+        })
+    }
+
     pub fn model_warning(&self) -> Option<String> {
         let on_thesis: Vec<&str> = (0..self.cameras.len())
             .filter(|&i| {

@@ -147,16 +147,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         }
     }
     debug!(config = %cfg.describe(), "resolved configuration");
-    if let Some(why) = cfg.model_warning() {
-        warn!(config = %cfg.origin.display(), "{why}");
-    }
-    if let Some(why) = cfg.timeout_warning() {
-        warn!(config = %cfg.origin.display(), "{why}");
-    }
-    if let Some(why) = cfg.pose_warning() {
-        warn!(config = %cfg.origin.display(), "{why}");
-    }
-    if let Some(why) = cfg.network_cost_warning(crate::vision::net_infer::Kernels::detect()) {
+    for why in cfg.warnings(crate::vision::net_infer::Kernels::detect()) {
         warn!(config = %cfg.origin.display(), "{why}");
     }
 

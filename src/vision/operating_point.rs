@@ -188,6 +188,10 @@ pub fn tradeoff_curve(scores: &[f32], grass: &[bool], points: usize) -> Vec<Curv
         .collect()
 }
 
+/// How the `chosen_on` of a threshold `grassd calibrate` chose begins (the daemon tells a
+/// calibrated model from one with its training threshold by it).
+pub const CALIBRATED_ON: &str = "grassd calibrate on ";
+
 /// A chosen threshold and the figures it had on the data it was chosen on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
