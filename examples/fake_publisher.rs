@@ -98,7 +98,7 @@ fn fill_freespace(f: &mut msg::Freespace, cameras: usize, frame: u64, age_ms: u6
             f.ranges[i] = f32::NAN;
             f.near_limits[i] = f32::NAN;
         } else {
-            f.kinds[i] = if (i as u64 + frame) % 7 == 0 {
+            f.kinds[i] = if (i as u64 + frame).is_multiple_of(7) {
                 bin_kind::OBSTACLE
             } else {
                 bin_kind::VIEW_LIMIT

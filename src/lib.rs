@@ -63,7 +63,7 @@ pub fn fnv1a64(bytes: impl IntoIterator<Item = u8>) -> u64 {
 /// `first`, then every 1000th, so a fault on every frame cannot flood the journal but never
 /// goes quiet either (each logged line carries the running count).
 pub fn report_due(count: u64, first: u64) -> bool {
-    count <= first || count % 1000 == 0
+    count <= first || count.is_multiple_of(1000)
 }
 
 /// The message of a caught panic (empty when its payload is not a string), with the payload

@@ -45,7 +45,7 @@ impl ResultSink for Keep {
     fn deliver(&mut self, c: usize, _m: &FrameMeta, out: &u64) -> Delivery {
         self.last[c] = *out;
         self.delivered += 1;
-        if self.stall.load(Ordering::Relaxed) && self.delivered % 100 == 0 {
+        if self.stall.load(Ordering::Relaxed) && self.delivered.is_multiple_of(100) {
             std::thread::sleep(Duration::from_millis(150));
         }
         Delivery::Published

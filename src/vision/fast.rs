@@ -453,7 +453,7 @@ mod avx2 {
                 acc = 0;
             }
         }
-        if chunks % 4 != 0 {
+        if !chunks.is_multiple_of(4) {
             hue[(16 * chunks) / 64] = acc;
         }
         for x in 16 * chunks..w {
