@@ -169,7 +169,14 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         unsplit = Some(std::mem::replace(&mut seg, split));
     }
     let classifier = match &model.classifier {
-        Some(c) => format!("learned {} classifier", c.name()),
+        Some(c) => match &c.network {
+            Some(_) => format!(
+                "learned {} classifier (network kernels {})",
+                c.name(),
+                crate::vision::net_infer::Kernels::detect().name()
+            ),
+            None => format!("learned {} classifier", c.name()),
+        },
         None => "thesis vote".to_owned(),
     };
     let threads = match seg.band_count() {

@@ -4,11 +4,17 @@
 //! [`Net::forward`](super::net::Net::forward) is the reference: plain layers, batch norm
 //! applied as its own step, a fresh map per layer. This runs the same network with each
 //! layer a convolution, a bias and a ReLU, in buffers kept between frames, so a frame costs
-//! no allocation. Two builds of the layers: plain loops with the channel counts as constants
-//! (the scalar path, and what a CPU without AVX2 runs) and explicit AVX2 + FMA kernels that
-//! keep each output pixel's accumulators in registers across all taps, for 4 (stem) or 2
-//! (pointwise) neighbouring pixels at once so that they share each weight load (the shape
-//! measured by `examples/net_cost.rs`). The pipeline's pass ([`NetRunner::cell_logits`],
+//! no allocation. Three builds of the layers: plain loops with the channel counts as
+//! constants (the scalar path, and what a CPU without AVX2 runs); explicit AVX2 + FMA kernels
+//! that keep each output pixel's accumulators in registers across all taps, for 4 (stem) or
+//! 2 (pointwise) neighbouring pixels at once so that they share each weight load (the shape
+//! measured by `examples/net_cost.rs`); and the same in AVX-512F (16 channels a register,
+//! 8 and 8 pixels at once), which computes every lane by the same operations in the same
+//! order, so it gives the AVX2 kernels' bits. AVX-512 took the default's whole vision step
+//! from a median of 1.01-1.19 ms to 0.72-0.83 ms (`grassd bench vision --model
+//! fixtures/models/default.json`, three interleaved pairs, 2026-12-25, AMD Zen 5). There the
+//! pointwise step's 8 pixels also run their depthwise taps together, so that the multiply-add
+//! chains of 8 pixels overlap (the same in the AVX2 kernels measured no faster). The pipeline's pass ([`NetRunner::cell_logits`],
 //! [`NetRunner::forward_tiles`]) never builds the 7-plane input: its planes are affine in the
 //! frame's 4x4 tile means, so each frame's moments are folded into the stem's weights
 //! ([`FrameStem`]) and the stem reads the 3 means (3 of the 7 planes' multiply-adds, and no
@@ -25,6 +31,9 @@ pub enum Kernels {
     Plain,
     /// AVX2 + FMA (x86-64, detected at runtime).
     Avx2Fma,
+    /// AVX-512F for the stages and the stem on the tile means, AVX2 + FMA for the 7-plane
+    /// stem (x86-64 with all three, detected at runtime). The same bits as `Avx2Fma`.
+    Avx512,
 }
 
 impl Kernels {
@@ -32,18 +41,38 @@ impl Kernels {
     pub fn detect() -> Kernels {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Kernels::Avx512;
+            }
             return Kernels::Avx2Fma;
         }
         Kernels::Plain
     }
 
-    /// Every set this CPU runs (for the tests).
-    pub fn available() -> Vec<Kernels> {
-        let mut v = vec![Kernels::Plain];
-        if Kernels::detect() == Kernels::Avx2Fma {
-            v.push(Kernels::Avx2Fma);
+    /// The set's name in benchmarks' output.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Plain => "plain",
+            Kernels::Avx2Fma => "avx2+fma",
+            Kernels::Avx512 => "avx-512",
         }
-        v
+    }
+
+    /// Whether this CPU runs this set.
+    pub fn runs_here(self) -> bool {
+        match (self, Kernels::detect()) {
+            (Kernels::Plain, _) | (_, Kernels::Avx512) => true,
+            (Kernels::Avx2Fma, best) => best == Kernels::Avx2Fma,
+            (Kernels::Avx512, _) => false,
+        }
+    }
+
+    /// Every set this CPU runs (for the tests and `examples/net_cost.rs`).
+    pub fn available() -> Vec<Kernels> {
+        [Kernels::Plain, Kernels::Avx2Fma, Kernels::Avx512]
+            .into_iter()
+            .filter(|k| k.runs_here())
+            .collect()
     }
 }
 
@@ -144,14 +173,15 @@ fn reshape(m: &mut Map, h: usize, w: usize, c: usize) {
 }
 
 impl NetRunner {
-    /// A runner with `kernels`, or the plain loops when `kernels` is [`Kernels::Avx2Fma`] and
-    /// this CPU lacks AVX2 or FMA: the vector kernels are only ever run where
-    /// [`Kernels::detect`] found them.
+    /// A runner with `kernels`, or with the fastest set this CPU runs ([`Kernels::detect`])
+    /// when it does not run `kernels`: vector kernels are only ever run where detection
+    /// found their instructions.
     pub fn new(term: &NetworkTerm, kernels: Kernels) -> NetRunner {
         debug_assert!(!term.nets.is_empty(), "a network term has a network");
-        let kernels = match kernels {
-            Kernels::Avx2Fma if Kernels::detect() != Kernels::Avx2Fma => Kernels::Plain,
-            k => k,
+        let kernels = if kernels.runs_here() {
+            kernels
+        } else {
+            Kernels::detect()
         };
         NetRunner {
             members: term.nets.iter().map(net::Net::folded).collect(),
@@ -212,8 +242,17 @@ impl NetRunner {
                 Kernels::Avx2Fma => unsafe {
                     avx2::stem_folded(&tiles.map, &fs, &w.stem_b, &mut self.stem)
                 },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `NetRunner::new` keeps `Avx512` only where `Kernels::detect` found
+                // AVX-512F (with AVX2 and FMA), the kernel's one requirement.
+                #[allow(unsafe_code)]
+                Kernels::Avx512 => unsafe {
+                    avx512::stem_folded(&tiles.map, &fs, &w.stem_b, &mut self.stem)
+                },
                 #[cfg(not(target_arch = "x86_64"))]
-                Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+                Kernels::Avx2Fma | Kernels::Avx512 => {
+                    unreachable!("vector kernels are only detected on x86-64")
+                }
             }
             self.frame_stem = fs;
             self.stages(m);
@@ -270,13 +309,16 @@ impl NetRunner {
             match self.kernels {
                 Kernels::Plain => stem_plain(input, &w.stem_w, &w.stem_b, &mut self.stem),
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: as in `forward_tiles`.
+                // SAFETY: as in `forward_tiles`; `Avx512` is kept only where AVX2 and FMA were
+                // detected too. The 7-plane stem (not the pipeline's pass) has no AVX-512 build.
                 #[allow(unsafe_code)]
-                Kernels::Avx2Fma => unsafe {
+                Kernels::Avx2Fma | Kernels::Avx512 => unsafe {
                     avx2::stem(input, &w.stem_w, &w.stem_b, &mut self.stem)
                 },
                 #[cfg(not(target_arch = "x86_64"))]
-                Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+                Kernels::Avx2Fma | Kernels::Avx512 => {
+                    unreachable!("vector kernels are only detected on x86-64")
+                }
             }
             self.stages(m);
         }
@@ -307,8 +349,23 @@ impl NetRunner {
                     }
                 }
             }
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512 => {
+                // SAFETY: `NetRunner::new` keeps `Avx512` only where `Kernels::detect` found
+                // AVX-512F, the kernels' one requirement.
+                #[allow(unsafe_code)]
+                unsafe {
+                    avx512::separable::<1>(&self.stem, STAGES[0], &w.stages[0], &mut self.a);
+                    for (i, &step) in STAGES.iter().enumerate().skip(1) {
+                        avx512::separable::<2>(&self.a, step, &w.stages[i], &mut self.b);
+                        std::mem::swap(&mut self.a, &mut self.b);
+                    }
+                }
+            }
             #[cfg(not(target_arch = "x86_64"))]
-            Kernels::Avx2Fma => unreachable!("AVX2 is only detected on x86-64"),
+            Kernels::Avx2Fma | Kernels::Avx512 => {
+                unreachable!("vector kernels are only detected on x86-64")
+            }
         }
         head(&self.a, &w.head, &mut self.logit);
         self.accumulate(m);
@@ -322,6 +379,40 @@ fn tap(ox: usize, oy: usize, t: usize, (stride, d): (usize, usize), x: &Map) -> 
     let ix = (stride * ox + d * (t % 3)).checked_sub(d)?;
     let iy = (stride * oy + d * (t / 3)).checked_sub(d)?;
     (ix < x.w && iy < x.h).then_some(iy * x.w + ix)
+}
+
+/// The input pixel of tap 0 of output `(ox, oy)` when all 9 taps of the `P` outputs from
+/// `ox` on are inside `x` (and those outputs inside the row of `width`): then tap `t` of
+/// output `ox + p` is that pixel + `p * stride + d * (t % 3) + d * (t / 3) * x.w`.
+#[inline(always)]
+fn interior<const P: usize>(
+    ox: usize,
+    oy: usize,
+    (stride, d): (usize, usize),
+    x: &Map,
+    width: usize,
+) -> Option<usize> {
+    let last = ox + P - 1;
+    let ix = (stride * ox).checked_sub(d)?;
+    let iy = (stride * oy).checked_sub(d)?;
+    (last < width && stride * last + d < x.w && stride * oy + d < x.h).then_some(iy * x.w + ix)
+}
+
+/// The bounds the vector `separable` kernels' loads and stores rely on, for `c` input
+/// channels (panics otherwise).
+#[cfg(target_arch = "x86_64")]
+fn check_separable(x: &Map, st: &net::FoldedStage, out: &Map, c: usize) {
+    assert!(c <= WIDTH && x.c == c && x.data.len() >= x.w * x.h * c);
+    assert!(st.dw.len() >= 9 * c && st.pw.len() >= c * WIDTH && st.bias.len() >= WIDTH);
+    assert!(out.c == WIDTH && out.data.len() >= out.w * out.h * WIDTH);
+}
+
+/// The bounds the vector `stem_folded` kernels' loads and stores rely on (panics otherwise).
+#[cfg(target_arch = "x86_64")]
+fn check_stem_folded(m: &Map, fs: &FrameStem, bias: &[f32], out: &Map) {
+    assert!(m.c == MEANS && m.data.len() >= m.w * m.h * MEANS);
+    assert!(fs.w.len() >= TAPS * MEANS * STEM && bias.len() >= STEM);
+    assert!(out.c == STEM && out.data.len() >= out.w * out.h * STEM);
 }
 
 /// `o += x · w`, `w` laid out `[CIN][COUT]`.
@@ -424,7 +515,7 @@ fn head(x: &Map, w: &[f32], out: &mut Map) {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::{tap, FrameStem, Map, INPUT_PLANES, MEANS, STEM, TAPS, WIDTH};
+    use super::{interior, tap, FrameStem, Map, INPUT_PLANES, MEANS, STEM, TAPS, WIDTH};
     use crate::vision::net::FoldedStage;
 
     // The kernels hold the stem's 16 and a stage's 32 channels in 2 and 4 registers.
@@ -487,26 +578,9 @@ mod avx2 {
     /// kernel's order (taps, then planes), so both give the same bits; in `stem_folded` the
     /// interior starts from the row's summed tap constants where an edge pixel adds its own,
     /// so the two differ by rounding only (training and the pipeline run the same kernel).
-    const STEM_PIXELS: usize = 4;
+    pub(super) const STEM_PIXELS: usize = 4;
     /// Pixels whose pointwise step shares each weight load the same way (2 x 4 accumulators).
     const POINTWISE_PIXELS: usize = 2;
-
-    /// The input pixel of tap 0 of output `(ox, oy)` when all 9 taps of the `P` outputs from
-    /// `ox` on are inside `x` (and those outputs inside the row of `width`): then tap `t` of
-    /// output `ox + p` is that pixel + `p * stride + d * (t % 3) + d * (t / 3) * x.w`.
-    #[inline(always)]
-    fn interior<const P: usize>(
-        ox: usize,
-        oy: usize,
-        (stride, d): (usize, usize),
-        x: &Map,
-        width: usize,
-    ) -> Option<usize> {
-        let last = ox + P - 1;
-        let ix = (stride * ox).checked_sub(d)?;
-        let iy = (stride * oy).checked_sub(d)?;
-        (last < width && stride * last + d < x.w && stride * oy + d < x.h).then_some(iy * x.w + ix)
-    }
 
     /// `STEM_PIXELS` outputs of a stem from output pixel `o0` on, all taps inside (from
     /// [`interior`], whose pixel `first` is tap 0 of the first output), on `x`'s `x.c` planes
@@ -564,9 +638,7 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn stem_folded(m: &Map, fs: &FrameStem, bias: &[f32], out: &mut Map) {
         const P: usize = STEM_PIXELS;
-        assert!(m.c == MEANS && m.data.len() >= m.w * m.h * MEANS);
-        assert!(fs.w.len() >= TAPS * MEANS * STEM && bias.len() >= STEM);
-        assert!(out.c == STEM && out.data.len() >= out.w * out.h * STEM);
+        super::check_stem_folded(m, fs, bias, out);
         let mut consts = [0f32; TAPS * STEM];
         let mut all = [0f32; STEM];
         for oy in 0..out.h {
@@ -624,9 +696,7 @@ mod avx2 {
         out: &mut Map,
     ) {
         let c = 8 * V;
-        assert!(c <= WIDTH && x.c == c && x.data.len() >= x.w * x.h * c);
-        assert!(st.dw.len() >= 9 * c && st.pw.len() >= c * WIDTH && st.bias.len() >= WIDTH);
-        assert!(out.c == WIDTH && out.data.len() >= out.w * out.h * WIDTH);
+        super::check_separable(x, st, out, c);
         const P: usize = POINTWISE_PIXELS;
         // The depthwise results of P pixels (one past the row's end keeps an earlier pixel's,
         // or zeros, and its output is not stored).
@@ -686,6 +756,190 @@ mod avx2 {
     }
 }
 
+/// The same layers with AVX-512F kernels: a stem output's 16 channels, or half of a stage's
+/// 32, in one register, so each weight load and fused multiply-add covers twice the
+/// channels of [`avx2`]'s. Every output lane takes the same operations in the same order as
+/// there (fused multiply-adds from the same start, taps and planes in the same order, the
+/// same stem pixels through the interior path), so the two give the same bits and a model's
+/// threshold chosen with one holds with the other (proptest
+/// `every_kernel_set_computes_the_reference_network`).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{avx2, interior, tap, FrameStem, Map, MEANS, STEM, TAPS, WIDTH};
+    use crate::vision::net::FoldedStage;
+
+    // A stem output is one register; a stage's output two.
+    const _: () = assert!(STEM == 16 && WIDTH == 32);
+
+    /// Pointwise outputs computed together, sharing each weight load (4 x 2 accumulators).
+    const POINTWISE_PIXELS: usize = 8;
+
+    /// `P` stem outputs from output pixel `o0` on, all taps inside (as `avx2`'s
+    /// `stem_interior`, one register per output).
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; `k` holds `9 * m.c * STEM` weights and `start` `STEM` values;
+    /// [`interior::<P>`] returned `first` for output `o0`'s pixel, and `o0 + P - 1` is an
+    /// output of `out` (`out.c == STEM`).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn stem_interior<const P: usize>(
+        m: &Map,
+        k: &[f32],
+        start: &[f32],
+        out: &mut Map,
+        first: usize,
+        o0: usize,
+    ) {
+        let cin = m.c;
+        // SAFETY: every tap pixel first + 2p + tx + ty * m.w is inside m (`interior`), the
+        // weights (t * cin + ci) * STEM + 16 <= 9 * cin * STEM, and the outputs o0 + p < P
+        // past o0 are inside out.
+        let mut acc = [_mm512_loadu_ps(start.as_ptr()); P];
+        for t in 0..TAPS {
+            let px = m.data.as_ptr().add((first + t % 3 + (t / 3) * m.w) * cin);
+            let kt = k.as_ptr().add(t * cin * STEM);
+            for ci in 0..cin {
+                let kv = _mm512_loadu_ps(kt.add(ci * STEM));
+                for (p, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_fmadd_ps(_mm512_set1_ps(*px.add(2 * p * cin + ci)), kv, *a);
+                }
+            }
+        }
+        for (p, a) in acc.iter().enumerate() {
+            let o = out.data.as_mut_ptr().add((o0 + p) * STEM);
+            _mm512_storeu_ps(o, _mm512_max_ps(*a, _mm512_setzero_ps()));
+        }
+    }
+
+    /// `avx2::stem_folded` in AVX-512. Its interior groups of `avx2::STEM_PIXELS` outputs are
+    /// taken two at a time where both are interior, so the same outputs go through the
+    /// interior path (which starts from the row's summed tap constants) and the same through
+    /// the per-output one: `interior::<2P>(ox)` holds exactly when `interior::<P>` holds at
+    /// `ox` and at `ox + P`.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn stem_folded(m: &Map, fs: &FrameStem, bias: &[f32], out: &mut Map) {
+        const P: usize = avx2::STEM_PIXELS;
+        super::check_stem_folded(m, fs, bias, out);
+        let mut consts = [0f32; TAPS * STEM];
+        let mut all = [0f32; STEM];
+        for oy in 0..out.h {
+            fs.row_constants(oy, m.h, bias, &mut consts, &mut all);
+            let mut ox = 0;
+            while ox < out.w {
+                let o0 = oy * out.w + ox;
+                // SAFETY (here and every load and store below): the asserts above bound each
+                // offset as in `avx2::stem_folded`; `interior` checked all 9 taps of the
+                // outputs it admits, and the other taps come from `tap`.
+                if let Some(first) = interior::<{ 2 * P }>(ox, oy, (2, 1), m, out.w) {
+                    stem_interior::<{ 2 * P }>(m, &fs.w, &all, out, first, o0);
+                    ox += 2 * P;
+                    continue;
+                }
+                if let Some(first) = interior::<P>(ox, oy, (2, 1), m, out.w) {
+                    stem_interior::<P>(m, &fs.w, &all, out, first, o0);
+                    ox += P;
+                    continue;
+                }
+                let mut a = _mm512_loadu_ps(bias.as_ptr());
+                for t in 0..TAPS {
+                    let Some(i) = tap(ox, oy, t, (2, 1), m) else {
+                        continue;
+                    };
+                    a = _mm512_add_ps(a, _mm512_loadu_ps(consts.as_ptr().add(t * STEM)));
+                    let px = m.data.as_ptr().add(i * MEANS);
+                    let wt = fs.w.as_ptr().add(t * MEANS * STEM);
+                    for ci in 0..MEANS {
+                        let b = _mm512_set1_ps(*px.add(ci));
+                        a = _mm512_fmadd_ps(b, _mm512_loadu_ps(wt.add(ci * STEM)), a);
+                    }
+                }
+                let o = out.data.as_mut_ptr().add(o0 * STEM);
+                _mm512_storeu_ps(o, _mm512_max_ps(a, _mm512_setzero_ps()));
+                ox += 1;
+            }
+        }
+    }
+
+    /// `avx2::separable` in AVX-512: depthwise 3x3 on `16 * V` channels (stride, dilation;
+    /// padding = dilation), then pointwise to WIDTH (32), bias, ReLU.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn separable<const V: usize>(
+        x: &Map,
+        step: (usize, usize),
+        st: &FoldedStage,
+        out: &mut Map,
+    ) {
+        let c = 16 * V;
+        super::check_separable(x, st, out, c);
+        const P: usize = POINTWISE_PIXELS;
+        // The depthwise results of P pixels (past the row's end an earlier pixel's, or
+        // zeros, whose outputs are not stored).
+        let mut mid = [[0f32; WIDTH]; P];
+        for oy in 0..out.h {
+            for ox in (0..out.w).step_by(P) {
+                // SAFETY (every load and store below): bounded by the asserts above as in
+                // `avx2::separable`: tap pixel i < x.w * x.h; depthwise taps
+                // t * c + 16 * v + 16 <= 9 * c; `mid` rows hold c <= WIDTH values; pointwise
+                // rows ci * WIDTH + 32 <= c * WIDTH; output pixel
+                // (oy * out.w + ox + p) * WIDTH + WIDTH <= out.data.len() for ox + p < out.w.
+                // The P pixels' depthwise sums advance together, tap by tap (each pixel's
+                // in tap order still): one pixel's V chains alone would wait on the
+                // multiply-add latency.
+                let live = P.min(out.w - ox);
+                let mut m = [[_mm512_setzero_ps(); V]; P];
+                for t in 0..TAPS {
+                    let k: [__m512; V] = std::array::from_fn(|v| {
+                        _mm512_loadu_ps(st.dw.as_ptr().add(t * c + 16 * v))
+                    });
+                    for (p, m) in m.iter_mut().enumerate().take(live) {
+                        let Some(i) = tap(ox + p, oy, t, step, x) else {
+                            continue;
+                        };
+                        let px = x.data.as_ptr().add(i * c);
+                        for (v, a) in m.iter_mut().enumerate() {
+                            *a = _mm512_fmadd_ps(_mm512_loadu_ps(px.add(16 * v)), k[v], *a);
+                        }
+                    }
+                }
+                for (mid, m) in mid.iter_mut().zip(&m).take(live) {
+                    for (v, a) in m.iter().enumerate() {
+                        _mm512_storeu_ps(mid.as_mut_ptr().add(16 * v), *a);
+                    }
+                }
+                let bias = [
+                    _mm512_loadu_ps(st.bias.as_ptr()),
+                    _mm512_loadu_ps(st.bias.as_ptr().add(16)),
+                ];
+                let mut acc = [bias; P];
+                for ci in 0..c {
+                    let row = st.pw.as_ptr().add(ci * WIDTH);
+                    let w = [_mm512_loadu_ps(row), _mm512_loadu_ps(row.add(16))];
+                    for (a, mid) in acc.iter_mut().zip(&mid) {
+                        let b = _mm512_set1_ps(mid[ci]);
+                        a[0] = _mm512_fmadd_ps(b, w[0], a[0]);
+                        a[1] = _mm512_fmadd_ps(b, w[1], a[1]);
+                    }
+                }
+                for (p, a) in acc.iter().enumerate().take(out.w - ox) {
+                    let o = out.data.as_mut_ptr().add((oy * out.w + ox + p) * WIDTH);
+                    _mm512_storeu_ps(o, _mm512_max_ps(a[0], _mm512_setzero_ps()));
+                    _mm512_storeu_ps(o.add(16), _mm512_max_ps(a[1], _mm512_setzero_ps()));
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -730,7 +984,9 @@ mod tests {
         /// divide evenly and ones that do not (the stem's edges, where taps fall in the
         /// padding, included): `forward` on that input, and the pipeline's `forward_tiles`,
         /// the frame folded into the stem and run on the tile means. With 2 or 3 networks
-        /// (an ensemble) the reference is the mean of their maps.
+        /// (an ensemble) the reference is the mean of their maps. The AVX-512 kernels give
+        /// the AVX2 kernels' bits in both passes, so a threshold chosen with one set holds
+        /// with the other.
         #[test]
         fn every_kernel_set_computes_the_reference_network(
             seed in 0u64..1_000_000,
@@ -748,12 +1004,24 @@ mod tests {
             let scale = want.data.iter().fold(1f32, |m, v| m.max(v.abs()));
             let mut tiles = TileMeans::default();
             prop_assert!(tiles.compute(&img, w, h));
+            let mut avx2_bits = None;
             for k in Kernels::available() {
                 let mut runner = NetRunner::new(&term, k);
-                for (pass, got) in [
+                prop_assert_eq!(runner.kernels(), k);
+                let passes = [
                     ("forward", runner.forward(&input).clone()),
                     ("forward_tiles", runner.forward_tiles(&tiles).clone()),
-                ] {
+                ];
+                let bits: Vec<Vec<u32>> = passes
+                    .iter()
+                    .map(|(_, m)| m.data.iter().map(|v| v.to_bits()).collect())
+                    .collect();
+                match k {
+                    Kernels::Avx2Fma => avx2_bits = Some(bits),
+                    Kernels::Avx512 => prop_assert_eq!(Some(bits), avx2_bits.clone()),
+                    Kernels::Plain => {}
+                }
+                for (pass, got) in passes {
                     prop_assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
                     for (i, (g, r)) in got.data.iter().zip(&want.data).enumerate() {
                         prop_assert!(
@@ -772,15 +1040,31 @@ mod tests {
             blend: 0.5,
             nets: vec![random_net(5)],
         };
-        // Here `detect` decides: Avx2Fma on a CPU with AVX2 + FMA, else the plain loops.
-        assert_eq!(
-            NetRunner::new(&term, Kernels::Avx2Fma).kernels(),
-            Kernels::detect()
-        );
-        assert_eq!(
-            NetRunner::new(&term, Kernels::Plain).kernels(),
-            Kernels::Plain
-        );
+        // A set this CPU runs is kept; one it does not run becomes the fastest it does.
+        let best = Kernels::detect();
+        for k in [Kernels::Plain, Kernels::Avx2Fma, Kernels::Avx512] {
+            let want = if k.runs_here() { k } else { best };
+            assert_eq!(NetRunner::new(&term, k).kernels(), want, "{k:?}");
+        }
+        // `detect` and `runs_here` agree with what the CPU reports.
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+            let avx512 = avx2 && is_x86_feature_detected!("avx512f");
+            assert_eq!(Kernels::Avx2Fma.runs_here(), avx2);
+            assert_eq!(Kernels::Avx512.runs_here(), avx512);
+            assert_eq!(
+                best,
+                if avx512 {
+                    Kernels::Avx512
+                } else if avx2 {
+                    Kernels::Avx2Fma
+                } else {
+                    Kernels::Plain
+                }
+            );
+        }
+        assert!(Kernels::Plain.runs_here());
     }
 
     #[test]
