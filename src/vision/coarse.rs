@@ -93,12 +93,29 @@ impl CoarseImage {
         for y in (0..img.height).step_by(sub) {
             let row = &img.data[y * img.width * 3..][..img.width * 3];
             let base = (y / SCALE).min(self.height - 1) * self.width;
-            for x in (0..img.width).step_by(sub) {
-                let c = base + (x / SCALE).min(self.width - 1);
-                self.sums[c * 3] += row[x * 3] as u32;
-                self.sums[c * 3 + 1] += row[x * 3 + 1] as u32;
-                self.sums[c * 3 + 2] += row[x * 3 + 2] as u32;
-                self.counts[c] += 1;
+            // A coarse pixel's sampled pixels of this row are summed in registers and added
+            // once: adding each to memory chained every add on the one before it.
+            let mut x = 0;
+            while x < img.width {
+                let cx = (x / SCALE).min(self.width - 1);
+                let end = if cx + 1 == self.width {
+                    img.width
+                } else {
+                    (cx + 1) * SCALE
+                };
+                let (mut r, mut g, mut b, mut n) = (0u32, 0u32, 0u32, 0u32);
+                while x < end {
+                    r += row[x * 3] as u32;
+                    g += row[x * 3 + 1] as u32;
+                    b += row[x * 3 + 2] as u32;
+                    n += 1;
+                    x += sub;
+                }
+                let c = base + cx;
+                self.sums[c * 3] += r;
+                self.sums[c * 3 + 1] += g;
+                self.sums[c * 3 + 2] += b;
+                self.counts[c] += n;
             }
         }
         let mut acc = [0f64; 3];
@@ -155,6 +172,42 @@ impl CoarseImage {
 mod tests {
     use super::*;
     use crate::frame::RgbImage;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// `build`'s sums and counts, added per coarse pixel and row, equal each sampled
+        /// pixel added on its own, for any size (partial edge tiles) and subsample.
+        #[test]
+        fn coarse_sums_equal_the_per_pixel_sums(
+            w in 1usize..80, h in 1usize..40, sub in 1usize..9, seed in any::<u64>(),
+        ) {
+            let mut state = seed | 1;
+            let mut img = RgbImage::new(w, h);
+            for v in img.data.iter_mut() {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                *v = (state >> 24) as u8;
+            }
+            let mut c = CoarseImage::new(w, h);
+            c.build(img.view(), sub);
+            let (cw, ch) = c.size();
+            let mut sums = vec![0u32; cw * ch * 3];
+            let mut counts = vec![0u32; cw * ch];
+            for y in (0..h).step_by(sub) {
+                for x in (0..w).step_by(sub) {
+                    let cell = (y / SCALE).min(ch - 1) * cw + (x / SCALE).min(cw - 1);
+                    for k in 0..3 {
+                        sums[cell * 3 + k] += img.data[(y * w + x) * 3 + k] as u32;
+                    }
+                    counts[cell] += 1;
+                }
+            }
+            prop_assert_eq!(&c.sums, &sums);
+            prop_assert_eq!(&c.counts, &counts);
+        }
+    }
 
     #[test]
     fn a_two_tone_frame_gives_hand_computed_normalised_patch_values() {
