@@ -31,7 +31,7 @@
 //! consecutive seeds, whose logit maps are averaged: two seeds' networks differ enough on
 //! held-out frames (obstacle recall 0.770 and 0.791 at 0.95 grass recall) that their mean
 //! is the safer bet than either, at ~0.16 ms more per frame. The pipeline runs it through [`super::net_infer`] (batch
-//! norm folded, AVX2 + FMA kernels, checked against [`Net::forward`]). The accuracy study
+//! norm folded, AVX2 + FMA or AVX-512 kernels, checked against [`Net::forward`]). The accuracy study
 //! measures it with the default protocol (`examples/accuracy_study.rs --only network`).
 //! Training cost, measured: ~50 ms per frame and step on one core (about 7 min per network for
 //! 100 epochs over 83 ycor-dev frames).
