@@ -854,8 +854,8 @@ impl Trees {
 
     /// Scores every row of the row-major matrix `x` (`dim` wide) into `out`, exactly as
     /// [`score`](Self::score) does row by row (same additions in the same order, so
-    /// bit-identical). With AVX2, eight rows walk each tree in vector lanes
-    /// ([`super::fast_trees`]); otherwise, and for the rows left over, [`TREE_LANES`] rows
+    /// bit-identical). With AVX2, eight rows walk each tree in vector lanes (sixteen with
+    /// AVX-512, [`super::fast_trees`]); otherwise, and for the rows left over, [`TREE_LANES`] rows
     /// walk each tree together in scalar code: a tree walk is a chain of dependent loads and
     /// compares, and interleaving independent rows can hide its latency. Rows beyond
     /// `out.len()` or a short last row are left alone.
