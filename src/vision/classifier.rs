@@ -2012,8 +2012,9 @@ mod tests {
 
     #[test]
     fn the_shipped_models_score_a_real_photo_the_same_in_vector_lanes_and_row_by_row() {
-        // The shipped trees (depth 6, 150 rounds, 157-wide rows) on real features: the AVX2
-        // walk, where this CPU has it, must give every block exactly the scalar score.
+        // The shipped trees (depth 6, 150 rounds, 157-wide rows) on real features: the vector
+        // walks (AVX-512 and AVX2, where this CPU has them; and AVX2 alone) must give every
+        // block exactly the scalar score.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let img = crate::frame::load_rgb(&root.join("fixtures/replay/weed00.jpg")).unwrap();
         for name in ["default.json", "trees.json", "mower-no-row.json"] {
@@ -2037,6 +2038,15 @@ mod tests {
             if super::super::fast_trees::available() {
                 assert_eq!(done, cells / 8 * 8, "{name}");
             }
+            let mut avx2_lanes = vec![f32::NAN; cells];
+            let avx2_done = super::super::fast_trees::score_rows_with(
+                trees,
+                lp.features(),
+                NUM_FEATURES,
+                &mut avx2_lanes,
+                false,
+            );
+            assert_eq!(avx2_done, done, "{name}");
             let mut all = vec![f32::NAN; cells];
             trees.score_rows(lp.features(), NUM_FEATURES, &mut all);
             for (i, row) in lp.features().chunks_exact(NUM_FEATURES).enumerate() {
@@ -2044,6 +2054,11 @@ mod tests {
                 assert_eq!(all[i].to_bits(), want.to_bits(), "{name}: block {i}");
                 if i < done {
                     assert_eq!(lanes[i].to_bits(), want.to_bits(), "{name}: lane block {i}");
+                    assert_eq!(
+                        avx2_lanes[i].to_bits(),
+                        want.to_bits(),
+                        "{name}: AVX2 block {i}"
+                    );
                 }
             }
         }
@@ -2326,8 +2341,8 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
-        /// The interleaved tree walk of `score_rows` (AVX2 lanes where the CPU has them,
-        /// scalar lanes otherwise) equals `score` row by row, bit for bit, for random trees of
+        /// The interleaved tree walk of `score_rows` (AVX-512 or AVX2 lanes where the CPU has
+        /// them, the AVX2 walk alone too, scalar lanes otherwise) equals `score` row by row, bit for bit, for random trees of
         /// depth 1..=8 (the validated range) and any row count. Features and thresholds are
         /// drawn from one small set, so ties, -0.0 against 0.0, infinities, `f32::MAX` (the
         /// padding threshold of unsplit nodes) and NaN features all occur; with `past_end`
@@ -2377,9 +2392,14 @@ mod tests {
                 .collect();
             let mut got = vec![f32::NAN; n];
             t.score_rows(&x, dim, &mut got);
-            // The vector walk alone, so that its rows are known to have been checked.
+            // The vector walks alone, so that their rows are known to have been checked: as
+            // `score_rows` runs them (AVX-512 where the CPU has it), and AVX2 alone.
             let mut lanes = vec![f32::NAN; n];
             let done = super::super::fast_trees::score_rows(&t, &x, dim, &mut lanes);
+            let mut avx2_lanes = vec![f32::NAN; n];
+            let avx2_done =
+                super::super::fast_trees::score_rows_with(&t, &x, dim, &mut avx2_lanes, false);
+            proptest::prop_assert_eq!(avx2_done, done);
             // With no trees there is no split to read past the end.
             if depth >= 4 && !(past_end && rounds > 0) && super::super::fast_trees::available() {
                 proptest::prop_assert_eq!(done, n / 8 * 8);
@@ -2392,6 +2412,7 @@ mod tests {
                 proptest::prop_assert_eq!(g.to_bits(), want.to_bits(), "row {}", i);
                 if i < done {
                     proptest::prop_assert_eq!(lanes[i].to_bits(), want.to_bits(), "vector row {}", i);
+                    proptest::prop_assert_eq!(avx2_lanes[i].to_bits(), want.to_bits(), "AVX2 row {}", i);
                 }
             }
         }

@@ -45,6 +45,18 @@ pub fn available() -> bool {
 /// disagree in size, or the rows' offsets would not fit an i32. Rows from the returned count
 /// on are the caller's.
 pub fn score_rows(trees: &Trees, x: &[f32], dim: usize, out: &mut [f32]) -> usize {
+    score_rows_with(trees, x, dim, out, true)
+}
+
+/// [`score_rows`], with the AVX-512 walk only where `avx512` (so that the tests also run
+/// the AVX2 walk over every group on a CPU with AVX-512).
+pub(crate) fn score_rows_with(
+    trees: &Trees,
+    x: &[f32],
+    dim: usize,
+    out: &mut [f32],
+    avx512: bool,
+) -> usize {
     #[cfg(target_arch = "x86_64")]
     {
         let Trees {
@@ -72,7 +84,7 @@ pub fn score_rows(trees: &Trees, x: &[f32], dim: usize, out: &mut [f32]) -> usiz
         }
         // Groups of 16 rows in AVX-512 where the CPU has it and the trees fit its registers,
         // the rest in groups of 8 in AVX2.
-        let wide = if depth <= avx512::MAX_DEPTH && avx512::available() {
+        let wide = if avx512 && depth <= avx512::MAX_DEPTH && avx512::available() {
             n / 16 * 16
         } else {
             0
@@ -114,7 +126,7 @@ pub fn score_rows(trees: &Trees, x: &[f32], dim: usize, out: &mut [f32]) -> usiz
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (trees, x, dim, out);
+        let _ = (trees, x, dim, out, avx512);
         0
     }
 }
@@ -283,7 +295,9 @@ mod avx2 {
 /// so every level's node and the leaf are picked by `vpermt2d`/`vpermt2ps` from registers
 /// instead of the AVX2 walk's runs and blends and its leaf gather; only the rows' feature
 /// values are gathered. The same leaves are added in the same order (bit-identical: the
-/// proptest above and `the_shipped_models_score_alike_in_vector_lanes_and_row_by_row`).
+/// proptest `interleaved_tree_scoring_equals_scoring_row_by_row` and
+/// `the_shipped_models_score_a_real_photo_the_same_in_vector_lanes_and_row_by_row` in
+/// `classifier`).
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
@@ -398,18 +412,20 @@ mod avx512 {
             let internal = (1usize << self.depth) - 1;
             // SAFETY (the masked loads): tree t < rounds has nodes t * internal ..+ internal
             // and leaves t * (internal + 1) ..+ internal + 1 inside the arrays, and a masked
-            // load reads only the lanes of its mask, the tree's own entries.
+            // load reads only the lanes of its mask, the tree's own entries. A register past
+            // a shallow tree's last entry (mask 0) gets an address past the array, made with
+            // `wrapping_add` (no `add` beyond an allocation) and never read.
             let feat: [[__m512i; 4]; N] = std::array::from_fn(|i| {
                 let p = self.feat.add((first + i) * internal) as *const i16;
                 std::array::from_fn(|r| {
                     let m = lanes_below(internal, r);
-                    _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(m, p.add(16 * r)))
+                    _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(m, p.wrapping_add(16 * r)))
                 })
             });
             let thr: [[__m512; 4]; N] = std::array::from_fn(|i| {
                 let p = self.thr.add((first + i) * internal);
                 std::array::from_fn(|r| {
-                    _mm512_maskz_loadu_ps(lanes_below(internal, r), p.add(16 * r))
+                    _mm512_maskz_loadu_ps(lanes_below(internal, r), p.wrapping_add(16 * r))
                 })
             });
             let one = _mm512_set1_epi32(1);
@@ -436,7 +452,7 @@ mod avx512 {
                 // is below 2^depth <= 64.
                 let p = self.leaf.add((first + i) * leaves);
                 let l: [__m512; 4] = std::array::from_fn(|r| {
-                    _mm512_maskz_loadu_ps(lanes_below(leaves, r), p.add(16 * r))
+                    _mm512_maskz_loadu_ps(lanes_below(leaves, r), p.wrapping_add(16 * r))
                 });
                 let value = pick_ps(&l, _mm512_sub_epi32(*ki, offset), leaves > 32);
                 score = _mm512_add_ps(score, value);

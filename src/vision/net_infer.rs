@@ -11,12 +11,15 @@
 //! measured by `examples/net_cost.rs`); and the same in AVX-512F (16 channels a register,
 //! 8 and 8 pixels at once), which computes every lane by the same operations in the same
 //! order, so it gives the AVX2 kernels' bits. AVX-512 took the default's whole vision step
-//! from a median of 1.01-1.19 ms to 0.72-0.83 ms (`grassd bench vision --model
-//! fixtures/models/default.json`, three interleaved pairs, 2026-12-25, AMD Zen 5). There the
-//! pointwise step's 8 pixels also run their depthwise taps together, so that the multiply-add
-//! chains of 8 pixels overlap (the same in the AVX2 kernels measured no faster). The pipeline's pass ([`NetRunner::cell_logits`],
-//! [`NetRunner::forward_tiles`]) never builds the 7-plane input: its planes are affine in the
-//! frame's 4x4 tile means, so each frame's moments are folded into the stem's weights
+//! from a median of 0.88-0.97 ms to 0.68-0.73 ms (`grassd bench vision --model
+//! fixtures/models/default.json`, four interleaved pairs, 2026-12-25, AMD Zen 5; with the
+//! coarse image's faster sums, README: Measured numbers). There the pointwise step's 8 pixels
+//! also run their depthwise taps together, so that the multiply-add chains of 8 pixels
+//! overlap (the same in the AVX2 kernels measured no faster).
+//!
+//! The pipeline's pass ([`NetRunner::cell_logits`], [`NetRunner::forward_tiles`]) never
+//! builds the 7-plane input: its planes are affine in the frame's 4x4 tile means, so each
+//! frame's moments are folded into the stem's weights
 //! ([`FrameStem`]) and the stem reads the 3 means (3 of the 7 planes' multiply-adds, and no
 //! 538 KB input map at 640x480); training scores frames through the same pass, so the
 //! threshold is chosen on the pipeline's numbers to the bit. Folding and FMA change rounding,
@@ -384,6 +387,7 @@ fn tap(ox: usize, oy: usize, t: usize, (stride, d): (usize, usize), x: &Map) -> 
 /// The input pixel of tap 0 of output `(ox, oy)` when all 9 taps of the `P` outputs from
 /// `ox` on are inside `x` (and those outputs inside the row of `width`): then tap `t` of
 /// output `ox + p` is that pixel + `p * stride + d * (t % 3) + d * (t / 3) * x.w`.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn interior<const P: usize>(
     ox: usize,
