@@ -982,7 +982,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(24))]
+        #![proptest_config(ProptestConfig::with_cases(64))]
         /// Both passes of every kernel set equal the reference `Net::forward` (batch norm as
         /// its own step) of the frame's 7-plane input to a relative 1e-4, for frame sizes that
         /// divide evenly and ones that do not (the stem's edges, where taps fall in the
