@@ -792,6 +792,33 @@ fn a_camera_with_its_own_model_publishes_that_models_vote_threshold() {
     // exceeds its wall time.
     let (wall, cpu) = (field("segment_us"), field("segment_cpu_us"));
     assert!(wall > 0 && cpu > 0 && cpu <= wall + 1, "{stopped}");
+    // Where the learned models' step went, by step.
+    let steps: Vec<(String, u64)> = stopped
+        .split_whitespace()
+        .find_map(|t| {
+            strip_ansi(t)
+                .strip_prefix("segment_steps_us=")
+                .map(str::to_owned)
+        })
+        .unwrap_or_else(|| panic!("segment_steps_us in {stopped}"))
+        .split(',')
+        .map(|kv| {
+            let (k, v) = kv
+                .split_once(':')
+                .unwrap_or_else(|| panic!("{kv} in {stopped}"));
+            (
+                k.to_owned(),
+                v.parse().unwrap_or_else(|_| panic!("{kv} in {stopped}")),
+            )
+        })
+        .collect();
+    let names: Vec<&str> = steps.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        names,
+        ["features", "classifier", "networks", "decisions"],
+        "{stopped}"
+    );
+    assert!(steps[0].1 > 0 && steps[1].1 > 0, "{stopped}");
 }
 
 /// `grassd snapshot`, the first step of labelling a mower's own frames: from another process,

@@ -1247,4 +1247,29 @@ fn bench_vision_paces_its_frames_at_the_rate_asked_and_says_so() {
         "{}",
         stderr(&o)
     );
+    // A learned model's step is also timed by its own steps, as the frames ran.
+    let model = format!(
+        "{}/fixtures/models/default.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let o = grassd(&["bench", "vision", "--frames", "3", "--model", &model]);
+    let out = cli::stdout(&o);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let steps = out
+        .split_once("per step of the learned path (median over the 3 frames timed):\n")
+        .unwrap_or_else(|| panic!("{out}"))
+        .1;
+    for (line, name) in steps
+        .lines()
+        .zip(["features", "classifier", "networks", "decisions"])
+    {
+        let ms: f64 = line
+            .trim()
+            .strip_prefix(name)
+            .and_then(|v| v.trim().strip_suffix(" ms"))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or_else(|| panic!("{name} in {out}"));
+        // The default model has all four steps (a model without networks: tests/daemon.rs).
+        assert!(ms > 0.0, "{name}: {ms} ms in {out}");
+    }
 }

@@ -191,6 +191,13 @@ pub fn run(args: BenchPipelineArgs) -> anyhow::Result<()> {
         pub_us / 1e3,
         r.stages.frames.load(Ordering::Relaxed)
     );
+    if let Some(steps) = r.stages.learned_means_us() {
+        let parts: Vec<String> = steps
+            .iter()
+            .map(|(name, us)| format!("{name} {:.3} ms", us / 1e3))
+            .collect();
+        println!("segment's steps (mean, wall): {}", parts.join(", "));
+    }
     println!(
         "capture -> publish latency: p50 {p50:.3} ms, p99 {p99:.3} ms, max {max:.3} ms, mean {:.3} ms (n = {})",
         ms(r.latency.mean_ns()),

@@ -8,7 +8,9 @@
 //! ([`Segmenter::time_stages`]); they do not add up exactly to the fused time.
 //!
 //! `--model FILE` times that model's whole vision step instead (e.g. the learned default:
-//! features + classifier); `--bands N` splits each frame over N threads ([`BandPool`]) and
+//! features + classifier), and for a learned model also the median of each of its steps
+//! (features, classifier, networks, decisions: [`LearnedStages`], measured in the frames
+//! timed, so paced with `--pace`); `--bands N` splits each frame over N threads ([`BandPool`]) and
 //! then reports wall time per frame, with the per-stage table still single-threaded. `--pace FPS`
 //! sleeps between frames as a worker waits for a camera: the cost of a frame that finds caches
 //! and clocks gone cold, which on this VM is well above the back-to-back figure.
@@ -21,6 +23,8 @@ use anyhow::Context;
 use crate::cli::BadInput;
 use crate::frame::{self, RgbImage};
 use crate::vision::bands::BandPool;
+#[cfg(doc)]
+use crate::vision::classifier::LearnedStages;
 use crate::vision::{kernels, reference, Model, Segmentation, Segmenter};
 
 /// The replay fixture used when no `--image` is given.
@@ -199,6 +203,8 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         seg.segment(img.view(), &mut out)?;
     }
     let mut times = Vec::with_capacity(args.frames);
+    // The learned path's own steps, frame by frame as timed (paced or not).
+    let mut steps: [Vec<Duration>; 4] = Default::default();
     let mut next = Instant::now();
     let mut late = 0usize;
     for _ in 0..args.frames {
@@ -218,6 +224,11 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         let t = Instant::now();
         seg.segment(img.view(), &mut out)?;
         times.push(t.elapsed());
+        if let Some(lp) = seg.learned() {
+            for (v, (_, d)) in steps.iter_mut().zip(lp.stages().named()) {
+                v.push(d);
+            }
+        }
     }
     // Stages are timed on one thread, on the thesis statistics.
     let staged = unsplit.as_mut().unwrap_or(&mut seg);
@@ -236,8 +247,16 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         "unconnected removal + popcount moments",
         "statistics + decisions + vote",
     ];
-    if model.classifier.is_some() {
-        println!("per stage of the thesis statistics (the learned path's features are one fused pass, timed only whole):");
+    if let Some(lp) = seg.learned() {
+        println!(
+            "per step of the learned path (median over the {} frames timed{}):",
+            args.frames,
+            if pace.is_some() { ", paced" } else { "" }
+        );
+        for ((name, _), v) in lp.stages().named().iter().zip(steps.iter_mut()) {
+            println!("  {:<42} {:>8.4} ms", name, ms(median(v)));
+        }
+        println!("per stage of the thesis statistics (what the thesis method's step costs; the learned path's features are one fused pass, timed above):");
     } else {
         println!("per stage (each run alone over the frame, median of {stage_runs}):");
     }

@@ -490,6 +490,14 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
     // The vision step per frame over the whole run (wall, and the workers' thread CPU time),
     // in µs: what to compare with the 1 ms budget on this machine, at the cameras' pace.
     let (segment_us, _, _) = stages.means_us();
+    // And where it went, for a learned model: which part a slower PC pays for.
+    let segment_steps_us = stages.learned_means_us().map_or_else(String::new, |steps| {
+        let parts: Vec<String> = steps
+            .iter()
+            .map(|(name, us)| format!("{name}:{}", us.round() as u64))
+            .collect();
+        parts.join(",")
+    });
     info!(
         captured = totals.captured,
         published = totals.published,
@@ -502,6 +510,7 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
         outside_envelope,
         segment_us = segment_us.round() as u64,
         segment_cpu_us = stages.segment_cpu_us().round() as u64,
+        segment_steps_us = %segment_steps_us,
         shutdown_ms = shutdown_took.as_millis() as u64,
         clean = report.clean,
         unjoined_in_flight = report.unjoined_in_flight,

@@ -13,6 +13,7 @@ use std::sync::Arc;
 use crate::capture::{FrameBuf, FrameProcessor};
 use crate::frame::monotonic_ns;
 use crate::geometry::{BinSpec, GroundProjector, PolarScan};
+use crate::vision::classifier::LearnedStages;
 use crate::vision::{Segmentation, Segmenter, VisionError};
 
 /// What one frame becomes.
@@ -36,6 +37,11 @@ pub struct StageTimes {
     /// The same step's thread CPU time: its cost on the core (the worker's own: with bands,
     /// the helper threads' share is not in it).
     pub segment_cpu_ns: AtomicU64,
+    /// The learned path's steps inside the segment step (wall time, [`LearnedStages`] order:
+    /// features, classifier, networks, decisions), over the `learned_frames` frames a
+    /// learned model segmented.
+    pub learned_ns: [AtomicU64; 4],
+    pub learned_frames: AtomicU64,
     pub project_ns: AtomicU64,
     pub copy_ns: AtomicU64,
     /// Publishing (mask + fusion + freespace) on the sink thread.
@@ -86,6 +92,22 @@ impl StageTimes {
     pub fn segment_cpu_us(&self) -> f64 {
         let n = self.frames.load(Ordering::Relaxed).max(1) as f64;
         self.segment_cpu_ns.load(Ordering::Relaxed) as f64 / n / 1e3
+    }
+
+    /// Mean per frame of a learned model's steps, µs, with their names; `None` when no frame
+    /// went through a learned model.
+    pub fn learned_means_us(&self) -> Option<[(&'static str, f64); 4]> {
+        let n = self.learned_frames.load(Ordering::Relaxed);
+        if n == 0 {
+            return None;
+        }
+        let names = LearnedStages::default().named();
+        Some(std::array::from_fn(|k| {
+            (
+                names[k].0,
+                self.learned_ns[k].load(Ordering::Relaxed) as f64 / n as f64 / 1e3,
+            )
+        }))
     }
 
     /// Mean per frame, µs: (segment, project, publish).
@@ -172,6 +194,12 @@ impl FrameProcessor for DaemonProcessor {
         );
         // Only cells a grass envelope checked count: with per-camera models, a camera whose
         // model has none would dilute the share of the others.
+        if let Some(lp) = seg.learned() {
+            for (sum, (_, d)) in self.stages.learned_ns.iter().zip(lp.stages().named()) {
+                sum.fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
+            }
+            self.stages.learned_frames.fetch_add(1, Ordering::Relaxed);
+        }
         if let (Some(counts), Some(lp)) = (
             self.stages.envelope.get(camera),
             seg.learned().filter(|lp| lp.has_envelope()),

@@ -33,6 +33,7 @@
 //! that fold's training frames, so the threshold is chosen on what the veto really costs.
 
 use std::ops::Range;
+use std::time::{Duration, Instant};
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -1267,6 +1268,36 @@ pub struct LearnedPath {
     envelope_on: bool,
     /// Cells the envelope vetoed in the last frame.
     vetoed: usize,
+    /// Where the last frame's time went.
+    stages: LearnedStages,
+}
+
+/// Where one frame's time went on the learned path (wall time of each step, as
+/// [`LearnedPath::run`] measured it): for `grassd bench vision` and `bench pipeline`, and for
+/// anyone asking which part of a model a slower mower PC pays for.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LearnedStages {
+    /// The block features (one fused pass over the frame, the coarse patch included).
+    pub features: Duration,
+    /// The classifier's scores of every cell (the trees' walk, or a linear or Gaussian model).
+    pub classifier: Duration,
+    /// The model's networks over the frame and their blend into the scores (exactly zero for a
+    /// model without networks).
+    pub networks: Duration,
+    /// Neighbour spread, grass envelope, threshold, post-filter and votes.
+    pub decisions: Duration,
+}
+
+impl LearnedStages {
+    /// The four steps, in order, with their names (as the benchmarks print them).
+    pub fn named(&self) -> [(&'static str, Duration); 4] {
+        [
+            ("features", self.features),
+            ("classifier", self.classifier),
+            ("networks", self.networks),
+            ("decisions", self.decisions),
+        ]
+    }
 }
 
 fn vision_error(e: super::features::FeatureError) -> VisionError {
@@ -1346,6 +1377,7 @@ impl LearnedPath {
             raw: vec![false; cells],
             network,
             fx,
+            stages: LearnedStages::default(),
         })
     }
 
@@ -1369,13 +1401,17 @@ impl LearnedPath {
                 got: img.data.len(),
             });
         }
+        let start = Instant::now();
         self.fx
             .extract(img, &mut self.features)
             .map_err(vision_error)?;
+        let featured = Instant::now();
         let thr = self.bc.threshold();
         self.bc
             .classifier
             .score_all(&self.features, NUM_FEATURES, &mut self.unspread);
+        let scored = Instant::now();
+        let mut blended = scored;
         if let (Some((runner, logits)), Some(term)) = (&mut self.network, &self.bc.network) {
             // The frame's size was checked above and in `new`, so the network always runs.
             let ran = runner.cell_logits(
@@ -1387,6 +1423,7 @@ impl LearnedPath {
             );
             debug_assert!(ran, "frame size checked at construction");
             term.blend_into(logits, &mut self.unspread);
+            blended = Instant::now();
         }
         self.bc
             .spread
@@ -1404,7 +1441,18 @@ impl LearnedPath {
         for (v, &s) in votes.iter_mut().zip(&self.scores) {
             *v = self.bc.vote(s);
         }
+        self.stages = LearnedStages {
+            features: featured - start,
+            classifier: scored - featured,
+            networks: blended - scored,
+            decisions: blended.elapsed(),
+        };
         Ok(())
+    }
+
+    /// Where the last frame's time went (all zero before the first frame).
+    pub fn stages(&self) -> LearnedStages {
+        self.stages
     }
 
     /// Scores of the last frame (one per cell), after the neighbour spread: what the threshold
@@ -2027,7 +2075,23 @@ mod tests {
             let mut lp = LearnedPath::new(&bc, img.width, img.height, m.block, m.stride).unwrap();
             let cells = lp.fx.layout().cells();
             let (mut votes, mut grass) = (vec![0f32; cells], vec![false; cells]);
+            assert_eq!(
+                lp.stages(),
+                LearnedStages::default(),
+                "{name}: before a frame"
+            );
             lp.run(img.view(), &mut votes, &mut grass).unwrap();
+            // The frame's time by step: the networks' only where the model has them.
+            let st = lp.stages();
+            assert!(
+                st.features > Duration::ZERO && st.classifier > Duration::ZERO,
+                "{st:?}"
+            );
+            assert_eq!(
+                st.networks > Duration::ZERO,
+                bc.network.is_some(),
+                "{name}: {st:?}"
+            );
             let mut lanes = vec![f32::NAN; cells];
             let done = super::super::fast_trees::score_rows(
                 trees,
