@@ -1731,8 +1731,9 @@ pub struct NetworkPlan {
 /// With a `network` plan, a network term is trained the same way (one per fold and one on
 /// every frame; each of its `members` networks, member `i` from seed `(seed + i) * 100 +
 /// job`, on its own thread while the classifier trains), and the out-of-fold scores average
-/// each fold's classifier with that fold's term.
-/// The frames then need their network inputs ([`BlockSet::set_network_input`]).
+/// each fold's classifier with that fold's term, mixed .632 / .368 with the same classifier
+/// averaged with the final term ([`point632_scores`]: the fold terms alone understate the
+/// final one on new frames). The frames then need their network inputs ([`BlockSet::set_network_input`]).
 ///
 /// # Errors
 /// [`LearnError`] when a class is missing, a frame lacks its network input, or the operating
@@ -1817,17 +1818,27 @@ pub fn learn_kfold(
         if network.is_some() && nets.iter().any(Option::is_none) {
             return Err(LearnError::NetworkInput);
         }
+        let final_net = nets.pop().flatten();
         let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
         for (fold, fc) in fold_classifiers.into_iter().enumerate() {
             if let Some((c, va, envelope)) = fc {
                 let n = nets.get(fold).and_then(Option::as_ref);
-                oof_s.extend(va.scores(&c, n, spread, envelope.as_ref()));
+                let held_out = va.scores(&c, n, spread, envelope.as_ref());
+                match (n, &final_net) {
+                    (Some(_), Some(f)) => {
+                        let seen = va.scores(&c, Some(f), spread, envelope.as_ref());
+                        oof_s.extend(point632_scores(&held_out, &seen));
+                    }
+                    _ => oof_s.extend(held_out),
+                }
                 oof_y.extend(va.grass);
             }
         }
-        let final_net = nets.pop().flatten();
         let envelope = GrassEnvelope::fit(&all);
         let mut chosen_on = chosen_on.to_owned();
+        if final_net.is_some() {
+            chosen_on += "; each block's network term .632 from its fold's networks, .368 from the final ones";
+        }
         if !(oof_y.contains(&true) && oof_y.contains(&false)) {
             oof_s = all.scores(
                 &classifier,
@@ -1851,6 +1862,34 @@ pub fn learn_kfold(
             envelope,
         })
     })
+}
+
+/// Efron's .632 weight of the estimate from data the model did not see (Efron & Tibshirani,
+/// "Improvements on cross-validation: the .632+ bootstrap method", JASA 1997); the rest goes to
+/// the estimate from data it learned from.
+pub const HELD_OUT_WEIGHT: f32 = 0.632;
+
+/// The out-of-fold scores a network blend's threshold is chosen on: per block,
+/// [`HELD_OUT_WEIGHT`] of its score with its fold's networks (`held_out`: they never saw its
+/// frame) and the rest of its score with the final networks (`seen`: trained on every frame,
+/// its own included), the trees being the fold's in both.
+///
+/// Why: the fold networks learn from two thirds of the frames, and a network needs more frames
+/// than trees do, so on frames nobody trained on the final networks score grass higher than the
+/// fold networks scored their held-out frames. A threshold chosen on the fold networks' scores
+/// alone then lets through more obstacles than the target means on every new frame (on the
+/// accuracy study's 26 test frames: 97.8 % grass recall for a 95 % target), and one chosen with
+/// the final networks on their own frames errs as far the other way (91.2 %). The two are a
+/// pessimistic and an optimistic estimate of the same thing, which Efron's .632 estimator
+/// weighs; the weights are his, not fitted here. A block `-inf` in either (vetoed by the
+/// envelope, or a non-finite logit) stays `-inf`: scores are never `+inf`.
+pub fn point632_scores(held_out: &[f32], seen: &[f32]) -> Vec<f32> {
+    debug_assert_eq!(held_out.len(), seen.len(), "the same blocks scored twice");
+    held_out
+        .iter()
+        .zip(seen)
+        .map(|(&h, &s)| HELD_OUT_WEIGHT * h + (1.0 - HELD_OUT_WEIGHT) * s)
+        .collect()
 }
 
 /// The checker of the envelope fitted on `set`'s grass (none without grass).
@@ -1903,6 +1942,24 @@ mod tests {
             mean: vec![0.0; d],
             inv_std: vec![1.0; d],
         }
+    }
+
+    #[test]
+    fn the_632_scores_weigh_the_held_out_score_632_and_keep_a_vetoed_block_vetoed() {
+        let held_out = [0.0, f32::NEG_INFINITY, 2.0, -1.0];
+        let seen = [1.0, f32::NEG_INFINITY, 4.0, 1.0];
+        let got = point632_scores(&held_out, &seen);
+        // Hand-computed: 0.632 h + 0.368 s.
+        let want = [0.368, f32::NEG_INFINITY, 2.736, -0.264];
+        for (g, w) in got.iter().zip(want) {
+            assert!(g == &w || (g - w).abs() < 1e-6, "{got:?} against {want:?}");
+        }
+        // A fold network that failed on a block (a NaN logit is -inf after the blend) keeps
+        // it an obstacle whatever the final networks say.
+        assert_eq!(
+            point632_scores(&[f32::NEG_INFINITY], &[3.0]),
+            [f32::NEG_INFINITY]
+        );
     }
 
     #[test]
