@@ -1820,6 +1820,7 @@ pub fn learn_kfold(
         }
         let final_net = nets.pop().flatten();
         let (mut oof_s, mut oof_y) = (Vec::new(), Vec::new());
+        let mut mixed = false;
         for (fold, fc) in fold_classifiers.into_iter().enumerate() {
             if let Some((c, va, envelope)) = fc {
                 let n = nets.get(fold).and_then(Option::as_ref);
@@ -1828,6 +1829,7 @@ pub fn learn_kfold(
                     (Some(_), Some(f)) => {
                         let seen = va.scores(&c, Some(f), spread, envelope.as_ref());
                         oof_s.extend(point632_scores(&held_out, &seen));
+                        mixed = true;
                     }
                     _ => oof_s.extend(held_out),
                 }
@@ -1836,9 +1838,6 @@ pub fn learn_kfold(
         }
         let envelope = GrassEnvelope::fit(&all);
         let mut chosen_on = chosen_on.to_owned();
-        if final_net.is_some() {
-            chosen_on += "; each block's network term .632 from its fold's networks, .368 from the final ones";
-        }
         if !(oof_y.contains(&true) && oof_y.contains(&false)) {
             oof_s = all.scores(
                 &classifier,
@@ -1848,6 +1847,8 @@ pub fn learn_kfold(
             );
             oof_y = all.grass.clone();
             chosen_on += " (folds lacked a class: training scores)";
+        } else if mixed {
+            chosen_on += "; each block's network term .632 from its fold's networks, .368 from the final ones";
         }
         let operating_point = super::operating_point::choose(&oof_s, &oof_y, target, &chosen_on)?;
         let postfilter = PostFilter::from_validation(&oof_s, &oof_y);
