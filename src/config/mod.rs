@@ -366,6 +366,16 @@ pub enum ModelSource {
     File(PathBuf),
 }
 
+impl ModelSource {
+    /// The model as a config names it: `builtin:thesis` or the file's path.
+    pub fn name(&self) -> String {
+        match self {
+            ModelSource::ThesisDefault => crate::vision::model::BUILTIN_THESIS.to_string(),
+            ModelSource::File(p) => p.display().to_string(),
+        }
+    }
+}
+
 /// Polar bins of the fused freespace.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FreespaceConfig {
@@ -1354,10 +1364,7 @@ fn check_model_fits(
     freespace: &FreespaceConfig,
 ) -> Result<(), ConfigError> {
     let (w, h) = (calibration.intrinsics.width, calibration.intrinsics.height);
-    let model_name = match source {
-        ModelSource::ThesisDefault => "builtin:thesis".to_string(),
-        ModelSource::File(p) => p.display().to_string(),
-    };
+    let model_name = source.name();
     let bad_at = |at: usize, reason: String| {
         doc.at(
             at,

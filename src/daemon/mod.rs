@@ -193,9 +193,19 @@ pub fn run_with_report(mut cfg: Config, opts: RunOptions) -> anyhow::Result<RunR
             })?,
         );
         let mut v = Vec::with_capacity(sizes.len());
-        for &(w, h, own) in &sizes {
-            let mut seg = Segmenter::new(model_of_key(own), w, h)
-                .with_context(|| format!("setting up the grass classifier for {w}x{h} frames"))?;
+        for (k, &(w, h, own)) in sizes.iter().enumerate() {
+            let mut seg = Segmenter::new(model_of_key(own), w, h).with_context(|| {
+                let source = own.map_or(&cfg.model_source, |i| cfg.model_source_of(i));
+                let cameras: Vec<&str> = (0..n_cam)
+                    .filter(|&i| seg_of_camera[i] == k)
+                    .map(|i| cfg.cameras[i].id.as_str())
+                    .collect();
+                format!(
+                    "setting up the grass classifier of model {} for {w}x{h} frames (cameras {})",
+                    source.name(),
+                    cameras.join(", ")
+                )
+            })?;
             if cfg.bands_per_frame > 1 {
                 seg.set_bands(Arc::clone(&bands));
             }
