@@ -140,13 +140,31 @@ fn check_len(width: usize, height: usize, got: usize) -> Result<(), FrameError> 
 pub const MAX_TEXT_FILE: u64 = 16 << 20;
 /// Largest model file or image grassd reads.
 pub const MAX_DATA_FILE: u64 = 512 << 20;
-/// Largest raw replay capture grassd reads (it is held in memory whole).
+/// Largest raw replay capture grassd reads (it is held in memory whole, as one buffer per
+/// frame).
 pub const MAX_RAW_FILE: u64 = 8 << 30;
 
 /// Reads an input file whole, refusing what is not a regular file (a FIFO or a device would
 /// block or never end) or is larger than `max` bytes, with the reason in the error.
 pub fn read_input(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
-    use std::io::{Error, ErrorKind, Read};
+    use std::io::Read;
+    let (file, len) = open_input(path, max)?;
+    let mut bytes = Vec::with_capacity(len as usize);
+    // `take`: a file that grows while it is read still stops at the bound.
+    file.take(max + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("grew past the {max} bytes this input may have while being read"),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// Opens an input file with [`read_input`]'s checks (a regular file of at most `max` bytes),
+/// for a reader that takes it in pieces; returns it with its length.
+pub fn open_input(path: &Path, max: u64) -> std::io::Result<(std::fs::File, u64)> {
+    use std::io::{Error, ErrorKind};
     let meta = std::fs::metadata(path)?;
     if !meta.is_file() {
         let what = if meta.is_dir() {
@@ -165,18 +183,7 @@ pub fn read_input(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
             ),
         ));
     }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    // `take`: a file that grows while it is read still stops at the bound.
-    std::fs::File::open(path)?
-        .take(max + 1)
-        .read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > max {
-        return Err(Error::new(
-            ErrorKind::InvalidInput,
-            format!("grew past the {max} bytes this input may have while being read"),
-        ));
-    }
-    Ok(bytes)
+    Ok((std::fs::File::open(path)?, meta.len()))
 }
 
 /// [`read_input`] of a text file (UTF-8; a leading byte-order mark, which some Windows

@@ -435,38 +435,56 @@ fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, CaptureErrorKind> {
     Ok(out)
 }
 
+/// Reads a raw capture frame by frame into one buffer each, so that it never takes twice its
+/// size in memory (a whole-file buffer beside the frames cut from it), up to the
+/// [`MAX_RAW_FILE`](crate::frame::MAX_RAW_FILE) it may have.
 fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, CaptureErrorKind> {
-    let bytes = crate::frame::read_input(path, crate::frame::MAX_RAW_FILE).map_err(|source| {
-        CaptureErrorKind::Io {
-            path: path.to_owned(),
-            source,
-        }
-    })?;
+    use std::io::Read;
+    let io = |source| CaptureErrorKind::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let max = crate::frame::MAX_RAW_FILE;
+    let (file, len) = crate::frame::open_input(path, max).map_err(io)?;
     let size = width * height * 3;
-    if bytes.is_empty() {
+    if len == 0 {
         return Err(CaptureErrorKind::Config {
             field: "raw",
             reason: format!("{} is empty", path.display()),
         });
     }
-    if bytes.len() % size != 0 {
-        return Err(CaptureErrorKind::Config {
-            field: "raw",
-            reason: format!(
-                "{} is {} bytes, not a whole number of {width}x{height} RGB8 frames ({size} bytes each)",
-                path.display(),
-                bytes.len()
-            ),
-        });
+    let not_whole = |bytes: u64| {
+        CaptureErrorKind::Config {
+        field: "raw",
+        reason: format!(
+            "{} is {bytes} bytes, not a whole number of {width}x{height} RGB8 frames ({size} bytes each)",
+            path.display(),
+        ),
     }
-    Ok(bytes
-        .chunks_exact(size)
-        .map(|c| Frame {
-            width,
-            height,
-            rgb: c.to_vec(),
-        })
-        .collect())
+    };
+    if len % size as u64 != 0 {
+        return Err(not_whole(len));
+    }
+    let count = (len / size as u64) as usize;
+    let mut frames = Vec::with_capacity(count);
+    // `take`: a file that grows while it is read still stops at the length checked.
+    let mut reader = std::io::BufReader::new(file).take(len);
+    for _ in 0..count {
+        let mut rgb = vec![0u8; size];
+        reader.read_exact(&mut rgb).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                // Shrunk while it was read: what it holds is not what was checked.
+                io(std::io::Error::new(
+                    e.kind(),
+                    format!("shrank below the {len} bytes it had while being read"),
+                ))
+            } else {
+                io(e)
+            }
+        })?;
+        frames.push(Frame { width, height, rgb });
+    }
+    Ok(frames)
 }
 
 impl FrameSource for ReplaySource {
