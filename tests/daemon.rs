@@ -254,6 +254,7 @@ struct MaskRec {
     camera: usize,
     flags: u32,
     capture_ns: u64,
+    publish_ns: u64,
     vote_threshold: u32,
 }
 
@@ -335,6 +336,7 @@ impl Collector {
                             camera: i,
                             flags: m.header.flags,
                             capture_ns: m.header.capture_monotonic_ns,
+                            publish_ns: m.header.publish_monotonic_ns,
                             vote_threshold: m.vote_threshold,
                         });
                     }
@@ -1065,6 +1067,8 @@ fn sigterm_publishes_a_last_message_flagged_stopping_and_exits_0_within_2_s() {
 /// A camera that never delivers a frame does not hold the daemon back: after
 /// `ready-timeout-ms` it is declared down (a warning names it), READY=1 goes out, and its
 /// sector stays UNKNOWN with the freespace flagged CAMERA_DOWN while the other camera's is known.
+/// Its mask subscribers hear it before that: a mask flagged STALE | CAMERA_DOWN with no data
+/// once its own timeout passed, published before READY=1.
 #[test]
 fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes_out() {
     let dir = tempfile::tempdir().unwrap();
@@ -1106,6 +1110,7 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
                 .any(|l| l == "READY=1");
         }
     }
+    let ready_received_ns = msg::monotonic_ns();
     collector.wait_until(
         "a freespace with front known",
         Duration::from_secs(60),
@@ -1114,7 +1119,7 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
     );
     daemon.sigterm();
     let status = daemon.wait(Duration::from_secs(20));
-    let (fs, _) = collector.finish();
+    let (fs, masks) = collector.finish();
     assert_eq!(status.code(), Some(0), "log:\n{}", daemon.log());
     let log = daemon.log();
     assert!(
@@ -1129,6 +1134,22 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
     );
     // Never a known bin in rear's sector; every freespace says a camera is down.
     assert!(fs.iter().all(|f| f.sector_known[1] == 0), "{fs:?}");
+    // (The daemon's last mask, flagged STOPPING, is left out: it says the daemon stopped.)
+    let rear: Vec<&MaskRec> = masks
+        .iter()
+        .filter(|m| m.camera == 1 && m.flags & flags::STOPPING == 0)
+        .collect();
+    let down = flags::STALE | flags::CAMERA_DOWN;
+    assert!(
+        rear.iter()
+            .all(|m| m.flags & down == down && m.capture_ns == 0),
+        "{rear:?}"
+    );
+    assert!(
+        rear.first()
+            .is_some_and(|m| m.publish_ns < ready_received_ns),
+        "no down mask for rear before READY=1: {rear:?}"
+    );
     assert!(
         fs.iter().all(|f| f.flags & flags::CAMERA_DOWN != 0),
         "{fs:?}"

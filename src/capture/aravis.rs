@@ -255,6 +255,7 @@ impl AravisSource {
             capture_realtime_ns: real,
             device_timestamp_ns: (ts != 0).then_some(ts),
             superseded: 0,
+            stream: 0, // set by the pipeline's capture thread
         })
     }
 }

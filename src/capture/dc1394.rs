@@ -460,6 +460,7 @@ impl FrameSource for Dc1394Source {
             capture_realtime_ns: real,
             device_timestamp_ns: (ts != 0).then(|| ts.saturating_mul(1000)),
             superseded,
+            stream: 0, // set by the pipeline's capture thread
         };
         into.meta = m;
         Ok(Some(m))

@@ -65,6 +65,10 @@ pub struct FrameMeta {
     /// that this, the newest, is delivered (set by the source; the pipeline counts each as
     /// captured and dropped `superseded`, and numbers them, so the sequence jumps past them).
     pub superseded: u32,
+    /// The camera's stream this frame came from: its reconnect count when it was captured
+    /// (set by the pipeline's capture thread). A result whose camera has reconnected since, or
+    /// is down, is from a stream that ended and never reads as current.
+    pub stream: u64,
 }
 
 /// A driver's host-clock timestamp of a frame: when the driver received it, before it waited

@@ -99,8 +99,9 @@ pub enum Delivery {
     Published,
     /// Refused or failed to publish: counted `not_published`.
     NotPublished,
-    /// Older than the camera's timeout on arrival, so published only as a STALE mask with no
-    /// grass: counted `stale`.
+    /// Older than the camera's timeout on arrival, or from a stream of its camera that has
+    /// ended since (the camera lost or reconnected), so published only as a STALE mask with
+    /// no grass: counted `stale`.
     Stale,
     /// Refused because the sink has said its last word (STOPPING): counted `shutdown`, as
     /// the frames the stop leaves in flight are.
@@ -939,6 +940,7 @@ impl Capture {
                     buf.meta = FrameMeta {
                         sequence: *sequence,
                         capture_monotonic_ns: mono,
+                        stream: self.stats.reconnects(),
                         ..meta
                     };
                     *sequence += 1;

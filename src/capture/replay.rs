@@ -397,6 +397,7 @@ impl ReplaySource {
             capture_realtime_ns: real,
             device_timestamp_ns: Some(device),
             superseded: 0,
+            stream: 0, // set by the pipeline's capture thread
         }
     }
 

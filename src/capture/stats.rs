@@ -32,8 +32,9 @@ pub enum DropReason {
     /// The sink declined to publish it (`ResultSink::deliver` returned
     /// [`Delivery::NotPublished`](crate::capture::Delivery::NotPublished)).
     NotPublished,
-    /// Its result arrived older than the camera's timeout (an overloaded machine): the sink
-    /// published it as a STALE mask with no grass, never as free space.
+    /// Its result arrived older than the camera's timeout (an overloaded machine), or after
+    /// its camera was lost or reconnected: the sink published it as a STALE mask with no
+    /// grass, never as free space.
     Stale,
     /// Still in flight when the pipeline stopped, or delivered after the sink's last (STOPPING)
     /// message.
@@ -160,14 +161,17 @@ impl CameraStats {
     pub fn add_dropped_n(&self, reason: DropReason, n: u64) {
         self.dropped[reason.index()].fetch_add(n, Release);
     }
+    /// Release, as [`CameraStats::set_state`]: the capture thread counts a reconnect before it
+    /// says `Up`, so whoever reads `Up` (Acquire) reads the new count too, and a frame of the
+    /// stream before it is never taken for one of the new stream.
     pub fn add_reconnect(&self) {
-        self.reconnects.fetch_add(1, Relaxed);
+        self.reconnects.fetch_add(1, Release);
     }
     pub fn set_state(&self, s: CameraState) {
-        self.state.store(s as u8, Relaxed);
+        self.state.store(s as u8, Release);
     }
     pub fn state(&self) -> CameraState {
-        CameraState::from_u8(self.state.load(Relaxed))
+        CameraState::from_u8(self.state.load(Acquire))
     }
     /// Frames captured so far (no allocation, unlike [`CameraStats::snapshot`]).
     pub fn captured(&self) -> u64 {
@@ -183,7 +187,7 @@ impl CameraStats {
     }
     /// Reconnects so far.
     pub fn reconnects(&self) -> u64 {
-        self.reconnects.load(Relaxed)
+        self.reconnects.load(Acquire)
     }
     /// One attempt to open (or reopen) the camera failed.
     pub fn add_open_failure(&self) {

@@ -329,6 +329,7 @@ impl FrameSource for V4l2Source {
             capture_realtime_ns: real,
             device_timestamp_ns: device,
             superseded: std::mem::take(&mut self.pending_superseded),
+            stream: 0, // set by the pipeline's capture thread
         };
         into.meta = m;
         Ok(Some(m))

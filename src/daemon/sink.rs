@@ -18,10 +18,14 @@
 //!   cameras, and the header's capture time is the oldest fresh camera's (so every known bin
 //!   is at most as old as the message says). A camera that turns stale also gets one mask
 //!   flagged `STALE | CAMERA_DOWN` with every cell "not grass", repeated once a second while
-//!   it stays stale.
+//!   it stays stale; so does a camera that has not delivered a result within its timeout of
+//!   the start (its header's capture time 0: no data), not only from the ready timeout on.
 //! - A result already older than its camera's timeout when it reaches the sink (workers
 //!   behind) is never published as OK: its mask goes out flagged `STALE` with every cell "not
-//!   grass", and the pipeline counts the frame dropped as `stale`.
+//!   grass", and the pipeline counts the frame dropped as `stale`. So does a result of a
+//!   stream that ended (its camera lost, or reconnected, since the frame was captured:
+//!   [`FrameMeta::stream`]), flagged `STALE | CAMERA_DOWN`: a frame that waited in the workers
+//!   through a loss is not the camera's view, whatever its age.
 //! - `WATCHDOG=1` only after a fresh result was actually published (see [`Watchdog`]): when
 //!   every camera stalls, pings stop and systemd restarts the service.
 //! - `READY=1` once every camera delivered a result or was declared down (capture reports it
@@ -161,10 +165,11 @@ struct CamState {
     cfg: SinkCamera,
     scan: PolarScan,
     have: bool,
-    /// `scan` was delivered while the camera streamed, and it has not stopped streaming or
-    /// reconnected since (`reconnects_at` is its reconnect count then): a scan from before a
+    /// `scan` was captured from the stream the camera was still streaming when it was
+    /// delivered, and the camera has not stopped streaming or reconnected since
+    /// (`reconnects_at` is the scan's stream, [`FrameMeta::stream`]): a scan from before a
     /// loss never counts again, however soon the camera is back, even when the loss fell
-    /// between two refreshes.
+    /// between two refreshes or the scan reached the sink only after the reconnect.
     current: bool,
     reconnects_at: u64,
     fresh: bool,
@@ -180,6 +185,21 @@ struct CamState {
     /// Results that arrived older than the timeout, and when that was last logged.
     stale_results: u64,
     last_too_old_log_ns: u64,
+    /// Results that arrived after the stream they came from ended, and when that was last
+    /// logged.
+    lost_results: u64,
+    last_lost_log_ns: u64,
+}
+
+/// Why a result is published as a blank stale mask rather than as what it saw.
+#[derive(Clone, Copy, Debug)]
+enum StaleResult {
+    /// Older than its camera's timeout on arrival (workers behind on an overloaded machine):
+    /// what it saw may have changed. The camera itself is fine, so the mask is only STALE.
+    TooOld { age_ns: u64 },
+    /// Its camera was lost or reconnected after it was captured: what the camera sees now is
+    /// not known, so the mask is `STALE | CAMERA_DOWN` and the scan never counts again.
+    Lost,
 }
 
 /// See the module docs.
@@ -237,6 +257,8 @@ impl DaemonSink {
                 stale_logged: false,
                 stale_results: 0,
                 last_too_old_log_ns: 0,
+                lost_results: 0,
+                last_lost_log_ns: 0,
             })
             .collect();
         Self {
@@ -428,33 +450,52 @@ impl DaemonSink {
         sent
     }
 
-    /// A result that is already older than its camera's timeout when it arrives (workers
-    /// behind on an overloaded machine): what it saw may have changed, so it must not read
-    /// as fresh. Its camera is not fresh (fusion leaves its sector UNKNOWN), the mask goes
-    /// out flagged STALE with no grass, and the watchdog is not fed.
-    fn deliver_too_old(
+    /// A result that must not read as the camera's current view, published as a mask with
+    /// no grass so a controller reading masks sees it at once (not at the next once-a-second
+    /// down mask); the frame is counted stale and the watchdog is not fed.
+    fn deliver_stale(
         &mut self,
         camera: usize,
         meta: &FrameMeta,
-        age_ns: u64,
+        why: StaleResult,
         now: u64,
     ) -> Delivery {
         let c = &mut self.cams[camera];
         c.have = true;
         c.capture_mono = meta.capture_monotonic_ns;
         c.capture_real = meta.capture_realtime_ns;
-        c.stale_results += 1;
-        if now.saturating_sub(c.last_too_old_log_ns) >= STALE_LOG_INTERVAL_NS {
-            c.last_too_old_log_ns = now;
-            warn!(
-                camera = %c.cfg.id,
-                age_ms = age_ns / 1_000_000,
-                timeout_ms = c.cfg.timeout_ns / 1_000_000,
-                results = c.stale_results,
-                "result older than the camera's timeout on arrival: published as a STALE mask, counted stale"
-            );
-        }
-        self.publish_blank_mask(camera, flags::STALE);
+        let mask_flags = match why {
+            StaleResult::TooOld { age_ns } => {
+                c.stale_results += 1;
+                if now.saturating_sub(c.last_too_old_log_ns) >= STALE_LOG_INTERVAL_NS {
+                    c.last_too_old_log_ns = now;
+                    warn!(
+                        camera = %c.cfg.id,
+                        age_ms = age_ns / 1_000_000,
+                        timeout_ms = c.cfg.timeout_ns / 1_000_000,
+                        results = c.stale_results,
+                        "result older than the camera's timeout on arrival: published as a STALE mask, counted stale"
+                    );
+                }
+                flags::STALE
+            }
+            StaleResult::Lost => {
+                c.current = false;
+                c.lost_results += 1;
+                if now.saturating_sub(c.last_lost_log_ns) >= STALE_LOG_INTERVAL_NS {
+                    c.last_lost_log_ns = now;
+                    warn!(
+                        camera = %c.cfg.id,
+                        sequence = meta.sequence,
+                        results = c.lost_results,
+                        "result of a camera lost or reconnected since its capture: published as a STALE mask, counted stale"
+                    );
+                }
+                c.last_stale_mask_ns = now;
+                flags::STALE | flags::CAMERA_DOWN
+            }
+        };
+        self.publish_blank_mask(camera, mask_flags);
         self.refresh(now);
         let _ = self.publish_freespace(now, 0);
         self.check_ready(now);
@@ -576,17 +617,26 @@ impl ResultSink for DaemonSink {
         let t0 = monotonic_ns();
         let age_ns = t0.saturating_sub(meta.capture_monotonic_ns);
         if age_ns > self.cams[camera].cfg.timeout_ns {
-            return self.deliver_too_old(camera, meta, age_ns, t0);
+            return self.deliver_stale(camera, meta, StaleResult::TooOld { age_ns }, t0);
         }
+        // A frame still in flight when its camera was lost is delivered while it is down, or
+        // after it reconnected: its stream has ended, so it is not published as the camera's
+        // current view. (A finite source that ended delivers its last frames as they are; its
+        // sector goes UNKNOWN all the same, as it no longer streams.)
+        // The state first (Acquire): a reconnect is counted before the state says Up.
+        let state = self.stats.get(camera).map(|s| (s.state(), s.reconnects()));
+        if state.is_some_and(|(st, stream)| {
+            !matches!(st, CameraState::Up | CameraState::Ended) || stream != meta.stream
+        }) {
+            return self.deliver_stale(camera, meta, StaleResult::Lost, t0);
+        }
+        let streaming = state.is_none_or(|(st, _)| st == CameraState::Up);
         {
             let c = &mut self.cams[camera];
             c.scan.copy_from(&out.scan);
             c.have = true;
-            // A frame still in flight when its camera was lost is delivered while it is down:
-            // it counts for no later freshness.
-            let cam_stats = self.stats.get(camera);
-            c.current = cam_stats.is_none_or(|s| s.state() == CameraState::Up);
-            c.reconnects_at = cam_stats.map_or(0, |s| s.reconnects());
+            c.current = streaming;
+            c.reconnects_at = meta.stream;
             c.capture_mono = meta.capture_monotonic_ns;
             c.capture_real = meta.capture_realtime_ns;
         }
@@ -677,12 +727,14 @@ impl ResultSink for DaemonSink {
             }
         }
         let changed = self.refresh(now);
+        let since_start = now.saturating_sub(self.start_ns);
         for i in 0..self.cams.len() {
             let c = &self.cams[i];
-            if !c.fresh
-                && (c.have || c.declared_down)
-                && now.saturating_sub(c.last_stale_mask_ns) >= 1_000_000_000
-            {
+            // A camera that has not delivered within its timeout since the start is as
+            // stale as one that stopped delivering: its mask subscribers hear so now, not
+            // at the ready timeout (seconds later) or never.
+            let silent = c.have || c.declared_down || since_start >= c.cfg.timeout_ns;
+            if !c.fresh && silent && now.saturating_sub(c.last_stale_mask_ns) >= 1_000_000_000 {
                 self.cams[i].last_stale_mask_ns = now;
                 self.publish_blank_mask(i, flags::STALE | flags::CAMERA_DOWN);
             }
@@ -929,7 +981,7 @@ mod tests {
     /// A camera lost and back within its timeout: the scan from before the loss does not count
     /// again once it streams; its next result does.
     #[test]
-    fn a_result_from_before_a_camera_was_lost_does_not_count_once_it_streams_again() {
+    fn a_result_from_before_a_camera_was_lost_goes_out_as_a_down_mask_and_never_counts_again() {
         let (mut sink, mut subs, result) = sink_and_subscribers("back");
         let stats = vec![Arc::new(CameraStats::new("cam"))];
         stats[0].set_state(CameraState::Up);
@@ -951,21 +1003,43 @@ mod tests {
             Delivery::Published
         );
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
-        // A frame still in flight when the camera was lost, delivered while it is down, does
-        // not count once it is back either.
+        // A frame still in flight when the camera was lost, delivered while it is down, goes
+        // out as a down mask with no grass (counted stale), and does not count once the camera
+        // is back either.
         stats[0].set_state(CameraState::Down);
         assert!(sink.publish_freespace(monotonic_ns(), 0));
-        sink.deliver(0, &meta_captured_ago(0), &result);
-        stats[0].set_state(CameraState::Up);
-        stats[0].add_reconnect();
-        assert!(sink.publish_freespace(monotonic_ns(), 0));
-        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
-        // Lost and back between two looks (the reconnect counted, the state Up again).
+        while subs.mask.receive().unwrap().is_some() {}
         assert_eq!(
             sink.deliver(0, &meta_captured_ago(0), &result),
-            Delivery::Published
+            Delivery::Stale
         );
+        let down = flags::STALE | flags::CAMERA_DOWN;
+        let mask = subs.mask.receive().unwrap().expect("a down mask");
+        assert_eq!(mask.header.flags & down, down);
+        assert!(mask.grass[..4].iter().all(|&g| g == 0));
+        drop(mask);
+        stats[0].add_reconnect();
+        stats[0].set_state(CameraState::Up);
+        assert!(sink.publish_freespace(monotonic_ns(), 0));
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+        // A frame of the stream before the reconnect that reaches the sink after it (it
+        // waited in the workers): the same.
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Stale
+        );
+        let mask = subs.mask.receive().unwrap().expect("a down mask");
+        assert_eq!(mask.header.flags & down, down);
+        drop(mask);
+        assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
+        // The new stream's frames count.
+        let new_stream = FrameMeta {
+            stream: 1,
+            ..meta_captured_ago(0)
+        };
+        assert_eq!(sink.deliver(0, &new_stream, &result), Delivery::Published);
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::VIEW_LIMIT);
+        // Lost and back between two looks (the reconnect counted, the state Up again).
         stats[0].add_reconnect();
         assert!(sink.publish_freespace(monotonic_ns(), 0));
         assert_eq!(latest_freespace(&mut subs).1, bin_kind::UNKNOWN);
@@ -1013,6 +1087,47 @@ mod tests {
         sink.check_ready(monotonic_ns());
         assert!(sink.cams[0].declared_down);
         assert!(sink.control.ready.load(Ordering::Relaxed));
+    }
+
+    #[test]
+    fn a_camera_silent_since_the_start_gets_a_down_mask_after_its_timeout_not_the_ready_timeout() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("silent");
+        let t0 = monotonic_ns();
+        sink.tick(t0);
+        assert!(
+            subs.mask.receive().unwrap().is_none(),
+            "within its timeout of the start a camera is not yet late"
+        );
+        // Past its timeout, long before the ready timeout (5 s): a mask that says so.
+        sink.tick(t0 + TIMEOUT_NS + 1);
+        let sample = subs.mask.receive().unwrap().expect("a down mask");
+        assert_eq!(
+            sample.header.flags & (flags::STALE | flags::CAMERA_DOWN),
+            flags::STALE | flags::CAMERA_DOWN
+        );
+        assert_eq!(sample.header.camera_mask, 0);
+        assert_eq!(
+            sample.header.capture_monotonic_ns, 0,
+            "no data: no capture time"
+        );
+        assert_eq!((sample.cols, sample.rows), (2, 2));
+        assert!(sample.grass[..4].iter().all(|&g| g == 0));
+        assert!(
+            !sink.cams[0].declared_down,
+            "not declared down before the ready timeout"
+        );
+        assert!(!sink.control.ready.load(Ordering::Relaxed));
+        let (fl, kind, _) = latest_freespace(&mut subs);
+        assert_eq!(fl & flags::CAMERA_DOWN, flags::CAMERA_DOWN);
+        assert_eq!(kind, bin_kind::UNKNOWN);
+        // Its first result then goes out as it is.
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        let sample = subs.mask.receive().unwrap().expect("the first mask");
+        assert_eq!(sample.header.flags, flags::OK);
+        assert!(sample.grass[..4].iter().all(|&g| g == 1));
     }
 
     #[test]
