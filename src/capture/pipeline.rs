@@ -208,11 +208,11 @@ pub struct StopReport<S> {
     /// The sink, back from the delivery thread (`None` if that thread did not finish or
     /// panicked).
     pub sink: Option<S>,
-    /// True when every thread finished within the deadline.
+    /// True when every thread finished within the deadline, and none of them by a panic.
     pub clean: bool,
     /// Frames counted `shutdown` only by difference (captured − published − dropped), because
-    /// a thread never finished, even after the abort, and what it held could not be counted
-    /// one by one: 0 whenever every thread was joined.
+    /// a thread never finished, even after the abort, or died in a panic, and what it held
+    /// could not be counted one by one: 0 whenever every thread ended normally.
     pub unjoined_in_flight: u64,
 }
 
@@ -593,9 +593,13 @@ where
     pub fn stop(mut self, deadline: Duration) -> StopReport<S> {
         let end = Instant::now() + deadline;
         self.stop_capture.store(true, Ordering::SeqCst);
-        let mut clean = join_all(&mut self.captures, end);
+        // A thread that panicked (a bug outside the contained parts) may have died holding a
+        // frame it had not counted yet: it is joined, but its share is settled by difference
+        // below like a stuck thread's.
+        let mut panicked = 0;
+        let mut clean = join_all(&mut self.captures, end, &mut panicked);
         // Capture threads are gone: the token channel disconnects, workers drain and exit.
-        clean &= join_all(&mut self.workers, end);
+        clean &= join_all(&mut self.workers, end, &mut panicked);
         if !clean {
             self.abort.store(true, Ordering::SeqCst);
         }
@@ -622,8 +626,8 @@ where
             // Aborted threads get a moment to count what they hold as shutdown.
             self.abort.store(true, Ordering::SeqCst);
             let grace = Instant::now() + POLL * 2;
-            join_all(&mut self.captures, grace);
-            join_all(&mut self.workers, grace);
+            join_all(&mut self.captures, grace, &mut panicked);
+            join_all(&mut self.workers, grace, &mut panicked);
         }
         // Frames or results left in channels were captured but never delivered.
         for (i, rx) in self.frame_rx.iter().enumerate() {
@@ -635,8 +639,9 @@ where
             self.stats[d.camera].add_dropped(DropReason::Shutdown);
         }
         let all_joined = self.captures.is_empty() && self.workers.is_empty() && sink.is_some();
+        let all_joined_whole = all_joined && panicked == 0;
         let mut unjoined_in_flight = 0;
-        if !all_joined {
+        if !all_joined_whole {
             // A thread is stuck (e.g. a processor that never returns): whatever it holds is, by
             // definition, in flight at shutdown.
             for s in &self.stats {
@@ -648,7 +653,13 @@ where
                     unjoined_in_flight += n;
                 }
             }
-            if self.captures.is_empty() && self.workers.is_empty() {
+            if panicked > 0 && all_joined {
+                warn!(
+                    unjoined_in_flight,
+                    panicked,
+                    "capture pipeline threads panicked; any frames they held uncounted are counted shutdown"
+                );
+            } else if self.captures.is_empty() && self.workers.is_empty() {
                 warn!(
                     unjoined_in_flight,
                     "the result sink was lost (its thread panicked or did not finish); the frames it held are counted shutdown"
@@ -670,7 +681,7 @@ where
         StopReport {
             stats,
             sink,
-            clean: clean && all_joined,
+            clean: clean && all_joined_whole,
             unjoined_in_flight,
         }
     }
@@ -722,11 +733,13 @@ fn joined<T>(h: JoinHandle<T>) -> Option<T> {
 }
 
 /// Joins the handles that finish before `end`; true when all did (unfinished ones stay).
-fn join_all(handles: &mut Vec<JoinHandle<()>>, end: Instant) -> bool {
+/// Those that ended in a panic are added to `panicked`.
+fn join_all(handles: &mut Vec<JoinHandle<()>>, end: Instant, panicked: &mut u64) -> bool {
     let mut pending = Vec::new();
     for h in handles.drain(..) {
         if wait_finished(&h, end) {
             if joined(h).is_none() {
+                *panicked += 1;
                 warn!("a capture pipeline thread panicked");
             }
         } else {
@@ -1293,6 +1306,25 @@ mod tests {
     use super::*;
 
     /// Waits until `done` holds, with a watchdog, so a regression fails rather than hangs.
+    /// An unpaced, not looping replay of the raw file `f`.
+    fn file_replay(f: &tempfile::NamedTempFile) -> SourceConfig {
+        SourceConfig::Replay(ReplayConfig {
+            raw: Some(f.path().to_owned()),
+            looping: false,
+            ..Default::default()
+        })
+    }
+
+    /// One 8x4 camera `a` of `src`.
+    fn one_camera(src: SourceConfig, workers: usize, queue_depth: usize) -> PipelineConfig {
+        PipelineConfig {
+            cameras: vec![CameraSpec::new("a", 8, 4, src)],
+            workers,
+            queue_depth,
+            ..Default::default()
+        }
+    }
+
     fn wait_for(done: impl Fn() -> bool) {
         let end = Instant::now() + Duration::from_secs(60);
         while !done() {
@@ -1468,17 +1500,7 @@ mod tests {
     #[test]
     fn an_unpaced_replay_waits_for_the_workers_instead_of_dropping_frames() {
         let f = raw(8, 4, 30);
-        let src = SourceConfig::Replay(ReplayConfig {
-            raw: Some(f.path().to_owned()),
-            looping: false,
-            ..Default::default()
-        });
-        let cfg = PipelineConfig {
-            cameras: vec![CameraSpec::new("file", 8, 4, src)],
-            workers: 1,
-            queue_depth: 1,
-            ..Default::default()
-        };
+        let cfg = one_camera(file_replay(&f), 1, 1);
         let p = Pipeline::start(cfg, |_| SlowSum, Collect::default()).unwrap();
         let stats = p.stats();
         wait_for(|| stats[0].state() == CameraState::Ended && stats[0].accounted());
@@ -1595,17 +1617,7 @@ mod tests {
 
     fn panicking_processor_costs_its_frame(payload_panics_on_drop: bool) {
         let f = raw(8, 4, 5);
-        let src = SourceConfig::Replay(ReplayConfig {
-            raw: Some(f.path().to_owned()),
-            looping: false,
-            ..Default::default()
-        });
-        let cfg = PipelineConfig {
-            cameras: vec![CameraSpec::new("a", 8, 4, src)],
-            workers: 1,
-            queue_depth: 8,
-            ..Default::default()
-        };
+        let cfg = one_camera(file_replay(&f), 1, 8);
         let p = Pipeline::start(
             cfg,
             |_| PanicsOnThree(payload_panics_on_drop),
@@ -1624,6 +1636,60 @@ mod tests {
         // The one worker lived on: the frames after the panic were delivered.
         let seqs: Vec<u64> = r.sink.unwrap().got.iter().map(|g| g.1).collect();
         assert_eq!(seqs, vec![0, 1, 3, 4]);
+    }
+
+    /// A processing error whose drop panics: a bug outside the processor's containment,
+    /// which ends the worker thread that handles it.
+    #[derive(Debug)]
+    struct DropPanics;
+    impl std::fmt::Display for DropPanics {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("a failure whose drop panics")
+        }
+    }
+    impl std::error::Error for DropPanics {}
+    impl Drop for DropPanics {
+        fn drop(&mut self) {
+            panic!("a processing error's drop panicked");
+        }
+    }
+    /// Fails the frame whose bytes are all 3 (sequence 2 of [`raw`]) with a [`DropPanics`].
+    struct FailsOnThree;
+    impl FrameProcessor for FailsOnThree {
+        type Output = u64;
+        type Error = DropPanics;
+        fn new_output(&self, _camera: usize) -> u64 {
+            0
+        }
+        fn process(&mut self, c: usize, f: &FrameBuf, out: &mut u64) -> Result<(), DropPanics> {
+            if f.data[0] == 3 {
+                return Err(DropPanics);
+            }
+            Sum.process(c, f, out).map_err(|never| match never {})
+        }
+    }
+
+    #[test]
+    fn a_worker_that_dies_in_a_panic_makes_the_stop_unclean_and_loses_no_frame_uncounted() {
+        let f = raw(8, 4, 5);
+        let cfg = one_camera(file_replay(&f), 1, 8);
+        let p = Pipeline::start(cfg, |_| FailsOnThree, Collect::default()).unwrap();
+        wait_for(|| p.worker_health().eq([WorkerHealth::Exited]));
+        let r = p.stop(Duration::from_secs(5));
+        assert!(!r.clean, "a worker died: the stop is not clean");
+        let s = &r.stats[0];
+        assert!(s.accounted(), "{s}");
+        // Frames 0 and 1 went out; frame 2 was counted before its error's drop killed the
+        // worker; whatever was captured after it had no worker left and is counted shutdown.
+        assert_eq!(s.published, 2, "{s}");
+        assert_eq!(s.dropped(DropReason::Processing), 1, "{s}");
+        assert_eq!(s.dropped(DropReason::Shutdown), s.captured - 3, "{s}");
+        assert_eq!(
+            r.unjoined_in_flight, 0,
+            "every frame was counted one by one"
+        );
+        let seqs: Vec<u64> = r.sink.unwrap().got.iter().map(|g| g.1).collect();
+        assert_eq!(seqs, vec![0, 1]);
     }
 
     /// Holds the frame of `sequence` in its processor until `release` says.
@@ -1648,17 +1714,10 @@ mod tests {
     #[test]
     fn worker_health_names_the_frame_a_worker_is_held_on_and_how_long() {
         let (a, b) = (raw(8, 4, 6), raw(8, 4, 6));
-        let replay = |f: &tempfile::NamedTempFile| {
-            SourceConfig::Replay(ReplayConfig {
-                raw: Some(f.path().to_owned()),
-                looping: false,
-                ..Default::default()
-            })
-        };
         let cfg = PipelineConfig {
             cameras: vec![
-                CameraSpec::new("a", 8, 4, replay(&a)),
-                CameraSpec::new("b", 8, 4, replay(&b)),
+                CameraSpec::new("a", 8, 4, file_replay(&a)),
+                CameraSpec::new("b", 8, 4, file_replay(&b)),
             ],
             workers: 2,
             queue_depth: 8,
