@@ -570,18 +570,27 @@ fn grassd_calibrate_on_too_few_frames_warns_whatever_the_interval_says() {
 
 /// A calibration that leaves a model unable to tell the new camera's obstacles from its grass
 /// would put a dangerous model on the mower: it is refused and nothing is written, unless
-/// asked for with `--accept-weak` (then written, with the warning). Labels swapped on the new
-/// camera's frames make the trained model rank obstacles above grass.
+/// asked for with `--accept-weak` (then written, with the warning). Five of the new camera's
+/// six frames have their grass labelled obstacle (and their obstacles ignore): the model
+/// passes most of those "obstacles" as grass, yet
+/// still tells real obstacles and uniform frames from grass, so grassd would run it. (A
+/// calibration grassd would refuse to run is never written: `tests/vision_cli.rs`.)
 #[test]
 fn grassd_calibrate_refuses_to_write_a_model_that_passes_most_obstacles_unless_accepted() {
     let dir = tempfile::tempdir().unwrap();
     let (_, model) = train(dir.path());
     let swapped = dir.path().join("swapped");
     write_dataset(&swapped, 6, [1.0, 1.0, 1.0]);
-    for e in std::fs::read_dir(&swapped).unwrap() {
-        let p = e.unwrap().path().join("grass_mask.png");
+    for i in 0..5 {
+        let p = swapped.join(format!("frame{i:03}/grass_mask.png"));
         let mut m = frame::load_gray(&p).unwrap();
-        m.data.iter_mut().for_each(|v| *v = 255 - *v);
+        m.data.iter_mut().for_each(|v| {
+            *v = match *v {
+                255 => 0,
+                0 => 128,
+                other => other,
+            }
+        });
         frame::save_gray_png(&p, &m).unwrap();
     }
     let out = dir.path().join("weak.json");
@@ -608,6 +617,11 @@ fn grassd_calibrate_refuses_to_write_a_model_that_passes_most_obstacles_unless_a
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("warning"), "{}", stderr(&o));
     let m = Model::load(&out).unwrap();
+    let mut seg = grassd::vision::Segmenter::new(&m, 128, 96).unwrap();
+    assert!(
+        seg.refuse_if_everything_is_grass().is_ok(),
+        "written but unusable"
+    );
     assert!(
         m.classifier
             .unwrap()

@@ -788,41 +788,78 @@ fn eval_on_masks_that_label_nothing_is_bad_input_not_a_table_of_nan() {
     );
 }
 
+/// `grassd calibrate` of the shipped default model on `data` (with `extra` options) is bad
+/// input saying `said`, and writes nothing.
+fn calibrate_is_refused(data: &Path, extra: &[&str], said: &[&str]) {
+    let out = data.with_extension("calibrated.json");
+    let model = fixture("models/default.json");
+    let mut args = vec![
+        "calibrate",
+        "--data",
+        s(data),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+    ];
+    args.extend(extra);
+    assert_bad_input(&args, said);
+    assert!(
+        !out.exists(),
+        "a refused calibration wrote {}",
+        out.display()
+    );
+}
+
 #[test]
 fn calibrate_without_obstacle_blocks_is_bad_input_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("all-grass");
     frames_with_masks(&data, |m| m.data.fill(255));
-    let out = dir.path().join("calibrated.json");
-    assert_bad_input(
-        &[
-            "calibrate",
-            "--data",
-            s(&data),
-            "--model",
-            s(&fixture("models/default.json")),
-            "--out",
-            s(&out),
-        ],
-        &["no obstacle blocks"],
-    );
-    assert!(!out.exists());
+    calibrate_is_refused(&data, &[], &["no obstacle blocks"]);
     // Masks of ignore only: said so, not "no obstacle blocks".
     let ignored = dir.path().join("all-ignore");
     frames_with_masks(&ignored, |m| m.data.fill(128));
-    assert_bad_input(
-        &[
-            "calibrate",
-            "--data",
-            s(&ignored),
-            "--model",
-            s(&fixture("models/default.json")),
-            "--out",
-            s(&out),
-        ],
+    calibrate_is_refused(
+        &ignored,
+        &[],
         &["no labelled block: every block is mostly ignore (128)"],
     );
-    assert!(!out.exists());
+}
+
+/// `--accept-weak` writes a model that passes most of a camera's obstacles, but never one that
+/// grassd itself would refuse to run: here the masks call the top half of every real frame
+/// grass and the bottom half obstacle, the threshold for 95 % grass recall falls below every
+/// score, and the model would call every block grass even in uniform frames.
+#[test]
+fn calibrate_never_writes_a_model_that_calls_everything_grass_even_when_weak_is_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("top-half");
+    for i in 0..6 {
+        let d = data.join(format!("f{i}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let jpg = fixture(&format!("replay/weed{i:02}.jpg"));
+        std::fs::copy(&jpg, d.join("rgb.jpg")).unwrap();
+        let img = frame::load_rgb(&jpg).unwrap();
+        let mut mask = GrayImage {
+            width: img.width,
+            height: img.height,
+            data: vec![0; img.width * img.height],
+        };
+        let half = img.width * (img.height / 2);
+        mask.data[..half].fill(255);
+        frame::save_gray_png(&d.join("grass_mask.png"), &mask).unwrap();
+    }
+    calibrate_is_refused(
+        &data,
+        &["--accept-weak"],
+        &[
+            "re-calibrated",
+            "it calls every block grass",
+            "nothing written to",
+            "grassd would refuse to run it",
+        ],
+    );
 }
 
 #[test]

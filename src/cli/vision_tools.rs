@@ -275,6 +275,19 @@ impl<'m> Segmenters<'m> {
     }
 }
 
+/// The reference camera's frame size: what a model trained on patches is checked at.
+const REFERENCE_FRAME: (usize, usize) = (640, 480);
+
+/// Why grassd would refuse to run `model` on `frame` (width, height) frames: a model that
+/// calls every block grass even in uniform frames (see
+/// [`Segmenter::refuse_if_everything_is_grass`]). `None` when it would run it.
+fn unusable_model(model: &Model, frame: (usize, usize)) -> Option<String> {
+    Segmenter::new(model, frame.0, frame.1)
+        .and_then(|mut s| s.refuse_if_everything_is_grass())
+        .err()
+        .map(|e| format!("{e} (checked on uniform {}x{} frames)", frame.0, frame.1))
+}
+
 fn segmenter_error(e: VisionError, image: &Path, model: &str) -> anyhow::Error {
     match e {
         VisionError::BlockTooLarge { .. } | VisionError::FrameTooSmall { .. } => bad(format!(
@@ -553,6 +566,13 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             grass.blocks, alpha.report.blocks
         ),
     };
+    // Written all the same: eval and calibrate still measure it (calibrate may lift its
+    // threshold), but the daemon would not run it as it is.
+    if let Some(why) = unusable_model(&model, REFERENCE_FRAME) {
+        eprintln!(
+            "grassd: warning: the trained model: {why}: grassd run, check-config and segment would refuse it as it is (re-calibrate it, or train on more frames)"
+        );
+    }
     model.save(&args.out)?;
 
     println!(
@@ -1387,8 +1407,10 @@ mod learned {
         };
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
+        let mut first_frame = None;
         for s in &samples {
             let l = load_sample(s)?;
+            first_frame.get_or_insert((l.image.width, l.image.height));
             side.add_frame(&l, &s.image)?;
             progress.step();
         }
@@ -1508,6 +1530,19 @@ mod learned {
                 "; grass envelope widened to {} labelled grass blocks ({} were outside it, {} still are)",
                 w.grass, w.outside, w.still_outside
             );
+        }
+        // Checked at this camera's frame size (a patch folder has none: the reference's).
+        let frame = match (on_patches, first_frame) {
+            (false, Some(size)) => size,
+            _ => REFERENCE_FRAME,
+        };
+        // A re-calibrated model is made to run on the camera: never one grassd would refuse,
+        // whatever --accept-weak says.
+        if let Some(why) = unusable_model(&model, frame) {
+            return Err(bad(format!(
+                "{model_name} re-calibrated: {why}; nothing written to {}: grassd would refuse to run it",
+                args.out.display()
+            )));
         }
         model.save(&args.out)?;
         println!("{model_name} -> {}", args.out.display());
