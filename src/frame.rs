@@ -163,9 +163,18 @@ pub fn read_input(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
 
 /// Opens an input file with [`read_input`]'s checks (a regular file of at most `max` bytes),
 /// for a reader that takes it in pieces; returns it with its length.
+///
+/// The checks are made on the opened file, so a path swapped for another file between a check
+/// and the open cannot slip past them; non-blocking, so a FIFO (which blocks an open until a
+/// writer comes) is refused rather than waited on. Reads of a regular file never block.
 pub fn open_input(path: &Path, max: u64) -> std::io::Result<(std::fs::File, u64)> {
     use std::io::{Error, ErrorKind};
-    let meta = std::fs::metadata(path)?;
+    use std::os::unix::fs::OpenOptionsExt;
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)?;
+    let meta = file.metadata()?;
     if !meta.is_file() {
         let what = if meta.is_dir() {
             "a directory"
@@ -183,7 +192,7 @@ pub fn open_input(path: &Path, max: u64) -> std::io::Result<(std::fs::File, u64)
             ),
         ));
     }
-    Ok((std::fs::File::open(path)?, meta.len()))
+    Ok((file, meta.len()))
 }
 
 /// [`read_input`] of a text file (UTF-8; a leading byte-order mark, which some Windows
