@@ -1145,10 +1145,12 @@ fn a_camera_that_never_delivers_is_declared_down_at_startup_and_ready_still_goes
             .all(|m| m.flags & down == down && m.capture_ns == 0),
         "{rear:?}"
     );
+    // Due at the camera's own timeout (400 ms), READY at the ready timeout (1000 ms): well
+    // before it, not a tick before it (which waiting for READY to declare it down would give).
     assert!(
         rear.first()
-            .is_some_and(|m| m.publish_ns < ready_received_ns),
-        "no down mask for rear before READY=1: {rear:?}"
+            .is_some_and(|m| m.publish_ns + 200_000_000 < ready_received_ns),
+        "no down mask for rear well before READY=1: {rear:?}"
     );
     assert!(
         fs.iter().all(|f| f.flags & flags::CAMERA_DOWN != 0),

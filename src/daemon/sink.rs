@@ -26,8 +26,9 @@
 //!   stream that ended (its camera lost, or reconnected, since the frame was captured:
 //!   [`FrameMeta::stream`]), flagged `STALE | CAMERA_DOWN`: a frame that waited in the workers
 //!   through a loss is not the camera's view, whatever its age.
-//! - `WATCHDOG=1` only after a fresh result was actually published (see [`Watchdog`]): when
-//!   every camera stalls, pings stop and systemd restarts the service.
+//! - `WATCHDOG=1` only after a fresh result of a streaming camera was actually published (see
+//!   [`Watchdog`]; the last frames of a finite replay that ended do not count): when every
+//!   camera stalls, pings stop and systemd restarts the service.
 //! - `READY=1` once every camera delivered a result or was declared down (capture reports it
 //!   Down, or its source ended with none of its frames left in the workers, or `ready_timeout`
 //!   passed without a frame); neither READY=1 nor WATCHDOG=1 after STOPPING=1
@@ -461,11 +462,12 @@ impl DaemonSink {
         now: u64,
     ) -> Delivery {
         let c = &mut self.cams[camera];
-        c.have = true;
-        c.capture_mono = meta.capture_monotonic_ns;
-        c.capture_real = meta.capture_realtime_ns;
         let mask_flags = match why {
             StaleResult::TooOld { age_ns } => {
+                // The camera works (its results are late): it counts as delivering for READY.
+                c.have = true;
+                c.capture_mono = meta.capture_monotonic_ns;
+                c.capture_real = meta.capture_realtime_ns;
                 c.stale_results += 1;
                 if now.saturating_sub(c.last_too_old_log_ns) >= STALE_LOG_INTERVAL_NS {
                     c.last_too_old_log_ns = now;
@@ -480,6 +482,8 @@ impl DaemonSink {
                 flags::STALE
             }
             StaleResult::Lost => {
+                // A camera whose only results came from a stream that ended has not delivered
+                // (READY waits for it, or declares it down).
                 c.current = false;
                 c.lost_results += 1;
                 if now.saturating_sub(c.last_lost_log_ns) >= STALE_LOG_INTERVAL_NS {
@@ -615,10 +619,6 @@ impl ResultSink for DaemonSink {
             return Delivery::NotPublished;
         }
         let t0 = monotonic_ns();
-        let age_ns = t0.saturating_sub(meta.capture_monotonic_ns);
-        if age_ns > self.cams[camera].cfg.timeout_ns {
-            return self.deliver_stale(camera, meta, StaleResult::TooOld { age_ns }, t0);
-        }
         // A frame still in flight when its camera was lost is delivered while it is down, or
         // after it reconnected: its stream has ended, so it is not published as the camera's
         // current view. (A finite source that ended delivers its last frames as they are; its
@@ -629,6 +629,11 @@ impl ResultSink for DaemonSink {
             !matches!(st, CameraState::Up | CameraState::Ended) || stream != meta.stream
         }) {
             return self.deliver_stale(camera, meta, StaleResult::Lost, t0);
+        }
+        // (Lost first: a result both too old and of a lost stream says CAMERA_DOWN.)
+        let age_ns = t0.saturating_sub(meta.capture_monotonic_ns);
+        if age_ns > self.cams[camera].cfg.timeout_ns {
+            return self.deliver_stale(camera, meta, StaleResult::TooOld { age_ns }, t0);
         }
         let streaming = state.is_none_or(|(st, _)| st == CameraState::Up);
         {
@@ -693,11 +698,13 @@ impl ResultSink for DaemonSink {
         }
         self.stages.published.fetch_add(1, Ordering::Relaxed);
         self.latency.record(monotonic_ns().saturating_sub(mono));
-        // Fresh results really flow, mask and freespace: this (and only this) feeds the
+        // Fresh results of streaming cameras really flow, mask and freespace: this (and only this) feeds the
         // systemd watchdog, from READY=1 on (systemd's watchdog applies to a started service).
         // A daemon whose freespace cannot be published is not healthy, whatever its masks do.
         // Nothing after STOPPING=1 (`SinkControl::notify_unless_stopping`).
-        if freespace_sent && self.control.ready.load(Ordering::Relaxed) {
+        // The last results of a finite source that ended are published, but it no longer
+        // streams: they do not vouch for the daemon.
+        if freespace_sent && streaming && self.control.ready.load(Ordering::Relaxed) {
             let (watchdog, notifier) = (&mut self.watchdog, &self.notifier);
             self.control
                 .notify_unless_stopping(|| watchdog.on_published(now, notifier));
@@ -1017,6 +1024,14 @@ mod tests {
         let mask = subs.mask.receive().unwrap().expect("a down mask");
         assert_eq!(mask.header.flags & down, down);
         assert!(mask.grass[..4].iter().all(|&g| g == 0));
+        drop(mask);
+        // One older than the timeout as well: said down, not merely late.
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(2 * TIMEOUT_NS), &result),
+            Delivery::Stale
+        );
+        let mask = subs.mask.receive().unwrap().expect("a down mask");
+        assert_eq!(mask.header.flags & down, down);
         drop(mask);
         stats[0].add_reconnect();
         stats[0].set_state(CameraState::Up);
