@@ -373,6 +373,19 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
             "camera[0].source.dma-buffers",
             "1000 is not in 2..=64",
         ),
+        // No device: the backend would try to open "" at every retry.
+        (
+            "backend = \"v4l2\"\ndevice = \"\"\npixel-format = \"YUYV\"",
+            "device =",
+            "camera[0].source.device",
+            "must not be empty",
+        ),
+        (
+            "backend = \"aravis\"\ndevice = \" \"\npixel-format = \"Mono8\"",
+            "device =",
+            "camera[0].source.device",
+            "must not be empty",
+        ),
     ];
     for (backend, line, key, reason) in cases {
         let text = good().replace(source, backend);
@@ -403,6 +416,73 @@ fn settings_a_backend_refuses_whatever_the_device_are_refused_at_load_naming_lin
         let text = good().replace(source, ok);
         Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap();
     }
+}
+
+/// Two cameras that open one device: the second open would fail (or take the first's
+/// stream) and its sector would stay UNKNOWN for good. Refused at load, naming the second
+/// camera's device key and the first camera; a GUID is compared by value, a V4L2 path through
+/// its links. Two cameras may replay one folder.
+#[test]
+fn two_cameras_that_open_one_device_are_refused_naming_both() {
+    let opts = LoadOptions {
+        cameras_not_opened: true,
+        ..Default::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let video = dir.path().join("video7");
+    std::fs::write(&video, b"").unwrap();
+    let link = dir.path().join("by-id-camera");
+    std::os::unix::fs::symlink(&video, &link).unwrap();
+    let source = "backend = \"replay\"\ndir = \"/tmp\"";
+    let v4l2 = |p: &Path| {
+        format!(
+            "backend = \"v4l2\"\ndevice = \"{}\"\npixel-format = \"YUYV\"",
+            p.display()
+        )
+    };
+    let second = |src: &str| {
+        format!("\n[[camera]]\nid = \"rear\"\n[camera.source]\n{src}\n[camera.calibration]\nprofile = \"dfk21af04\"\npose = {{ x = 0.0, y = 0.0, z = 0.75, yaw = 180.0, pitch = 45.0 }}\n")
+    };
+    let cases = [
+        (
+            "backend = \"dc1394\"\nguid = \"0x1\"".to_string(),
+            "backend = \"dc1394\"\nguid = \"1\"".to_string(),
+            "guid",
+            "FireWire GUID 0x0000000000000001 is already camera \"front\"'s",
+        ),
+        (
+            v4l2(&video),
+            v4l2(&link),
+            "device",
+            "is already camera \"front\"'s",
+        ),
+        (
+            "backend = \"aravis\"\ndevice = \"192.168.1.20\"\npixel-format = \"Mono8\"".to_string(),
+            "backend = \"aravis\"\ndevice = \"192.168.1.20\"\npixel-format = \"Mono8\"".to_string(),
+            "device",
+            "Aravis device \"192.168.1.20\" is already camera \"front\"'s",
+        ),
+    ];
+    for (first, again, key, reason) in cases {
+        let mut text = good().replace(source, &first);
+        text.push_str(&second(&again));
+        let err = Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap_err();
+        assert_eq!(err.key, format!("camera[1].source.{key}"), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains(reason)
+                && msg.contains("camera \"rear\"")
+                && msg.contains(&format!("(line {})", line_of(&text, "[camera.source]"))),
+            "{msg}"
+        );
+    }
+    // Distinct devices, and one folder replayed twice, load.
+    let mut text = good().replace(source, "backend = \"dc1394\"\nguid = \"0x1\"");
+    text.push_str(&second("backend = \"dc1394\"\nguid = \"0x2\""));
+    Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap();
+    let mut text = good();
+    text.push_str(&second(source));
+    Config::from_toml_str_with(&text, Path::new(FILE), &opts).unwrap();
 }
 
 #[test]

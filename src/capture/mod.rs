@@ -366,6 +366,31 @@ pub enum SourceConfig {
 }
 
 impl SourceConfig {
+    /// The device this source opens, as one string per device, with the key that names it:
+    /// two cameras of a config must not open the same one (the second open would fail, or
+    /// steal the first's stream, and its sector would stay UNKNOWN). `None` for a replay: two
+    /// cameras may replay one file. A V4L2 path is resolved through its links
+    /// (`/dev/v4l/by-id/…` and `/dev/video0` are one device); a GUID is compared by value.
+    pub fn device_identity(&self) -> Option<(&'static str, String)> {
+        match self {
+            SourceConfig::Replay(_) => None,
+            SourceConfig::V4l2(c) => {
+                let path = std::fs::canonicalize(&c.device).unwrap_or_else(|_| c.device.clone());
+                Some(("device", format!("V4L2 device {}", path.display())))
+            }
+            SourceConfig::Aravis(c) => {
+                Some(("device", format!("Aravis device {:?}", c.device.trim())))
+            }
+            SourceConfig::Dc1394(c) => Some((
+                "guid",
+                match parse_iidc_guid(&c.guid) {
+                    Some(g) => format!("FireWire GUID {g:#018x}"),
+                    None => format!("FireWire GUID {:?}", c.guid),
+                },
+            )),
+        }
+    }
+
     /// The frame rate the config asks of the source, where it says one.
     pub fn nominal_fps(&self) -> Option<f64> {
         let fps = match self {
@@ -579,12 +604,14 @@ impl SourceConfig {
         match self {
             SourceConfig::Replay(_) => Ok(()),
             SourceConfig::V4l2(c) => {
+                not_empty("device", c.device.as_os_str().is_empty())?;
                 v4l2_plan::parse_pixel_format(&c.pixel_format)?;
                 // Whole frames per second: V4L2 takes an integer interval.
                 within("fps", c.fps, 1.0, MAX_FPS)?;
                 within("buffers", c.buffers.map(f64::from), 2.0, 32.0)
             }
             SourceConfig::Aravis(c) => {
+                not_empty("device", c.device.trim().is_empty())?;
                 genicam_pixel_format(&c.pixel_format)?;
                 within("frame-rate", c.frame_rate, 0.1, MAX_FPS)?;
                 within("exposure-us", c.exposure_us, 1.0, 1e8)?;
@@ -607,6 +634,16 @@ impl SourceConfig {
 
 /// The highest frame rate a source config may ask for.
 const MAX_FPS: f64 = 1000.0;
+
+fn not_empty(field: &'static str, empty: bool) -> Result<(), CaptureErrorKind> {
+    if empty {
+        return Err(CaptureErrorKind::Config {
+            field,
+            reason: "must not be empty (it says which camera to open)".into(),
+        });
+    }
+    Ok(())
+}
 
 /// `value`, when set, is a number in `lo..=hi` (a backend would otherwise clamp it, or hand
 /// NaN to the driver, without a word).

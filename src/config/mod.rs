@@ -1165,6 +1165,23 @@ fn resolve(
         // Relative replay paths are relative to the config file's folder (the backend would
         // take them against the working directory, which for a service is `/`).
         source.resolve_paths(&base_dir);
+        if let Some((key, device)) = source.device_identity() {
+            if let Some(first) = cameras
+                .iter()
+                .find(|c| c.source.device_identity().is_some_and(|(_, d)| d == device))
+            {
+                return Err(doc.at_key(
+                    source_span,
+                    key,
+                    ConfigErrorKind::Invalid {
+                        reason: format!(
+                            "camera {id:?}: {device} is already camera {:?}'s (line {}): two cameras cannot open one device",
+                            first.id, first.source_line
+                        ),
+                    },
+                ));
+            }
+        }
 
         let Some(calibration) = cam.calibration else {
             let mut e = doc.at(
