@@ -1231,13 +1231,8 @@ fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_and_its_sourc
         ),
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_grassd"))
-        .arg("check-config")
-        .arg(&path)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    let mut check = Command::new(env!("CARGO_BIN_EXE_grassd"));
+    let stderr = refused(check.arg("check-config").arg(&path));
     // Line 10, the camera's `[camera.source]` header (its `dir` is on line 12; line 8 is the
     // camera's id).
     assert!(
@@ -1248,6 +1243,48 @@ fn check_config_loads_replay_sources_and_exits_2_naming_the_camera_and_its_sourc
         "{stderr}"
     );
     assert!(stderr.contains("no-images"), "{stderr}");
+}
+
+/// Runs `cmd`, which must fail as bad input (exit 2); its stderr.
+fn refused(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    stderr
+}
+
+/// A replay that would hold more frames than the process can still get in memory is refused
+/// when it opens, naming the camera, the file and both sizes: the allocation that fails
+/// half-way would abort the process (seen: `memory allocation of 921600 bytes failed`, signal
+/// 6). Shown under an address-space limit (`ulimit -v`, 2 GB) with a sparse 1.8 GB raw file
+/// (whole 640x480 frames), which takes no disk and is never read.
+#[test]
+fn a_replay_bigger_than_the_memory_left_is_refused_naming_the_camera_not_an_abort() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("long.rgb");
+    let frames: u64 = 1953;
+    std::fs::File::create(&raw)
+        .unwrap()
+        .set_len(frames * 640 * 480 * 3)
+        .unwrap();
+    let path = dir.path().join("long.toml");
+    std::fs::write(
+        &path,
+        good().replace("dir = \"/tmp\"", "raw = \"long.rgb\""),
+    )
+    .unwrap();
+    let stderr = refused(
+        Command::new("sh")
+            .args(["-c", "ulimit -v 2000000 && exec \"$0\" check-config \"$1\""])
+            .arg(env!("CARGO_BIN_EXE_grassd"))
+            .arg(&path),
+    );
+    assert!(
+        stderr.contains("camera \"front\"")
+            && stderr.contains("long.rgb (1953 frames): 1716 MiB of frames to hold in memory")
+            && stderr.contains("address-space limit"),
+        "{stderr}"
+    );
 }
 
 /// Every relative replay path (`path`, `dir`, `images`, `raw`) is relative to the config file's

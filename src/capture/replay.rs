@@ -21,7 +21,9 @@
 //!
 //! An image file of another size than the camera's is a config mistake, refused by `open`
 //! naming the file and both sizes (the `wrong-size` fault makes such frames on purpose). So is
-//! a source that would hold more than [`MAX_REPLAY_BYTES`] of frames in memory.
+//! a source that would hold more than [`MAX_REPLAY_BYTES`] of frames in memory, or more than
+//! the memory the process can still get when it opens (see [`memory_headroom`]): refused
+//! naming the camera and both sizes, where an allocation that failed half-way would abort.
 //!
 //! Synthetic timestamps: `device_timestamp_ns` is `frame_index * 1e9 / fps` (the frame's slot in
 //! an ideal stream; with no fps, the host time since `start`), host times are taken at emission.
@@ -294,6 +296,12 @@ impl ReplaySource {
                     ),
                 ));
             }
+            fits_in_memory(
+                "dir/images",
+                total,
+                &format!("{} images of {width}x{height}", paths.len()),
+            )
+            .map_err(err)?;
             let mut frames = Vec::with_capacity(paths.len());
             for p in &paths {
                 let bytes =
@@ -436,6 +444,58 @@ fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, CaptureErrorKind> {
     Ok(out)
 }
 
+/// `bytes` of frames (`what`) fit in the memory this process can still get, with a margin
+/// for everything else: a replay that does not is refused before its first allocation (an
+/// allocation that fails aborts the process, whichever thread makes it).
+fn fits_in_memory(field: &'static str, bytes: u64, what: &str) -> Result<(), CaptureErrorKind> {
+    let Some(headroom) = memory_headroom() else {
+        return Ok(());
+    };
+    // Three quarters: the workers, the publisher and the page cache need the rest.
+    let usable = headroom / 4 * 3;
+    if bytes > usable {
+        return Err(CaptureErrorKind::Config {
+            field,
+            reason: format!(
+                "{what}: {} MiB of frames to hold in memory, more than the {} MiB this process can use now (3/4 of the {} MiB it can still get: MemAvailable, or its address-space limit); replay fewer frames",
+                bytes >> 20,
+                usable >> 20,
+                headroom >> 20
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The bytes this process can still allocate: the least of the system's `MemAvailable` and
+/// what its address-space limit (`ulimit -v`) leaves of it. `None` when neither is known.
+/// Read from `/proc`, as the kernel reports them.
+fn memory_headroom() -> Option<u64> {
+    let proc_field = |file: &str, key: &str, nth: usize| -> Option<String> {
+        let text = std::fs::read_to_string(file).ok()?;
+        let line = text.lines().find(|l| l.starts_with(key))?;
+        line[key.len()..]
+            .split_whitespace()
+            .nth(nth)
+            .map(str::to_owned)
+    };
+    let kib = |file, key| -> Option<u64> {
+        proc_field(file, key, 0)?
+            .parse::<u64>()
+            .ok()
+            .map(|k| k.saturating_mul(1024))
+    };
+    let available = kib("/proc/meminfo", "MemAvailable:");
+    // "Max address space   <soft>   <hard>   bytes"; "unlimited" parses as no limit.
+    let address_space_left = proc_field("/proc/self/limits", "Max address space", 0)
+        .and_then(|soft| soft.parse::<u64>().ok())
+        .map(|limit| limit.saturating_sub(kib("/proc/self/status", "VmSize:").unwrap_or(0)));
+    match (available, address_space_left) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    }
+}
+
 /// Reads a raw capture frame by frame into one buffer each, so that it never takes twice its
 /// size in memory (a whole-file buffer beside the frames cut from it), up to the
 /// [`MAX_RAW_FILE`](crate::frame::MAX_RAW_FILE) it may have.
@@ -466,6 +526,11 @@ fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, Capt
     if len % size as u64 != 0 {
         return Err(not_whole(len));
     }
+    fits_in_memory(
+        "raw",
+        len,
+        &format!("{} ({} frames)", path.display(), len / size as u64),
+    )?;
     let count = (len / size as u64) as usize;
     let mut frames = Vec::with_capacity(count);
     // `take`: a file that grows while it is read still stops at the length checked.
