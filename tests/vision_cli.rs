@@ -1310,3 +1310,28 @@ fn bench_vision_paces_its_frames_at_the_rate_asked_and_says_so() {
         assert!(ms > 0.0, "{name}: {ms} ms in {out}");
     }
 }
+
+/// A `RUST_LOG` that is not a filter (a typo) does not silently change what is logged: the
+/// tool says so and logs with its default, and does its job.
+#[test]
+fn a_rust_log_that_is_not_a_filter_is_named_in_a_warning_and_the_default_is_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("panel.png");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+        .args([
+            "segment",
+            s(&fixture("replay/weed00.jpg")),
+            "--out",
+            s(&out),
+        ])
+        .env("RUST_LOG", "[[[")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("RUST_LOG \"[[[\" is not a log filter"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(out.exists());
+}

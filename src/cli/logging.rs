@@ -7,11 +7,23 @@ use std::io::IsTerminal;
 
 use tracing_subscriber::{layer::SubscriberExt, util::SubscriberInitExt, EnvFilter};
 
-/// Installs the global subscriber. `default_directive` is used when `RUST_LOG` is unset.
-/// Calling it twice is harmless (the second call does nothing).
+/// Installs the global subscriber. `default_directive` is used when `RUST_LOG` is unset or
+/// empty, and when it is not a filter (then a warning says so: a typo must not silently
+/// change what is logged). Calling it twice is harmless (the second call does nothing).
 pub fn init(default_directive: &str) {
-    let filter =
-        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_directive));
+    let mut refused = None;
+    let filter = match std::env::var("RUST_LOG") {
+        Ok(v) if !v.trim().is_empty() => EnvFilter::try_new(&v).unwrap_or_else(|e| {
+            refused = Some((v, e.to_string()));
+            EnvFilter::new(default_directive)
+        }),
+        Ok(_) => EnvFilter::new(default_directive),
+        Err(std::env::VarError::NotPresent) => EnvFilter::new(default_directive),
+        Err(std::env::VarError::NotUnicode(v)) => {
+            refused = Some((v.to_string_lossy().into_owned(), "not UTF-8".to_string()));
+            EnvFilter::new(default_directive)
+        }
+    };
     let journald = if std::env::var_os("JOURNAL_STREAM").is_some() {
         tracing_journald::layer().ok()
     } else {
@@ -32,6 +44,11 @@ pub fn init(default_directive: &str) {
         .with(journald)
         .with(fmt)
         .try_init();
+    if let Some((value, error)) = refused {
+        tracing::warn!(
+            "RUST_LOG {value:?} is not a log filter ({error}); logging with {default_directive:?} instead"
+        );
+    }
 }
 
 /// The default filter for daemon-like commands.
