@@ -855,6 +855,22 @@ fn names_iceoryx2_would_refuse_and_too_many_subscribers_are_refused_at_their_own
             "it is empty",
         ),
         (
+            "workers = 2\nnode-name = \"a\\nb\"".to_string(),
+            "node-name",
+            "it must be printable ASCII",
+        ),
+        (
+            "workers = 2\nnode-name = \"grassd\\u001b[2J\"".to_string(),
+            "node-name",
+            "it must be printable ASCII",
+        ),
+        (
+            "workers = 2\n[publish]\nframes = false\nservice-prefix = \"grassd\\tmower\""
+                .to_string(),
+            "publish.service-prefix",
+            "bytes of printable ASCII",
+        ),
+        (
             format!("workers = 2\n[publish]\nframes = false\nservice-prefix = \"{long}\""),
             "publish.service-prefix",
             "must be 1..=100 bytes",

@@ -190,7 +190,7 @@ pub enum PublishError {
         source: Box<dyn std::error::Error + Send + Sync>,
     },
     #[error(
-        "invalid service prefix {prefix:?}: must be 1..={MAX_PREFIX_LEN} bytes and contain no '/'"
+        "invalid service prefix {prefix:?}: must be 1..={MAX_PREFIX_LEN} bytes of printable ASCII and contain no '/'"
     )]
     InvalidPrefix { prefix: String },
     #[error("{count} cameras configured, at most {max} can be published", max = msg::MAX_CAMERAS)]
@@ -463,7 +463,18 @@ fn node_name_of(name: &str) -> Result<NodeName, PublishError> {
     if name.is_empty() {
         return Err(invalid("it is empty".into()));
     }
+    if !is_printable_ascii(name) {
+        return Err(invalid(
+            "it must be printable ASCII (it is shown in logs, `listen` reports and errors)".into(),
+        ));
+    }
     NodeName::new(name).map_err(|e| invalid(Box::new(e)))
+}
+
+/// Letters, digits, punctuation and spaces: nothing that could forge a log line or hide in
+/// one (a newline, an escape sequence, a right-to-left mark).
+fn is_printable_ascii(s: &str) -> bool {
+    s.bytes().all(|b| b == b' ' || b.is_ascii_graphic())
 }
 
 /// Longest service prefix: every name built from it fits iceoryx2's limits with room to spare
@@ -471,9 +482,13 @@ fn node_name_of(name: &str) -> Result<NodeName, PublishError> {
 /// `<prefix>-listen`, 128).
 pub const MAX_PREFIX_LEN: usize = 100;
 
-/// Checks a service prefix (1..=[`MAX_PREFIX_LEN`] bytes, no `/`).
+/// Checks a service prefix (1..=[`MAX_PREFIX_LEN`] bytes of printable ASCII, no `/`).
 pub fn validate_prefix(prefix: &str) -> Result<(), PublishError> {
-    if prefix.is_empty() || prefix.len() > MAX_PREFIX_LEN || prefix.contains('/') {
+    if prefix.is_empty()
+        || prefix.len() > MAX_PREFIX_LEN
+        || prefix.contains('/')
+        || !is_printable_ascii(prefix)
+    {
         return Err(PublishError::InvalidPrefix {
             prefix: prefix.to_owned(),
         });
