@@ -158,6 +158,10 @@ pub enum FaultKind {
     },
 }
 
+/// The longest stall or unplugging a fault may ask for: 10 minutes, like the config's other
+/// durations (longer would stall `--once` for as good as ever).
+const MAX_FAULT_MS: u64 = 600_000;
+
 /// A replay camera (see the module docs).
 pub struct ReplaySource {
     camera: String,
@@ -254,6 +258,16 @@ impl ReplaySource {
                     "faults",
                     format!("fault #{i} needs exactly one of `at-frame` or `at-ms`"),
                 ));
+            }
+            if let FaultKind::Stall { duration_ms: ms }
+            | FaultKind::Disconnect { down_for_ms: ms } = f.kind
+            {
+                if ms > MAX_FAULT_MS {
+                    return Err(cfg_err(
+                        "faults",
+                        format!("fault #{i}: {ms} ms is more than the {MAX_FAULT_MS} (10 minutes) a stall or an unplugging may last"),
+                    ));
+                }
             }
             if let FaultKind::WrongSize { width, height } = f.kind {
                 // The frame is really made: its size must fit a frame buffer.
@@ -1027,6 +1041,71 @@ mod tests {
         let m = s.next_frame(t, &mut b).unwrap().unwrap();
         assert!(b.is_well_formed());
         assert_eq!(m.sequence, 4);
+    }
+
+    #[test]
+    fn faults_that_cannot_be_made_are_refused_at_open_naming_the_fault() {
+        let f = raw_file(2, 2, 1);
+        let open_with = |at_frame, at_ms, kind| {
+            let mut cfg = cfg_raw(f.path());
+            cfg.faults = vec![
+                Fault {
+                    at_frame: Some(0),
+                    at_ms: None,
+                    kind: FaultKind::Corrupt {},
+                },
+                Fault {
+                    at_frame,
+                    at_ms,
+                    kind,
+                },
+            ];
+            ReplaySource::open("c", 2, 2, &cfg)
+                .err()
+                .map(|e| crate::error_with_causes(&e))
+        };
+        let stall = |ms| FaultKind::Stall { duration_ms: ms };
+        let cases = [
+            (
+                None,
+                None,
+                stall(10),
+                "fault #1 needs exactly one of `at-frame` or `at-ms`",
+            ),
+            (Some(1), Some(1), stall(10), "fault #1 needs exactly one of"),
+            (
+                Some(1),
+                None,
+                stall(600_001),
+                "fault #1: 600001 ms is more than the 600000",
+            ),
+            (
+                Some(1),
+                None,
+                FaultKind::Disconnect {
+                    down_for_ms: u64::MAX,
+                },
+                "(10 minutes) a stall or an unplugging may last",
+            ),
+            (
+                Some(1),
+                None,
+                FaultKind::WrongSize {
+                    width: 0,
+                    height: 2,
+                },
+                "fault #1: wrong-size 0x2: each side must be",
+            ),
+        ];
+        for (at_frame, at_ms, kind, says) in cases {
+            let e = open_with(at_frame, at_ms, kind.clone())
+                .unwrap_or_else(|| panic!("{kind:?} opened"));
+            assert!(e.contains(says) && e.contains("faults"), "{kind:?}: {e}");
+        }
+        // The longest allowed, and an instant reconnect, open.
+        assert_eq!(open_with(Some(1), None, stall(600_000)), None);
+        let instant = FaultKind::Disconnect { down_for_ms: 0 };
+        assert_eq!(open_with(Some(1), None, instant), None);
     }
 
     #[test]
