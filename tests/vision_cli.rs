@@ -894,6 +894,19 @@ fn outputs_that_cannot_be_written_are_refused_before_any_work() {
         ],
         &["--out", "no-such-folder", "does not exist"],
     );
+    // A benchmark of 100000 frames (minutes) is not run to find that at its end.
+    let dump = missing.join("stats.json");
+    assert_bad_input(
+        &[
+            "bench",
+            "vision",
+            "--frames",
+            "100000",
+            "--dump-stats",
+            s(&dump),
+        ],
+        &["--dump-stats", "no-such-folder", "does not exist"],
+    );
 }
 
 #[test]

@@ -128,6 +128,10 @@ pub fn run(args: BenchVisionArgs) -> anyhow::Result<()> {
         )
         .into());
     }
+    if let Some(path) = &args.dump_stats {
+        // Before the benchmark, not after it.
+        crate::cli::check_output_file("--dump-stats", path)?;
+    }
     if args.bands == 0 || args.bands > crate::config::MAX_BANDS_PER_FRAME {
         return Err(BadInput(format!(
             "--bands {}: must be 1..={}",
