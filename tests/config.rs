@@ -228,6 +228,14 @@ fn a_wrong_type_names_file_line_and_key() {
 }
 
 #[test]
+fn a_date_where_a_number_belongs_is_called_a_date_not_a_map() {
+    let text = good().replace("workers = 2", "workers = 1979-05-27T07:32:00Z");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, line_of(&text, "workers ="), "workers");
+    assert!(err.to_string().contains("invalid type: date/time"), "{err}");
+}
+
+#[test]
 fn a_wrong_type_inside_an_inline_table_names_the_inner_key() {
     let text = good().replace("timeout-ms = 100", "timeout-ms = \"soon\"");
     let err = parse(&text).unwrap_err();

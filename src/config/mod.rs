@@ -201,7 +201,14 @@ impl Doc<'_> {
     /// A serde/TOML error: point at the key the message names when there is one (unknown or
     /// missing field), else at the span's start.
     fn parse_error(&self, err: &toml::de::Error) -> ConfigError {
-        let message = err.message().trim().to_string();
+        let mut message = err.message().trim().to_string();
+        // The TOML crate hands a date or time to serde as a map: say what the file holds.
+        if let Some(span) = err.span() {
+            let value = self.text.get(span).unwrap_or("");
+            if message.starts_with("invalid type: map") && looks_like_toml_datetime(value) {
+                message = message.replacen("invalid type: map", "invalid type: date/time", 1);
+            }
+        }
         let kind = ConfigErrorKind::Parse {
             message: message.clone(),
         };
@@ -264,6 +271,15 @@ fn quoted_string_after(message: &str, prefix: &str) -> Option<String> {
     let rest = message.get(message.find(prefix)? + prefix.len()..)?;
     let body = rest.strip_prefix('"')?;
     Some(format!("\"{}\"", &body[..body.find('"')?]))
+}
+
+/// A TOML date, time or date-time as written (`1979-05-27`, `07:32:00`, `1979-05-27T07:32Z`).
+fn looks_like_toml_datetime(value: &str) -> bool {
+    let b = value.trim().as_bytes();
+    let digits =
+        |r: std::ops::Range<usize>| b.get(r).is_some_and(|d| d.iter().all(u8::is_ascii_digit));
+    (digits(0..4) && b.get(4) == Some(&b'-'))
+        || (digits(0..2) && b.get(2) == Some(&b':') && digits(3..5))
 }
 
 fn quoted_after(message: &str, prefix: &str) -> Option<String> {
