@@ -630,11 +630,6 @@ impl ResultSink for DaemonSink {
         }) {
             return self.deliver_stale(camera, meta, StaleResult::Lost, t0);
         }
-        // (Lost first: a result both too old and of a lost stream says CAMERA_DOWN.)
-        let age_ns = t0.saturating_sub(meta.capture_monotonic_ns);
-        if age_ns > self.cams[camera].cfg.timeout_ns {
-            return self.deliver_stale(camera, meta, StaleResult::TooOld { age_ns }, t0);
-        }
         let streaming = state.is_none_or(|(st, _)| st == CameraState::Up);
         {
             let c = &mut self.cams[camera];
@@ -649,7 +644,16 @@ impl ResultSink for DaemonSink {
         let thr = self.cams[camera].cfg.vote_threshold_u8();
         let seg = &out.seg;
         let (mono, real) = (meta.capture_monotonic_ns, meta.capture_realtime_ns);
-        let r = self.publisher.publish_mask(camera, |m| {
+        // Too old? Judged at the mask's own publish time, which it is stamped with (the sink
+        // may have been preempted since the result arrived): an OK mask is never older than
+        // its camera's timeout when it goes out. After the lost check: a result both too old
+        // and of a lost stream says CAMERA_DOWN.
+        let stamp = msg::now_ns();
+        let age_ns = stamp.0.saturating_sub(mono);
+        if age_ns > self.cams[camera].cfg.timeout_ns {
+            return self.deliver_stale(camera, meta, StaleResult::TooOld { age_ns }, stamp.0);
+        }
+        let r = self.publisher.publish_mask_at(camera, Some(stamp), |m| {
             m.header.flags = flags::OK;
             m.header.camera_mask = 1 << camera;
             m.header.capture_monotonic_ns = mono;
@@ -914,6 +918,34 @@ mod tests {
             0,
             "a stale result is not a published one"
         );
+    }
+
+    /// Results that reach the sink right at their timeout: whichever side of it each falls,
+    /// no mask goes out OK stamped later than its timeout after capture (judged at arrival
+    /// and stamped after the copy, a preempted sink sent such masks).
+    #[test]
+    fn no_mask_goes_out_ok_stamped_later_than_its_timeout_after_capture() {
+        let (mut sink, mut subs, result) = sink_and_subscribers("edge");
+        let (mut ok, mut stale) = (0, 0);
+        for k in 0..500u64 {
+            // From 20 µs before the timeout to just past it, as the result is made.
+            let meta = meta_captured_ago(TIMEOUT_NS - 20_000 + k * 40);
+            let delivery = sink.deliver(0, &meta, &result);
+            while let Some(m) = subs.mask.receive().unwrap() {
+                let age = m.header.publish_monotonic_ns - m.header.capture_monotonic_ns;
+                if m.header.flags == flags::OK {
+                    ok += 1;
+                    assert!(
+                        age <= TIMEOUT_NS,
+                        "OK mask {age} ns after capture ({delivery:?})"
+                    );
+                } else {
+                    stale += 1;
+                    assert!(m.grass[..4].iter().all(|&g| g == 0));
+                }
+            }
+        }
+        assert!(ok + stale >= 500, "{ok} ok, {stale} stale");
     }
 
     #[test]

@@ -571,6 +571,21 @@ impl<S: Service> Publisher<S> {
         camera: usize,
         fill: impl FnOnce(&mut Mask),
     ) -> Result<u64, PublishError> {
+        self.publish_mask_at(camera, None, fill)
+    }
+
+    /// [`Publisher::publish_mask`] with the publish times `at` (monotonic, realtime) instead
+    /// of now: the daemon stamps the instant it judged the result fresh, so an OK mask is
+    /// never older than its camera's timeout at its own publish time.
+    ///
+    /// # Errors
+    /// As [`Publisher::publish_mask`].
+    pub fn publish_mask_at(
+        &mut self,
+        camera: usize,
+        at: Option<(u64, u64)>,
+        fill: impl FnOnce(&mut Mask),
+    ) -> Result<u64, PublishError> {
         let count = self.masks.len();
         let id = *self
             .camera_id_fields
@@ -585,7 +600,7 @@ impl<S: Service> Publisher<S> {
                 m.header.camera_index = camera as u32;
                 m.camera_id = id;
             },
-            None,
+            at,
         )
     }
 
