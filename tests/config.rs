@@ -212,6 +212,15 @@ fn an_unknown_top_level_key_names_file_line_and_key() {
     assert!(err.to_string().contains("unknown field"), "{err}");
 }
 
+/// A quoted key may hold any character: one with a stray right-to-left mark is named as
+/// itself, not as the key on the line before.
+#[test]
+fn an_unknown_quoted_key_with_any_character_names_itself() {
+    let text = good().replace("workers = 2", "workers = 2\n\"w\u{f6}rkers\u{202e}\" = 3");
+    let err = parse(&text).unwrap_err();
+    assert_names(&err, 2, "w\u{f6}rkers\u{202e}");
+}
+
 #[test]
 fn an_unknown_key_inside_a_camera_names_the_camera_element() {
     let text = good().replace("timeout-ms = 100", "timeout-ms = 100\nfps = 30");

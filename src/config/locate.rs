@@ -328,16 +328,31 @@ fn classify<'a>(line: &'a str, array_counts: &mut HashMap<String, usize>) -> Lin
     } else if !t.starts_with('#') {
         if let Some(eq) = find_eq(line) {
             let key = line[..eq].trim();
-            if !key.is_empty()
-                && key
-                    .chars()
-                    .all(|c| c.is_alphanumeric() || "-_.\" '".contains(c))
-            {
+            if !key.is_empty() && is_key_text(key) {
                 return Line::KeyValue(key, eq);
             }
         }
     }
     Line::Other
+}
+
+/// A TOML key as written: bare parts of letters, digits, `-` and `_`, joined by dots, and
+/// quoted parts holding anything (a quoted key may hold any character, e.g. a stray
+/// right-to-left mark).
+fn is_key_text(key: &str) -> bool {
+    let mut quote: Option<char> = None;
+    key.chars().all(|c| match (quote, c) {
+        (None, '"' | '\'') => {
+            quote = Some(c);
+            true
+        }
+        (Some(q), c) if c == q => {
+            quote = None;
+            true
+        }
+        (Some(_), _) => true,
+        (None, c) => c.is_alphanumeric() || "-_. ".contains(c),
+    })
 }
 
 /// Byte offset of the first `=` outside quotes.
