@@ -823,6 +823,14 @@ mod tests {
     }
 
     fn sink_at_rate(tag: &str, rate_hz: f64) -> (DaemonSink, Subscribers, FrameResult) {
+        sink_notifying(tag, rate_hz, Notifier::disabled())
+    }
+
+    fn sink_notifying(
+        tag: &str,
+        rate_hz: f64,
+        notifier: Notifier,
+    ) -> (DaemonSink, Subscribers, FrameResult) {
         let prefix = prefix(tag);
         let cfg = PublishConfig {
             service_prefix: prefix.clone(),
@@ -843,7 +851,7 @@ mod tests {
             bins,
             rate_hz,
             5_000_000_000,
-            Notifier::disabled(),
+            notifier,
             Arc::new(SinkControl::default()),
             Arc::new(StageTimes::default()),
         );
@@ -946,6 +954,40 @@ mod tests {
             }
         }
         assert!(ok + stale >= 500, "{ok} ok, {stale} stale");
+    }
+
+    /// The last results of a finite source that ended go out as they are, but only a
+    /// streaming camera's result vouches for the daemon to systemd's watchdog.
+    #[test]
+    fn only_a_streaming_cameras_result_feeds_the_watchdog() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("notify.sock");
+        let server = std::os::unix::net::UnixDatagram::bind(&path).unwrap();
+        server
+            .set_read_timeout(Some(Duration::from_millis(300)))
+            .unwrap();
+        let notifier = Notifier::from_parts(Some(path.as_os_str()), Some("2000000"), None, 1);
+        let (mut sink, _subs, result) = sink_notifying("wd", 50.0, notifier);
+        let stats = vec![Arc::new(CameraStats::new("cam"))];
+        stats[0].set_state(CameraState::Ended);
+        sink.started(&stats);
+        sink.control.ready.store(true, Ordering::Relaxed);
+        let mut buf = [0u8; 256];
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        let sent = server.recv(&mut buf).map(|n| buf[..n].to_vec());
+        assert!(sent.is_err(), "an ended source pinged: {sent:?}");
+        stats[0].set_state(CameraState::Up);
+        assert_eq!(
+            sink.deliver(0, &meta_captured_ago(0), &result),
+            Delivery::Published
+        );
+        let n = server
+            .recv(&mut buf)
+            .expect("a streaming camera's result pings");
+        assert_eq!(&buf[..n], b"WATCHDOG=1\n");
     }
 
     #[test]
