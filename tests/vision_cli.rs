@@ -1330,21 +1330,25 @@ fn bench_vision_paces_its_frames_at_the_rate_asked_and_says_so() {
 fn a_rust_log_that_is_not_a_filter_is_named_in_a_warning_and_the_default_is_used() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("panel.png");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
-        .args([
-            "segment",
-            s(&fixture("replay/weed00.jpg")),
-            "--out",
-            s(&out),
-        ])
-        .env("RUST_LOG", "[[[")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("RUST_LOG \"[[[\" is not a log filter"),
-        "{}",
-        stderr(&o)
-    );
-    assert!(out.exists());
+    // Not a filter at all; and a misspelt level, which read as a target would silence
+    // everything.
+    for typo in ["[[[", "inof"] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_grassd"))
+            .args([
+                "segment",
+                s(&fixture("replay/weed00.jpg")),
+                "--out",
+                s(&out),
+            ])
+            .env("RUST_LOG", typo)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("RUST_LOG {typo:?} is not a log filter")),
+            "{}",
+            stderr(&o)
+        );
+        assert!(out.exists());
+    }
 }

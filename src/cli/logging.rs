@@ -13,10 +13,14 @@ use tracing_subscriber::{layer::SubscriberExt, util::SubscriberInitExt, EnvFilte
 pub fn init(default_directive: &str) {
     let mut refused = None;
     let filter = match std::env::var("RUST_LOG") {
-        Ok(v) if !v.trim().is_empty() => EnvFilter::try_new(&v).unwrap_or_else(|e| {
-            refused = Some((v, e.to_string()));
-            EnvFilter::new(default_directive)
-        }),
+        // Read as `log-level` is: a bare level is grassd's, and a filter that names only
+        // some targets keeps `warn` for the rest (so `inof` is refused, not taken as a
+        // target that silences everything, and grassd's warnings are never silenced).
+        Ok(v) if !v.trim().is_empty() => EnvFilter::try_new(crate::config::log_filter(v.trim()))
+            .unwrap_or_else(|e| {
+                refused = Some((v, e.to_string()));
+                EnvFilter::new(default_directive)
+            }),
         Ok(_) => EnvFilter::new(default_directive),
         Err(std::env::VarError::NotPresent) => EnvFilter::new(default_directive),
         Err(std::env::VarError::NotUnicode(v)) => {
@@ -45,8 +49,9 @@ pub fn init(default_directive: &str) {
         .with(fmt)
         .try_init();
     if let Some((value, error)) = refused {
-        tracing::warn!(
-            "RUST_LOG {value:?} is not a log filter ({error}); logging with {default_directive:?} instead"
+        // Past the filter: whatever it keeps, this must be seen.
+        eprintln!(
+            "grassd: warning: RUST_LOG {value:?} is not a log filter ({error}); logging with {default_directive:?} instead"
         );
     }
 }
