@@ -46,6 +46,7 @@
 //!   starts over, panicking there again.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Deserialize;
@@ -310,7 +311,7 @@ impl ReplaySource {
                     ),
                 ));
             }
-            fits_in_memory(
+            let _claim = fits_in_memory(
                 "dir/images",
                 total,
                 &format!("{} images of {width}x{height}", paths.len()),
@@ -458,32 +459,63 @@ fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, CaptureErrorKind> {
     Ok(out)
 }
 
-/// `bytes` of frames (`what`) fit in the memory this process can still get, with a margin
-/// for everything else: a replay that does not is refused before its first allocation (an
-/// allocation that fails aborts the process, whichever thread makes it).
-fn fits_in_memory(field: &'static str, bytes: u64, what: &str) -> Result<(), CaptureErrorKind> {
+/// Replay frame bytes claimed by sources still loading them: the pipeline opens every camera
+/// at once, and each must be judged against what the others are about to take too (once
+/// loaded, the frames show in the kernel's figures instead).
+static LOADING_REPLAY_BYTES: AtomicU64 = AtomicU64::new(0);
+
+/// A claim on [`LOADING_REPLAY_BYTES`], given back when the source is loaded (or failed to).
+#[must_use]
+struct LoadingClaim(u64);
+
+impl Drop for LoadingClaim {
+    fn drop(&mut self) {
+        LOADING_REPLAY_BYTES.fetch_sub(self.0, Ordering::SeqCst);
+    }
+}
+
+/// `bytes` of frames (`what`) fit in the memory this process can still get, beside what the
+/// other replay sources loading now claimed, with a margin for everything else: a replay that
+/// does not is refused before its first allocation (an allocation that fails aborts the
+/// process, whichever thread makes it). Hold the claim while loading.
+fn fits_in_memory(
+    field: &'static str,
+    bytes: u64,
+    what: &str,
+) -> Result<LoadingClaim, CaptureErrorKind> {
+    let others = LOADING_REPLAY_BYTES.fetch_add(bytes, Ordering::SeqCst);
+    let claim = LoadingClaim(bytes);
     let Some(headroom) = memory_headroom() else {
-        return Ok(());
+        return Ok(claim);
     };
     // Three quarters: the workers, the publisher and the page cache need the rest.
-    let usable = headroom / 4 * 3;
+    let usable = (headroom / 4 * 3).saturating_sub(others);
     if bytes > usable {
+        let loading = if others > 0 {
+            format!(
+                ", less the {} MiB other replay cameras are loading",
+                others >> 20
+            )
+        } else {
+            String::new()
+        };
         return Err(CaptureErrorKind::Config {
             field,
             reason: format!(
-                "{what}: {} MiB of frames to hold in memory, more than the {} MiB this process can use now (3/4 of the {} MiB it can still get: MemAvailable, or its address-space limit); replay fewer frames",
+                "{what}: {} MiB of frames to hold in memory, more than the {} MiB this process can use now (3/4 of the {} MiB it can still get: MemAvailable, its cgroup's memory limit or its address-space limit{loading}); replay fewer frames",
                 bytes >> 20,
                 usable >> 20,
                 headroom >> 20
             ),
         });
     }
-    Ok(())
+    Ok(claim)
 }
 
-/// The bytes this process can still allocate: the least of the system's `MemAvailable` and
-/// what its address-space limit (`ulimit -v`) leaves of it. `None` when neither is known.
-/// Read from `/proc`, as the kernel reports them.
+/// The bytes this process can still allocate: the least of the system's `MemAvailable`, what
+/// its cgroup's memory limit leaves (a container's or a service's `MemoryMax=`), and what its
+/// address-space limit (`ulimit -v`) leaves. `None` when none is known. Read from `/proc` and
+/// `/sys/fs/cgroup`, as the kernel reports them.
 fn memory_headroom() -> Option<u64> {
     let proc_field = |file: &str, key: &str, nth: usize| -> Option<String> {
         let text = std::fs::read_to_string(file).ok()?;
@@ -504,10 +536,65 @@ fn memory_headroom() -> Option<u64> {
     let address_space_left = proc_field("/proc/self/limits", "Max address space", 0)
         .and_then(|soft| soft.parse::<u64>().ok())
         .map(|limit| limit.saturating_sub(kib("/proc/self/status", "VmSize:").unwrap_or(0)));
-    match (available, address_space_left) {
-        (Some(a), Some(b)) => Some(a.min(b)),
-        (a, b) => a.or(b),
-    }
+    [available, address_space_left, cgroup_headroom()]
+        .into_iter()
+        .flatten()
+        .min()
+}
+
+/// What this process's memory cgroup leaves under its limit: the limit less what it holds,
+/// its page cache counted free (the kernel reclaims it first). v2 (`memory.max`,
+/// `memory.current`, `file` in `memory.stat`) or v1 (`memory.limit_in_bytes`,
+/// `memory.usage_in_bytes`, `cache`); the group's own folder, or the mount's root inside a
+/// container that sees only its own. `None` without a limit ("max", or v1's huge number).
+fn cgroup_headroom() -> Option<u64> {
+    let groups = std::fs::read_to_string("/proc/self/cgroup").ok()?;
+    groups.lines().find_map(|line| {
+        let mut parts = line.splitn(3, ':');
+        let (_, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
+        let (mount, limit, usage, cache) = if controllers.is_empty() {
+            ("/sys/fs/cgroup", "memory.max", "memory.current", "file")
+        } else if controllers.split(',').any(|c| c == "memory") {
+            (
+                "/sys/fs/cgroup/memory",
+                "memory.limit_in_bytes",
+                "memory.usage_in_bytes",
+                "cache",
+            )
+        } else {
+            return None;
+        };
+        [format!("{mount}{path}"), mount.to_string()]
+            .iter()
+            .find_map(|dir| {
+                let number = |file: &str| -> Option<u64> {
+                    std::fs::read_to_string(format!("{dir}/{file}"))
+                        .ok()?
+                        .trim()
+                        .parse()
+                        .ok()
+                };
+                let (limit, usage) = (number(limit)?, number(usage)?);
+                // v1 says "no limit" with a number near 2^63.
+                if limit >= 1 << 60 {
+                    return None;
+                }
+                let stat = std::fs::read_to_string(format!("{dir}/memory.stat")).ok();
+                let cached = stat
+                    .as_deref()
+                    .and_then(|t| {
+                        t.lines().find_map(|l| {
+                            l.strip_prefix(cache)?
+                                .strip_prefix(' ')?
+                                .trim()
+                                .parse::<u64>()
+                                .ok()
+                        })
+                    })
+                    .unwrap_or(0);
+                Some(limit.saturating_sub(usage.saturating_sub(cached)))
+            })
+    })
 }
 
 /// Reads a raw capture frame by frame into one buffer each, so that it never takes twice its
@@ -540,7 +627,7 @@ fn load_raw(path: &Path, width: usize, height: usize) -> Result<Vec<Frame>, Capt
     if len % size as u64 != 0 {
         return Err(not_whole(len));
     }
-    fits_in_memory(
+    let _claim = fits_in_memory(
         "raw",
         len,
         &format!("{} ({} frames)", path.display(), len / size as u64),
@@ -1041,6 +1128,26 @@ mod tests {
         let m = s.next_frame(t, &mut b).unwrap().unwrap();
         assert!(b.is_well_formed());
         assert_eq!(m.sequence, 4);
+    }
+
+    /// Cameras are opened at once: each is judged with what the others are loading, which
+    /// the kernel's figures do not show yet. Two loads of 0.6 of what may be used: the first
+    /// fits, the second not while the first loads, and again once it is done.
+    #[test]
+    fn replays_loading_at_once_are_judged_together_against_the_memory_left() {
+        let Some(headroom) = memory_headroom() else {
+            panic!("no memory figures in /proc on Linux");
+        };
+        let share = headroom / 4 * 3 / 10 * 6;
+        let first = fits_in_memory("raw", share, "a").expect("0.6 of the usable memory fits");
+        let e = fits_in_memory("raw", share, "b")
+            .err()
+            .expect("1.2 of it does not");
+        let msg = e.to_string();
+        assert!(msg.contains("other replay cameras are loading"), "{msg}");
+        drop(first);
+        assert_eq!(LOADING_REPLAY_BYTES.load(Ordering::SeqCst), 0);
+        drop(fits_in_memory("raw", share, "b").expect("fits once the first is loaded"));
     }
 
     #[test]
