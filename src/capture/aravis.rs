@@ -144,10 +144,12 @@ impl AravisSource {
 
     fn connect(&mut self) -> Result<(), CaptureErrorKind> {
         let _ = aravis_token();
-        let cam = Camera::new(Some(&self.cfg.device)).map_err(|e| CaptureErrorKind::Open {
-            device: self.cfg.device.clone(),
-            reason: e.to_string(),
-        })?;
+        // Trimmed, as the config compares it with the other cameras' devices.
+        let cam =
+            Camera::new(Some(self.cfg.device.trim())).map_err(|e| CaptureErrorKind::Open {
+                device: self.cfg.device.clone(),
+                reason: e.to_string(),
+            })?;
         cam.set_pixel_format(self.arv_format)
             .map_err(|e| CaptureErrorKind::FormatMismatch {
                 negotiated: format!("camera refused {}: {e}", self.cfg.pixel_format),

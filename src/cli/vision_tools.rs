@@ -1407,10 +1407,10 @@ mod learned {
         };
         let mut side = SideBySide::new(&model, &model_name, &[])?;
         let mut progress = Progress::new("calibrate", samples.len());
-        let mut first_frame = None;
+        let mut frame_sizes = std::collections::BTreeSet::new();
         for s in &samples {
             let l = load_sample(s)?;
-            first_frame.get_or_insert((l.image.width, l.image.height));
+            frame_sizes.insert((l.image.width, l.image.height));
             side.add_frame(&l, &s.image)?;
             progress.step();
         }
@@ -1531,14 +1531,16 @@ mod learned {
                 w.grass, w.outside, w.still_outside
             );
         }
-        // Checked at this camera's frame size (a patch folder has none: the reference's).
-        let frame = match (on_patches, first_frame) {
-            (false, Some(size)) => size,
-            _ => REFERENCE_FRAME,
-        };
-        // A re-calibrated model is made to run on the camera: never one grassd would refuse,
-        // whatever --accept-weak says.
-        if let Some(why) = unusable_model(&model, frame) {
+        // Checked at each of the camera's frame sizes given (a patch folder has none: the
+        // reference's). A re-calibrated model is made to run on the camera: never one grassd
+        // would refuse, whatever --accept-weak says.
+        if on_patches || frame_sizes.is_empty() {
+            frame_sizes = [REFERENCE_FRAME].into();
+        }
+        if let Some(why) = frame_sizes
+            .iter()
+            .find_map(|&size| unusable_model(&model, size))
+        {
             return Err(bad(format!(
                 "{model_name} re-calibrated: {why}; nothing written to {}: grassd would refuse to run it",
                 args.out.display()
