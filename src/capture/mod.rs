@@ -365,6 +365,11 @@ pub enum SourceConfig {
     Dc1394(Dc1394Config),
 }
 
+/// Sixteen decimal digits without `0x`: hex or decimal? See [`parse_iidc_guid`].
+fn is_ambiguous_guid(t: &str) -> bool {
+    t.len() == 16 && t.bytes().all(|b| b.is_ascii_digit())
+}
+
 impl SourceConfig {
     /// The device this source opens, as one string per device, with the key that names it:
     /// two cameras of a config must not open the same one (the second open would fail, or
@@ -563,7 +568,15 @@ pub fn iidc_settings(
 ) -> Result<(u64, usize), CaptureErrorKind> {
     let guid = parse_iidc_guid(&cfg.guid).ok_or_else(|| CaptureErrorKind::Config {
         field: "guid",
-        reason: format!("{:?} is not a 64-bit GUID (hex 0x… or decimal)", cfg.guid),
+        reason: if is_ambiguous_guid(cfg.guid.trim()) {
+            format!(
+                "{:?}: 16 digits read as hex (as GUIDs are printed) or as decimal; write 0x{} for hex",
+                cfg.guid,
+                cfg.guid.trim()
+            )
+        } else {
+            format!("{:?} is not a 64-bit GUID (hex 0x… or decimal)", cfg.guid)
+        },
     })?;
     let rate = IIDC_FRAME_RATES
         .iter()
@@ -584,11 +597,16 @@ pub fn iidc_settings(
     Ok((guid, rate))
 }
 
-/// An IEEE 1394 GUID: hex with `0x`, decimal, or bare hex.
+/// An IEEE 1394 GUID: hex with `0x`, decimal, or bare hex. Sixteen bare decimal digits are
+/// refused (`None`): GUIDs are printed as 16 hex digits, so `0007480000000001` is most likely
+/// hex, yet reads as a decimal number too; the wrong reading would open another camera.
 pub fn parse_iidc_guid(s: &str) -> Option<u64> {
     let t = s.trim();
     if let Some(h) = t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
         return u64::from_str_radix(h, 16).ok();
+    }
+    if is_ambiguous_guid(t) {
+        return None;
     }
     t.parse::<u64>()
         .ok()
@@ -753,6 +771,19 @@ mod tests {
             Some(0x000a_4701_1234_abcd)
         );
         assert_eq!(parse_iidc_guid("42"), Some(42));
+        // Hex as printed, or a decimal number? Neither guess is safe.
+        assert_eq!(parse_iidc_guid("0007480000000001"), None);
+        assert_eq!(
+            parse_iidc_guid("0x0007480000000001"),
+            Some(0x7_4800_0000_0001)
+        );
+        let ambiguous = Dc1394Config {
+            guid: "0007480000000001".into(),
+            frame_rate: 30.0,
+            dma_buffers: None,
+        };
+        let e = iidc_settings(&ambiguous, 640, 480).unwrap_err().to_string();
+        assert!(e.contains("write 0x0007480000000001 for hex"), "{e}");
         assert_eq!(parse_iidc_guid("0xnothex"), None);
         let rate = |frame_rate| {
             let cfg = Dc1394Config {
